@@ -1,0 +1,1 @@
+"""nerfslam-bench engine: the unified neural implicit RGB-D SLAM framework."""

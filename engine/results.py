@@ -1,0 +1,129 @@
+"""What one engine run on one sequence returns, and the one writer that puts it on disk.
+
+This is the contract between the engine and its callers (the CLI and the worker). Evaluation against
+ground truth (ATE, Acc/Comp) is a separate step in `engine.metrics` and lands in `metrics`.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+RunStatus = Literal["succeeded", "diverged", "cancelled", "failed"]
+
+
+@dataclass
+class Progress:
+    """Sent to `on_progress` after every frame."""
+
+    frame: int  # 0-based index of the frame just processed
+    total: int
+    loss: float
+    ate_cm: float | None  # running ATE over the frames so far, where ground truth exists
+    stage: str = "tracking"  # "init" | "tracking" | "mapping" | "meshing" | "evaluating"
+
+
+@dataclass
+class Mesh:
+    vertices: np.ndarray  # [V, 3] float, world metres
+    faces: np.ndarray  # [F, 3] int
+    colors: np.ndarray | None = None  # [V, 3] float in [0, 1]
+
+    def write_ply(self, path: Path) -> None:
+        import trimesh
+
+        colors = None if self.colors is None else (np.clip(self.colors, 0, 1) * 255).astype(np.uint8)
+        trimesh.Trimesh(self.vertices, self.faces, vertex_colors=colors, process=False).export(path)
+
+
+@dataclass
+class SequenceResult:
+    sequence: str
+    status: RunStatus
+    error: str | None
+    frame_indices: np.ndarray  # [N] indices of the processed frames
+    trajectory: np.ndarray  # [N, 4, 4] final c2w (OpenGL): keyframes BA-refined, others re-anchored
+    raw_trajectory: np.ndarray  # [N, 4, 4] the poses as tracked, before re-anchoring
+    keyframes: list[int]
+    mesh: Mesh | None
+    procedural: dict[str, float]  # psnr (dB), depth_l1_cm: means over mapping iterations (paper's protocol)
+    heldout: dict[str, float]  # psnr, depth_l1_cm of full-frame renders of held-out frames at the end
+    curves: dict[str, list[float]]  # per mapping iteration: "psnr", "depth_l1_cm"; per frame: "loss"
+    tracking_ms: list[float]  # wall ms per tracked frame
+    mapping_ms: list[float]  # wall ms per mapping call
+    total_s: float
+    model_mb: float  # parameters only, MiB
+    peak_memory_mb: float
+    bound: np.ndarray  # [3, 2] the scene bound used
+    config: dict  # the complete resolved config
+    metrics: dict[str, float] = field(default_factory=dict)  # filled by evaluation (ate_cm, acc_cm, ...)
+    log: list[str] = field(default_factory=list)
+
+    def timing_summary(self) -> dict[str, float]:
+        mean = lambda xs: float(np.mean(xs)) if len(xs) else math.nan  # noqa: E731
+        return {
+            "tracking_ms": mean(self.tracking_ms),
+            "mapping_ms": mean(self.mapping_ms),
+            "total_s": self.total_s,
+            "model_mb": self.model_mb,
+            "peak_memory_mb": self.peak_memory_mb,
+        }
+
+    def summary(self) -> dict:
+        """The flat JSON written as metrics.json and stored by the service."""
+        return {
+            "sequence": self.sequence,
+            "status": self.status,
+            "error": self.error,
+            "frames": int(len(self.frame_indices)),
+            "keyframes": len(self.keyframes),
+            **{k: _finite_or_none(v) for k, v in self.metrics.items()},
+            "procedural_psnr": _finite_or_none(self.procedural.get("psnr")),
+            "procedural_depth_l1_cm": _finite_or_none(self.procedural.get("depth_l1_cm")),
+            "heldout_psnr": _finite_or_none(self.heldout.get("psnr")),
+            "heldout_depth_l1_cm": _finite_or_none(self.heldout.get("depth_l1_cm")),
+            **{k: _finite_or_none(v) for k, v in self.timing_summary().items()},
+            "bound": self.bound.tolist(),
+        }
+
+    def write(self, out_dir: Path) -> dict[str, Path]:
+        """Write every artifact into out_dir; returns {kind: path}. The only writer of run outputs."""
+        from engine.metrics.trajectory import write_replica_traj, write_tum_trajectory
+
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        paths = {
+            "trajectory_tum": out_dir / "trajectory.txt",
+            "trajectory_replica": out_dir / "traj.txt",
+            "trajectory_raw": out_dir / "trajectory_raw.txt",
+            "metrics": out_dir / "metrics.json",
+            "curves": out_dir / "curves.json",
+            "config": out_dir / "config.json",
+            "log": out_dir / "log.txt",
+        }
+        write_tum_trajectory(paths["trajectory_tum"], self.trajectory, self.frame_indices.astype(float))
+        write_replica_traj(paths["trajectory_replica"], self.trajectory)
+        write_tum_trajectory(paths["trajectory_raw"], self.raw_trajectory, self.frame_indices.astype(float))
+        paths["metrics"].write_text(json.dumps(self.summary(), indent=2))
+        curves = {**self.curves, "tracking_ms": self.tracking_ms, "mapping_ms": self.mapping_ms}
+        paths["curves"].write_text(json.dumps(curves))
+        paths["config"].write_text(json.dumps(self.config, indent=2))
+        paths["log"].write_text("\n".join(self.log) + ("\n" if self.log else ""))
+        if self.mesh is not None:
+            paths["mesh"] = out_dir / "mesh.ply"
+            self.mesh.write_ply(paths["mesh"])
+        return paths
+
+
+def _finite_or_none(value):
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+__all__ = ["Mesh", "Progress", "RunStatus", "SequenceResult"]
