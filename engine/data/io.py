@@ -1,0 +1,282 @@
+"""Image, depth and pose-file helpers shared by every format's reader and writer.
+
+Readers raise `DatasetError` naming the file; writers raise `ValueError` for arrays of the wrong shape.
+Resizing and remapping are done in NumPy/SciPy so that OpenCV is not a dependency.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+from scipy import ndimage
+
+from engine.data.sequence import DatasetError, Frame, Sequence
+
+UINT16_MAX = 65535
+# depth PNG value / scale = metres, per on-disk format (evaluation-and-datasets.md D.2-D.5)
+DEPTH_SCALE = {"replica": 6553.5, "neuralrgbd": 1000.0, "scannet": 1000.0, "tum": 5000.0}
+
+
+def read_rgb(path: Path) -> np.ndarray:
+    """Read a colour image as float32 [H, W, 3] in [0, 1] (grey is repeated, alpha dropped)."""
+    image = _read_image(path)
+    if image.ndim == 2:
+        image = np.repeat(image[:, :, None], 3, axis=2)
+    if image.ndim != 3 or image.shape[2] not in (3, 4):
+        raise DatasetError(f"{path}: expected a colour image [H, W, 3], got an array of shape {image.shape}")
+    if image.dtype != np.uint8:
+        raise DatasetError(f"{path}: expected an 8-bit colour image, got {image.dtype}; re-export it as 8-bit")
+    return image[:, :, :3].astype(np.float32) / 255.0
+
+
+def read_depth(path: Path, scale: float) -> np.ndarray:
+    """Read a 16-bit depth PNG as float32 metres (`value / scale`; 0 stays 0 = no measurement)."""
+    image = _read_image(path)
+    if image.ndim != 2 or image.dtype != np.uint16:
+        raise DatasetError(
+            f"{path}: expected a single-channel 16-bit depth PNG, got {image.dtype} of shape {image.shape}"
+        )
+    return image.astype(np.float32) / np.float32(scale)
+
+
+def _read_image(path: Path) -> np.ndarray:
+    if not path.is_file():
+        raise DatasetError(f"{path}: image file is missing")
+    try:
+        return np.asarray(iio.imread(path))
+    except Exception as exc:  # imageio raises many types for corrupt files; all mean "unreadable"
+        raise DatasetError(f"{path}: unreadable image ({exc}); replace or re-export this file") from exc
+
+
+def rgb_to_uint8(rgb: np.ndarray) -> np.ndarray:
+    """Accept uint8 or float in [0, 1] colour [H, W, 3]; return uint8 (rounded, clipped)."""
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"colour image must be [H, W, 3], got shape {rgb.shape}")
+    if rgb.dtype == np.uint8:
+        return rgb
+    return np.clip(np.rint(rgb * 255.0), 0, 255).astype(np.uint8)
+
+
+def write_rgb(path: Path, rgb: np.ndarray) -> None:
+    """Write colour (uint8, or float in [0, 1]) as PNG or JPEG (quality 95), chosen by the suffix."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    options = {"quality": 95} if path.suffix.lower() in (".jpg", ".jpeg") else {}
+    iio.imwrite(path, rgb_to_uint8(rgb), **options)
+
+
+def depth_to_uint16(depth: np.ndarray, scale: float) -> np.ndarray:
+    """Metres -> uint16 `round(depth * scale)`, clipped to the PNG range; NaN, inf and <= 0 become 0 (invalid)."""
+    depth = np.asarray(depth, dtype=np.float64)
+    if depth.ndim != 2:
+        raise ValueError(f"depth image must be [H, W], got shape {depth.shape}")
+    valid = np.isfinite(depth) & (depth > 0)
+    values = np.clip(np.rint(np.where(valid, depth, 0.0) * scale), 0, UINT16_MAX)
+    return values.astype(np.uint16)
+
+
+def write_depth(path: Path, depth: np.ndarray, scale: float) -> None:
+    """Write depth in metres as a 16-bit PNG with the given scale (see `depth_to_uint16`)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    iio.imwrite(path, depth_to_uint16(depth, scale))
+
+
+def natural_key(path: Path) -> list:
+    """Sort key that orders 'img2' before 'img10' (NeuralRGBD names are not zero-padded)."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
+
+
+def integer_stem(path: Path) -> int:
+    """The integer basename of a ScanNet-style file ('12.jpg' -> 12); DatasetError otherwise."""
+    try:
+        return int(path.stem)
+    except ValueError:
+        raise DatasetError(f"{path}: expected an integer file name such as 0{path.suffix}") from None
+
+
+def require_dir(path: Path, what: str) -> Path:
+    """Return `path` if it is a directory, else a DatasetError saying what should be there."""
+    if not path.is_dir():
+        raise DatasetError(f"{path}: folder is missing (expected {what})")
+    return path
+
+
+def require_file(path: Path, what: str) -> Path:
+    """Return `path` if it is a file, else a DatasetError saying what should be there."""
+    if not path.is_file():
+        raise DatasetError(f"{path}: file is missing (expected {what})")
+    return path
+
+
+def listing(folder: Path, pattern: str, key=None) -> list[Path]:
+    """Files in `folder` matching the glob `pattern`, sorted by `key` (default: name); error when none."""
+    files = sorted((p for p in folder.glob(pattern) if p.is_file()), key=key or (lambda p: p.name))
+    if not files:
+        raise DatasetError(f"{folder}: no files matching '{pattern}'")
+    return files
+
+
+def check_counts(counts: dict[str, int]) -> None:
+    """Raise a DatasetError listing every source when the per-frame counts differ."""
+    if len(set(counts.values())) > 1:
+        detail = ", ".join(f"{n} in {name}" for name, n in counts.items())
+        raise DatasetError(f"unequal frame counts: {detail}; every frame needs one of each")
+
+
+def read_float_rows(path: Path, columns: int) -> list[tuple[int, list[float]]]:
+    """Parse a whitespace-separated text file into (line number, floats) rows, skipping blanks and '#'.
+
+    Every row must have exactly `columns` numbers ('nan' and 'inf' are accepted as numbers); a malformed
+    line raises a DatasetError naming the file, the line and what was expected.
+    """
+    require_file(path, f"a text file with {columns} numbers per line")
+    rows = []
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        parts = text.split()
+        try:
+            values = [float(p) for p in parts]
+        except ValueError:
+            values = None
+        if values is None or len(values) != columns:
+            raise DatasetError(
+                f"{path}, line {number}: expected {columns} numbers separated by spaces, got '{text[:80]}'"
+            )
+        rows.append((number, values))
+    return rows
+
+
+def read_matrix_file(path: Path) -> np.ndarray:
+    """Read one 4x4 matrix written as 4 lines of 4 numbers (ScanNet pose/intrinsic files)."""
+    rows = read_float_rows(path, 4)
+    if len(rows) != 4:
+        raise DatasetError(f"{path}: expected 4 lines of 4 numbers (a 4x4 matrix), found {len(rows)} lines")
+    return np.array([values for _, values in rows], dtype=np.float64)
+
+
+def invalid_to_nan(c2w: np.ndarray) -> np.ndarray:
+    """[N, 4, 4] poses with every matrix that holds a NaN or inf replaced by all-NaN (never the identity)."""
+    c2w = np.array(c2w, dtype=np.float64)
+    c2w[~np.isfinite(c2w).all(axis=(1, 2))] = np.nan
+    return c2w
+
+
+def write_matrix_rows(path: Path, matrices: np.ndarray) -> None:
+    """Write [N, 4, 4] matrices as 4N lines of 4 numbers (full float precision; NaN written as 'nan')."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lines = [" ".join(repr(float(v)) for v in row) for matrix in matrices for row in matrix]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def resize_bilinear(image: np.ndarray, height: int, width: int, align_corners: bool = False) -> np.ndarray:
+    """Bilinear resize of [H, W] or [H, W, C] to (height, width), without anti-aliasing.
+
+    `align_corners=False` maps pixel centres as OpenCV's INTER_LINEAR does (the loaders' cv2.resize);
+    `align_corners=True` maps the corner pixels onto each other (torch's align_corners=True, used for TUM).
+    """
+    rows = _source_coordinates(image.shape[0], height, align_corners)
+    cols = _source_coordinates(image.shape[1], width, align_corners)
+    r0, r1, wr = _neighbours(rows, image.shape[0])
+    c0, c1, wc = _neighbours(cols, image.shape[1])
+    if image.ndim == 3:
+        wr, wc = wr[:, None, None], wc[None, :, None]
+    else:
+        wr, wc = wr[:, None], wc[None, :]
+    data = image.astype(np.float32)
+    top = data[r0][:, c0] * (1 - wc) + data[r0][:, c1] * wc
+    bottom = data[r1][:, c0] * (1 - wc) + data[r1][:, c1] * wc
+    return (top * (1 - wr) + bottom * wr).astype(np.float32)
+
+
+def resize_nearest(image: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Nearest-neighbour resize with torch's 'nearest' rule (source index floor(dst * in / out))."""
+    rows = np.minimum((np.arange(height) * (image.shape[0] / height)).astype(np.int64), image.shape[0] - 1)
+    cols = np.minimum((np.arange(width) * (image.shape[1] / width)).astype(np.int64), image.shape[1] - 1)
+    return image[rows][:, cols]
+
+
+def _source_coordinates(size_in: int, size_out: int, align_corners: bool) -> np.ndarray:
+    dst = np.arange(size_out, dtype=np.float64)
+    if align_corners:
+        return dst * ((size_in - 1) / (size_out - 1)) if size_out > 1 else np.zeros(1)
+    return np.clip((dst + 0.5) * (size_in / size_out) - 0.5, 0.0, None)
+
+
+def _neighbours(coords: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    lower = np.minimum(np.floor(coords).astype(np.int64), size - 1)
+    upper = np.minimum(lower + 1, size - 1)
+    return lower, upper, (coords - lower).astype(np.float32)
+
+
+def undistortion_map(matrix: np.ndarray, distortion: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Source pixel coordinates [2, H, W] (row, col) for undistorting with OpenCV's model and new K = K.
+
+    For each output pixel the normalised point is distorted with (k1, k2, p1, p2, k3) and projected back,
+    which is what cv2.undistort does before sampling bilinearly.
+    """
+    k1, k2, p1, p2, k3 = (list(distortion) + [0.0] * 5)[:5]
+    fx, fy, cx, cy = matrix[0, 0], matrix[1, 1], matrix[0, 2], matrix[1, 2]
+    v, u = np.meshgrid(np.arange(height, dtype=np.float64), np.arange(width, dtype=np.float64), indexing="ij")
+    x, y = (u - cx) / fx, (v - cy) / fy
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return np.stack([fy * yd + cy, fx * xd + cx])
+
+
+def remap(image: np.ndarray, source: np.ndarray) -> np.ndarray:
+    """Sample [H, W, C] bilinearly at `source` [2, H, W] (row, col); outside the image gives 0 (as OpenCV)."""
+    channels = [ndimage.map_coordinates(image[:, :, c], source, order=1, mode="constant", cval=0.0)
+                for c in range(image.shape[2])]
+    return np.stack(channels, axis=-1).astype(np.float32)
+
+
+@dataclass
+class ImageSequence(Sequence):
+    """A sequence backed by one colour and one depth file per frame (plus optional clean depth files).
+
+    Every frame must match the first frame's colour size `rgb_size` and depth size `depth_size` (H, W);
+    formats that transform images (resize, crop, undistort) override `prepare`.
+    """
+
+    rgb_paths: list[Path] = field(default_factory=list)
+    depth_paths: list[Path] = field(default_factory=list)
+    clean_depth_paths: list[Path] | None = None
+    rgb_size: tuple[int, int] = (0, 0)
+    depth_size: tuple[int, int] = (0, 0)
+
+    def frame(self, i: int) -> Frame:
+        rgb = self._checked(read_rgb(self.rgb_paths[i]), self.rgb_paths[i], self.rgb_size, "colour")
+        depth = self._checked(read_depth(self.depth_paths[i], self.depth_scale), self.depth_paths[i],
+                              self.depth_size, "depth")
+        clean = None
+        if self.clean_depth_paths is not None:
+            path = self.clean_depth_paths[i]
+            clean = self._checked(read_depth(path, self.depth_scale), path, self.depth_size, "depth")
+        rgb, depth, clean = self.prepare(rgb, depth, clean)
+        timestamp = None if self.timestamps is None else float(self.timestamps[i])
+        return Frame(index=i, rgb=rgb, depth=depth, c2w=self.pose_or_none(i), clean_depth=clean,
+                     timestamp=timestamp)
+
+    def prepare(self, rgb: np.ndarray, depth: np.ndarray, clean: np.ndarray | None):
+        """Turn the file images into the frame the engine sees (identity here)."""
+        return rgb, depth, clean
+
+    def _checked(self, image: np.ndarray, path: Path, size: tuple[int, int], kind: str) -> np.ndarray:
+        if image.shape[:2] != tuple(size):
+            raise DatasetError(
+                f"{path}: {kind} image is {image.shape[1]}x{image.shape[0]} (WxH) but this sequence's {kind} "
+                f"images are {size[1]}x{size[0]} (the first frame's size); every frame must have the same size"
+            )
+        return image
+
+
+def image_size(path: Path) -> tuple[int, int]:
+    """(H, W) of an image file, reading it fully (a cheap check done once per sequence at open time)."""
+    return _read_image(path).shape[:2]
