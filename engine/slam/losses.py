@@ -1,0 +1,83 @@
+"""The one SLAM objective shared by initialisation, tracking and mapping (engine-spec section 7).
+
+L = w_rgb L_rgb + w_depth L_depth + w_fs L_fs + w_center L_center + w_tail L_tail, where
+- L_rgb: mean over all rays and channels of the squared colour error (rays without depth included);
+- L_depth: mean over rays with depth d > 0 of the squared depth error;
+- L_fs: mean over free-space samples (z < d - T) of (s - 1)^2, s the SDF in truncation units;
+- L_center / L_tail: mean over samples within 0.4 T of d (centre) or between 0.4 T and T (tail) of
+  (z + s T - d)^2, in metres^2.
+Every mean is a global mean over the masked entries of the batch (the reference code's normalisation).
+An empty mask contributes 0 instead of the reference's NaN.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+CENTER_BAND = 0.4  # fraction of T around the surface that counts as "centre" (hard-coded in the reference)
+
+
+@dataclass
+class LossTerms:
+    total: torch.Tensor  # scalar, differentiable
+    rgb: torch.Tensor
+    depth: torch.Tensor
+    fs: torch.Tensor
+    center: torch.Tensor
+    tail: torch.Tensor
+    depth_l1: torch.Tensor  # metres, mean |rendered - sensor depth| over rays with depth (not weighted)
+
+    @property
+    def psnr(self) -> float:
+        """PSNR (dB) of the batch colour, from the colour MSE (the paper's procedural metric)."""
+        mse = float(self.rgb)
+        return math.inf if mse <= 0 else -10.0 * math.log10(mse)
+
+
+def _masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    count = mask.sum()
+    return (values * mask).sum() / count.clamp_min(1)
+
+
+def slam_loss(
+    rgb: torch.Tensor,
+    depth: torch.Tensor,
+    sdf: torch.Tensor,
+    z: torch.Tensor,
+    target_rgb: torch.Tensor,
+    target_depth: torch.Tensor,
+    truncation: float,
+    weights,
+) -> LossTerms:
+    """The weighted loss of rendered rays against their targets.
+
+    rgb [R, 3] and depth [R] are the rendered values; sdf and z [R, S] the raw SDF (truncation units) and
+    z-depth of every sample; target_rgb [R, 3], target_depth [R] (0 = no depth); weights has the fields
+    rgb, depth, fs, center, tail (engine.config.LossWeights).
+    """
+    has_depth = target_depth > 0
+    d = target_depth[:, None]
+    valid = has_depth[:, None]
+    front = valid & (z < d - truncation)
+    near = valid & ((z - d).abs() <= truncation)
+    center = valid & ((z - d).abs() < CENTER_BAND * truncation)
+    tail = near & ~center
+
+    loss_rgb = ((rgb - target_rgb) ** 2).mean()
+    loss_depth = _masked_mean((depth - target_depth) ** 2, has_depth)
+    loss_fs = _masked_mean((sdf - 1.0) ** 2, front)
+    sdf_error = (z + sdf * truncation - d) ** 2
+    loss_center = _masked_mean(sdf_error, center)
+    loss_tail = _masked_mean(sdf_error, tail)
+    total = (
+        weights.rgb * loss_rgb
+        + weights.depth * loss_depth
+        + weights.fs * loss_fs
+        + weights.center * loss_center
+        + weights.tail * loss_tail
+    )
+    with torch.no_grad():
+        depth_l1 = _masked_mean((depth - target_depth).abs(), has_depth)
+    return LossTerms(total, loss_rgb, loss_depth, loss_fs, loss_center, loss_tail, depth_l1)
