@@ -1,0 +1,85 @@
+"""Typed configuration of the geometric rendering function G and of the ray sampling (spec sections 5-6).
+
+`RendererConfig` is a discriminated union on `type`: "sdf_direct", "sdf_density", "sdf_surface".
+
+The SDF truncation T is NOT part of these models: the field's output unit (SDF in units of T), the
+sampling band, SDF(direct) and the losses all share it, so it lives once in the experiment config
+(engine/config.py, key `truncation_m`, default `DEFAULT_TRUNCATION_M` = 0.1 m) and is passed to
+`sample_depths`, `Renderer.weights` and `render_rays` as `truncation`.
+"""
+from __future__ import annotations
+
+from typing import Annotated, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+DEFAULT_TRUNCATION_M = 0.1
+
+
+class SdfDirectConfig(BaseModel):
+    """SDF(direct), Co-SLAM style: w = sig(s/T) sig(-s/T), first-surface mask, normalised (spec 6.1)."""
+
+    model_config = ConfigDict(extra="forbid")
+    type: Literal["sdf_direct"] = "sdf_direct"
+
+
+class SdfDensityConfig(BaseModel):
+    """SDF(density), ESLAM style: alpha = 1 - exp(-beta sig(-beta s)) (spec 6.2)."""
+
+    model_config = ConfigDict(extra="forbid")
+    type: Literal["sdf_density"] = "sdf_density"
+    beta: float = Field(10.0, gt=0, le=1e4, description="initial beta on the normalised SDF")
+    learnable: bool = Field(
+        False, description="optimise beta with the map (the published numbers kept it fixed at 10)"
+    )
+
+
+class SdfSurfaceConfig(BaseModel):
+    """SDF(surface), NeuS: alpha from the logistic CDF of the SDF at the interval ends (spec 6.3, fixed)."""
+
+    model_config = ConfigDict(extra="forbid")
+    type: Literal["sdf_surface"] = "sdf_surface"
+    init_log_sharpness: float = Field(
+        1.4, ge=-10.0, le=10.0, description="log of the initial sharpness k on the normalised SDF"
+    )
+    learnable: bool = Field(True, description="optimise the sharpness with the map")
+    anneal_fraction: float = Field(
+        0.1, ge=0.0, le=1.0, description="fraction of the sequence over which the cos annealing ends"
+    )
+
+
+RendererConfig = Annotated[
+    Union[SdfDirectConfig, SdfDensityConfig, SdfSurfaceConfig], Field(discriminator="type")
+]
+
+
+class SamplingConfig(BaseModel):
+    """Depths along a ray (spec 5): a surface band around the measured depth plus free-space samples."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    free_samples: int = Field(48, ge=0, le=1024, description="uniform samples on [0, free_range * depth]")
+    surface_samples: int = Field(12, ge=0, le=1024, description="uniform samples on depth +- surface_band*T")
+    surface_band: float = Field(1.5, ge=0.0, le=100.0, description="half-width of the band in units of T")
+    free_range: float = Field(1.2, gt=0.0, le=100.0, description="free samples reach this multiple of depth")
+    jitter: bool = Field(True, description="stratified jitter between midpoints of the sorted samples")
+
+    @model_validator(mode="after")
+    def _enough_samples(self):
+        if self.samples_per_ray < 2:
+            raise ValueError("free_samples + surface_samples must be at least 2 (the paper uses 48 + 12)")
+        return self
+
+    @property
+    def samples_per_ray(self) -> int:
+        return self.free_samples + self.surface_samples
+
+
+__all__ = [
+    "DEFAULT_TRUNCATION_M",
+    "RendererConfig",
+    "SamplingConfig",
+    "SdfDensityConfig",
+    "SdfDirectConfig",
+    "SdfSurfaceConfig",
+]
