@@ -1,0 +1,284 @@
+"""The typed experiment config: one complete, validated description of an engine run on one sequence.
+
+Every model rejects unknown keys and checks bounds, so a bad config fails before any work with the
+dotted path of the key. `load_config` builds one from a named preset, a YAML/JSON file and `--set`
+overrides (in that order). `ExperimentConfig.model_json_schema()` is the JSON Schema (`nerfslam schema`).
+Key reference: docs/config.md; protocol choices: docs/protocol.md.
+"""
+from __future__ import annotations
+
+import json
+import typing
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from engine.cli import UserError
+from engine.fields.config import DenseField, FieldConfig
+from engine.render.config import DEFAULT_TRUNCATION_M, RendererConfig, SamplingConfig, SdfDirectConfig
+
+
+class ConfigError(UserError):
+    """An invalid config: the message names every offending key by its dotted path."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class LossWeights(_Strict):
+    """lambda of each loss term (the paper's supplementary, engine-spec 7)."""
+
+    rgb: float = Field(5.0, ge=0, le=1e6, description="colour MSE (lambda_p)")
+    depth: float = Field(1.0, ge=0, le=1e6, description="rendered depth MSE (lambda_g)")
+    fs: float = Field(10.0, ge=0, le=1e6, description="free-space SDF (lambda_fs)")
+    center: float = Field(50.0, ge=0, le=1e6, description="SDF within 0.4 T of the surface (lambda_c)")
+    tail: float = Field(200.0, ge=0, le=1e6, description="SDF between 0.4 T and T (lambda_t)")
+
+
+class TrackingConfig(_Strict):
+    """Per-frame camera tracking against the frozen map (engine-spec 8)."""
+
+    enabled: bool = Field(True, description="false: poses are the constant-velocity prediction only")
+    iters: int = Field(20, ge=1, le=10_000, description="optimisation steps per frame")
+    pixels: int = Field(1024, ge=1, le=1_000_000, description="rays per frame, fixed for all its steps")
+    edge_px: int = Field(20, ge=0, le=10_000, description="border excluded from the tracking pixels")
+    lr_rot: float = Field(1e-3, gt=0, le=1.0, description="Adam lr of the quaternion")
+    lr_trans: float = Field(1e-3, gt=0, le=1.0, description="Adam lr of the translation (m)")
+
+
+class MappingConfig(_Strict):
+    """First-frame initialisation, keyframes and global bundle adjustment (engine-spec 9)."""
+
+    first_iters: int = Field(500, ge=1, le=100_000, description="map steps on frame 0 at its ground-truth pose")
+    first_pixels: int = Field(2048, ge=1, le=1_000_000, description="rays per initialisation step")
+    iters: int = Field(20, ge=1, le=10_000, description="bundle-adjustment steps per mapping call")
+    pixels: int = Field(2048, ge=1, le=1_000_000, description="keyframe-store rays per BA step")
+    min_current_pixels: int = Field(100, ge=0, le=1_000_000, description="floor of the current-frame rays per BA step")
+    every: int = Field(5, ge=1, le=10_000, description="every n-th frame is a keyframe and triggers mapping")
+    keyframe_fraction: float = Field(0.05, gt=0, le=1.0, description="fraction of a keyframe's pixels stored")
+    pose_step_every: int = Field(5, ge=1, le=10_000, description="BA pose step every n-th iteration (gradients summed)")
+    lr_rot: float = Field(1e-3, ge=0, le=1.0, description="BA Adam lr of keyframe quaternions")
+    lr_trans: float = Field(1e-3, ge=0, le=1.0, description="BA Adam lr of keyframe translations (m)")
+    optimise_poses: bool = Field(True, description="refine keyframe poses in BA (ignored with given poses)")
+
+
+class PosesConfig(_Strict):
+    """Where the camera poses come from: the tracker, or given poses (mapping from external poses)."""
+
+    source: Literal["track", "gt", "file"] = Field(
+        "track", description="track: SLAM; gt: the sequence's ground truth; file: a TUM / traj.txt file"
+    )
+    path: str | None = Field(None, description="trajectory file for source 'file'")
+
+    @model_validator(mode="after")
+    def _path_matches_source(self):
+        if self.source == "file" and not self.path:
+            raise ValueError("source 'file' needs path: a TUM or traj.txt trajectory file")
+        if self.source != "file" and self.path is not None:
+            raise ValueError(f"path is only read with source 'file' (source is '{self.source}'); remove it")
+        return self
+
+
+class DivergenceConfig(_Strict):
+    """When a run counts as diverged: it stops and reports what it has with status 'diverged'."""
+
+    max_loss: float = Field(1e4, gt=0, description="a loss above this (or NaN / inf) is divergence")
+    max_step_m: float = Field(1.0, gt=0, description="a tracked camera moving further than this between frames")
+
+
+class ExperimentConfig(_Strict):
+    """A complete engine run: F (field), G (renderer), sampling, losses and the SLAM protocol."""
+
+    field: FieldConfig = Field(default_factory=DenseField, description="scene representation F")
+    renderer: RendererConfig = Field(default_factory=SdfDirectConfig, description="geometric rendering G")
+    sampling: SamplingConfig = Field(default_factory=SamplingConfig)
+    truncation_m: float = Field(DEFAULT_TRUNCATION_M, gt=0, le=10.0, description="SDF truncation T (m)")
+    loss: LossWeights = Field(default_factory=LossWeights)
+    tracking: TrackingConfig = Field(default_factory=TrackingConfig)
+    mapping: MappingConfig = Field(default_factory=MappingConfig)
+    poses: PosesConfig = Field(default_factory=PosesConfig)
+    bound: list[list[float]] | None = Field(
+        None, description="[[xmin,xmax],[ymin,ymax],[zmin,zmax]] (m); default: published or estimated"
+    )
+    mesh_voxel_m: float = Field(0.02, gt=0, le=10.0, description="marching-cubes voxel size (m)")
+    heldout_frames: int = Field(
+        5, ge=0, le=10_000, description="non-keyframes rendered in full at the end for PSNR / Depth L1"
+    )
+    max_frames: int | None = Field(None, ge=1, description="process only the first n frames")
+    seed: int = Field(919, ge=0, description="python, numpy and torch seeds (the reference uses 919)")
+    device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto: CUDA when present")
+    divergence: DivergenceConfig = Field(default_factory=DivergenceConfig)
+
+    @field_validator("bound")
+    @classmethod
+    def _bound_shape(cls, bound):
+        if bound is None:
+            return None
+        if len(bound) != 3 or any(len(axis) != 2 for axis in bound):
+            raise ValueError("bound must be 3 rows [min, max] for x, y and z, e.g. [[-1,1],[-1,1],[0,2]]")
+        for name, (lo, hi) in zip("xyz", bound):
+            if not lo < hi:
+                raise ValueError(f"bound {name}: min {lo} must be below max {hi}")
+        return bound
+
+
+def load_config(preset: str | None = None, file: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> ExperimentConfig:
+    """Build a validated config: a preset (or the defaults), then a YAML/JSON file, then `key.path=value` overrides.
+
+    Override values are parsed as YAML scalars / flow collections (so JSON works: `bound=[[0,1],[0,1],[0,1]]`).
+    Changing a component's `type` (e.g. `field.type=hash`) drops the preset's keys that the new type
+    does not have. Raises ConfigError naming the dotted path of every bad key.
+    """
+    from engine import presets
+
+    base: dict = presets.get(preset) if preset else {}
+    layers: list[dict] = []
+    if file is not None:
+        layers.append(_read_config_file(Path(file)))
+    if overrides:
+        layer: dict = {}
+        for item in overrides:
+            path, value = _parse_override(item)
+            _set_path(layer, path, value)
+        layers.append(layer)
+    return validate_config(merge_layers(base, *layers))
+
+
+def validate_config(data: dict) -> ExperimentConfig:
+    """ExperimentConfig from a plain dict; errors become one ConfigError listing every dotted path."""
+    try:
+        return ExperimentConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError("invalid config:\n" + "\n".join(_describe(err) for err in exc.errors())) from None
+
+
+def _read_config_file(path: Path) -> dict:
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"cannot read config file {path}: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file {path} is not valid YAML/JSON: {exc}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path} must hold a mapping of keys, got {type(data).__name__}")
+    return data
+
+
+def _parse_override(item: str) -> tuple[list[str], Any]:
+    key, sep, raw = item.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"override {item!r} must look like key.path=value, e.g. tracking.iters=10")
+    path = key.strip().split(".")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError:
+        value = raw  # not YAML: keep the text, validation then names the key if it must be a number
+    return path, value
+
+
+def _models_in(annotation) -> list[type[BaseModel]]:
+    """The pydantic models an annotation can hold (the members of a discriminated union, or one model)."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    return [m for arg in typing.get_args(annotation) for m in _models_in(arg)]
+
+
+def _describe(err: dict) -> str:
+    loc = [str(p) for p in err["loc"]]
+    if err["type"] == "extra_forbidden":
+        return f"  {_key_path(loc)}: unknown key; {_valid_keys_hint(loc[:-1])}"
+    return f"  {_key_path(loc)}: {err['msg']}"
+
+
+def _key_path(loc: list[str]) -> str:
+    """The dotted key path of an error location, without the union tag pydantic inserts (field.dense.x)."""
+    if len(loc) > 1 and loc[0] in _UNIONS and loc[1] in _union_members(loc[0]):
+        loc = [loc[0], *loc[2:]]
+    return ".".join(loc) or "(top level)"
+
+
+def _valid_keys_hint(parent: list[str]) -> str:
+    """The keys allowed at an error location, resolving a union by the tag in the location."""
+    model: type[BaseModel] | None = ExperimentConfig
+    parts = list(parent)
+    while parts and model is not None:
+        part = parts.pop(0)
+        if part in _UNIONS and model is ExperimentConfig:
+            tag = parts.pop(0) if parts else None
+            model = _union_members(part).get(tag)
+            continue
+        info = model.model_fields.get(part)
+        found = _models_in(info.annotation) if info else []
+        model = found[0] if len(found) == 1 else None
+    if model is None:
+        return "see docs/config.md for the valid keys"
+    return f"valid keys under {'.'.join(p for p in parent if p not in _all_tags()) or 'the top level'}: {', '.join(sorted(model.model_fields))}"
+
+
+def _all_tags() -> set[str]:
+    return {tag for name in _UNIONS for tag in _union_members(name)}
+
+
+_UNIONS = ("field", "renderer")  # the discriminated components, chosen by their `type` key
+
+
+def _union_members(name: str) -> dict[str, type[BaseModel]]:
+    """tag -> model of a discriminated component of ExperimentConfig."""
+    members = _models_in(ExperimentConfig.model_fields[name].annotation)
+    return {typing.get_args(m.model_fields["type"].annotation)[0]: m for m in members}
+
+
+def _set_path(tree: dict, path: list[str], value: Any) -> None:
+    for part in path[:-1]:
+        child = tree.get(part)
+        if not isinstance(child, dict):
+            child = tree[part] = {}
+        tree = child
+    tree[path[-1]] = value
+
+
+def _merge(base: dict, layer: dict) -> dict:
+    """Recursive merge; mappings merge key by key, anything else in `layer` replaces."""
+    out = dict(base)
+    for key, value in layer.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _drop_keys_of_replaced_types(base: dict, layer: dict) -> dict:
+    """Where `layer` switches field/renderer to another type, keep only the base keys the new type has."""
+    out = dict(base)
+    for name in _UNIONS:
+        new_type = layer[name].get("type") if isinstance(layer.get(name), dict) else None
+        old = out.get(name)
+        if new_type is None or not isinstance(old, dict) or old.get("type") == new_type:
+            continue
+        model = _union_members(name).get(new_type)
+        out[name] = {k: v for k, v in old.items() if model is not None and k in model.model_fields and k != "type"}
+    return out
+
+
+def merge_layers(base: dict, *layers: dict) -> dict:
+    """Apply partial configs over a base in order (what load_config does with preset, file and overrides)."""
+    merged = base
+    for layer in layers:
+        merged = _merge(_drop_keys_of_replaced_types(merged, layer), layer)
+    return merged
+
+
+def config_schema() -> dict:
+    """The JSON Schema of ExperimentConfig (what `nerfslam schema` prints)."""
+    return ExperimentConfig.model_json_schema()
+
+
+def dump_config(config: ExperimentConfig) -> str:
+    """The complete resolved config as indented JSON."""
+    return json.dumps(config.model_dump(mode="json"), indent=2)

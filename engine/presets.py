@@ -1,0 +1,92 @@
+"""Named configs: the paper's protocol, a reduced CPU protocol, and the leaderboard grid.
+
+A preset is a partial config (a plain dict) applied over the ExperimentConfig defaults; `load_config`
+then applies a file and `--set` overrides on top. Every difference of `quick` from `paper` is listed
+with its reason in docs/protocol.md.
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+from engine.config import ConfigError, ExperimentConfig, merge_layers, validate_config
+
+# The supplementary's protocol (engine-spec 13.1 / the paper's implementation details). The defaults of
+# ExperimentConfig already are these values; they are spelled out so the preset documents itself.
+PAPER: dict = {
+    "field": {"type": "dense", "structure": "coupled_base", "feature_dim": 2, "levels": 2,
+              "coarse_cell_m": 0.24, "fine_cell_m": 0.02, "decoder_hidden": 32},
+    "renderer": {"type": "sdf_direct"},
+    "sampling": {"free_samples": 48, "surface_samples": 12, "surface_band": 1.5, "free_range": 1.2, "jitter": True},
+    "truncation_m": 0.1,
+    "loss": {"rgb": 5.0, "depth": 1.0, "fs": 10.0, "center": 50.0, "tail": 200.0},
+    "tracking": {"enabled": True, "iters": 20, "pixels": 1024, "edge_px": 20, "lr_rot": 1e-3, "lr_trans": 1e-3},
+    "mapping": {"first_iters": 500, "first_pixels": 2048, "iters": 20, "pixels": 2048, "min_current_pixels": 100,
+                "every": 5, "keyframe_fraction": 0.05, "pose_step_every": 5, "lr_rot": 1e-3, "lr_trans": 1e-3},
+    "mesh_voxel_m": 0.02,
+    "seed": 919,
+}  # fmt: skip
+
+# A reduced protocol for a 60-frame 160x120 synthetic sequence on a laptop CPU in a few minutes.
+# Only ray counts, iteration counts, samples per ray, the fine cell and the mesh voxel differ from PAPER.
+QUICK: dict = {
+    "field": {"type": "dense", "fine_cell_m": 0.06},
+    "sampling": {"free_samples": 24, "surface_samples": 8},
+    "tracking": {"iters": 12, "pixels": 512, "edge_px": 8},
+    "mapping": {"first_iters": 150, "first_pixels": 1024, "iters": 12, "pixels": 1024},
+    "mesh_voxel_m": 0.04,
+    "heldout_frames": 3,
+}  # fmt: skip
+
+_PRESETS = {"paper": PAPER, "quick": QUICK}
+
+
+def names() -> list[str]:
+    """The preset names, for help texts and error messages."""
+    return sorted(_PRESETS)
+
+
+def get(name: str) -> dict:
+    """A copy of the named preset's partial config; ConfigError for an unknown name."""
+    if name not in _PRESETS:
+        raise ConfigError(f"unknown preset '{name}'; choose one of: {', '.join(names())}")
+    return copy.deepcopy(_PRESETS[name])
+
+
+def preset_config(name: str) -> ExperimentConfig:
+    """The validated ExperimentConfig of a preset."""
+    return validate_config(get(name))
+
+
+# F as the paper's initialisation study (its Table 2) picks its structure, and the leaderboard's labels.
+LEADERBOARD_FIELDS: list[tuple[str, dict]] = [
+    ("MLP", {"type": "mlp", "structure": "coupled"}),
+    ("Dense", {"type": "dense", "structure": "coupled_base"}),
+    ("Sparse", {"type": "hash", "structure": "decoupled"}),
+    ("Tri.", {"type": "triplane", "structure": "decoupled"}),
+    ("Fact.", {"type": "factorisation", "structure": "decoupled"}),
+]
+LEADERBOARD_RENDERERS: list[tuple[str, dict]] = [
+    ("SDF(direct)", {"type": "sdf_direct"}),
+    ("SDF(density)", {"type": "sdf_density"}),
+    ("SDF(surface)", {"type": "sdf_surface"}),
+]
+
+
+@dataclass(frozen=True)
+class GridEntry:
+    """One F x G combination of the leaderboard, on a given preset."""
+
+    field: str  # label as in the paper's tables: MLP, Dense, Sparse, Tri., Fact.
+    renderer: str  # SDF(direct), SDF(density), SDF(surface)
+    config: ExperimentConfig
+
+
+def leaderboard_grid(preset: str = "paper") -> list[GridEntry]:
+    """The 15 F x G combinations of the paper's Tables 3 and 4, G-major as the tables list them."""
+    base = get(preset)
+    return [
+        GridEntry(f_label, g_label, validate_config(merge_layers(base, {"field": field, "renderer": renderer})))
+        for g_label, renderer in LEADERBOARD_RENDERERS
+        for f_label, field in LEADERBOARD_FIELDS
+    ]

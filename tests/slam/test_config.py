@@ -1,0 +1,83 @@
+import json
+
+import pytest
+
+from engine import presets
+from engine.config import ConfigError, ExperimentConfig, load_config
+
+
+def error_of(**kwargs) -> str:
+    with pytest.raises(ConfigError) as info:
+        load_config(**kwargs)
+    return str(info.value)
+
+
+def test_unknown_key_names_the_dotted_path_and_the_valid_keys():
+    message = error_of(overrides=["mapping.keyframe_fractoin=0.1"])
+    assert "mapping.keyframe_fractoin: unknown key" in message
+    assert "keyframe_fraction" in message and "pose_step_every" in message
+    # inside a component the keys of the selected type are listed, not the tag pydantic inserts
+    message = error_of(overrides=["field.type=hash", "field.log2_tablesize=12"])
+    assert "field.log2_tablesize: unknown key" in message and "log2_table_size" in message
+    assert "field.hash" not in message
+
+
+def test_out_of_bounds_and_wrong_type_name_the_key(tmp_path):
+    assert "tracking.iters: Input should be greater than or equal to 1" in error_of(overrides=["tracking.iters=0"])
+    assert "mapping.keyframe_fraction" in error_of(overrides=["mapping.keyframe_fraction=1.5"])
+    assert "loss.tail: Input should be a valid number" in error_of(overrides=["loss.tail=lots"])
+    assert "bound: Value error, bound z: min 1.0 must be below max 0.0" in error_of(overrides=["bound=[[0,1],[0,1],[1,0]]"])
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("tracking:\n  pixels: -3\nsampling:\n  jitter: [1]\n")
+    message = error_of(file=bad)
+    assert "tracking.pixels" in message and "sampling.jitter" in message  # every error, not just the first
+    assert "needs path" in error_of(overrides=["poses.source=file"])
+    assert "unknown preset 'fast'; choose one of: paper, quick" in error_of(preset="fast")
+    assert "key.path=value" in error_of(overrides=["tracking.iters"])
+
+
+def test_presets_validate_and_paper_is_the_supplementary_protocol():
+    paper = presets.preset_config("paper")
+    assert paper == ExperimentConfig()  # the defaults are the paper's protocol
+    assert (paper.mapping.first_iters, paper.tracking.iters, paper.tracking.pixels) == (500, 20, 1024)
+    assert (paper.mapping.iters, paper.mapping.pixels, paper.mapping.every) == (20, 2048, 5)
+    assert paper.mapping.keyframe_fraction == 0.05 and paper.truncation_m == 0.1
+    assert (paper.sampling.free_samples, paper.sampling.surface_samples) == (48, 12)
+    assert (paper.loss.rgb, paper.loss.depth, paper.loss.fs, paper.loss.center, paper.loss.tail) == (5, 1, 10, 50, 200)
+    assert (paper.field.feature_dim, paper.field.levels, paper.field.coarse_cell_m, paper.field.fine_cell_m) == (2, 2, 0.24, 0.02)
+    assert paper.field.decoder_hidden == 32
+    quick = presets.preset_config("quick")
+    assert quick.tracking.iters < paper.tracking.iters and quick.field.fine_cell_m > paper.field.fine_cell_m
+
+
+def test_overrides_apply_in_order_over_preset_and_file(tmp_path):
+    file = tmp_path / "c.json"
+    file.write_text(json.dumps({"tracking": {"iters": 7, "pixels": 300}, "renderer": {"type": "sdf_density"}}))
+    config = load_config(preset="quick", file=file, overrides=["tracking.iters=9", "bound=[[0,1],[0,2],[0,3]]", "device=cpu"])
+    assert config.tracking.iters == 9 and config.tracking.pixels == 300  # --set beats the file
+    assert config.mapping.first_iters == presets.QUICK["mapping"]["first_iters"]  # the preset stays below
+    assert config.renderer.type == "sdf_density" and config.bound == [[0, 1], [0, 2], [0, 3]]
+    # switching F drops the preset keys the new type does not have (the MLP has no cells)
+    mlp = load_config(preset="quick", overrides=["field.type=mlp", "field.structure=coupled"])
+    assert mlp.field.type == "mlp" and mlp.field.width == 256
+
+
+def test_leaderboard_grid_is_15_combinations_in_the_paper_structures():
+    grid = presets.leaderboard_grid("quick")
+    assert len(grid) == 15 and len({(e.field, e.renderer) for e in grid}) == 15
+    structures = {e.field: (e.config.field.type, e.config.field.structure) for e in grid}
+    assert structures == {
+        "MLP": ("mlp", "coupled"),
+        "Dense": ("dense", "coupled_base"),
+        "Sparse": ("hash", "decoupled"),
+        "Tri.": ("triplane", "decoupled"),
+        "Fact.": ("factorisation", "decoupled"),
+    }
+    assert {e.config.renderer.type for e in grid} == {"sdf_direct", "sdf_density", "sdf_surface"}
+    assert all(e.config.tracking.iters == presets.QUICK["tracking"]["iters"] for e in grid)
+
+
+def test_schema_is_exported_with_descriptions():
+    schema = ExperimentConfig.model_json_schema()
+    assert schema["additionalProperties"] is False
+    assert "tracking" in schema["properties"] and "TrackingConfig" in schema["$defs"]
