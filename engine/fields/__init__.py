@@ -1,0 +1,110 @@
+"""Scene representations F: `build_field(cfg, bound)` turns a FieldConfig into a `Field`.
+
+Components are looked up in an explicit type -> builder table; a config never names a Python path.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+import torch
+
+from engine.fields.config import (
+    DenseField,
+    FactorisationField,
+    FieldConfig,
+    HashField,
+    HybridDenseTriField,
+    HybridHashTriField,
+    MLPField,
+    TriplaneField,
+    level_cells,
+)
+from engine.fields.dense import DenseGrid
+from engine.fields.encoding import Encoding
+from engine.fields.factorisation import Factorisation
+from engine.fields.field import EncodedField, Field, FourierMLPField, as_bound
+from engine.fields.hash import HashGrid
+from engine.fields.hybrid import HybridGridTriPlane
+from engine.fields.triplane import TriPlane
+
+
+def _spatial_encoding(cfg, extent: torch.Tensor, coarse: float, fine: float) -> Encoding:
+    cells = level_cells(coarse, fine, cfg.levels)
+    if isinstance(cfg, HashField):
+        return HashGrid(extent, cells, cfg.feature_dim, cfg.log2_table_size)
+    encoding_class = {DenseField: DenseGrid, TriplaneField: TriPlane, FactorisationField: Factorisation}[type(cfg)]
+    return encoding_class(extent, cells, cfg.feature_dim)
+
+
+def _build_grid_or_plane(cfg, bound: torch.Tensor) -> Field:
+    extent = bound[:, 1] - bound[:, 0]
+    decomposition = isinstance(cfg, (TriplaneField, FactorisationField))
+    appearance = None
+    if cfg.structure == "decoupled":
+        appearance = _spatial_encoding(cfg, extent, *cfg.appearance_cells())
+    return EncodedField(
+        bound,
+        _spatial_encoding(cfg, extent, cfg.coarse_cell_m, cfg.fine_cell_m),
+        cfg.structure,
+        appearance=appearance,
+        h_dim=cfg.geo_feature_dim,
+        hidden=cfg.decoder_hidden,
+        hidden_layers=cfg.decoder_hidden_layers,
+        # spec 4.1 vs 4.2: grid decoders have no biases; decomposition decoders have biases and a tanh SDF
+        bias=decomposition,
+        sdf_tanh=decomposition,
+    )
+
+
+def _build_hybrid(cfg: HybridDenseTriField | HybridHashTriField, bound: torch.Tensor) -> Field:
+    extent = bound[:, 1] - bound[:, 0]
+    cells = level_cells(cfg.coarse_cell_m, cfg.fine_cell_m, cfg.levels)
+    if isinstance(cfg, HybridHashTriField):
+        grid = HashGrid(extent, cells, cfg.feature_dim, cfg.log2_table_size)
+    else:
+        grid = DenseGrid(extent, cells, cfg.feature_dim)
+    plane = TriPlane(extent, [cfg.plane_cell_m], cfg.feature_dim)
+    return EncodedField(
+        bound,
+        HybridGridTriPlane(grid, plane),
+        "coupled_base",
+        hidden=cfg.decoder_hidden,
+        hidden_layers=cfg.decoder_hidden_layers,
+        bias=False,
+    )
+
+
+def _build_mlp(cfg: MLPField, bound: torch.Tensor) -> Field:
+    return FourierMLPField(
+        bound,
+        cfg.structure,
+        n_features=cfg.fourier_features,
+        scale=cfg.fourier_scale,
+        width=cfg.width,
+        depth=cfg.depth,
+        h_dim=cfg.geo_feature_dim,
+    )
+
+
+FIELD_BUILDERS: dict[str, Callable[[FieldConfig, torch.Tensor], Field]] = {
+    "mlp": _build_mlp,
+    "dense": _build_grid_or_plane,
+    "hash": _build_grid_or_plane,
+    "triplane": _build_grid_or_plane,
+    "factorisation": _build_grid_or_plane,
+    "dense+tri": _build_hybrid,
+    "hash+tri": _build_hybrid,
+}
+
+
+def build_field(cfg: FieldConfig, bound: torch.Tensor | np.ndarray) -> Field:
+    """The field F described by cfg over the scene box bound [3, 2] (metres), on the CPU.
+
+    Parameters are drawn from torch's global generator (seed it for reproducibility); move the field
+    to the run's device with `.to(device)`.
+    """
+    return FIELD_BUILDERS[cfg.type](cfg, as_bound(bound))
+
+
+__all__ = ["Field", "build_field"]

@@ -1,0 +1,35 @@
+"""The encoding seam: points normalised into the scene box -> features.
+
+An encoding owns its parameters and says which learning-rate kind each belongs to, so the mapper can
+give grids, planes and decoders their own rates. Its input is p_hat in [0, 1]^3 (points outside the box
+are clamped onto its faces by the spatial encodings: a clean choice, where the reference tcnn grid wraps).
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+class Encoding(nn.Module):
+    """Maps p_hat [N, 3] to features [N, out_dim]."""
+
+    out_dim: int
+    # Channels of the output that feed the colour decoder in the coupled(base) structure.
+    # All of them, except in the hybrids whose tri-plane features are geometry-only (spec 4.4).
+    colour_channels: slice = slice(None)
+
+    def parameter_kinds(self) -> dict[str, list[nn.Parameter]]:
+        """Parameters grouped by learning-rate kind ("grid" or "plane")."""
+        raise NotImplementedError
+
+    @property
+    def colour_dim(self) -> int:
+        return len(range(self.out_dim)[self.colour_channels])
+
+
+def axis_cells(extent: torch.Tensor, cell_m: float) -> tuple[int, int, int]:
+    """Cells per axis so that no cell exceeds cell_m metres (ARCHITECTURE: per-axis cells in metres)."""
+    # The small tolerance keeps an axis that is an exact multiple of the cell from gaining one cell.
+    return tuple(max(1, math.ceil(float(length) / cell_m - 1e-6)) for length in extent)

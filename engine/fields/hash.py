@@ -1,0 +1,44 @@
+"""Multi-level hash grid (spec 3.3 / 3.7): the dense grid's interpolation with instant-ngp indexing.
+
+A level whose vertices fit the table is indexed densely (as tiny-cuda-nn does); a larger level uses the
+spatial hash (x * 1) xor (y * 2654435761) xor (z * 805459861) in uint32 arithmetic, modulo the table size.
+tiny-cuda-nn is deliberately not used even where installed: its grid is isotropic in p_hat, which would
+contradict the per-axis cells in metres (ARCHITECTURE decision) and make results machine-dependent.
+"""
+from __future__ import annotations
+
+import torch
+
+from engine.fields.dense import DenseGrid
+
+HASH_PRIMES = (1, 2654435761, 805459861)
+_UINT32 = 0xFFFFFFFF
+
+
+def spatial_hash(ijk: torch.Tensor, table_size: int) -> torch.Tensor:
+    """instant-ngp hash of integer vertex coordinates ijk [..., 3] (int64, >= 0) into [0, table_size)."""
+    # Each product stays below 2^63 for coordinates < 2^31, so int64 holds it exactly; masking to the low
+    # 32 bits reproduces the uint32 wrap-around, and xor commutes with that mask.
+    h = (ijk[..., 0] * HASH_PRIMES[0]) & _UINT32
+    h = h ^ ((ijk[..., 1] * HASH_PRIMES[1]) & _UINT32)
+    h = h ^ ((ijk[..., 2] * HASH_PRIMES[2]) & _UINT32)
+    return h % table_size
+
+
+class HashGrid(DenseGrid):
+    """Levels with at most 2**log2_table_size rows; larger levels share their rows through the hash."""
+
+    def __init__(self, extent: torch.Tensor, cells_m: list[float], feature_dim: int, log2_table_size: int = 19):
+        self.max_rows = 2**log2_table_size
+        super().__init__(extent, cells_m, feature_dim)
+
+    def hashed(self, level: int) -> bool:
+        return super().table_size(level) > self.max_rows
+
+    def table_size(self, level: int) -> int:
+        return min(super().table_size(level), self.max_rows)
+
+    def index(self, level: int, ijk: torch.Tensor) -> torch.Tensor:
+        if self.hashed(level):
+            return spatial_hash(ijk, self.max_rows)
+        return super().index(level, ijk)

@@ -1,0 +1,59 @@
+"""Tri-plane encoding (spec 3.4) with whole-plane sampling (ARCHITECTURE decision: no half-range bug).
+
+Per level three feature planes xy [1, C, Ry, Rx], xz [1, C, Rz, Rx], yz [1, C, Rz, Ry] with R = cells + 1
+pixels per axis; p_hat in [0, 1] is mapped to [-1, 1] and sampled bilinearly with align_corners=True,
+so pixel k of an axis with n cells sits at p_hat = k / n (the same vertices as the dense grid).
+Per-level feature = f_xy + f_xz + f_yz; levels concatenated.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from engine.fields.encoding import Encoding, axis_cells
+
+# (first, second) p_hat axes of each plane; the first indexes the plane's last (width) tensor axis.
+PLANE_AXES = ((0, 1), (0, 2), (1, 2))
+
+
+def sample_plane(plane: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """Bilinear features [N, C] of plane [1, C, H, W] at uv [N, 2] in [-1, 1] (u along W)."""
+    out = F.grid_sample(plane, uv.view(1, 1, -1, 2), mode="bilinear", padding_mode="border", align_corners=True)
+    return out[0, :, 0].t()
+
+
+def sample_line(line: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """Linear features [N, C] of line [1, C, L, 1] at t [N] in [-1, 1]."""
+    return sample_plane(line, torch.stack([torch.zeros_like(t), t], -1))
+
+
+def _normal_parameter(*shape: int) -> nn.Parameter:
+    return nn.Parameter(torch.randn(*shape) * 0.01)
+
+
+class TriPlane(Encoding):
+    """Sum of three bilinear feature planes per level."""
+
+    def __init__(self, extent: torch.Tensor, cells_m: list[float], feature_dim: int):
+        super().__init__()
+        self.out_dim = feature_dim * len(cells_m)
+        self.cells = [axis_cells(extent, c) for c in cells_m]
+        self.planes = nn.ParameterList()
+        for cells in self.cells:
+            for a, b in PLANE_AXES:
+                self.planes.append(_normal_parameter(1, feature_dim, cells[b] + 1, cells[a] + 1))
+
+    def parameter_kinds(self) -> dict[str, list[nn.Parameter]]:
+        return {"plane": list(self.planes)}
+
+    def level_planes(self, level: int) -> list[nn.Parameter]:
+        return list(self.planes)[3 * level : 3 * level + 3]
+
+    def forward(self, p_hat: torch.Tensor) -> torch.Tensor:
+        g = p_hat.clamp(0.0, 1.0) * 2.0 - 1.0
+        features = []
+        for level in range(len(self.cells)):
+            planes = self.level_planes(level)
+            features.append(sum(sample_plane(p, g[:, [a, b]]) for p, (a, b) in zip(planes, PLANE_AXES)))
+        return torch.cat(features, -1)
