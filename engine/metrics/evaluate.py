@@ -1,0 +1,172 @@
+"""The one place that scores a run (a trajectory and/or a mesh) against a sequence's ground truth.
+
+Used by `nerfslam eval`, by the engine's run command and by the service, for engine runs and for
+results uploaded from other systems alike, so every number on the leaderboard comes from here.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from engine.data.sequence import Sequence
+from engine.mesh.cull import cull_mesh
+from engine.metrics.reconstruction import DistanceMode, evaluate_reconstruction
+from engine.metrics.trajectory import ate, match_frames, read_trajectory
+
+# key -> table label, in the order the table prints them
+METRIC_LABELS = {
+    "ate_cm": "ATE RMSE (cm)",
+    "ate_mean_cm": "ATE mean (cm)",
+    "ate_median_cm": "ATE median (cm)",
+    "ate_max_cm": "ATE max (cm)",
+    "acc_cm": "Acc (cm)",
+    "comp_cm": "Comp (cm)",
+    "comp_ratio": "Comp% (< 5 cm)",
+    "precision": "Precision (%, < 5 cm)",
+    "recall": "Recall (%, < 5 cm)",
+    "fscore": "F-score (%, < 5 cm)",
+}
+
+
+def evaluate_run(
+    sequence: Sequence,
+    trajectory_c2w: np.ndarray | None,
+    frame_indices: np.ndarray | None,
+    mesh: trimesh.Trimesh | Path | None,
+    *,
+    gt_mesh: Path | None = None,
+    cull: bool = True,
+    icp: bool = True,
+    mode: DistanceMode = "points",
+    n_samples: int = 200_000,
+    seed: int = 0,
+) -> dict[str, float]:
+    """Metrics of a run on `sequence`: ATE (if a trajectory is given) and reconstruction (if a mesh is given).
+
+    trajectory_c2w [N,4,4] internal OpenGL c2w of the frames `frame_indices` [N] (None: frames 0..N-1);
+    ATE after rigid alignment without scale, frames with invalid ground truth dropped. Keys: ate_cm,
+    ate_mean_cm, ate_median_cm, ate_max_cm, acc_cm, comp_cm, comp_ratio, precision, recall, fscore (only
+    those whose inputs were given).
+
+    The ground-truth mesh is `gt_mesh`, else `sequence.gt_mesh_path` (where the format keeps it).
+    Culling (`cull`): the reconstruction is culled against the ground-truth poses of the evaluated frames
+    (those of the trajectory when one is given, else every frame), every second one, 3 cm depth tolerance
+    (engine.mesh.cull). The ground-truth mesh is culled with exactly the same views and rule. Protocol
+    choice: a GT culled differently from the reconstruction gives meaningless Comp / Comp% (reference
+    pitfall 2); without virtual cameras, culling both the same way scores only what the cameras saw, for
+    partial (practical) coverage as for full (Replica) coverage. Published Replica numbers use the uncut GT,
+    so Comp there can differ slightly. `cull=False` compares the meshes as given (e.g. a pre-culled GT).
+    Raises ValueError (DatasetError for the sequence) naming the problem for any bad input.
+    """
+    metrics: dict[str, float] = {}
+    views = sequence.gt_poses
+    if trajectory_c2w is not None:
+        trajectory_c2w, frame_indices = _checked_trajectory(sequence, trajectory_c2w, frame_indices)
+        result = ate(trajectory_c2w, sequence.gt_poses[frame_indices])
+        metrics.update(
+            ate_cm=result.rmse_cm, ate_mean_cm=result.mean_cm, ate_median_cm=result.median_cm, ate_max_cm=result.max_cm
+        )
+        views = sequence.gt_poses[np.sort(frame_indices)]
+    if mesh is not None:
+        pred = load_mesh(mesh, "reconstructed mesh")
+        gt = load_mesh(_gt_mesh_path(sequence, gt_mesh), "ground-truth mesh")
+        if cull:
+            pred = _culled(pred, views, sequence, "reconstructed mesh")
+            gt = _culled(gt, views, sequence, "ground-truth mesh")
+        metrics.update(evaluate_reconstruction(pred, gt, n_samples=n_samples, seed=seed, icp=icp, mode=mode))
+    return metrics
+
+
+def load_trajectory_for(sequence: Sequence, path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Read a TUM or traj.txt file and match it to `sequence` -> (c2w [M,4,4] OpenGL, frame indices [M]).
+
+    Matching as engine.metrics.trajectory.match_frames: integer stamps are frame indices, others are
+    timestamps matched to the sequence's frame timestamps within 0.02 s.
+    """
+    stamps, c2w = read_trajectory(path)
+    try:
+        rows, frames = match_frames(stamps, len(sequence), sequence.timestamps)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+    return c2w[rows], frames
+
+
+def load_mesh(mesh: trimesh.Trimesh | Path, role: str) -> trimesh.Trimesh:
+    """A triangle mesh from a trimesh object or a mesh file (loaded as is, vertices not merged)."""
+    if isinstance(mesh, trimesh.Trimesh):
+        return mesh
+    path = Path(mesh)
+    if not path.is_file():
+        raise ValueError(f"{role} {path} does not exist")
+    try:
+        loaded = trimesh.load(path, force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many types for unreadable files
+        raise ValueError(f"cannot read {role} {path}: {exc}") from exc
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+        raise ValueError(f"{role} {path} holds no triangles (a point cloud or an empty file?)")
+    return loaded
+
+
+def format_metrics_table(metrics: dict[str, float]) -> str:
+    """A two-column text table of the metrics, known ones labelled with units and in a fixed order."""
+    keys = [k for k in METRIC_LABELS if k in metrics] + [k for k in metrics if k not in METRIC_LABELS]
+    labels = [METRIC_LABELS.get(k, k) for k in keys]
+    width = max([len("metric"), *map(len, labels)])
+    lines = [f"{'metric':<{width}}  value", f"{'-' * width}  {'-' * 10}"]
+    for key, label in zip(keys, labels):
+        value = metrics[key]
+        shown = "-" if value is None or not math.isfinite(value) else f"{value:.3f}"
+        lines.append(f"{label:<{width}}  {shown:>10}")
+    return "\n".join(lines)
+
+
+def _checked_trajectory(
+    sequence: Sequence, trajectory_c2w: np.ndarray, frame_indices: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    trajectory_c2w = np.asarray(trajectory_c2w, dtype=np.float64)
+    if trajectory_c2w.ndim != 3 or trajectory_c2w.shape[1:] != (4, 4):
+        raise ValueError(f"the trajectory must be camera-to-world poses of shape [N, 4, 4], got {trajectory_c2w.shape}")
+    if frame_indices is None:
+        frame_indices = np.arange(len(trajectory_c2w))
+    frame_indices = np.asarray(frame_indices).reshape(-1)
+    if len(frame_indices) != len(trajectory_c2w):
+        raise ValueError(f"{len(frame_indices)} frame indices for a trajectory of {len(trajectory_c2w)} poses")
+    if not np.issubdtype(frame_indices.dtype, np.integer):
+        if not np.all(frame_indices == np.round(frame_indices)):
+            raise ValueError("frame indices must be integers")
+        frame_indices = frame_indices.astype(np.int64)
+    if len(frame_indices) and (frame_indices.min() < 0 or frame_indices.max() >= len(sequence)):
+        raise ValueError(
+            f"frame indices must lie in 0..{len(sequence) - 1} for sequence {sequence.name!r} of "
+            f"{len(sequence)} frames, got {frame_indices.min()}..{frame_indices.max()}"
+        )
+    if len(np.unique(frame_indices)) != len(frame_indices):
+        raise ValueError("the trajectory names some frame index more than once")
+    return trajectory_c2w, frame_indices
+
+
+def _gt_mesh_path(sequence: Sequence, gt_mesh: Path | None) -> Path:
+    path = gt_mesh if gt_mesh is not None else sequence.gt_mesh_path
+    if path is None:
+        raise ValueError(
+            f"sequence {sequence.name!r} at {sequence.root} has no ground-truth mesh where the {sequence.format} "
+            f"format keeps it; name one with --gt-mesh"
+        )
+    path = Path(path)
+    if not path.is_file():
+        hint = "" if gt_mesh is not None else f" (where the {sequence.format} format keeps it); or pass --gt-mesh"
+        raise ValueError(f"ground-truth mesh {path} does not exist{hint}")
+    return path
+
+
+def _culled(mesh: trimesh.Trimesh, views: np.ndarray, sequence: Sequence, role: str) -> trimesh.Trimesh:
+    culled = cull_mesh(mesh, views, sequence.intrinsics)
+    if len(culled.faces) == 0:
+        raise ValueError(
+            f"no part of the {role} is seen by the ground-truth cameras of {sequence.name!r}; is it in the "
+            f"dataset's world frame (metres)?"
+        )
+    return culled
