@@ -1,5 +1,112 @@
-"""Subcommands of `nerfslam` for this area (see engine/cli.py)."""
+"""`nerfslam datasets fetch | verify | synth` (see engine/cli.py for the command contract)."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from engine.data.sequence import DatasetError, Sequence
+
+FETCHABLE = ("replica", "neuralrgbd", "tum", "scannet")
 
 
 def register(sub) -> None:
-    """Add this area's subcommands to the `nerfslam` parser."""
+    """Add `datasets` and its subcommands to the `nerfslam` parser."""
+    datasets = sub.add_parser("datasets", help="fetch, verify or generate RGB-D sequences")
+    commands = datasets.add_subparsers(dest="datasets_command", required=True, metavar="SUBCOMMAND")
+
+    fetch = commands.add_parser("fetch", help="download, unpack and verify an official dataset")
+    fetch.add_argument("dataset", choices=FETCHABLE)
+    fetch.add_argument("--dest", type=Path, default=Path("datasets"),
+                       help="folder to unpack into, as <dest>/<dataset>/ (default: ./datasets)")
+    fetch.add_argument("--mirror", default=None,
+                       help="base URL replacing the official hosts (default: $NERFSLAM_DATASET_MIRROR)")
+    fetch.set_defaults(func=run_fetch)
+
+    verify = commands.add_parser("verify", help="check a sequence folder or a dataset root holding several")
+    verify.add_argument("dir", type=Path)
+    verify.add_argument("--all-frames", action="store_true",
+                        help="read every frame (default: the first and the last of each sequence)")
+    verify.set_defaults(func=run_verify)
+
+    synth = commands.add_parser("synth", help="generate a synthetic indoor scene in a real format")
+    synth.add_argument("out", type=Path)
+    synth.add_argument("--kind", choices=("lab", "practical"), default="lab")
+    synth.add_argument("--frames", type=_positive_int, default=100)
+    synth.add_argument("--size", type=_image_size, default=(320, 240), metavar="WxH")
+    synth.add_argument("--seed", type=int, default=0)
+    synth.add_argument("--format", choices=("replica", "neuralrgbd"), default="replica")
+    synth.set_defaults(func=run_synth)
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def _image_size(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 320x240, got {text!r}") from None
+    if width <= 0 or height <= 0:
+        raise argparse.ArgumentTypeError(f"width and height must be positive, got {text!r}")
+    return width, height
+
+
+def describe(sequence: Sequence) -> str:
+    """One line: name, format, frames, valid poses, image size, intrinsics and bound."""
+    k = sequence.intrinsics
+    bound = ("none published" if sequence.bound is None else
+             " ".join(f"[{lo:g},{hi:g}]" for lo, hi in sequence.bound))
+    return (f"{sequence.name}: format {sequence.format}, {len(sequence)} frames, "
+            f"{int(sequence.valid.sum())} valid poses, {k.width}x{k.height}, "
+            f"fx {k.fx:g} fy {k.fy:g} cx {k.cx:g} cy {k.cy:g}, bound {bound}")
+
+
+def run_verify(args) -> int:
+    from engine.data import find_sequences, open_sequence
+
+    paths = find_sequences(args.dir)
+    if not paths:
+        raise DatasetError(f"{args.dir}: no sequence layout found here or below (Replica results/ + traj.txt, "
+                           "NeuralRGBD images/ + poses.txt, ScanNet color/ + pose/, TUM rgb.txt + depth.txt)")
+    failures = 0
+    for path in paths:
+        try:
+            sequence = open_sequence(path)
+            indices = range(len(sequence)) if args.all_frames else sorted({0, len(sequence) - 1})
+            for i in indices:
+                sequence.frame(i)
+        except DatasetError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            failures += 1
+            continue
+        print(describe(sequence))
+    if failures:
+        print(f"{failures} of {len(paths)} sequences failed", file=sys.stderr)
+        return 2
+    return 0
+
+
+def run_fetch(args) -> int:
+    from engine.data.fetch import SCANNET_INSTRUCTIONS, fetch
+
+    if args.dataset == "scannet":
+        print(SCANNET_INSTRUCTIONS.format(dest=args.dest))
+        return 0
+    for sequence in fetch(args.dataset, args.dest, mirror=args.mirror):
+        print(describe(sequence))
+    return 0
+
+
+def run_synth(args) -> int:
+    from engine.data.synthetic import generate_scene  # imported here: it pulls in open3d
+
+    width, height = args.size
+    path = generate_scene(out=args.out, kind=args.kind, frames=args.frames, width=width, height=height,
+                          seed=args.seed, fmt=args.format)
+    print(f"wrote {path}")
+    return 0

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from engine.data.io import DEPTH_SCALE, write_depth, write_matrix_rows, write_rgb
+from engine.data.io import DEPTH_SCALE, invalid_to_nan, write_depth, write_matrix_rows, write_rgb
 from engine.data.sequence import Intrinsics, opencv_to_opengl
 
 
@@ -71,8 +71,7 @@ def write_neuralrgbd(scene_dir: Path, rgbs: ArraySequence[np.ndarray], depths: A
         if clean_depths is not None:
             write_depth(scene_dir / "depth" / f"depth{i}.png", clean_depths[i], scale)
     (scene_dir / "focal.txt").write_text(f"{float(intrinsics.fx)!r}\n")
-    write_matrix_rows(scene_dir / "poses.txt", np.where(np.isfinite(c2ws).all(axis=(1, 2))[:, None, None],
-                                                          c2ws, np.nan))
+    write_matrix_rows(scene_dir / "poses.txt", c2ws)
     if mesh_path is not None:
         shutil.copyfile(mesh_path, scene_dir / "gt_mesh.ply")
     return scene_dir
@@ -148,4 +147,4 @@ def _check_frames(rgbs, depths, c2ws, intrinsics: Intrinsics, check_rgb_size: bo
         if np.shape(depth) != size or (check_rgb_size and np.shape(rgb)[:2] != size):
             raise ValueError(f"frame {i}: colour {np.shape(rgb)} / depth {np.shape(depth)} do not match the "
                              f"intrinsics' image size {intrinsics.width}x{intrinsics.height} (WxH)")
-    return c2ws
+    return invalid_to_nan(c2ws)
