@@ -10,6 +10,7 @@ COMMAND_MODULES = (
     "engine.metrics.commands",  # eval
     "engine.slam.commands",  # run
     "engine.demo",  # demo
+    "server.commands",  # serve, db, tokens, datasets register, demo (the service)
 )
 
 

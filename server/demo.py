@@ -1,0 +1,109 @@
+"""`nerfslam demo`: the embedded service end to end, driven through its own REST API.
+
+Starts `nerfslam serve` on 127.0.0.1 (SQLite database and broker under the work dir, one worker), creates a
+token, submits a `quick` run on the demo scenario, shows its progress, waits for it, prints the leaderboard
+and the page URL, then keeps serving until Ctrl-C (or stops at once with --exit).
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+
+from engine.cli import UserError
+from server.settings import Settings
+
+TERMINAL = {"succeeded", "partial", "failed", "cancelled"}
+
+
+def wait_healthy(base: str, proc: subprocess.Popen, timeout_s: float = 180.0) -> None:
+    """Block until GET /api/v1/health answers 200, or fail if the server process exits or times out."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise UserError(f"the service exited with code {proc.returncode} before it answered; see its output above")
+        try:
+            if httpx.get(f"{base}/api/v1/health", timeout=2).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.5)
+    raise UserError(f"the service did not answer on {base} within {timeout_s:.0f} s")
+
+
+def format_board(board: dict) -> str:
+    """A plain-text leaderboard: one row per run, * best, + second, ~ third, top-5 marks after the name."""
+    symbol = {"best": "*", "second": "+", "third": "~", None: " "}
+    cols = board["columns"]
+    heads = [f"{c['label']} [{c['unit']}]{'v' if c['direction'] == 'lower' else '^'}" for c in cols]
+    rows = []
+    for row in board["rows"]:
+        name = row["method_name"] + (f" ^{row['top_mark']}" if row["top_mark"] else "")
+        cells = []
+        for c in cols:
+            cell = row["cells"][c["key"]]
+            text = "-" if cell["value"] is None else f"{cell['value']:.{c['precision']}f}"
+            cells.append(text + symbol[cell["mark"]])
+        rows.append([f"#{row['run_id']}", name, *cells])
+    table = [["run", "method", *heads], *rows]
+    widths = [max(len(r[i]) for r in table) for i in range(len(table[0]))]
+    return "\n".join("  ".join(v.rjust(w) if i > 1 else v.ljust(w) for i, (v, w) in enumerate(zip(r, widths)))
+                     for r in table)
+
+
+def run_demo(workdir: Path, port: int, scenario: str, overrides: list[str], exit_after: bool) -> int:
+    from server.commands import _services
+    from server.db import session_scope
+    from server.security import create_token
+
+    workdir = workdir.resolve()
+    settings = Settings(data_dir=workdir, public_url=f"http://127.0.0.1:{port}")
+    services = _services(settings)  # migrates the database before the server starts
+    with session_scope(services.factory) as s:
+        _, token = create_token(s, services.secret_key, "demo")
+    base = settings.public_url
+    print(f"starting the service on {base} (data under {workdir})", flush=True)
+    proc = subprocess.Popen([sys.executable, "-m", "engine.cli", "serve", "--data-dir", str(workdir),
+                             "--host", "127.0.0.1", "--port", str(port)])
+    try:
+        wait_healthy(base, proc)
+        headers = {"Authorization": f"Bearer {token}"}
+        body = {"method_name": "Dense grid, SDF(direct), quick", "scenario": scenario, "preset": "quick",
+                "overrides": overrides, "description": "submitted by `nerfslam demo`"}
+        resp = httpx.post(f"{base}/api/v1/runs", json=body, headers=headers, timeout=60)
+        if resp.status_code not in (200, 202):
+            raise UserError(f"submission refused ({resp.status_code}): {resp.text}")
+        run = resp.json()
+        print(f"submitted run {run['id']} on {scenario} ({len(run['sequences'])} synthetic sequences, generated on "
+              "first use; the quick preset takes a few minutes per sequence on a laptop CPU)", flush=True)
+        shown = ""
+        while run["status"] not in TERMINAL:
+            time.sleep(2)
+            run = httpx.get(f"{base}/api/v1/runs/{run['id']}", timeout=30).json()
+            line = f"run {run['id']} {run['status']}: " + ", ".join(
+                f"{q['sequence']} {q['status']}" + (f" {q['frame']}/{q['total']}" if q["status"] == "running" else "")
+                for q in run["sequences"])
+            if line != shown:
+                print(line, flush=True)
+                shown = line
+        if run["status"] != "succeeded":
+            print(f"run {run['id']} ended {run['status']}: {run['failure_reason']}", flush=True)
+        board = httpx.get(f"{base}/api/v1/leaderboards/{scenario}", timeout=60).json()
+        print(f"\nleaderboard of {scenario}:\n{format_board(board)}\n")
+        print(f"leaderboard page: {base}/scenarios/{scenario}")
+        print(f"run page:         {base}/runs/{run['id']}")
+        print(f"REST API:         {base}/api/v1/docs", flush=True)
+        if not exit_after:
+            print("serving until Ctrl-C", flush=True)
+            proc.wait()
+        return 0 if run["status"] == "succeeded" else 1
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:
+                proc.kill()

@@ -1,0 +1,198 @@
+"""SQLAlchemy 2 models. A submission is immutable; its runs are attempts (rerun = a new run row).
+
+State machine of a run: queued -> running -> succeeded | partial | failed | cancelled. A worker claims a
+queued run with a compare-and-set (worker/pipeline.py); per-sequence results, progress and artifacts are
+keyed (run, sequence[, kind]) so a redelivered task can neither duplicate nor half-write them.
+"""
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from sqlalchemy import JSON, Boolean, DateTime, Float, ForeignKey, Index, Integer, MetaData, String, Text
+from sqlalchemy import UniqueConstraint
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+from server.db import utcnow
+
+RUN_STATUSES = ("queued", "running", "succeeded", "partial", "failed", "cancelled")
+TERMINAL_STATUSES = frozenset({"succeeded", "partial", "failed", "cancelled"})
+SEQUENCE_STATUSES = ("succeeded", "diverged", "failed")  # a cancelled sequence leaves no result row
+
+# stable constraint names so Alembic diffs are the same on SQLite and PostgreSQL
+NAMING = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_N_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING)
+
+
+class Dataset(Base):
+    """A dataset root registered by path (`nerfslam datasets register` or the admin API)."""
+
+    __tablename__ = "dataset"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(64), unique=True)  # manifest dataset name: replica, tum, ...
+    root: Mapped[str] = mapped_column(Text)
+    sequences_found: Mapped[list[str]] = mapped_column(JSON, default=list)  # sequence paths verified
+    registered_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    verified_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+
+
+class Scenario(Base):
+    """Mirror of a manifest scenario (server/scenarios.json) so results can reference it."""
+
+    __tablename__ = "scenario"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    slug: Mapped[str] = mapped_column(String(64), unique=True)
+    title: Mapped[str] = mapped_column(String(200))
+    sequences: Mapped[list[Sequence]] = relationship(back_populates="scenario", order_by="Sequence.position")
+
+
+class Sequence(Base):
+    __tablename__ = "sequence"
+    __table_args__ = (UniqueConstraint("scenario_id", "slug"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    scenario_id: Mapped[int] = mapped_column(ForeignKey("scenario.id", ondelete="CASCADE"))
+    slug: Mapped[str] = mapped_column(String(64))
+    position: Mapped[int] = mapped_column(Integer)
+    scenario: Mapped[Scenario] = relationship(back_populates="sequences")
+
+
+class ApiToken(Base):
+    """A bearer token; only its HMAC-SHA256 is stored, the secret is shown once at creation."""
+
+    __tablename__ = "api_token"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(100))
+    prefix: Mapped[str] = mapped_column(String(16))  # shown in listings so a token can be recognised
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    is_admin: Mapped[bool] = mapped_column(Boolean, default=False)
+    created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    last_used_at: Mapped[datetime | None] = mapped_column(DateTime)
+    revoked_at: Mapped[datetime | None] = mapped_column(DateTime)
+
+
+class Submission(Base):
+    """What a user asked for: immutable after creation."""
+
+    __tablename__ = "submission"
+    __table_args__ = (UniqueConstraint("token_id", "idempotency_key"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    scenario_id: Mapped[int] = mapped_column(ForeignKey("scenario.id"))
+    token_id: Mapped[int] = mapped_column(ForeignKey("api_token.id"))
+    kind: Mapped[str] = mapped_column(String(16))  # "engine" | "external"
+    method_name: Mapped[str] = mapped_column(String(200))
+    description: Mapped[str] = mapped_column(Text, default="")
+    preset: Mapped[str | None] = mapped_column(String(64))
+    overrides: Mapped[list[str]] = mapped_column(JSON, default=list)
+    config: Mapped[dict[str, Any] | None] = mapped_column(JSON)  # the complete resolved engine config
+    config_sha256: Mapped[str | None] = mapped_column(String(64))
+    sequence_slugs: Mapped[list[str]] = mapped_column(JSON)  # the selected sequences, in scenario order
+    idempotency_key: Mapped[str | None] = mapped_column(String(200))
+    request_sha256: Mapped[str] = mapped_column(String(64))  # a replayed key must carry the same request
+    created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    scenario: Mapped[Scenario] = relationship()
+    runs: Mapped[list[Run]] = relationship(back_populates="submission", order_by="Run.number")
+    files: Mapped[list[SubmissionFile]] = relationship(back_populates="submission")
+
+
+class SubmissionFile(Base):
+    """An uploaded mesh or trajectory of an external submission."""
+
+    __tablename__ = "submission_file"
+    __table_args__ = (UniqueConstraint("submission_id", "sequence_id", "kind"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    submission_id: Mapped[int] = mapped_column(ForeignKey("submission.id", ondelete="CASCADE"))
+    sequence_id: Mapped[int] = mapped_column(ForeignKey("sequence.id"))
+    kind: Mapped[str] = mapped_column(String(16))  # "mesh" | "trajectory"
+    relpath: Mapped[str] = mapped_column(Text)
+    bytes: Mapped[int] = mapped_column(Integer)
+    sha256: Mapped[str] = mapped_column(String(64))
+    submission: Mapped[Submission] = relationship(back_populates="files")
+    sequence: Mapped[Sequence] = relationship()
+
+
+class Run(Base):
+    """One attempt at evaluating a submission; the leaderboard uses the current run."""
+
+    __tablename__ = "run"
+    __table_args__ = (
+        UniqueConstraint("submission_id", "number"),
+        Index("ix_run_status_lease", "status", "lease_expires_at"),
+        Index("ix_run_current_status", "is_current", "status"),  # the leaderboard's filter
+    )
+    id: Mapped[int] = mapped_column(primary_key=True)
+    submission_id: Mapped[int] = mapped_column(ForeignKey("submission.id", ondelete="CASCADE"), index=True)
+    number: Mapped[int] = mapped_column(Integer)  # 1 for the first run, +1 per rerun
+    is_current: Mapped[bool] = mapped_column(Boolean, default=True)
+    status: Mapped[str] = mapped_column(String(16), default="queued")
+    failure_reason: Mapped[str | None] = mapped_column(Text)
+    cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
+    claim_count: Mapped[int] = mapped_column(Integer, default=0)  # how often a worker has claimed it
+    claim_token: Mapped[str | None] = mapped_column(String(64))  # the holder of the current claim
+    worker: Mapped[str | None] = mapped_column(String(200))
+    lease_expires_at: Mapped[datetime | None] = mapped_column(DateTime)
+    queued_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    enqueued_at: Mapped[datetime | None] = mapped_column(DateTime)  # last time a message was sent
+    started_at: Mapped[datetime | None] = mapped_column(DateTime)
+    finished_at: Mapped[datetime | None] = mapped_column(DateTime)
+    submission: Mapped[Submission] = relationship(back_populates="runs")
+    results: Mapped[list[SequenceResult]] = relationship(back_populates="run")
+    progress: Mapped[list[Progress]] = relationship(back_populates="run")
+    artifacts: Mapped[list[Artifact]] = relationship(back_populates="run")
+
+
+class SequenceResult(Base):
+    __tablename__ = "sequence_result"
+    __table_args__ = (UniqueConstraint("run_id", "sequence_id"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("run.id", ondelete="CASCADE"))
+    sequence_id: Mapped[int] = mapped_column(ForeignKey("sequence.id"))
+    status: Mapped[str] = mapped_column(String(16))  # SEQUENCE_STATUSES
+    error: Mapped[str | None] = mapped_column(Text)
+    metrics: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)  # SequenceResult.summary()
+    created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    run: Mapped[Run] = relationship(back_populates="results")
+    sequence: Mapped[Sequence] = relationship()
+
+
+class Progress(Base):
+    """The latest progress of one sequence of a run (upserted per frame)."""
+
+    __tablename__ = "progress"
+    __table_args__ = (UniqueConstraint("run_id", "sequence_id"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("run.id", ondelete="CASCADE"))
+    sequence_id: Mapped[int] = mapped_column(ForeignKey("sequence.id"))
+    frame: Mapped[int] = mapped_column(Integer, default=0)
+    total: Mapped[int] = mapped_column(Integer, default=0)
+    stage: Mapped[str] = mapped_column(String(32), default="init")
+    loss: Mapped[float | None] = mapped_column(Float)
+    ate_cm: Mapped[float | None] = mapped_column(Float)
+    updated_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    run: Mapped[Run] = relationship(back_populates="progress")
+    sequence: Mapped[Sequence] = relationship()
+
+
+class Artifact(Base):
+    """A file a run produced, addressed by (run, sequence, kind); relpath is relative to the artifact root."""
+
+    __tablename__ = "artifact"
+    __table_args__ = (UniqueConstraint("run_id", "sequence_id", "kind"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("run.id", ondelete="CASCADE"))
+    sequence_id: Mapped[int] = mapped_column(ForeignKey("sequence.id"))
+    kind: Mapped[str] = mapped_column(String(32))
+    relpath: Mapped[str] = mapped_column(Text)
+    bytes: Mapped[int] = mapped_column(Integer)
+    sha256: Mapped[str] = mapped_column(String(64))
+    content_type: Mapped[str] = mapped_column(String(100))
+    run: Mapped[Run] = relationship(back_populates="artifacts")
+    sequence: Mapped[Sequence] = relationship()

@@ -1,0 +1,92 @@
+"""Leaderboard ranking as pure functions (no database, no I/O).
+
+- A run's score on a scenario is the mean of each metric over the scenario's sequences; a metric missing on
+  any sequence gives no score for that column (shown as "-", never ranked).
+- Per column, ranks follow the metric's direction on values rounded to the column's display precision, so
+  equal-looking numbers share a rank; ties share the rank and the next rank is skipped (1, 1, 3).
+- Marks: rank 1 "best", 2 "second", 3 "third", only up to the column group's `marked_ranks`
+  (the paper's Table 3 marks two places, Table 4 marks a third place in its target columns).
+- Top-5 marks: rows ordered by how many marked places they hold, ties broken by their count of firsts,
+  then of seconds, then of thirds; the first five such rows get 1..5 (rows with no marked place get none).
+  This reproduces the superscripts of the paper's Table 3.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+Direction = Literal["lower", "higher"]
+MARK_NAMES = {1: "best", 2: "second", 3: "third"}
+
+
+@dataclass(frozen=True)
+class RankColumn:
+    key: str
+    direction: Direction
+    precision: int
+    marked_ranks: int = 2
+
+
+def mean_over_sequences(
+    per_sequence: Sequence[Mapping[str, float | None]], keys: Sequence[str]
+) -> dict[str, float | None]:
+    """Mean of each key over the sequences; None where any sequence lacks a finite value (or none given)."""
+    out: dict[str, float | None] = {}
+    for key in keys:
+        values = [seq.get(key) for seq in per_sequence]
+        finite = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+        out[key] = sum(finite) / len(finite) if finite and len(finite) == len(values) else None
+    return out
+
+
+def rank_values(values: Sequence[float | None], direction: Direction, precision: int) -> list[int | None]:
+    """Competition ranks (1, 1, 3) of values by direction, compared after rounding; None stays unranked."""
+    rounded = [None if v is None else round(float(v), precision) for v in values]
+    sign = 1.0 if direction == "lower" else -1.0
+    ranks: list[int | None] = []
+    for v in rounded:
+        if v is None:
+            ranks.append(None)
+        else:
+            ranks.append(1 + sum(1 for w in rounded if w is not None and sign * w < sign * v))
+    return ranks
+
+
+def rank_table(
+    rows: Sequence[Mapping[str, float | None]], columns: Sequence[RankColumn]
+) -> list[dict[str, int | None]]:
+    """Per row, the rank of each column's value among all rows."""
+    ranks = [dict() for _ in rows]
+    for col in columns:
+        for row_ranks, rank in zip(ranks, rank_values([r.get(col.key) for r in rows], col.direction, col.precision)):
+            row_ranks[col.key] = rank
+    return ranks
+
+
+def marks(ranks: Mapping[str, int | None], columns: Sequence[RankColumn]) -> dict[str, str | None]:
+    """The display mark of each cell: best / second / third, up to the column's marked_ranks."""
+    out: dict[str, str | None] = {}
+    for col in columns:
+        rank = ranks.get(col.key)
+        out[col.key] = MARK_NAMES[rank] if rank is not None and rank <= col.marked_ranks else None
+    return out
+
+
+def top_marks(
+    table_ranks: Sequence[Mapping[str, int | None]], columns: Sequence[RankColumn], n: int = 5
+) -> list[int | None]:
+    """The paper's "top n by ranking count" superscript of each row (None outside the top n); ties share."""
+
+    def score(ranks: Mapping[str, int | None]) -> tuple[int, ...]:
+        placed = [ranks.get(c.key) for c in columns]
+        placed = [r for r, c in zip(placed, columns) if r is not None and r <= c.marked_ranks]
+        return (len(placed), *(placed.count(place) for place in (1, 2, 3)))
+
+    scores = [score(r) for r in table_ranks]
+    out: list[int | None] = []
+    for s in scores:
+        place = 1 + sum(1 for other in scores if other > s)
+        out.append(place if s[0] > 0 and place <= n else None)
+    return out

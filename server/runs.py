@@ -1,0 +1,166 @@
+"""Submissions and runs: create (engine config or external uploads), cancel, rerun, and their read views.
+
+These functions never commit; the caller's transaction does, and only then is the run enqueued
+(`enqueue`), so a worker never sees a run that is not in the database.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from server import datasets, models
+from server.configs import config_digest, resolve_config
+from server.db import utcnow
+from server.scenarios import Manifest, ScenarioSpec
+from server.schemas import RunCreate, RunOut, SequenceProgressOut
+from server.settings import Settings
+
+
+class NotFound(Exception):
+    """Something the request names does not exist (HTTP 404); the message says what and how to fix it."""
+
+
+class Conflict(Exception):
+    """The request contradicts the current state (HTTP 409)."""
+
+
+def scenario_spec(manifest: Manifest, slug: str) -> ScenarioSpec:
+    spec = manifest.get(slug)
+    if spec is None:
+        raise NotFound(f"unknown scenario {slug!r}; known: {', '.join(s.slug for s in manifest.scenarios)}")
+    return spec
+
+
+def select_sequences(session: Session, settings: Settings, spec: ScenarioSpec, wanted: list[str] | None) -> list[str]:
+    """The requested sequences in scenario order, each checked to exist and to have its data available."""
+    slugs = [s.slug for s in spec.sequences]
+    wanted = slugs if wanted is None else wanted
+    for slug in wanted:
+        if slug not in slugs:
+            raise NotFound(f"scenario {spec.slug!r} has no sequence {slug!r}; its sequences: {', '.join(slugs)}")
+    if len(set(wanted)) != len(wanted):
+        raise Conflict("a sequence is listed twice in 'sequences'")
+    for slug in wanted:
+        if datasets.sequence_dir(session, settings, spec, slug) is None:
+            raise NotFound(
+                f"dataset {spec.dataset!r} is not registered or lacks sequence {slug!r}: "
+                f"run `nerfslam datasets register {spec.dataset} /path/to/root` (or POST /api/v1/datasets)"
+            )
+    return [slug for slug in slugs if slug in wanted]
+
+
+def _request_digest(payload: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def replayed_run(session: Session, token: models.ApiToken, key: str | None, payload: dict[str, Any]) -> models.Run | None:
+    """The current run of an earlier submission with this Idempotency-Key, or None if the key is new.
+
+    Raises Conflict when the key was used for a different request.
+    """
+    if key is None:
+        return None
+    earlier = session.scalar(
+        select(models.Submission).where(models.Submission.token_id == token.id, models.Submission.idempotency_key == key)
+    )
+    if earlier is None:
+        return None
+    if earlier.request_sha256 != _request_digest(payload):
+        raise Conflict(f"Idempotency-Key {key!r} was already used for a different submission; use a new key")
+    return next(r for r in earlier.runs if r.is_current)
+
+
+def _new_submission(session: Session, spec: ScenarioSpec, token: models.ApiToken, key: str | None,
+                    payload: dict[str, Any], **fields: Any) -> models.Submission:
+    scenario = session.scalar(select(models.Scenario).where(models.Scenario.slug == spec.slug))
+    submission = models.Submission(scenario=scenario, token_id=token.id, idempotency_key=key,
+                                   request_sha256=_request_digest(payload), **fields)
+    submission.runs.append(models.Run(number=1, status="queued", is_current=True))
+    session.add(submission)
+    session.flush()
+    return submission
+
+
+def create_engine_run(session: Session, settings: Settings, manifest: Manifest, token: models.ApiToken,
+                      body: RunCreate, key: str | None) -> tuple[models.Run, bool]:
+    """Validate and store an engine submission with its first run; (run, created). A replayed key -> (run, False)."""
+    payload = body.model_dump(mode="json")
+    replay = replayed_run(session, token, key, payload)
+    if replay is not None:
+        return replay, False
+    spec = scenario_spec(manifest, body.scenario)
+    sequences = select_sequences(session, settings, spec, body.sequences)
+    config = resolve_config(body.preset, body.config, body.overrides)
+    submission = _new_submission(
+        session, spec, token, key, payload, kind="engine", method_name=body.method_name,
+        description=body.description, preset=body.preset, overrides=body.overrides, config=config,
+        config_sha256=config_digest(config), sequence_slugs=sequences,
+    )
+    return submission.runs[0], True
+
+
+def create_external_run(session: Session, spec: ScenarioSpec, token: models.ApiToken, method_name: str,
+                        description: str, sequences: list[str], key: str | None,
+                        payload: dict[str, Any]) -> models.Submission:
+    """Store an external submission (its files are attached by the caller) with its first run."""
+    return _new_submission(session, spec, token, key, payload, kind="external", method_name=method_name,
+                           description=description, sequence_slugs=sequences)
+
+
+def cancel(session: Session, run: models.Run) -> None:
+    """A queued run is cancelled at once; a running one stops between frames (the worker reads the flag)."""
+    if run.status in models.TERMINAL_STATUSES:
+        raise Conflict(f"run {run.id} is already {run.status}")
+    run.cancel_requested = True
+    if run.status == "queued":
+        run.status, run.finished_at, run.failure_reason = "cancelled", utcnow(), "cancelled before it started"
+
+
+def rerun(session: Session, run: models.Run) -> models.Run:
+    """A new current run of the same submission; the old run and its results are kept."""
+    submission = run.submission
+    current = next(r for r in submission.runs if r.is_current)
+    if current.status not in models.TERMINAL_STATUSES:
+        raise Conflict(f"run {current.id} of submission {submission.id} is still {current.status}; cancel it first")
+    current.is_current = False
+    session.flush()  # the old row leaves "current" before the new one joins
+    new = models.Run(number=max(r.number for r in submission.runs) + 1, status="queued", is_current=True)
+    submission.runs.append(new)
+    session.flush()
+    return new
+
+
+def get_run(session: Session, run_id: int) -> models.Run:
+    run = session.get(models.Run, run_id)
+    if run is None:
+        raise NotFound(f"no run {run_id}")
+    return run
+
+
+def run_out(run: models.Run) -> RunOut:
+    """The API view of a run with the status and progress of each of its sequences."""
+    submission = run.submission
+    results = {r.sequence.slug: r for r in run.results}
+    progress = {p.sequence.slug: p for p in run.progress}
+    sequences = []
+    for slug in submission.sequence_slugs:
+        if slug in results:
+            sequences.append(SequenceProgressOut(sequence=slug, status=results[slug].status, error=results[slug].error))
+        elif slug in progress and run.status == "running":
+            p = progress[slug]
+            sequences.append(SequenceProgressOut(sequence=slug, status="running", frame=p.frame, total=p.total,
+                                                 stage=p.stage, loss=p.loss, ate_cm=p.ate_cm))
+        else:
+            sequences.append(SequenceProgressOut(sequence=slug, status="pending"))
+    return RunOut(
+        id=run.id, submission_id=submission.id, number=run.number, is_current=run.is_current, status=run.status,
+        failure_reason=run.failure_reason, cancel_requested=run.cancel_requested, claim_count=run.claim_count,
+        scenario=submission.scenario.slug, kind=submission.kind, method_name=submission.method_name,
+        description=submission.description, preset=submission.preset, overrides=submission.overrides,
+        queued_at=run.queued_at, started_at=run.started_at, finished_at=run.finished_at, sequences=sequences,
+        url=f"/api/v1/runs/{run.id}",
+    )

@@ -1,0 +1,153 @@
+"""Scenarios as data: the shipped manifest (scenarios.json) plus an optional extra manifest.
+
+A scenario names its dataset (a root registered by path, or a synthetic set generated on first use under
+the data directory), its sequences and its leaderboard layout: column groups of metrics with direction and
+precision, as the paper's Tables 3 (lab) and 4 (practical).
+"""
+from __future__ import annotations
+
+import json
+from functools import cached_property
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from server import models
+
+SHIPPED_MANIFEST = Path(__file__).with_name("scenarios.json")
+SLUG = r"^[a-z0-9][a-z0-9_-]{0,63}$"
+
+
+class ManifestError(ValueError):
+    """A scenario manifest is malformed; the message names the file and the field."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Metric(_Strict):
+    key: str = ""  # filled from the manifest's mapping key
+    label: str
+    unit: str
+    direction: Literal["lower", "higher"]
+    precision: int = Field(ge=0, le=6)
+
+
+class ColumnGroup(_Strict):
+    title: str
+    metrics: list[str]
+    marked_ranks: int = Field(2, ge=1, le=3)  # how many places get a mark: bold, blue, underline
+
+
+class Column(_Strict):
+    """One leaderboard column: a metric in its group."""
+
+    metric: Metric
+    group: str
+    marked_ranks: int
+
+
+class Synthetic(_Strict):
+    kind: Literal["lab", "practical"]
+    frames: int = Field(ge=2, le=2000)
+    width: int = Field(ge=16, le=1280)
+    height: int = Field(ge=16, le=960)
+    format: Literal["replica", "neuralrgbd"]
+
+
+class SequenceSpec(_Strict):
+    slug: str = Field(pattern=SLUG)
+    path: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")  # one folder name under the dataset root
+    seed: int = 0  # synthetic scenes only
+
+
+class ScenarioSpec(_Strict):
+    slug: str = Field(pattern=SLUG)
+    title: str
+    layout: str
+    dataset: str = Field(pattern=SLUG)
+    synthetic: Synthetic | None = None
+    sequences: list[SequenceSpec] = Field(min_length=1)
+    columns: list[Column] = []  # resolved from the layout by Manifest
+
+    def sequence(self, slug: str) -> SequenceSpec | None:
+        return next((s for s in self.sequences if s.slug == slug), None)
+
+
+class Manifest(_Strict):
+    metrics: dict[str, Metric]
+    layouts: dict[str, list[ColumnGroup]]
+    scenarios: list[ScenarioSpec]
+
+    @model_validator(mode="after")
+    def _resolve(self) -> "Manifest":
+        resolved = []
+        for scenario in self.scenarios:
+            if scenario.layout not in self.layouts:
+                raise ValueError(f"scenario {scenario.slug}: unknown layout {scenario.layout!r}")
+            columns = []
+            for group in self.layouts[scenario.layout]:
+                for key in group.metrics:
+                    if key not in self.metrics:
+                        raise ValueError(f"layout {scenario.layout}: unknown metric {key!r}")
+                    metric = self.metrics[key].model_copy(update={"key": key})
+                    columns.append(Column(metric=metric, group=group.title, marked_ranks=group.marked_ranks))
+            resolved.append(scenario.model_copy(update={"columns": columns}))
+        object.__setattr__(self, "scenarios", resolved)
+        return self
+
+    @cached_property
+    def by_slug(self) -> dict[str, ScenarioSpec]:
+        return {s.slug: s for s in self.scenarios}
+
+    def get(self, slug: str) -> ScenarioSpec | None:
+        return self.by_slug.get(slug)
+
+
+def _read(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ManifestError(f"scenario manifest {path} does not exist (fix NERFSLAM_SCENARIOS_FILE)") from None
+    except json.JSONDecodeError as exc:
+        raise ManifestError(f"scenario manifest {path} is not valid JSON: {exc}") from None
+
+
+def load_manifest(extra: Path | None = None) -> Manifest:
+    """The shipped manifest, with scenarios/metrics/layouts of `extra` added (same slug = replaced)."""
+    data = _read(SHIPPED_MANIFEST)
+    source = str(SHIPPED_MANIFEST)
+    if extra is not None:
+        more = _read(extra)
+        source = f"{SHIPPED_MANIFEST} + {extra}"
+        data["metrics"] = {**data["metrics"], **more.get("metrics", {})}
+        data["layouts"] = {**data["layouts"], **more.get("layouts", {})}
+        replaced = {s.get("slug") for s in more.get("scenarios", [])}
+        data["scenarios"] = [s for s in data["scenarios"] if s["slug"] not in replaced] + more.get("scenarios", [])
+    try:
+        return Manifest.model_validate(data)
+    except ValidationError as exc:
+        fields = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
+        raise ManifestError(f"scenario manifest {source} is invalid: {fields}") from None
+
+
+def sync_scenarios(session: Session, manifest: Manifest) -> None:
+    """Insert the manifest's scenarios and sequences that the database lacks; keep existing rows' ids."""
+    existing = {s.slug: s for s in session.scalars(select(models.Scenario))}
+    for spec in manifest.scenarios:
+        row = existing.get(spec.slug)
+        if row is None:
+            row = models.Scenario(slug=spec.slug, title=spec.title)
+            session.add(row)
+        row.title = spec.title
+        have = {s.slug: s for s in row.sequences}
+        for position, seq in enumerate(spec.sequences):
+            if seq.slug in have:
+                have[seq.slug].position = position
+            else:
+                row.sequences.append(models.Sequence(slug=seq.slug, position=position))
+    session.flush()

@@ -1,0 +1,78 @@
+"""Service settings: one pydantic-settings class, env prefix NERFSLAM_.
+
+The defaults are the embedded mode: a SQLite database, a SQLite-backed Celery broker (kombu's SQLAlchemy
+transport) and the artifact store, all under one data directory. Compose sets NERFSLAM_DATABASE_URL
+(PostgreSQL) and NERFSLAM_BROKER_URL (Redis) instead.
+"""
+from __future__ import annotations
+
+import secrets
+from pathlib import Path
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="NERFSLAM_", extra="ignore")
+
+    data_dir: Path = Field(Path("data"), description="root of the embedded database, broker, artifacts, datasets")
+    database_url: str = Field("", description="SQLAlchemy URL; empty = SQLite file under data_dir")
+    broker_url: str = Field("", description="Celery broker URL; empty = SQLite broker file under data_dir")
+    artifact_dir: Path | None = Field(None, description="artifact root; default data_dir/artifacts")
+    generated_dataset_dir: Path | None = Field(None, description="synthetic scenes; default data_dir/datasets")
+    scenarios_file: Path | None = Field(None, description="an extra scenario manifest merged over the shipped one")
+    token_secret: str = Field("", description="HMAC key for API tokens; empty = a random key kept in data_dir")
+
+    max_upload_mb: float = Field(200.0, gt=0, description="largest request body of an external submission")
+    max_json_kb: float = Field(256.0, gt=0, description="largest JSON request body")
+    run_time_limit_s: int = Field(6 * 3600, gt=0, description="hard Celery time limit of one run")
+    heartbeat_s: float = Field(10.0, gt=0, description="how often a running worker extends its lease")
+    lease_s: float = Field(60.0, gt=0, description="a running run whose lease is older than this is swept")
+    max_claims: int = Field(3, ge=1, description="claims of one run before the sweeper fails it")
+    sweep_interval_s: float = Field(15.0, gt=0, description="how often the API process runs the sweeper")
+    requeue_after_s: float = Field(300.0, gt=0, description="re-send a queued run's message after this long")
+    public_url: str = Field("http://127.0.0.1:8000", description="base URL printed in messages and the demo")
+
+    @model_validator(mode="after")
+    def _lease_outlives_heartbeat(self) -> "Settings":
+        if self.lease_s <= 2 * self.heartbeat_s:
+            raise ValueError(
+                f"NERFSLAM_LEASE_S ({self.lease_s}) must exceed twice NERFSLAM_HEARTBEAT_S ({self.heartbeat_s}),"
+                " or live workers get swept"
+            )
+        return self
+
+    @property
+    def resolved_database_url(self) -> str:
+        return self.database_url or f"sqlite:///{(self.data_dir / 'nerfslam.sqlite').resolve()}"
+
+    @property
+    def resolved_broker_url(self) -> str:
+        return self.broker_url or f"sqla+sqlite:///{(self.data_dir / 'broker.sqlite').resolve()}"
+
+    @property
+    def artifact_root(self) -> Path:
+        return (self.artifact_dir or self.data_dir / "artifacts").resolve()
+
+    @property
+    def generated_root(self) -> Path:
+        return (self.generated_dataset_dir or self.data_dir / "datasets").resolve()
+
+    def secret_key(self) -> bytes:
+        """The token HMAC key: NERFSLAM_TOKEN_SECRET, else a random key created once in data_dir."""
+        if self.token_secret:
+            return self.token_secret.encode()
+        path = self.data_dir / "token_secret"
+        if not path.exists():
+            self.data_dir.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp")
+            tmp.write_text(secrets.token_hex(32))
+            tmp.chmod(0o600)
+            tmp.replace(path)  # atomic, so the API and the worker never read a half-written key
+        return path.read_text().strip().encode()
+
+    def ensure_dirs(self) -> None:
+        """Create the data directory tree of the embedded mode."""
+        for path in (self.data_dir, self.artifact_root, self.generated_root):
+            path.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,96 @@
+"""The artifact store: every file lives under one root and is addressed by ids, never by user paths.
+
+Run outputs go to a folder unique to the worker's claim (worker/pipeline.py) and become visible only when
+their rows commit; uploads are streamed to a temporary file and renamed (`save_stream`). So a crashed or
+duplicate writer never leaves a half file where a reader looks.
+"""
+from __future__ import annotations
+
+import hashlib
+import re
+import shutil
+import uuid
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
+from pathlib import Path
+
+SLUG_RE = re.compile(r"^[a-z0-9][a-z0-9_-]{0,63}$")
+
+# artifact kind -> (file name written by engine.results.SequenceResult.write, content type)
+ARTIFACT_KINDS: dict[str, tuple[str, str]] = {
+    "mesh": ("mesh.ply", "application/octet-stream"),
+    "trajectory_tum": ("trajectory.txt", "text/plain; charset=utf-8"),
+    "trajectory_replica": ("traj.txt", "text/plain; charset=utf-8"),
+    "trajectory_raw": ("trajectory_raw.txt", "text/plain; charset=utf-8"),
+    "metrics": ("metrics.json", "application/json"),
+    "curves": ("curves.json", "application/json"),
+    "config": ("config.json", "application/json"),
+    "log": ("log.txt", "text/plain; charset=utf-8"),
+}
+
+
+class TooLarge(Exception):
+    """An upload exceeded its byte limit."""
+
+
+@dataclass(frozen=True)
+class StoredFile:
+    relpath: str
+    bytes: int
+    sha256: str
+
+
+def file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+class ArtifactStore:
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root).resolve()
+
+    def run_sequence_relpath(self, run_id: int, sequence_slug: str) -> str:
+        _check_slug(sequence_slug)
+        return f"runs/{int(run_id)}/{sequence_slug}"
+
+    def path(self, relpath: str) -> Path:
+        """The absolute path of a stored relpath; refuses anything that resolves outside the root."""
+        path = (self.root / relpath).resolve()
+        if not path.is_relative_to(self.root):
+            raise ValueError(f"artifact path {relpath!r} leaves the artifact root")
+        return path
+
+    async def save_stream(self, chunks: AsyncIterator[bytes], relpath: str, max_bytes: int) -> StoredFile:
+        """Stream an upload to relpath; raises TooLarge (and keeps nothing) past max_bytes."""
+        final = self.path(relpath)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        tmp = final.with_name(f".{final.name}.tmp-{uuid.uuid4().hex}")
+        h, size = hashlib.sha256(), 0
+        try:
+            with tmp.open("wb") as f:
+                async for chunk in chunks:
+                    size += len(chunk)
+                    if size > max_bytes:
+                        raise TooLarge(f"{relpath} is larger than {max_bytes} bytes")
+                    h.update(chunk)
+                    f.write(chunk)
+            tmp.replace(final)
+        finally:
+            tmp.unlink(missing_ok=True)
+        return StoredFile(relpath=relpath, bytes=size, sha256=h.hexdigest())
+
+    def remove(self, relpath: str) -> None:
+        """Delete a stored file or folder (used to undo the uploads of a rejected submission)."""
+        path = self.path(relpath)
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink(missing_ok=True)
+
+
+def _check_slug(value: str) -> None:
+    if not SLUG_RE.match(value):
+        raise ValueError(f"{value!r} is not a valid name (lower-case letters, digits, '-' and '_')")
