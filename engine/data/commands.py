@@ -5,6 +5,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from engine.cli import UserError
 from engine.data.sequence import DatasetError, Sequence
 
 FETCHABLE = ("replica", "neuralrgbd", "tum", "scannet")
@@ -106,7 +107,10 @@ def run_synth(args) -> int:
     from engine.data.synthetic import generate_scene  # imported here: it pulls in open3d
 
     width, height = args.size
-    path = generate_scene(out=args.out, kind=args.kind, frames=args.frames, width=width, height=height,
-                          seed=args.seed, fmt=args.format)
+    try:
+        path = generate_scene(out=args.out, kind=args.kind, frames=args.frames, width=width, height=height,
+                              seed=args.seed, fmt=args.format)
+    except ValueError as exc:  # the generator's word for a bad request, e.g. output that already exists
+        raise UserError(str(exc)) from exc
     print(f"wrote {path}")
     return 0

@@ -7,6 +7,7 @@ replaced by a mirror (`--mirror` or NERFSLAM_DATASET_MIRROR) holding the same re
 from __future__ import annotations
 
 import hashlib
+import http.client
 import os
 import tarfile
 import urllib.error
@@ -125,7 +126,7 @@ def _copy(response, part: Path, append: bool, initial: int, total: int | None, d
         while True:
             try:
                 chunk = response.read(CHUNK)
-            except OSError:  # connection dropped mid-body: what arrived is kept for the resume
+            except (OSError, http.client.HTTPException):  # connection dropped mid-body: keep what arrived
                 break
             if not chunk:
                 break
