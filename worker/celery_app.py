@@ -22,6 +22,9 @@ def make_celery(settings: Settings) -> Celery:
     """A Celery app for the settings' broker."""
     app = Celery("nerfslam", broker=settings.resolved_broker_url, include=["worker.tasks"])
     hard = settings.run_time_limit_s
+    # Redis redelivers unacked messages after the visibility timeout: longer than any run may take.
+    # (The SQLAlchemy transport hands its options to create_engine, so it must get none.)
+    redis_broker = settings.resolved_broker_url.startswith(("redis://", "rediss://"))
     app.conf.update(
         task_acks_late=True,
         task_reject_on_worker_lost=True,
@@ -30,7 +33,7 @@ def make_celery(settings: Settings) -> Celery:
         worker_max_tasks_per_child=20,  # releases GPU memory fragmentation now and then
         task_time_limit=hard,
         task_soft_time_limit=int(hard * 0.9),
-        broker_transport_options={"visibility_timeout": int(hard * 1.1)},
+        broker_transport_options={"visibility_timeout": int(hard * 1.1)} if redis_broker else {},
         task_ignore_result=True,
         task_queues=[Queue(EVALUATION_QUEUE)],
         task_default_queue=EVALUATION_QUEUE,
