@@ -17,6 +17,7 @@ from sqlalchemy import create_engine, text
 
 from engine.data.sequence import Intrinsics
 from engine.data.writers import write_replica
+from server.db import normalize_url
 from server.settings import Settings
 
 PG_ADMIN_URL = os.environ.get("NERFSLAM_TEST_PG_URL", "postgresql://root@127.0.0.1:5432/test")
@@ -92,7 +93,7 @@ def settings(tmp_path) -> Settings:
 def pg_url():
     """A fresh PostgreSQL database for one test, dropped afterwards. Fails (not skips) without PostgreSQL."""
     name = f"nerfslam_test_{uuid.uuid4().hex[:12]}"
-    admin = create_engine(PG_ADMIN_URL, isolation_level="AUTOCOMMIT")
+    admin = create_engine(normalize_url(PG_ADMIN_URL), isolation_level="AUTOCOMMIT")
     with admin.connect() as conn:
         conn.execute(text(f'CREATE DATABASE "{name}"'))
     url = PG_ADMIN_URL.rsplit("/", 1)[0] + f"/{name}"
