@@ -11,7 +11,6 @@ from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
-from scipy import ndimage
 
 from engine.data.sequence import DatasetError, Frame, Sequence
 
@@ -46,7 +45,7 @@ def _read_image(path: Path) -> np.ndarray:
     if not path.is_file():
         raise DatasetError(f"{path}: image file is missing")
     try:
-        return np.asarray(iio.imread(path))
+        return np.asarray(iio.imread(path, plugin="pillow"))  # every format here is PNG or JPEG
     except Exception as exc:  # imageio raises many types for corrupt files; all mean "unreadable"
         raise DatasetError(f"{path}: unreadable image ({exc}); replace or re-export this file") from exc
 
@@ -179,18 +178,12 @@ def resize_bilinear(image: np.ndarray, height: int, width: int, align_corners: b
     `align_corners=False` maps pixel centres as OpenCV's INTER_LINEAR does (the loaders' cv2.resize);
     `align_corners=True` maps the corner pixels onto each other (torch's align_corners=True, used for TUM).
     """
-    rows = _source_coordinates(image.shape[0], height, align_corners)
-    cols = _source_coordinates(image.shape[1], width, align_corners)
-    r0, r1, wr = _neighbours(rows, image.shape[0])
-    c0, c1, wc = _neighbours(cols, image.shape[1])
-    if image.ndim == 3:
-        wr, wc = wr[:, None, None], wc[None, :, None]
-    else:
-        wr, wc = wr[:, None], wc[None, :]
-    data = image.astype(np.float32)
-    top = data[r0][:, c0] * (1 - wc) + data[r0][:, c1] * wc
-    bottom = data[r1][:, c0] * (1 - wc) + data[r1][:, c1] * wc
-    return (top * (1 - wr) + bottom * wr).astype(np.float32)
+    r0, r1, wr = _neighbours(_source_coordinates(image.shape[0], height, align_corners), image.shape[0])
+    c0, c1, wc = _neighbours(_source_coordinates(image.shape[1], width, align_corners), image.shape[1])
+    extra = (None,) * (image.ndim - 2)  # broadcast the weights over channels
+    data = image.astype(np.float32, copy=False)
+    rows = data[r0] * (1 - wr)[(slice(None), None, *extra)] + data[r1] * wr[(slice(None), None, *extra)]
+    return rows[:, c0] * (1 - wc)[(None, slice(None), *extra)] + rows[:, c1] * wc[(None, slice(None), *extra)]
 
 
 def resize_nearest(image: np.ndarray, height: int, width: int) -> np.ndarray:
@@ -230,11 +223,32 @@ def undistortion_map(matrix: np.ndarray, distortion: np.ndarray, height: int, wi
     return np.stack([fy * yd + cy, fx * xd + cx])
 
 
-def remap(image: np.ndarray, source: np.ndarray) -> np.ndarray:
-    """Sample [H, W, C] bilinearly at `source` [2, H, W] (row, col); outside the image gives 0 (as OpenCV)."""
-    channels = [ndimage.map_coordinates(image[:, :, c], source, order=1, mode="constant", cval=0.0)
-                for c in range(image.shape[2])]
-    return np.stack(channels, axis=-1).astype(np.float32)
+class Remap:
+    """Bilinear sampling of [H, W, C] images at fixed source coordinates [2, h, w] (row, col) -> [h, w, C].
+
+    Neighbours outside the image count as 0 (OpenCV's constant border), so samples beyond the edge come
+    out black. The indices and weights are computed once, so applying it to every frame is cheap.
+    """
+
+    def __init__(self, source: np.ndarray, height: int, width: int):
+        r0, c0 = np.floor(source[0]).astype(np.int64), np.floor(source[1]).astype(np.int64)
+        wr, wc = source[0] - r0, source[1] - c0
+        self.size, self.out_shape = (height, width), source.shape[1:]
+        indices, weights = [], []
+        for dr, dc, weight in ((0, 0, (1 - wr) * (1 - wc)), (0, 1, (1 - wr) * wc), (1, 0, wr * (1 - wc)),
+                               (1, 1, wr * wc)):
+            r, c = r0 + dr, c0 + dc
+            inside = (r >= 0) & (r < height) & (c >= 0) & (c < width)
+            indices.append((np.clip(r, 0, height - 1) * width + np.clip(c, 0, width - 1)).ravel())
+            weights.append((weight * inside).astype(np.float32).ravel()[:, None])
+        self.indices, self.weights = indices, weights
+
+    def apply(self, image: np.ndarray) -> np.ndarray:
+        if image.shape[:2] != self.size:
+            raise ValueError(f"this remap is for {self.size} images, got {image.shape[:2]}")
+        flat = image.reshape(self.size[0] * self.size[1], -1).astype(np.float32, copy=False)
+        out = sum(np.take(flat, idx, axis=0) * w for idx, w in zip(self.indices, self.weights))
+        return out.reshape(*self.out_shape, *image.shape[2:])
 
 
 @dataclass

@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from engine.data.bounds import published_bound
-from engine.data.io import (DEPTH_SCALE, ImageSequence, image_size, read_float_rows, remap, require_file,
+from engine.data.io import (DEPTH_SCALE, ImageSequence, Remap, image_size, read_float_rows, require_file,
                             resize_bilinear, resize_nearest, undistortion_map)
 from engine.data.sequence import DatasetError, Intrinsics, opencv_to_opengl
 
@@ -116,13 +116,13 @@ def associate(rgb_times: np.ndarray, depth_times: np.ndarray, gt_times: np.ndarr
 class TumSequence(ImageSequence):
     """Colour undistorted (when a distortion model is known), both resized to `crop_size`, then cropped."""
 
-    undistort_source: np.ndarray | None = None  # [2, H, W] remap coordinates, None = no undistortion
+    undistort: Remap | None = None  # None = no undistortion
     crop_size: tuple[int, int] | None = CROP_SIZE
     crop_edge: int = CROP_EDGE
 
     def prepare(self, rgb, depth, clean):
-        if self.undistort_source is not None:
-            rgb = remap(rgb, self.undistort_source)
+        if self.undistort is not None:
+            rgb = self.undistort.apply(rgb)
         if self.crop_size is not None:
             rgb = resize_bilinear(rgb, *self.crop_size, align_corners=True)
             depth = resize_nearest(depth, *self.crop_size)
@@ -178,8 +178,8 @@ def open_tum(seq_dir: Path, intrinsics: Intrinsics | None = None, distortion: tu
     effective = Intrinsics(width=width - 2 * crop_edge, height=height - 2 * crop_edge, fx=intrinsics.fx * sx,
                            fy=intrinsics.fy * sy, cx=intrinsics.cx * sx - crop_edge,
                            cy=intrinsics.cy * sy - crop_edge)
-    source = (undistortion_map(intrinsics.matrix(), np.array(distortion), *raw_size)
-              if any(distortion) else None)
+    undistort = (Remap(undistortion_map(intrinsics.matrix(), np.array(distortion), *raw_size), *raw_size)
+                 if any(distortion) else None)
     return TumSequence(
         name=seq_dir.name, format="tum", root=seq_dir, intrinsics=effective, gt_poses=gt_c2w[pairs[:, 2]],
         bound=published_bound("tum", seq_dir.name), timestamps=rgb_times[pairs[:, 0]],
@@ -187,6 +187,6 @@ def open_tum(seq_dir: Path, intrinsics: Intrinsics | None = None, distortion: tu
         extra={"marching_cubes_bound": published_bound("tum", seq_dir.name, "marching_cubes_bound"),
                "camera": intrinsics, "distortion": distortion},
         rgb_paths=[rgb_files[i] for i in pairs[:, 0]], depth_paths=[depth_files[i] for i in pairs[:, 1]],
-        rgb_size=raw_size, depth_size=raw_size, undistort_source=source, crop_size=crop_size,
+        rgb_size=raw_size, depth_size=raw_size, undistort=undistort, crop_size=crop_size,
         crop_edge=crop_edge,
     )

@@ -3,7 +3,7 @@ from pathlib import Path
 import numpy as np
 
 from engine.data.bounds import published_bound
-from engine.data.io import (depth_to_uint16, natural_key, remap, resize_bilinear, resize_nearest,
+from engine.data.io import (Remap, depth_to_uint16, natural_key, resize_bilinear, resize_nearest,
                             undistortion_map)
 
 
@@ -39,9 +39,11 @@ def test_remap_is_exact_on_a_linear_image_and_black_outside():
     rows, cols = np.mgrid[0:12, 0:16].astype(np.float32)
     image = np.stack([rows, cols], axis=-1)
     source = np.array([[[2.25, -3.0]], [[7.5, 4.0]]])  # two output pixels: inside, outside
-    out = remap(image, source)
+    out = Remap(source, 12, 16).apply(image)
     np.testing.assert_allclose(out[0, 0], [2.25, 7.5], atol=1e-6)
     np.testing.assert_array_equal(out[0, 1], [0, 0])
+    # half a pixel beyond the last column: only the inside neighbour contributes (constant-0 border)
+    np.testing.assert_allclose(Remap(np.array([[[0.0]], [[15.5]]]), 12, 16).apply(image)[0, 0], [0, 7.5])
 
 
 def test_depth_quantisation_rounds_clips_and_marks_invalid():
