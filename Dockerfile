@@ -1,0 +1,38 @@
+# nerfslam-bench: one image, two targets.
+#   docker build --target api -t nerfslam-api .
+#   docker build --target worker -t nerfslam-worker .                       (CPU torch)
+#   docker build --target worker --build-arg TORCH_INDEX=https://download.pytorch.org/whl/cu124 .  (CUDA)
+ARG PYTHON_VERSION=3.11
+
+FROM python:${PYTHON_VERSION}-slim AS base
+ARG TORCH_VERSION=2.13.0
+ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 \
+    NERFSLAM_DATA_DIR=/data NERFSLAM_ARTIFACT_DIR=/artifacts
+# libusb for open3d, libgomp for torch on CPU, curl for the health check
+RUN apt-get update && apt-get install -y --no-install-recommends libusb-1.0-0 libgomp1 curl \
+    && rm -rf /var/lib/apt/lists/*
+RUN useradd --create-home --uid 1000 nerfslam && mkdir -p /data /artifacts /datasets \
+    && chown nerfslam /data /artifacts /datasets
+WORKDIR /app
+RUN pip install --index-url ${TORCH_INDEX} torch==${TORCH_VERSION}
+COPY pyproject.toml README.md alembic.ini ./
+COPY engine engine
+COPY server server
+COPY worker worker
+COPY web web
+COPY migrations migrations
+RUN pip install -e .
+USER nerfslam
+
+FROM base AS api
+EXPOSE 8000
+HEALTHCHECK --interval=10s --timeout=3s --start-period=30s --retries=5 \
+    CMD curl -fsS http://127.0.0.1:8000/api/v1/health || exit 1
+CMD ["nerfslam", "serve", "--host", "0.0.0.0", "--port", "8000", "--no-worker"]
+
+FROM base AS worker
+# concurrency 1 per container: one GPU (or the CPU) per run; scale with --scale worker=N
+HEALTHCHECK --interval=30s --timeout=10s --start-period=60s --retries=3 \
+    CMD celery -A worker.celery_app inspect ping -d "celery@$HOSTNAME" || exit 1
+CMD ["celery", "-A", "worker.celery_app", "worker", "-Q", "evaluation", "-c", "1", "--loglevel", "INFO"]
