@@ -128,10 +128,15 @@ export class MeshViewer {
       this.upload(parsePLY(await response.arrayBuffer()));
       this.setState("ready", `${this.mesh.vertexCount.toLocaleString()} vertices, ${(this.mesh.count / 3).toLocaleString()} triangles · drag to rotate, wheel to zoom, double-click to reset`);
     } catch (error) {
-      this.mesh = null;
-      this.draw();
+      this.clear();
       this.setState("error", `Cannot show this mesh: ${error.message}`);
     }
+  }
+
+  clear() {
+    this.mesh = null;
+    this.draw();
+    this.setState("empty", "");
   }
 
   upload({ positions, colors, indices }) {

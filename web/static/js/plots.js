@@ -21,24 +21,26 @@ export function niceTicks(lo, hi, count = 5) {
   return ticks;
 }
 
-function extent(values) {
+function extent(values, floor) {
   const finite = values.filter(Number.isFinite);
   if (!finite.length) return [0, 1];
-  let lo = Math.min(...finite), hi = Math.max(...finite);
-  if (lo === hi) { lo -= 0.5; hi += 0.5; }
+  let lo = floor ?? Math.min(...finite), hi = Math.max(...finite);
+  // A constant series (up to rounding noise) gets a unit-wide range instead of magnified noise.
+  if (hi - lo <= 1e-9 * Math.max(1, Math.abs(hi))) { lo -= 0.5; hi += 0.5; }
   const pad = (hi - lo) * 0.04;
-  return [lo - pad, hi + pad];
+  return [floor ?? lo - pad, hi + pad];
 }
 
 /**
  * Draw series [{name, x: number[], y: number[], color, dashed}] into `container` (replacing its content).
- * Non-finite points break a line. With `equalAspect` one unit has the same length on both axes.
+ * Non-finite points break a line. With `equalAspect` one unit has the same length on both axes;
+ * `yFloor` fixes the bottom of the y axis (0 for errors).
  */
-export function linePlot(container, { series, xLabel, yLabel, equalAspect = false, height = 260 }) {
+export function linePlot(container, { series, xLabel, yLabel, equalAspect = false, yFloor, height = 260 }) {
   const width = Math.max(container.clientWidth, 320);
   const inner = { w: width - MARGIN.left - MARGIN.right, h: height - MARGIN.top - MARGIN.bottom };
   let [x0, x1] = extent(series.flatMap((s) => s.x));
-  let [y0, y1] = extent(series.flatMap((s) => s.y));
+  let [y0, y1] = extent(series.flatMap((s) => s.y), yFloor);
   if (equalAspect) {
     const unit = Math.max((x1 - x0) / inner.w, (y1 - y0) / inner.h);
     const [cx, cy] = [(x0 + x1) / 2, (y0 + y1) / 2];

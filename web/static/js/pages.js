@@ -1,0 +1,70 @@
+// Behaviour shared by every page: filter forms that apply on change, and live run status from the JSON API.
+
+const TERMINAL = new Set(["succeeded", "partial", "failed", "cancelled"]);
+const FINISHED_SEQUENCE = new Set(["succeeded", "diverged", "failed"]);
+const POLL_MS = 2000;
+
+for (const form of document.querySelectorAll("form[data-autosubmit]")) {
+  form.addEventListener("change", () => form.requestSubmit());
+}
+
+/** Fraction done and a one-line description of a run's progress, from the API's per-sequence states. */
+export function describeProgress(run) {
+  const total = run.sequences.length || 1;
+  const done = run.sequences.filter((s) => FINISHED_SEQUENCE.has(s.status)).length;
+  const running = run.sequences.find((s) => s.status === "running" && s.total);
+  // Progress.frame is the 0-based index of the frame just processed.
+  const partial = running ? (running.frame + 1) / running.total : 0;
+  let text = `${done}/${run.sequences.length} sequences`;
+  if (running) text += ` · ${running.sequence}: ${running.stage} frame ${running.frame + 1}/${running.total}`;
+  if (running && running.ate_cm != null) text += ` · ATE so far ${running.ate_cm.toFixed(2)} cm`;
+  return { fraction: (done + partial) / total, text };
+}
+
+function setStatus(pill, status) {
+  pill.textContent = status;
+  pill.className = `status status-${status}`;
+}
+
+function render(element, run) {
+  const pill = element.querySelector("[data-status]");
+  if (pill) setStatus(pill, run.status);
+  const slot = element.querySelector("[data-progress]");
+  if (slot) {
+    const { fraction, text } = describeProgress(run);
+    const bar = document.createElement("progress");
+    bar.max = 1;
+    bar.value = fraction;
+    const label = document.createElement("span");
+    label.className = "muted";
+    label.textContent = ` ${text}`;
+    slot.replaceChildren(bar, label);
+  }
+  for (const seq of run.sequences) {
+    const row = element.querySelector(`tr[data-sequence="${CSS.escape(seq.sequence)}"] [data-status]`);
+    if (row) setStatus(row, seq.status);
+  }
+}
+
+async function follow(element) {
+  const url = element.dataset.liveRun;
+  for (;;) {
+    try {
+      const response = await fetch(url, { headers: { Accept: "application/json" } });
+      if (response.ok) {
+        const run = await response.json();
+        render(element, run);
+        if (TERMINAL.has(run.status)) {
+          // The final metrics, errors and artifacts are rendered by the server.
+          if ("reloadWhenDone" in element.dataset) window.location.reload();
+          return;
+        }
+      }
+    } catch {
+      // The server may be restarting; keep polling.
+    }
+    await new Promise((resolve) => setTimeout(resolve, POLL_MS));
+  }
+}
+
+document.querySelectorAll("[data-live-run]").forEach(follow);

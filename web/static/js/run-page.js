@@ -1,0 +1,98 @@
+// The run page's sequence detail: trajectory and error plots, procedural curves, the mesh viewer, downloads.
+import { linePlot } from "./plots.js";
+import { MeshViewer } from "./mesh-viewer.js";
+
+const GT_COLOUR = "#1d2330";
+const ESTIMATE_COLOUR = "#c0392b";
+const CURVE_COLOUR = "#2f5d9e";
+
+const sequences = JSON.parse(document.getElementById("detail-data").textContent);
+const picker = document.getElementById("sequence-picker");
+const canvas = document.getElementById("mesh-viewer");
+const meshStatus = document.getElementById("mesh-status");
+
+let viewer = null;
+try {
+  viewer = new MeshViewer(canvas, meshStatus);
+} catch (error) {
+  canvas.dataset.state = "error";
+  meshStatus.textContent = error.message;
+}
+
+function placeholder(id, text) {
+  const box = document.getElementById(id);
+  box.className = "muted";
+  box.textContent = text;
+  return box;
+}
+
+function plotInto(id, spec) {
+  const box = document.getElementById(id);
+  box.className = "";
+  linePlot(box, spec);
+}
+
+function drawTrajectory(trajectory) {
+  if (!trajectory) {
+    placeholder("plot-trajectory", "No trajectory for this sequence.");
+    placeholder("plot-error", "No trajectory for this sequence.");
+    return;
+  }
+  const [a, b] = trajectory.axes;
+  const series = [];
+  if (trajectory.gt) series.push({ name: "ground truth", x: trajectory.gt[0], y: trajectory.gt[1], color: GT_COLOUR });
+  series.push({ name: trajectory.gt ? "estimate (aligned)" : "estimate", x: trajectory.estimate[0], y: trajectory.estimate[1], color: ESTIMATE_COLOUR, dashed: Boolean(trajectory.gt) });
+  plotInto("plot-trajectory", { series, xLabel: `${a} [m]`, yLabel: `${b} [m]`, equalAspect: true });
+  if (trajectory.error_cm) {
+    const title = `error (ATE RMSE ${trajectory.ate_rmse_cm.toFixed(2)} cm)`;
+    plotInto("plot-error", { series: [{ name: title, x: trajectory.frames, y: trajectory.error_cm, color: ESTIMATE_COLOUR }], xLabel: "frame", yLabel: "position error [cm]", yFloor: 0 });
+  } else placeholder("plot-error", "No ground truth to compare with.");
+}
+
+function drawCurve(id, values, yLabel) {
+  if (!values || !values.length) {
+    placeholder(id, "No curve recorded for this sequence.");
+    return;
+  }
+  plotInto(id, { series: [{ name: yLabel, x: values.map((_, i) => i + 1), y: values, color: CURVE_COLOUR }], xLabel: "mapping iteration", yLabel });
+}
+
+function listDownloads(downloads) {
+  const list = document.getElementById("downloads");
+  list.replaceChildren(...downloads.map(({ kind, url, bytes }) => {
+    const item = document.createElement("li");
+    const link = document.createElement("a");
+    link.href = url;
+    link.textContent = kind;
+    link.setAttribute("download", "");
+    item.append(link, ` (${(bytes / 1024).toFixed(1)} KiB)`);
+    return item;
+  }));
+}
+
+async function show(slug) {
+  const seq = sequences.find((s) => s.slug === slug);
+  picker.value = slug;
+  listDownloads(seq.downloads);
+  if (viewer && seq.mesh_url) viewer.show(seq.mesh_url);
+  else if (viewer) {
+    viewer.clear();
+    meshStatus.textContent = "No mesh for this sequence.";
+  }
+  const response = await fetch(seq.plots_url);
+  if (!response.ok) {
+    placeholder("plot-trajectory", `Cannot load the plot data: HTTP ${response.status}`);
+    return;
+  }
+  const plots = await response.json();
+  document.getElementById("plot-problems").textContent = plots.problems.join(" · ");
+  drawTrajectory(plots.trajectory);
+  drawCurve("plot-psnr", plots.curves?.psnr, "PSNR [dB]");
+  drawCurve("plot-depth", plots.curves?.depth_l1_cm, "Depth L1 [cm]");
+}
+
+picker.addEventListener("change", () => show(picker.value));
+for (const link of document.querySelectorAll("[data-pick]")) {
+  if (sequences.some((s) => s.slug === link.dataset.pick)) link.addEventListener("click", () => show(link.dataset.pick));
+}
+show(sequences[0].slug);
