@@ -73,21 +73,28 @@ def visible_vertices(mesh: trimesh.Trimesh, c2ws: np.ndarray, intrinsics: Intrin
 
 
 def _pixel_centre_directions(intrinsics: Intrinsics) -> np.ndarray:
-    """[H, W, 3] OpenGL camera-frame rays through pixel centres, |z| = 1 so the hit distance is z-depth.
+    """[H*W, 3] OpenGL camera-frame rays through pixel centres (row-major), |z| = 1 so a hit distance is z-depth.
 
     Centres (u + 0.5, v + 0.5), as a rasteriser samples: the depth test looks up pixel floor(u), and
     this ray is the one through the middle of the interval [floor(u), floor(u) + 1) it stands for.
     """
     v, u = np.meshgrid(np.arange(intrinsics.height) + 0.5, np.arange(intrinsics.width) + 0.5, indexing="ij")
-    return np.stack(
-        [(u - intrinsics.cx) / intrinsics.fx, -(v - intrinsics.cy) / intrinsics.fy, -np.ones_like(u)], axis=-1
-    )
+    directions = [(u - intrinsics.cx) / intrinsics.fx, -(v - intrinsics.cy) / intrinsics.fy, -np.ones_like(u)]
+    return np.stack(directions, axis=-1).reshape(-1, 3)
+
+
+def _stacked_transforms(transforms: np.ndarray) -> np.ndarray:
+    """[K, 3, C] -> [C, K*3] so that `points [P, C] @ result` applies all K transforms in one matrix product.
+
+    One BLAS product with 3K columns is an order of magnitude faster than a batched [K, P, 3] product.
+    """
+    return transforms.transpose(2, 0, 1).reshape(transforms.shape[2], -1)
 
 
 def _render_depth(scene: o3d.t.geometry.RaycastingScene, c2ws: np.ndarray, pixel_rays: np.ndarray) -> np.ndarray:
-    """[K, H, W] z-depth of the scene seen from each c2w; 0 where the ray hits nothing."""
-    directions = np.einsum("kij,hwj->khwi", c2ws[:, :3, :3], pixel_rays)
-    origins = np.broadcast_to(c2ws[:, None, None, :3, 3], directions.shape)
+    """[H*W, K] z-depth of the scene seen through each pixel of each view c2ws[k]; 0 where nothing is hit."""
+    directions = (pixel_rays @ _stacked_transforms(c2ws[:, :3, :3])).reshape(len(pixel_rays), len(c2ws), 3)
+    origins = np.broadcast_to(c2ws[:, :3, 3], directions.shape)
     rays = np.concatenate([origins, directions], axis=-1).astype(np.float32)
     depth = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
     depth[~np.isfinite(depth)] = 0.0
@@ -97,9 +104,10 @@ def _render_depth(scene: o3d.t.geometry.RaycastingScene, c2ws: np.ndarray, pixel
 def _visible_in_any(
     vertices: np.ndarray, c2ws: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, eps: float
 ) -> np.ndarray:
-    """[V] bool: vertex is in the frustum of, and not hidden behind depth[k] in, some view k."""
+    """[V] bool: vertex is in the frustum of, and not hidden behind depth[:, k] in, some view k."""
+    homogeneous = np.concatenate([vertices, np.ones((len(vertices), 1))], axis=1)
     w2c = np.linalg.inv(c2ws)
-    cam = np.einsum("kij,vj->kvi", w2c[:, :3, :3], vertices) + w2c[:, None, :3, 3]  # [K, V, 3] OpenGL
+    cam = (homogeneous @ _stacked_transforms(w2c[:, :3, :])).reshape(len(vertices), len(c2ws), 3)  # OpenGL
     x, y, z = cam[..., 0], -cam[..., 1], -cam[..., 2]  # OpenCV axes: y down, z forward
     in_front = z > 0
     z_safe = np.where(in_front, z, 1.0)
@@ -108,5 +116,5 @@ def _visible_in_any(
     in_frustum = in_front & (u >= 0) & (u <= intrinsics.width - 1) & (v >= 0) & (v <= intrinsics.height - 1)
     col = np.clip(np.floor(u), 0, intrinsics.width - 1).astype(np.int64)
     row = np.clip(np.floor(v), 0, intrinsics.height - 1).astype(np.int64)
-    surface = depth[np.arange(len(c2ws))[:, None], row, col]
-    return (in_frustum & (z < surface + eps)).any(axis=0)
+    surface = depth[row * intrinsics.width + col, np.arange(len(c2ws))]
+    return (in_frustum & (z < surface + eps)).any(axis=1)

@@ -242,6 +242,8 @@ def match_frames(
     closest wins, and rows without a match are left out.
     """
     stamps = np.asarray(stamps, dtype=np.float64).reshape(-1)
+    if len(stamps) == 0:
+        raise ValueError("the trajectory holds no poses")
     if np.all(stamps == np.round(stamps)) and stamps.min() >= 0 and stamps.max() < n_frames:
         indices = stamps.astype(np.int64)
         if len(np.unique(indices)) != len(indices):
@@ -252,13 +254,14 @@ def match_frames(
             f"the trajectory's stamps are not frame indices 0..{n_frames - 1} and the sequence has no timestamps "
             f"to match them against; write frame indices as the first column"
         )
-    frame_timestamps = np.asarray(frame_timestamps, dtype=np.float64)
+    frame_timestamps = np.asarray(frame_timestamps, dtype=np.float64).reshape(-1)
+    if len(frame_timestamps) == 0:
+        raise ValueError("the sequence has no frame timestamps to match the trajectory against")
     order = np.argsort(frame_timestamps)
     sorted_times = frame_timestamps[order]
-    right = np.clip(np.searchsorted(sorted_times, stamps), 1, len(sorted_times) - 1)
-    left = right - 1
-    if len(sorted_times) == 1:
-        left = right = np.zeros_like(right)
+    last = len(sorted_times) - 1
+    right = np.clip(np.searchsorted(sorted_times, stamps), 0, last)  # first frame at or after each stamp
+    left = np.clip(right - 1, 0, last)
     nearest = np.where(np.abs(sorted_times[left] - stamps) <= np.abs(sorted_times[right] - stamps), left, right)
     gap = np.abs(sorted_times[nearest] - stamps)
     rows = np.flatnonzero(gap <= max_difference)
