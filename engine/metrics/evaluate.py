@@ -115,7 +115,7 @@ def format_metrics_table(metrics: dict[str, float]) -> str:
     keys = [k for k in METRIC_LABELS if k in metrics] + [k for k in metrics if k not in METRIC_LABELS]
     labels = [METRIC_LABELS.get(k, k) for k in keys]
     width = max([len("metric"), *map(len, labels)])
-    lines = [f"{'metric':<{width}}  value", f"{'-' * width}  {'-' * 10}"]
+    lines = [f"{'metric':<{width}}  {'value':>10}", f"{'-' * width}  {'-' * 10}"]
     for key, label in zip(keys, labels):
         value = metrics[key]
         shown = "-" if value is None or not math.isfinite(value) else f"{value:.3f}"

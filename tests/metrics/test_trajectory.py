@@ -207,6 +207,9 @@ def test_match_frames_by_index_and_by_nearest_timestamp():
     np.testing.assert_array_equal(frames, [0, 1, 2])
     np.testing.assert_array_equal(rows, [0, 1, 3])
 
+    rows, frames = match_frames(np.array([5.001]), n_frames=1, frame_timestamps=np.array([5.0]))
+    np.testing.assert_array_equal(frames, [0])
+
     with pytest.raises(ValueError, match="no timestamps"):
         match_frames(np.array([0.5, 1.5]), n_frames=4)
     with pytest.raises(ValueError, match="within 0.02 s"):
