@@ -62,12 +62,11 @@ def visible_vertices(mesh: trimesh.Trimesh, c2ws: np.ndarray, intrinsics: Intrin
     pixel_rays = _pixel_centre_directions(intrinsics)
     views_per_chunk = max(1, _CHUNK_ELEMENTS // max(intrinsics.width * intrinsics.height, len(vertices)))
     for start in range(0, len(c2ws), views_per_chunk):
-        poses = c2ws[start : start + views_per_chunk]
-        depth = _render_depth(scene, poses, pixel_rays)
-        # vertices already seen need no further test
-        todo = np.flatnonzero(~visible)
+        todo = np.flatnonzero(~visible)  # vertices already seen need no further test
         if len(todo) == 0:
             break
+        poses = c2ws[start : start + views_per_chunk]
+        depth = _render_depth(scene, poses, pixel_rays)
         visible[todo] = _visible_in_any(vertices[todo], poses, depth, intrinsics, eps)
     return visible
 
