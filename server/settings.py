@@ -32,6 +32,7 @@ class Settings(BaseSettings):
     max_claims: int = Field(3, ge=1, description="claims of one run before the sweeper fails it")
     sweep_interval_s: float = Field(15.0, gt=0, description="how often the API process runs the sweeper")
     requeue_after_s: float = Field(300.0, gt=0, description="re-send a queued run's message after this long")
+    eval_samples: int = Field(200_000, ge=1000, description="surface samples per mesh for Acc/Comp (protocol: 200k)")
     public_url: str = Field("http://127.0.0.1:8000", description="base URL printed in messages and the demo")
 
     @model_validator(mode="after")

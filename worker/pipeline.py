@@ -172,25 +172,26 @@ def write_progress(factory: sessionmaker[Session], run_id: int, sequence_id: int
 
 
 def ensure_synthetic(settings: Settings, spec: ScenarioSpec, sequence_slug: str) -> Path:
-    """Generate a synthetic scenario's sequence on first use (into a temporary folder, then renamed)."""
+    """A synthetic scenario's sequence folder, generated on first use (in a temporary folder, then renamed)."""
+    from engine.data import find_sequences
     from engine.data.synthetic import generate_scene
 
     seq, synth = spec.sequence(sequence_slug), spec.synthetic
     final = settings.generated_root / spec.dataset / seq.path
-    if final.exists():
-        return final
-    tmp = final.with_name(f".{final.name}.tmp-{uuid.uuid4().hex}")
-    tmp.parent.mkdir(parents=True, exist_ok=True)
-    generate_scene(tmp, kind=synth.kind, frames=synth.frames, width=synth.width, height=synth.height,
-                   seed=seq.seed, fmt=synth.format)
-    try:
-        tmp.rename(final)
-    except OSError:  # another worker generated it first: theirs is identical (same seed)
-        shutil.rmtree(tmp, ignore_errors=True)
-    return final
+    if not final.exists():
+        tmp = final.with_name(f".{final.name}.tmp-{uuid.uuid4().hex}")
+        tmp.mkdir(parents=True)
+        generate_scene(tmp, kind=synth.kind, frames=synth.frames, width=synth.width, height=synth.height,
+                       seed=seq.seed, fmt=synth.format, progress=False)
+        try:
+            tmp.rename(final)
+        except OSError:  # another worker generated it first: theirs is identical (same seed)
+            shutil.rmtree(tmp, ignore_errors=True)
+    return find_sequences(final)[0]  # the replica layout keeps the scene one folder down, beside its mesh
 
 
-def run_engine_sequence(config: dict[str, Any], sequence_dir: Path, out_dir: Path, monitor: RunMonitor) -> Outcome:
+def run_engine_sequence(config: dict[str, Any], sequence_dir: Path, out_dir: Path, monitor: RunMonitor,
+                        eval_samples: int) -> Outcome:
     """Run the engine on one sequence, evaluate it against ground truth and write its artifacts to out_dir."""
     from engine import run_sequence
     from engine.config import validate_config
@@ -205,14 +206,16 @@ def run_engine_sequence(config: dict[str, Any], sequence_dir: Path, out_dir: Pat
     paths = result.write(out_dir)
     if result.status in ("succeeded", "diverged"):
         try:
-            result.metrics = evaluate_run(sequence, result.trajectory, result.frame_indices, paths.get("mesh"))
+            result.metrics = evaluate_run(sequence, result.trajectory, result.frame_indices, paths.get("mesh"),
+                                          n_samples=eval_samples)
         except ValueError as exc:  # e.g. a diverged run's mesh that no camera sees: keep the run's numbers
             result.log.append(f"evaluation failed: {exc}")
         paths = result.write(out_dir)  # again, now with the metrics in metrics.json
     return Outcome(result.status, result.error, result.summary(), paths)
 
 
-def evaluate_external_sequence(sequence_dir: Path, mesh: Path, trajectory: Path, out_dir: Path) -> Outcome:
+def evaluate_external_sequence(sequence_dir: Path, mesh: Path, trajectory: Path, out_dir: Path,
+                               eval_samples: int) -> Outcome:
     """Score an uploaded mesh and trajectory with the same metrics as engine runs."""
     import json
 
@@ -221,7 +224,7 @@ def evaluate_external_sequence(sequence_dir: Path, mesh: Path, trajectory: Path,
 
     sequence = open_sequence(sequence_dir)
     c2w, frames = load_trajectory_for(sequence, trajectory)
-    metrics = evaluate_run(sequence, c2w, frames, mesh)
+    metrics = evaluate_run(sequence, c2w, frames, mesh, n_samples=eval_samples)
     out_dir.mkdir(parents=True, exist_ok=True)
     files = {"mesh": out_dir / "mesh.ply", "trajectory_tum": out_dir / "trajectory.txt",
              "metrics": out_dir / "metrics.json"}
@@ -345,8 +348,8 @@ def _run_one(settings: Settings, spec: ScenarioSpec, slug: str, sequence_dir: Pa
             raise FileNotFoundError(f"dataset {spec.dataset!r} is no longer registered or lacks {slug!r}")
         if kind == "external":
             return evaluate_external_sequence(sequence_dir, uploads[(slug, "mesh")], uploads[(slug, "trajectory")],
-                                              out_dir)
-        return run_engine_sequence(config, sequence_dir, out_dir, monitor)
+                                              out_dir, settings.eval_samples)
+        return run_engine_sequence(config, sequence_dir, out_dir, monitor, settings.eval_samples)
     except (ClaimLost, SoftTimeLimitExceeded):
         raise
     except Exception as exc:
