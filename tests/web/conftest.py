@@ -112,6 +112,10 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
         curves = {"psnr": [18.0 + 10 * (1 - np.exp(-i / 8)) for i in range(40)],
                   "depth_l1_cm": [6.0 * np.exp(-i / 10) + 1.0 for i in range(40)], "loss": []}
         _attach(services, s, run_a, room0, "curves", lambda p: p.write_text(json.dumps(curves)))
+        # a practical run's trajectory, whose dataset (neuralrgbd) is not registered on this server
+        br = next(q for q in scenarios["practical"].sequences if q.slug == "br")
+        _attach(services, s, s.get(models.Run, ids["P1"]), br, "trajectory_tum",
+                lambda p: write_tum_trajectory(p, est, np.arange(GT_FRAMES, dtype=float)))
         office4 = next(q for q in scenarios["lab"].sequences if q.slug == FAILED_SEQUENCE)
         _attach(services, s, failed, office4, "log", lambda p: p.write_text(FAILED_LOG + "\n"))
     return ids

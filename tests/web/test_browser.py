@@ -1,0 +1,204 @@
+"""The pages in a real headless Chromium against the app on loopback (see conftest.py and web_scene.py).
+
+Every test's page fixture also asserts that no request left 127.0.0.1 and that no script raised.
+"""
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+from PIL import Image
+from web_scene import FAILED_ERROR, FAILED_SEQUENCE, sequence_offsets
+
+pytestmark = pytest.mark.browser
+
+# hand-ranked from web_scene.LAB_RUNS: (best, second) per column; the lab layout marks two places
+LAB_MARKS = {
+    "acc_cm": ("D", "A"), "comp_cm": ("D", "E"), "comp_ratio": ("D", "A"), "ate_cm": ("D", "A"),
+    "procedural_psnr": ("B", "A"), "procedural_depth_l1_cm": ("A", "B"), "tracking_ms": ("B", "D"),
+    "mapping_ms": ("A", "B"),
+}
+# marked places: A 6 (2 firsts), D 5 (4 firsts), B 4, E 1, C none
+LAB_TOP5 = {"A": "1", "D": "2", "B": "3", "E": "4"}
+# the practical layout marks a third place in its target columns only
+PRACTICAL_THIRDS = {"ate_cm": "P1", "procedural_psnr": "P4", "procedural_depth_l1_cm": "P3"}
+MESH_BACKGROUND = np.array([245, 245, 247])  # mesh-viewer.js BACKGROUND in 8 bits
+
+
+def board_rows(site, page) -> list[str]:
+    """The seeded names of the board's rows, top to bottom."""
+    names = {run_id: name for name, run_id in site.runs.items()}
+    ids = page.eval_on_selector_all("#leaderboard tbody tr[data-run]", "rows => rows.map(r => Number(r.dataset.run))")
+    return [names[i] for i in ids]
+
+
+def marked(site, page, mark: str) -> dict[str, list[str]]:
+    """metric key -> seeded names of the rows whose cell in that column carries `mark`."""
+    names = {run_id: name for name, run_id in site.runs.items()}
+    cells = page.eval_on_selector_all(
+        f"#leaderboard td.{mark}", "cells => cells.map(c => [c.dataset.key, Number(c.closest('tr').dataset.run)])")
+    out: dict[str, list[str]] = {}
+    for key, run_id in cells:
+        out.setdefault(key, []).append(names[run_id])
+    return out
+
+
+def cell(site, page, run: str, key: str):
+    return page.locator(f'#leaderboard tr[data-run="{site.runs[run]}"] td[data-key="{key}"]')
+
+
+def foreground(png: bytes) -> np.ndarray:
+    """The pixels of a screenshot that differ clearly from the viewer's background colour."""
+    pixels = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    return pixels[np.abs(pixels - MESH_BACKGROUND).max(axis=-1) > 12]
+
+
+def test_lab_board_shows_the_rows_grouped_with_the_papers_marks(site, page, artifacts_dir):
+    page.goto(site.url("/scenarios/lab"))
+    assert board_rows(site, page) == ["C", "A", "B", "D", "E"]  # by G, then F in the paper's order
+    groups = page.eval_on_selector_all("#leaderboard td.g", "cells => cells.map(c => [c.textContent, c.rowSpan])")
+    assert groups == [["SDF(direct)", 3], ["SDF(density)", 2]]
+    assert cell(site, page, "A", "ate_cm").inner_text() == "1.37"
+    assert cell(site, page, "B", "tracking_ms").inner_text() == "197"
+
+    best, second = marked(site, page, "best"), marked(site, page, "second")
+    assert best == {key: [b] for key, (b, _) in LAB_MARKS.items()}
+    assert second == {key: [s] for key, (_, s) in LAB_MARKS.items()}
+    assert marked(site, page, "third") == {}
+    style = "c => { const s = getComputedStyle(c); return [s.fontWeight, s.color, s.textDecorationLine]; }"
+    assert cell(site, page, "D", "ate_cm").evaluate(style) == ["700", "rgb(29, 35, 48)", "none"]  # bold
+    assert cell(site, page, "A", "ate_cm").evaluate(style) == ["700", "rgb(31, 95, 209)", "none"]  # blue bold
+    assert cell(site, page, "C", "ate_cm").evaluate(style)[0] == "400"
+
+    tops = page.eval_on_selector_all(
+        "#leaderboard sup.top5", "sups => sups.map(s => [Number(s.closest('tr').dataset.run), s.textContent])")
+    names = {run_id: name for name, run_id in site.runs.items()}
+    assert {names[run_id]: mark for run_id, mark in tops} == LAB_TOP5
+    in_progress = page.locator("#in-progress tbody tr").all_inner_texts()
+    assert len(in_progress) == 2 and "run R" in in_progress[0] and "run Q" in in_progress[1]
+    page.screenshot(path=artifacts_dir / "board-lab.png", full_page=True)
+
+
+def test_practical_board_underlines_third_places_in_its_target_columns(site, page):
+    page.goto(site.url("/scenarios/practical"))
+    assert marked(site, page, "third") == {key: [run] for key, run in PRACTICAL_THIRDS.items()}
+    decoration = cell(site, page, "P1", "ate_cm").evaluate("c => getComputedStyle(c).textDecorationLine")
+    assert decoration == "underline"
+
+
+def test_sorting_by_ate_reorders_the_rows(site, page):
+    page.goto(site.url("/scenarios/lab"))
+    ate_head = page.locator('#leaderboard th[data-key="ate_cm"]')
+    with page.expect_navigation():
+        ate_head.locator("a").click()
+    assert board_rows(site, page) == ["D", "A", "B", "E", "C"]  # 1.31 1.37 1.40 1.49 14.41
+    assert page.locator('#leaderboard th[data-key="ate_cm"]').get_attribute("aria-sort") == "ascending"
+    assert page.locator("#leaderboard td.g").count() == 0  # a sorted board is not grouped by G
+    with page.expect_navigation():
+        page.locator('#leaderboard th[data-key="ate_cm"] a').click()
+    assert board_rows(site, page) == ["C", "E", "B", "A", "D"]
+    assert page.locator('#leaderboard th[data-key="ate_cm"]').get_attribute("aria-sort") == "descending"
+    with page.expect_navigation():  # higher is better: the first click puts the best PSNR first
+        page.locator('#leaderboard th[data-key="procedural_psnr"] a').click()
+    assert board_rows(site, page) == ["B", "A", "D", "E", "C"]
+
+
+def test_filters_and_per_sequence_columns(site, page):
+    page.goto(site.url("/scenarios/lab"))
+    with page.expect_navigation():
+        page.select_option('select[name="g"]', "SDF(density)")
+    assert board_rows(site, page) == ["D", "E"]
+    with page.expect_navigation():
+        page.select_option('select[name="per_sequence"]', "ate_cm")
+    assert board_rows(site, page) == ["D", "E"]  # the filter stays
+    heads = page.locator("#leaderboard thead th.per-sequence").all_inner_texts()
+    assert heads[1:] == ["room0", "room1", "room2", "office0", "office1", "office2", "office3", "office4"]
+    row = page.locator(f'#leaderboard tr[data-run="{site.runs["D"]}"] td.per-sequence').all_inner_texts()
+    assert row == [f"{1.31 + offset:.2f}" for offset in sequence_offsets(8)]
+    with page.expect_navigation():
+        page.select_option('select[name="f"]', "Tri.")
+    assert board_rows(site, page) == ["E"]
+
+
+def test_run_page_draws_the_trajectory_curves_and_an_interactive_mesh(site, page, artifacts_dir):
+    page.goto(site.url(f"/runs/{site.runs['A']}"))
+    page.wait_for_selector("#mesh-viewer[data-state=ready]", timeout=20_000)
+    page.wait_for_selector("#plot-trajectory svg")
+    series = page.eval_on_selector_all("#plot-trajectory svg g[data-series]", "gs => gs.map(g => g.dataset.series)")
+    assert series == ["ground truth", "estimate (aligned)"]
+    assert page.locator("#plot-trajectory polyline").count() == 2
+    assert "ATE RMSE 1.00 cm" in page.locator("#plot-error svg").text_content()
+    for plot in ("#plot-psnr", "#plot-depth"):
+        points = page.locator(f"{plot} polyline").get_attribute("points").split()
+        assert len(points) == 40  # one per mapping iteration of curves.json
+    assert page.locator("#mesh-status").inner_text().startswith("642 vertices, 1,280 triangles")
+    assert page.locator("#downloads a").all_inner_texts() == ["curves", "mesh", "trajectory_tum"]
+    page.wait_for_timeout(200)  # let the first frame reach the compositor
+
+    canvas = page.locator("#mesh-viewer")
+    first = canvas.screenshot()
+    mesh = foreground(first)
+    box = canvas.bounding_box()
+    assert len(mesh) > 0.05 * box["width"] * box["height"]  # the mesh covers a good part of the canvas
+    assert len(np.unique(mesh // 16, axis=0)) > 20  # in many vertex colours, not one flat colour
+    page.screenshot(path=artifacts_dir / "run-page.png", full_page=True)
+
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.mouse.down()
+    page.mouse.move(box["x"] + box["width"] / 2 + 150, box["y"] + box["height"] / 2 + 40, steps=5)
+    page.mouse.up()
+    page.wait_for_timeout(200)
+    rotated = canvas.screenshot()
+    assert rotated != first  # dragging turned the mesh
+    page.mouse.wheel(0, -600)
+    page.wait_for_timeout(200)
+    assert len(foreground(canvas.screenshot())) > 1.5 * len(mesh)  # zoomed in: the mesh fills more of it
+
+
+def test_a_failed_sequence_shows_its_error_and_log(site, page):
+    page.goto(site.url(f"/runs/{site.runs['J']}"))
+    assert page.locator("#run-page [data-status]").first.inner_text() == "partial"
+    row = page.locator(f'#sequence-table tr[data-sequence="{FAILED_SEQUENCE}"]')
+    assert row.locator("td.fail").inner_text() == "fail"
+    error = page.locator(f'tr[data-sequence-error="{FAILED_SEQUENCE}"]')
+    assert error.locator(".error-message").inner_text() == FAILED_ERROR
+    log = error.locator("pre.log")
+    assert not log.is_visible()
+    error.locator("summary").click()
+    assert "frame 12 loss nan" in log.inner_text()
+    assert page.locator(f'#sequence-table tr[data-sequence="room0"] [data-status]').inner_text() == "succeeded"
+
+
+def test_live_progress_comes_from_the_json_api(site, page):
+    with page.expect_response(lambda r: r.url.endswith(f"/api/v1/runs/{site.runs['R']}")):
+        page.goto(site.url("/"))
+    row = page.locator(f'#latest-runs tr[data-live-run="/api/v1/runs/{site.runs["R"]}"]')
+    page.wait_for_function("row => row.querySelector('[data-progress] progress') !== null", arg=row.element_handle())
+    assert "0/8 sequences · room0: tracking frame 10/20 · ATE so far 0.84 cm" in row.inner_text()
+    fraction = row.locator("progress").evaluate("p => p.value")
+    assert fraction == pytest.approx((10 / 20) / 8)
+
+    page.goto(site.url(f"/runs/{site.runs['R']}"))
+    room0 = page.locator('#sequence-table tr[data-sequence="room0"] [data-status]')
+    page.wait_for_function("s => s.textContent === 'running'", arg=room0.element_handle())
+    assert page.locator('#sequence-table tr[data-sequence="room1"] [data-status]').inner_text() == "pending"
+
+
+def test_compare_two_runs_picked_on_the_board(site, page):
+    page.goto(site.url("/scenarios/lab"))
+    for name in ("A", "D"):
+        page.locator(f'#leaderboard tr[data-run="{site.runs[name]}"] input[type=checkbox]').check()
+    with page.expect_navigation():
+        page.get_by_role("button", name="Compare selected runs").click()
+    assert page.url.endswith(f"/compare?run={site.runs['A']}&run={site.runs['D']}")
+    mean = lambda key: page.locator(f'#compare-table tr[data-metric="{key}"][data-sequence="mean"] td')  # noqa: E731
+    ate = mean("ate_cm")
+    assert ate.nth(1).inner_text() == "1.37" and ate.nth(2).inner_text() == "1.31 (-0.06)"
+    assert ate.nth(2).get_attribute("class") == "better"
+    psnr = mean("procedural_psnr")
+    assert psnr.nth(2).inner_text() == "27.77 (-0.11)" and psnr.nth(2).get_attribute("class") == "worse"
+    room0 = page.locator('#compare-table tr[data-metric="ate_cm"][data-sequence="room0"] td').all_inner_texts()
+    assert room0[1:] == [f"{1.37 - 0.35:.2f}", f"{1.31 - 0.35:.2f} (-0.06)"]
+    differing = page.locator("#compare-config tbody code").all_inner_texts()
+    assert "renderer.type" in differing and '"sdf_density"' in differing

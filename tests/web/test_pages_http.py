@@ -1,0 +1,120 @@
+"""The pages over plain HTTP: error pages that say what to fix, downloads, plot data, server-side paging."""
+from __future__ import annotations
+
+import json
+
+import httpx
+import pytest
+from web_scene import GT_FRAMES
+
+from server.routers import pages
+
+
+def get(site, path: str) -> httpx.Response:
+    return httpx.get(site.url(path), timeout=30)
+
+
+@pytest.mark.parametrize(("path", "status", "says"), [
+    ("/scenarios/nope", 404, "There is no scenario &#39;nope&#39;. The scenarios are: lab, practical"),
+    ("/scenarios/lab?sort=speed", 400, "sort by one of: g, f, method, acc_cm"),
+    ("/scenarios/lab?order=up", 400, "order=&#39;up&#39;: use asc or desc"),
+    ("/scenarios/lab?per_sequence=fps", 400, "per_sequence=&#39;fps&#39; is not a metric of this board"),
+    ("/runs?status=done", 400, "use one of: active, queued, running"),
+    ("/runs?scenario=nope", 404, "There is no scenario &#39;nope&#39;"),
+    ("/runs/999999", 404, "There is no run 999999. The runs are listed at /runs."),
+])
+def test_bad_page_requests_get_an_html_page_naming_the_fix(site, path, status, says):
+    response = get(site, path)
+    assert response.status_code == status
+    assert response.headers["content-type"].startswith("text/html")
+    assert says in response.text
+
+
+def test_compare_needs_two_runs_of_one_scenario(site):
+    one = get(site, f"/compare?run={site.runs['A']}")
+    assert one.status_code == 400 and "at least two different runs" in one.text
+    mixed = get(site, f"/compare?run={site.runs['A']}&run={site.runs['P1']}")
+    assert mixed.status_code == 400 and "different scenarios (lab, practical)" in mixed.text
+    missing = get(site, f"/compare?run={site.runs['A']}&run=999999")
+    assert missing.status_code == 404 and "There is no run 999999" in missing.text
+
+
+def test_config_download_is_the_submitted_config(site):
+    from server import models
+    from server.db import session_scope
+
+    response = get(site, f"/runs/{site.runs['A']}/config.json")
+    assert response.status_code == 200
+    assert response.headers["content-disposition"] == f'attachment; filename="run-{site.runs["A"]}-config.json"'
+    with session_scope(site.services.factory) as s:
+        stored = s.get(models.Run, site.runs["A"]).submission.config
+    assert json.loads(response.text) == stored
+    assert json.loads(response.text)["field"]["type"] == "dense"
+
+
+def test_the_viewer_gets_a_small_mesh_as_stored(site):
+    from server import models
+    from server.db import session_scope
+
+    response = get(site, f"/runs/{site.runs['A']}/sequences/room0/mesh.ply")
+    assert response.status_code == 200
+    with session_scope(site.services.factory) as s:
+        artifact = next(a for a in s.get(models.Run, site.runs["A"]).artifacts if a.kind == "mesh")
+        stored = site.services.store.path(artifact.relpath).read_bytes()
+    assert response.content == stored  # 1280 triangles: under the decimation limit
+    absent = get(site, f"/runs/{site.runs['A']}/sequences/room1/mesh.ply")
+    assert absent.status_code == 404 and "has no mesh for sequence 'room1'" in absent.json()["detail"]
+
+
+def test_plot_data_of_a_sequence_with_ground_truth(site):
+    body = get(site, f"/runs/{site.runs['A']}/sequences/room0/plots.json").json()
+    assert body["problems"] == []
+    trajectory = body["trajectory"]
+    assert trajectory["axes"] == ["x", "y"] and trajectory["frames"] == list(range(GT_FRAMES))
+    assert trajectory["ate_rmse_cm"] == pytest.approx(1.0, abs=1e-6)
+    assert len(body["curves"]["psnr"]) == len(body["curves"]["depth_l1_cm"]) == 40
+    assert body["curves"]["psnr"][0] == pytest.approx(18.0)
+
+
+def test_plot_data_says_why_the_ground_truth_is_missing(site):
+    body = get(site, f"/runs/{site.runs['P1']}/sequences/br/plots.json").json()
+    assert body["problems"] == ["ground truth: the dataset of sequence 'br' is not registered on this server"]
+    assert body["trajectory"]["gt"] is None and len(body["trajectory"]["estimate"][0]) == GT_FRAMES
+    assert body["curves"] is None
+
+
+def test_runs_are_paged_on_the_server_newest_first(site, monkeypatch):
+    monkeypatch.setattr(pages, "RUNS_PAGE_SIZE", 5)
+    total = len(site.runs)
+    second = get(site, "/runs?page=2").text
+    newest_first = sorted(site.runs.values(), reverse=True)
+    shown = [run_id for run_id in newest_first if f'href="/runs/{run_id}"' in second]
+    assert shown == newest_first[5:10]
+    assert f"page 2 of {-(-total // 5)} · {total} in all" in second
+    assert 'href="/runs?page=1" rel="prev"' in second and 'href="/runs?page=3" rel="next"' in second
+    active = get(site, "/runs?status=active").text
+    assert f'href="/runs/{site.runs["R"]}"' in active and f'href="/runs/{site.runs["A"]}"' not in active
+
+
+def test_the_board_is_paged_and_each_page_keeps_its_g_groups(site, monkeypatch):
+    monkeypatch.setattr(pages, "BOARD_PAGE_SIZE", 2)
+    second = get(site, "/scenarios/lab?page=2").text
+    rows = [name for name in ("C", "A", "B", "D", "E") if f'data-run="{site.runs[name]}"' in second]
+    assert rows == ["B", "D"]  # grouped order C A | B D | E
+    assert second.count('class="g"') == 2  # B opens its SDF(direct) part, D its SDF(density) part
+    assert "page 2 of 3 · 5 in all" in second
+
+
+def test_pages_and_assets_name_no_other_host(site):
+    """Every URL a page or script names is on this server (no CDN); w3.org names the SVG namespace, never fetched."""
+    import re
+
+    paths = ["/", "/runs", "/scenarios/lab", f"/runs/{site.runs['A']}", "/static/js/run-page.js",
+             "/static/js/mesh-viewer.js", "/static/js/plots.js", "/static/js/ply.js", "/static/js/pages.js",
+             "/static/css/site.css"]
+    for path in paths:
+        response = get(site, path)
+        assert response.status_code == 200, path
+        foreign = [u for u in re.findall(r"(?:https?:)?//[\w.-]+", response.text)
+                   if "127.0.0.1" not in u and not u.endswith("//www.w3.org")]
+        assert not foreign, (path, foreign)
