@@ -167,5 +167,4 @@ def test_every_field_fits_a_sphere(field_type, structure):
         optimiser.step()
     with torch.no_grad():
         final = loss_on(probe).item()
-    print("RATIO", field_type, initial / final)
     assert final < initial / 10, (initial, final)
