@@ -67,7 +67,7 @@ def open_neuralrgbd(scene_dir: Path) -> ImageSequence:
     mesh = scene_dir / "gt_mesh.ply"
     return ImageSequence(
         name=scene_dir.name, format="neuralrgbd", root=scene_dir, intrinsics=intrinsics, gt_poses=gt_poses,
-        bound=published_bound("neuralrgbd", scene_dir.name), gt_mesh_path=mesh if mesh.is_file() else None,
+        bound=published_bound("neuralrgbd", scene_dir.name), gt_mesh_path=mesh,
         depth_scale=DEPTH_SCALE["neuralrgbd"],
         extra={"marching_cubes_bound": published_bound("neuralrgbd", scene_dir.name, "marching_cubes_bound")},
         rgb_paths=rgb_paths, depth_paths=depth_paths, clean_depth_paths=clean_paths,

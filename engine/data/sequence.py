@@ -71,7 +71,7 @@ class Sequence(ABC):
     intrinsics: Intrinsics
     gt_poses: np.ndarray
     bound: np.ndarray | None = None  # [3, 2] published scene bound (metres, world frame) where known
-    gt_mesh_path: Path | None = None
+    gt_mesh_path: Path | None = None  # where the format keeps the GT mesh (may not exist); None: no such place
     timestamps: np.ndarray | None = None
     depth_scale: float = 1.0
     extra: dict = field(default_factory=dict)
