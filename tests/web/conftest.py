@@ -58,14 +58,16 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
         s.add(models.Dataset(name="replica", root=str(dataset_root), sequences_found=["room0"]))
         scenarios = {sc.slug: sc for sc in s.scalars(select(models.Scenario))}
 
-        def submission(name: str, scenario: str, field_type: str, structure: str, renderer: str):
-            config = load_config(preset="quick", overrides=[
+        def submission(name: str, scenario: str, field_type: str | None, structure: str, renderer: str):
+            """An engine submission on the quick preset, or (field_type None) an external one without config."""
+            config = None if field_type is None else load_config(preset="quick", overrides=[
                 f"field.type={field_type}", f"field.structure={structure}", f"renderer.type={renderer}",
             ]).model_dump(mode="json")
             sc = scenarios[scenario]
             sub = models.Submission(
-                scenario=sc, token_id=token.id, kind="engine", method_name=f"run {name}", preset="quick",
-                overrides=[], config=config, config_sha256=hashlib.sha256(json.dumps(config).encode()).hexdigest(),
+                scenario=sc, token_id=token.id, kind="external" if config is None else "engine",
+                method_name=f"run {name}", preset=None if config is None else "quick", overrides=[], config=config,
+                config_sha256=None if config is None else hashlib.sha256(json.dumps(config).encode()).hexdigest(),
                 sequence_slugs=[q.slug for q in sc.sequences], request_sha256=hashlib.sha256(name.encode()).hexdigest(),
             )
             s.add(sub)

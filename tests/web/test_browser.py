@@ -56,9 +56,10 @@ def foreground(png: bytes) -> np.ndarray:
 
 def test_lab_board_shows_the_rows_grouped_with_the_papers_marks(site, page, artifacts_dir):
     page.goto(site.url("/scenarios/lab"))
-    assert board_rows(site, page) == ["C", "A", "B", "D", "E"]  # by G, then F in the paper's order
+    assert board_rows(site, page) == ["C", "A", "B", "D", "E", "X"]  # by G, then F in the paper's order
     groups = page.eval_on_selector_all("#leaderboard td.g", "cells => cells.map(c => [c.textContent, c.rowSpan])")
-    assert groups == [["SDF(direct)", 3], ["SDF(density)", 2]]
+    assert groups == [["SDF(direct)", 3], ["SDF(density)", 2], ["external", 1]]
+    assert "external" in page.locator(f'#leaderboard tr[data-run="{site.runs["X"]}"] td.method').inner_text()
     assert cell(site, page, "A", "ate_cm").inner_text() == "1.37"
     assert cell(site, page, "B", "tracking_ms").inner_text() == "197"
 
@@ -92,16 +93,16 @@ def test_sorting_by_ate_reorders_the_rows(site, page):
     ate_head = page.locator('#leaderboard th[data-key="ate_cm"]')
     with page.expect_navigation():
         ate_head.locator("a").click()
-    assert board_rows(site, page) == ["D", "A", "B", "E", "C"]  # 1.31 1.37 1.40 1.49 14.41
+    assert board_rows(site, page) == ["D", "A", "B", "E", "C", "X"]  # 1.31 1.37 1.40 1.49 14.41 30
     assert page.locator('#leaderboard th[data-key="ate_cm"]').get_attribute("aria-sort") == "ascending"
     assert page.locator("#leaderboard td.g").count() == 0  # a sorted board is not grouped by G
     with page.expect_navigation():
         page.locator('#leaderboard th[data-key="ate_cm"] a').click()
-    assert board_rows(site, page) == ["C", "E", "B", "A", "D"]
+    assert board_rows(site, page) == ["X", "C", "E", "B", "A", "D"]
     assert page.locator('#leaderboard th[data-key="ate_cm"]').get_attribute("aria-sort") == "descending"
     with page.expect_navigation():  # higher is better: the first click puts the best PSNR first
         page.locator('#leaderboard th[data-key="procedural_psnr"] a').click()
-    assert board_rows(site, page) == ["B", "A", "D", "E", "C"]
+    assert board_rows(site, page) == ["B", "A", "D", "E", "C", "X"]
 
 
 def test_filters_and_per_sequence_columns(site, page):
@@ -119,6 +120,11 @@ def test_filters_and_per_sequence_columns(site, page):
     with page.expect_navigation():
         page.select_option('select[name="f"]', "Tri.")
     assert board_rows(site, page) == ["E"]
+    page.goto(site.url("/scenarios/lab"))
+    assert page.locator('select[name="kind"] option').all_inner_texts() == ["all", "engine", "external"]
+    with page.expect_navigation():
+        page.select_option('select[name="kind"]', "external")
+    assert board_rows(site, page) == ["X"]
 
 
 def test_run_page_draws_the_trajectory_curves_and_an_interactive_mesh(site, page, artifacts_dir):

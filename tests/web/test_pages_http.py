@@ -99,10 +99,10 @@ def test_runs_are_paged_on_the_server_newest_first(site, monkeypatch):
 def test_the_board_is_paged_and_each_page_keeps_its_g_groups(site, monkeypatch):
     monkeypatch.setattr(pages, "BOARD_PAGE_SIZE", 2)
     second = get(site, "/scenarios/lab?page=2").text
-    rows = [name for name in ("C", "A", "B", "D", "E") if f'data-run="{site.runs[name]}"' in second]
-    assert rows == ["B", "D"]  # grouped order C A | B D | E
+    rows = [name for name in ("C", "A", "B", "D", "E", "X") if f'data-run="{site.runs[name]}"' in second]
+    assert rows == ["B", "D"]  # grouped order C A | B D | E X
     assert second.count('class="g"') == 2  # B opens its SDF(direct) part, D its SDF(density) part
-    assert "page 2 of 3 · 5 in all" in second
+    assert "page 2 of 3 · 6 in all" in second
 
 
 def test_pages_and_assets_name_no_other_host(site):
@@ -118,3 +118,19 @@ def test_pages_and_assets_name_no_other_host(site):
         foreign = [u for u in re.findall(r"(?:https?:)?//[\w.-]+", response.text)
                    if "127.0.0.1" not in u and not u.endswith("//www.w3.org")]
         assert not foreign, (path, foreign)
+
+
+def test_the_home_pages_curl_example_validates_as_it_is_printed(site):
+    """Copy-paste works: the JSON body shown for `runs/validate` is accepted by the API."""
+    import html
+    import re
+    import shlex
+
+    home = get(site, "/").text
+    command = html.unescape(re.search(r'<pre class="command" id="curl-validate">(.*?)</pre>', home, re.S).group(1))
+    words = shlex.split(command.replace("\\\n", " "))
+    assert words[:4] == ["curl", "-sS", "-X", "POST"] and words[4] == site.url("/api/v1/runs/validate")
+    body = json.loads(words[words.index("-d") + 1])
+    response = httpx.post(words[4], json=body, timeout=30)
+    assert response.status_code == 200, response.text
+    assert response.json()["config"]["field"]["type"] == "dense"

@@ -5,6 +5,7 @@ Seeded runs (metric values from the paper's Table 3, constant offsets per sequen
 so every board number is known by hand):
 
   lab:  C MLP/SDF(direct)  A Dense/SDF(direct)  B Sparse/SDF(direct)  D Dense/SDF(density)  E Tri./SDF(density)
+        X external results (worst in every column)
         plus Q queued, R running (room0 at frame 10 of 20), J partial (office4 failed with an error and a log)
   practical: P1..P4 on the Targets/Indicators layout (marks up to the third place)
 
@@ -29,13 +30,14 @@ HEIGHT_ERROR_M = 0.01
 
 LAB_KEYS = ["acc_cm", "comp_cm", "comp_ratio", "ate_cm", "procedural_psnr", "procedural_depth_l1_cm",
             "tracking_ms", "mapping_ms"]
-# name -> (field type, structure, renderer type, lab metrics in LAB_KEYS order)
+# name -> (field type, structure, renderer type, lab metrics in LAB_KEYS order); no field type: external results
 LAB_RUNS = {
     "C": ("mlp", "coupled", "sdf_direct", [11.95, 8.36, 76.82, 14.41, 24.20, 3.12, 293, 421]),
     "A": ("dense", "coupled_base", "sdf_direct", [1.65, 5.62, 83.93, 1.37, 27.88, 1.50, 288, 286]),
     "B": ("hash", "decoupled", "sdf_direct", [1.76, 5.66, 83.61, 1.40, 28.23, 1.65, 197, 300]),
     "D": ("dense", "coupled_base", "sdf_density", [1.60, 5.58, 84.01, 1.31, 27.77, 4.42, 253, 585]),
     "E": ("triplane", "decoupled", "sdf_density", [1.80, 5.59, 83.82, 1.49, 27.55, 4.51, 376, 829]),
+    "X": (None, None, None, [20.0, 15.0, 60.0, 30.0, 20.0, 9.0, 500, 900]),  # external, last in every column
 }
 PRACTICAL_KEYS = ["acc_cm", "comp_cm", "comp_ratio", "ate_cm", "procedural_psnr", "procedural_depth_l1_cm"]
 PRACTICAL_RUNS = {  # Table 4, SDF(direct)
