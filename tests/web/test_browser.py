@@ -186,8 +186,10 @@ def test_live_progress_comes_from_the_json_api(site, page):
     assert fraction == pytest.approx((10 / 20) / 8)
 
     page.goto(site.url(f"/runs/{site.runs['R']}"))
-    room0 = page.locator('#sequence-table tr[data-sequence="room0"] [data-status]')
-    page.wait_for_function("s => s.textContent === 'running'", arg=room0.element_handle())
+    room0 = page.locator('#sequence-table tr[data-sequence="room0"]')
+    page.wait_for_function("row => row.querySelector('[data-status]').textContent === 'running'",
+                           arg=room0.element_handle())
+    assert room0.locator("[data-sequence-progress]").inner_text().strip() == "tracking 10/20"
     assert page.locator('#sequence-table tr[data-sequence="room1"] [data-status]').inner_text() == "pending"
 
 

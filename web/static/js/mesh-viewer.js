@@ -25,7 +25,7 @@ void main() {
   gl_FragColor = vec4(vColor * (0.35 + 0.65 * diffuse), 1.0);
 }`;
 
-export const BACKGROUND = [0.96, 0.96, 0.97];
+const BACKGROUND = [0.96, 0.96, 0.97];
 const UNCOLOURED = [0.72, 0.74, 0.78];
 
 const sub = (a, b) => [a[0] - b[0], a[1] - b[1], a[2] - b[2]];

@@ -2,14 +2,16 @@
 
 const TERMINAL = new Set(["succeeded", "partial", "failed", "cancelled"]);
 const FINISHED_SEQUENCE = new Set(["succeeded", "diverged", "failed"]);
-const POLL_MS = 2000;
+const live = document.querySelectorAll("[data-live-run]");
+// Every followed run is one request per period: long lists poll each run less often (about 2.5 requests/s).
+const POLL_MS = 2000 * Math.max(1, live.length / 5);
 
 for (const form of document.querySelectorAll("form[data-autosubmit]")) {
   form.addEventListener("change", () => form.requestSubmit());
 }
 
 /** Fraction done and a one-line description of a run's progress, from the API's per-sequence states. */
-export function describeProgress(run) {
+function describeProgress(run) {
   const total = run.sequences.length || 1;
   const done = run.sequences.filter((s) => FINISHED_SEQUENCE.has(s.status)).length;
   const running = run.sequences.find((s) => s.status === "running" && s.total);
@@ -41,8 +43,11 @@ function render(element, run) {
     slot.replaceChildren(bar, label);
   }
   for (const seq of run.sequences) {
-    const row = element.querySelector(`tr[data-sequence="${CSS.escape(seq.sequence)}"] [data-status]`);
-    if (row) setStatus(row, seq.status);
+    const row = element.querySelector(`tr[data-sequence="${CSS.escape(seq.sequence)}"]`);
+    if (!row) continue;
+    setStatus(row.querySelector("[data-status]"), seq.status);
+    const detail = row.querySelector("[data-sequence-progress]");
+    if (detail) detail.textContent = seq.status === "running" && seq.total ? ` ${seq.stage} ${seq.frame + 1}/${seq.total}` : "";
   }
 }
 
@@ -67,4 +72,4 @@ async function follow(element) {
   }
 }
 
-document.querySelectorAll("[data-live-run]").forEach(follow);
+live.forEach(follow);

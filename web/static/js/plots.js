@@ -11,7 +11,7 @@ function element(name, attributes = {}, text) {
 }
 
 /** Round tick positions covering [lo, hi], about `count` of them. */
-export function niceTicks(lo, hi, count = 5) {
+function niceTicks(lo, hi, count = 5) {
   if (!(hi > lo)) return [lo];
   const raw = (hi - lo) / count;
   const magnitude = 10 ** Math.floor(Math.log10(raw));
