@@ -3,8 +3,9 @@
 albedo(p, m) = clip(base[m] + contrast[m] * tanh(GAIN * F(p + offset[m])), 0, 1), where each colour channel
 of F is its own random mix of N_WAVES plane waves with random directions, incommensurate random
 wavelengths (10 cm to 1.5 m) and random phases (the channels share the waves: fewer sines to evaluate).
-A sum of waves with incommensurate frequencies is not periodic, so the pattern never repeats over the room; the per-material offset makes touching parts look different; tanh sharpens the pattern into
-blotches with strong gradients, the signal photometric tracking needs. Wavelengths stay above about four
+A sum of waves with incommensurate frequencies is not periodic, so the pattern never repeats over the room;
+the per-material offset makes touching parts look different; tanh sharpens the pattern into blotches with
+strong gradients, the signal photometric tracking needs. Wavelengths stay above about four
 pixel footprints at 320x240 and room distances, so the images do not alias.
 """
 from __future__ import annotations
