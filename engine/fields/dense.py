@@ -11,10 +11,6 @@ from torch import nn
 
 from engine.fields.encoding import Encoding, axis_cells
 
-# The 8 corners of a cell as (dx, dy, dz) offsets, [8, 3].
-_CORNERS = torch.tensor([[(c >> 0) & 1, (c >> 1) & 1, (c >> 2) & 1] for c in range(8)])
-
-
 class DenseGrid(Encoding):
     """Trilinearly interpolated feature tables, one per level, indexed x + y*rx + z*rx*ry."""
 
@@ -36,17 +32,16 @@ class DenseGrid(Encoding):
         rx, ry, rz = self.vertices(level)
         return rx * ry * rz
 
-    def index(self, level: int, ijk: torch.Tensor) -> torch.Tensor:
-        """Table rows of integer vertex coordinates ijk [..., 3] (int64)."""
+    def index(self, level: int, x: torch.Tensor, y: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """Table rows of integer vertex coordinates (int64 tensors that broadcast together)."""
         rx, ry, _ = self.vertices(level)
-        return ijk[..., 0] + ijk[..., 1] * rx + ijk[..., 2] * (rx * ry)
+        return x + y * rx + z * (rx * ry)
 
     def parameter_kinds(self) -> dict[str, list[nn.Parameter]]:
         return {"grid": list(self.tables)}
 
     def forward(self, p_hat: torch.Tensor) -> torch.Tensor:
         p_hat = p_hat.clamp(0.0, 1.0)
-        corners = _CORNERS.to(p_hat.device)
         features = []
         for level, table in enumerate(self.tables):
             cells = torch.tensor(self.cells[level], device=p_hat.device)
@@ -54,9 +49,13 @@ class DenseGrid(Encoding):
             # Clamping the cell origin puts p_hat = 1 in the last cell (at weight 1), not past the grid.
             i0 = torch.minimum(q.floor().long(), cells - 1)
             frac = q - i0
-            ijk = i0[:, None, :] + corners  # [N, 8, 3]
-            # Corner weight: product over axes of frac (offset 1) or 1 - frac (offset 0).
-            w = torch.where(corners.bool(), frac[:, None, :], 1.0 - frac[:, None, :]).prod(-1)  # [N, 8]
-            rows = table[self.index(level, ijk).reshape(-1)].view(-1, 8, self.feature_dim)
-            features.append((rows * w[..., None]).sum(1))
+            # Per axis the two corner coordinates and weights [N, 2]; the 8 corners are their outer
+            # product laid out [N, z, y, x] -> [N, 8], which avoids materialising [N, 8, 3] tensors.
+            ix, iy, iz = (torch.stack([i0[:, a], i0[:, a] + 1], -1) for a in range(3))
+            wx, wy, wz = (torch.stack([1.0 - frac[:, a], frac[:, a]], -1) for a in range(3))
+            rows = self.index(level, ix[:, None, None, :], iy[:, None, :, None], iz[:, :, None, None])
+            w = wz[:, :, None, None] * wy[:, None, :, None] * wx[:, None, None, :]
+            # index_select: several times faster than advanced indexing on the CPU
+            corners = table.index_select(0, rows.reshape(-1)).view(-1, 8, self.feature_dim)
+            features.append((corners * w.reshape(-1, 8, 1)).sum(1))
         return torch.cat(features, -1)

@@ -15,13 +15,13 @@ HASH_PRIMES = (1, 2654435761, 805459861)
 _UINT32 = 0xFFFFFFFF
 
 
-def spatial_hash(ijk: torch.Tensor, table_size: int) -> torch.Tensor:
-    """instant-ngp hash of integer vertex coordinates ijk [..., 3] (int64, >= 0) into [0, table_size)."""
+def spatial_hash(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor, table_size: int) -> torch.Tensor:
+    """instant-ngp hash of integer vertex coordinates (int64 >= 0, broadcastable) into [0, table_size)."""
     # Each product stays below 2^63 for coordinates < 2^31, so int64 holds it exactly; masking to the low
     # 32 bits reproduces the uint32 wrap-around, and xor commutes with that mask.
-    h = (ijk[..., 0] * HASH_PRIMES[0]) & _UINT32
-    h = h ^ ((ijk[..., 1] * HASH_PRIMES[1]) & _UINT32)
-    h = h ^ ((ijk[..., 2] * HASH_PRIMES[2]) & _UINT32)
+    h = (x * HASH_PRIMES[0]) & _UINT32
+    h = h ^ ((y * HASH_PRIMES[1]) & _UINT32)
+    h = h ^ ((z * HASH_PRIMES[2]) & _UINT32)
     return h % table_size
 
 
@@ -38,7 +38,7 @@ class HashGrid(DenseGrid):
     def table_size(self, level: int) -> int:
         return min(super().table_size(level), self.max_rows)
 
-    def index(self, level: int, ijk: torch.Tensor) -> torch.Tensor:
+    def index(self, level: int, x: torch.Tensor, y: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         if self.hashed(level):
-            return spatial_hash(ijk, self.max_rows)
-        return super().index(level, ijk)
+            return spatial_hash(x, y, z, self.max_rows)
+        return super().index(level, x, y, z)

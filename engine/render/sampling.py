@@ -41,7 +41,7 @@ def sample_depths(
 ) -> torch.Tensor:
     """Sorted sample depths z [R, S] (S = free + surface samples) for rays with measured depth [R] (0 = none)."""
     n = cfg.samples_per_ray
-    bound = torch.as_tensor(np.asarray(bound.cpu() if isinstance(bound, torch.Tensor) else bound), dtype=rays_o.dtype, device=rays_o.device)
+    bound = torch.as_tensor(bound, dtype=rays_o.dtype, device=rays_o.device)
     has_depth = (depth > 0) & torch.isfinite(depth)
     d = torch.where(has_depth, depth, torch.zeros_like(depth))[:, None]
     t_surface = torch.linspace(0.0, 1.0, cfg.surface_samples, device=depth.device, dtype=rays_o.dtype)

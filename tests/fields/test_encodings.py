@@ -66,7 +66,7 @@ def test_hash_indices_follow_instant_ngp_hash():
     ijk = torch.tensor([[1, 2, 3], [590, 433, 339], [0, 1, 0], [7, 0, 5]])
     # (x*1 ^ y*2654435761 ^ z*805459861) mod 2^32 mod 2^19, computed by hand with Python integers;
     # e.g. (0, 1, 0): 2654435761 = 0x9E3779B1, low 19 bits 0x779B1 = 489905.
-    assert spatial_hash(ijk, 2**19).tolist() == [128476, 339040, 489905, 243182]
+    assert spatial_hash(ijk[:, 0], ijk[:, 1], ijk[:, 2], 2**19).tolist() == [128476, 339040, 489905, 243182]
 
 
 def test_hash_grid_dense_levels_then_hashed_levels():
@@ -89,12 +89,12 @@ def test_hash_grid_dense_levels_then_hashed_levels():
     for corner in np.ndindex(2, 2, 2):
         offset = torch.tensor(corner)
         weight = torch.where(offset.bool(), frac, 1 - frac).prod()
-        row = spatial_hash((i0 + offset)[None], 256)[0]
+        row = spatial_hash(*(i0 + offset), 256)
         expected += weight * grid.tables[1][row].detach()
     torch.testing.assert_close(grid(point)[0, 2:4], expected, atol=1e-6, rtol=0)
     # ... and exact at a vertex: the row its hash names.
     vertex = torch.tensor([[3 / 20, 17 / 20, 8 / 20]])
-    row = spatial_hash(torch.tensor([[3, 17, 8]]), 256)[0]
+    row = spatial_hash(torch.tensor(3), torch.tensor(17), torch.tensor(8), 256)
     torch.testing.assert_close(grid(vertex)[0, 2:4], grid.tables[1][row].detach(), atol=1e-6, rtol=0)
 
 
