@@ -12,6 +12,7 @@
 """
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -43,15 +44,11 @@ def mean_over_sequences(
 
 def rank_values(values: Sequence[float | None], direction: Direction, precision: int) -> list[int | None]:
     """Competition ranks (1, 1, 3) of values by direction, compared after rounding; None stays unranked."""
-    rounded = [None if v is None else round(float(v), precision) for v in values]
     sign = 1.0 if direction == "lower" else -1.0
-    ranks: list[int | None] = []
-    for v in rounded:
-        if v is None:
-            ranks.append(None)
-        else:
-            ranks.append(1 + sum(1 for w in rounded if w is not None and sign * w < sign * v))
-    return ranks
+    keys = [None if v is None else sign * round(float(v), precision) for v in values]
+    ordered = sorted(k for k in keys if k is not None)
+    # rank = 1 + how many values are strictly better (O(n log n), boards hold thousands of runs)
+    return [None if k is None else 1 + bisect.bisect_left(ordered, k) for k in keys]
 
 
 def rank_table(
@@ -85,8 +82,9 @@ def top_marks(
         return (len(placed), *(placed.count(place) for place in (1, 2, 3)))
 
     scores = [score(r) for r in table_ranks]
+    ordered = sorted(scores)
     out: list[int | None] = []
     for s in scores:
-        place = 1 + sum(1 for other in scores if other > s)
+        place = 1 + len(ordered) - bisect.bisect_right(ordered, s)  # 1 + rows with a strictly higher score
         out.append(place if s[0] > 0 and place <= n else None)
     return out
