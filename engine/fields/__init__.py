@@ -104,6 +104,8 @@ def build_field(cfg: FieldConfig, bound: torch.Tensor | np.ndarray) -> Field:
     Parameters are drawn from torch's global generator (seed it for reproducibility); move the field
     to the run's device with `.to(device)`.
     """
+    if cfg.type not in FIELD_BUILDERS:
+        raise ValueError(f"field type '{cfg.type}' has its own pipeline and is not built by build_field")
     return FIELD_BUILDERS[cfg.type](cfg, as_bound(bound))
 
 

@@ -29,10 +29,11 @@ class Factorisation(Encoding):
         """Per-level sums of the three line features, levels concatenated [N, C*L]."""
         g = p_hat.clamp(0.0, 1.0) * 2.0 - 1.0
         lines = list(self.lines)
-        return torch.cat(
-            [sum(sample_line(lines[3 * level + axis], g[:, axis]) for axis in range(3)) for level in range(len(self.planes.cells))],
-            -1,
-        )
+        sums = [
+            sum(sample_line(lines[3 * level + axis], g[:, axis]) for axis in range(3))
+            for level in range(len(self.planes.cells))
+        ]
+        return torch.cat(sums, -1)
 
     def forward(self, p_hat: torch.Tensor) -> torch.Tensor:
         return self.planes(p_hat) * self.line_sum(p_hat)

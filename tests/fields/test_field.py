@@ -26,6 +26,10 @@ def make_config(field_type: str, structure: str = "coupled_base", **extra):
     return FIELD_CONFIG.validate_python({"type": field_type, "structure": structure, **size, **extra})
 
 
+def linear_shapes(module: torch.nn.Module) -> list[tuple[int, int]]:
+    return [tuple(m.weight.shape) for m in module.modules() if isinstance(m, torch.nn.Linear)]
+
+
 def first_linear_input(module: torch.nn.Module, run) -> torch.Tensor:
     """The input tensor the first Linear layer of `module` sees while `run()` executes."""
     seen = []
@@ -97,21 +101,20 @@ def test_hybrid_sdf_sees_grid_plane_gamma_and_colour_sees_gamma_grid():
     torch.testing.assert_close(sdf_in, torch.cat([torch.tensor([1.0, 2, 3, 4, 1.5, 1.5]).expand(4, 6), p_hat], -1))
     torch.testing.assert_close(colour_in, torch.cat([p_hat, torch.tensor([1.0, 2, 3, 4]).expand(4, 4)], -1))
     # Decoders as spec 4.4: 9 -> 32 -> 1 and 7 -> 32 -> 3, no biases.
-    assert [tuple(m.weight.shape) for m in field.geometry.modules() if isinstance(m, torch.nn.Linear)] == [(32, 9), (1, 32)]
-    assert [tuple(m.weight.shape) for m in field.colour.modules() if isinstance(m, torch.nn.Linear)] == [(32, 7), (3, 32)]
+    assert linear_shapes(field.geometry) == [(32, 9), (1, 32)]
+    assert linear_shapes(field.colour) == [(32, 7), (3, 32)]
     assert all(m.bias is None for m in field.modules() if isinstance(m, torch.nn.Linear))
 
 
 def test_decoder_shapes_follow_the_paper():
     dense = build_field(FIELD_CONFIG.validate_python({"type": "dense", **SMALL_CELLS}), BOUND)
-    assert [tuple(m.weight.shape) for m in dense.geometry.modules() if isinstance(m, torch.nn.Linear)] == [(32, 7), (1, 32)]
+    assert linear_shapes(dense.geometry) == [(32, 7), (1, 32)]
     tri = build_field(make_config("triplane", "coupled"), BOUND)
-    linears = [m for m in tri.geometry.modules() if isinstance(m, torch.nn.Linear)]
-    assert [tuple(m.weight.shape) for m in linears] == [(32, 7), (32, 32), (16, 32)] and linears[0].bias is not None
+    assert linear_shapes(tri.geometry) == [(32, 7), (32, 32), (16, 32)] and tri.geometry.net[0].bias is not None
     assert tri.geometry.tanh
     mlp = build_field(FIELD_CONFIG.validate_python({"type": "mlp"}), BOUND)
     assert tuple(mlp.fourier.B.shape) == (3, 93) and "fourier.B" not in dict(mlp.named_parameters())
-    assert [tuple(m.weight.shape) for m in mlp.trunk if isinstance(m, torch.nn.Linear)] == [(256, 93)] + [(256, 256)] * 3
+    assert linear_shapes(mlp.trunk) == [(256, 93)] + [(256, 256)] * 3
 
 
 def test_bad_configs_name_the_key():
@@ -141,7 +144,19 @@ def test_single_level_and_hybrid_paper_sizes():
     assert cells[0] == 4 and cells[-1] == 16 and cells == sorted(cells)
 
 
-@pytest.mark.parametrize("field_type,structure", [(t, "coupled_base") for t in ["mlp", *PLAIN, "dense+tri", "hash+tri"]])
+# Each F in the structure the paper's initialisation study picks (Table 1), hybrids in their only one.
+PAPER_STRUCTURES = {
+    "mlp": "coupled",
+    "dense": "coupled_base",
+    "hash": "decoupled",
+    "triplane": "decoupled",
+    "factorisation": "decoupled",
+    "dense+tri": "coupled_base",
+    "hash+tri": "coupled_base",
+}
+
+
+@pytest.mark.parametrize("field_type,structure", PAPER_STRUCTURES.items())
 def test_every_field_fits_a_sphere(field_type, structure):
     torch.manual_seed(0)
     # A 2^10-row table makes the hash grids' fine level (17 x 17 x 11 vertices) really hashed.

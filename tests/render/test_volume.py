@@ -40,7 +40,8 @@ def camera_rays(n: int = 5):
 def test_render_plane_depth_colour_and_pose_gradient(cfg):
     field, renderer = PlaneField(), build_renderer(cfg)
     origins, dirs = camera_rays()
-    out = render_rays(field, renderer, origins, dirs, torch.full((5,), 2.0), sampling=FINE, truncation=T, bound=BOUND, progress=1.0)
+    depth = torch.full((5,), 2.0)
+    out = render_rays(field, renderer, origins, dirs, depth, sampling=FINE, truncation=T, bound=BOUND, progress=1.0)
     assert out.z.shape == out.sdf.shape == out.weights.shape == (5, 350)
     assert (out.depth - 2.0).abs().max() < 0.001
     torch.testing.assert_close(out.rgb, COLOUR.expand(5, 3), atol=2e-3, rtol=0)
