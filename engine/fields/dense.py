@@ -19,6 +19,8 @@ class DenseGrid(Encoding):
         self.feature_dim = feature_dim
         self.out_dim = feature_dim * len(cells_m)
         self.cells = [axis_cells(extent, c) for c in cells_m]
+        # the same cell counts as a device tensor, so the forward pass needs no host-to-device copy
+        self.register_buffer("cells_tensor", torch.tensor(self.cells, dtype=torch.int64), persistent=False)
         self.tables = nn.ParameterList(
             nn.Parameter(torch.empty(self.table_size(level), feature_dim).uniform_(-1e-4, 1e-4))
             for level in range(len(cells_m))
@@ -44,7 +46,7 @@ class DenseGrid(Encoding):
         p_hat = p_hat.clamp(0.0, 1.0)
         features = []
         for level, table in enumerate(self.tables):
-            cells = torch.tensor(self.cells[level], device=p_hat.device)
+            cells = self.cells_tensor[level]
             q = p_hat * cells
             # Clamping the cell origin puts p_hat = 1 in the last cell (at weight 1), not past the grid.
             i0 = torch.minimum(q.floor().long(), cells - 1)

@@ -37,11 +37,6 @@ class Field(nn.Module):
         self.register_buffer("bound_min", b[:, 0].float())
         self.register_buffer("bound_size", (b[:, 1] - b[:, 0]).float())
 
-    @property
-    def extent(self) -> torch.Tensor:
-        """Box edge lengths in metres [3] (float64 on the CPU)."""
-        return self.bound_size.double().cpu()
-
     def normalise(self, points: torch.Tensor) -> torch.Tensor:
         """p_hat = (p - b_min) / (b_max - b_min): the box maps to [0, 1]^3."""
         return (points - self.bound_min) / self.bound_size

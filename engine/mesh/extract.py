@@ -15,9 +15,10 @@ from engine.fields.field import Field, as_bound
 from engine.results import Mesh
 
 
-def _query(fn, points: np.ndarray, chunk: int, device: torch.device) -> list[torch.Tensor]:
+def _query(fn, points: np.ndarray, chunk: int, device: torch.device) -> torch.Tensor:
+    """fn over points [N, 3] in chunks, without gradients; the results concatenated on the CPU."""
     with torch.no_grad():
-        return [fn(torch.from_numpy(points[i : i + chunk]).to(device)).cpu() for i in range(0, len(points), chunk)]
+        return torch.cat([fn(torch.from_numpy(points[i : i + chunk]).to(device)).cpu() for i in range(0, len(points), chunk)])
 
 
 def cube_mask(volume: np.ndarray, truncation_units: float) -> tuple[np.ndarray, bool]:
@@ -55,14 +56,19 @@ def extract_mesh(
     extent = b[:, 1] - b[:, 0]
     cells = np.maximum(np.round(extent / voxel_m + 0.0005).astype(int), 1)
     axes = [np.linspace(b[i, 0], b[i, 1], cells[i] + 1, dtype=np.float32) for i in range(3)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     device = field.bound_min.device
-    volume = torch.cat(_query(field.sdf, grid, chunk, device)).numpy().reshape(*(cells + 1))
+    # Slabs of x planes, so that the sample coordinates never exist all at once (a room at 2 cm has ~10^8).
+    slab = max(1, chunk // (len(axes[1]) * len(axes[2])))
+    slabs = []
+    for start in range(0, len(axes[0]), slab):
+        points = np.stack(np.meshgrid(axes[0][start : start + slab], axes[1], axes[2], indexing="ij"), -1)
+        slabs.append(_query(field.sdf, points.reshape(-1, 3), chunk, device).numpy().reshape(points.shape[:3]))
+    volume = np.concatenate(slabs, 0)
     mask, has_surface = cube_mask(volume, truncation_units)
     if not has_surface:
         return Mesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3)))
     spacing = tuple(float(s) for s in extent / cells)
     verts, faces, _, _ = marching_cubes(volume, 0.0, spacing=spacing, mask=mask)
     verts = (verts + b[:, 0]).astype(np.float32)
-    colours = torch.cat(_query(lambda p: field(p)[1], verts, chunk, device)).numpy()
+    colours = _query(lambda p: field(p)[1], verts, chunk, device).numpy()
     return Mesh(verts.astype(np.float64), faces.astype(np.int64), colours.astype(np.float64))
