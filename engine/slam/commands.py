@@ -1,5 +1,113 @@
-"""Subcommands of `nerfslam` for this area (see engine/cli.py)."""
+"""`nerfslam run` (one engine run on one sequence, evaluated and written) and `nerfslam schema`."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from engine.cli import UserError
 
 
 def register(sub) -> None:
-    """Add this area's subcommands to the `nerfslam` parser."""
+    """Add `run` and `schema` to the `nerfslam` parser."""
+    from engine import presets
+
+    run = sub.add_parser("run", help="run the SLAM engine on one sequence, evaluate it and write the results")
+    source = run.add_mutually_exclusive_group()
+    source.add_argument("--preset", choices=presets.names(), help="a named config (default: paper)")
+    source.add_argument("--config", type=Path, help="a YAML/JSON config file (over the paper defaults)")
+    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                     help="override one key, dotted path, e.g. --set tracking.iters=10 (repeatable)")
+    run.add_argument("--dataset", type=Path, required=True, help="the sequence folder (any supported format)")
+    run.add_argument("--out", type=Path, required=True, help="output folder (must not hold a run already)")
+    run.add_argument("--poses", metavar="gt|FILE",
+                     help="map from given poses, tracking off: 'gt' or a TUM / traj.txt trajectory file")
+    run.add_argument("--no-eval", action="store_true", help="skip the evaluation against ground truth")
+    run.set_defaults(func=run_command)
+
+    schema = sub.add_parser("schema", help="print the JSON Schema of the experiment config")
+    schema.set_defaults(func=lambda args: print(json.dumps(_schema(), indent=2)) or 0)
+
+
+def _schema() -> dict:
+    from engine.config import ExperimentConfig
+
+    return ExperimentConfig.model_json_schema()
+
+
+def _pose_overrides(poses: str | None) -> list[str]:
+    if poses is None:
+        return []
+    if poses == "gt":
+        return ["poses.source=gt"]
+    path = Path(poses)
+    if not path.is_file():
+        raise UserError(f"--poses: {path} is not a file; give 'gt' or a TUM / traj.txt trajectory file")
+    return ["poses.source=file", f"poses.path={json.dumps(str(path.resolve()))}"]
+
+
+def run_command(args) -> int:
+    """`nerfslam run`: validate everything first, then run, evaluate and write; exit 1 unless succeeded."""
+    from tqdm import tqdm
+
+    from engine.config import load_config
+    from engine.data import open_sequence
+    from engine.slam.loop import run_sequence
+
+    config = load_config(args.preset, args.config, [*args.overrides, *_pose_overrides(args.poses)])
+    if (args.out / "metrics.json").exists():
+        raise UserError(f"--out {args.out} already holds a run (metrics.json); choose another folder")
+    sequence = open_sequence(args.dataset)
+    frames = len(sequence) if config.max_frames is None else min(len(sequence), config.max_frames)
+    print(f"{sequence.name}: {len(sequence)} frames, {sequence.intrinsics.width}x{sequence.intrinsics.height}; "
+          f"F = {config.field.type}, G = {config.renderer.type}, poses = {config.poses.source}")
+    with tqdm(total=frames, unit="frame", file=sys.stderr) as bar:
+
+        def on_progress(progress) -> None:
+            bar.update(progress.frame + 1 - bar.n)
+            ate_text = "-" if progress.ate_cm is None else f"{progress.ate_cm:.2f} cm"
+            bar.set_postfix_str(f"frame {progress.frame}, loss {progress.loss:.4f}, ATE {ate_text}")
+
+        result = run_sequence(config, sequence, on_progress=on_progress)
+    for line in result.log:
+        print(line)
+    if not args.no_eval:
+        result.metrics = evaluate(sequence, result)
+    result.write(args.out)
+    _print_summary(result.summary())
+    print(f"status {result.status}" + (f": {result.error}" if result.error else "") + f"; written to {args.out}")
+    return 0 if result.status == "succeeded" else 1
+
+
+def evaluate(sequence, result) -> dict[str, float]:
+    """ATE of the final and the raw trajectory, and Acc / Comp / Comp% of the mesh, where ground truth allows."""
+    import trimesh
+
+    from engine.metrics.evaluate import evaluate_run
+
+    metrics: dict[str, float] = {}
+    try:
+        metrics.update(evaluate_run(sequence, result.trajectory, result.frame_indices, None))
+        raw = evaluate_run(sequence, result.raw_trajectory, result.frame_indices, None)
+        metrics["ate_raw_cm"] = raw["ate_cm"]
+    except ValueError as exc:
+        result.log.append(f"no ATE: {exc}")
+    mesh = result.mesh
+    if mesh is None or len(mesh.faces) == 0:
+        result.log.append("no reconstruction metrics: the run produced no surface")
+        return metrics
+    try:
+        recon = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), process=False)
+        metrics.update(evaluate_run(sequence, result.trajectory, result.frame_indices, recon))
+    except ValueError as exc:
+        result.log.append(f"no reconstruction metrics: {exc}")
+    return metrics
+
+
+def _print_summary(summary: dict) -> None:
+    from engine.metrics.evaluate import format_metrics_table
+
+    shown = {k: v for k, v in summary.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    print(format_metrics_table({k: float(v) for k, v in shown.items()}))

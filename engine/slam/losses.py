@@ -32,7 +32,7 @@ class LossTerms:
     @property
     def psnr(self) -> float:
         """PSNR (dB) of the batch colour, from the colour MSE (the paper's procedural metric)."""
-        mse = float(self.rgb)
+        mse = self.rgb.detach().item()
         return math.inf if mse <= 0 else -10.0 * math.log10(mse)
 
 
