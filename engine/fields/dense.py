@@ -11,6 +11,7 @@ from torch import nn
 
 from engine.fields.encoding import Encoding, axis_cells
 
+
 class DenseGrid(Encoding):
     """Trilinearly interpolated feature tables, one per level, indexed x + y*rx + z*rx*ry."""
 

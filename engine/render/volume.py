@@ -63,6 +63,4 @@ def render_rays(
     sdf = sdf.view(n_rays, n_samples)
     rgb = rgb.view(n_rays, n_samples, 3)
     w = renderer.weights(sdf, z, truncation=truncation, dirs=rays_d, grad=grad, progress=progress)
-    return RenderOutput(
-        rgb=(w[..., None] * rgb).sum(1), depth=(w * z).sum(1), sdf=sdf, z=z, weights=w
-    )
+    return RenderOutput(rgb=(w[..., None] * rgb).sum(1), depth=(w * z).sum(1), sdf=sdf, z=z, weights=w)

@@ -3,10 +3,9 @@
 Every renderer maps sdf [R, S] (in truncation units) and sorted depths z [R, S] to weights [R, S];
 colour and depth are sum(w c) and sum(w z). SDF(surface) also needs the ray directions and the SDF
 gradient at the samples (`needs_gradient`). Renderers are modules so they can own a learnable beta or
-sharpness (their parameters go into the mapper's decoder group).
+sharpness (the mapper optimises those at the decoder learning rate).
 """
 from __future__ import annotations
-
 
 import torch
 from torch import nn
