@@ -19,6 +19,8 @@ from typing import Annotated, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from engine.fields.explicit import ExplicitFieldConfig
+
 Structure = Literal["coupled_base", "coupled", "decoupled"]
 
 
@@ -172,6 +174,7 @@ FieldConfig = Annotated[
         FactorisationField,
         HybridDenseTriField,
         HybridHashTriField,
+        ExplicitFieldConfig,
     ],
     Field(discriminator="type"),
 ]
