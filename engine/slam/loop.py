@@ -103,6 +103,10 @@ def run_sequence(
     stops it with status 'diverged'. Either way the result holds what was computed up to then.
     """
     config = config if isinstance(config, ExperimentConfig) else validate_config(config)
+    if config.field.type == "explicit":  # a mapping-only system with its own per-frame protocol (spec 14)
+        from engine.slam.explicit import map_sequence
+
+        return map_sequence(config, sequence, on_progress, should_stop)
     return _SlamRun(config, sequence, on_progress, should_stop).run()
 
 
