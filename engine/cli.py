@@ -9,7 +9,6 @@ COMMAND_MODULES = (
     "engine.data.commands",  # datasets fetch | verify | synth
     "engine.metrics.commands",  # eval
     "engine.slam.commands",  # run
-    "engine.demo",  # demo
     "server.commands",  # serve, db, tokens, datasets register, demo (the service)
 )
 

@@ -1,7 +1,6 @@
 """Service subcommands of `nerfslam`: serve, db, tokens, datasets register, demo (see engine/cli.py)."""
 from __future__ import annotations
 
-import argparse
 import os
 import signal
 import subprocess
@@ -9,6 +8,7 @@ import sys
 from pathlib import Path
 
 from engine.cli import UserError
+from engine.data.commands import datasets_subcommands
 from server.settings import Settings
 
 
@@ -40,7 +40,7 @@ def register(sub) -> None:
     revoke.add_argument("id", type=int)
     revoke.set_defaults(func=run_tokens_revoke)
 
-    register_cmd = _datasets_subcommands(sub).add_parser("register", help="register a dataset root with the service")
+    register_cmd = datasets_subcommands(sub).add_parser("register", help="register a dataset root with the service")
     register_cmd.add_argument("name", help="the dataset a scenario uses: replica, neuralrgbd, scannet, tum")
     register_cmd.add_argument("root", type=Path, help="the folder holding its sequences")
     register_cmd.set_defaults(func=run_datasets_register)
@@ -53,13 +53,6 @@ def register(sub) -> None:
                       help="override of the quick preset (repeatable)")
     demo.add_argument("--exit", action="store_true", help="stop the service after printing the leaderboard")
     demo.set_defaults(func=run_demo)
-
-
-def _datasets_subcommands(sub) -> argparse._SubParsersAction:
-    """The subcommand table of `nerfslam datasets` (engine/data/commands.py), so `register` joins fetch/verify."""
-    parser = sub.choices.get("datasets") or sub.add_parser("datasets", help="RGB-D datasets")
-    existing = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
-    return existing[0] if existing else parser.add_subparsers(dest="datasets_command", required=True)
 
 
 def _settings(data_dir: Path | None = None) -> Settings:

@@ -11,10 +11,18 @@ from engine.data.sequence import DatasetError, Sequence
 FETCHABLE = ("replica", "neuralrgbd", "tum", "scannet")
 
 
+def datasets_subcommands(sub) -> argparse._SubParsersAction:
+    """The subcommand table of `nerfslam datasets`, created on first use (the service adds `register` to it)."""
+    datasets = sub.choices.get("datasets")
+    if datasets is None:
+        datasets = sub.add_parser("datasets", help="fetch, verify, generate or register RGB-D sequences")
+        datasets.subcommands = datasets.add_subparsers(dest="datasets_command", required=True, metavar="SUBCOMMAND")
+    return datasets.subcommands
+
+
 def register(sub) -> None:
     """Add `datasets` and its subcommands to the `nerfslam` parser."""
-    datasets = sub.add_parser("datasets", help="fetch, verify or generate RGB-D sequences")
-    commands = datasets.add_subparsers(dest="datasets_command", required=True, metavar="SUBCOMMAND")
+    commands = datasets_subcommands(sub)
 
     fetch = commands.add_parser("fetch", help="download, unpack and verify an official dataset")
     fetch.add_argument("dataset", choices=FETCHABLE)
