@@ -139,12 +139,17 @@ def load_config(preset: str | None = None, file: str | Path | None = None, overr
     if file is not None:
         layers.append(_read_config_file(Path(file)))
     if overrides:
-        layer: dict = {}
-        for item in overrides:
-            path, value = _parse_override(item)
-            _set_path(layer, path, value)
-        layers.append(layer)
+        layers.append(overrides_layer(overrides))
     return validate_config(merge_layers(base, *layers))
+
+
+def overrides_layer(overrides: typing.Sequence[str]) -> dict:
+    """A partial config from `key.path=value` strings (for merge_layers)."""
+    layer: dict = {}
+    for item in overrides:
+        path, value = _parse_override(item)
+        _set_path(layer, path, value)
+    return layer
 
 
 def validate_config(data: dict) -> ExperimentConfig:

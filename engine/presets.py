@@ -28,11 +28,12 @@ PAPER: dict = {
 }  # fmt: skip
 
 # A reduced protocol for a 60-frame 160x120 synthetic sequence on a laptop CPU in a few minutes.
-# Only ray counts, iteration counts, samples per ray, the fine cell and the mesh voxel differ from PAPER.
+# Ray and iteration counts, samples per ray, the tracking step size, the fine cell and the mesh voxel differ
+# from PAPER.
 QUICK: dict = {
     "field": {"type": "dense", "fine_cell_m": 0.06},
     "sampling": {"free_samples": 24, "surface_samples": 8},
-    "tracking": {"iters": 12, "pixels": 512, "edge_px": 8},
+    "tracking": {"iters": 16, "pixels": 512, "edge_px": 8, "lr_rot": 3e-3, "lr_trans": 3e-3},
     "mapping": {"first_iters": 150, "first_pixels": 1024, "iters": 12, "pixels": 1024},
     "mesh_voxel_m": 0.04,
     "heldout_frames": 3,

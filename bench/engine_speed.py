@@ -1,0 +1,98 @@
+"""Milliseconds of one tracking and one mapping iteration per F, at the paper's ray counts, and model size.
+
+One tracking iteration = render 1024 rays (48 + 12 samples) at a pose, the loss, backward into the pose
+only (map frozen), one Adam step. One mapping iteration = 2048 rays, the loss, backward into the map and
+one Adam step over every map parameter (the dense Adam update is part of the cost). Frames come from a
+small synthetic lab scene; the field spans that room's bound. Prints numbers, asserts nothing.
+
+    .venv/bin/python bench/engine_speed.py [--device cpu|cuda] [--repeats 5] [--width 320 --height 240]
+"""
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from engine.config import load_config
+from engine.data import open_sequence
+from engine.data.synthetic.generate import generate_scene
+from engine.presets import LEADERBOARD_FIELDS
+from engine.slam.keyframes import sample_without_replacement
+from engine.slam.loop import _SlamRun
+from engine.slam.pose import PoseParameters
+from engine.slam.scene import FrameTensors
+
+EXTRA_FIELDS = [("Dense+Tri", {"type": "dense+tri"}), ("Hash+Tri", {"type": "hash+tri"})]
+
+
+def _timed(fn, device: torch.device, repeats: int) -> float:
+    fn()  # warm-up (allocations, kernels)
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+    return 1000.0 * (time.perf_counter() - start) / repeats
+
+
+def measure(label: str, field: dict, sequence, args) -> tuple[str, str, float, float, float]:
+    config = load_config(
+        "paper", overrides=[f"device={args.device}", "max_frames=1", *(f"field.{k}={v}" for k, v in field.items())]
+    )
+    run = _SlamRun(config, sequence, None, None)
+    frame = FrameTensors.from_frame(sequence.frame(0), run.directions, run.device)
+    c2w = run._pose_tensor(sequence.gt_poses[0])
+    gen = torch.Generator().manual_seed(0)
+    pixels = frame.height * frame.width
+
+    def rays(count: int) -> torch.Tensor:
+        return sample_without_replacement(pixels, min(count, pixels), gen).to(run.device)
+
+    track_rays, map_rays = rays(config.tracking.pixels), rays(config.mapping.pixels)
+    pose = PoseParameters(c2w)
+    pose_optimizer = torch.optim.Adam(pose.param_groups(1e-3, 1e-3))
+
+    def track_step() -> None:
+        with run.scene.frozen():
+            terms = run.scene.loss(pose.matrices()[0], frame.directions[track_rays], frame.rgb[track_rays],
+                                   frame.depth[track_rays], 0.5)
+            pose_optimizer.zero_grad()
+            terms.total.backward()
+            pose_optimizer.step()
+
+    def map_step() -> None:
+        terms = run.scene.loss(c2w, frame.directions[map_rays], frame.rgb[map_rays], frame.depth[map_rays], 0.5)
+        run.mapper._map_step(terms.total)
+
+    structure = getattr(config.field, "structure", "")
+    return label, structure, run.scene.field.size_mb(), _timed(track_step, run.device, args.repeats), _timed(
+        map_step, run.device, args.repeats
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--width", type=int, default=320)
+    parser.add_argument("--height", type=int, default=240)
+    parser.add_argument("--fields", nargs="*", help="labels to run (default: all)")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        sequence = open_sequence(generate_scene(Path(tmp), "lab", 2, args.width, args.height, 0, "replica", progress=False))
+        print(f"scene {sequence.name} {args.width}x{args.height}, device {args.device}, torch threads {torch.get_num_threads()}")
+        print(f"{'F':<10} {'structure':<13} {'model MB':>9} {'track ms/it':>12} {'map ms/it':>10}")
+        for label, field in [*LEADERBOARD_FIELDS, *EXTRA_FIELDS]:
+            if args.fields and label not in args.fields:
+                continue
+            label, structure, size, track_ms, map_ms = measure(label, field, sequence, args)
+            print(f"{label:<10} {structure:<13} {size:>9.2f} {track_ms:>12.1f} {map_ms:>10.1f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,92 @@
+"""The 15 F x G combinations on a synthetic lab and a synthetic practical sequence, as the paper's Tables 3 and 4.
+
+Each combination runs `run_sequence` with the `quick` preset (F in the structure of the paper's
+initialisation study), is evaluated by engine.metrics (ATE, Acc, Comp, Comp%) and printed with the
+procedural PSNR / Depth L1, tracking and mapping ms and the wall time of the run. Prints, asserts nothing.
+
+    .venv/bin/python bench/leaderboard.py --workdir /tmp/leaderboard [--frames 60 --width 160 --height 120]
+        [--fields Dense Sparse] [--renderers "SDF(direct)"] [--scenarios lab] [--set key=value ...]
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+from engine.config import merge_layers, overrides_layer, validate_config
+from engine.data import open_sequence
+from engine.data.synthetic.generate import generate_scene
+from engine.presets import leaderboard_grid
+from engine.slam.commands import evaluate
+from engine.slam.loop import run_sequence
+
+LAB_COLUMNS = [("Acc.[cm]", "acc_cm"), ("Comp.[cm]", "comp_cm"), ("Comp.[%]", "comp_ratio"), ("ATE[cm]", "ate_cm"),
+               ("PSNR[db]", "procedural_psnr"), ("DepthL1[cm]", "procedural_depth_l1_cm"),
+               ("Track[ms]", "tracking_ms"), ("Map[ms]", "mapping_ms"), ("Wall[s]", "wall_s")]
+# the practical board drops the speed columns (the paper's Table 4); the wall time stays for the record
+PRACTICAL_COLUMNS = [c for c in LAB_COLUMNS if c[1] not in ("tracking_ms", "mapping_ms")]
+
+
+def sequence_for(kind: str, args) -> Path:
+    """The cached synthetic sequence of a scenario (generated once per workdir and size)."""
+    folder = Path(args.workdir) / f"{kind}_{args.frames}_{args.width}x{args.height}"
+    if kind == "lab":
+        scene = folder / "synth_lab_0"
+        if not scene.is_dir():
+            generate_scene(folder, "lab", args.frames, args.width, args.height, 0, "replica")
+        return scene
+    if not (folder / "poses.txt").is_file():
+        generate_scene(folder, "practical", args.frames, args.width, args.height, 0, "neuralrgbd")
+    return folder
+
+
+def run_entry(entry, sequence, overrides: list[str]) -> dict:
+    config = validate_config(merge_layers(entry.config.model_dump(mode="json"), overrides_layer(overrides)))
+    start = time.perf_counter()
+    result = run_sequence(config, sequence)
+    result.metrics = evaluate(sequence, result)
+    row = result.summary()
+    row["wall_s"] = time.perf_counter() - start
+    return row
+
+
+def print_board(title: str, columns, rows: list[tuple[str, str, dict]]) -> None:
+    header = f"{'G':<13} {'F':<6} " + " ".join(f"{name:>11}" for name, _ in columns) + "  status"
+    print(f"\n{title}\n{header}\n{'-' * len(header)}")
+    for g_label, f_label, row in rows:
+        cells = []
+        for _, key in columns:
+            value = row.get(key)
+            cells.append(f"{'-':>11}" if value is None or not math.isfinite(value) else f"{value:>11.2f}")
+        print(f"{g_label:<13} {f_label:<6} " + " ".join(cells) + f"  {row['status']}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--workdir", type=Path, required=True, help="where the synthetic sequences are cached")
+    parser.add_argument("--frames", type=int, default=60)
+    parser.add_argument("--width", type=int, default=160)
+    parser.add_argument("--height", type=int, default=120)
+    parser.add_argument("--fields", nargs="*", help="F labels to run: MLP Dense Sparse Tri. Fact. (default all)")
+    parser.add_argument("--renderers", nargs="*", help="G labels: SDF(direct) SDF(density) SDF(surface) (default all)")
+    parser.add_argument("--scenarios", nargs="*", default=["lab", "practical"], choices=["lab", "practical"])
+    parser.add_argument("--set", dest="overrides", action="append", default=[], help="key=value over the preset")
+    args = parser.parse_args()
+    entries = [e for e in leaderboard_grid("quick")
+               if (not args.fields or e.field in args.fields) and (not args.renderers or e.renderer in args.renderers)]
+    for kind in args.scenarios:
+        sequence = open_sequence(sequence_for(kind, args))
+        rows = []
+        for entry in entries:
+            row = run_entry(entry, sequence, args.overrides)
+            print(f"[{kind}] {entry.renderer} {entry.field}: ATE {row.get('ate_cm')}, Acc {row.get('acc_cm')}, "
+                  f"Comp% {row.get('comp_ratio')}, {row['wall_s']:.0f} s, {row['status']}", flush=True)
+            rows.append((entry.renderer, entry.field, row))
+        title = ("Lab scenario (Table 3 layout)" if kind == "lab" else "Practical scenario (Table 4 layout)")
+        print_board(f"{title}: {sequence.name}, {len(sequence)} frames {args.width}x{args.height}, preset quick",
+                    LAB_COLUMNS if kind == "lab" else PRACTICAL_COLUMNS, rows)
+
+
+if __name__ == "__main__":
+    main()
