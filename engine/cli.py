@@ -9,6 +9,7 @@ COMMAND_MODULES = (
     "engine.data.commands",  # datasets fetch | verify | synth
     "engine.metrics.commands",  # eval
     "engine.slam.commands",  # run
+    "engine.studies_commands",  # study init | tradeoff
     "server.commands",  # serve, db, tokens, datasets register, demo (the service)
 )
 
