@@ -125,7 +125,9 @@ class VoxelSamples:
 
 
 def sample_in_hits(hits: VoxelHits, step: float, generator: torch.Generator | None = None) -> VoxelSamples:
-    """Stratified samples, about one per `step` metres of ray inside allocated voxels (spec 14.4).
+    """Stratified samples, about one per `step` of t inside allocated voxels (spec 14.4).
+
+    t is the ray parameter: z-depth for the |z| = 1 camera rays, as in the reference (1 cm steps).
 
     The hit segments of a ray are laid end to end; its total length L gets ceil(L / step) strata, each
     with one uniform draw (the stratum centre when generator is None), mapped back into its segment.
@@ -339,7 +341,6 @@ class FrameReport:
     psnr: list[float]  # per step, of the batch colour (procedural)
     depth_l1_cm: list[float]  # per step, of the batch depth (procedural)
     keyframe: bool
-    new_voxels: int
 
 
 class ExplicitMapper:
@@ -379,7 +380,6 @@ class ExplicitMapper:
         flat_depth = depth.reshape(-1)
         pixels = torch.nonzero(flat_depth > 0).squeeze(1)
         origins, dirs = world_rays(c2w, self.directions[pixels])
-        before = len(self.field.voxels)
         seen = self.field.voxels.allocate_from_points(
             origins + dirs * flat_depth[pixels, None], self.config.min_points, self.config.inflate_margin
         )
@@ -395,12 +395,11 @@ class ExplicitMapper:
         report.keyframe = first or self.keyframes.should_insert(frame)
         if report.keyframe and not first:
             self.keyframes.add(frame)
-        report.new_voxels = len(self.field.voxels) - before
         self.frames_mapped += 1
         return report
 
     def _optimise(self, targets: list[MappedFrame], iters: int, adaptive: bool) -> FrameReport:
-        report = FrameReport(math.nan, [], [], False, 0)
+        report = FrameReport(math.nan, [], [], False)
         if not any(len(frame.pixels) for frame in targets):
             return report  # no valid depth to supervise with
         per_target = max(1, self.mapping.rays // len(targets))
@@ -475,6 +474,7 @@ class ExplicitMapper:
         return rgb.reshape(h, w, 3), depth.reshape(h, w)
 
     def mesh(self) -> Mesh:
+        """The per-voxel marching-cubes mesh of the current map."""
         return extract_voxel_mesh(self.field, self.mapping.mesh_samples)
 
     def model_mb(self) -> float:
