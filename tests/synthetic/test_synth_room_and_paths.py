@@ -81,15 +81,19 @@ def test_paths_keep_their_distance_from_every_surface(seed):
 def test_lab_loop_is_smooth_and_closes(seed):
     room, lab, _ = _room_and_paths(seed)
     translation, rotation = _steps(lab)
-    # one turn around the room in 100 frames: 3.6 deg per frame plus the wandering of the view
-    assert translation.max() < 0.035 and rotation.max() < 5.0
-    assert translation.min() > 0.01 and rotation.min() > 2.5
-    # smooth: the constant-velocity prediction of each position is off by less than 3 mm
-    assert np.linalg.norm(np.diff(lab[:, :3, 3], n=2, axis=0), axis=1).max() < 0.003
-    # closed: the step from the last frame back to the first is an ordinary step
+    # one turn around the room in 100 frames: 3.6 deg per frame at constant speed; the eased start and end
+    # (15 % of the loop each) raise the cruising speed by 1 / (1 - 0.15)
+    assert translation.max() < 0.04 and rotation.max() < 6.0
+    cruise = slice(20, 80)
+    assert translation[cruise].min() > 0.01 and rotation[cruise].min() > 2.5
+    # starts from rest, so frame 1 is where constant velocity (zero at frame 1) puts it
+    assert translation[0] < 0.1 * np.median(translation) and rotation[0] < 0.1 * np.median(rotation)
+    # smooth: the constant-velocity prediction of each position is off by less than 5 mm (the most while
+    # the speed ramps up or down)
+    assert np.linalg.norm(np.diff(lab[:, :3, 3], n=2, axis=0), axis=1).max() < 0.005
+    # closed: it comes back to rest at the start
     closing_t, closing_r = _steps(np.stack([lab[-1], lab[0]]))
-    assert translation.min() <= closing_t[0] <= translation.max()
-    assert rotation.min() <= closing_r[0] <= rotation.max()
+    assert closing_t[0] < 0.1 * np.median(translation) and closing_r[0] < 0.1 * np.median(rotation)
 
 
 def test_lab_loop_is_the_same_closed_curve_whatever_the_frame_count():

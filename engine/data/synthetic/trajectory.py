@@ -7,8 +7,9 @@ Orientation is given by a heading and a pitch (no roll) that vary smoothly, as a
 
 * lab: a closed loop around the room centre, looking outwards, heading turning once around the room while
   the pitch and heading wander over the furniture. Every coordinate is a trigonometric polynomial of the
-  loop angle, so the path is C-infinity and periodic: frame N would be frame 0 again. One turn needs
-  360 deg / N per frame (3.6 deg at N = 100); the motion is close to constant velocity, which is what a
+  loop angle, so the path is smooth and closed. The loop angle starts from rest, cruises at constant speed
+  and comes back to rest at the start (`eased_loop_phase`): one turn needs about 360 deg / (0.85 N) per
+  frame while cruising (4.2 deg at N = 100); the motion is close to constant velocity, which is what a
   tracker's motion model predicts.
 * practical: an open, loop-free sweep along part of the room, heading turning 100-140 deg in total while
   looking at one long side: partial coverage, as in NeuralRGBD's scans.
@@ -44,9 +45,20 @@ def _height_range(room: Room) -> tuple[float, float]:
     return LOW_TOP + CLEARANCE, room.size[2] - CLEARANCE
 
 
+def eased_loop_phase(frames: int, ramp: float = 0.15) -> np.ndarray:
+    """Loop phase in [0, 1) for each frame: the camera starts from rest, reaches a constant speed after the
+    first `ramp` of the sequence (raised-cosine speed ramp) and slows to rest over the last `ramp`, as a
+    handheld capture does. A start at full speed would give tracking's constant-velocity prediction a
+    whole frame of motion to recover on frame 1."""
+    t = np.linspace(0.0, 1.0, 20001)
+    speed = 0.5 - 0.5 * np.cos(np.pi * np.clip(np.minimum(t, 1.0 - t) / ramp, 0.0, 1.0))
+    travelled = np.concatenate([[0.0], np.cumsum((speed[1:] + speed[:-1]) / 2 * np.diff(t))])
+    return np.interp(np.arange(frames) / frames, t, travelled / travelled[-1])
+
+
 def lab_trajectory(room: Room, frames: int, rng: np.random.Generator) -> np.ndarray:
     """[frames, 4, 4] poses on a closed loop around the room centre (see module docstring)."""
-    theta = 2 * np.pi * np.arange(frames) / frames
+    theta = 2 * np.pi * eased_loop_phase(frames)
     start = rng.uniform(0, 2 * np.pi)
     angle = theta + start
     radius = np.minimum(room.free_half_extent - CLEARANCE, [0.45, 0.32]) * rng.uniform(0.75, 1.0, size=2)
