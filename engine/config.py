@@ -112,6 +112,18 @@ class ExperimentConfig(_Strict):
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto: CUDA when present")
     divergence: DivergenceConfig = Field(default_factory=DivergenceConfig)
 
+    @model_validator(mode="after")
+    def _explicit_field_maps_given_poses(self):
+        """The explicit hybrid encoding is a mapping-only system (spec 14): refuse what it cannot run up front."""
+        if self.field.type != "explicit":
+            return self
+        if self.poses.source == "track":
+            raise ValueError("poses.source: the explicit field maps with given poses only; set poses.source to gt or file")
+        if self.renderer.type == "sdf_surface":
+            raise ValueError("renderer.type: sdf_surface needs SDF gradients, which the explicit mapper does not "
+                             "compute; use sdf_direct (the reference) or sdf_density")
+        return self
+
     @field_validator("bound")
     @classmethod
     def _bound_shape(cls, bound):

@@ -14,7 +14,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from engine.config import ConfigError, ExperimentConfig
+from engine.config import ExperimentConfig
 from engine.data.sequence import Intrinsics, Sequence
 from engine.fields.explicit import ExplicitField, ExplicitFieldConfig, ExplicitLossWeights, SparseVoxels, morton_encode
 from engine.metrics.image import depth_l1_cm, psnr
@@ -502,22 +502,6 @@ def _renderer_groups(renderer: torch.nn.Module, lr: float) -> list[dict]:
     return [{"params": params, "lr": lr, "name": "renderer"}] if params else []
 
 
-def check_explicit_config(config: ExperimentConfig) -> None:
-    """ConfigError unless the config is one the explicit system can run (given poses, a G without gradients)."""
-    problems = []
-    if config.poses.source == "track":
-        problems.append(
-            "  poses.source: the explicit field maps with given poses only; set poses.source to gt or file"
-        )
-    if config.renderer.type == "sdf_surface":
-        problems.append(
-            "  renderer.type: sdf_surface needs SDF gradients, which the explicit mapper does not compute; "
-            "use sdf_direct (the reference) or sdf_density"
-        )
-    if problems:
-        raise ConfigError("invalid config for field.type 'explicit':\n" + "\n".join(problems))
-
-
 def map_sequence(
     config: ExperimentConfig,
     sequence: Sequence,
@@ -530,7 +514,6 @@ def map_sequence(
     `mapping_ms` is the wall time of each frame's whole step (allocation, prior, optimisation, keyframe
     test), `tracking_ms` stays empty. Procedural PSNR / Depth L1 are means over all optimisation steps.
     """
-    check_explicit_config(config)
     device = resolve_device(config.device)
     clock = _Clock(device)
     frames, poses = given_poses(config, sequence)
