@@ -33,8 +33,8 @@ PAPER: dict = {
 QUICK: dict = {
     "field": {"type": "dense", "fine_cell_m": 0.06},
     "sampling": {"free_samples": 24, "surface_samples": 8},
-    "tracking": {"iters": 16, "pixels": 512, "edge_px": 8, "lr_rot": 3e-3, "lr_trans": 3e-3},
-    "mapping": {"first_iters": 150, "first_pixels": 1024, "iters": 12, "pixels": 1024},
+    "tracking": {"iters": 16, "pixels": 512, "edge_px": 8},
+    "mapping": {"first_iters": 150, "first_pixels": 1024, "every": 2, "iters": 8, "pixels": 1024},
     "mesh_voxel_m": 0.04,
     "heldout_frames": 3,
 }  # fmt: skip

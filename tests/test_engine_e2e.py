@@ -16,6 +16,7 @@ TINY = [
     "max_frames=20", "mapping.first_iters=80", "mapping.first_pixels=384", "mapping.iters=10", "mapping.pixels=384",
     "sampling.free_samples=16", "sampling.surface_samples=8", "tracking.iters=10", "tracking.pixels=256",
     "tracking.edge_px=4", "tracking.lr_rot=0.003", "tracking.lr_trans=0.003", "heldout_frames=2", "mesh_voxel_m=0.08",
+    "mapping.every=5",
 ]  # fmt: skip
 # for runs whose trajectory does not depend on the map quality: the fewest iterations
 CHEAP = ["mapping.first_iters=3", "mapping.iters=2"]
@@ -67,10 +68,12 @@ def test_mapping_from_ground_truth_poses_reproduces_them_exactly(tiny_lab):
 
 
 @pytest.mark.slow
-def test_a_huge_learning_rate_diverges_and_still_writes(tiny_lab, tmp_path):
-    overrides = [*TINY, "field.lr.grid=1.0", "field.lr.decoder=1.0", "mapping.first_iters=200"]
+def test_huge_learning_rates_diverge_and_still_write(tiny_lab, tmp_path):
+    overrides = [*TINY, "field.lr.grid=1.0", "field.lr.decoder=1.0", "mapping.first_iters=200",
+                 "tracking.lr_rot=1.0", "tracking.lr_trans=1.0"]
     result = run_sequence(load_config("quick", overrides=overrides), open_sequence(tiny_lab))
-    assert result.status == "diverged" and "loss" in result.error
+    # an exploding loss or a camera thrown off by the tracker, whichever comes first: both name their limit
+    assert result.status == "diverged" and "divergence." in result.error
     paths = result.write(tmp_path)
     summary = json.loads(paths["metrics"].read_text())
     assert summary["status"] == "diverged" and summary["error"] == result.error
