@@ -43,18 +43,19 @@ def _render(c2w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rgb.astype(np.float32), depth
 
 
-def write_tiny_dataset(root: Path) -> Path:
-    """Two sequences, plane-a and plane-b, with their exact ground-truth mesh."""
+def write_tiny_dataset(root: Path, frames: int = FRAMES) -> Path:
+    """Two sequences, plane-a and plane-b, with their exact ground-truth mesh (the plane stays in view for up
+    to 40 frames)."""
     root.mkdir(parents=True, exist_ok=True)
     plane = trimesh.creation.box(extents=(4.0, 3.0, 0.01))
     plane.apply_translation((0.1, 0.0, PLANE_Z - 0.005))
     plane = plane.subdivide().subdivide().subdivide()
     mesh_path = root / "plane.ply"
     plane.export(mesh_path)
-    poses = tiny_poses()
-    frames = [_render(c2w) for c2w in poses]
+    poses = tiny_poses(frames)
+    images = [_render(c2w) for c2w in poses]
     for scene in ("plane-a", "plane-b"):
-        write_replica(root, scene, [f[0] for f in frames], [f[1] for f in frames], poses, TINY, mesh_path=mesh_path)
+        write_replica(root, scene, [i[0] for i in images], [i[1] for i in images], poses, TINY, mesh_path=mesh_path)
     return root
 
 

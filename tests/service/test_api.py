@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from engine.presets import preset_config
 from server import models
 from server.db import session_scope
 from tests.service.conftest import Api, make_settings
@@ -92,7 +93,7 @@ def test_submit_validate_idempotency(api: Api, tiny_root: Path):
     with session_scope(api.services.factory) as s:
         stored = s.get(models.Run, run["id"])
         assert stored.enqueued_at is not None  # the message went to the (SQLite) broker after the commit
-        assert stored.submission.config["tracking"]["iters"] == 12  # the quick preset, resolved in full
+        assert stored.submission.config["tracking"]["iters"] == preset_config("quick").tracking.iters  # resolved
 
 
 def test_cancel_and_rerun(api: Api, tiny_root: Path):

@@ -17,13 +17,20 @@ from sqlalchemy import func, select
 from server import models
 from server.commands import start_worker, stop_worker
 from server.db import session_scope, upgrade_database
-from tests.service.conftest import Api, make_settings
+from tests.service.conftest import Api, make_settings, write_tiny_dataset
 
-# the quick preset cut down to seconds per sequence of 8 frames at 64x48 on a shared CPU
+# the quick preset cut down to seconds per sequence of 40 frames at 64x48 on a shared CPU
 TINY_ENGINE = ["mapping.first_iters=5", "mapping.iters=1", "tracking.iters=1", "heldout_frames=1",
                "tracking.pixels=64", "tracking.edge_px=2", "mapping.pixels=128", "mapping.first_pixels=128",
                "sampling.free_samples=8", "sampling.surface_samples=4", "mesh_voxel_m=0.1", "field.fine_cell_m=0.2",
                "device=cpu"]
+
+
+@pytest.fixture(scope="module")
+def long_tiny_root(tmp_path_factory) -> Path:
+    """The tiny dataset with 40 frames per sequence: a window of seconds in which to kill the worker mid-run
+    (8 frames finish before the test's polling can see them running on a fast machine)."""
+    return write_tiny_dataset(tmp_path_factory.mktemp("long-tiny-dataset"), frames=40)
 
 
 def _wait(predicate, timeout_s: float, what: str, worker=None):
@@ -86,10 +93,10 @@ def _kill_then_recover(settings, tiny_root: Path, tmp_path: Path) -> None:
 
 
 @pytest.mark.services
-def test_kill_and_recover_on_postgresql_and_redis(pg_url, redis_url, tiny_root, tmp_path):
+def test_kill_and_recover_on_postgresql_and_redis(pg_url, redis_url, long_tiny_root, tmp_path):
     settings = _e2e_settings(tmp_path / "data", database_url=pg_url, broker_url=redis_url)
-    _kill_then_recover(settings, tiny_root, tmp_path)
+    _kill_then_recover(settings, long_tiny_root, tmp_path)
 
 
-def test_kill_and_recover_on_the_embedded_default(tiny_root, tmp_path):
-    _kill_then_recover(_e2e_settings(tmp_path / "data"), tiny_root, tmp_path)
+def test_kill_and_recover_on_the_embedded_default(long_tiny_root, tmp_path):
+    _kill_then_recover(_e2e_settings(tmp_path / "data"), long_tiny_root, tmp_path)
