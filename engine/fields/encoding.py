@@ -6,13 +6,15 @@ are clamped onto its faces by the spatial encodings: a clean choice, where the r
 """
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
+
 import math
 
 import torch
 from torch import nn
 
 
-class Encoding(nn.Module):
+class Encoding(nn.Module, ABC):
     """Maps p_hat [N, 3] to features [N, out_dim]."""
 
     out_dim: int
@@ -20,9 +22,9 @@ class Encoding(nn.Module):
     # All of them, except in the hybrids whose tri-plane features are geometry-only (spec 4.4).
     colour_channels: slice = slice(None)
 
+    @abstractmethod
     def parameter_kinds(self) -> dict[str, list[nn.Parameter]]:
         """Parameters grouped by learning-rate kind ("grid" or "plane")."""
-        raise NotImplementedError
 
     @property
     def colour_dim(self) -> int:

@@ -8,6 +8,8 @@ Both implement the three structures. Decoder inputs are ordered [features, gamma
 """
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
+
 import numpy as np
 import torch
 from torch import nn
@@ -28,7 +30,7 @@ def as_bound(bound: torch.Tensor | np.ndarray) -> torch.Tensor:
     return b
 
 
-class Field(nn.Module):
+class Field(nn.Module, ABC):
     """A scene representation over a box; subclasses define `forward`, `sdf` and `parameter_kinds`."""
 
     def __init__(self, bound: torch.Tensor | np.ndarray):
@@ -41,17 +43,17 @@ class Field(nn.Module):
         """p_hat = (p - b_min) / (b_max - b_min): the box maps to [0, 1]^3."""
         return (points - self.bound_min) / self.bound_size
 
+    @abstractmethod
     def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(sdf [N] in truncation units, rgb [N, 3] in [0, 1]) at points [N, 3] in world metres."""
-        raise NotImplementedError
 
+    @abstractmethod
     def sdf(self, points: torch.Tensor) -> torch.Tensor:
         """Normalised SDF [N] only (no colour head): for meshing and SDF gradients."""
-        raise NotImplementedError
 
+    @abstractmethod
     def parameter_kinds(self) -> dict[str, list[nn.Parameter]]:
         """Parameters grouped by learning-rate kind: "grid", "plane", "decoder"."""
-        raise NotImplementedError
 
     def param_groups(self, lrs: LearningRates) -> list[dict]:
         """Adam parameter groups [{"name", "params", "lr"}], one per non-empty kind."""

@@ -7,6 +7,8 @@ sharpness (the mapper optimises those at the decoder learning rate).
 """
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
+
 import torch
 from torch import nn
 
@@ -17,11 +19,12 @@ def _transmittance_weights(alpha: torch.Tensor, eps: float) -> torch.Tensor:
     return alpha * torch.cat([torch.ones_like(alpha[:, :1]), survive[:, :-1]], -1)
 
 
-class Renderer(nn.Module):
+class Renderer(nn.Module, ABC):
     """G: weights(sdf, z, ...) -> [R, S]."""
 
     needs_gradient: bool = False
 
+    @abstractmethod
     def weights(
         self,
         sdf: torch.Tensor,
@@ -32,7 +35,7 @@ class Renderer(nn.Module):
         grad: torch.Tensor | None = None,
         progress: float = 0.0,
     ) -> torch.Tensor:
-        raise NotImplementedError
+        """Ray weights [R, S] of samples with SDF sdf [R, S] (truncation units) at sorted z-depths z [R, S]."""
 
 
 class SdfDirect(Renderer):
