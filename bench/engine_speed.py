@@ -19,13 +19,13 @@ import torch
 from engine.config import load_config
 from engine.data import open_sequence
 from engine.data.synthetic.generate import generate_scene
-from engine.presets import LEADERBOARD_FIELDS
+from engine.presets import HYBRID_FIELDS, LEADERBOARD_FIELDS
 from engine.slam.keyframes import sample_without_replacement
 from engine.slam.loop import _SlamRun
 from engine.slam.pose import PoseParameters
 from engine.slam.scene import FrameTensors
 
-EXTRA_FIELDS = [("Dense+Tri", {"type": "dense+tri"}), ("Hash+Tri", {"type": "hash+tri"})]
+EXTRA_FIELDS = [entry for entry in HYBRID_FIELDS if entry[1]["type"] != "explicit"]  # mapping-only: no tracking
 
 
 def _timed(fn, device: torch.device, repeats: int) -> float:

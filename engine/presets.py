@@ -67,6 +67,14 @@ LEADERBOARD_FIELDS: list[tuple[str, dict]] = [
     ("Tri.", {"type": "triplane", "structure": "decoupled"}),
     ("Fact.", {"type": "factorisation", "structure": "decoupled"}),
 ]
+# The paper's new designs (section 4.2), ranked on the same boards: the hybrid encodings and the explicit one.
+HYBRID_FIELDS: list[tuple[str, dict]] = [
+    ("Dense+Tri", {"type": "dense+tri"}),
+    ("Hash+Tri", {"type": "hash+tri"}),
+    ("Explicit", {"type": "explicit"}),
+]
+# Board label of every field type, in the order of the paper's tables.
+FIELD_LABELS: dict[str, str] = {f["type"]: label for label, f in [*LEADERBOARD_FIELDS, *HYBRID_FIELDS]}
 LEADERBOARD_RENDERERS: list[tuple[str, dict]] = [
     ("SDF(direct)", {"type": "sdf_direct"}),
     ("SDF(density)", {"type": "sdf_density"}),

@@ -24,15 +24,14 @@ def column_out(col: Column) -> MetricOut:
 
 def describe_config(config: Mapping | None) -> dict[str, str]:
     """G, F and structure of an engine config, labelled as in the paper's tables (empty for external results)."""
-    from engine.presets import LEADERBOARD_FIELDS, LEADERBOARD_RENDERERS
+    from engine.presets import FIELD_LABELS, LEADERBOARD_RENDERERS
 
     if not config:
         return {}
     field, renderer = config.get("field", {}), config.get("renderer", {})
-    f_labels = {f["type"]: label for label, f in LEADERBOARD_FIELDS}
     g_labels = {g["type"]: label for label, g in LEADERBOARD_RENDERERS}
     labels = {"renderer": g_labels.get(renderer.get("type"), str(renderer.get("type"))),
-              "representation": f_labels.get(field.get("type"), str(field.get("type")))}
+              "representation": FIELD_LABELS.get(field.get("type"), str(field.get("type")))}
     if "structure" in field:
         labels["structure"] = str(field["structure"])
     if "feature_dim" in field and "levels" in field:

@@ -28,7 +28,7 @@ from sqlalchemy.orm import Session, selectinload
 
 from engine.data.sequence import DatasetError
 from engine.data.sequence import Sequence as DataSequence
-from engine.presets import LEADERBOARD_FIELDS, LEADERBOARD_RENDERERS
+from engine.presets import FIELD_LABELS, LEADERBOARD_RENDERERS
 from server import datasets, models, ranking
 from server.app import Services
 from server.db import session_scope
@@ -50,7 +50,7 @@ ACTIVE_STATUSES = ("queued", "running")
 STRUCTURES = {"coupled_base": "Coupled(base)", "coupled": "Coupled", "decoupled": "Decoupled"}
 # The order of the paper's tables: G groups, then F within a group; labels the paper has no row for go last.
 G_ORDER = [label for label, _ in LEADERBOARD_RENDERERS]
-F_ORDER = [label for label, _ in LEADERBOARD_FIELDS]
+F_ORDER = list(FIELD_LABELS.values())
 EXTERNAL = "external"
 
 router = APIRouter(include_in_schema=False)
