@@ -4,7 +4,7 @@ from __future__ import annotations
 from datetime import datetime
 
 from server import ranking
-from server.leaderboard import to_csv, to_latex
+from server.leaderboard import describe_config, to_csv, to_latex
 from server.ranking import RankColumn
 from server.schemas import LeaderboardCell, LeaderboardOut, LeaderboardRow, MetricOut
 
@@ -132,3 +132,16 @@ def test_latex_of_known_rows_in_the_papers_style():
         r"\end{tabular}",
         "",
     ])
+
+
+def test_configs_are_labelled_as_in_the_papers_tables():
+    def labels(field_type: str, renderer_type: str, **field) -> dict:
+        return describe_config({"field": {"type": field_type, **field}, "renderer": {"type": renderer_type}})
+
+    assert labels("hash", "sdf_density", structure="decoupled", feature_dim=2, levels=2) == {
+        "renderer": "SDF(density)", "representation": "Sparse", "structure": "decoupled", "dims": "2x2"}
+    assert labels("hash+tri", "sdf_direct")["representation"] == "Hash+Tri"
+    assert labels("dense+tri", "sdf_direct")["representation"] == "Dense+Tri"
+    assert labels("explicit", "sdf_direct")["representation"] == "Explicit"
+    assert labels("factorisation", "sdf_surface") == {"renderer": "SDF(surface)", "representation": "Fact."}
+    assert describe_config(None) == {}  # external results carry no engine config
