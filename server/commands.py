@@ -19,6 +19,7 @@ def register(sub) -> None:
     serve.add_argument("--host", default="127.0.0.1")
     serve.add_argument("--port", type=int, default=8000)
     serve.add_argument("--no-worker", action="store_true", help="API only (workers run elsewhere)")
+    serve.add_argument("--no-access-log", action="store_true", help="do not log every HTTP request")
     serve.set_defaults(func=run_serve)
 
     db = sub.add_parser("db", help="apply or revert the database migrations")
@@ -94,7 +95,8 @@ def run_serve(args) -> int:
     upgrade_database(settings.resolved_database_url)
     worker = None if args.no_worker else start_worker(settings)
     try:
-        uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info")
+        uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info",
+                    access_log=not args.no_access_log)
     finally:
         if worker is not None:
             stop_worker(worker)

@@ -66,8 +66,9 @@ def run_demo(workdir: Path, port: int, scenario: str, overrides: list[str], exit
         _, token = create_token(s, services.secret_key, "demo")
     base = settings.public_url
     print(f"starting the service on {base} (data under {workdir})", flush=True)
+    # no access log: the demo polls the run every 2 s, and a line per request would bury its progress lines
     proc = subprocess.Popen([sys.executable, "-m", "engine.cli", "serve", "--data-dir", str(workdir),
-                             "--host", "127.0.0.1", "--port", str(port)])
+                             "--host", "127.0.0.1", "--port", str(port), "--no-access-log"])
     try:
         wait_healthy(base, proc)
         headers = {"Authorization": f"Bearer {token}"}
