@@ -64,7 +64,7 @@ def init_study(sequence: Sequence, base: dict, iters: int, frame: int) -> list[I
     from engine.fields import build_field
     from engine.render import build_renderer
     from engine.slam.bounds import scene_bound
-    from engine.slam.loop import _Clock, resolve_device, seed_everything
+    from engine.slam.loop import Clock, finite_mean, resolve_device, seed_everything
     from engine.slam.mapper import Mapper
     from engine.slam.scene import FrameTensors, SceneModel
 
@@ -80,7 +80,7 @@ def init_study(sequence: Sequence, base: dict, iters: int, frame: int) -> list[I
                 merge_layers(base, {"field": {"type": field_type, "structure": structure}, "mapping": {"first_iters": iters}})
             )
             device = resolve_device(config.device)
-            clock = _Clock(device)
+            clock = Clock(device)
             bound, _ = scene_bound(sequence, config.bound, np.array([frame]), pose[None])
             seed_everything(config.seed)
             field = build_field(config.field, bound)
@@ -97,8 +97,8 @@ def init_study(sequence: Sequence, base: dict, iters: int, frame: int) -> list[I
                 InitRow(
                     field_label,
                     structure_label,
-                    _finite_mean(stats.psnr[-tail:]),
-                    100.0 * _finite_mean(stats.depth_l1_m[-tail:]),
+                    finite_mean(stats.psnr[-tail:]),
+                    100.0 * finite_mean(stats.depth_l1_m[-tail:]),
                     elapsed,
                 )
             )
@@ -162,11 +162,6 @@ def _run_and_evaluate(dataset: str, config: dict) -> dict[str, float]:
         "depth_l1_cm": result.procedural["depth_l1_cm"],
         "mapping_ms": timing["mapping_ms"],
     }
-
-
-def _finite_mean(values: list[float]) -> float:
-    finite = [v for v in values if math.isfinite(v)]
-    return float(np.mean(finite)) if finite else math.nan
 
 
 def format_table(headers: list[str], rows: list[list[str]]) -> str:

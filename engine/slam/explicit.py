@@ -22,7 +22,7 @@ from engine.metrics.trajectory import ate
 from engine.render import build_renderer
 from engine.results import Mesh, Progress, SequenceResult
 from engine.slam.bounds import scene_bound
-from engine.slam.loop import _Clock, _mean, _peak_memory_mb, given_poses, resolve_device, seed_everything
+from engine.slam.loop import Clock, finite_mean, given_poses, peak_memory_mb, resolve_device, seed_everything
 from engine.slam.scene import world_rays
 from engine.slam.tracker import Diverged, check_loss
 
@@ -515,7 +515,7 @@ def map_sequence(
     test), `tracking_ms` stays empty. Procedural PSNR / Depth L1 are means over all optimisation steps.
     """
     device = resolve_device(config.device)
-    clock = _Clock(device)
+    clock = Clock(device)
     frames, poses = given_poses(config, sequence)
     if config.max_frames is not None:
         frames, poses = frames[: config.max_frames], poses[: config.max_frames]
@@ -580,14 +580,14 @@ def map_sequence(
         raw_trajectory=trajectory.copy(),
         keyframes=keyframes,
         mesh=mesh,
-        procedural={"psnr": _mean(psnr_curve), "depth_l1_cm": _mean(depth_curve)},
+        procedural={"psnr": finite_mean(psnr_curve), "depth_l1_cm": finite_mean(depth_curve)},
         heldout=heldout,
         curves={"psnr": psnr_curve, "depth_l1_cm": depth_curve, "loss": losses},
         tracking_ms=[],
         mapping_ms=mapping_ms,
         total_s=clock.now() - start,
         model_mb=mapper.model_mb(),
-        peak_memory_mb=_peak_memory_mb(device),
+        peak_memory_mb=peak_memory_mb(device),
         bound=bound,
         config=config.model_dump(mode="json"),
         log=log,
@@ -616,4 +616,4 @@ def _heldout(mapper: ExplicitMapper, sequence: Sequence, frames, poses, keyframe
         if (frame.depth > 0).any():
             depth.append(depth_l1_cm(rendered, frame.depth))
     log.append(f"held-out frames: {[int(frames[p]) for p in picked]}")
-    return {"psnr": _mean(colour), "depth_l1_cm": _mean(depth)}
+    return {"psnr": finite_mean(colour), "depth_l1_cm": finite_mean(depth)}

@@ -56,7 +56,9 @@ def seed_everything(seed: int) -> None:
 
 
 @dataclass
-class _Clock:
+class Clock:
+    """Wall-clock seconds that count the device's queued work (CUDA kernels run asynchronously)."""
+
     device: torch.device
 
     def now(self) -> float:
@@ -117,7 +119,7 @@ class _SlamRun:
         self.on_progress = on_progress
         self.should_stop = should_stop
         self.device = resolve_device(config.device)
-        self.clock = _Clock(self.device)
+        self.clock = Clock(self.device)
         self.log: list[str] = []
 
         given = given_poses(config, sequence)
@@ -193,7 +195,7 @@ class _SlamRun:
             raw_trajectory=raw,
             keyframes=[int(self.frames[p]) for p in self.keyframe_positions if p < done],
             mesh=mesh,
-            procedural={"psnr": _mean(self.ba.psnr), "depth_l1_cm": 100.0 * _mean(self.ba.depth_l1_m)},
+            procedural={"psnr": finite_mean(self.ba.psnr), "depth_l1_cm": 100.0 * finite_mean(self.ba.depth_l1_m)},
             heldout=heldout,
             curves={
                 "psnr": self.ba.psnr,
@@ -206,7 +208,7 @@ class _SlamRun:
             mapping_ms=self.mapping_ms,
             total_s=total_s,
             model_mb=self.scene.field.size_mb(),
-            peak_memory_mb=_peak_memory_mb(self.device),
+            peak_memory_mb=peak_memory_mb(self.device),
             bound=self.bound,
             config=self.config.model_dump(mode="json"),
             log=self.log,
@@ -346,7 +348,7 @@ class _SlamRun:
             if (frame.depth > 0).any():
                 scores_depth.append(depth_l1_cm(depth, frame.depth))
         self._say(f"held-out frames: {[int(self.frames[p]) for p in dict.fromkeys(picked)]}")
-        return {"psnr": _mean(scores_psnr), "depth_l1_cm": _mean(scores_depth)}
+        return {"psnr": finite_mean(scores_psnr), "depth_l1_cm": finite_mean(scores_depth)}
 
     def render_frame(self, c2w: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Colour [H, W, 3] and depth [H, W] rendered at c2w, samples guided by the sensor depth."""
@@ -365,12 +367,13 @@ class _SlamRun:
         return rgb, torch.cat(depths).reshape(height, width).cpu().numpy()
 
 
-def _mean(values: list[float]) -> float:
+def finite_mean(values: list[float]) -> float:
+    """Mean of the finite values; NaN when there are none."""
     finite = [v for v in values if math.isfinite(v)]
     return float(np.mean(finite)) if finite else math.nan
 
 
-def _peak_memory_mb(device: torch.device) -> float:
+def peak_memory_mb(device: torch.device) -> float:
     """CUDA: peak allocated by torch during the run; CPU: the process's peak resident set size."""
     if device.type == "cuda":
         return torch.cuda.max_memory_allocated(device) / 1024**2

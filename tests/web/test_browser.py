@@ -173,7 +173,7 @@ def test_a_failed_sequence_shows_its_error_and_log(site, page):
     assert not log.is_visible()
     error.locator("summary").click()
     assert "frame 12 loss nan" in log.inner_text()
-    assert page.locator(f'#sequence-table tr[data-sequence="room0"] [data-status]').inner_text() == "succeeded"
+    assert page.locator('#sequence-table tr[data-sequence="room0"] [data-status]').inner_text() == "succeeded"
 
 
 def test_live_progress_comes_from_the_json_api(site, page):
