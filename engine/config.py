@@ -13,22 +13,19 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
 
 from engine.cli import UserError
 from engine.fields.config import DenseField, FieldConfig
 from engine.render.config import DEFAULT_TRUNCATION_M, RendererConfig, SamplingConfig, SdfDirectConfig
+from engine.strict import StrictModel
 
 
 class ConfigError(UserError):
     """An invalid config: the message names every offending key by its dotted path."""
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class LossWeights(_Strict):
+class LossWeights(StrictModel):
     """lambda of each loss term (the paper's supplementary, engine-spec 7)."""
 
     rgb: float = Field(5.0, ge=0, le=1e6, description="colour MSE (lambda_p)")
@@ -38,7 +35,7 @@ class LossWeights(_Strict):
     tail: float = Field(200.0, ge=0, le=1e6, description="SDF between 0.4 T and T (lambda_t)")
 
 
-class TrackingConfig(_Strict):
+class TrackingConfig(StrictModel):
     """Per-frame camera tracking against the frozen map (engine-spec 8)."""
 
     enabled: bool = Field(True, description="false: poses are the constant-velocity prediction only")
@@ -49,7 +46,7 @@ class TrackingConfig(_Strict):
     lr_trans: float = Field(1e-3, gt=0, le=1.0, description="Adam lr of the translation (m)")
 
 
-class MappingConfig(_Strict):
+class MappingConfig(StrictModel):
     """First-frame initialisation, keyframes and global bundle adjustment (engine-spec 9)."""
 
     first_iters: int = Field(500, ge=1, le=100_000, description="map steps on frame 0 at its ground-truth pose")
@@ -65,7 +62,7 @@ class MappingConfig(_Strict):
     optimise_poses: bool = Field(True, description="refine keyframe poses in BA (ignored with given poses)")
 
 
-class PosesConfig(_Strict):
+class PosesConfig(StrictModel):
     """Where the camera poses come from: the tracker, or given poses (mapping from external poses)."""
 
     source: Literal["track", "gt", "file"] = Field(
@@ -82,14 +79,14 @@ class PosesConfig(_Strict):
         return self
 
 
-class DivergenceConfig(_Strict):
+class DivergenceConfig(StrictModel):
     """When a run counts as diverged: it stops and reports what it has with status 'diverged'."""
 
     max_loss: float = Field(1e4, gt=0, description="a loss above this (or NaN / inf) is divergence")
     max_step_m: float = Field(1.0, gt=0, description="a tracked camera moving further than this between frames")
 
 
-class ExperimentConfig(_Strict):
+class ExperimentConfig(StrictModel):
     """A complete engine run: F (field), G (renderer), sampling, losses and the SLAM protocol."""
 
     field: FieldConfig = Field(default_factory=DenseField, description="scene representation F")

@@ -17,26 +17,23 @@ from __future__ import annotations
 
 from typing import Annotated, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
 from engine.fields.explicit import ExplicitFieldConfig
+from engine.strict import StrictModel
 
 Structure = Literal["coupled_base", "coupled", "decoupled"]
 
 
-class LearningRates(BaseModel):
+class LearningRates(StrictModel):
     """Adam learning rates per parameter kind (the reference uses 0.01 for every map group)."""
-
-    model_config = ConfigDict(extra="forbid")
 
     grid: float = Field(0.01, gt=0, le=1.0, description="dense / hash grid tables")
     plane: float = Field(0.01, gt=0, le=1.0, description="tri-plane planes and factorisation lines")
     decoder: float = Field(0.01, gt=0, le=1.0, description="MLP decoder weights")
 
 
-class _FieldBase(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
+class _FieldBase(StrictModel):
     structure: Structure = Field(
         "coupled_base",
         description="coupled_base: colour reuses the geometry features; coupled: colour sees a "

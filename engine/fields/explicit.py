@@ -17,11 +17,12 @@ import math
 from typing import Literal
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 from torch import nn
 
 from engine.data.sequence import Intrinsics
 from engine.fields.dense import DenseGrid
+from engine.strict import StrictModel
 
 # 21 bits per axis in a 63-bit Morton code; coordinates are shifted by half the range so negatives fit
 COORD_BITS = 21
@@ -29,20 +30,16 @@ COORD_OFFSET = 1 << (COORD_BITS - 1)
 CORNERS = torch.tensor([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=torch.int64)
 
 
-class ExplicitLearningRates(BaseModel):
+class ExplicitLearningRates(StrictModel):
     """Adam learning rates of the explicit field (the reference: 0.01 for the decoder+grid and the prior)."""
-
-    model_config = ConfigDict(extra="forbid")
 
     grid: float = Field(0.01, gt=0, le=1.0, description="fine dense feature grid")
     decoder: float = Field(0.01, gt=0, le=1.0, description="SDF-residual and colour MLPs")
     prior: float = Field(0.01, gt=0, le=1.0, description="per-vertex SDF prior")
 
 
-class ExplicitLossWeights(BaseModel):
+class ExplicitLossWeights(StrictModel):
     """Weights of the H2-Mapping criterion the explicit system optimises (spec 14.5, ScanNet config)."""
-
-    model_config = ConfigDict(extra="forbid")
 
     rgb: float = Field(5.0, ge=0, le=1e6, description="colour L1")
     depth: float = Field(1.0, ge=0, le=1e6, description="rendered depth L1")
@@ -50,10 +47,8 @@ class ExplicitLossWeights(BaseModel):
     fs: float = Field(10.0, ge=0, le=1e6, description="free space (s - 1)^2 in front of the surface")
 
 
-class ExplicitMappingConfig(BaseModel):
+class ExplicitMappingConfig(StrictModel):
     """Per-frame mapping of the explicit system with given poses (spec 14.1, 14.5; ScanNet values)."""
-
-    model_config = ConfigDict(extra="forbid")
 
     iters: int = Field(10, ge=1, le=10_000, description="optimisation steps per frame")
     first_iters: int = Field(100, ge=1, le=100_000, description="optimisation steps on the first frame")
@@ -71,14 +66,12 @@ class ExplicitMappingConfig(BaseModel):
     loss: ExplicitLossWeights = Field(default_factory=ExplicitLossWeights)
 
 
-class ExplicitFieldConfig(BaseModel):
+class ExplicitFieldConfig(StrictModel):
     """The explicit hybrid system: sparse voxels with an SDF prior, one fine dense grid, a residual MLP.
 
     It only maps with given poses (poses.source gt or file); `mapping` holds its own per-frame protocol.
     The SDF unit T is the experiment's truncation_m (the reference explicit system uses 0.05 m).
     """
-
-    model_config = ConfigDict(extra="forbid")
 
     type: Literal["explicit"] = "explicit"
     voxel_m: float = Field(0.1, gt=0, le=10.0, description="edge of a sparse voxel (m)")

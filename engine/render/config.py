@@ -11,22 +11,22 @@ from __future__ import annotations
 
 from typing import Annotated, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
+
+from engine.strict import StrictModel
 
 DEFAULT_TRUNCATION_M = 0.1
 
 
-class SdfDirectConfig(BaseModel):
+class SdfDirectConfig(StrictModel):
     """SDF(direct), Co-SLAM style: w = sig(s/T) sig(-s/T), first-surface mask, normalised (spec 6.1)."""
 
-    model_config = ConfigDict(extra="forbid")
     type: Literal["sdf_direct"] = "sdf_direct"
 
 
-class SdfDensityConfig(BaseModel):
+class SdfDensityConfig(StrictModel):
     """SDF(density), ESLAM style: alpha = 1 - exp(-beta sig(-beta s)) (spec 6.2)."""
 
-    model_config = ConfigDict(extra="forbid")
     type: Literal["sdf_density"] = "sdf_density"
     beta: float = Field(10.0, gt=0, le=1e4, description="initial beta on the normalised SDF")
     learnable: bool = Field(
@@ -34,10 +34,9 @@ class SdfDensityConfig(BaseModel):
     )
 
 
-class SdfSurfaceConfig(BaseModel):
+class SdfSurfaceConfig(StrictModel):
     """SDF(surface), NeuS: alpha from the logistic CDF of the SDF at the interval ends (spec 6.3, fixed)."""
 
-    model_config = ConfigDict(extra="forbid")
     type: Literal["sdf_surface"] = "sdf_surface"
     init_log_sharpness: float = Field(
         1.4, ge=-10.0, le=10.0, description="log of the initial sharpness k on the normalised SDF"
@@ -53,10 +52,8 @@ RendererConfig = Annotated[
 ]
 
 
-class SamplingConfig(BaseModel):
+class SamplingConfig(StrictModel):
     """Depths along a ray (spec 5): a surface band around the measured depth plus free-space samples."""
-
-    model_config = ConfigDict(extra="forbid")
 
     free_samples: int = Field(48, ge=0, le=1024, description="uniform samples on [0, free_range * depth]")
     surface_samples: int = Field(12, ge=0, le=1024, description="uniform samples on depth +- surface_band*T")
