@@ -6,13 +6,25 @@ procedural PSNR / Depth L1, tracking and mapping ms and the wall time of the run
 
     .venv/bin/python bench/leaderboard.py --workdir /tmp/leaderboard [--frames 60 --width 160 --height 120]
         [--fields Dense Sparse] [--renderers "SDF(direct)"] [--scenarios lab] [--set key=value ...]
+        [--jobs 2] [--rerun]
+
+Every run writes its folder (trajectory, mesh, metrics.json, row.json) under WORKDIR/runs; a later call
+prints the cached row instead of running again (--rerun forces it), so a board can be filled by several
+calls and printed whole at the end.
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import math
+import multiprocessing
+import shutil
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
+
+import torch
 
 from engine.config import merge_layers, overrides_layer, validate_config
 from engine.data import open_sequence
@@ -41,13 +53,31 @@ def sequence_for(kind: str, args) -> Path:
     return folder
 
 
-def run_entry(entry, sequence, overrides: list[str]) -> dict:
-    config = validate_config(merge_layers(entry.config.model_dump(mode="json"), overrides_layer(overrides)))
+def entry_config(entry, overrides: list[str]):
+    return validate_config(merge_layers(entry.config.model_dump(mode="json"), overrides_layer(overrides)))
+
+
+def entry_key(kind: str, entry, config, args) -> str:
+    """The run folder name of one combination on one sequence; the config's hash keeps a changed preset or
+    override from reusing an old row."""
+    digest = hashlib.sha1(json.dumps(config.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()[:10]
+    label = f"{kind}_{args.frames}_{args.width}x{args.height}__{entry.renderer}__{entry.field}__{digest}"
+    return "".join(c if c.isalnum() or c in "._-" else "_" for c in label)
+
+
+def run_entry(config, sequence_dir: Path, out_dir: Path, threads: int | None) -> dict:
+    """One combination: run, evaluate, write the run folder (trajectory, mesh, metrics) and return its row."""
+    if threads:
+        torch.set_num_threads(threads)
+    sequence = open_sequence(sequence_dir)
     start = time.perf_counter()
     result = run_sequence(config, sequence)
     result.metrics = evaluate(sequence, result)
     row = result.summary()
     row["wall_s"] = time.perf_counter() - start
+    shutil.rmtree(out_dir, ignore_errors=True)  # a rerun replaces the folder of the earlier one
+    result.write(out_dir)
+    (out_dir / "row.json").write_text(json.dumps(row, indent=2))
     return row
 
 
@@ -64,7 +94,7 @@ def print_board(title: str, columns, rows: list[tuple[str, str, dict]]) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--workdir", type=Path, required=True, help="where the synthetic sequences are cached")
+    parser.add_argument("--workdir", type=Path, required=True, help="sequences, run folders and cached rows")
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--width", type=int, default=160)
     parser.add_argument("--height", type=int, default=120)
@@ -72,20 +102,40 @@ def main() -> None:
     parser.add_argument("--renderers", nargs="*", help="G labels: SDF(direct) SDF(density) SDF(surface) (default all)")
     parser.add_argument("--scenarios", nargs="*", default=["lab", "practical"], choices=["lab", "practical"])
     parser.add_argument("--set", dest="overrides", action="append", default=[], help="key=value over the preset")
+    parser.add_argument("--jobs", type=int, default=1, help="runs at once, one torch thread each when > 1")
+    parser.add_argument("--rerun", action="store_true", help="run again even where a cached row exists")
     args = parser.parse_args()
     entries = [e for e in leaderboard_grid("quick")
                if (not args.fields or e.field in args.fields) and (not args.renderers or e.renderer in args.renderers)]
+    sequences = {kind: sequence_for(kind, args) for kind in args.scenarios}
+    runs_dir = args.workdir / "runs"
+    rows: dict[tuple[str, int], dict] = {}
+    todo = []
     for kind in args.scenarios:
-        sequence = open_sequence(sequence_for(kind, args))
-        rows = []
-        for entry in entries:
-            row = run_entry(entry, sequence, args.overrides)
+        for position, entry in enumerate(entries):
+            config = entry_config(entry, args.overrides)
+            out_dir = runs_dir / entry_key(kind, entry, config, args)
+            if (out_dir / "row.json").is_file() and not args.rerun:
+                rows[kind, position] = json.loads((out_dir / "row.json").read_text())
+                print(f"[{kind}] {entry.renderer} {entry.field}: cached in {out_dir}", flush=True)
+            else:
+                todo.append((kind, position, entry, config, out_dir))
+    threads = 1 if args.jobs > 1 else None
+    # spawn: a forked child would inherit the parent's torch thread pool state
+    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {pool.submit(run_entry, config, sequences[kind], out_dir, threads): (kind, position, entry, out_dir)
+                   for kind, position, entry, config, out_dir in todo}
+        for future in as_completed(futures):
+            kind, position, entry, out_dir = futures[future]
+            row = rows[kind, position] = future.result()
             print(f"[{kind}] {entry.renderer} {entry.field}: ATE {row.get('ate_cm')}, Acc {row.get('acc_cm')}, "
-                  f"Comp% {row.get('comp_ratio')}, {row['wall_s']:.0f} s, {row['status']}", flush=True)
-            rows.append((entry.renderer, entry.field, row))
-        title = ("Lab scenario (Table 3 layout)" if kind == "lab" else "Practical scenario (Table 4 layout)")
-        print_board(f"{title}: {sequence.name}, {len(sequence)} frames {args.width}x{args.height}, preset quick",
-                    LAB_COLUMNS if kind == "lab" else PRACTICAL_COLUMNS, rows)
+                  f"Comp% {row.get('comp_ratio')}, {row['wall_s']:.0f} s, {row['status']} -> {out_dir}", flush=True)
+    for kind in args.scenarios:
+        title = "Lab scenario (Table 3 layout)" if kind == "lab" else "Practical scenario (Table 4 layout)"
+        board = [(e.renderer, e.field, rows[kind, i]) for i, e in enumerate(entries)]
+        print_board(f"{title}: {Path(sequences[kind]).name}, {args.frames} frames {args.width}x{args.height}, "
+                    "preset quick" + (f", overrides {' '.join(args.overrides)}" if args.overrides else ""),
+                    LAB_COLUMNS if kind == "lab" else PRACTICAL_COLUMNS, board)
 
 
 if __name__ == "__main__":

@@ -143,13 +143,12 @@ def load_config(preset: str | None = None, file: str | Path | None = None, overr
     """
     from engine import presets
 
-    base: dict = presets.get(preset) if preset else {}
     layers: list[dict] = []
     if file is not None:
         layers.append(_read_config_file(Path(file)))
     if overrides:
         layers.append(overrides_layer(overrides))
-    return validate_config(merge_layers(base, *layers))
+    return validate_config(presets.resolve(preset, *layers))
 
 
 def overrides_layer(overrides: typing.Sequence[str]) -> dict:

@@ -38,8 +38,13 @@ QUICK: dict = {
     "mesh_voxel_m": 0.04,
     "heldout_frames": 3,
 }  # fmt: skip
+# Field keys of `quick` for the types whose keys differ from the dense grid's (the preset's own field is
+# one type, so they cannot sit in QUICK). The pure MLP's trunk at the paper's 4 x 256 makes a 200-frame run
+# 25 minutes here, against 4-7 for the grids; 4 x 128 does a quarter of the multiply-adds.
+QUICK_FIELD_TYPES: dict[str, dict] = {"mlp": {"width": 128}}
 
 _PRESETS = {"paper": PAPER, "quick": QUICK}
+_PRESET_FIELD_TYPES = {"paper": {}, "quick": QUICK_FIELD_TYPES}
 
 
 def names() -> list[str]:
@@ -52,6 +57,18 @@ def get(name: str) -> dict:
     if name not in _PRESETS:
         raise ConfigError(f"unknown preset '{name}'; choose one of: {', '.join(names())}")
     return copy.deepcopy(_PRESETS[name])
+
+
+def resolve(name: str | None, *layers: dict) -> dict:
+    """The preset (or nothing) with `layers` applied in order, plus the preset's keys for the field type
+    the result selects (beneath the layers, so a layer's own value wins)."""
+    base = get(name) if name else {}
+    merged = merge_layers(base, *layers)
+    field_type = merged.get("field", {}).get("type")
+    typed = _PRESET_FIELD_TYPES[name].get(field_type) if name else None
+    if typed is None:
+        return merged
+    return merge_layers(base, {"field": {"type": field_type, **typed}}, *layers)
 
 
 def preset_config(name: str) -> ExperimentConfig:
@@ -93,9 +110,8 @@ class GridEntry:
 
 def leaderboard_grid(preset: str = "paper") -> list[GridEntry]:
     """The 15 F x G combinations of the paper's Tables 3 and 4, G-major as the tables list them."""
-    base = get(preset)
     return [
-        GridEntry(f_label, g_label, validate_config(merge_layers(base, {"field": field, "renderer": renderer})))
+        GridEntry(f_label, g_label, validate_config(resolve(preset, {"field": field, "renderer": renderer})))
         for g_label, renderer in LEADERBOARD_RENDERERS
         for f_label, field in LEADERBOARD_FIELDS
     ]

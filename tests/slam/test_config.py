@@ -59,7 +59,11 @@ def test_overrides_apply_in_order_over_preset_and_file(tmp_path):
     assert config.renderer.type == "sdf_density" and config.bound == [[0, 1], [0, 2], [0, 3]]
     # switching F drops the preset keys the new type does not have (the MLP has no cells)
     mlp = load_config(preset="quick", overrides=["field.type=mlp", "field.structure=coupled"])
-    assert mlp.field.type == "mlp" and mlp.field.width == 256
+    assert mlp.field.type == "mlp" and mlp.field.structure == "coupled"
+    assert mlp.field.width == presets.QUICK_FIELD_TYPES["mlp"]["width"] == 128  # quick's key for that type
+    assert load_config(preset="paper", overrides=["field.type=mlp"]).field.width == 256  # the paper's trunk
+    wide = load_config(preset="quick", file=file, overrides=["field.type=mlp", "field.width=200"])
+    assert wide.field.width == 200  # an explicit value beats the preset's per-type key
 
 
 def test_leaderboard_grid_is_15_combinations_in_the_paper_structures():
@@ -73,6 +77,7 @@ def test_leaderboard_grid_is_15_combinations_in_the_paper_structures():
         "Tri.": ("triplane", "decoupled"),
         "Fact.": ("factorisation", "decoupled"),
     }
+    assert {e.config.field.width for e in grid if e.field == "MLP"} == {128}  # the board uses quick's MLP
     assert {e.config.renderer.type for e in grid} == {"sdf_direct", "sdf_density", "sdf_surface"}
     assert all(e.config.tracking.iters == presets.QUICK["tracking"]["iters"] for e in grid)
 
