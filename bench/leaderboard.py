@@ -38,6 +38,7 @@ LAB_COLUMNS = [("Acc.[cm]", "acc_cm"), ("Comp.[cm]", "comp_cm"), ("Comp.[%]", "c
                ("Track[ms]", "tracking_ms"), ("Map[ms]", "mapping_ms"), ("Wall[s]", "wall_s")]
 # the practical board drops the speed columns (the paper's Table 4); the wall time stays for the record
 PRACTICAL_COLUMNS = [c for c in LAB_COLUMNS if c[1] not in ("tracking_ms", "mapping_ms")]
+PROGRESS_EVERY = 25  # frames between the progress lines of a run
 
 
 def sequence_for(kind: str, args) -> Path:
@@ -65,13 +66,20 @@ def entry_key(kind: str, entry, config, args) -> str:
     return "".join(c if c.isalnum() or c in "._-" else "_" for c in label)
 
 
-def run_entry(config, sequence_dir: Path, out_dir: Path, threads: int | None) -> dict:
+def run_entry(name: str, config, sequence_dir: Path, out_dir: Path, threads: int | None) -> dict:
     """One combination: run, evaluate, write the run folder (trajectory, mesh, metrics) and return its row."""
     if threads:
         torch.set_num_threads(threads)
     sequence = open_sequence(sequence_dir)
     start = time.perf_counter()
-    result = run_sequence(config, sequence)
+
+    def report(progress) -> None:  # a line per PROGRESS_EVERY frames: parallel runs cannot share one bar
+        if (progress.frame + 1) % PROGRESS_EVERY == 0 or progress.frame + 1 == progress.total:
+            ate = "-" if progress.ate_cm is None else f"{progress.ate_cm:.2f} cm"
+            print(f"  {name}: frame {progress.frame + 1}/{progress.total}, running ATE {ate}, "
+                  f"{time.perf_counter() - start:.0f} s", flush=True)
+
+    result = run_sequence(config, sequence, on_progress=report)
     result.metrics = evaluate(sequence, result)
     row = result.summary()
     row["wall_s"] = time.perf_counter() - start
@@ -123,7 +131,8 @@ def main() -> None:
     threads = 1 if args.jobs > 1 else None
     # spawn: a forked child would inherit the parent's torch thread pool state
     with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {pool.submit(run_entry, config, sequences[kind], out_dir, threads): (kind, position, entry, out_dir)
+        futures = {pool.submit(run_entry, f"[{kind}] {entry.renderer} {entry.field}", config, sequences[kind], out_dir,
+                               threads): (kind, position, entry, out_dir)
                    for kind, position, entry, config, out_dir in todo}
         for future in as_completed(futures):
             kind, position, entry, out_dir = futures[future]
