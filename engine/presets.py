@@ -39,9 +39,17 @@ QUICK: dict = {
     "heldout_frames": 3,
 }  # fmt: skip
 # Field keys of `quick` for the types whose keys differ from the dense grid's (the preset's own field is
-# one type, so they cannot sit in QUICK). The pure MLP's trunk at the paper's 4 x 256 makes a 200-frame run
-# 25 minutes here, against 4-7 for the grids; 4 x 128 does a quarter of the multiply-adds.
-QUICK_FIELD_TYPES: dict[str, dict] = {"mlp": {"width": 128}}
+# one type, so they cannot sit in QUICK).
+# - The pure MLP's trunk at the paper's 4 x 256 makes a 200-frame run 25 minutes here, against 4-7 for the
+#   grids; 4 x 128 does a quarter of the multiply-adds.
+# - The hash table shrinks with the fine cell: quick's 6 cm cells hold 27x fewer vertices than the paper's
+#   2 cm, so a 2^19 table would index a room densely and "Sparse" would be a dense grid; 2^14 keeps the
+#   paper's ratio of table rows to fine-level vertices (2^19 / 27 = 2^14.2), so the fine level is hashed.
+QUICK_FIELD_TYPES: dict[str, dict] = {
+    "mlp": {"width": 128},
+    "hash": {"log2_table_size": 14},
+    "hash+tri": {"log2_table_size": 14},
+}
 
 _PRESETS = {"paper": PAPER, "quick": QUICK}
 _PRESET_FIELD_TYPES = {"paper": {}, "quick": QUICK_FIELD_TYPES}

@@ -78,6 +78,7 @@ def test_leaderboard_grid_is_15_combinations_in_the_paper_structures():
         "Fact.": ("factorisation", "decoupled"),
     }
     assert {e.config.field.width for e in grid if e.field == "MLP"} == {128}  # the board uses quick's MLP
+    assert {e.config.field.log2_table_size for e in grid if e.field == "Sparse"} == {14}  # and its hash table
     assert {e.config.renderer.type for e in grid} == {"sdf_direct", "sdf_density", "sdf_surface"}
     assert all(e.config.tracking.iters == presets.QUICK["tracking"]["iters"] for e in grid)
 
