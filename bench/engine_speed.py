@@ -14,16 +14,21 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from engine.config import load_config
 from engine.data import open_sequence
 from engine.data.synthetic.generate import generate_scene
+from engine.fields import build_field
 from engine.presets import HYBRID_FIELDS, LEADERBOARD_FIELDS
+from engine.render import build_renderer
+from engine.slam.bounds import scene_bound
 from engine.slam.keyframes import sample_without_replacement
-from engine.slam.loop import _SlamRun
+from engine.slam.loop import resolve_device, seed_everything
+from engine.slam.mapper import Mapper
 from engine.slam.pose import PoseParameters
-from engine.slam.scene import FrameTensors
+from engine.slam.scene import FrameTensors, SceneModel
 
 EXTRA_FIELDS = [entry for entry in HYBRID_FIELDS if entry[1]["type"] != "explicit"]  # mapping-only: no tracking
 
@@ -44,34 +49,43 @@ def measure(label: str, field: dict, sequence, args) -> tuple[str, str, float, f
     config = load_config(
         "paper", overrides=[f"device={args.device}", "max_frames=1", *(f"field.{k}={v}" for k, v in field.items())]
     )
-    run = _SlamRun(config, sequence, None, None)
-    frame = FrameTensors.from_frame(sequence.frame(0), run.directions, run.device)
-    c2w = run._pose_tensor(sequence.gt_poses[0])
+    device = resolve_device(config.device)
+    bound, _ = scene_bound(sequence, config.bound, np.arange(len(sequence)), sequence.gt_poses)
+    seed_everything(config.seed)
+    field = build_field(config.field, bound)
+    scene = SceneModel(config, field, build_renderer(config.renderer), torch.as_tensor(bound, dtype=torch.float32))
+    scene = scene.to(device)
+    mapper = Mapper(scene, config, torch.Generator().manual_seed(config.seed))  # holds the map's Adam
+    directions = torch.as_tensor(sequence.intrinsics.camera_directions(), device=device).reshape(-1, 3)
+    frame = FrameTensors.from_frame(sequence.frame(0), directions, device)
+    c2w = torch.as_tensor(sequence.gt_poses[0], dtype=torch.float32, device=device)
     gen = torch.Generator().manual_seed(0)
     pixels = frame.height * frame.width
 
     def rays(count: int) -> torch.Tensor:
-        return sample_without_replacement(pixels, min(count, pixels), gen).to(run.device)
+        return sample_without_replacement(pixels, min(count, pixels), gen).to(device)
 
     track_rays, map_rays = rays(config.tracking.pixels), rays(config.mapping.pixels)
     pose = PoseParameters(c2w)
     pose_optimizer = torch.optim.Adam(pose.param_groups(1e-3, 1e-3))
 
     def track_step() -> None:
-        with run.scene.frozen():
-            terms = run.scene.loss(pose.matrices()[0], frame.directions[track_rays], frame.rgb[track_rays],
-                                   frame.depth[track_rays], 0.5)
+        with scene.frozen():
+            terms = scene.loss(pose.matrices()[0], frame.directions[track_rays], frame.rgb[track_rays],
+                               frame.depth[track_rays], 0.5)
             pose_optimizer.zero_grad()
             terms.total.backward()
             pose_optimizer.step()
 
     def map_step() -> None:
-        terms = run.scene.loss(c2w, frame.directions[map_rays], frame.rgb[map_rays], frame.depth[map_rays], 0.5)
-        run.mapper._map_step(terms.total)
+        terms = scene.loss(c2w, frame.directions[map_rays], frame.rgb[map_rays], frame.depth[map_rays], 0.5)
+        mapper.optimizer.zero_grad(set_to_none=True)
+        terms.total.backward()
+        mapper.optimizer.step()
 
     structure = getattr(config.field, "structure", "")
-    return label, structure, run.scene.field.size_mb(), _timed(track_step, run.device, args.repeats), _timed(
-        map_step, run.device, args.repeats
+    return label, structure, field.size_mb(), _timed(track_step, device, args.repeats), _timed(
+        map_step, device, args.repeats
     )
 
 
