@@ -125,6 +125,14 @@ def check_counts(counts: dict[str, int]) -> None:
         raise DatasetError(f"unequal frame counts: {detail}; every frame needs one of each")
 
 
+def content_lines(path: Path):
+    """(line number, stripped text) of every line of a text file that is neither blank nor a '#' comment."""
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
+        text = line.strip()
+        if text and not text.startswith("#"):
+            yield number, text
+
+
 def read_float_rows(path: Path, columns: int) -> list[tuple[int, list[float]]]:
     """Parse a whitespace-separated text file into (line number, floats) rows, skipping blanks and '#'.
 
@@ -133,13 +141,9 @@ def read_float_rows(path: Path, columns: int) -> list[tuple[int, list[float]]]:
     """
     require_file(path, f"a text file with {columns} numbers per line")
     rows = []
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
-        text = line.strip()
-        if not text or text.startswith("#"):
-            continue
-        parts = text.split()
+    for number, text in content_lines(path):
         try:
-            values = [float(p) for p in parts]
+            values = [float(p) for p in text.split()]
         except ValueError:
             values = None
         if values is None or len(values) != columns:

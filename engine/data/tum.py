@@ -18,8 +18,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from engine.data.bounds import published_bound
-from engine.data.io import (DEPTH_SCALE, ImageSequence, Remap, image_size, read_float_rows, require_file,
-                            resize_bilinear, resize_nearest, undistortion_map)
+from engine.data.io import (DEPTH_SCALE, ImageSequence, Remap, content_lines, image_size, read_float_rows,
+                            require_file, resize_bilinear, resize_nearest, undistortion_map)
 from engine.data.sequence import DatasetError, Intrinsics, opencv_to_opengl
 
 # TUM-published colour cameras; distortion in OpenCV order k1 k2 p1 p2 k3 (fr3 images need none).
@@ -44,10 +44,7 @@ def read_file_list(path: Path) -> tuple[np.ndarray, list[Path]]:
     """Timestamps and absolute paths from a TUM rgb.txt / depth.txt; DatasetError naming a bad line."""
     require_file(path, "'timestamp relative/path' lines")
     times, files = [], []
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
-        text = line.strip()
-        if not text or text.startswith("#"):
-            continue
+    for number, text in content_lines(path):
         parts = text.split()
         try:
             if len(parts) != 2:
