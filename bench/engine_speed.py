@@ -20,9 +20,7 @@ import torch
 from engine.config import load_config
 from engine.data import open_sequence
 from engine.data.synthetic.generate import generate_scene
-from engine.fields import build_field
 from engine.presets import HYBRID_FIELDS, LEADERBOARD_FIELDS
-from engine.render import build_renderer
 from engine.slam.bounds import scene_bound
 from engine.slam.keyframes import sample_without_replacement
 from engine.slam.loop import resolve_device, seed_everything
@@ -52,9 +50,7 @@ def measure(label: str, field: dict, sequence, args) -> tuple[str, str, float, f
     device = resolve_device(config.device)
     bound, _ = scene_bound(sequence, config.bound, np.arange(len(sequence)), sequence.gt_poses)
     seed_everything(config.seed)
-    field = build_field(config.field, bound)
-    scene = SceneModel(config, field, build_renderer(config.renderer), torch.as_tensor(bound, dtype=torch.float32))
-    scene = scene.to(device)
+    scene = SceneModel.build(config, bound, device)
     mapper = Mapper(scene, config, torch.Generator().manual_seed(config.seed))  # holds the map's Adam
     directions = torch.as_tensor(sequence.intrinsics.camera_directions(), device=device).reshape(-1, 3)
     frame = FrameTensors.from_frame(sequence.frame(0), directions, device)
@@ -84,7 +80,7 @@ def measure(label: str, field: dict, sequence, args) -> tuple[str, str, float, f
         mapper.optimizer.step()
 
     structure = getattr(config.field, "structure", "")
-    return label, structure, field.size_mb(), _timed(track_step, device, args.repeats), _timed(
+    return label, structure, scene.field.size_mb(), _timed(track_step, device, args.repeats), _timed(
         map_step, device, args.repeats
     )
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import torch
 
-from engine.config import merge_layers, overrides_layer, validate_config
+from engine.config import overrides_layer
 from engine.data import open_sequence
 from engine.data.synthetic.generate import generate_scene
 from engine.presets import leaderboard_grid
@@ -54,14 +54,10 @@ def sequence_for(kind: str, args) -> Path:
     return folder
 
 
-def entry_config(entry, overrides: list[str]):
-    return validate_config(merge_layers(entry.config.model_dump(mode="json"), overrides_layer(overrides)))
-
-
-def entry_key(kind: str, entry, config, args) -> str:
+def entry_key(kind: str, entry, args) -> str:
     """The run folder name of one combination on one sequence; the config's hash keeps a changed preset or
     override from reusing an old row."""
-    digest = hashlib.sha1(json.dumps(config.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()[:10]
+    digest = hashlib.sha1(json.dumps(entry.config.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()[:10]
     label = f"{kind}_{args.frames}_{args.width}x{args.height}__{entry.renderer}__{entry.field}__{digest}"
     return "".join(c if c.isalnum() or c in "._-" else "_" for c in label)
 
@@ -113,7 +109,7 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=1, help="runs at once, one torch thread each when > 1")
     parser.add_argument("--rerun", action="store_true", help="run again even where a cached row exists")
     args = parser.parse_args()
-    entries = [e for e in leaderboard_grid("quick")
+    entries = [e for e in leaderboard_grid("quick", overrides_layer(args.overrides))
                if (not args.fields or e.field in args.fields) and (not args.renderers or e.renderer in args.renderers)]
     sequences = {kind: sequence_for(kind, args) for kind in args.scenarios}
     runs_dir = args.workdir / "runs"
@@ -121,19 +117,18 @@ def main() -> None:
     todo = []
     for kind in args.scenarios:
         for position, entry in enumerate(entries):
-            config = entry_config(entry, args.overrides)
-            out_dir = runs_dir / entry_key(kind, entry, config, args)
+            out_dir = runs_dir / entry_key(kind, entry, args)
             if (out_dir / "row.json").is_file() and not args.rerun:
                 rows[kind, position] = json.loads((out_dir / "row.json").read_text())
                 print(f"[{kind}] {entry.renderer} {entry.field}: cached in {out_dir}", flush=True)
             else:
-                todo.append((kind, position, entry, config, out_dir))
+                todo.append((kind, position, entry, out_dir))
     threads = 1 if args.jobs > 1 else None
     # spawn: a forked child would inherit the parent's torch thread pool state
     with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {pool.submit(run_entry, f"[{kind}] {entry.renderer} {entry.field}", config, sequences[kind], out_dir,
-                               threads): (kind, position, entry, out_dir)
-                   for kind, position, entry, config, out_dir in todo}
+        futures = {pool.submit(run_entry, f"[{kind}] {entry.renderer} {entry.field}", entry.config, sequences[kind],
+                               out_dir, threads): (kind, position, entry, out_dir)
+                   for kind, position, entry, out_dir in todo}
         for future in as_completed(futures):
             kind, position, entry, out_dir = futures[future]
             row = rows[kind, position] = future.result()

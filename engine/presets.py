@@ -52,7 +52,7 @@ QUICK_FIELD_TYPES: dict[str, dict] = {
 }
 
 _PRESETS = {"paper": PAPER, "quick": QUICK}
-_PRESET_FIELD_TYPES = {"paper": {}, "quick": QUICK_FIELD_TYPES}
+_PRESET_FIELD_TYPES = {"quick": QUICK_FIELD_TYPES}
 
 
 def names() -> list[str]:
@@ -73,7 +73,7 @@ def resolve(name: str | None, *layers: dict) -> dict:
     base = get(name) if name else {}
     merged = merge_layers(base, *layers)
     field_type = merged.get("field", {}).get("type")
-    typed = _PRESET_FIELD_TYPES[name].get(field_type) if name else None
+    typed = _PRESET_FIELD_TYPES.get(name, {}).get(field_type) if name else None
     if typed is None:
         return merged
     return merge_layers(base, {"field": {"type": field_type, **typed}}, *layers)
@@ -116,10 +116,11 @@ class GridEntry:
     config: ExperimentConfig
 
 
-def leaderboard_grid(preset: str = "paper") -> list[GridEntry]:
-    """The 15 F x G combinations of the paper's Tables 3 and 4, G-major as the tables list them."""
+def leaderboard_grid(preset: str = "paper", *layers: dict) -> list[GridEntry]:
+    """The 15 F x G combinations of the paper's Tables 3 and 4, G-major as the tables list them; `layers`
+    (partial configs, e.g. from `--set` overrides) apply over each combination."""
     return [
-        GridEntry(f_label, g_label, validate_config(resolve(preset, {"field": field, "renderer": renderer})))
+        GridEntry(f_label, g_label, validate_config(resolve(preset, {"field": field, "renderer": renderer}, *layers)))
         for g_label, renderer in LEADERBOARD_RENDERERS
         for f_label, field in LEADERBOARD_FIELDS
     ]

@@ -61,8 +61,6 @@ def base_config(preset: str | None, overrides: list[str]) -> dict:
 
 def init_study(sequence: Sequence, base: dict, iters: int, frame: int) -> list[InitRow]:
     """Fit every F x structure to frame `frame` at its ground-truth pose for `iters` steps (Table 2)."""
-    from engine.fields import build_field
-    from engine.render import build_renderer
     from engine.slam.bounds import scene_bound
     from engine.slam.loop import Clock, finite_mean, resolve_device, seed_everything
     from engine.slam.mapper import Mapper
@@ -83,9 +81,7 @@ def init_study(sequence: Sequence, base: dict, iters: int, frame: int) -> list[I
             clock = Clock(device)
             bound, _ = scene_bound(sequence, config.bound, np.array([frame]), pose[None])
             seed_everything(config.seed)
-            field = build_field(config.field, bound)
-            renderer = build_renderer(config.renderer)
-            scene = SceneModel(config, field, renderer, torch.as_tensor(bound, dtype=torch.float32)).to(device)
+            scene = SceneModel.build(config, bound, device)
             mapper = Mapper(scene, config, torch.Generator().manual_seed(config.seed))
             directions = torch.as_tensor(sequence.intrinsics.camera_directions(), device=device).reshape(-1, 3)
             tensors = FrameTensors.from_frame(sequence.frame(frame), directions, device)

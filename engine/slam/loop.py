@@ -23,11 +23,9 @@ import torch
 from engine.cli import UserError
 from engine.config import ExperimentConfig, validate_config
 from engine.data.sequence import DatasetError, Sequence
-from engine.fields import build_field
 from engine.mesh.extract import extract_mesh
 from engine.metrics.image import depth_l1_cm, psnr
 from engine.metrics.trajectory import ate
-from engine.render import build_renderer
 from engine.results import Progress, RunStatus, SequenceResult
 from engine.slam.bounds import scene_bound
 from engine.slam.keyframes import KeyframeStore
@@ -140,10 +138,7 @@ class _SlamRun:
 
         seed_everything(config.seed)
         self.generator = torch.Generator().manual_seed(config.seed)
-        field = build_field(config.field, self.bound)
-        renderer = build_renderer(config.renderer)
-        bound_tensor = torch.as_tensor(self.bound, dtype=torch.float32)
-        self.scene = SceneModel(config, field, renderer, bound_tensor).to(self.device)
+        self.scene = SceneModel.build(config, self.bound, self.device)
         self.mapper = Mapper(self.scene, config, self.generator)
         height, width = sequence.intrinsics.height, sequence.intrinsics.width
         self.store = KeyframeStore(max(1, int(height * width * config.mapping.keyframe_fraction)), self.device)

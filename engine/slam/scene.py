@@ -6,9 +6,12 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+import numpy as np
+
 from engine.config import ExperimentConfig
 from engine.data.sequence import Frame
-from engine.render import render_rays
+from engine.fields import build_field
+from engine.render import build_renderer, render_rays
 from engine.slam.losses import LossTerms, slam_loss
 
 
@@ -60,6 +63,13 @@ class SceneModel(nn.Module):
         self.field = field
         self.renderer = renderer
         self.register_buffer("bound", bound)
+
+    @classmethod
+    def build(cls, config: ExperimentConfig, bound: np.ndarray, device: torch.device) -> "SceneModel":
+        """F and G of the config, freshly initialised from torch's global generator, over bound [3, 2]."""
+        field = build_field(config.field, bound)
+        renderer = build_renderer(config.renderer)
+        return cls(config, field, renderer, torch.as_tensor(bound, dtype=torch.float32)).to(device)
 
     def loss(
         self,
