@@ -44,6 +44,11 @@ class TrackingConfig(StrictModel):
     edge_px: int = Field(20, ge=0, le=10_000, description="border excluded from the tracking pixels")
     lr_rot: float = Field(1e-3, gt=0, le=1.0, description="Adam lr of the quaternion")
     lr_trans: float = Field(1e-3, gt=0, le=1.0, description="Adam lr of the translation (m)")
+    fixed_jitter: bool = Field(
+        True,
+        description="draw the sampling jitter once per frame and reuse it in every step, so the best-loss pose "
+        "is chosen by the pose alone (false: redraw it every step, as the reference code)",
+    )
 
 
 class MappingConfig(StrictModel):

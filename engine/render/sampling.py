@@ -4,6 +4,8 @@ Rays are not normalised (camera-frame |z| = 1), so a sample depth z is a z-depth
 Rays with depth d > 0: `surface_samples` uniform on d +- surface_band*T plus `free_samples` uniform on
 [0, free_range*d]. Rays without depth: all samples uniform on [0, far], far = box exit + 0.01 m.
 Then sorted, and (with jitter) each sample is redrawn uniformly between the midpoints to its neighbours.
+The jitter's uniform draws can be passed in, so that repeated renders of the same rays (one frame's
+tracking iterations) place their samples identically.
 """
 from __future__ import annotations
 
@@ -23,12 +25,13 @@ def box_exit(rays_o: torch.Tensor, rays_d: torch.Tensor, bound: torch.Tensor) ->
     return torch.maximum(t_lo, t_hi).min(-1).values.clamp_min(0.0)
 
 
-def stratified_jitter(z: torch.Tensor) -> torch.Tensor:
-    """Replace each sorted z[:, k] by a uniform draw between the midpoints to its neighbours."""
+def stratified_jitter(z: torch.Tensor, uniforms: torch.Tensor | None = None) -> torch.Tensor:
+    """Replace each sorted z[:, k] by a uniform draw between the midpoints to its neighbours; `uniforms`
+    (shape of z, values in [0, 1)) are those draws, fresh from torch's generator when None."""
     mids = 0.5 * (z[:, 1:] + z[:, :-1])
     lower = torch.cat([z[:, :1], mids], -1)
     upper = torch.cat([mids, z[:, -1:]], -1)
-    return lower + (upper - lower) * torch.rand_like(z)
+    return lower + (upper - lower) * (torch.rand_like(z) if uniforms is None else uniforms)
 
 
 def sample_depths(
@@ -38,8 +41,10 @@ def sample_depths(
     bound: torch.Tensor | np.ndarray,
     cfg: SamplingConfig,
     truncation: float,
+    jitter_uniforms: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Sorted sample depths z [R, S] (S = free + surface samples) for rays with measured depth [R] (0 = none)."""
+    """Sorted sample depths z [R, S] (S = free + surface samples) for rays with measured depth [R] (0 = none);
+    `jitter_uniforms` [R, S] fix the jitter's draws (see stratified_jitter)."""
     n = cfg.samples_per_ray
     bound = torch.as_tensor(bound, dtype=rays_o.dtype, device=rays_o.device)
     has_depth = (depth > 0) & torch.isfinite(depth)
@@ -51,4 +56,4 @@ def sample_depths(
     far = box_exit(rays_o, rays_d, bound)[:, None] + FAR_MARGIN_M
     without_depth = far * torch.linspace(0.0, 1.0, n, device=depth.device, dtype=rays_o.dtype)
     z = torch.where(has_depth[:, None], with_depth, without_depth).sort(-1).values
-    return stratified_jitter(z) if cfg.jitter else z
+    return stratified_jitter(z, jitter_uniforms) if cfg.jitter else z

@@ -45,13 +45,15 @@ def render_rays(
     truncation: float,
     bound: torch.Tensor | np.ndarray,
     progress: float = 0.0,
+    jitter_uniforms: torch.Tensor | None = None,
 ) -> RenderOutput:
     """Render R rays (origins and unnormalised directions [R, 3], measured depth [R], 0 = none).
 
-    `progress` in [0, 1] is the position in the sequence (frame / last frame), read by SDF(surface).
+    `progress` in [0, 1] is the position in the sequence (frame / last frame), read by SDF(surface);
+    `jitter_uniforms` [R, S] fix the sampling jitter (engine.render.sampling).
     """
     with torch.no_grad():
-        z = sample_depths(depth, rays_o.detach(), rays_d.detach(), bound, sampling, truncation)
+        z = sample_depths(depth, rays_o.detach(), rays_d.detach(), bound, sampling, truncation, jitter_uniforms)
     n_rays, n_samples = z.shape
     points = (rays_o[:, None, :] + z[..., None] * rays_d[:, None, :]).reshape(-1, 3)
     grad = None

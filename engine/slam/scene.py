@@ -78,14 +78,23 @@ class SceneModel(nn.Module):
         target_rgb: torch.Tensor,
         target_depth: torch.Tensor,
         progress: float,
+        jitter_uniforms: torch.Tensor | None = None,
     ) -> LossTerms:
-        """Render camera rays under c2w ([4, 4] or one per ray) and score them against their targets."""
+        """Render camera rays under c2w ([4, 4] or one per ray) and score them against their targets;
+        `jitter_uniforms` [R, S] fix the sampling jitter (tracking reuses one draw per frame)."""
         origins, dirs = world_rays(c2w, directions)
-        out = self.render(origins, dirs, target_depth, progress)
+        out = self.render(origins, dirs, target_depth, progress, jitter_uniforms)
         cfg = self.config
         return slam_loss(out.rgb, out.depth, out.sdf, out.z, target_rgb, target_depth, cfg.truncation_m, cfg.loss)
 
-    def render(self, origins: torch.Tensor, dirs: torch.Tensor, depth: torch.Tensor, progress: float):
+    def render(
+        self,
+        origins: torch.Tensor,
+        dirs: torch.Tensor,
+        depth: torch.Tensor,
+        progress: float,
+        jitter_uniforms: torch.Tensor | None = None,
+    ):
         """RenderOutput of world rays; the sensor depth guides the samples (0 = sample to the bound)."""
         return render_rays(
             self.field,
@@ -97,6 +106,7 @@ class SceneModel(nn.Module):
             truncation=self.config.truncation_m,
             bound=self.bound,
             progress=progress,
+            jitter_uniforms=jitter_uniforms,
         )
 
     def frozen(self) -> "_Frozen":

@@ -3,7 +3,9 @@
 Per frame: a fresh Adam over (quaternion, translation), a fixed set of pixels away from the image edge,
 the full SLAM loss, and the pose with the lowest loss among those evaluated is kept. Each pose is scored
 before its step, so the prediction itself is a candidate and the pose after the last step is not (as in
-the reference).
+the reference). With `fixed_jitter` the samples along each ray are also the same in every step: the
+reference redraws their jitter, which moves the loss by about as much as a 1 cm pose error does on the
+quick preset, so its best-loss pick partly chooses sampling noise.
 """
 from __future__ import annotations
 
@@ -48,13 +50,16 @@ def track_frame(
     interior = frame.interior(cfg.edge_px)
     chosen = interior[sample_without_replacement(len(interior), min(cfg.pixels, len(interior)), generator).to(interior.device)]
     directions, rgb, depth = frame.directions[chosen], frame.rgb[chosen], frame.depth[chosen]
+    jitter = None
+    if cfg.fixed_jitter:
+        jitter = torch.rand(len(chosen), scene.config.sampling.samples_per_ray, generator=generator).to(depth.device)
     pose = PoseParameters(prediction)
     optimizer = torch.optim.Adam(pose.param_groups(cfg.lr_rot, cfg.lr_trans))
     best_c2w, best_loss, initial_loss = prediction, math.inf, math.nan
     with scene.frozen():
         for step in range(cfg.iters):
             c2w = pose.matrices()[0]
-            loss = scene.loss(c2w, directions, rgb, depth, progress).total
+            loss = scene.loss(c2w, directions, rgb, depth, progress, jitter).total
             value = loss.item()
             check_loss(value, max_loss, f"tracking frame {frame.index}, step {step}")
             if step == 0:

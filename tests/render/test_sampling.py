@@ -62,6 +62,22 @@ def test_jitter_stays_between_midpoints_and_keeps_order():
     assert position.min() < 0.05 and position.max() > 0.95 and abs(position.mean().item() - 0.5) < 0.02
 
 
+def test_given_jitter_draws_place_the_samples_exactly():
+    """Tracking passes one draw per frame: the same draws give the same samples, 0 and 1 the stratum ends."""
+    o, d = rays(4)
+    depth = torch.tensor([1.0, 2.0, 0.0, 0.7])
+    cfg = SamplingConfig()
+    plain = sample_depths(depth, o, d, BOUND, SamplingConfig(jitter=False), T)
+    mids = 0.5 * (plain[:, 1:] + plain[:, :-1])
+    lower = torch.cat([plain[:, :1], mids], -1)
+    upper = torch.cat([mids, plain[:, -1:]], -1)
+    torch.testing.assert_close(sample_depths(depth, o, d, BOUND, cfg, T, torch.zeros_like(plain)), lower)
+    torch.testing.assert_close(sample_depths(depth, o, d, BOUND, cfg, T, torch.full_like(plain, 0.25)),
+                               lower + 0.25 * (upper - lower))
+    draws = torch.rand(plain.shape, generator=torch.Generator().manual_seed(5))
+    assert torch.equal(sample_depths(depth, o, d, BOUND, cfg, T, draws), sample_depths(depth, o, d, BOUND, cfg, T, draws))
+
+
 def test_sample_counts_and_validation():
     o, d = rays(3)
     cfg = SamplingConfig(free_samples=10, surface_samples=4, surface_band=1.0, free_range=1.5, jitter=False)
