@@ -6,7 +6,12 @@ procedural PSNR / Depth L1, tracking and mapping ms and the wall time of the run
 
     .venv/bin/python bench/leaderboard.py --workdir /tmp/leaderboard [--frames 60 --width 160 --height 120]
         [--fields Dense Sparse] [--renderers "SDF(direct)"] [--scenarios lab] [--set key=value ...]
-        [--jobs 2] [--rerun]
+        [--jobs 2] [--rerun] [--seeds 919 1 2]
+
+With --seeds every combination runs once per seed (only `seed` differs) and the board shows the mean over
+the seeds, followed by each combination's ATE per seed, its mean and standard deviation: one run's ATE
+moves by up to 2 cm with the seed on the synthetic lab loop, so close pairs are ranked by the mean
+(evaluation-and-datasets.md, item 28).
 
 Every run writes its folder (trajectory, mesh, metrics.json, row.json) under WORKDIR/runs; a later call
 prints the cached row instead of running again (--rerun forces it), so a board can be filled by several
@@ -85,6 +90,34 @@ def run_entry(name: str, config, sequence_dir: Path, out_dir: Path, threads: int
     return row
 
 
+def mean_row(runs: list[dict]) -> dict:
+    """One row from the runs of several seeds: the mean of each metric over the runs where it is finite, and
+    the status all runs share (else how many succeeded)."""
+    row: dict = {}
+    for key in runs[0]:
+        values = [r.get(key) for r in runs]
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values if v is not None):
+            finite = [float(v) for v in values if v is not None and math.isfinite(v)]
+            row[key] = sum(finite) / len(finite) if finite else math.nan
+    statuses = [r["status"] for r in runs]
+    ok = statuses.count("succeeded")
+    row["status"] = statuses[0] if len(set(statuses)) == 1 else f"{ok}/{len(runs)} succeeded"
+    return row
+
+
+def print_seed_spread(seeds: list[int], rows: list[tuple[str, str, list[dict]]]) -> None:
+    """ATE [cm] of every combination per seed, with the mean and the sample standard deviation."""
+    header = f"{'G':<13} {'F':<6} " + " ".join(f"{'seed ' + str(s):>11}" for s in seeds) + f" {'mean':>8} {'sd':>8}"
+    print(f"\nATE[cm] per seed\n{header}\n{'-' * len(header)}")
+    for g_label, f_label, runs in rows:
+        values = [r.get("ate_cm") for r in runs]
+        finite = [v for v in values if v is not None and math.isfinite(v)]
+        mean = sum(finite) / len(finite) if finite else math.nan
+        sd = math.sqrt(sum((v - mean) ** 2 for v in finite) / (len(finite) - 1)) if len(finite) > 1 else math.nan
+        cells = " ".join(f"{'-':>11}" if v is None or not math.isfinite(v) else f"{v:>11.2f}" for v in values)
+        print(f"{g_label:<13} {f_label:<6} {cells} {mean:>8.2f} {sd:>8.2f}")
+
+
 def print_board(title: str, columns, rows: list[tuple[str, str, dict]]) -> None:
     header = f"{'G':<13} {'F':<6} " + " ".join(f"{name:>11}" for name, _ in columns) + "  status"
     print(f"\n{title}\n{header}\n{'-' * len(header)}")
@@ -108,38 +141,54 @@ def main() -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[], help="key=value over the preset")
     parser.add_argument("--jobs", type=int, default=1, help="runs at once, one torch thread each when > 1")
     parser.add_argument("--rerun", action="store_true", help="run again even where a cached row exists")
+    parser.add_argument("--seeds", nargs="+", type=int, help="run every combination once per seed; the board shows means")
     args = parser.parse_args()
-    entries = [e for e in leaderboard_grid("quick", overrides_layer(args.overrides))
-               if (not args.fields or e.field in args.fields) and (not args.renderers or e.renderer in args.renderers)]
+    seed_layers = [{"seed": seed} for seed in args.seeds] if args.seeds else [{}]
+
+    def wanted(entry) -> bool:
+        return (not args.fields or entry.field in args.fields) and (not args.renderers or entry.renderer in args.renderers)
+
+    # grids[k] is the board for the k-th seed; entry i is the same F x G in every one of them
+    grids = [[e for e in leaderboard_grid("quick", overrides_layer(args.overrides), layer) if wanted(e)]
+             for layer in seed_layers]
+    entries = grids[0]
     sequences = {kind: sequence_for(kind, args) for kind in args.scenarios}
     runs_dir = args.workdir / "runs"
-    rows: dict[tuple[str, int], dict] = {}
+    rows: dict[tuple[str, int, int], dict] = {}
     todo = []
     for kind in args.scenarios:
-        for position, entry in enumerate(entries):
-            out_dir = runs_dir / entry_key(kind, entry, args)
-            if (out_dir / "row.json").is_file() and not args.rerun:
-                rows[kind, position] = json.loads((out_dir / "row.json").read_text())
-                print(f"[{kind}] {entry.renderer} {entry.field}: cached in {out_dir}", flush=True)
-            else:
-                todo.append((kind, position, entry, out_dir))
+        for position in range(len(entries)):
+            for k, grid in enumerate(grids):
+                entry = grid[position]
+                out_dir = runs_dir / entry_key(kind, entry, args)
+                if (out_dir / "row.json").is_file() and not args.rerun:
+                    rows[kind, position, k] = json.loads((out_dir / "row.json").read_text())
+                    print(f"[{kind}] {entry.renderer} {entry.field} seed {entry.config.seed}: cached in {out_dir}",
+                          flush=True)
+                else:
+                    todo.append((kind, position, k, entry, out_dir))
     threads = 1 if args.jobs > 1 else None
     # spawn: a forked child would inherit the parent's torch thread pool state
     with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {pool.submit(run_entry, f"[{kind}] {entry.renderer} {entry.field}", entry.config, sequences[kind],
-                               out_dir, threads): (kind, position, entry, out_dir)
-                   for kind, position, entry, out_dir in todo}
+        futures = {pool.submit(run_entry, f"[{kind}] {entry.renderer} {entry.field} seed {entry.config.seed}",
+                               entry.config, sequences[kind], out_dir, threads): (kind, position, k, entry, out_dir)
+                   for kind, position, k, entry, out_dir in todo}
         for future in as_completed(futures):
-            kind, position, entry, out_dir = futures[future]
-            row = rows[kind, position] = future.result()
-            print(f"[{kind}] {entry.renderer} {entry.field}: ATE {row.get('ate_cm')}, Acc {row.get('acc_cm')}, "
-                  f"Comp% {row.get('comp_ratio')}, {row['wall_s']:.0f} s, {row['status']} -> {out_dir}", flush=True)
+            kind, position, k, entry, out_dir = futures[future]
+            row = rows[kind, position, k] = future.result()
+            print(f"[{kind}] {entry.renderer} {entry.field} seed {entry.config.seed}: ATE {row.get('ate_cm')}, "
+                  f"Acc {row.get('acc_cm')}, Comp% {row.get('comp_ratio')}, {row['wall_s']:.0f} s, {row['status']} "
+                  f"-> {out_dir}", flush=True)
+    seeds_text = f", mean of seeds {' '.join(map(str, args.seeds))}" if args.seeds and len(args.seeds) > 1 else ""
     for kind in args.scenarios:
         title = "Lab scenario (Table 3 layout)" if kind == "lab" else "Practical scenario (Table 4 layout)"
-        board = [(e.renderer, e.field, rows[kind, i]) for i, e in enumerate(entries)]
+        runs = [(e.renderer, e.field, [rows[kind, i, k] for k in range(len(grids))]) for i, e in enumerate(entries)]
         print_board(f"{title}: {Path(sequences[kind]).name}, {args.frames} frames {args.width}x{args.height}, "
-                    "preset quick" + (f", overrides {' '.join(args.overrides)}" if args.overrides else ""),
-                    LAB_COLUMNS if kind == "lab" else PRACTICAL_COLUMNS, board)
+                    "preset quick" + (f", overrides {' '.join(args.overrides)}" if args.overrides else "") + seeds_text,
+                    LAB_COLUMNS if kind == "lab" else PRACTICAL_COLUMNS,
+                    [(g, f, mean_row(per_seed)) for g, f, per_seed in runs])
+        if len(grids) > 1:
+            print_seed_spread(args.seeds, runs)
 
 
 if __name__ == "__main__":
