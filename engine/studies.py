@@ -20,7 +20,8 @@ import numpy as np
 import torch
 
 from engine.cli import UserError
-from engine.config import load_config, merge_layers, validate_config
+from engine import presets
+from engine.config import ExperimentConfig, overrides_layer, validate_config
 from engine.data.sequence import Sequence
 
 # F x structure rows of Table 2, with the labels the paper prints
@@ -54,12 +55,28 @@ class TradeoffRow:
     mapping_ms: float
 
 
-def base_config(preset: str | None, overrides: list[str]) -> dict:
-    """The complete config dict every study row starts from: a preset (default paper) plus `key=value` overrides."""
-    return load_config(preset or "paper", None, overrides).model_dump(mode="json")
+@dataclass(frozen=True)
+class StudyBase:
+    """What every study row starts from: a preset and `key=value` overrides."""
+
+    preset: str
+    overrides: tuple[str, ...]
+
+    def config(self, row: dict) -> ExperimentConfig:
+        """The validated config of one row: the preset, the overrides, then the row's own keys (its field type
+        and structure). The preset's keys for that field type (e.g. quick's MLP width) apply beneath them,
+        as in `load_config`, so a study row runs the F that the leaderboard runs."""
+        return validate_config(presets.resolve(self.preset, overrides_layer(self.overrides), row))
 
 
-def init_study(sequence: Sequence, base: dict, iters: int, frame: int) -> list[InitRow]:
+def base_config(preset: str | None, overrides: list[str]) -> StudyBase:
+    """The study base of a preset (default paper) and overrides; a bad key fails here, before any row runs."""
+    base = StudyBase(preset or "paper", tuple(overrides))
+    base.config({})
+    return base
+
+
+def init_study(sequence: Sequence, base: StudyBase, iters: int, frame: int) -> list[InitRow]:
     """Fit every F x structure to frame `frame` at its ground-truth pose for `iters` steps (Table 2)."""
     from engine.slam.bounds import scene_bound
     from engine.slam.loop import Clock, finite_mean, resolve_device, seed_everything
@@ -74,9 +91,7 @@ def init_study(sequence: Sequence, base: dict, iters: int, frame: int) -> list[I
     rows = []
     for field_label, field_type in INIT_FIELDS:
         for structure_label, structure in STRUCTURES:
-            config = validate_config(
-                merge_layers(base, {"field": {"type": field_type, "structure": structure}, "mapping": {"first_iters": iters}})
-            )
+            config = base.config({"field": {"type": field_type, "structure": structure}, "mapping": {"first_iters": iters}})
             device = resolve_device(config.device)
             clock = Clock(device)
             bound, _ = scene_bound(sequence, config.bound, np.array([frame]), pose[None])
@@ -111,13 +126,13 @@ def parse_variant(text: str) -> tuple[str, int, int]:
     return match.group(1), int(match.group(2)), int(match.group(3))
 
 
-def tradeoff_study(dataset: Path, base: dict, variants: list[str]) -> list[TradeoffRow]:
+def tradeoff_study(dataset: Path, base: StudyBase, variants: list[str]) -> list[TradeoffRow]:
     """Run the SLAM loop for every hybrid variant, each in a fresh process; one row per variant."""
     parsed = [parse_variant(v) for v in variants]
     configs = []
     for field_type, levels, dims in parsed:
-        layer = {"field": {"type": field_type, "levels": levels, "feature_dim": dims}}
-        configs.append(validate_config(merge_layers(base, layer)))  # every config is checked before any run
+        # every config is checked before any run
+        configs.append(base.config({"field": {"type": field_type, "levels": levels, "feature_dim": dims}}))
     rows = []
     context = multiprocessing.get_context("spawn")  # no fork of a process that holds torch threads
     for (field_type, levels, dims), config in zip(parsed, configs):

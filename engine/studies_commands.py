@@ -44,7 +44,7 @@ def run_init(args) -> int:
 
     base = base_config(args.preset, args.overrides)
     sequence = open_sequence(args.dataset)
-    print(f"{sequence.name}: frame {args.frame}, {args.iters} steps, G = {base['renderer']['type']}")
+    print(f"{sequence.name}: frame {args.frame}, {args.iters} steps, G = {base.config({}).renderer.type}")
     print(init_table(init_study(sequence, base, args.iters, args.frame)))
     print("PSNR / Depth L1: mean over the last 10 % of the steps of the training batches")
     return 0
@@ -57,7 +57,7 @@ def run_tradeoff(args) -> int:
     base = base_config(args.preset, args.overrides)
     sequence = open_sequence(args.dataset)  # fails early on a bad dataset, before any run
     variants = args.variants or list(TRADEOFF_VARIANTS)
-    print(f"{sequence.name}: {len(variants)} hybrid variants, G = {base['renderer']['type']}")
+    print(f"{sequence.name}: {len(variants)} hybrid variants, G = {base.config({}).renderer.type}")
     print(tradeoff_table(tradeoff_study(args.dataset, base, variants)))
     print("PSNR / Depth L1: procedural means over the mapping iterations; peak memory: per run")
     return 0

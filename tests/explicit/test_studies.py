@@ -51,3 +51,15 @@ def test_variant_syntax():
     assert parse_variant("hash+tri:16x2") == ("hash+tri", 16, 2)
     with pytest.raises(UserError, match="TYPE:LEVELSxDIM"):
         parse_variant("dense:2x2")
+
+
+def test_study_rows_get_the_presets_keys_for_their_field_type():
+    """A study row of the quick preset runs the F the quick leaderboard runs (presets.QUICK_FIELD_TYPES),
+    and an override still wins over such a key."""
+    base = base_config("quick", ["sampling.free_samples=6"])
+    mlp = base.config({"field": {"type": "mlp", "structure": "coupled"}})
+    hashed = base.config({"field": {"type": "hash", "structure": "decoupled"}})
+    assert (mlp.field.width, hashed.field.log2_table_size, hashed.field.fine_cell_m) == (128, 14, 0.06)
+    assert mlp.sampling.free_samples == 6
+    assert base_config("quick", ["field.type=mlp", "field.width=64"]).config({"field": {"type": "mlp"}}).field.width == 64
+    assert base_config(None, []).config({"field": {"type": "mlp"}}).field.width == 256  # paper: no such keys
