@@ -53,3 +53,29 @@ def test_tracking_recovers_a_3cm_2deg_perturbation_to_5mm(tmp_path):
     # the map is frozen: tracking changed no parameter and left no gradient behind
     assert all(torch.equal(a, b) for a, b in zip(before, scene.parameters()))
     assert all(p.grad is None for p in scene.parameters())
+
+
+def test_fixed_jitter_makes_the_tracking_loss_a_function_of_the_pose(tmp_path):
+    """With tracking.fixed_jitter every step renders the same samples, so steps that leave the pose where it
+    is score exactly the same loss; a redrawn jitter (the reference) scores the same pose differently."""
+    sequence = open_sequence(generate_scene(tmp_path, "lab", 2, 32, 24, seed=0, fmt="replica", progress=False))
+    bound = estimate_bound(sequence, np.arange(len(sequence)), sequence.gt_poses)
+    directions = torch.as_tensor(sequence.intrinsics.camera_directions()).reshape(-1, 3)
+    frame = FrameTensors.from_frame(sequence.frame(0), directions, torch.device("cpu"))
+    pose = torch.tensor(sequence.gt_poses[0]).float()
+    # a step size far below float32 resolution: the pose cannot move, only the samples could
+    config = load_config("quick", overrides=["tracking.iters=6", "tracking.pixels=128", "tracking.edge_px=2",
+                                             "tracking.lr_rot=1e-12", "tracking.lr_trans=1e-12"])
+    assert config.tracking.fixed_jitter
+    torch.manual_seed(0)
+    scene = SceneModel.build(config, bound, torch.device("cpu"))
+    result = track_frame(scene, frame, pose, config.tracking, torch.Generator().manual_seed(0), 0.0, 1e4)
+    torch.testing.assert_close(result.c2w, pose, atol=1e-6, rtol=0)
+    assert result.loss == result.initial_loss
+
+    rays = slice(0, 128)
+    args = (pose, frame.directions[rays], frame.rgb[rays], frame.depth[rays], 0.0)
+    with torch.no_grad():
+        draws = torch.rand(128, config.sampling.samples_per_ray)
+        assert scene.loss(*args, draws).total.item() == scene.loss(*args, draws).total.item()
+        assert scene.loss(*args).total.item() != scene.loss(*args).total.item()
