@@ -45,9 +45,9 @@ class TrackingConfig(StrictModel):
     lr_rot: float = Field(1e-3, gt=0, le=1.0, description="Adam lr of the quaternion")
     lr_trans: float = Field(1e-3, gt=0, le=1.0, description="Adam lr of the translation (m)")
     fixed_jitter: bool = Field(
-        True,
+        False,
         description="draw the sampling jitter once per frame and reuse it in every step, so the best-loss pose "
-        "is chosen by the pose alone (false: redraw it every step, as the reference code)",
+        "is chosen by the pose alone (default false: redrawn every step, as the reference code)",
     )
 
 

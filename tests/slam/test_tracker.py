@@ -65,8 +65,8 @@ def test_fixed_jitter_makes_the_tracking_loss_a_function_of_the_pose(tmp_path):
     pose = torch.tensor(sequence.gt_poses[0]).float()
     # a step size far below float32 resolution: the pose cannot move, only the samples could
     config = load_config("quick", overrides=["tracking.iters=6", "tracking.pixels=128", "tracking.edge_px=2",
-                                             "tracking.lr_rot=1e-12", "tracking.lr_trans=1e-12"])
-    assert config.tracking.fixed_jitter
+                                             "tracking.lr_rot=1e-12", "tracking.lr_trans=1e-12",
+                                             "tracking.fixed_jitter=true"])
     torch.manual_seed(0)
     scene = SceneModel.build(config, bound, torch.device("cpu"))
     result = track_frame(scene, frame, pose, config.tracking, torch.Generator().manual_seed(0), 0.0, 1e4)
