@@ -75,9 +75,7 @@ def measure(label: str, field: dict, sequence, args) -> tuple[str, str, float, f
 
     def map_step() -> None:
         terms = scene.loss(c2w, frame.directions[map_rays], frame.rgb[map_rays], frame.depth[map_rays], 0.5)
-        mapper.optimizer.zero_grad(set_to_none=True)
-        terms.total.backward()
-        mapper.optimizer.step()
+        mapper.map_step(terms.total)
 
     structure = getattr(config.field, "structure", "")
     return label, structure, scene.field.size_mb(), _timed(track_step, device, args.repeats), _timed(

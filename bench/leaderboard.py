@@ -25,6 +25,7 @@ import json
 import math
 import multiprocessing
 import shutil
+import statistics
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -36,7 +37,7 @@ from engine.data import open_sequence
 from engine.data.synthetic.generate import generate_scene
 from engine.presets import leaderboard_grid
 from engine.slam.commands import evaluate
-from engine.slam.loop import run_sequence
+from engine.slam.loop import finite_mean, run_sequence
 
 LAB_COLUMNS = [("Acc.[cm]", "acc_cm"), ("Comp.[cm]", "comp_cm"), ("Comp.[%]", "comp_ratio"), ("ATE[cm]", "ate_cm"),
                ("PSNR[db]", "procedural_psnr"), ("DepthL1[cm]", "procedural_depth_l1_cm"),
@@ -97,8 +98,7 @@ def mean_row(runs: list[dict]) -> dict:
     for key in runs[0]:
         values = [r.get(key) for r in runs]
         if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values if v is not None):
-            finite = [float(v) for v in values if v is not None and math.isfinite(v)]
-            row[key] = sum(finite) / len(finite) if finite else math.nan
+            row[key] = finite_mean([float(v) for v in values if v is not None])
     statuses = [r["status"] for r in runs]
     ok = statuses.count("succeeded")
     row["status"] = statuses[0] if len(set(statuses)) == 1 else f"{ok}/{len(runs)} succeeded"
@@ -112,8 +112,8 @@ def print_seed_spread(seeds: list[int], rows: list[tuple[str, str, list[dict]]])
     for g_label, f_label, runs in rows:
         values = [r.get("ate_cm") for r in runs]
         finite = [v for v in values if v is not None and math.isfinite(v)]
-        mean = sum(finite) / len(finite) if finite else math.nan
-        sd = math.sqrt(sum((v - mean) ** 2 for v in finite) / (len(finite) - 1)) if len(finite) > 1 else math.nan
+        mean = finite_mean(finite)
+        sd = statistics.stdev(finite) if len(finite) > 1 else math.nan
         cells = " ".join(f"{'-':>11}" if v is None or not math.isfinite(v) else f"{v:>11.2f}" for v in values)
         print(f"{g_label:<13} {f_label:<6} {cells} {mean:>8.2f} {sd:>8.2f}")
 

@@ -50,7 +50,8 @@ class Mapper:
         total = frame.height * frame.width
         return sample_without_replacement(total, min(count, total), self.generator).to(frame.depth.device)
 
-    def _map_step(self, loss: torch.Tensor) -> None:
+    def map_step(self, loss: torch.Tensor) -> None:
+        """One step of the map optimiser on `loss` (its gradients are cleared first)."""
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
@@ -64,7 +65,7 @@ class Mapper:
             terms = self.scene.loss(c2w, frame.directions[chosen], frame.rgb[chosen], frame.depth[chosen], 0.0)
             check_loss(terms.total.item(), self.config.divergence.max_loss, f"initialisation step {step}")
             stats.record(terms)
-            self._map_step(terms.total)
+            self.map_step(terms.total)
         return stats
 
     def bundle_adjust(
@@ -105,7 +106,7 @@ class Mapper:
             )
             check_loss(terms.total.item(), self.config.divergence.max_loss, f"mapping at frame {frame.index}, step {step}")
             stats.record(terms)
-            self._map_step(terms.total)  # pose gradients are not cleared here: they sum until the pose step
+            self.map_step(terms.total)  # pose gradients are not cleared here: they sum until the pose step
             if pose_optimizer is not None and (step + 1) % cfg.pose_step_every == 0:
                 pose_optimizer.step()
                 pose_optimizer.zero_grad(set_to_none=True)

@@ -3,10 +3,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import nn
-
-import numpy as np
 
 from engine.config import ExperimentConfig
 from engine.data.sequence import Frame
