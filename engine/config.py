@@ -65,6 +65,12 @@ class MappingConfig(StrictModel):
     lr_rot: float = Field(1e-3, ge=0, le=1.0, description="BA Adam lr of keyframe quaternions")
     lr_trans: float = Field(1e-3, ge=0, le=1.0, description="BA Adam lr of keyframe translations (m)")
     optimise_poses: bool = Field(True, description="refine keyframe poses in BA (ignored with given poses)")
+    pose_moments: Literal["per_call", "persistent"] = Field(
+        "per_call",
+        description="per_call: a fresh pose Adam every mapping call (the reference), whose first step moves every "
+        "pose by lr per parameter whatever its gradient; persistent: each keyframe keeps its Adam moments "
+        "from call to call, so a noisy gradient moves it little",
+    )
 
 
 class PosesConfig(StrictModel):

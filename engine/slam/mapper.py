@@ -3,8 +3,12 @@
 One Adam over the map for the whole run (its state persists across calls), groups per parameter kind
 with the field's learning rates; a learnable parameter of G (beta, NeuS sharpness) joins the decoder
 group's rate. Bundle adjustment draws its rays from the keyframe store plus the current frame; keyframe
-poses (the first stays fixed) and the current pose get a fresh Adam each call that steps every
-`pose_step_every` iterations on the gradients summed since its last step.
+poses (the first stays fixed) and the current pose step every `pose_step_every` iterations on the
+gradients summed since their last step. With `pose_moments: per_call` they get a fresh Adam each call, as
+in the reference: Adam's first step is lr times the sign of the gradient, so every call moves every
+keyframe by about lr per parameter, however noisy its few rays make its gradient. With `persistent` each
+pose keeps its parameters and Adam moments from call to call, and a gradient that keeps changing sign
+averages out in the first moment.
 """
 from __future__ import annotations
 
@@ -45,6 +49,10 @@ class Mapper:
         if renderer_params:
             groups.append({"name": "renderer", "params": renderer_params, "lr": config.field.lr.decoder})
         self.optimizer = torch.optim.Adam(groups)
+        # pose_moments 'persistent': the pose parameters of every frame that has joined BA, by frame index,
+        # and one Adam over all of them (a pose that is not in a call has no gradient and is not stepped)
+        self.persistent_poses: dict[int, PoseParameters] = {}
+        self.persistent_pose_optimizer: torch.optim.Adam | None = None
 
     def _pixels(self, frame: FrameTensors, count: int) -> torch.Tensor:
         total = frame.height * frame.width
@@ -85,15 +93,19 @@ class Mapper:
         cfg = self.config.mapping
         n_kf = len(store)
         optimise_poses = optimise_poses and n_kf >= 2
-        pose_params = pose_optimizer = None
-        if optimise_poses:
-            pose_params = PoseParameters(torch.cat([keyframe_poses[1:], current[None]]))
-            pose_optimizer = torch.optim.Adam(pose_params.param_groups(cfg.lr_rot, cfg.lr_trans))
+        pose_params, pose_optimizer = None, None
+        if optimise_poses and cfg.pose_moments == "persistent":
+            frame_ids = [*store.frame_ids[1:], frame.index]
+            pose_params = [self._persistent_pose(i, c2w) for i, c2w in zip(frame_ids, [*keyframe_poses[1:], current])]
+            pose_optimizer = self.persistent_pose_optimizer
+        elif optimise_poses:
+            pose_params = [PoseParameters(torch.cat([keyframe_poses[1:], current[None]]))]
+            pose_optimizer = torch.optim.Adam(pose_params[0].param_groups(cfg.lr_rot, cfg.lr_trans))
         fixed = torch.cat([keyframe_poses, current[None]])  # index n_kf = the current frame
         current_rays = max(cfg.pixels // n_kf, cfg.min_current_pixels)
         stats = MappingStats()
         for step in range(cfg.iters):
-            poses = fixed if pose_params is None else torch.cat([keyframe_poses[:1], pose_params.matrices()])
+            poses = fixed if pose_params is None else torch.cat([keyframe_poses[:1], *(p.matrices() for p in pose_params)])
             batch = store.sample(cfg.pixels, self.generator)
             chosen = self._pixels(frame, current_rays)
             owner = torch.cat([batch.keyframe, torch.full((len(chosen),), n_kf, device=chosen.device)])
@@ -112,5 +124,23 @@ class Mapper:
                 pose_optimizer.zero_grad(set_to_none=True)
         if pose_params is None:
             return keyframe_poses, current, stats
-        refined = torch.cat([keyframe_poses[:1], pose_params.matrices().detach()])
+        pose_optimizer.zero_grad(set_to_none=True)  # the steps after the last pose step do not carry over
+        refined = torch.cat([keyframe_poses[:1], *(p.matrices().detach() for p in pose_params)])
         return refined[:n_kf], refined[n_kf], stats
+
+    def _persistent_pose(self, frame_id: int, c2w: torch.Tensor) -> PoseParameters:
+        """The pose parameters of a frame in BA with persistent moments, made from c2w when it first joins.
+
+        Later calls keep the parameters (their quaternion is not re-derived from the matrix, whose sign
+        choice could flip it and so the moments); the loop's keyframe poses are exactly these matrices.
+        """
+        if frame_id not in self.persistent_poses:
+            pose = PoseParameters(c2w)
+            groups = pose.param_groups(self.config.mapping.lr_rot, self.config.mapping.lr_trans)
+            if self.persistent_pose_optimizer is None:
+                self.persistent_pose_optimizer = torch.optim.Adam(groups)
+            else:
+                for group in groups:
+                    self.persistent_pose_optimizer.add_param_group(group)
+            self.persistent_poses[frame_id] = pose
+        return self.persistent_poses[frame_id]
