@@ -22,7 +22,7 @@ def tiny_sequence(tmp_path_factory):
 
 def two_mapping_calls(sequence, moments: str):
     """Keyframes 0, 2, 4 at their true poses; BA at frame 6, which then joins the store; BA at frame 8.
-    Returns the translations [4, 3] of keyframes 2 and 4 before, after the first and after the second call."""
+    Returns the translations [3, 2, 3] of keyframes 2 and 4: before, after the first and after the second call."""
     config = load_config("quick", overrides=[
         "mapping.first_iters=30", "mapping.first_pixels=256", "mapping.iters=5", "mapping.pose_step_every=5",
         "mapping.pixels=256", "sampling.free_samples=8", "sampling.surface_samples=4",
@@ -56,13 +56,14 @@ def test_a_fresh_pose_adam_moves_every_keyframe_by_the_learning_rate(tiny_sequen
 
 
 def test_persistent_moments_carry_from_call_to_call(tiny_sequence):
-    """With persistent moments the second call's step is Adam's second step, m_hat / sqrt(v_hat) * lr: at most
-    lr, and below it wherever the two calls' gradients differ; each keyframe keeps its one set of parameters."""
+    """With persistent moments the second call's step is Adam's second step, lr * m_hat / sqrt(v_hat): lr where
+    both calls' gradients are equal, at most 0.14 % more (where the second is 1.11 times the first), and less
+    wherever they differ more; each keyframe keeps its one set of parameters."""
     mapper, translations = two_mapping_calls(tiny_sequence, "persistent")
     first_steps = (translations[1] - translations[0]).abs()
     torch.testing.assert_close(first_steps, torch.full_like(first_steps, LR), atol=2e-6, rtol=0)
     second_steps = (translations[2] - translations[1]).abs()
-    assert (second_steps <= LR + 2e-6).all()
+    assert (second_steps <= 1.01 * LR).all()
     assert (second_steps < 0.99 * LR).any()
     assert sorted(mapper.persistent_poses) == [2, 4, 6, 8]
     state = mapper.persistent_pose_optimizer.state
