@@ -54,28 +54,28 @@ def probe(config, sequence, every: int) -> dict[str, np.ndarray]:
     generator = torch.Generator().manual_seed(config.seed)
     scene = SceneModel.build(config, bound, device)
     mapper = Mapper(scene, config, generator)
-    h, w = sequence.intrinsics.height, sequence.intrinsics.width
-    store = KeyframeStore(max(1, int(h * w * config.mapping.keyframe_fraction)), device)
+    intrinsics = sequence.intrinsics
+    store = KeyframeStore.for_image(intrinsics.height, intrinsics.width, config.mapping.keyframe_fraction, device)
     directions = torch.as_tensor(sequence.intrinsics.camera_directions(), device=device).reshape(-1, 3)
     poses = torch.as_tensor(gt, dtype=torch.float32, device=device)
     keyframes: list[int] = []
-    probed: dict[int, FrameTensors] = {}
+    probed: dict[int, tuple[FrameTensors, torch.Tensor, float]] = {}  # position -> frame, prediction, progress
     errors: dict[str, list] = {"prediction": [], "young": [], "final": []}
 
-    def track(position: int, frame: FrameTensors) -> np.ndarray:
-        prediction = constant_velocity(poses[position - 1], poses[position - 2])
+    def track_error(position: int) -> tuple[float, float]:
+        frame, prediction, progress = probed[position]
         tracked = track_frame(scene, frame, prediction, config.tracking, torch.Generator().manual_seed(position),
-                              position / max(len(frames) - 1, 1), config.divergence.max_loss)
-        return tracked.c2w.double().cpu().numpy()
+                              progress, config.divergence.max_loss)
+        return pose_error(tracked.c2w.double().cpu().numpy(), gt[position])
 
     for position, index in enumerate(frames):
         frame = FrameTensors.from_frame(sequence.frame(int(index)), directions, device)
         progress = position / max(len(frames) - 1, 1)
         if position >= 2 and position % every == 0:
-            probed[position] = frame
-            prediction = constant_velocity(poses[position - 1], poses[position - 2]).double().cpu().numpy()
-            errors["prediction"].append(pose_error(prediction, gt[position]))
-            errors["young"].append(pose_error(track(position, frame), gt[position]))
+            prediction = constant_velocity(poses[position - 1], poses[position - 2])
+            probed[position] = (frame, prediction, progress)
+            errors["prediction"].append(pose_error(prediction.double().cpu().numpy(), gt[position]))
+            errors["young"].append(track_error(position))
         if position == 0:
             mapper.initialise(frame, poses[0])
         elif position % config.mapping.every == 0:
@@ -84,8 +84,8 @@ def probe(config, sequence, every: int) -> dict[str, np.ndarray]:
             continue
         store.add(int(index), frame.directions, frame.rgb, frame.depth, generator)
         keyframes.append(position)
-    for position, frame in probed.items():
-        errors["final"].append(pose_error(track(position, frame), gt[position]))
+    for position in probed:
+        errors["final"].append(track_error(position))
     return {name: np.array(values) for name, values in errors.items()}
 
 

@@ -141,7 +141,7 @@ class _SlamRun:
         self.scene = SceneModel.build(config, self.bound, self.device)
         self.mapper = Mapper(self.scene, config, self.generator)
         height, width = sequence.intrinsics.height, sequence.intrinsics.width
-        self.store = KeyframeStore(max(1, int(height * width * config.mapping.keyframe_fraction)), self.device)
+        self.store = KeyframeStore.for_image(height, width, config.mapping.keyframe_fraction, self.device)
         self.directions = torch.as_tensor(sequence.intrinsics.camera_directions(), device=self.device).reshape(-1, 3)
 
         n = len(frames)
