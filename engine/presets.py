@@ -28,8 +28,8 @@ PAPER: dict = {
 }  # fmt: skip
 
 # A reduced protocol for a 60-frame 160x120 synthetic sequence on a laptop CPU in a few minutes.
-# Ray and iteration counts, samples per ray, the tracking step size, the fine cell and the mesh voxel differ
-# from PAPER.
+# Ray and iteration counts, the tracking border, the mapping interval, samples per ray, the fine cell, the mesh
+# voxel and the held-out frames differ from PAPER (docs/protocol.md gives each reason).
 QUICK: dict = {
     "field": {"type": "dense", "fine_cell_m": 0.06},
     "sampling": {"free_samples": 24, "surface_samples": 8},
