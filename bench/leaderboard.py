@@ -145,11 +145,9 @@ def main() -> None:
     args = parser.parse_args()
     seed_layers = [{"seed": seed} for seed in args.seeds] if args.seeds else [{}]
 
-    def wanted(entry) -> bool:
-        return (not args.fields or entry.field in args.fields) and (not args.renderers or entry.renderer in args.renderers)
-
     # grids[k] is the board for the k-th seed; entry i is the same F x G in every one of them
-    grids = [[e for e in leaderboard_grid("quick", overrides_layer(args.overrides), layer) if wanted(e)]
+    grids = [leaderboard_grid("quick", overrides_layer(args.overrides), layer, fields=args.fields or None,
+                              renderers=args.renderers or None)
              for layer in seed_layers]
     entries = grids[0]
     sequences = {kind: sequence_for(kind, args) for kind in args.scenarios}

@@ -123,9 +123,7 @@ def main() -> None:
     header = f"{'G':<13} {'F':<6} {'map':<11} {'mean mm':>8} {'med mm':>8} {'p90 mm':>8} {'mean deg':>9}"
     print(f"Tracking error on {sequence.name} ({args.frames} frames {args.width}x{args.height}), maps built from "
           f"the ground truth, preset quick {' '.join(args.overrides)}\n{header}\n{'-' * len(header)}", flush=True)
-    for entry in leaderboard_grid("quick", overrides_layer(args.overrides)):
-        if entry.field not in args.fields or entry.renderer not in args.renderers:
-            continue
+    for entry in leaderboard_grid("quick", overrides_layer(args.overrides), fields=args.fields, renderers=args.renderers):
         start = time.perf_counter()
         errors = probe(entry.config, sequence, args.every)
         for name in ("prediction", "young", "final"):

@@ -83,6 +83,20 @@ def test_leaderboard_grid_is_15_combinations_in_the_paper_structures():
     assert all(e.config.tracking.iters == presets.QUICK["tracking"]["iters"] for e in grid)
 
 
+def test_leaderboard_grid_validates_only_the_chosen_labels():
+    grid_only = {"field": {"fine_cell_m": 0.04}}  # a key the pure MLP does not have
+    with pytest.raises(ConfigError, match="field.fine_cell_m"):
+        presets.leaderboard_grid("quick", grid_only)
+    chosen = presets.leaderboard_grid("quick", grid_only, fields=["Dense", "Tri."], renderers=["SDF(direct)"])
+    assert [(e.field, e.renderer) for e in chosen] == [("Dense", "SDF(direct)"), ("Tri.", "SDF(direct)")]
+    assert {e.config.field.fine_cell_m for e in chosen} == {0.04}
+    assert presets.leaderboard_grid("quick", fields=[]) == []
+    with pytest.raises(ConfigError, match="unknown F label.*Dens;.*Dense"):
+        presets.leaderboard_grid("quick", fields=["Dens"])
+    with pytest.raises(ConfigError, match="unknown G label.*SDF"):
+        presets.leaderboard_grid("quick", renderers=["SDF"])
+
+
 def test_schema_is_exported_with_descriptions():
     schema = ExperimentConfig.model_json_schema()
     assert schema["additionalProperties"] is False
