@@ -32,7 +32,7 @@ from pathlib import Path
 
 import torch
 
-from engine.config import overrides_layer
+from engine.config import ConfigError, overrides_layer
 from engine.data import open_sequence
 from engine.data.synthetic.generate import generate_scene
 from engine.presets import leaderboard_grid
@@ -146,9 +146,12 @@ def main() -> None:
     seed_layers = [{"seed": seed} for seed in args.seeds] if args.seeds else [{}]
 
     # grids[k] is the board for the k-th seed; entry i is the same F x G in every one of them
-    grids = [leaderboard_grid("quick", overrides_layer(args.overrides), layer, fields=args.fields or None,
-                              renderers=args.renderers or None)
-             for layer in seed_layers]
+    try:
+        grids = [leaderboard_grid("quick", overrides_layer(args.overrides), layer, fields=args.fields or None,
+                                  renderers=args.renderers or None)
+                 for layer in seed_layers]
+    except ConfigError as exc:  # a bad label or --set value: the usage line and the message, no traceback
+        parser.error(str(exc))
     entries = grids[0]
     sequences = {kind: sequence_for(kind, args) for kind in args.scenarios}
     runs_dir = args.workdir / "runs"

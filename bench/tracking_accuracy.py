@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from engine.config import overrides_layer
+from engine.config import ConfigError, overrides_layer
 from engine.data import open_sequence
 from engine.data.synthetic.generate import generate_scene
 from engine.metrics.evaluate import load_trajectory_for
@@ -115,6 +115,10 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=1, help="probe every n-th frame")
     parser.add_argument("--runs", nargs="*", type=Path, default=[], help="SLAM run folders to compare with")
     args = parser.parse_args()
+    try:
+        entries = leaderboard_grid("quick", overrides_layer(args.overrides), fields=args.fields, renderers=args.renderers)
+    except ConfigError as exc:  # a bad label or --set value: the usage line and the message, no traceback
+        parser.error(str(exc))
 
     folder = args.workdir / f"lab_{args.frames}_{args.width}x{args.height}"  # the leaderboard's sequence
     if not (folder / "synth_lab_0").is_dir():
@@ -123,7 +127,7 @@ def main() -> None:
     header = f"{'G':<13} {'F':<6} {'map':<11} {'mean mm':>8} {'med mm':>8} {'p90 mm':>8} {'mean deg':>9}"
     print(f"Tracking error on {sequence.name} ({args.frames} frames {args.width}x{args.height}), maps built from "
           f"the ground truth, preset quick {' '.join(args.overrides)}\n{header}\n{'-' * len(header)}", flush=True)
-    for entry in leaderboard_grid("quick", overrides_layer(args.overrides), fields=args.fields, renderers=args.renderers):
+    for entry in entries:
         start = time.perf_counter()
         errors = probe(entry.config, sequence, args.every)
         for name in ("prediction", "young", "final"):
