@@ -26,7 +26,6 @@ import torch
 
 from engine.config import ConfigError, overrides_layer
 from engine.data import open_sequence
-from engine.data.synthetic.generate import generate_scene
 from engine.metrics.evaluate import load_trajectory_for
 from engine.presets import leaderboard_grid
 from engine.slam.bounds import scene_bound
@@ -36,6 +35,7 @@ from engine.slam.mapper import Mapper
 from engine.slam.pose import constant_velocity
 from engine.slam.scene import FrameTensors, SceneModel
 from engine.slam.tracker import track_frame
+from leaderboard import sequence_for  # a sibling script: bench/ is on sys.path when it runs
 
 
 def pose_error(c2w: np.ndarray, gt: np.ndarray) -> tuple[float, float]:
@@ -120,10 +120,7 @@ def main() -> None:
     except ConfigError as exc:  # a bad label or --set value: the usage line and the message, no traceback
         parser.error(str(exc))
 
-    folder = args.workdir / f"lab_{args.frames}_{args.width}x{args.height}"  # the leaderboard's sequence
-    if not (folder / "synth_lab_0").is_dir():
-        generate_scene(folder, "lab", args.frames, args.width, args.height, 0, "replica")
-    sequence = open_sequence(folder / "synth_lab_0")
+    sequence = open_sequence(sequence_for("lab", args))  # the leaderboard's cached lab sequence
     header = f"{'G':<13} {'F':<6} {'map':<11} {'mean mm':>8} {'med mm':>8} {'p90 mm':>8} {'mean deg':>9}"
     print(f"Tracking error on {sequence.name} ({args.frames} frames {args.width}x{args.height}), maps built from "
           f"the ground truth, preset quick {' '.join(args.overrides)}\n{header}\n{'-' * len(header)}", flush=True)
