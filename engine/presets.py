@@ -28,13 +28,15 @@ PAPER: dict = {
 }  # fmt: skip
 
 # A reduced protocol for a 60-frame 160x120 synthetic sequence on a laptop CPU in a few minutes.
-# Ray and iteration counts, the tracking border, the mapping interval, samples per ray, the fine cell, the mesh
-# voxel and the held-out frames differ from PAPER (docs/protocol.md gives each reason).
+# Ray and iteration counts, the tracking border, the mapping interval, the current frame's share of the
+# mapping rays, samples per ray, the fine cell, the mesh voxel and the held-out frames differ from PAPER
+# (docs/protocol.md gives each reason).
 QUICK: dict = {
     "field": {"type": "dense", "fine_cell_m": 0.06},
     "sampling": {"free_samples": 24, "surface_samples": 8},
     "tracking": {"iters": 16, "pixels": 512, "edge_px": 8},
-    "mapping": {"first_iters": 150, "first_pixels": 1024, "every": 2, "iters": 8, "pixels": 1024},
+    "mapping": {"first_iters": 150, "first_pixels": 1024, "every": 2, "iters": 8, "pixels": 1024,
+                "min_current_pixels": 512},
     "mesh_voxel_m": 0.04,
     "heldout_frames": 3,
 }  # fmt: skip
@@ -42,11 +44,13 @@ QUICK: dict = {
 # one type, so they cannot sit in QUICK).
 # - The pure MLP's trunk at the paper's 4 x 256 makes a 200-frame run 25 minutes here, against 4-7 for the
 #   grids; 4 x 128 does a quarter of the multiply-adds.
+# - The MLP's Fourier bandwidth drops with the resolution, as the grids' fine cell does (2 -> 6 cm): at the
+#   paper's scale 25 the MLP loses track on the synthetic lab loop (ATE 27 cm), at 10 it tracks as the grids.
 # - The hash table shrinks with the fine cell: quick's 6 cm cells hold 27x fewer vertices than the paper's
 #   2 cm, so a 2^19 table would index a room densely and "Sparse" would be a dense grid; 2^14 keeps the
 #   paper's ratio of table rows to fine-level vertices (2^19 / 27 = 2^14.2), so the fine level is hashed.
 QUICK_FIELD_TYPES: dict[str, dict] = {
-    "mlp": {"width": 128},
+    "mlp": {"width": 128, "fourier_scale": 10.0},
     "hash": {"log2_table_size": 14},
     "hash+tri": {"log2_table_size": 14},
 }

@@ -60,8 +60,10 @@ def test_overrides_apply_in_order_over_preset_and_file(tmp_path):
     # switching F drops the preset keys the new type does not have (the MLP has no cells)
     mlp = load_config(preset="quick", overrides=["field.type=mlp", "field.structure=coupled"])
     assert mlp.field.type == "mlp" and mlp.field.structure == "coupled"
-    assert mlp.field.width == presets.QUICK_FIELD_TYPES["mlp"]["width"] == 128  # quick's key for that type
-    assert load_config(preset="paper", overrides=["field.type=mlp"]).field.width == 256  # the paper's trunk
+    assert mlp.field.width == presets.QUICK_FIELD_TYPES["mlp"]["width"] == 128  # quick's keys for that type
+    assert mlp.field.fourier_scale == 10.0
+    paper_mlp = load_config(preset="paper", overrides=["field.type=mlp"]).field
+    assert (paper_mlp.width, paper_mlp.fourier_scale) == (256, 25.0)  # the paper's trunk and bandwidth
     wide = load_config(preset="quick", file=file, overrides=["field.type=mlp", "field.width=200"])
     assert wide.field.width == 200  # an explicit value beats the preset's per-type key
 
