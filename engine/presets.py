@@ -44,8 +44,9 @@ QUICK: dict = {
 # one type, so they cannot sit in QUICK).
 # - The pure MLP's trunk at the paper's 4 x 256 makes a 200-frame run 25 minutes here, against 4-7 for the
 #   grids; 4 x 128 does a quarter of the multiply-adds.
-# - The MLP's Fourier bandwidth drops with the resolution, as the grids' fine cell does (2 -> 6 cm): at the
-#   paper's scale 25 the MLP loses track on the synthetic lab loop (ATE 27 cm), at 10 it tracks as the grids.
+# - The MLP's Fourier bandwidth is lowered with quick's resolution, as the grids' fine cell is coarsened
+#   (2 -> 6 cm): at the paper's scale 25 the MLP loses track on the synthetic lab loop (ATE 27 cm); at 10 it
+#   ends at 3.3 cm, the grids at 1.5-2.5.
 # - The hash table shrinks with the fine cell: quick's 6 cm cells hold 27x fewer vertices than the paper's
 #   2 cm, so a 2^19 table would index a room densely and "Sparse" would be a dense grid; 2^14 keeps the
 #   paper's ratio of table rows to fine-level vertices (2^19 / 27 = 2^14.2), so the fine level is hashed.
