@@ -84,6 +84,7 @@ def _build_mlp(cfg: MLPField, bound: torch.Tensor) -> Field:
         width=cfg.width,
         depth=cfg.depth,
         h_dim=cfg.geo_feature_dim,
+        cos=cfg.fourier_cos,
     )
 
 

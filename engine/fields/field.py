@@ -155,15 +155,17 @@ class FourierMLPField(Field):
         width: int = 256,
         depth: int = 4,
         h_dim: int = 15,
+        cos: bool = False,
     ):
         super().__init__(bound)
         self.structure = structure
-        self.fourier = FourierFeatures(n_features, scale)
-        self.trunk = FourierTrunk(n_features, width, depth)
+        self.fourier = FourierFeatures(n_features, scale, cos)
+        gamma_dim = self.fourier.out_dim
+        self.trunk = FourierTrunk(gamma_dim, width, depth)
         h_dim = h_dim if structure == "coupled" else 0
         self.geometry = GeometryHead(mlp(width, 1 + h_dim, self.HEAD_HIDDEN, 1, True), h_dim, tanh=False)
-        self.colour_trunk = FourierTrunk(n_features, width, depth) if structure == "decoupled" else None
-        colour_in = h_dim + n_features if structure == "coupled" else width
+        self.colour_trunk = FourierTrunk(gamma_dim, width, depth) if structure == "decoupled" else None
+        colour_in = h_dim + gamma_dim if structure == "coupled" else width
         self.colour = mlp(colour_in, 3, self.HEAD_HIDDEN, 1, True)
 
     def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -7,6 +7,7 @@ from pydantic import TypeAdapter, ValidationError
 
 from engine.fields import build_field
 from engine.fields.config import FieldConfig, LearningRates
+from engine.fields.positional import FourierFeatures
 
 FIELD_CONFIG = TypeAdapter(FieldConfig)
 BOUND = [[-0.4, 0.4], [-0.3, 0.5], [-0.2, 0.3]]
@@ -183,3 +184,34 @@ def test_every_field_fits_a_sphere(field_type, structure):
     with torch.no_grad():
         final = loss_on(probe).item()
     assert final < initial / 10, (initial, final)
+
+
+def test_fourier_cos_makes_the_encoding_shift_invariant():
+    torch.manual_seed(0)
+    sin_only = FourierFeatures(64, 10.0)
+    torch.manual_seed(0)
+    sin_cos = FourierFeatures(64, 10.0, cos=True)
+    torch.testing.assert_close(sin_only.B, sin_cos.B)  # the same seed draws the same frequencies
+    x = torch.tensor([[0.02, 0.03, 0.01], [0.31, 0.52, 0.44]])
+    shift = torch.tensor([0.4, 0.3, 0.35])
+    phase = x @ sin_cos.B
+    torch.testing.assert_close(sin_cos(x), torch.cat([torch.sin(phase), torch.cos(phase)], -1))
+    assert sin_cos.out_dim == 128 and sin_only.out_dim == 64
+
+    def kernel(encoding, p, q):
+        return (encoding(p[None]) * encoding(q[None])).sum().item()
+
+    # sin + cos: k(p, q) = sum_b cos(b.(p - q)) depends on p - q only, so a shift of both keeps it.
+    p, q = x[0], x[0] + torch.tensor([0.01, 0.0, 0.0])
+    assert kernel(sin_cos, p, q) == pytest.approx(kernel(sin_cos, p + shift, q + shift), abs=1e-4)
+    # sin alone: next to the box's minimum corner every feature is close to 0, so the encoding of the
+    # same pair of points carries a quarter of the energy there that it has after the shift (8.0 / 31.1).
+    assert kernel(sin_only, p, q) < 0.3 * kernel(sin_only, p + shift, q + shift)
+
+
+def test_mlp_with_fourier_cos_doubles_the_trunk_input():
+    field = build_field(make_config("mlp", "coupled", fourier_cos=True), BOUND)
+    assert linear_shapes(field.trunk)[0] == (32, 64)
+    assert linear_shapes(field.colour)[0] == (32, 15 + 64)  # colour reads [h, gamma]
+    sdf, rgb = field(torch.rand(5, 3) * 0.2)
+    assert sdf.shape == (5,) and rgb.shape == (5, 3)
