@@ -46,7 +46,7 @@ QUICK: dict = {
 #   grids; 4 x 128 does a quarter of the multiply-adds.
 # - The MLP's Fourier bandwidth is lowered with quick's resolution, as the grids' fine cell is coarsened
 #   (2 -> 6 cm): at the paper's scale 25 the MLP loses track on the synthetic lab loop (ATE 27 cm); at 10 it
-#   ends at 2.7-10.8 cm over five seeds (3.3 on the board's), the grids at 1.3-2.7 (docs/benchmarks.md).
+#   ends at 2.7-10.8 cm over five seeds (3.3 on the board's), the grids at 1.0-2.7 over three (docs/benchmarks.md).
 # - The hash table shrinks with the fine cell: quick's 6 cm cells hold 27x fewer vertices than the paper's
 #   2 cm, so a 2^19 table would index a room densely and "Sparse" would be a dense grid; 2^14 keeps the
 #   paper's ratio of table rows to fine-level vertices (2^19 / 27 = 2^14.2), so the fine level is hashed.
