@@ -104,7 +104,9 @@ class MLPField(_FieldBase):
     type: Literal["mlp"] = "mlp"
     fourier_features: int = Field(93, ge=1, le=4096)
     fourier_scale: float = Field(25.0, gt=0, le=1000.0)
-    fourier_cos: bool = Field(False, description="also cos(p_hat B): a shift-invariant encoding (the reference: sin only)")
+    fourier_cos: bool = Field(
+        False, description="encode [sin(p_hat B), cos(p_hat B)], shift invariant (the reference: sin only)"
+    )
     width: int = Field(256, ge=1, le=4096)
     depth: int = Field(4, ge=1, le=16, description="Linear+ReLU layers of the trunk")
 
