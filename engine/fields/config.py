@@ -99,7 +99,8 @@ class _GridOrPlaneField(_LevelledField):
 
 
 class MLPField(_FieldBase):
-    """Pure MLP on Gaussian Fourier features sin(p_hat B), B ~ N(0, 1) * fourier_scale, fixed (spec 3.1, 4.3)."""
+    """Pure MLP on Gaussian Fourier features sin(p_hat B), B ~ N(0, 1) * fourier_scale, fixed (spec 3.1, 4.3);
+    [sin, cos] with `fourier_cos` (docs/benchmarks.md measures it on the lab loop)."""
 
     type: Literal["mlp"] = "mlp"
     fourier_features: int = Field(93, ge=1, le=4096)
