@@ -187,8 +187,10 @@ def test_live_progress_comes_from_the_json_api(site, page):
 
     page.goto(site.url(f"/runs/{site.runs['R']}"))
     room0 = page.locator('#sequence-table tr[data-sequence="room0"]')
-    page.wait_for_function("row => row.querySelector('[data-status]').textContent === 'running'",
+    # the server renders the status; the progress text appears only once the page's first poll returns
+    page.wait_for_function("row => row.querySelector('[data-sequence-progress]').textContent !== ''",
                            arg=room0.element_handle())
+    assert room0.locator("[data-status]").inner_text() == "running"
     assert room0.locator("[data-sequence-progress]").inner_text().strip() == "tracking 10/20"
     assert page.locator('#sequence-table tr[data-sequence="room1"] [data-status]').inner_text() == "pending"
 
