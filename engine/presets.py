@@ -28,25 +28,27 @@ PAPER: dict = {
 }  # fmt: skip
 
 # A reduced protocol for a 60-frame 160x120 synthetic sequence on a laptop CPU in a few minutes.
-# Ray and iteration counts, the tracking border, the mapping interval, the current frame's share of the
-# mapping rays, samples per ray, the fine cell, the mesh voxel and the held-out frames differ from PAPER
-# (docs/protocol.md gives each reason).
+# Iteration counts, the mapping rays, the tracking border, the mapping interval, the current frame's share
+# of the mapping rays, samples per ray, the fine cell, the mesh voxel and the held-out frames differ from
+# PAPER (docs/protocol.md gives each reason); tracking draws the paper's 1024 rays.
 QUICK: dict = {
     "field": {"type": "dense", "fine_cell_m": 0.06},
     "sampling": {"free_samples": 24, "surface_samples": 8},
-    "tracking": {"iters": 16, "pixels": 512, "edge_px": 8},
-    "mapping": {"first_iters": 150, "first_pixels": 1024, "every": 2, "iters": 8, "pixels": 1024,
+    "tracking": {"iters": 16, "edge_px": 8},
+    "mapping": {"first_iters": 150, "first_pixels": 1024, "every": 2, "iters": 16, "pixels": 1024,
                 "min_current_pixels": 512},
     "mesh_voxel_m": 0.04,
     "heldout_frames": 3,
 }  # fmt: skip
 # Field keys of `quick` for the types whose keys differ from the dense grid's (the preset's own field is
 # one type, so they cannot sit in QUICK).
-# - The pure MLP's trunk at the paper's 4 x 256 makes a 200-frame run 25 minutes here, against 4-7 for the
-#   grids; 4 x 128 does a quarter of the multiply-adds.
+# - The pure MLP's trunk at the paper's 4 x 256 costs about 9x a grid per point (bench/engine_speed.py);
+#   4 x 128 does a quarter of the multiply-adds.
 # - The MLP's Fourier bandwidth is lowered with quick's resolution, as the grids' fine cell is coarsened
-#   (2 -> 6 cm): at the paper's scale 25 the MLP loses track on the synthetic lab loop (ATE 27 cm); at 10 it
-#   ends at 2.7-10.8 cm over five seeds (3.3 on the board's), the grids at 1.0-2.7 over three (docs/benchmarks.md).
+#   (2 -> 6 cm): at the paper's scale 25 the MLP loses track on the synthetic lab loop (ATE 27 cm); at 10,
+#   with QUICK's 1024 tracking rays and 16 mapping steps, it ends at 1.8-2.7 cm over five seeds (2.7 on the
+#   board's; 2.7-10.8 with the earlier 512 rays and 8 steps), the grids at 1.1-2.6 on that seed
+#   (docs/benchmarks.md).
 # - The hash table shrinks with the fine cell: quick's 6 cm cells hold 27x fewer vertices than the paper's
 #   2 cm, so a 2^19 table would index a room densely and "Sparse" would be a dense grid; 2^14 keeps the
 #   paper's ratio of table rows to fine-level vertices (2^19 / 27 = 2^14.2), so the fine level is hashed.

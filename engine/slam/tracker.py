@@ -4,8 +4,8 @@ Per frame: a fresh Adam over (quaternion, translation), a fixed set of pixels aw
 the full SLAM loss, and the pose with the lowest loss among those evaluated is kept. Each pose is scored
 before its step, so the prediction itself is a candidate and the pose after the last step is not (as in
 the reference). With `fixed_jitter` the samples along each ray are also the same in every step: the
-reference redraws their jitter, which moves the loss by about as much as a 1 cm pose error does on the
-quick preset, so its best-loss pick partly chooses sampling noise.
+reference redraws their jitter, which moved the loss by about as much as a 1 cm pose error does on the
+quick preset with 512 rays, so its best-loss pick partly chooses sampling noise.
 """
 from __future__ import annotations
 
