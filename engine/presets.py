@@ -47,8 +47,8 @@ QUICK: dict = {
 # - The MLP's Fourier bandwidth is lowered with quick's resolution, as the grids' fine cell is coarsened
 #   (2 -> 6 cm): at the paper's scale 25 the MLP loses track on the synthetic lab loop (ATE 27 cm); at 10,
 #   with QUICK's 1024 tracking rays and 16 mapping steps, it ends at 1.8-2.7 cm over five seeds (2.7 on the
-#   board's; 2.7-10.8 with the earlier 512 rays and 8 steps), the grids at 1.1-2.6 on that seed
-#   (docs/benchmarks.md).
+#   board's; 2.7-10.8 with the earlier 512 rays and 8 steps), the grids at 1.1-2.6 on seeds
+#   919 and 3 (docs/benchmarks.md).
 # - The hash table shrinks with the fine cell: quick's 6 cm cells hold 27x fewer vertices than the paper's
 #   2 cm, so a 2^19 table would index a room densely and "Sparse" would be a dense grid; 2^14 keeps the
 #   paper's ratio of table rows to fine-level vertices (2^19 / 27 = 2^14.2), so the fine level is hashed.
