@@ -93,6 +93,7 @@ def run_serve(args) -> int:
     settings = _settings(args.data_dir)
     settings.ensure_dirs()
     upgrade_database(settings.resolved_database_url)
+    exit_on_sigterm()
     worker = None if args.no_worker else start_worker(settings)
     try:
         uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info",
@@ -101,6 +102,13 @@ def run_serve(args) -> int:
         if worker is not None:
             stop_worker(worker)
     return 0
+
+
+def exit_on_sigterm() -> None:
+    """Make SIGTERM raise SystemExit, so `finally` blocks stop the child processes. Python's default
+    SIGTERM ends the process at once, and uvicorn re-raises a SIGTERM it caught after its own shutdown:
+    without this, `kill` (or the demo stopping its server) would leave the worker running, orphaned."""
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
 
 
 def worker_env(settings: Settings) -> dict[str, str]:

@@ -55,10 +55,11 @@ def format_board(board: dict) -> str:
 
 
 def run_demo(workdir: Path, port: int, scenario: str, overrides: list[str], exit_after: bool) -> int:
-    from server.commands import _services
+    from server.commands import _services, exit_on_sigterm
     from server.db import session_scope
     from server.security import create_token
 
+    exit_on_sigterm()
     workdir = workdir.resolve()
     settings = Settings(data_dir=workdir, public_url=f"http://127.0.0.1:{port}")
     services = _services(settings)  # migrates the database before the server starts
