@@ -1,14 +1,11 @@
 """Service subcommands of `nerfslam`: serve, db, tokens, datasets register, demo (see engine/cli.py)."""
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
 from pathlib import Path
 
-from engine.cli import UserError
+from engine.errors import UserError
 from engine.data.commands import datasets_subcommands
+from server.embedded import exit_on_sigterm, open_services, start_worker, stop_worker
 from server.settings import Settings
 
 
@@ -75,14 +72,6 @@ def _redacted(url: str) -> str:
     return make_url(url).render_as_string(hide_password=True)
 
 
-def _services(settings: Settings):
-    from server.app import build_services
-    from server.db import upgrade_database
-
-    upgrade_database(settings.resolved_database_url)
-    return build_services(settings)
-
-
 def run_serve(args) -> int:
     """API in this process (uvicorn), one Celery worker as a child process, sharing the settings."""
     import uvicorn
@@ -104,51 +93,11 @@ def run_serve(args) -> int:
     return 0
 
 
-def exit_on_sigterm() -> None:
-    """Make SIGTERM raise SystemExit, so `finally` blocks stop the child processes. Python's default
-    SIGTERM ends the process at once, and uvicorn re-raises a SIGTERM it caught after its own shutdown:
-    without this, `kill` (or the demo stopping its server) would leave the worker running, orphaned."""
-    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
-
-
-def worker_env(settings: Settings) -> dict[str, str]:
-    """The environment that gives a worker process the same settings as this one."""
-    env = dict(os.environ)
-    for name, value in settings.model_dump().items():
-        if value is not None and value != "":
-            env[f"NERFSLAM_{name.upper()}"] = str(value)
-    env["NERFSLAM_DATA_DIR"] = str(settings.data_dir.resolve())
-    env["NERFSLAM_DATABASE_URL"] = settings.resolved_database_url
-    env["NERFSLAM_BROKER_URL"] = settings.resolved_broker_url
-    return env
-
-
-def start_worker(settings: Settings, log_file: Path | None = None) -> subprocess.Popen:
-    """One Celery worker (prefork, concurrency 1) in its own process group."""
-    out = open(log_file, "ab") if log_file else None
-    return subprocess.Popen(
-        [sys.executable, "-m", "celery", "-A", "worker.celery_app", "worker", "-Q", "evaluation", "-c", "1",
-         "--loglevel", "INFO", "-n", f"embedded-{os.getpid()}@%h"],
-        env=worker_env(settings), start_new_session=True, stdout=out, stderr=subprocess.STDOUT if out else None,
-    )
-
-
-def stop_worker(worker: subprocess.Popen, timeout: float = 20.0) -> None:
-    """Warm shutdown (the running task finishes its frame and is requeued by the sweeper if cut), then kill."""
-    if worker.poll() is None:
-        os.killpg(worker.pid, signal.SIGTERM)
-        try:
-            worker.wait(timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(worker.pid, signal.SIGKILL)
-            worker.wait()
-
-
 def run_tokens_create(args) -> int:
     from server.db import session_scope
     from server.security import create_token
 
-    services = _services(_settings())
+    services = open_services(_settings())
     try:
         with session_scope(services.factory) as s:
             row, token = create_token(s, services.secret_key, args.name, is_admin=args.admin)
@@ -164,7 +113,7 @@ def run_tokens_revoke(args) -> int:
     from server import models
     from server.db import session_scope, utcnow
 
-    services = _services(_settings())
+    services = open_services(_settings())
     with session_scope(services.factory) as s:
         row = s.get(models.ApiToken, args.id)
         if row is None:
@@ -178,7 +127,7 @@ def run_datasets_register(args) -> int:
     from server import datasets
     from server.db import session_scope
 
-    services = _services(_settings())
+    services = open_services(_settings())
     with session_scope(services.factory) as s:
         row = datasets.register(s, services.manifest, args.name, args.root)
         print(f"dataset {row.name} registered at {row.root}: {len(row.sequences_found)} sequences "

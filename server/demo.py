@@ -13,10 +13,9 @@ from pathlib import Path
 
 import httpx
 
-from engine.cli import UserError
+from engine.errors import UserError
+from server.lifecycle import TERMINAL, RunStatus, SequenceActivity
 from server.settings import Settings
-
-TERMINAL = {"succeeded", "partial", "failed", "cancelled"}
 
 
 def wait_healthy(base: str, proc: subprocess.Popen, timeout_s: float = 180.0) -> None:
@@ -55,14 +54,14 @@ def format_board(board: dict) -> str:
 
 
 def run_demo(workdir: Path, port: int, scenario: str, overrides: list[str], exit_after: bool) -> int:
-    from server.commands import _services, exit_on_sigterm
     from server.db import session_scope
+    from server.embedded import exit_on_sigterm, open_services
     from server.security import create_token
 
     exit_on_sigterm()
     workdir = workdir.resolve()
     settings = Settings(data_dir=workdir, public_url=f"http://127.0.0.1:{port}")
-    services = _services(settings)  # migrates the database before the server starts
+    services = open_services(settings)  # migrates the database before the server starts
     with session_scope(services.factory) as s:
         _, token = create_token(s, services.secret_key, "demo")
     base = settings.public_url
@@ -86,12 +85,12 @@ def run_demo(workdir: Path, port: int, scenario: str, overrides: list[str], exit
             time.sleep(2)
             run = httpx.get(f"{base}/api/v1/runs/{run['id']}", timeout=30).json()
             line = f"run {run['id']} {run['status']}: " + ", ".join(
-                f"{q['sequence']} {q['status']}" + (f" {q['frame']}/{q['total']}" if q["status"] == "running" else "")
+                f"{q['sequence']} {q['status']}" + (f" {q['frames_done']}/{q['total']}" if q["status"] == SequenceActivity.RUNNING else "")
                 for q in run["sequences"])
             if line != shown:
                 print(line, flush=True)
                 shown = line
-        if run["status"] != "succeeded":
+        if run["status"] != RunStatus.SUCCEEDED:
             print(f"run {run['id']} ended {run['status']}: {run['failure_reason']}", flush=True)
         board = httpx.get(f"{base}/api/v1/leaderboards/{scenario}", timeout=60).json()
         print(f"\nleaderboard of {scenario}:\n{format_board(board)}\n")
@@ -101,7 +100,7 @@ def run_demo(workdir: Path, port: int, scenario: str, overrides: list[str], exit
         if not exit_after:
             print("serving until Ctrl-C", flush=True)
             proc.wait()
-        return 0 if run["status"] == "succeeded" else 1
+        return 0 if run["status"] == RunStatus.SUCCEEDED else 1
     finally:
         if proc.poll() is None:
             proc.terminate()

@@ -1,19 +1,27 @@
-"""Leaderboards: current runs that finished every sequence, ranked by server.ranking, rendered as JSON/CSV/LaTeX."""
+"""Leaderboards: current runs that finished every sequence, ranked by server.ranking, rendered as JSON/CSV/LaTeX.
+
+`BoardCache` is the one cache of built and rendered boards; the API and the pages both read through it.
+"""
 from __future__ import annotations
 
 import csv
 import io
-from collections.abc import Mapping
+import threading
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
 
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, selectinload
 
+from engine.labels import describe
+from engine.results import SequenceStatus
 from server import models, ranking
+from server.lifecycle import RANKED, WITH_NUMBERS
 from server.scenarios import Column, ScenarioSpec
 from server.schemas import LeaderboardCell, LeaderboardOut, LeaderboardRow, MetricOut
 
-FINISHED_SEQUENCE = ("succeeded", "diverged")  # a diverged sequence still reports what it reached
-BOARD_RUN_STATUSES = ("succeeded", "partial")
+BoardFormat = Literal["json", "csv", "latex"]
 
 
 def column_out(col: Column) -> MetricOut:
@@ -22,21 +30,36 @@ def column_out(col: Column) -> MetricOut:
                      group=col.group, marked_ranks=col.marked_ranks)
 
 
-def describe_config(config: Mapping | None) -> dict[str, str]:
-    """G, F and structure of an engine config, labelled as in the paper's tables (empty for external results)."""
-    from engine.presets import FIELD_LABELS, LEADERBOARD_RENDERERS
-
+def describe_config(config: Mapping[str, Any] | None) -> dict[str, str]:
+    """G, F and structure of an engine config in the paper's words (engine.labels), plus the grid's dims;
+    empty for external results, which have no config."""
     if not config:
         return {}
-    field, renderer = config.get("field", {}), config.get("renderer", {})
-    g_labels = {g["type"]: label for label, g in LEADERBOARD_RENDERERS}
-    labels = {"renderer": g_labels.get(renderer.get("type"), str(renderer.get("type"))),
-              "representation": FIELD_LABELS.get(field.get("type"), str(field.get("type")))}
-    if "structure" in field:
-        labels["structure"] = str(field["structure"])
+    labels = describe(dict(config))
+    out = {"renderer": labels.renderer, "representation": labels.field, "structure": labels.structure}
+    field = config.get("field", {})
     if "feature_dim" in field and "levels" in field:
-        labels["dims"] = f"{field['feature_dim']}x{field['levels']}"
-    return labels
+        out["dims"] = f"{field['feature_dim']}x{field['levels']}"
+    return out
+
+
+@dataclass(frozen=True)
+class Score:
+    """A run's numbers on a set of sequences: the mean of each metric, and what each sequence gave."""
+
+    means: dict[str, float | None]
+    per_sequence: dict[str, dict[str, float | None]]
+    diverged: list[str]  # sequences that diverged: their numbers count, and are marked
+
+
+def score(results: Mapping[str, models.SequenceResult], wanted: Sequence[str], keys: Sequence[str]) -> Score | None:
+    """The run's score over `wanted`, or None unless every one of them has numbers (succeeded or diverged)."""
+    finished = {slug: r for slug, r in results.items() if r.status in WITH_NUMBERS}
+    if not all(slug in finished for slug in wanted):
+        return None
+    per_sequence = {slug: {k: getattr(finished[slug].metrics, k) for k in keys} for slug in wanted}
+    diverged = [slug for slug in wanted if finished[slug].status == SequenceStatus.DIVERGED]
+    return Score(ranking.mean_over_sequences(list(per_sequence.values()), keys), per_sequence, diverged)
 
 
 def board_version(session: Session, scenario_slug: str) -> tuple:
@@ -46,7 +69,7 @@ def board_version(session: Session, scenario_slug: str) -> tuple:
         .join(models.Submission)
         .join(models.Scenario)
         .where(models.Scenario.slug == scenario_slug, models.Run.is_current.is_(True),
-               models.Run.status.in_(BOARD_RUN_STATUSES))
+               models.Run.status.in_(RANKED))
     )
     return tuple(session.execute(q).one())
 
@@ -58,7 +81,7 @@ def build_board(session: Session, spec: ScenarioSpec, sequence_slug: str | None 
         .join(models.Submission)
         .join(models.Scenario)
         .where(models.Scenario.slug == spec.slug, models.Run.is_current.is_(True),
-               models.Run.status.in_(BOARD_RUN_STATUSES))
+               models.Run.status.in_(RANKED))
         .options(selectinload(models.Run.submission),
                  selectinload(models.Run.results).selectinload(models.SequenceResult.sequence))
         .order_by(models.Run.id)
@@ -67,24 +90,22 @@ def build_board(session: Session, spec: ScenarioSpec, sequence_slug: str | None 
     keys = [c.metric.key for c in spec.columns]
     candidates = []
     for run in runs:
-        by_seq = {r.sequence.slug: r for r in run.results if r.status in FINISHED_SEQUENCE}
-        if all(slug in by_seq for slug in wanted):
-            per_sequence = {slug: {k: by_seq[slug].metrics.get(k) for k in keys} for slug in wanted}
-            diverged = [slug for slug in wanted if by_seq[slug].status == "diverged"]
-            candidates.append((run, per_sequence, diverged))
-    values = [ranking.mean_over_sequences(list(per.values()), keys) for _, per, _ in candidates]
+        found = score({r.sequence.slug: r for r in run.results}, wanted, keys)
+        if found is not None:
+            candidates.append((run, found))
+    values = [found.means for _, found in candidates]
     rank_cols = [ranking.RankColumn(c.metric.key, c.metric.direction, c.metric.precision, c.marked_ranks)
                  for c in spec.columns]
     table_ranks = ranking.rank_table(values, rank_cols)
     tops = ranking.top_marks(table_ranks, rank_cols)
     rows = []
-    for (run, per_sequence, diverged), vals, ranks, top in zip(candidates, values, table_ranks, tops):
+    for (run, found), vals, ranks, top in zip(candidates, values, table_ranks, tops):
         cell_marks = ranking.marks(ranks, rank_cols)
         rows.append(LeaderboardRow(
             run_id=run.id, submission_id=run.submission_id, method_name=run.submission.method_name,
             kind=run.submission.kind, labels=describe_config(run.submission.config), top_mark=top,
             cells={k: LeaderboardCell(value=vals[k], rank=ranks[k], mark=cell_marks[k]) for k in keys},
-            per_sequence=per_sequence, diverged=diverged, created_at=run.submission.created_at,
+            per_sequence=found.per_sequence, diverged=found.diverged, created_at=run.submission.created_at,
         ))
     rows.sort(key=lambda r: (group_of(r), r.created_at, r.run_id))
     return LeaderboardOut(scenario=spec.slug, sequence=sequence_slug, columns=[column_out(c) for c in spec.columns],
@@ -166,3 +187,40 @@ def to_latex(board: LeaderboardOut) -> str:
             lines.append(f" & {name} & " + " & ".join(cells) + " \\\\")
     lines += ["\\bottomrule", "\\end{tabular}", ""]
     return "\n".join(lines)
+
+
+# format -> (media type, renderer)
+FORMATS: dict[str, tuple[str, Callable[[LeaderboardOut], str]]] = {
+    "json": ("application/json", lambda board: board.model_dump_json()),
+    "csv": ("text/csv; charset=utf-8", to_csv),
+    "latex": ("text/x-tex; charset=utf-8", to_latex),
+}
+
+
+class BoardCache:
+    """Built boards and their renderings, rebuilt when `board_version` of their scenario changes."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        # (scenario, sequence) -> (version, board, {format: body})
+        self._entries: dict[tuple[str, str | None], tuple[tuple, LeaderboardOut, dict[str, str]]] = {}
+
+    def _entry(self, session: Session, spec: ScenarioSpec, sequence: str | None):
+        version = board_version(session, spec.slug)
+        key = (spec.slug, sequence)
+        with self._lock:
+            entry = self._entries.get(key)
+        if entry is None or entry[0] != version:
+            entry = (version, build_board(session, spec, sequence), {})
+            with self._lock:
+                self._entries[key] = entry
+        return entry
+
+    def board(self, session: Session, spec: ScenarioSpec, sequence: str | None = None) -> LeaderboardOut:
+        return self._entry(session, spec, sequence)[1]
+
+    def rendered(self, session: Session, spec: ScenarioSpec, sequence: str | None, fmt: BoardFormat) -> str:
+        _, board, bodies = self._entry(session, spec, sequence)
+        if fmt not in bodies:
+            bodies[fmt] = FORMATS[fmt][1](board)
+        return bodies[fmt]

@@ -1,8 +1,8 @@
 """SQLAlchemy 2 models. A submission is immutable; its runs are attempts (rerun = a new run row).
 
-State machine of a run: queued -> running -> succeeded | partial | failed | cancelled. A worker claims a
-queued run with a compare-and-set (worker/pipeline.py); per-sequence results, progress and artifacts are
-keyed (run, sequence[, kind]) so a redelivered task can neither duplicate nor half-write them.
+A run's status and its transitions belong to server/lifecycle.py (the status columns hold its enums'
+values); per-sequence results, progress and artifacts are keyed (run, sequence[, kind]) so a redelivered
+task can neither duplicate nor half-write them.
 """
 from __future__ import annotations
 
@@ -11,13 +11,12 @@ from typing import Any
 
 from sqlalchemy import JSON, Boolean, DateTime, Float, ForeignKey, Index, Integer, MetaData, String, Text
 from sqlalchemy import UniqueConstraint
+from sqlalchemy.engine import Dialect
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+from sqlalchemy.types import TypeDecorator
 
+from engine.results import SequenceSummary
 from server.db import utcnow
-
-RUN_STATUSES = ("queued", "running", "succeeded", "partial", "failed", "cancelled")
-TERMINAL_STATUSES = frozenset({"succeeded", "partial", "failed", "cancelled"})
-SEQUENCE_STATUSES = ("succeeded", "diverged", "failed")  # a cancelled sequence leaves no result row
 
 # stable constraint names so Alembic diffs are the same on SQLite and PostgreSQL
 NAMING = {
@@ -27,6 +26,23 @@ NAMING = {
     "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
     "pk": "pk_%(table_name)s",
 }
+
+
+class SummaryJSON(TypeDecorator):
+    """A JSON column that holds an engine.results.SequenceSummary: validated on the way in and out."""
+
+    impl = JSON
+    cache_ok = True
+
+    def process_bind_param(self, value: Any, dialect: Dialect) -> dict[str, Any] | None:
+        if value is None:
+            return None
+        if not isinstance(value, SequenceSummary):
+            raise TypeError(f"sequence_result.metrics takes an engine.results.SequenceSummary, not {type(value).__name__}")
+        return value.model_dump(mode="json")
+
+    def process_result_value(self, value: Any, dialect: Dialect) -> SequenceSummary | None:
+        return None if value is None else SequenceSummary.model_validate(value)
 
 
 class Base(DeclarativeBase):
@@ -132,7 +148,7 @@ class Run(Base):
     submission_id: Mapped[int] = mapped_column(ForeignKey("submission.id", ondelete="CASCADE"), index=True)
     number: Mapped[int] = mapped_column(Integer)  # 1 for the first run, +1 per rerun
     is_current: Mapped[bool] = mapped_column(Boolean, default=True)
-    status: Mapped[str] = mapped_column(String(16), default="queued")
+    status: Mapped[str] = mapped_column(String(16))  # server.lifecycle.RunStatus
     failure_reason: Mapped[str | None] = mapped_column(Text)
     cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
     claim_count: Mapped[int] = mapped_column(Integer, default=0)  # how often a worker has claimed it
@@ -155,9 +171,9 @@ class SequenceResult(Base):
     id: Mapped[int] = mapped_column(primary_key=True)
     run_id: Mapped[int] = mapped_column(ForeignKey("run.id", ondelete="CASCADE"))
     sequence_id: Mapped[int] = mapped_column(ForeignKey("sequence.id"))
-    status: Mapped[str] = mapped_column(String(16))  # SEQUENCE_STATUSES
+    status: Mapped[str] = mapped_column(String(16))  # server.lifecycle.STORED_SEQUENCE
     error: Mapped[str | None] = mapped_column(Text)
-    metrics: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)  # SequenceResult.summary()
+    metrics: Mapped[SequenceSummary] = mapped_column(SummaryJSON)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
     run: Mapped[Run] = relationship(back_populates="results")
     sequence: Mapped[Sequence] = relationship()
@@ -171,7 +187,7 @@ class Progress(Base):
     id: Mapped[int] = mapped_column(primary_key=True)
     run_id: Mapped[int] = mapped_column(ForeignKey("run.id", ondelete="CASCADE"))
     sequence_id: Mapped[int] = mapped_column(ForeignKey("sequence.id"))
-    frame: Mapped[int] = mapped_column(Integer, default=0)
+    frames_done: Mapped[int] = mapped_column(Integer, default=0)  # engine.results.Progress.frames_done: 1..total
     total: Mapped[int] = mapped_column(Integer, default=0)
     stage: Mapped[str] = mapped_column(String(32), default="init")
     loss: Mapped[float | None] = mapped_column(Float)

@@ -1,7 +1,8 @@
-"""Submissions and runs: create (engine config or external uploads), cancel, rerun, and their read views.
+"""Submissions and runs: create (engine config or external uploads) and their read views.
 
 These functions never commit; the caller's transaction does, and only then is the run enqueued
-(`enqueue`), so a worker never sees a run that is not in the database.
+(`Services.enqueue`), so a worker never sees a run that is not in the database. Cancel and rerun are
+transitions of server/lifecycle.py.
 """
 from __future__ import annotations
 
@@ -12,20 +13,13 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from server import datasets, models
+from server import datasets, lifecycle, models
 from server.configs import config_digest, resolve_config
-from server.db import utcnow
+from server.errors import Conflict, NotFound
+from server.lifecycle import RunStatus, SequenceActivity
 from server.scenarios import Manifest, ScenarioSpec
 from server.schemas import RunCreate, RunOut, SequenceProgressOut
 from server.settings import Settings
-
-
-class NotFound(Exception):
-    """Something the request names does not exist (HTTP 404); the message says what and how to fix it."""
-
-
-class Conflict(Exception):
-    """The request contradicts the current state (HTTP 409)."""
 
 
 def scenario_spec(manifest: Manifest, slug: str) -> ScenarioSpec:
@@ -79,7 +73,7 @@ def _new_submission(session: Session, spec: ScenarioSpec, token: models.ApiToken
     scenario = session.scalar(select(models.Scenario).where(models.Scenario.slug == spec.slug))
     submission = models.Submission(scenario=scenario, token_id=token.id, idempotency_key=key,
                                    request_sha256=_request_digest(payload), **fields)
-    submission.runs.append(models.Run(number=1, status="queued", is_current=True))
+    submission.runs.append(lifecycle.new_run(1))
     session.add(submission)
     session.flush()
     return submission
@@ -111,29 +105,6 @@ def create_external_run(session: Session, spec: ScenarioSpec, token: models.ApiT
                            description=description, sequence_slugs=sequences)
 
 
-def cancel(session: Session, run: models.Run) -> None:
-    """A queued run is cancelled at once; a running one stops between frames (the worker reads the flag)."""
-    if run.status in models.TERMINAL_STATUSES:
-        raise Conflict(f"run {run.id} is already {run.status}")
-    run.cancel_requested = True
-    if run.status == "queued":
-        run.status, run.finished_at, run.failure_reason = "cancelled", utcnow(), "cancelled before it started"
-
-
-def rerun(session: Session, run: models.Run) -> models.Run:
-    """A new current run of the same submission; the old run and its results are kept."""
-    submission = run.submission
-    current = next(r for r in submission.runs if r.is_current)
-    if current.status not in models.TERMINAL_STATUSES:
-        raise Conflict(f"run {current.id} of submission {submission.id} is still {current.status}; cancel it first")
-    current.is_current = False
-    session.flush()  # the old row leaves "current" before the new one joins
-    new = models.Run(number=max(r.number for r in submission.runs) + 1, status="queued", is_current=True)
-    submission.runs.append(new)
-    session.flush()
-    return new
-
-
 def get_run(session: Session, run_id: int) -> models.Run:
     run = session.get(models.Run, run_id)
     if run is None:
@@ -150,12 +121,13 @@ def run_out(run: models.Run) -> RunOut:
     for slug in submission.sequence_slugs:
         if slug in results:
             sequences.append(SequenceProgressOut(sequence=slug, status=results[slug].status, error=results[slug].error))
-        elif slug in progress and run.status == "running":
+        elif slug in progress and run.status == RunStatus.RUNNING:
             p = progress[slug]
-            sequences.append(SequenceProgressOut(sequence=slug, status="running", frame=p.frame, total=p.total,
-                                                 stage=p.stage, loss=p.loss, ate_cm=p.ate_cm))
+            sequences.append(SequenceProgressOut(sequence=slug, status=SequenceActivity.RUNNING,
+                                                 frames_done=p.frames_done, total=p.total, stage=p.stage, loss=p.loss,
+                                                 ate_cm=p.ate_cm))
         else:
-            sequences.append(SequenceProgressOut(sequence=slug, status="pending"))
+            sequences.append(SequenceProgressOut(sequence=slug, status=SequenceActivity.PENDING))
     return RunOut(
         id=run.id, submission_id=submission.id, number=run.number, is_current=run.is_current, status=run.status,
         failure_reason=run.failure_reason, cancel_requested=run.cancel_requested, claim_count=run.claim_count,

@@ -6,6 +6,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from engine.results import SequenceStatus, SequenceSummary
+from server.lifecycle import RunStatus, SequenceActivity
 from server.scenarios import SLUG
 
 
@@ -73,8 +75,8 @@ class ScenarioOut(BaseModel):
 
 class SequenceProgressOut(BaseModel):
     sequence: str
-    status: Literal["pending", "running", "succeeded", "diverged", "failed"]
-    frame: int | None = None
+    status: SequenceStatus | SequenceActivity  # a stored result's status, else pending / running
+    frames_done: int | None = Field(None, description="frames processed so far, 1..total (while running)")
     total: int | None = None
     stage: str | None = None
     loss: float | None = None
@@ -87,7 +89,7 @@ class RunOut(BaseModel):
     submission_id: int
     number: int
     is_current: bool
-    status: str
+    status: RunStatus
     failure_reason: str | None
     cancel_requested: bool
     claim_count: int
@@ -119,9 +121,9 @@ class ArtifactOut(BaseModel):
 
 class SequenceResultOut(BaseModel):
     sequence: str
-    status: Literal["succeeded", "diverged", "failed"]
+    status: SequenceStatus
     error: str | None
-    metrics: dict[str, Any]
+    metrics: SequenceSummary  # metrics.json of the sequence: every metric of engine.metrics.catalog
     artifacts: list[ArtifactOut]
 
 

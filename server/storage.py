@@ -14,19 +14,12 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from engine.pipeline import ARTIFACTS, ArtifactSpec
+
 SLUG_RE = re.compile(r"^[a-z0-9][a-z0-9_-]{0,63}$")
 
-# artifact kind -> (file name written by engine.results.SequenceResult.write, content type)
-ARTIFACT_KINDS: dict[str, tuple[str, str]] = {
-    "mesh": ("mesh.ply", "application/octet-stream"),
-    "trajectory_tum": ("trajectory.txt", "text/plain; charset=utf-8"),
-    "trajectory_replica": ("traj.txt", "text/plain; charset=utf-8"),
-    "trajectory_raw": ("trajectory_raw.txt", "text/plain; charset=utf-8"),
-    "metrics": ("metrics.json", "application/json"),
-    "curves": ("curves.json", "application/json"),
-    "config": ("config.json", "application/json"),
-    "log": ("log.txt", "text/plain; charset=utf-8"),
-}
+# the kinds a run's artifacts are stored and downloaded under: the files engine.pipeline writes
+ARTIFACT_KINDS: dict[str, ArtifactSpec] = dict(ARTIFACTS)
 
 
 class TooLarge(Exception):

@@ -139,9 +139,11 @@ def test_configs_are_labelled_as_in_the_papers_tables():
         return describe_config({"field": {"type": field_type, **field}, "renderer": {"type": renderer_type}})
 
     assert labels("hash", "sdf_density", structure="decoupled", feature_dim=2, levels=2) == {
-        "renderer": "SDF(density)", "representation": "Sparse", "structure": "decoupled", "dims": "2x2"}
+        "renderer": "SDF(density)", "representation": "Sparse", "structure": "Decoupled", "dims": "2x2"}
     assert labels("hash+tri", "sdf_direct")["representation"] == "Hash+Tri"
     assert labels("dense+tri", "sdf_direct")["representation"] == "Dense+Tri"
     assert labels("explicit", "sdf_direct")["representation"] == "Explicit"
-    assert labels("factorisation", "sdf_surface") == {"renderer": "SDF(surface)", "representation": "Fact."}
+    # the pure MLP and Fact. name no structure: the paper's vocabulary (engine.labels) shows "-"
+    assert labels("factorisation", "sdf_surface") == {"renderer": "SDF(surface)", "representation": "Fact.",
+                                                      "structure": "-"}
     assert describe_config(None) == {}  # external results carry no engine config

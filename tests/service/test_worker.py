@@ -11,8 +11,11 @@ from sqlalchemy.exc import IntegrityError
 
 from engine.data import open_sequence
 from engine.metrics.trajectory import write_tum_trajectory
-from server import models
+from engine.pipeline import Evaluated
+from engine.results import SequenceStatus, SequenceSummary
+from server import lifecycle, models
 from server.db import session_scope, utcnow
+from server.lifecycle import ClaimLost, RunStatus
 from tests.service.conftest import Api
 from worker import pipeline
 from worker.sweeper import sweep
@@ -33,14 +36,14 @@ def _run(api: Api, run_id: int) -> models.Run:
 
 def test_only_one_claim_wins_and_cancelled_runs_are_not_claimed(api: Api, tiny_root: Path):
     run_id = _queued_run(api, tiny_root)
-    first = pipeline.claim_run(api.services.factory, run_id, "w1", lease_s=30)
-    second = pipeline.claim_run(api.services.factory, run_id, "w2", lease_s=30)
+    first = lifecycle.claim(api.services.factory, run_id, "w1", lease_s=30)
+    second = lifecycle.claim(api.services.factory, run_id, "w2", lease_s=30)
     assert first is not None and second is None
     run = _run(api, run_id)
     assert (run.status, run.worker, run.claim_count, run.claim_token) == ("running", "w1", 1, first.token)
     other = _queued_run(api, tiny_root, method_name="other")
     api.client.post(f"/api/v1/runs/{other}/cancel", headers=api.auth)
-    assert pipeline.claim_run(api.services.factory, other, "w1", lease_s=30) is None
+    assert lifecycle.claim(api.services.factory, other, "w1", lease_s=30) is None
 
 
 def test_sweeper_requeues_stale_runs_then_fails_them_at_the_cap(api: Api, tiny_root: Path):
@@ -48,12 +51,12 @@ def test_sweeper_requeues_stale_runs_then_fails_them_at_the_cap(api: Api, tiny_r
     run_id = _queued_run(api, tiny_root)
     sent: list[int] = []
     for attempt in range(1, settings.max_claims + 1):
-        claim = pipeline.claim_run(factory, run_id, f"w{attempt}", lease_s=30)
+        claim = lifecycle.claim(factory, run_id, f"w{attempt}", lease_s=30)
         assert claim is not None
         assert sweep(factory, settings, sent.append).requeued == []  # lease still valid: left alone
         report = sweep(factory, settings, sent.append, now=utcnow() + timedelta(seconds=31))
         # the dead worker's claim is void: its heartbeat fails and it must stop
-        assert not pipeline.extend_lease(factory, claim, 30) and claim.lost.is_set()
+        assert not lifecycle.extend_lease(factory, claim, 30) and claim.lost.is_set()
         if attempt < settings.max_claims:
             assert report.requeued == [run_id] and report.resent == [run_id]
             assert _run(api, run_id).status == "queued"
@@ -66,7 +69,7 @@ def test_sweeper_requeues_stale_runs_then_fails_them_at_the_cap(api: Api, tiny_r
 def test_sweeper_cancels_stale_cancel_requests_and_resends_unsent_runs(api: Api, tiny_root: Path):
     factory, settings = api.services.factory, api.services.settings
     running = _queued_run(api, tiny_root)
-    pipeline.claim_run(factory, running, "w1", lease_s=30)
+    lifecycle.claim(factory, running, "w1", lease_s=30)
     api.client.post(f"/api/v1/runs/{running}/cancel", headers=api.auth)
     assert _run(api, running).status == "running"  # a running run stops between frames
     unsent = _queued_run(api, tiny_root, method_name="lost message")
@@ -81,21 +84,22 @@ def test_sweeper_cancels_stale_cancel_requests_and_resends_unsent_runs(api: Api,
 def test_a_sequence_result_is_stored_once_and_never_by_a_lost_claim(api: Api, tiny_root: Path):
     factory, store = api.services.factory, api.services.store
     run_id = _queued_run(api, tiny_root)
-    claim = pipeline.claim_run(factory, run_id, "w1", lease_s=30)
+    claim = lifecycle.claim(factory, run_id, "w1", lease_s=30)
     with session_scope(factory) as s:
         seq_id = s.get(models.Run, run_id).submission.scenario.sequences[0].id
     log = store.path(f"runs/{run_id}/plane-a/{claim.token[:12]}/log.txt")
     log.parent.mkdir(parents=True)
     log.write_text("ok\n")
-    outcome = pipeline.Outcome("succeeded", None, {"ate_cm": 1.0}, {"log": log})
+    summary = {"sequence": "plane-a", "status": "succeeded", "ate_cm": 1.0}
+    outcome = Evaluated(SequenceStatus.SUCCEEDED, None, summary, {"log": log})
     pipeline.store_sequence_result(factory, store, claim, seq_id, outcome)
     with pytest.raises(IntegrityError):  # the (run, sequence) key refuses a duplicate
         pipeline.store_sequence_result(factory, store, claim, seq_id, outcome)
     sweep(factory, api.services.settings, lambda _: None, now=utcnow() + timedelta(seconds=31))
-    new_claim = pipeline.claim_run(factory, run_id, "w2", lease_s=30)
-    with pytest.raises(pipeline.ClaimLost):  # the first worker woke up after being swept
+    new_claim = lifecycle.claim(factory, run_id, "w2", lease_s=30)
+    with pytest.raises(ClaimLost):  # the first worker woke up after being swept
         pipeline.store_sequence_result(factory, store, claim, seq_id + 1, outcome)
-    assert pipeline.finish_run(factory, claim, "succeeded") is None
+    assert lifecycle.finish(factory, claim, RunStatus.SUCCEEDED) is None
     with session_scope(factory) as s:
         assert s.scalar(select(func.count()).select_from(models.SequenceResult)) == 1
         assert s.scalar(select(func.count()).select_from(models.Artifact)) == 1
@@ -106,10 +110,11 @@ def test_final_status_of_mixed_results():
     def result(status, error=None):
         return models.SequenceResult(status=status, error=error)
 
-    assert pipeline.final_status(["a", "b"], {"a": result("succeeded"), "b": result("succeeded")}) == ("succeeded", None)
-    assert pipeline.final_status(["a", "b"], {"a": result("succeeded"), "b": result("diverged", "NaN loss")}) == (
-        "partial", "b: diverged (NaN loss)")
-    assert pipeline.final_status(["a"], {"a": result("failed", "OOM")}) == ("failed", "a: failed (OOM)")
+    ok, diverged, failed = SequenceStatus.SUCCEEDED, SequenceStatus.DIVERGED, SequenceStatus.FAILED
+    assert lifecycle.final_status(["a", "b"], {"a": result(ok), "b": result(ok)}) == (RunStatus.SUCCEEDED, None)
+    assert lifecycle.final_status(["a", "b"], {"a": result(ok), "b": result(diverged, "NaN loss")}) == (
+        RunStatus.PARTIAL, "b: diverged (NaN loss)")
+    assert lifecycle.final_status(["a"], {"a": result(failed, "OOM")}) == (RunStatus.FAILED, "a: failed (OOM)")
 
 
 def test_external_results_are_scored_and_ranked(api: Api, tiny_root: Path, tmp_path: Path):

@@ -1,7 +1,7 @@
 // Behaviour shared by every page: filter forms that apply on change, and live run status from the JSON API.
 
-const TERMINAL = new Set(["succeeded", "partial", "failed", "cancelled"]);
-const FINISHED_SEQUENCE = new Set(["succeeded", "diverged", "failed"]);
+// The run statuses after which nothing changes, as server/lifecycle.py names them (rendered into <body>).
+const TERMINAL = new Set(document.body.dataset.terminalStatuses.split(" "));
 const live = document.querySelectorAll("[data-live-run]");
 // Every followed run is one request per period: long lists poll each run less often (about 2.5 requests/s).
 const POLL_MS = 2000 * Math.max(1, live.length / 5);
@@ -13,12 +13,13 @@ for (const form of document.querySelectorAll("form[data-autosubmit]")) {
 /** Fraction done and a one-line description of a run's progress, from the API's per-sequence states. */
 function describeProgress(run) {
   const total = run.sequences.length || 1;
-  const done = run.sequences.filter((s) => FINISHED_SEQUENCE.has(s.status)).length;
+  // a sequence with a stored result has an error or numbers; pending and running ones have neither yet
+  const done = run.sequences.filter((s) => s.status !== "pending" && s.status !== "running").length;
   const running = run.sequences.find((s) => s.status === "running" && s.total);
-  // Progress.frame is the 0-based index of the frame just processed.
-  const partial = running ? (running.frame + 1) / running.total : 0;
+  // frames_done counts the frames processed so far, 1..total
+  const partial = running ? running.frames_done / running.total : 0;
   let text = `${done}/${run.sequences.length} sequences`;
-  if (running) text += ` · ${running.sequence}: ${running.stage} frame ${running.frame + 1}/${running.total}`;
+  if (running) text += ` · ${running.sequence}: ${running.stage} frame ${running.frames_done}/${running.total}`;
   if (running && running.ate_cm != null) text += ` · ATE so far ${running.ate_cm.toFixed(2)} cm`;
   return { fraction: (done + partial) / total, text };
 }
@@ -47,7 +48,7 @@ function render(element, run) {
     if (!row) continue;
     setStatus(row.querySelector("[data-status]"), seq.status);
     const detail = row.querySelector("[data-sequence-progress]");
-    if (detail) detail.textContent = seq.status === "running" && seq.total ? ` ${seq.stage} ${seq.frame + 1}/${seq.total}` : "";
+    if (detail) detail.textContent = seq.status === "running" && seq.total ? ` ${seq.stage} ${seq.frames_done}/${seq.total}` : "";
   }
 }
 

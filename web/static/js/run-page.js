@@ -44,7 +44,7 @@ function drawTrajectory(trajectory) {
   series.push({ name: trajectory.gt ? "estimate (aligned)" : "estimate", x: trajectory.estimate[0], y: trajectory.estimate[1], color: ESTIMATE_COLOUR, dashed: Boolean(trajectory.gt) });
   plotInto("plot-trajectory", { series, xLabel: `${a} [m]`, yLabel: `${b} [m]`, equalAspect: true });
   if (trajectory.error_cm) {
-    const title = `error (ATE RMSE ${trajectory.ate_rmse_cm.toFixed(2)} cm)`;
+    const title = trajectory.ate_rmse_cm == null ? "error" : `error (ATE RMSE ${trajectory.ate_rmse_cm.toFixed(2)} cm)`;
     plotInto("plot-error", { series: [{ name: title, x: trajectory.frames, y: trajectory.error_cm, color: ESTIMATE_COLOUR }], xLabel: "frame", yLabel: "position error [cm]", yFloor: 0 });
   } else placeholder("plot-error", "No ground truth to compare with.");
 }

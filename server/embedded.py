@@ -1,0 +1,66 @@
+"""The embedded mode's process helpers: a migrated database, one Celery worker beside the API, clean exits.
+
+`nerfslam serve` (server/commands.py) and `nerfslam demo` (server/demo.py) both use these.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from server.settings import Settings
+
+if TYPE_CHECKING:
+    from server.services import Services
+
+
+def open_services(settings: Settings) -> Services:
+    """The services on a database migrated to the latest revision (what a command needs before it writes)."""
+    from server.db import upgrade_database
+    from server.services import build_services
+
+    upgrade_database(settings.resolved_database_url)
+    return build_services(settings)
+
+
+def exit_on_sigterm() -> None:
+    """Make SIGTERM raise SystemExit, so `finally` blocks stop the child processes. Python's default
+    SIGTERM ends the process at once, and uvicorn re-raises a SIGTERM it caught after its own shutdown:
+    without this, `kill` (or the demo stopping its server) would leave the worker running, orphaned."""
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+
+
+def worker_env(settings: Settings) -> dict[str, str]:
+    """The environment that gives a worker process the same settings as this one."""
+    env = dict(os.environ)
+    for name, value in settings.model_dump().items():
+        if value is not None and value != "":
+            env[f"NERFSLAM_{name.upper()}"] = str(value)
+    env["NERFSLAM_DATA_DIR"] = str(settings.data_dir.resolve())
+    env["NERFSLAM_DATABASE_URL"] = settings.resolved_database_url
+    env["NERFSLAM_BROKER_URL"] = settings.resolved_broker_url
+    return env
+
+
+def start_worker(settings: Settings, log_file: Path | None = None) -> subprocess.Popen:
+    """One Celery worker (prefork, concurrency 1) in its own process group."""
+    out = open(log_file, "ab") if log_file else None
+    return subprocess.Popen(
+        [sys.executable, "-m", "celery", "-A", "worker.celery_app", "worker", "-Q", "evaluation", "-c", "1",
+         "--loglevel", "INFO", "-n", f"embedded-{os.getpid()}@%h"],
+        env=worker_env(settings), start_new_session=True, stdout=out, stderr=subprocess.STDOUT if out else None,
+    )
+
+
+def stop_worker(worker: subprocess.Popen, timeout: float = 20.0) -> None:
+    """Warm shutdown (the running task finishes its frame and is requeued by the sweeper if cut), then kill."""
+    if worker.poll() is None:
+        os.killpg(worker.pid, signal.SIGTERM)
+        try:
+            worker.wait(timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(worker.pid, signal.SIGKILL)
+            worker.wait()

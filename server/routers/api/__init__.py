@@ -1,0 +1,10 @@
+"""The REST API under /api/v1, one module per resource. Reads are public; writes need a bearer token."""
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from server.routers.api import artifacts, datasets, external, leaderboards, runs, scenarios
+
+router = APIRouter(prefix="/api/v1")
+for module in (scenarios, datasets, runs, external, artifacts, leaderboards):
+    router.include_router(module.router)

@@ -1,0 +1,103 @@
+"""Runs: list, read, results; validate and submit engine configs; cancel; rerun."""
+from __future__ import annotations
+
+from fastapi import APIRouter
+from fastapi.responses import JSONResponse
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+
+from server import lifecycle, models, runs
+from server.configs import config_digest, resolve_config
+from server.db import session_scope
+from server.deps import IdempotencyKey, Limit, Offset, RunId, ServicesDep, SessionDep, TokenDep
+from server.lifecycle import RunStatus
+from server.schemas import ArtifactOut, RunCreate, RunList, RunOut, SequenceResultOut, ValidateOut
+from server.services import Services
+
+router = APIRouter(tags=["runs"])
+
+
+@router.get("/runs")
+def list_runs(session: SessionDep, scenario: str | None = None, status: RunStatus | None = None,
+              limit: Limit = 50, offset: Offset = 0) -> RunList:
+    """Runs, newest first; filter by scenario slug and status."""
+    q = select(models.Run).join(models.Submission).join(models.Scenario)
+    if scenario is not None:
+        q = q.where(models.Scenario.slug == scenario)
+    if status is not None:
+        q = q.where(models.Run.status == status)
+    total = session.scalar(select(func.count()).select_from(q.subquery())) or 0
+    page = session.scalars(q.order_by(models.Run.id.desc()).limit(limit).offset(offset)).all()
+    return RunList(total=total, items=[runs.run_out(r) for r in page])
+
+
+@router.get("/runs/{run_id}")
+def get_run(run_id: RunId, session: SessionDep) -> RunOut:
+    return runs.run_out(runs.get_run(session, run_id))
+
+
+def artifact_out(run_id: int, a: models.Artifact) -> ArtifactOut:
+    return ArtifactOut(sequence=a.sequence.slug, kind=a.kind, bytes=a.bytes, sha256=a.sha256,
+                       url=f"/api/v1/runs/{run_id}/artifacts/{a.sequence.slug}/{a.kind}")
+
+
+@router.get("/runs/{run_id}/results")
+def get_results(run_id: RunId, session: SessionDep) -> list[SequenceResultOut]:
+    """Per-sequence results of a run (with error messages of failed or diverged sequences) and artifact links."""
+    run = runs.get_run(session, run_id)
+    order = {slug: i for i, slug in enumerate(run.submission.sequence_slugs)}
+    out = []
+    for r in sorted(run.results, key=lambda r: order.get(r.sequence.slug, len(order))):
+        arts = [artifact_out(run_id, a) for a in run.artifacts if a.sequence_id == r.sequence_id]
+        out.append(SequenceResultOut(sequence=r.sequence.slug, status=r.status, error=r.error,
+                                     metrics=r.metrics, artifacts=arts))
+    return out
+
+
+@router.post("/runs/validate")
+def validate_run(body: RunCreate, svc: ServicesDep, session: SessionDep) -> ValidateOut:
+    """Everything a submission checks, without submitting (no token needed): the resolved config, or a 404/422."""
+    spec = runs.scenario_spec(svc.manifest, body.scenario)
+    sequences = runs.select_sequences(session, svc.settings, spec, body.sequences)
+    config = resolve_config(body.preset, body.config, body.overrides)
+    return ValidateOut(scenario=spec.slug, sequences=sequences, config=config, config_sha256=config_digest(config))
+
+
+@router.post("/runs", status_code=202, responses={200: {"description": "replay of an Idempotency-Key"}})
+def submit_run(body: RunCreate, svc: ServicesDep, token: TokenDep, idempotency_key: IdempotencyKey = None) -> RunOut:
+    """Submit an engine config (preset or complete config, plus overrides) on a scenario or some of its sequences."""
+    try:
+        with session_scope(svc.factory) as s:
+            run, created = runs.create_engine_run(s, svc.settings, svc.manifest, token, body, idempotency_key)
+            run_id = run.id
+    except IntegrityError:  # a concurrent request with the same Idempotency-Key won the insert
+        with session_scope(svc.factory) as s:
+            run, created = runs.create_engine_run(s, svc.settings, svc.manifest, token, body, idempotency_key)
+            run_id = run.id
+    if created:
+        svc.try_enqueue(run_id)
+    return run_response(svc, run_id, 202 if created else 200)
+
+
+def run_response(svc: Services, run_id: int, status: int) -> JSONResponse:
+    """A run's view with the given status code and its URL as Location."""
+    with session_scope(svc.factory) as s:
+        out = runs.run_out(runs.get_run(s, run_id))
+    return JSONResponse(out.model_dump(mode="json"), status_code=status, headers={"Location": out.url})
+
+
+@router.post("/runs/{run_id}/cancel", status_code=202)
+def cancel_run(run_id: RunId, svc: ServicesDep, token: TokenDep) -> RunOut:
+    """Cancel a queued run now, or a running one between frames; 409 if it already finished."""
+    with session_scope(svc.factory) as s:
+        lifecycle.cancel(s, run_id)
+    return run_response(svc, run_id, 202)
+
+
+@router.post("/runs/{run_id}/rerun", status_code=202)
+def rerun_run(run_id: RunId, svc: ServicesDep, token: TokenDep) -> RunOut:
+    """A new run of the same submission (the old one is kept and leaves the leaderboard)."""
+    with session_scope(svc.factory) as s:
+        new_id = lifecycle.rerun(s, runs.get_run(s, run_id)).id
+    svc.try_enqueue(new_id)
+    return run_response(svc, new_id, 202)

@@ -1,0 +1,70 @@
+"""The service's one error handler: every refused request gets a 4xx that says what to fix, as JSON under
+/api (and for the pages' data files), as the HTML error page everywhere else."""
+from __future__ import annotations
+
+from pathlib import PurePosixPath
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, Response
+from starlette.exceptions import HTTPException
+
+from server.configs import ConfigInvalid
+from server.errors import ServiceError
+from server.routers.pages.common import render_error
+
+TITLES = {401: "Token needed", 403: "Not allowed", 404: "Not found", 405: "Method not allowed", 413: "Too large",
+          422: "Invalid request"}
+
+
+def wants_json(request: Request) -> bool:
+    """The REST API and the pages' data files (plots.json, mesh.ply, config.json) answer in JSON."""
+    path = request.url.path
+    return path.startswith("/api/") or PurePosixPath(path).suffix != ""
+
+
+def _respond(request: Request, status: int, detail, message: str, headers: dict[str, str] | None = None) -> Response:
+    if wants_json(request):
+        return JSONResponse({"detail": detail}, status_code=status, headers=headers)
+    return render_error(request, status, TITLES.get(status, "Bad request"), message)
+
+
+def _field_errors(exc: RequestValidationError) -> list[dict]:
+    """FastAPI's 422 entries plus `field`, the dotted path of the offending key (body prefix dropped)."""
+    details = []
+    for err in exc.errors():
+        loc = [str(p) for p in err["loc"]]
+        details.append({"loc": loc, "field": ".".join(loc[1:] if loc[:1] == ["body"] else loc) or "body",
+                        "msg": err["msg"], "type": err["type"]})
+    return details
+
+
+async def _service_error(request: Request, exc: Exception) -> Response:
+    assert isinstance(exc, ServiceError)
+    if wants_json(request):
+        return JSONResponse({"detail": exc.message}, status_code=exc.status_code)
+    return render_error(request, exc.status_code, exc.title, exc.message)
+
+
+async def _http_error(request: Request, exc: Exception) -> Response:
+    assert isinstance(exc, HTTPException)
+    return _respond(request, exc.status_code, exc.detail, str(exc.detail), exc.headers)
+
+
+async def _validation_error(request: Request, exc: Exception) -> Response:
+    assert isinstance(exc, RequestValidationError)
+    details = _field_errors(exc)
+    message = "; ".join(f"{d['field']}: {d['msg']}" for d in details)
+    return _respond(request, 422, details, message)
+
+
+async def _config_invalid(request: Request, exc: Exception) -> Response:
+    assert isinstance(exc, ConfigInvalid)
+    return _respond(request, 422, exc.details, str(exc))
+
+
+def install(app: FastAPI) -> None:
+    app.add_exception_handler(ServiceError, _service_error)
+    app.add_exception_handler(HTTPException, _http_error)
+    app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_exception_handler(ConfigInvalid, _config_invalid)

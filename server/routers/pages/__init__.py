@@ -1,0 +1,19 @@
+"""The web pages, one module per resource: home, runs (list and run page), boards, compare.
+
+Everything the pages load is served by this app (no CDN): `include_pages` mounts web/static next to them;
+the scripts there add live progress, plots and the mesh viewer to pages that work without them.
+"""
+from __future__ import annotations
+
+from fastapi import FastAPI
+from fastapi.staticfiles import StaticFiles
+
+from server.routers.pages import boards, compare, home, runs
+from server.routers.pages.common import WEB_DIR
+
+
+def include_pages(app: FastAPI) -> None:
+    """Serve the pages and their static files."""
+    app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")
+    for module in (home, runs, boards, compare):
+        app.include_router(module.router)

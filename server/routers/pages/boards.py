@@ -1,0 +1,161 @@
+"""A scenario's board in the layout of the paper's Table 3 (lab) or 4 (practical).
+
+The board comes from the service's shared cache (`Services.boards`, server/leaderboard.py: ranking, marks,
+top-5 marks); this module only filters, orders and pages it for display.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from fastapi import APIRouter, Request
+from fastapi.responses import HTMLResponse
+
+from engine.labels import FIELD_ORDER, RENDERER_ORDER, STRUCTURE_ORDER, position
+from server import models
+from server.db import session_scope
+from server.deps import PageNumber
+from server.errors import BadRequest
+from server.leaderboard import column_out
+from server.routers.pages.common import (ACTIVE_FILTER, EXTERNAL, Identity, Page, count, identity, page_url, render,
+                                         run_rows, runs_query, services, unknown_scenario)
+from server.schemas import LeaderboardRow, MetricOut
+
+BOARD_PAGE_SIZE = 100
+IN_PROGRESS_SHOWN = 20
+
+router = APIRouter(include_in_schema=False)
+
+
+@dataclass
+class BoardItem:
+    row: LeaderboardRow
+    identity: Identity
+    group_span: int = 0  # > 0 on the first row of a G group in the grouped view: the rowspan of its G cell
+
+
+def _grouped_order(item: BoardItem) -> tuple:
+    """The paper's row order: by G, then F (external results last), then structure, dims, submission time."""
+    i = item.identity
+    return (i.g_label == EXTERNAL, position(RENDERER_ORDER, i.g_label), i.g_label, position(FIELD_ORDER, i.f_label),
+            i.f_label, i.structure_label, i.dims, item.row.created_at, item.row.run_id)
+
+
+# the columns a board sorts by besides its metrics
+TEXT_SORTS: dict[str, Callable[[BoardItem], Any]] = {
+    "g": _grouped_order,
+    "f": lambda it: (position(FIELD_ORDER, it.identity.f_label), it.identity.f_label, _grouped_order(it)),
+    "method": lambda it: it.row.method_name.casefold(),
+}
+
+
+def sort_board(items: list[BoardItem], key: str | None, order: str) -> list[BoardItem]:
+    """Rows in the paper's grouped order (key None) or by one column; rows without a value stay last."""
+    if key is None:
+        return sorted(items, key=_grouped_order)
+    value = TEXT_SORTS.get(key) or (lambda it: it.row.cells[key].value)
+    present = [it for it in items if value(it) is not None]
+    missing = [it for it in items if value(it) is None]
+    return sorted(present, key=value, reverse=order == "desc") + missing
+
+
+@dataclass
+class BoardSort:
+    key: str | None
+    order: str
+    directions: Mapping[str, str]  # metric key -> "lower" | "higher"
+    request: Request
+
+    def url(self, key: str | None) -> str:
+        """The board sorted by `key` (None: grouped): the current column flips, a new metric shows its best first."""
+        if key is None:
+            return page_url(self.request, sort=None, order=None, page=None)
+        if key == self.key:
+            order = "desc" if self.order == "asc" else "asc"
+        else:
+            order = "desc" if self.directions.get(key) == "higher" else "asc"
+        return page_url(self.request, sort=key, order=order, page=None)
+
+
+BOARD_FILTERS = (("g", "𝒢 (rendering)"), ("f", "ℱ (representation)"), ("structure", "Structure"), ("kind", "Source"))
+FILTER_ORDERS = {"g": RENDERER_ORDER, "f": FIELD_ORDER, "structure": STRUCTURE_ORDER, "kind": ["engine", EXTERNAL]}
+
+
+def _filter_value(item: BoardItem, name: str) -> str:
+    return {"g": item.identity.g_label, "f": item.identity.f_label, "structure": item.identity.structure_label,
+            "kind": item.row.kind}[name]
+
+
+def _filter_options(items: list[BoardItem]) -> list[tuple[str, str, list[str]]]:
+    """Each filter with the values present on the board, in the paper's order."""
+    out = []
+    for name, title in BOARD_FILTERS:
+        present = {_filter_value(it, name) for it in items} - {"–"}
+        out.append((name, title, sorted(present, key=lambda v: (position(FILTER_ORDERS[name], v), v))))
+    return out
+
+
+def _mark_groups(items: list[BoardItem]) -> None:
+    """Set the rowspan of the G cell on the first row of each run of rows with the same G."""
+    start = 0
+    for i in range(1, len(items) + 1):
+        if i == len(items) or items[i].identity.g_label != items[start].identity.g_label:
+            items[start].group_span = i - start
+            start = i
+
+
+def _column_groups(columns: Sequence[MetricOut]) -> list[tuple[str, int]]:
+    groups: list[tuple[str, int]] = []
+    for column in columns:
+        if groups and groups[-1][0] == column.group:
+            groups[-1] = (column.group, groups[-1][1] + 1)
+        else:
+            groups.append((column.group, 1))
+    return groups
+
+
+@router.get("/scenarios/{slug}", response_class=HTMLResponse)
+def scenario_board(
+    request: Request, slug: str, sort: str = "", order: str = "asc", g: str = "", f: str = "", structure: str = "",
+    kind: str = "", per_sequence: str = "", page: PageNumber = 1,
+) -> HTMLResponse:
+    """A scenario's leaderboard in the layout of the paper's Table 3 (lab) or 4 (practical)."""
+    svc = services(request)
+    spec = svc.manifest.get(slug)
+    if spec is None:
+        raise unknown_scenario(svc, slug)
+    columns = [column_out(c) for c in spec.columns]
+    directions = {c.key: c.direction for c in columns}
+    sortable = [*TEXT_SORTS, *directions]
+    if sort and sort not in sortable:
+        raise BadRequest(f"sort={sort!r} is not a column of this board; sort by one of: {', '.join(sortable)}",
+                         title="Unknown sort column")
+    if order not in ("asc", "desc"):
+        raise BadRequest(f"order={order!r}: use asc or desc", title="Unknown sort order")
+    if per_sequence and per_sequence not in directions:
+        raise BadRequest(f"per_sequence={per_sequence!r} is not a metric of this board; use one of: "
+                         f"{', '.join(directions)}", title="Unknown metric")
+    with session_scope(svc.factory) as session:
+        board = svc.boards.board(session, spec)
+        in_progress_query = runs_query(slug, ACTIVE_FILTER)
+        in_progress_total = count(session, in_progress_query)
+        in_progress = run_rows(session, in_progress_query.order_by(models.Run.id.desc()).limit(IN_PROGRESS_SHOWN))
+    items = [BoardItem(row, identity(row.labels, row.kind)) for row in board.rows]
+    chosen = {"g": g, "f": f, "structure": structure, "kind": kind}
+    shown = sort_board([it for it in items if all(not v or _filter_value(it, k) == v for k, v in chosen.items())],
+                       sort or None, order)
+    current = Page(page, BOARD_PAGE_SIZE, len(shown), lambda n: page_url(request, page=n))
+    rows = shown[current.offset:current.offset + current.size]
+    if not sort:
+        _mark_groups(rows)
+    api = f"/api/v1/leaderboards/{slug}"
+    return render(
+        request, "board.html", scenario=spec, columns=columns, column_groups=_column_groups(columns), rows=rows,
+        grouped=not sort, filters=_filter_options(items), chosen=chosen, filtered=any(chosen.values()),
+        board_size=len(items), page=current, sort=BoardSort(sort or None, order, directions, request),
+        per_sequence=next((c for c in columns if c.key == per_sequence), None),
+        marks_third=any(c.marked_ranks >= 3 for c in columns),
+        exports={"csv": f"{api}?format=csv", "latex": f"{api}?format=latex", "json": api},
+        in_progress=in_progress, in_progress_more=max(0, in_progress_total - len(in_progress)),
+    )

@@ -1,0 +1,100 @@
+"""Two or more runs of one scenario side by side, metric by metric, against the first one."""
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator, Mapping, Sequence
+from typing import Any
+
+from fastapi import APIRouter, Query, Request
+from fastapi.responses import HTMLResponse
+
+from engine.results import SequenceStatus
+from server.db import session_scope
+from server.errors import BadRequest
+from server.leaderboard import column_out, describe_config, score
+from server.routers.pages.common import identity, render, services
+from server.routers.pages.runs import load_run
+from server.runs import run_out
+
+router = APIRouter(include_in_schema=False)
+
+
+def _flatten(config: Mapping[str, Any] | None, prefix: str = "") -> Iterator[tuple[str, Any]]:
+    for key, value in (config or {}).items():
+        if isinstance(value, Mapping):
+            yield from _flatten(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}", value
+
+
+def config_differences(configs: Sequence[Mapping[str, Any] | None]) -> list[tuple[str, list[str]]]:
+    """The dotted config keys whose values are not the same in every config, with each config's value."""
+    flat = [dict(_flatten(c)) for c in configs]
+    keys = sorted(set().union(*flat))
+    rows = []
+    for key in keys:
+        values = [json.dumps(f[key]) if key in f else "–" for f in flat]
+        if len(set(values)) > 1:
+            rows.append((key, values))
+    return rows
+
+
+def compare_cells(values: Sequence[float | None], failed: Sequence[bool], direction: str,
+                  precision: int) -> list[dict]:
+    """Each run's value against the first run's, at display precision: better / worse / equal, and the delta."""
+    reference = values[0]
+    cells = []
+    for i, (value, fail) in enumerate(zip(values, failed)):
+        cell: dict[str, Any] = {"value": value, "failed": fail, "verdict": "", "delta": None}
+        if i > 0 and value is not None and reference is not None:
+            delta = round(value - reference, precision)
+            cell["delta"] = delta
+            better = delta < 0 if direction == "lower" else delta > 0
+            cell["verdict"] = "" if delta == 0 else "better" if better else "worse"
+        cells.append(cell)
+    return cells
+
+
+@router.get("/compare", response_class=HTMLResponse)
+def compare(request: Request, run: list[int] = Query([])) -> HTMLResponse:
+    """Two or more runs of one scenario side by side, metric by metric, against the first one."""
+    svc = services(request)
+    if len(set(run)) < 2:
+        raise BadRequest("Compare needs at least two different runs: tick them on a scenario board, or open "
+                         "/compare?run=1&run=2.", title="Pick two runs")
+    with session_scope(svc.factory) as session:
+        loaded = [load_run(session, run_id) for run_id in dict.fromkeys(run)]
+        scenarios = {r.submission.scenario.slug for r in loaded}
+        if len(scenarios) > 1:
+            raise BadRequest(f"These runs belong to different scenarios ({', '.join(sorted(scenarios))}); compare "
+                             "runs of one scenario.", title="Different scenarios")
+        outs = [run_out(r) for r in loaded]
+        per_run = [{res.sequence.slug: res for res in r.results} for r in loaded]
+        configs = [r.submission.config for r in loaded]
+        views = [{"id": o.id, "method_name": o.method_name, "status": o.status,
+                  "identity": identity(describe_config(c), o.kind)} for o, c in zip(outs, configs)]
+    spec = svc.manifest.get(outs[0].scenario)
+    if spec is None:
+        raise BadRequest(f"scenario {outs[0].scenario!r} is no longer in the manifest", title="Unknown scenario")
+    columns = [column_out(c) for c in spec.columns]
+    keys = [c.key for c in columns]
+    slugs = [q.slug for q in spec.sequences]
+    metric_rows = []
+    for sequence in [None, *slugs]:
+        if sequence is None:  # the board's number (server.leaderboard.score): none unless every sequence has numbers
+            scores = [score(r, slugs, keys) for r in per_run]
+            values = [found.means if found is not None else {} for found in scores]
+            failed = [False] * len(loaded)
+        elif any(sequence in r for r in per_run):
+            values = [r[sequence].metrics.model_dump() if sequence in r else {} for r in per_run]
+            failed = [sequence in r and r[sequence].status == SequenceStatus.FAILED for r in per_run]
+        else:
+            continue
+        for n, column in enumerate(columns):
+            metric_rows.append({
+                "key": column.key, "label": column.label, "unit": column.unit, "direction": column.direction,
+                "precision": column.precision, "sequence": sequence, "first_of_sequence": n == 0,
+                "cells": compare_cells([v.get(column.key) for v in values], failed, column.direction, column.precision),
+            })
+    return render(request, "compare.html", scenario=spec, runs=views, metric_rows=metric_rows,
+                  config_rows=config_differences(configs))

@@ -1,0 +1,228 @@
+"""The runs list and a run's page: config, timeline with live progress, per-sequence results and errors,
+plots from the stored artifacts, the mesh viewer, downloads."""
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from fastapi import APIRouter, Request
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
+from sqlalchemy import select
+from sqlalchemy.orm import Session, selectinload
+
+from engine.results import SequenceStatus
+from server import models
+from server.db import session_scope
+from server.deps import PageNumber, RunId
+from server.errors import BadRequest, NotFound
+from server.leaderboard import column_out, describe_config
+from server.lifecycle import TERMINAL, RunStatus
+from server.mesh_preview import mesh_for_display
+from server.routers.pages.common import (ACTIVE_FILTER, Page, count, identity, page_url, render, run_rows, runs_query,
+                                         services, unknown_scenario)
+from server.runs import run_out
+from server.services import Services
+
+RUNS_PAGE_SIZE = 50
+LOG_TAIL_LINES = 200
+# why a sequence's trajectory is drawn without ground truth when no trajectory_plot artifact was stored
+NO_ALIGNMENT = ("trajectory: drawn as estimated, without ground truth (the sequence has no ground-truth poses, "
+                "or the run was stored before aligned trajectories were recorded: rerun it to see them)")
+
+router = APIRouter(include_in_schema=False)
+
+
+@router.get("/runs", response_class=HTMLResponse)
+def runs_list(request: Request, scenario: str = "", status: str = "", page: PageNumber = 1) -> HTMLResponse:
+    """Every run, newest first, paged on the server; filters by scenario and status."""
+    svc = services(request)
+    statuses = [ACTIVE_FILTER, *RunStatus]
+    if status and status not in statuses:
+        raise BadRequest(f"status={status!r} is not a run status; use one of: {', '.join(statuses)} "
+                         "(or leave it empty for all)", title="Unknown status")
+    if scenario and svc.manifest.get(scenario) is None:
+        raise unknown_scenario(svc, scenario)
+    with session_scope(svc.factory) as session:
+        query = runs_query(scenario or None, status or None)
+        current = Page(page, RUNS_PAGE_SIZE, count(session, query), lambda n: page_url(request, page=n))
+        rows = run_rows(session, query.order_by(models.Run.id.desc()).offset(current.offset).limit(current.size))
+    return render(request, "runs.html", runs=rows, page=current, statuses=statuses,
+                  scenario_slugs=[s.slug for s in svc.manifest.scenarios], chosen={"scenario": scenario, "status": status})
+
+
+def _log_tail(svc: Services, artifact: models.Artifact | None) -> dict | None:
+    if artifact is None:
+        return None
+    try:
+        lines = svc.store.path(artifact.relpath).read_text(errors="replace").splitlines()
+    except OSError:
+        return None
+    tail = lines[-LOG_TAIL_LINES:]
+    return {"text": "\n".join(tail), "lines": len(tail), "truncated": len(lines) > len(tail)}
+
+
+def load_run(session: Session, run_id: int) -> models.Run:
+    run = session.scalar(
+        select(models.Run).where(models.Run.id == run_id).options(
+            selectinload(models.Run.submission).selectinload(models.Submission.scenario),
+            selectinload(models.Run.results).selectinload(models.SequenceResult.sequence),
+            selectinload(models.Run.progress).selectinload(models.Progress.sequence),
+            selectinload(models.Run.artifacts).selectinload(models.Artifact.sequence),
+        )
+    )
+    if run is None:
+        raise NotFound(f"There is no run {run_id}. The runs are listed at /runs.", title="Unknown run")
+    return run
+
+
+@router.get("/runs/{run_id}", response_class=HTMLResponse)
+def run_page(request: Request, run_id: RunId) -> HTMLResponse:
+    """Config, timeline with live progress, per-sequence metrics and errors, plots, mesh viewer, downloads."""
+    svc = services(request)
+    with session_scope(svc.factory) as session:
+        run = load_run(session, run_id)
+        out = run_out(run)
+        config = run.submission.config
+        results = {r.sequence.slug: r for r in run.results}
+        artifacts = {(a.sequence.slug, a.kind): a for a in run.artifacts}
+        sequences = []
+        for seq in out.sequences:
+            result = results.get(seq.sequence)
+            sequences.append({
+                "slug": seq.sequence, "status": seq.status, "error": seq.error,
+                "failed": seq.status == SequenceStatus.FAILED,
+                "values": result.metrics.model_dump() if result else {},
+                "log_tail": _log_tail(svc, artifacts.get((seq.sequence, "log"))) if seq.error else None,
+            })
+    spec = svc.manifest.get(out.scenario)
+    detail = []
+    for seq in out.sequences:
+        kinds = sorted(kind for (slug, kind) in artifacts if slug == seq.sequence)
+        if not kinds:
+            continue
+        detail.append({
+            "slug": seq.sequence,
+            "plots_url": f"/runs/{run_id}/sequences/{seq.sequence}/plots.json",
+            "mesh_url": f"/runs/{run_id}/sequences/{seq.sequence}/mesh.ply" if "mesh" in kinds else None,
+            "downloads": [{"kind": k, "url": f"/api/v1/runs/{run_id}/artifacts/{seq.sequence}/{k}",
+                           "bytes": artifacts[(seq.sequence, k)].bytes} for k in kinds],
+        })
+    terminal = out.status in TERMINAL
+    timeline = [(RunStatus.QUEUED.value, out.queued_at), ("started", out.started_at),
+                (out.status.value if terminal else "finished", out.finished_at)]
+    return render(
+        request, "run.html", run=out, terminal=terminal,
+        identity=identity(describe_config(config), out.kind), columns=[column_out(c) for c in spec.columns] if spec else [],
+        sequences=sequences, detail_sequences=detail, timeline=timeline,
+        config_json=json.dumps(config, indent=2) if config else None,
+    )
+
+
+@router.get("/runs/{run_id}/config.json")
+def run_config(request: Request, run_id: RunId) -> Response:
+    """The submission's complete engine config as a download."""
+    with session_scope(services(request).factory) as session:
+        config = load_run(session, run_id).submission.config
+    if not config:
+        raise NotFound(f"run {run_id} is an external submission: it has no engine config")
+    return Response(json.dumps(config, indent=2), media_type="application/json",
+                    headers={"Content-Disposition": f'attachment; filename="run-{run_id}-config.json"'})
+
+
+def _sequence_files(svc: Services, session: Session, run_id: int, sequence: str) -> dict[str, Path]:
+    """kind -> stored file of one sequence of a run."""
+    artifacts = session.scalars(
+        select(models.Artifact).join(models.Sequence)
+        .where(models.Artifact.run_id == run_id, models.Sequence.slug == sequence)
+    )
+    return {a.kind: svc.store.path(a.relpath) for a in artifacts}
+
+
+@router.get("/runs/{run_id}/sequences/{sequence}/mesh.ply")
+def mesh_preview(request: Request, run_id: RunId, sequence: str) -> Response:
+    """The sequence's mesh for the viewer: decimated (and cached) when large."""
+    svc = services(request)
+    with session_scope(svc.factory) as session:
+        path = _sequence_files(svc, session, run_id, sequence).get("mesh")
+    if path is None or not path.is_file():
+        raise NotFound(f"run {run_id} has no mesh for sequence {sequence!r}")
+    return FileResponse(mesh_for_display(path), media_type="application/octet-stream")
+
+
+def top_view_axes(xyz: np.ndarray) -> tuple[int, int]:
+    """The two world axes of a top view: all but the one the camera moves least along (its height axis).
+
+    Datasets disagree on which axis is up (Replica z, NeuralRGBD y); a hand-held camera stays near one height.
+    """
+    spread = np.nanstd(xyz, axis=0)
+    up = int(np.argmin(spread))
+    a, b = [axis for axis in range(3) if axis != up]
+    return a, b
+
+
+def _points(rows: Sequence[Sequence[float] | None]) -> np.ndarray:
+    """[[x, y, z] or null, ...] -> [N, 3] with NaN rows for the nulls."""
+    return np.array([[math.nan] * 3 if row is None else row for row in rows], dtype=float).reshape(-1, 3)
+
+
+def _floats(values: Sequence[float | None] | np.ndarray) -> list[float | None]:
+    """JSON has no NaN: non-finite values become null (a gap in the plot)."""
+    return [None if v is None or not math.isfinite(float(v)) else float(v) for v in values]
+
+
+def trajectory_plot(stored: dict[str, Any], ate_cm: float | None) -> dict[str, Any]:
+    """The run page's top view and error curve from a stored trajectory_plot.json (engine.pipeline wrote it,
+    the estimate already aligned as ATE aligns it), with the stored ATE RMSE for the curve's title."""
+    estimate, ground_truth = _points(stored["estimate_aligned"]), _points(stored["ground_truth"])
+    a, b = top_view_axes(ground_truth if np.isfinite(ground_truth).any() else estimate)
+    return {
+        "axes": ["xyz"[a], "xyz"[b]],
+        "frames": [int(f) for f in stored["frames"]],
+        "gt": [_floats(ground_truth[:, a]), _floats(ground_truth[:, b])],
+        "estimate": [_floats(estimate[:, a]), _floats(estimate[:, b])],
+        "error_cm": _floats(stored["error_cm"]),
+        "ate_rmse_cm": ate_cm,
+    }
+
+
+def estimate_plot(trajectory_path: Path) -> dict[str, Any]:
+    """The top view of a TUM trajectory as estimated, for sequences without a stored aligned one."""
+    from engine.metrics.trajectory import read_trajectory
+
+    stamps, poses = read_trajectory(trajectory_path)
+    xyz = poses[:, :3, 3]
+    a, b = top_view_axes(xyz)
+    return {"axes": ["xyz"[a], "xyz"[b]], "frames": _floats(stamps), "gt": None,
+            "estimate": [_floats(xyz[:, a]), _floats(xyz[:, b])], "error_cm": None, "ate_rmse_cm": None}
+
+
+@router.get("/runs/{run_id}/sequences/{sequence}/plots.json")
+def plot_data(request: Request, run_id: RunId, sequence: str) -> JSONResponse:
+    """What the run page plots for one sequence, all read from its stored artifacts: the trajectory (aligned
+    by the engine, see `trajectory_plot`) and the curves. `problems` says why something is missing."""
+    svc = services(request)
+    with session_scope(svc.factory) as session:
+        files = _sequence_files(svc, session, run_id, sequence)
+        result = session.scalar(select(models.SequenceResult).join(models.Sequence)
+                                .where(models.SequenceResult.run_id == run_id, models.Sequence.slug == sequence))
+        ate_cm = result.metrics.ate_cm if result is not None else None
+    body: dict[str, Any] = {"trajectory": None, "curves": None, "problems": []}
+    try:
+        if "trajectory_plot" in files:
+            body["trajectory"] = trajectory_plot(json.loads(files["trajectory_plot"].read_text()), ate_cm)
+        elif "trajectory_tum" in files:
+            body["trajectory"] = estimate_plot(files["trajectory_tum"])
+            body["problems"].append(NO_ALIGNMENT)
+    except (OSError, ValueError, KeyError) as exc:  # an unreadable or malformed file: say why instead of plotting
+        body["problems"].append(f"trajectory: {exc}")
+    if "curves" in files:
+        try:
+            curves = json.loads(files["curves"].read_text())
+            body["curves"] = {k: _floats(curves.get(k, [])) for k in ("psnr", "depth_l1_cm")}
+        except (OSError, ValueError) as exc:
+            body["problems"].append(f"curves.json: {exc}")
+    return JSONResponse(body)
