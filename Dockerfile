@@ -22,7 +22,7 @@ COPY server server
 COPY worker worker
 COPY web web
 COPY migrations migrations
-RUN pip install -e .
+RUN pip install -e '.[service]'
 USER nerfslam
 
 FROM base AS api

@@ -28,7 +28,7 @@ from engine.slam.loop import run_sequence
 # CPU-sized settings; everything else is the reference's (explicit: spec 14.8 ScanNet values, T = 5 cm;
 # dense: the paper's protocol)
 EXPLICIT = [
-    "field.type=explicit", "truncation_m=0.05", "field.mapping.rays=1024",
+    "field.type=explicit", "truncation_m=0.05", "mapping.rays=1024",
     "field.min_points=2",  # at 160 x 120 a 10 cm voxel 3 m away holds ~7 depth points (Replica: ~400)
 ]  # fmt: skip
 DENSE = ["field.type=dense", "mapping.first_iters=200", "mapping.first_pixels=1024", "mapping.pixels=1024"]

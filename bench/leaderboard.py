@@ -35,7 +35,7 @@ import torch
 from engine.config import ConfigError, overrides_layer
 from engine.data import open_sequence
 from engine.data.synthetic.generate import generate_scene
-from engine.presets import leaderboard_grid
+from engine.grid import leaderboard_grid
 from engine.slam.commands import evaluate
 from engine.slam.loop import finite_mean, run_sequence
 

@@ -27,7 +27,7 @@ import torch
 from engine.config import ConfigError, overrides_layer
 from engine.data import open_sequence
 from engine.metrics.evaluate import load_trajectory_for
-from engine.presets import leaderboard_grid
+from engine.grid import leaderboard_grid
 from engine.slam.bounds import scene_bound
 from engine.slam.keyframes import KeyframeStore
 from engine.slam.loop import resolve_device, seed_everything

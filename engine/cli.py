@@ -1,30 +1,36 @@
-"""`nerfslam`: one console script; each area of the code registers its own subcommands."""
+"""`nerfslam`: one console script; each area of the code registers its own subcommands.
+
+The subcommands are found through the `nerfslam.commands` entry-point group (pyproject.toml), so the
+engine's own commands (`run`, `eval`, `datasets`, `study`, `schema`) work from an install of the engine
+alone, and the service's (`serve`, `db`, `tokens`, `demo`, `datasets register`) join them where the
+`service` extra is installed. This module knows no command module by name.
+"""
 from __future__ import annotations
 
 import argparse
 import sys
+from importlib.metadata import entry_points
 
-# module -> it defines register(subparsers); each subcommand sets `func(args) -> int`
-COMMAND_MODULES = (
-    "engine.data.commands",  # datasets fetch | verify | synth
-    "engine.metrics.commands",  # eval
-    "engine.slam.commands",  # run
-    "engine.studies_commands",  # study init | tradeoff
-    "server.commands",  # serve, db, tokens, datasets register, demo (the service)
-)
+from engine.errors import UserError
 
-
-class UserError(Exception):
-    """A mistake in what the user asked for; printed without a traceback, exit code 2."""
+COMMAND_GROUP = "nerfslam.commands"  # name -> a function register(subparsers); each subcommand sets func(args) -> int
+SERVICE_HINT = "the service commands (serve, db, tokens, demo) need the service extra: pip install 'nerfslam-bench[service]'"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    import importlib
-
     parser = argparse.ArgumentParser(prog="nerfslam", description="Neural implicit RGB-D SLAM benchmark")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).register(sub)
+    missing: list[str] = []
+    # by name: "data" registers the `datasets` parser before "service" adds `datasets register` to it
+    for entry in sorted(entry_points(group=COMMAND_GROUP), key=lambda e: e.name):
+        try:
+            register = entry.load()
+        except ModuleNotFoundError as exc:  # an extra that is not installed: its commands are absent
+            missing.append(f"{entry.name} ({exc.name} is not installed)")
+            continue
+        register(sub)
+    if missing:
+        parser.epilog = f"not available here: {', '.join(missing)}; {SERVICE_HINT}"
     return parser
 
 

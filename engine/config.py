@@ -2,7 +2,9 @@
 
 Every model rejects unknown keys and checks bounds, so a bad config fails before any work with the
 dotted path of the key. `load_config` builds one from a named preset, a YAML/JSON file and `--set`
-overrides (in that order). `ExperimentConfig.model_json_schema()` is the JSON Schema (`nerfslam schema`).
+overrides (in that order). A config describes one of two systems, chosen by `field.type`: the unified SLAM
+loop (`ImplicitExperiment`) or the explicit hybrid encoding (`ExplicitExperiment`); a key the chosen
+system does not have is an error. `config_schema()` is the JSON Schema (`nerfslam schema`).
 Key reference: docs/config.md; protocol choices: docs/protocol.md.
 """
 from __future__ import annotations
@@ -10,19 +12,17 @@ from __future__ import annotations
 import json
 import typing
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, ClassVar, Literal, Union
 
 import yaml
-from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, Discriminator, Field, Tag, TypeAdapter, ValidationError, field_validator, model_validator
 
-from engine.cli import UserError
+from engine import presets
+from engine.errors import ConfigError
 from engine.fields.config import DenseField, FieldConfig
+from engine.fields.explicit import ExplicitFieldConfig, ExplicitLossWeights, ExplicitMappingConfig
 from engine.render.config import DEFAULT_TRUNCATION_M, RendererConfig, SamplingConfig, SdfDirectConfig
 from engine.strict import StrictModel
-
-
-class ConfigError(UserError):
-    """An invalid config: the message names every offending key by its dotted path."""
 
 
 class LossWeights(StrictModel):
@@ -97,16 +97,11 @@ class DivergenceConfig(StrictModel):
     max_step_m: float = Field(1.0, gt=0, description="a tracked camera moving further than this between frames")
 
 
-class ExperimentConfig(StrictModel):
-    """A complete engine run: F (field), G (renderer), sampling, losses and the SLAM protocol."""
+class _ExperimentBase(StrictModel):
+    """The keys every system has: G, the truncation, the poses, the box, meshing, held-out frames, device."""
 
-    field: FieldConfig = Field(default_factory=DenseField, description="scene representation F")
     renderer: RendererConfig = Field(default_factory=SdfDirectConfig, description="geometric rendering G")
-    sampling: SamplingConfig = Field(default_factory=SamplingConfig)
     truncation_m: float = Field(DEFAULT_TRUNCATION_M, gt=0, le=10.0, description="SDF truncation T (m)")
-    loss: LossWeights = Field(default_factory=LossWeights)
-    tracking: TrackingConfig = Field(default_factory=TrackingConfig)
-    mapping: MappingConfig = Field(default_factory=MappingConfig)
     poses: PosesConfig = Field(default_factory=PosesConfig)
     bound: list[list[float]] | None = Field(
         None, description="[[xmin,xmax],[ymin,ymax],[zmin,zmax]] (m); default: published or estimated"
@@ -119,18 +114,6 @@ class ExperimentConfig(StrictModel):
     seed: int = Field(919, ge=0, description="python, numpy and torch seeds (the reference uses 919)")
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto: CUDA when present")
     divergence: DivergenceConfig = Field(default_factory=DivergenceConfig)
-
-    @model_validator(mode="after")
-    def _explicit_field_maps_given_poses(self):
-        """The explicit hybrid encoding is a mapping-only system (spec 14): refuse what it cannot run up front."""
-        if self.field.type != "explicit":
-            return self
-        if self.poses.source == "track":
-            raise ValueError("poses.source: the explicit field maps with given poses only; set poses.source to gt or file")
-        if self.renderer.type == "sdf_surface":
-            raise ValueError("renderer.type: sdf_surface needs SDF gradients, which the explicit mapper does not "
-                             "compute; use sdf_direct (the reference) or sdf_density")
-        return self
 
     @field_validator("bound")
     @classmethod
@@ -145,21 +128,110 @@ class ExperimentConfig(StrictModel):
         return bound
 
 
-def load_config(preset: str | None = None, file: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> ExperimentConfig:
-    """Build a validated config: a preset (or the defaults), then a YAML/JSON file, then `key.path=value` overrides.
+class ImplicitExperiment(_ExperimentBase):
+    """The unified SLAM loop (the paper's section 3): F (field), G, sampling, losses, tracking and mapping."""
+
+    system: ClassVar[str] = "implicit"
+    field: FieldConfig = Field(default_factory=DenseField, description="scene representation F")
+    sampling: SamplingConfig = Field(default_factory=SamplingConfig)
+    loss: LossWeights = Field(default_factory=LossWeights)
+    tracking: TrackingConfig = Field(default_factory=TrackingConfig)
+    mapping: MappingConfig = Field(default_factory=MappingConfig)
+
+
+class ExplicitExperiment(_ExperimentBase):
+    """The explicit hybrid encoding (the paper's section 4.2): mapping with given poses, its own protocol."""
+
+    system: ClassVar[str] = "explicit"
+    field: ExplicitFieldConfig = Field(description="the explicit hybrid encoding (field.type: explicit)")
+    mapping: ExplicitMappingConfig = Field(default_factory=ExplicitMappingConfig)
+    loss: ExplicitLossWeights = Field(default_factory=ExplicitLossWeights)
+
+    @model_validator(mode="after")
+    def _what_it_can_run(self):
+        """A mapping-only system without SDF gradients: refuse what it cannot run up front."""
+        if self.poses.source == "track":
+            raise ValueError("poses.source: the explicit field maps with given poses only; set poses.source to gt or file")
+        if self.renderer.type == "sdf_surface":
+            raise ValueError("renderer.type: sdf_surface needs SDF gradients, which the explicit mapper does not "
+                             "compute; use sdf_direct (the reference) or sdf_density")
+        return self
+
+
+# A config is one of the two systems, chosen by field.type (explicit, or any implicit F).
+ExperimentConfig = ImplicitExperiment | ExplicitExperiment
+SYSTEMS: dict[str, type[ImplicitExperiment] | type[ExplicitExperiment]] = {
+    "implicit": ImplicitExperiment,
+    "explicit": ExplicitExperiment,
+}
+
+
+def system_of(data: Any) -> str:
+    """Which system a config (dict or model) describes: 'explicit' when field.type is explicit."""
+    if isinstance(data, BaseModel):
+        return getattr(data, "system", "implicit")
+    field = data.get("field") if isinstance(data, dict) else None
+    return "explicit" if isinstance(field, dict) and field.get("type") == "explicit" else "implicit"
+
+
+_CONFIG_ADAPTER: TypeAdapter = TypeAdapter(
+    Annotated[
+        Union[Annotated[ImplicitExperiment, Tag("implicit")], Annotated[ExplicitExperiment, Tag("explicit")]],
+        Discriminator(system_of),
+    ]
+)
+
+
+def load_config(
+    preset: str | None = None,
+    file: str | Path | None = None,
+    overrides: typing.Sequence[str] = (),
+    *,
+    layers: typing.Sequence[dict] = (),
+) -> ExperimentConfig:
+    """Build a validated config: a preset (or the defaults), then a YAML/JSON file, then partial configs
+    (`layers`, plain dicts such as a submitted config), then `key.path=value` overrides.
 
     Override values are parsed as YAML scalars / flow collections (so JSON works: `bound=[[0,1],[0,1],[0,1]]`).
     Changing a component's `type` (e.g. `field.type=hash`) drops the preset's keys that the new type
     does not have. Raises ConfigError naming the dotted path of every bad key.
     """
-    from engine import presets
-
-    layers: list[dict] = []
+    stack: list[dict] = []
     if file is not None:
-        layers.append(_read_config_file(Path(file)))
+        stack.append(_read_config_file(Path(file)))
+    for layer in layers:
+        if not isinstance(layer, dict):
+            raise ConfigError(f"a config must be a mapping of keys, got {type(layer).__name__}", source="config")
+        stack.append(layer)
     if overrides:
-        layers.append(overrides_layer(overrides))
-    return validate_config(presets.resolve(preset, *layers))
+        stack.append(overrides_layer(overrides))
+    return validate_config(resolve_preset(preset, *stack))
+
+
+def resolve_preset(name: str | None, *layers: dict) -> dict:
+    """The preset (or nothing) with `layers` applied in order, plus the preset's keys for the field type
+    the result selects (beneath the layers, so a layer's own value wins)."""
+    base = presets.get(name) if name else {}
+    merged = merge_layers(base, *layers)
+    if system_of(merged) == "explicit":
+        # the preset's protocol sections are the SLAM loop's; the explicit system has its own defaults
+        base = {k: v for k, v in base.items() if k not in _LOOP_ONLY_SECTIONS}
+        merged = merge_layers(base, *layers)
+    field_type = merged.get("field", {}).get("type") if isinstance(merged.get("field"), dict) else None
+    typed = presets.field_type_keys(name, field_type) if name else None
+    if typed is None:
+        return merged
+    return merge_layers(base, {"field": {"type": field_type, **typed}}, *layers)
+
+
+# sections of a preset that only the SLAM loop has (tracking, sampling) or that mean another thing to the
+# explicit system (mapping, loss: its own keys)
+_LOOP_ONLY_SECTIONS = ("sampling", "loss", "tracking", "mapping")
+
+
+def preset_config(name: str) -> ExperimentConfig:
+    """The validated ExperimentConfig of a preset."""
+    return validate_config(presets.get(name))
 
 
 def overrides_layer(overrides: typing.Sequence[str]) -> dict:
@@ -174,29 +246,30 @@ def overrides_layer(overrides: typing.Sequence[str]) -> dict:
 def validate_config(data: dict) -> ExperimentConfig:
     """ExperimentConfig from a plain dict; errors become one ConfigError listing every dotted path."""
     try:
-        return ExperimentConfig.model_validate(data)
+        return _CONFIG_ADAPTER.validate_python(data)
     except ValidationError as exc:
-        raise ConfigError("invalid config:\n" + "\n".join(_describe(err) for err in exc.errors())) from None
+        system = system_of(data)
+        raise ConfigError([_describe(err, system) for err in exc.errors()]) from None
 
 
 def _read_config_file(path: Path) -> dict:
     try:
         data = yaml.safe_load(path.read_text())
     except OSError as exc:
-        raise ConfigError(f"cannot read config file {path}: {exc.strerror}") from None
+        raise ConfigError(f"cannot read config file {path}: {exc.strerror}", source="config") from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"config file {path} is not valid YAML/JSON: {exc}") from None
+        raise ConfigError(f"config file {path} is not valid YAML/JSON: {exc}", source="config") from None
     if data is None:
         return {}
     if not isinstance(data, dict):
-        raise ConfigError(f"config file {path} must hold a mapping of keys, got {type(data).__name__}")
+        raise ConfigError(f"config file {path} must hold a mapping of keys, got {type(data).__name__}", source="config")
     return data
 
 
 def _parse_override(item: str) -> tuple[list[str], Any]:
     key, sep, raw = item.partition("=")
     if not sep or not key.strip():
-        raise ConfigError(f"override {item!r} must look like key.path=value, e.g. tracking.iters=10")
+        raise ConfigError(f"override {item!r} must look like key.path=value, e.g. tracking.iters=10", source="overrides")
     path = key.strip().split(".")
     try:
         value = yaml.safe_load(raw) if raw.strip() else None
@@ -212,49 +285,64 @@ def _models_in(annotation) -> list[type[BaseModel]]:
     return [m for arg in typing.get_args(annotation) for m in _models_in(arg)]
 
 
-def _describe(err: dict) -> str:
+def _describe(err, system: str) -> tuple[str, str]:
+    """(dotted key path, message) of one pydantic error of a config of `system`."""
     loc = [str(p) for p in err["loc"]]
+    if loc and loc[0] in SYSTEMS:  # the tag of the system union
+        system, loc = loc[0], loc[1:]
+    model = SYSTEMS[system]
     if err["type"] == "extra_forbidden":
-        return f"  {_key_path(loc)}: unknown key; {_valid_keys_hint(loc[:-1])}"
-    return f"  {_key_path(loc)}: {err['msg']}"
+        if len(loc) == 1 and system == "explicit" and loc[0] in ImplicitExperiment.model_fields:
+            return loc[0], (f"not a key of the explicit system (field.type: explicit maps with given poses and has "
+                            f"its own mapping and loss keys); remove it. Top-level keys: {', '.join(sorted(model.model_fields))}")
+        return _key_path(model, loc), f"unknown key; {_valid_keys_hint(model, loc[:-1])}"
+    return _key_path(model, loc), err["msg"]
 
 
-def _key_path(loc: list[str]) -> str:
+def _key_path(model: type[BaseModel], loc: list[str]) -> str:
     """The dotted key path of an error location, without the union tag pydantic inserts (field.dense.x)."""
-    if len(loc) > 1 and loc[0] in _UNIONS and loc[1] in _union_members(loc[0]):
+    if len(loc) > 1 and loc[1] in _union_members(model, loc[0]):
         loc = [loc[0], *loc[2:]]
-    return ".".join(loc) or "(top level)"
+    return ".".join(loc)
 
 
-def _valid_keys_hint(parent: list[str]) -> str:
+def _valid_keys_hint(top: type[BaseModel], parent: list[str]) -> str:
     """The keys allowed at an error location, resolving a union by the tag in the location."""
-    model: type[BaseModel] | None = ExperimentConfig
+    model: type[BaseModel] | None = top
     parts = list(parent)
+    shown: list[str] = []
     while parts and model is not None:
         part = parts.pop(0)
-        if part in _UNIONS and model is ExperimentConfig:
+        shown.append(part)
+        members = _union_members(model, part) if model is top else {}
+        if members:
             tag = parts.pop(0) if parts else None
-            model = _union_members(part).get(tag)
+            model = members.get(tag or "")
             continue
         info = model.model_fields.get(part)
         found = _models_in(info.annotation) if info else []
         model = found[0] if len(found) == 1 else None
     if model is None:
         return "see docs/config.md for the valid keys"
-    return f"valid keys under {'.'.join(p for p in parent if p not in _all_tags()) or 'the top level'}: {', '.join(sorted(model.model_fields))}"
+    return f"valid keys under {'.'.join(shown) or 'the top level'}: {', '.join(sorted(model.model_fields))}"
 
 
-def _all_tags() -> set[str]:
-    return {tag for name in _UNIONS for tag in _union_members(name)}
-
-
-_UNIONS = ("field", "renderer")  # the discriminated components, chosen by their `type` key
-
-
-def _union_members(name: str) -> dict[str, type[BaseModel]]:
-    """tag -> model of a discriminated component of ExperimentConfig."""
-    members = _models_in(ExperimentConfig.model_fields[name].annotation)
+def _union_members(model: type[BaseModel], name: str) -> dict[str, type[BaseModel]]:
+    """tag -> model of a discriminated component (chosen by its `type`) of a system's config; {} otherwise."""
+    info = model.model_fields.get(name)
+    members = _models_in(info.annotation) if info is not None else []
+    if len(members) < 2:
+        return {}
     return {typing.get_args(m.model_fields["type"].annotation)[0]: m for m in members}
+
+
+def _component_members(name: str) -> dict[str, type[BaseModel]]:
+    """tag -> model of `field` or `renderer` over both systems (the explicit field is a member too)."""
+    members: dict[str, type[BaseModel]] = {}
+    for model in SYSTEMS.values():
+        for m in _models_in(model.model_fields[name].annotation):
+            members[typing.get_args(m.model_fields["type"].annotation)[0]] = m
+    return members
 
 
 def _set_path(tree: dict, path: list[str], value: Any) -> None:
@@ -277,15 +365,18 @@ def _merge(base: dict, layer: dict) -> dict:
     return out
 
 
+_COMPONENTS = ("field", "renderer")  # the components chosen by their `type` key
+
+
 def _drop_keys_of_replaced_types(base: dict, layer: dict) -> dict:
     """Where `layer` switches field/renderer to another type, keep only the base keys the new type has."""
     out = dict(base)
-    for name in _UNIONS:
+    for name in _COMPONENTS:
         new_type = layer[name].get("type") if isinstance(layer.get(name), dict) else None
         old = out.get(name)
         if new_type is None or not isinstance(old, dict) or old.get("type") == new_type:
             continue
-        model = _union_members(name).get(new_type)
+        model = _component_members(name).get(new_type)
         out[name] = {k: v for k, v in old.items() if model is not None and k in model.model_fields and k != "type"}
     return out
 
@@ -299,8 +390,8 @@ def merge_layers(base: dict, *layers: dict) -> dict:
 
 
 def config_schema() -> dict:
-    """The JSON Schema of ExperimentConfig (what `nerfslam schema` prints)."""
-    return ExperimentConfig.model_json_schema()
+    """The JSON Schema of a config, either system (what `nerfslam schema` prints)."""
+    return _CONFIG_ADAPTER.json_schema()
 
 
 def dump_config(config: ExperimentConfig) -> str:

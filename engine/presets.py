@@ -1,15 +1,15 @@
 """Named configs: the paper's protocol, a reduced CPU protocol, and the leaderboard grid.
 
-A preset is a partial config (a plain dict) applied over the ExperimentConfig defaults; `load_config`
-then applies a file and `--set` overrides on top. Every difference of `quick` from `paper` is listed
+A preset is a partial config (a plain dict) applied over the ExperimentConfig defaults; this module is
+data only, and `engine.config.load_config` applies a preset, a file and `--set` overrides on top. Every difference of `quick` from `paper` is listed
 with its reason in docs/protocol.md.
 """
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
 
-from engine.config import ConfigError, ExperimentConfig, merge_layers, validate_config
+from engine.errors import ConfigError
+from engine.labels import FIELD_LABELS, RENDERER_LABELS
 
 # The supplementary's protocol (engine-spec 13.1 / the paper's implementation details). The defaults of
 # ExperimentConfig already are these values; they are spelled out so the preset documents itself.
@@ -70,78 +70,28 @@ def names() -> list[str]:
 def get(name: str) -> dict:
     """A copy of the named preset's partial config; ConfigError for an unknown name."""
     if name not in _PRESETS:
-        raise ConfigError(f"unknown preset '{name}'; choose one of: {', '.join(names())}")
+        raise ConfigError(f"unknown preset '{name}'; choose one of: {', '.join(names())}", source="preset")
     return copy.deepcopy(_PRESETS[name])
 
 
-def resolve(name: str | None, *layers: dict) -> dict:
-    """The preset (or nothing) with `layers` applied in order, plus the preset's keys for the field type
-    the result selects (beneath the layers, so a layer's own value wins)."""
-    base = get(name) if name else {}
-    merged = merge_layers(base, *layers)
-    field_type = merged.get("field", {}).get("type")
-    typed = _PRESET_FIELD_TYPES.get(name, {}).get(field_type) if name else None
-    if typed is None:
-        return merged
-    return merge_layers(base, {"field": {"type": field_type, **typed}}, *layers)
+def field_type_keys(name: str, field_type: str | None) -> dict | None:
+    """The preset's field keys for one field type (QUICK_FIELD_TYPES), or None where it has none."""
+    return copy.deepcopy(_PRESET_FIELD_TYPES.get(name, {}).get(field_type or ""))
 
 
-def preset_config(name: str) -> ExperimentConfig:
-    """The validated ExperimentConfig of a preset."""
-    return validate_config(get(name))
-
-
-# F as the paper's initialisation study (its Table 2) picks its structure, and the leaderboard's labels.
+# F as the paper's initialisation study (its Table 2) picks its structure; labels from engine.labels.
 LEADERBOARD_FIELDS: list[tuple[str, dict]] = [
-    ("MLP", {"type": "mlp", "structure": "coupled"}),
-    ("Dense", {"type": "dense", "structure": "coupled_base"}),
-    ("Sparse", {"type": "hash", "structure": "decoupled"}),
-    ("Tri.", {"type": "triplane", "structure": "decoupled"}),
-    ("Fact.", {"type": "factorisation", "structure": "decoupled"}),
+    (FIELD_LABELS[field["type"]], field)
+    for field in (
+        {"type": "mlp", "structure": "coupled"},
+        {"type": "dense", "structure": "coupled_base"},
+        {"type": "hash", "structure": "decoupled"},
+        {"type": "triplane", "structure": "decoupled"},
+        {"type": "factorisation", "structure": "decoupled"},
+    )
 ]
 # The paper's new designs (section 4.2), ranked on the same boards: the hybrid encodings and the explicit one.
 HYBRID_FIELDS: list[tuple[str, dict]] = [
-    ("Dense+Tri", {"type": "dense+tri"}),
-    ("Hash+Tri", {"type": "hash+tri"}),
-    ("Explicit", {"type": "explicit"}),
+    (FIELD_LABELS[field_type], {"type": field_type}) for field_type in ("dense+tri", "hash+tri", "explicit")
 ]
-# Board label of every field type, in the order of the paper's tables.
-FIELD_LABELS: dict[str, str] = {f["type"]: label for label, f in [*LEADERBOARD_FIELDS, *HYBRID_FIELDS]}
-LEADERBOARD_RENDERERS: list[tuple[str, dict]] = [
-    ("SDF(direct)", {"type": "sdf_direct"}),
-    ("SDF(density)", {"type": "sdf_density"}),
-    ("SDF(surface)", {"type": "sdf_surface"}),
-]
-
-
-@dataclass(frozen=True)
-class GridEntry:
-    """One F x G combination of the leaderboard, on a given preset."""
-
-    field: str  # label as in the paper's tables: MLP, Dense, Sparse, Tri., Fact.
-    renderer: str  # SDF(direct), SDF(density), SDF(surface)
-    config: ExperimentConfig
-
-
-def leaderboard_grid(
-    preset: str = "paper", *layers: dict, fields: list[str] | None = None, renderers: list[str] | None = None
-) -> list[GridEntry]:
-    """The 15 F x G combinations of the paper's Tables 3 and 4, G-major as the tables list them; `layers`
-    (partial configs, e.g. from `--set` overrides) apply over each combination. `fields` / `renderers` keep
-    only the combinations with those labels (None: all), and only those are validated, so a layer may set a
-    key that the other field types lack (`field.fine_cell_m` for the grids alone)."""
-    _check_labels("F", fields, [label for label, _ in LEADERBOARD_FIELDS])
-    _check_labels("G", renderers, [label for label, _ in LEADERBOARD_RENDERERS])
-    return [
-        GridEntry(f_label, g_label, validate_config(resolve(preset, {"field": field, "renderer": renderer}, *layers)))
-        for g_label, renderer in LEADERBOARD_RENDERERS
-        if renderers is None or g_label in renderers
-        for f_label, field in LEADERBOARD_FIELDS
-        if fields is None or f_label in fields
-    ]
-
-
-def _check_labels(kind: str, given: list[str] | None, known: list[str]) -> None:
-    unknown = [label for label in given or [] if label not in known]
-    if unknown:
-        raise ConfigError(f"unknown {kind} label(s) {', '.join(unknown)}; choose from: {' '.join(known)}")
+LEADERBOARD_RENDERERS: list[tuple[str, dict]] = [(label, {"type": kind}) for kind, label in RENDERER_LABELS.items()]

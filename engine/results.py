@@ -8,23 +8,42 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
-from typing import Literal
+from typing import Any
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, create_model
 
-RunStatus = Literal["succeeded", "diverged", "cancelled", "failed"]
+from engine.metrics.catalog import METRICS
+
+
+class SequenceStatus(StrEnum):
+    """How an engine run (or an evaluation) of one sequence ended."""
+
+    SUCCEEDED = "succeeded"
+    DIVERGED = "diverged"  # stopped by the divergence guard; what was computed up to then is kept and scored
+    CANCELLED = "cancelled"
+    FAILED = "failed"
+
+
+class Stage(StrEnum):
+    INIT = "init"
+    TRACKING = "tracking"
+    MAPPING = "mapping"
+    MESHING = "meshing"
+    EVALUATING = "evaluating"
 
 
 @dataclass
 class Progress:
-    """Sent to `on_progress` after every frame."""
+    """Sent to `on_progress` after every frame, and at each stage after the last one."""
 
-    frame: int  # 0-based index of the frame just processed
+    frames_done: int  # frames processed so far, 1..total
     total: int
     loss: float
     ate_cm: float | None  # running ATE over the frames so far, where ground truth exists
-    stage: str = "tracking"  # "init" | "tracking" | "mapping" | "meshing" | "evaluating"
+    stage: Stage = Stage.TRACKING
 
 
 @dataclass
@@ -43,7 +62,7 @@ class Mesh:
 @dataclass
 class SequenceResult:
     sequence: str
-    status: RunStatus
+    status: SequenceStatus
     error: str | None
     frame_indices: np.ndarray  # [N] indices of the processed frames
     trajectory: np.ndarray  # [N, 4, 4] final c2w (OpenGL): keyframes BA-refined, others re-anchored
@@ -74,8 +93,8 @@ class SequenceResult:
         }
 
     def summary(self) -> dict:
-        """The flat JSON written as metrics.json and stored by the service."""
-        return {
+        """The flat JSON written as metrics.json and stored by the service (validated as SequenceSummary)."""
+        return summary_dict(**{
             "sequence": self.sequence,
             "status": self.status,
             "error": self.error,
@@ -88,7 +107,7 @@ class SequenceResult:
             "heldout_depth_l1_cm": _finite_or_none(self.heldout.get("depth_l1_cm")),
             **{k: _finite_or_none(v) for k, v in self.timing_summary().items()},
             "bound": self.bound.tolist(),
-        }
+        })
 
     def write(self, out_dir: Path) -> dict[str, Path]:
         """Write every artifact into out_dir; returns {kind: path}. The only writer of run outputs."""
@@ -126,4 +145,31 @@ def _finite_or_none(value):
     return value if math.isfinite(value) else None
 
 
-__all__ = ["Mesh", "Progress", "RunStatus", "SequenceResult"]
+class _SummaryBase(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    sequence: str
+    status: SequenceStatus
+    error: str | None = None
+    frames: int | None = None
+    keyframes: int | None = None
+    bound: list[list[float]] | None = None
+
+
+# The schema of metrics.json and of one sequence's metrics in the service's database: the run's own fields
+# plus every metric of the catalog (None where it was not computed). Built from the catalog so a metric
+# key is spelled in one place.
+SequenceSummary: type[_SummaryBase] = create_model(  # type: ignore[call-overload]
+    "SequenceSummary",
+    __base__=_SummaryBase,
+    __doc__="One sequence's result as stored: status, counts, every metric of engine.metrics.catalog.",
+    **{key: (float | None, None) for key in METRICS},
+)
+
+
+def summary_dict(**values: Any) -> dict[str, Any]:
+    """A validated summary as the flat JSON dict metrics.json holds (keys in catalog order, absent ones out)."""
+    return SequenceSummary.model_validate(values).model_dump(mode="json", exclude_none=False, exclude_unset=True)
+
+
+__all__ = ["Mesh", "Progress", "SequenceResult", "SequenceStatus", "SequenceSummary", "Stage"]

@@ -19,17 +19,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from engine.cli import UserError
-from engine import presets
-from engine.config import ExperimentConfig, overrides_layer, validate_config
+from engine.config import ExperimentConfig, overrides_layer, resolve_preset, validate_config
+from engine.errors import UserError
+from engine.labels import FIELD_LABELS, STRUCTURE_LABELS
 from engine.data.sequence import Sequence
 
 # F x structure rows of Table 2, with the labels the paper prints
-INIT_FIELDS = (("MLP", "mlp"), ("Dense", "dense"), ("Sparse", "hash"), ("Tri.", "triplane"), ("Fact.", "factorisation"))
-STRUCTURES = (("Coupled(base)", "coupled_base"), ("Coupled", "coupled"), ("Decoupled", "decoupled"))
+INIT_FIELDS = tuple((FIELD_LABELS[t], t) for t in ("mlp", "dense", "hash", "triplane", "factorisation"))
+STRUCTURES = tuple((label, kind) for kind, label in STRUCTURE_LABELS.items())
 # the supplementary's hybrid configurations (levels x feature dims) plus the 2 x 2 leaderboard setting
 TRADEOFF_VARIANTS = ("dense+tri:2x2", "dense+tri:2x8", "hash+tri:2x2", "hash+tri:2x8", "hash+tri:16x2")
-HYBRID_LABELS = {"dense+tri": "Hybrid(Dense+Tri)", "hash+tri": "Hybrid(Hash+Tri)"}
+HYBRID_LABELS = {t: f"Hybrid({FIELD_LABELS[t]})" for t in ("dense+tri", "hash+tri")}
 TAIL_FRACTION = 0.1  # the init metrics average the last tenth of the steps (a single batch is noisy)
 
 
@@ -66,7 +66,7 @@ class StudyBase:
         """The validated config of one row: the preset, the overrides, then the row's own keys (its field type
         and structure). The preset's keys for that field type (e.g. quick's MLP width) apply beneath them,
         as in `load_config`, so a study row runs the F that the leaderboard runs."""
-        return validate_config(presets.resolve(self.preset, overrides_layer(self.overrides), row))
+        return validate_config(resolve_preset(self.preset, overrides_layer(self.overrides), row))
 
 
 def base_config(preset: str | None, overrides: list[str]) -> StudyBase:

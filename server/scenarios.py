@@ -1,8 +1,9 @@
 """Scenarios as data: the shipped manifest (scenarios.json) plus an optional extra manifest.
 
 A scenario names its dataset (a root registered by path, or a synthetic set generated on first use under
-the data directory), its sequences and its leaderboard layout: column groups of metrics with direction and
-precision, as the paper's Tables 3 (lab) and 4 (practical).
+the data directory), its sequences and its leaderboard layout: column groups of metric keys, as the paper's
+Tables 3 (lab) and 4 (practical). Labels, units, directions and precision come from the engine's metric
+catalog (engine.metrics.catalog), the one place metric keys are spelled.
 """
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from engine.metrics.catalog import METRICS
 from server import models
 
 SHIPPED_MANIFEST = Path(__file__).with_name("scenarios.json")
@@ -30,7 +32,7 @@ class _Strict(BaseModel):
 
 
 class Metric(_Strict):
-    key: str = ""  # filled from the manifest's mapping key
+    key: str
     label: str
     unit: str
     direction: Literal["lower", "higher"]
@@ -79,7 +81,6 @@ class ScenarioSpec(_Strict):
 
 
 class Manifest(_Strict):
-    metrics: dict[str, Metric]
     layouts: dict[str, list[ColumnGroup]]
     scenarios: list[ScenarioSpec]
 
@@ -92,9 +93,11 @@ class Manifest(_Strict):
             columns = []
             for group in self.layouts[scenario.layout]:
                 for key in group.metrics:
-                    if key not in self.metrics:
-                        raise ValueError(f"layout {scenario.layout}: unknown metric {key!r}")
-                    metric = self.metrics[key].model_copy(update={"key": key})
+                    spec = METRICS.get(key)
+                    if spec is None:
+                        raise ValueError(f"layout {scenario.layout}: unknown metric {key!r}; known: {', '.join(METRICS)}")
+                    metric = Metric(key=key, label=spec.label, unit=spec.unit, direction=spec.direction,
+                                    precision=spec.precision)
                     columns.append(Column(metric=metric, group=group.title, marked_ranks=group.marked_ranks))
             resolved.append(scenario.model_copy(update={"columns": columns}))
         object.__setattr__(self, "scenarios", resolved)
@@ -118,13 +121,12 @@ def _read(path: Path) -> dict:
 
 
 def load_manifest(extra: Path | None = None) -> Manifest:
-    """The shipped manifest, with scenarios/metrics/layouts of `extra` added (same slug = replaced)."""
+    """The shipped manifest, with the scenarios and layouts of `extra` added (same slug = replaced)."""
     data = _read(SHIPPED_MANIFEST)
     source = str(SHIPPED_MANIFEST)
     if extra is not None:
         more = _read(extra)
         source = f"{SHIPPED_MANIFEST} + {extra}"
-        data["metrics"] = {**data["metrics"], **more.get("metrics", {})}
         data["layouts"] = {**data["layouts"], **more.get("layouts", {})}
         replaced = {s.get("slug") for s in more.get("scenarios", [])}
         data["scenarios"] = [s for s in data["scenarios"] if s["slug"] not in replaced] + more.get("scenarios", [])

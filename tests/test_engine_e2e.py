@@ -54,7 +54,7 @@ def test_tracking_beats_constant_velocity_by_3x(tiny_lab, slam_run):
     assert result.heldout["psnr"] > 10 and result.model_mb > 0 and result.peak_memory_mb > 0
     assert result.mesh is not None and len(result.mesh.faces) > 100
     # one progress report per frame, the running ATE from the third frame on
-    assert [p.frame for p in progress] == list(range(20)) and progress[1].ate_cm is None
+    assert [p.frames_done for p in progress] == list(range(1, 21)) and progress[1].ate_cm is None
     assert progress[-1].ate_cm == pytest.approx(ate(result.raw_trajectory, gt).rmse_cm)
 
 

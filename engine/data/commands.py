@@ -5,7 +5,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from engine.cli import UserError
+from engine.errors import UserError
 from engine.data.sequence import DatasetError, Sequence
 
 FETCHABLE = ("replica", "neuralrgbd", "tum", "scannet")

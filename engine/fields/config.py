@@ -19,7 +19,6 @@ from typing import Annotated, Literal, Union
 
 from pydantic import Field, model_validator
 
-from engine.fields.explicit import ExplicitFieldConfig
 from engine.strict import StrictModel
 
 Structure = Literal["coupled_base", "coupled", "decoupled"]
@@ -175,7 +174,6 @@ FieldConfig = Annotated[
         FactorisationField,
         HybridDenseTriField,
         HybridHashTriField,
-        ExplicitFieldConfig,
     ],
     Field(discriminator="type"),
 ]

@@ -63,14 +63,14 @@ class ExplicitMappingConfig(StrictModel):
     max_depth_m: float = Field(10.0, gt=0, description="depth beyond this is invalid")
     adaptive_ending: bool = Field(True, description="stop after 2 steps in a row whose loss exceeds its running mean")
     mesh_samples: int = Field(8, ge=2, le=64, description="SDF samples per voxel edge for marching cubes")
-    loss: ExplicitLossWeights = Field(default_factory=ExplicitLossWeights)
 
 
 class ExplicitFieldConfig(StrictModel):
     """The explicit hybrid system: sparse voxels with an SDF prior, one fine dense grid, a residual MLP.
 
-    It only maps with given poses (poses.source gt or file); `mapping` holds its own per-frame protocol.
-    The SDF unit T is the experiment's truncation_m (the reference explicit system uses 0.05 m).
+    It only maps with given poses (poses.source gt or file); its per-frame protocol is the experiment's
+    `mapping` and `loss` (engine.config.ExplicitExperiment). The SDF unit T is the experiment's
+    truncation_m (the explicit system of the paper's section 4.2 uses 0.05 m).
     """
 
     type: Literal["explicit"] = "explicit"
@@ -84,7 +84,6 @@ class ExplicitFieldConfig(StrictModel):
         0.1, ge=0, lt=0.5, description="add the face neighbour when the points' mean is this close to a face (fraction of a voxel)"
     )
     lr: ExplicitLearningRates = Field(default_factory=ExplicitLearningRates)
-    mapping: ExplicitMappingConfig = Field(default_factory=ExplicitMappingConfig)
 
 
 def morton_encode(coords: torch.Tensor) -> torch.Tensor:

@@ -33,7 +33,7 @@ def register(sub) -> None:
 
 def run_eval(args) -> int:
     """Handler of `nerfslam eval`: print the metrics table, write JSON if asked."""
-    from engine.cli import UserError
+    from engine.errors import UserError
     from engine.data import open_sequence
     from engine.metrics.evaluate import evaluate_run, format_metrics_table, load_trajectory_for
 

@@ -6,6 +6,7 @@ results uploaded from other systems alike, so every number on the leaderboard co
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -13,23 +14,9 @@ import trimesh
 
 from engine.data.sequence import Sequence
 from engine.mesh.cull import cull_mesh
+from engine.metrics.catalog import METRICS
 from engine.metrics.reconstruction import DistanceMode, evaluate_reconstruction
-from engine.metrics.trajectory import ate, match_frames, read_trajectory
-
-# key -> table label, in the order the table prints them
-METRIC_LABELS = {
-    "ate_cm": "ATE RMSE (cm)",
-    "ate_mean_cm": "ATE mean (cm)",
-    "ate_median_cm": "ATE median (cm)",
-    "ate_max_cm": "ATE max (cm)",
-    "acc_cm": "Acc (cm)",
-    "comp_cm": "Comp (cm)",
-    "comp_ratio": "Comp% (< 5 cm)",
-    "precision": "Precision (%, < 5 cm)",
-    "recall": "Recall (%, < 5 cm)",
-    "fscore": "F-score (%, < 5 cm)",
-}
-
+from engine.metrics.trajectory import AteResult, ate, match_frames, read_trajectory
 
 def evaluate_run(
     sequence: Sequence,
@@ -62,22 +49,66 @@ def evaluate_run(
     Raises ValueError (DatasetError for the sequence) naming the problem for any bad input.
     """
     metrics: dict[str, float] = {}
-    views = sequence.gt_poses
+    view_frames = None
     if trajectory_c2w is not None:
-        trajectory_c2w, frame_indices = _checked_trajectory(sequence, trajectory_c2w, frame_indices)
-        result = ate(trajectory_c2w, sequence.gt_poses[frame_indices])
-        metrics.update(
-            ate_cm=result.rmse_cm, ate_mean_cm=result.mean_cm, ate_median_cm=result.median_cm, ate_max_cm=result.max_cm
-        )
-        views = sequence.gt_poses[np.sort(frame_indices)]
+        scored = score_trajectory(sequence, trajectory_c2w, frame_indices)
+        metrics.update(scored.metrics)
+        view_frames = scored.frames
     if mesh is not None:
-        pred = load_mesh(mesh, "reconstructed mesh")
-        gt = load_mesh(_gt_mesh_path(sequence, gt_mesh), "ground-truth mesh")
-        if cull:
-            pred = _culled(pred, views, sequence, "reconstructed mesh")
-            gt = _culled(gt, views, sequence, "ground-truth mesh")
-        metrics.update(evaluate_reconstruction(pred, gt, n_samples=n_samples, seed=seed, icp=icp, mode=mode))
+        metrics.update(
+            score_reconstruction(
+                sequence, mesh, view_frames, gt_mesh=gt_mesh, cull=cull, icp=icp, mode=mode, n_samples=n_samples, seed=seed
+            )
+        )
     return metrics
+
+
+@dataclass
+class TrajectoryScore:
+    metrics: dict[str, float]  # ate_cm, ate_mean_cm, ate_median_cm, ate_max_cm
+    frames: np.ndarray  # [N] the frame indices of the trajectory, checked
+    ground_truth: np.ndarray  # [N, 4, 4] the ground-truth c2w of those frames (NaN where invalid)
+    ate: AteResult  # alignment, per-frame errors and aligned positions of the valid frames (for plots)
+
+
+def score_trajectory(sequence: Sequence, trajectory_c2w: np.ndarray, frame_indices: np.ndarray | None) -> TrajectoryScore:
+    """ATE of a trajectory against the sequence's ground-truth poses; ValueError naming any problem."""
+    trajectory_c2w, frame_indices = _checked_trajectory(sequence, trajectory_c2w, frame_indices)
+    ground_truth = sequence.gt_poses[frame_indices]
+    result = ate(trajectory_c2w, ground_truth)
+    metrics = {
+        "ate_cm": result.rmse_cm,
+        "ate_mean_cm": result.mean_cm,
+        "ate_median_cm": result.median_cm,
+        "ate_max_cm": result.max_cm,
+    }
+    return TrajectoryScore(metrics, frame_indices, ground_truth, result)
+
+
+def score_reconstruction(
+    sequence: Sequence,
+    mesh: trimesh.Trimesh | Path,
+    view_frames: np.ndarray | None = None,
+    *,
+    gt_mesh: Path | None = None,
+    cull: bool = True,
+    icp: bool = True,
+    mode: DistanceMode = "points",
+    n_samples: int = 200_000,
+    seed: int = 0,
+) -> dict[str, float]:
+    """Acc / Comp / Comp% (and precision, recall, F-score) of a mesh against the ground-truth mesh.
+
+    Culling uses the ground-truth poses of `view_frames` (None: every frame of the sequence); see
+    evaluate_run. ValueError naming the problem for a missing or unreadable mesh.
+    """
+    views = sequence.gt_poses if view_frames is None else sequence.gt_poses[np.sort(view_frames)]
+    pred = load_mesh(mesh, "reconstructed mesh")
+    gt = load_mesh(_gt_mesh_path(sequence, gt_mesh), "ground-truth mesh")
+    if cull:
+        pred = _culled(pred, views, sequence, "reconstructed mesh")
+        gt = _culled(gt, views, sequence, "ground-truth mesh")
+    return evaluate_reconstruction(pred, gt, n_samples=n_samples, seed=seed, icp=icp, mode=mode)
 
 
 def load_trajectory_for(sequence: Sequence, path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -112,8 +143,8 @@ def load_mesh(mesh: trimesh.Trimesh | Path, role: str) -> trimesh.Trimesh:
 
 def format_metrics_table(metrics: dict[str, float]) -> str:
     """A two-column text table of the metrics, known ones labelled with units and in a fixed order."""
-    keys = [k for k in METRIC_LABELS if k in metrics] + [k for k in metrics if k not in METRIC_LABELS]
-    labels = [METRIC_LABELS.get(k, k) for k in keys]
+    keys = [k for k in METRICS if k in metrics] + [k for k in metrics if k not in METRICS]
+    labels = [METRICS[k].description if k in METRICS else k for k in keys]
     width = max([len("metric"), *map(len, labels)])
     lines = [f"{'metric':<{width}}  {'value':>10}", f"{'-' * width}  {'-' * 10}"]
     for key, label in zip(keys, labels):

@@ -5,9 +5,7 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
-from engine.cli import UserError
+from engine.errors import UserError
 
 
 def register(sub) -> None:
@@ -32,9 +30,9 @@ def register(sub) -> None:
 
 
 def _schema() -> dict:
-    from engine.config import ExperimentConfig
+    from engine.config import config_schema
 
-    return ExperimentConfig.model_json_schema()
+    return config_schema()
 
 
 def _pose_overrides(poses: str | None) -> list[str]:
@@ -54,7 +52,7 @@ def run_command(args) -> int:
 
     from engine.config import load_config
     from engine.data import open_sequence
-    from engine.slam.loop import run_sequence
+    from engine.pipeline import run_and_evaluate
 
     config = load_config(args.preset, args.config, [*args.overrides, *_pose_overrides(args.poses)])
     if (args.out / "metrics.json").exists():
@@ -66,44 +64,16 @@ def run_command(args) -> int:
     with tqdm(total=frames, unit="frame", file=sys.stderr) as bar:
 
         def on_progress(progress) -> None:
-            bar.update(progress.frame + 1 - bar.n)
+            bar.update(progress.frames_done - bar.n)
             ate_text = "-" if progress.ate_cm is None else f"{progress.ate_cm:.2f} cm"
-            bar.set_postfix_str(f"frame {progress.frame}, loss {progress.loss:.4f}, ATE {ate_text}")
+            bar.set_postfix_str(f"{progress.stage}, loss {progress.loss:.4f}, ATE {ate_text}")
 
-        result = run_sequence(config, sequence, on_progress=on_progress)
-    for line in result.log:
+        outcome = run_and_evaluate(config, sequence, args.out, on_progress=on_progress, evaluate=not args.no_eval)
+    for line in outcome.log:
         print(line)
-    if not args.no_eval:
-        result.metrics = evaluate(sequence, result)
-    result.write(args.out)
-    _print_summary(result.summary())
-    print(f"status {result.status}" + (f": {result.error}" if result.error else "") + f"; written to {args.out}")
-    return 0 if result.status == "succeeded" else 1
-
-
-def evaluate(sequence, result) -> dict[str, float]:
-    """ATE of the final and the raw trajectory, and Acc / Comp / Comp% of the mesh, where ground truth allows."""
-    import trimesh
-
-    from engine.metrics.evaluate import evaluate_run
-
-    metrics: dict[str, float] = {}
-    try:
-        metrics.update(evaluate_run(sequence, result.trajectory, result.frame_indices, None))
-        raw = evaluate_run(sequence, result.raw_trajectory, result.frame_indices, None)
-        metrics["ate_raw_cm"] = raw["ate_cm"]
-    except ValueError as exc:
-        result.log.append(f"no ATE: {exc}")
-    mesh = result.mesh
-    if mesh is None or len(mesh.faces) == 0:
-        result.log.append("no reconstruction metrics: the run produced no surface")
-        return metrics
-    try:
-        recon = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), process=False)
-        metrics.update(evaluate_run(sequence, result.trajectory, result.frame_indices, recon))
-    except ValueError as exc:
-        result.log.append(f"no reconstruction metrics: {exc}")
-    return metrics
+    _print_summary(outcome.summary)
+    print(f"status {outcome.status}" + (f": {outcome.error}" if outcome.error else "") + f"; written to {args.out}")
+    return 0 if outcome.status == "succeeded" else 1
 
 
 def _print_summary(summary: dict) -> None:

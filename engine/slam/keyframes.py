@@ -96,3 +96,78 @@ def _first_occurrences(values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor
     positions = torch.arange(len(values))
     first = torch.full((len(unique),), len(values), dtype=torch.long).scatter_reduce(0, inverse, positions, "amin")
     return unique, first
+
+
+@dataclass
+class MappedFrame:
+    """A frame kept for optimisation: its images, pose, valid pixels and the voxels it saw."""
+
+    index: int
+    rgb: torch.Tensor  # [H, W, 3]
+    depth: torch.Tensor  # [H, W] metres, 0 where invalid
+    c2w: torch.Tensor  # [4, 4]
+    pixels: torch.Tensor  # [P] flat indices of the pixels with valid depth
+    voxels: torch.Tensor  # [K] sorted ids (CPU) of the voxels its depth allocated or touched
+
+
+class CoverageKeyframes:
+    """Keyframes and their selection by voxel coverage (spec 14.1.6, 14.5).
+
+    Selection is greedy max coverage: the keyframe seeing the most voxels not optimised recently goes
+    first; its voxels are then marked covered. When all are covered, everything but the last pick's
+    voxels becomes uncovered again. The coverage state persists across frames.
+    """
+
+    def __init__(self, window: int, insert_ratio: float, max_gap: int) -> None:
+        self.window = window
+        self.insert_ratio = insert_ratio
+        self.max_gap = max_gap
+        self.frames: list[MappedFrame] = []
+        self.uncovered = torch.zeros(0, dtype=torch.bool)
+        self.last_pick = 0
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def add(self, frame: MappedFrame) -> None:
+        self.frames.append(frame)
+        self._grow(int(frame.voxels.max()) + 1 if len(frame.voxels) else 0)
+        self.uncovered[frame.voxels] = True
+
+    def _grow(self, size: int) -> None:
+        if size > len(self.uncovered):
+            self.uncovered = torch.cat([self.uncovered, torch.zeros(size - len(self.uncovered), dtype=torch.bool)])
+
+    def overlap_with_last(self, voxels: torch.Tensor) -> float:
+        """|V ∩ V_last| / |V ∪ V_last| of sorted voxel id sets."""
+        last = self.frames[-1].voxels
+        both = torch.cat([voxels, last])
+        union = len(torch.unique(both))
+        return (len(voxels) + len(last) - union) / max(union, 1)
+
+    def should_insert(self, frame: MappedFrame) -> bool:
+        """A frame becomes a keyframe when it sees new enough space or the last keyframe is too old."""
+        too_old = frame.index - self.frames[-1].index > self.max_gap
+        return too_old or self.overlap_with_last(frame.voxels) < self.insert_ratio
+
+    def select(self) -> list[MappedFrame]:
+        """All keyframes while they fit the window, else `window` of them by greedy max coverage."""
+        if len(self.frames) <= self.window:
+            return list(self.frames)
+        chosen: list[int] = []
+        for _ in range(self.window):
+            scores = self._scores(chosen)
+            if max(scores) <= 0:
+                for frame in self.frames:
+                    self.uncovered[frame.voxels] = True
+                self.uncovered[self.frames[self.last_pick].voxels] = False
+                scores = self._scores(chosen)
+            self.last_pick = max(range(len(scores)), key=scores.__getitem__)
+            chosen.append(self.last_pick)
+            self.uncovered[self.frames[self.last_pick].voxels] = False
+        return [self.frames[i] for i in chosen]
+
+    def _scores(self, chosen: list[int]) -> list[int]:
+        return [
+            -1 if i in chosen else int(self.uncovered[frame.voxels].sum()) for i, frame in enumerate(self.frames)
+        ]

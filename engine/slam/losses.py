@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import torch
 
+from engine.fields.explicit import ExplicitLossWeights
+
 CENTER_BAND = 0.4  # fraction of T around the surface that counts as "centre" (hard-coded in the reference)
 
 
@@ -81,3 +83,53 @@ def slam_loss(
     with torch.no_grad():
         depth_l1 = _masked_mean((depth - target_depth).abs(), has_depth)
     return LossTerms(total, loss_rgb, loss_depth, loss_fs, loss_center, loss_tail, depth_l1)
+
+
+@dataclass
+class ExplicitLoss:
+    total: torch.Tensor  # scalar, differentiable
+    rgb_l1: torch.Tensor
+    depth_l1: torch.Tensor  # metres
+    fs: torch.Tensor
+    sdf: torch.Tensor
+    rgb_mse: torch.Tensor  # for the procedural PSNR (not optimised)
+
+
+def explicit_loss(
+    rgb: torch.Tensor,
+    depth: torch.Tensor,
+    sdf: torch.Tensor,
+    z: torch.Tensor,
+    valid: torch.Tensor,
+    target_rgb: torch.Tensor,
+    target_depth: torch.Tensor,
+    truncation: float,
+    weights: ExplicitLossWeights,
+) -> ExplicitLoss:
+    """The H2-Mapping criterion of the explicit system (spec 14.5) over rays with valid depth.
+
+    L = w_rgb mean|c^ - c| + w_d mean|d^ - d| + w_fs (1 - n_fs/n) mean((s - 1)^2 [z < d - T])
+        + w_sdf (1 - n_sdf/n) mean((z + s T - d)^2 [|z - d| <= T]),
+    the sample means taken over the real (non-padding) samples. The (1 - n_x/n) factors balance the two
+    SDF terms by how few samples each has. Protocol choice: the reference divides by every padded slot,
+    which makes the weights depend on the longest ray in the batch.
+    """
+    d = target_depth[:, None]
+    free = valid & (z < d - truncation)
+    near = valid & ((z - d).abs() <= truncation)
+    n_free, n_near = free.sum(), near.sum()
+    n = (n_free + n_near).clamp_min(1)
+    slots = valid.sum().clamp_min(1)
+    fs = torch.where(free, (sdf - 1.0) ** 2, torch.zeros_like(sdf)).sum() / slots
+    sdf_term = torch.where(near, (z + sdf * truncation - d) ** 2, torch.zeros_like(sdf)).sum() / slots
+    rgb_l1 = (rgb - target_rgb).abs().mean()
+    depth_l1 = (depth - target_depth).abs().mean()
+    total = (
+        weights.rgb * rgb_l1
+        + weights.depth * depth_l1
+        + weights.fs * (1 - n_free / n) * fs
+        + weights.sdf * (1 - n_near / n) * sdf_term
+    )
+    with torch.no_grad():
+        rgb_mse = ((rgb - target_rgb) ** 2).mean()
+    return ExplicitLoss(total, rgb_l1, depth_l1.detach(), fs, sdf_term, rgb_mse)

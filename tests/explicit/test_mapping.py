@@ -15,8 +15,8 @@ FIELD = {
     "type": "explicit",
     "fine_cell_m": 0.1,  # a coarse grid keeps the dense table tiny
     "min_points": 1,  # at 48 x 36 pixels a 10 cm voxel holds only a few depth points
-    "mapping": {"first_iters": 6, "iters": 2, "rays": 128},
 }
+MAPPING = {"first_iters": 6, "iters": 2, "rays": 128}
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +26,8 @@ def sequence(tmp_path_factory):
 
 
 def config(**changes):
-    return validate_config({"field": FIELD, "poses": {"source": "gt"}, "truncation_m": 0.05, "heldout_frames": 1, **changes})
+    return validate_config({"field": FIELD, "mapping": MAPPING, "poses": {"source": "gt"}, "truncation_m": 0.05,
+                            "heldout_frames": 1, **changes})
 
 
 def test_mapping_with_ground_truth_poses_keeps_them_exactly(sequence, tmp_path):
@@ -71,3 +72,23 @@ def test_mapping_from_a_trajectory_file_uses_the_file_poses(sequence, tmp_path):
 def test_configs_the_explicit_system_cannot_run_are_refused(sequence, changes, key):
     with pytest.raises(ConfigError, match=key):
         run_sequence(config(**changes), sequence)
+
+
+@pytest.mark.parametrize("override, key", [("tracking.iters=3", "tracking"), ("sampling.free_samples=8", "sampling"),
+                                           ("mapping.every=2", "mapping.every")])
+def test_keys_of_the_slam_loop_are_errors_for_the_explicit_system(override, key):
+    """The explicit system has its own protocol: a key it does not read is refused, naming the key."""
+    from engine.config import load_config
+
+    with pytest.raises(ConfigError) as caught:
+        load_config("quick", overrides=["field.type=explicit", "poses.source=gt", override])
+    assert [path for path, _ in caught.value.issues] == [key]
+    assert key in str(caught.value)
+
+
+def test_a_preset_applies_to_the_explicit_system_without_its_loop_sections():
+    from engine.config import ExplicitExperiment, load_config
+
+    config = load_config("quick", overrides=["field.type=explicit", "poses.source=gt", "mapping.iters=3"])
+    assert isinstance(config, ExplicitExperiment)
+    assert config.mapping.iters == 3 and config.mesh_voxel_m == 0.04  # quick's common key still applies

@@ -6,7 +6,8 @@ import torch
 import trimesh
 
 from engine.fields.explicit import ExplicitField, ExplicitFieldConfig, morton_decode
-from engine.slam.explicit import CoverageKeyframes, MappedFrame, extract_voxel_mesh
+from engine.mesh.voxels import extract_voxel_mesh
+from engine.slam.keyframes import CoverageKeyframes, MappedFrame
 
 T = 0.05
 CENTRE = torch.tensor([0.05, 0.02, -0.01], dtype=torch.float64)

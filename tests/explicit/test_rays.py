@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from engine.fields.explicit import ExplicitLossWeights, SparseVoxels
-from engine.slam.explicit import VoxelOctree, explicit_loss, sample_in_hits
+from engine.render.voxels import VoxelOctree, sample_in_hits
+from engine.slam.losses import explicit_loss
 
 VOXEL = 0.1
 STEP = 5e-4  # brute-force sampling step along the rays (m)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from engine.presets import preset_config
+from engine.config import preset_config
 from server import models
 from server.db import session_scope
 from tests.service.conftest import Api, make_settings

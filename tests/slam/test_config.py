@@ -3,7 +3,8 @@ import json
 import pytest
 
 from engine import presets
-from engine.config import ConfigError, ExperimentConfig, load_config
+from engine.config import ConfigError, ImplicitExperiment, config_schema, load_config, preset_config
+from engine.grid import leaderboard_grid
 
 
 def error_of(**kwargs) -> str:
@@ -37,8 +38,8 @@ def test_out_of_bounds_and_wrong_type_name_the_key(tmp_path):
 
 
 def test_presets_validate_and_paper_is_the_supplementary_protocol():
-    paper = presets.preset_config("paper")
-    assert paper == ExperimentConfig()  # the defaults are the paper's protocol
+    paper = preset_config("paper")
+    assert paper == ImplicitExperiment()  # the defaults are the paper's protocol
     assert (paper.mapping.first_iters, paper.tracking.iters, paper.tracking.pixels) == (500, 20, 1024)
     assert (paper.mapping.iters, paper.mapping.pixels, paper.mapping.every) == (20, 2048, 5)
     assert paper.mapping.keyframe_fraction == 0.05 and paper.truncation_m == 0.1
@@ -46,7 +47,7 @@ def test_presets_validate_and_paper_is_the_supplementary_protocol():
     assert (paper.loss.rgb, paper.loss.depth, paper.loss.fs, paper.loss.center, paper.loss.tail) == (5, 1, 10, 50, 200)
     assert (paper.field.feature_dim, paper.field.levels, paper.field.coarse_cell_m, paper.field.fine_cell_m) == (2, 2, 0.24, 0.02)
     assert paper.field.decoder_hidden == 32
-    quick = presets.preset_config("quick")
+    quick = preset_config("quick")
     assert quick.tracking.iters < paper.tracking.iters and quick.field.fine_cell_m > paper.field.fine_cell_m
 
 
@@ -69,7 +70,7 @@ def test_overrides_apply_in_order_over_preset_and_file(tmp_path):
 
 
 def test_leaderboard_grid_is_15_combinations_in_the_paper_structures():
-    grid = presets.leaderboard_grid("quick")
+    grid = leaderboard_grid("quick")
     assert len(grid) == 15 and len({(e.field, e.renderer) for e in grid}) == 15
     structures = {e.field: (e.config.field.type, e.config.field.structure) for e in grid}
     assert structures == {
@@ -88,18 +89,21 @@ def test_leaderboard_grid_is_15_combinations_in_the_paper_structures():
 def test_leaderboard_grid_validates_only_the_chosen_labels():
     grid_only = {"field": {"fine_cell_m": 0.04}}  # a key the pure MLP does not have
     with pytest.raises(ConfigError, match="field.fine_cell_m"):
-        presets.leaderboard_grid("quick", grid_only)
-    chosen = presets.leaderboard_grid("quick", grid_only, fields=["Dense", "Tri."], renderers=["SDF(direct)"])
+        leaderboard_grid("quick", grid_only)
+    chosen = leaderboard_grid("quick", grid_only, fields=["Dense", "Tri."], renderers=["SDF(direct)"])
     assert [(e.field, e.renderer) for e in chosen] == [("Dense", "SDF(direct)"), ("Tri.", "SDF(direct)")]
     assert {e.config.field.fine_cell_m for e in chosen} == {0.04}
-    assert presets.leaderboard_grid("quick", fields=[]) == []
+    assert leaderboard_grid("quick", fields=[]) == []
     with pytest.raises(ConfigError, match="unknown F label.*Dens;.*Dense"):
-        presets.leaderboard_grid("quick", fields=["Dens"])
+        leaderboard_grid("quick", fields=["Dens"])
     with pytest.raises(ConfigError, match="unknown G label.*SDF"):
-        presets.leaderboard_grid("quick", renderers=["SDF"])
+        leaderboard_grid("quick", renderers=["SDF"])
 
 
 def test_schema_is_exported_with_descriptions():
-    schema = ExperimentConfig.model_json_schema()
-    assert schema["additionalProperties"] is False
-    assert "tracking" in schema["properties"] and "TrackingConfig" in schema["$defs"]
+    schema = config_schema()
+    assert [ref["$ref"] for ref in schema["oneOf"]] == ["#/$defs/ImplicitExperiment", "#/$defs/ExplicitExperiment"]
+    implicit, explicit = schema["$defs"]["ImplicitExperiment"], schema["$defs"]["ExplicitExperiment"]
+    assert implicit["additionalProperties"] is False and explicit["additionalProperties"] is False
+    assert "tracking" in implicit["properties"] and "TrackingConfig" in schema["$defs"]
+    assert "tracking" not in explicit["properties"]  # the explicit system does not track

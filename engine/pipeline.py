@@ -1,0 +1,199 @@
+"""Run, score and write: the one composition of an engine run on a sequence and its evaluation.
+
+`run_and_evaluate` is what `nerfslam run`, the service's worker and the benches call, so a number on a
+board, in docs/benchmarks.md and in a local `metrics.json` comes from the same code. `evaluate_external`
+scores a trajectory and a mesh from another system the same way. Both score the trajectory and the
+reconstruction separately: a sequence without a ground-truth mesh (or a run whose mesh no camera sees)
+still gets its ATE, and each failure is a line in the log naming its cause.
+
+The files a run leaves are named here (`ARTIFACTS`); the service stores them under these kinds.
+"""
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from engine.config import ExperimentConfig
+from engine.data.sequence import Sequence
+from engine.metrics.evaluate import TrajectoryScore, load_trajectory_for, score_reconstruction, score_trajectory
+from engine.results import Progress, SequenceResult, SequenceStatus, Stage, summary_dict
+
+DEFAULT_EVAL_SAMPLES = 200_000  # surface samples per mesh for Acc / Comp (docs/protocol.md)
+
+
+@dataclass(frozen=True)
+class ArtifactSpec:
+    filename: str
+    content_type: str
+
+
+_TEXT, _JSON = "text/plain; charset=utf-8", "application/json"
+ARTIFACTS: dict[str, ArtifactSpec] = {
+    "mesh": ArtifactSpec("mesh.ply", "application/octet-stream"),
+    "trajectory_tum": ArtifactSpec("trajectory.txt", _TEXT),
+    "trajectory_replica": ArtifactSpec("traj.txt", _TEXT),
+    "trajectory_raw": ArtifactSpec("trajectory_raw.txt", _TEXT),
+    "metrics": ArtifactSpec("metrics.json", _JSON),
+    "curves": ArtifactSpec("curves.json", _JSON),
+    "config": ArtifactSpec("config.json", _JSON),
+    "log": ArtifactSpec("log.txt", _TEXT),
+    "trajectory_plot": ArtifactSpec("trajectory_plot.json", _JSON),
+}
+
+
+@dataclass
+class Evaluated:
+    """What one sequence produced: its status, error, the metrics.json summary and the files written."""
+
+    status: SequenceStatus
+    error: str | None
+    summary: dict[str, Any]
+    files: dict[str, Path] = field(default_factory=dict)
+    log: list[str] = field(default_factory=list)
+
+
+@dataclass
+class Scores:
+    metrics: dict[str, float]
+    notes: list[str]  # one line per part that could not be scored, naming why
+    trajectory: TrajectoryScore | None
+
+
+def score(
+    sequence: Sequence,
+    trajectory: np.ndarray,
+    frame_indices: np.ndarray,
+    mesh,
+    *,
+    raw_trajectory: np.ndarray | None = None,
+    eval_samples: int = DEFAULT_EVAL_SAMPLES,
+) -> Scores:
+    """Score the trajectory and the reconstruction separately; each failure becomes a note, not an error."""
+    metrics: dict[str, float] = {}
+    notes: list[str] = []
+    scored: TrajectoryScore | None = None
+    try:
+        scored = score_trajectory(sequence, trajectory, frame_indices)
+        metrics.update(scored.metrics)
+        if raw_trajectory is not None:
+            metrics["ate_raw_cm"] = score_trajectory(sequence, raw_trajectory, frame_indices).metrics["ate_cm"]
+    except ValueError as exc:
+        notes.append(f"no trajectory metrics: {exc}")
+    if mesh is None:
+        notes.append("no reconstruction metrics: the run produced no surface")
+    else:
+        try:
+            metrics.update(score_reconstruction(sequence, mesh, frame_indices, n_samples=eval_samples))
+        except ValueError as exc:
+            notes.append(f"no reconstruction metrics: {exc}")
+    return Scores(metrics, notes, scored)
+
+
+def run_and_evaluate(
+    config: ExperimentConfig,
+    sequence: Sequence,
+    out_dir: Path,
+    *,
+    on_progress: Callable[[Progress], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    evaluate: bool = True,
+    eval_samples: int = DEFAULT_EVAL_SAMPLES,
+) -> Evaluated:
+    """Run the engine on `sequence`, score the result in memory against ground truth, write every artifact once.
+
+    A cancelled run writes nothing and returns status cancelled. A diverged run is scored on what it
+    computed (its board cells say so). `evaluate=False` skips scoring (`nerfslam run --no-eval`).
+    """
+    from engine.slam.loop import run_sequence
+
+    result = run_sequence(config, sequence, on_progress=on_progress, should_stop=should_stop)
+    if result.status == SequenceStatus.CANCELLED:
+        return Evaluated(result.status, result.error, {}, {}, result.log)
+    scores = None
+    if evaluate and result.status in (SequenceStatus.SUCCEEDED, SequenceStatus.DIVERGED) and len(result.frame_indices):
+        if on_progress is not None:
+            done = len(result.frame_indices)
+            on_progress(Progress(done, done, math.nan, None, Stage.EVALUATING))
+        mesh = _trimesh_of(result)
+        scores = score(sequence, result.trajectory, result.frame_indices, mesh,
+                       raw_trajectory=result.raw_trajectory, eval_samples=eval_samples)
+        result.metrics = scores.metrics
+        result.log.extend(scores.notes)
+    files = result.write(out_dir)
+    files.update(_write_trajectory_plot(out_dir, result.trajectory, result.frame_indices, scores))
+    return Evaluated(result.status, result.error, result.summary(), files, result.log)
+
+
+def evaluate_external(
+    sequence: Sequence, mesh: Path | None, trajectory: Path, out_dir: Path, *, eval_samples: int = DEFAULT_EVAL_SAMPLES
+) -> Evaluated:
+    """Score a trajectory file (TUM or traj.txt) and optionally a mesh from another system; write the artifacts.
+
+    The trajectory must match the sequence (ValueError naming the file otherwise); a mesh that cannot be
+    scored leaves the trajectory's numbers and a note.
+    """
+    c2w, frames = load_trajectory_for(sequence, trajectory)
+    scores = score(sequence, c2w, frames, mesh, eval_samples=eval_samples)
+    if scores.trajectory is None:
+        raise ValueError(f"trajectory {trajectory.name}: " + scores.notes[0].removeprefix("no trajectory metrics: "))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = {"trajectory_tum": out_dir / ARTIFACTS["trajectory_tum"].filename}
+    shutil.copyfile(trajectory, files["trajectory_tum"])
+    if mesh is not None:
+        files["mesh"] = out_dir / ARTIFACTS["mesh"].filename
+        shutil.copyfile(mesh, files["mesh"])
+    summary = summary_dict(sequence=sequence.name, status=SequenceStatus.SUCCEEDED, frames=len(frames), **scores.metrics)
+    files["metrics"] = out_dir / ARTIFACTS["metrics"].filename
+    files["metrics"].write_text(json.dumps(summary, indent=2))
+    files["log"] = out_dir / ARTIFACTS["log"].filename
+    files["log"].write_text("".join(f"{line}\n" for line in scores.notes))
+    files.update(_write_trajectory_plot(out_dir, c2w, frames, scores))
+    return Evaluated(SequenceStatus.SUCCEEDED, None, summary, files, scores.notes)
+
+
+def _trimesh_of(result: SequenceResult):
+    import trimesh
+
+    mesh = result.mesh
+    if mesh is None or len(mesh.faces) == 0:
+        return None
+    return trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), process=False)
+
+
+def _write_trajectory_plot(out_dir: Path, c2w: np.ndarray, frames: np.ndarray, scores: Scores | None) -> dict[str, Path]:
+    """trajectory_plot.json: the estimate aligned as ATE aligns it, the ground truth and the per-frame error,
+    so pages draw the plot without recomputing a metric. Without ground truth: the estimate as it is."""
+    path = Path(out_dir) / ARTIFACTS["trajectory_plot"].filename
+    scored = scores.trajectory if scores is not None else None
+    if scored is None:
+        xyz = np.asarray(c2w, dtype=np.float64)[:, :3, 3]
+        plot = {"aligned": False, "frames": _floats(frames), "estimate_aligned": _rows(xyz),
+                "ground_truth": None, "error_cm": None, "ate_cm": None}
+    else:
+        valid = scored.ate.valid
+        plot = {
+            "aligned": True,
+            "frames": _floats(scored.frames[valid]),
+            "estimate_aligned": _rows(scored.ate.aligned),
+            "ground_truth": _rows(scored.ground_truth[valid, :3, 3]),
+            "error_cm": _floats(100.0 * scored.ate.errors),
+            "ate_cm": scored.ate.rmse_cm,
+        }
+    path.write_text(json.dumps(plot))
+    return {"trajectory_plot": path}
+
+
+def _floats(values) -> list[float | None]:
+    """JSON has no NaN: non-finite values become null (a gap in a plot)."""
+    return [float(v) if math.isfinite(v) else None for v in np.asarray(values, dtype=float).reshape(-1)]
+
+
+def _rows(xyz: np.ndarray) -> list[list[float | None]]:
+    return [_floats(row) for row in np.asarray(xyz, dtype=float)]
