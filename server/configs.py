@@ -3,11 +3,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import tempfile
-from pathlib import Path
 from typing import Any
-
-import yaml
 
 
 class ConfigInvalid(Exception):
@@ -18,36 +14,24 @@ class ConfigInvalid(Exception):
         self.details = details
 
 
-def _details(message: str, source: str) -> list[dict[str, Any]]:
-    """ConfigError text -> entries. The engine lists one '  dotted.path: message' line per bad key."""
+def _details(error) -> list[dict[str, Any]]:
+    """engine ConfigError -> FastAPI-style entries: one per offending key, under `config.`, or the input it is about."""
     entries = []
-    for line in message.splitlines():
-        path, sep, msg = line.strip().partition(": ")
-        if line.startswith("  ") and sep:
-            field = f"config.{path}"
-            entries.append({"loc": ["body", *field.split(".")], "field": field, "msg": msg, "type": "config"})
-    if not entries:
-        entries.append({"loc": ["body", source], "field": source, "msg": message, "type": "config"})
+    for path, message in error.issues:
+        field = f"config.{path}" if path else error.source
+        entries.append({"loc": ["body", *field.split(".")], "field": field, "msg": message, "type": "config"})
     return entries
 
 
 def resolve_config(preset: str | None, config: dict[str, Any] | None, overrides: list[str]) -> dict[str, Any]:
     """The complete engine config (defaults filled) of a preset or a config dict, with overrides applied."""
-    from engine.config import ConfigError, load_config
+    from engine.config import load_config
+    from engine.errors import ConfigError
 
     try:
-        if config is None:
-            resolved = load_config(preset=preset, overrides=overrides)
-        else:
-            # load_config layers a file under the overrides; YAML keeps floats such as 1e-05 floats
-            with tempfile.TemporaryDirectory() as tmp:
-                path = Path(tmp) / "config.yaml"
-                path.write_text(yaml.safe_dump(config))
-                resolved = load_config(file=path, overrides=overrides)
+        resolved = load_config(preset=preset, layers=[] if config is None else [config], overrides=overrides)
     except ConfigError as exc:
-        message = str(exc)
-        source = "overrides" if message.startswith("override") else "preset" if preset is not None else "config"
-        raise ConfigInvalid(_details(message, source)) from None
+        raise ConfigInvalid(_details(exc)) from None
     return resolved.model_dump(mode="json")
 
 
