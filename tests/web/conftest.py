@@ -19,7 +19,10 @@ from web_scene import (FAILED_ERROR, FAILED_LOG, FAILED_SEQUENCE, GT_FRAMES, LAB
                        write_ground_truth)
 
 from engine.config import load_config
+from engine.data import open_sequence
 from engine.metrics.trajectory import write_tum_trajectory
+from engine.pipeline import evaluate_external
+from engine.results import SequenceStatus, SequenceSummary
 
 ARTIFACTS_DIR = Path(__file__).resolve().parents[2] / "test-artifacts"
 CHROMIUM = "/usr/bin/chromium"
@@ -39,8 +42,9 @@ class Site:
         return self.base_url + path
 
 
-def _metrics(keys: list[str], values: list[float], offset: float) -> dict[str, float]:
-    return {k: v + offset for k, v in zip(keys, values)}
+def _summary(sequence: str, keys: list[str], values: list[float], offset: float) -> SequenceSummary:
+    return SequenceSummary(sequence=sequence, status=SequenceStatus.SUCCEEDED,
+                           **{k: v + offset for k, v in zip(keys, values)})
 
 
 def seed(services, dataset_root: Path) -> dict[str, int]:
@@ -81,10 +85,12 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
             sequences = scenarios[scenario].sequences
             for seq, offset in zip(sequences, sequence_offsets(len(sequences))):
                 if seq.slug == failed:
-                    run.results.append(models.SequenceResult(sequence=seq, status="failed", error=FAILED_ERROR, metrics={}))
+                    summary = SequenceSummary(sequence=seq.slug, status=SequenceStatus.FAILED, error=FAILED_ERROR)
+                    run.results.append(models.SequenceResult(sequence=seq, status=summary.status, error=FAILED_ERROR,
+                                                             metrics=summary))
                 else:
-                    run.results.append(models.SequenceResult(sequence=seq, status="succeeded",
-                                                             metrics=_metrics(keys, values, offset)))
+                    run.results.append(models.SequenceResult(sequence=seq, status=SequenceStatus.SUCCEEDED,
+                                                             metrics=_summary(seq.slug, keys, values, offset)))
             s.flush()
             ids[name] = run.id
             return run
@@ -102,7 +108,8 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
                                  lease_expires_at=now + timedelta(days=1), claim_count=1)
         running.runs.append(running_run)
         room0 = next(q for q in scenarios["lab"].sequences if q.slug == "room0")
-        running_run.progress.append(models.Progress(sequence=room0, frame=9, total=20, stage="tracking", ate_cm=0.84))
+        running_run.progress.append(models.Progress(sequence=room0, frames_done=10, total=20, stage="tracking",
+                                                    ate_cm=0.84))
         s.flush()
         ids["Q"], ids["R"] = queued.runs[0].id, running_run.id
 
@@ -111,10 +118,16 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
         est = estimated_poses(circle_poses())
         _attach(services, s, run_a, room0, "trajectory_tum",
                 lambda p: write_tum_trajectory(p, est, np.arange(GT_FRAMES, dtype=float)))
+        # the aligned trajectory as the engine stores it: evaluate_external on the ground truth written here
+        scored = evaluate_external(open_sequence(dataset_root / "room0"), None,
+                                   services.store.path(f"runs/{run_a.id}/room0/trajectory.txt"),
+                                   services.store.path(f"runs/{run_a.id}/room0/scored"))
+        plot = scored.files["trajectory_plot"].read_text()
+        _attach(services, s, run_a, room0, "trajectory_plot", lambda p: p.write_text(plot))
         curves = {"psnr": [18.0 + 10 * (1 - np.exp(-i / 8)) for i in range(40)],
                   "depth_l1_cm": [6.0 * np.exp(-i / 10) + 1.0 for i in range(40)], "loss": []}
         _attach(services, s, run_a, room0, "curves", lambda p: p.write_text(json.dumps(curves)))
-        # a practical run's trajectory, whose dataset (neuralrgbd) is not registered on this server
+        # a practical run's trajectory stored before trajectory_plot.json existed: drawn without ground truth
         br = next(q for q in scenarios["practical"].sequences if q.slug == "br")
         _attach(services, s, s.get(models.Run, ids["P1"]), br, "trajectory_tum",
                 lambda p: write_tum_trajectory(p, est, np.arange(GT_FRAMES, dtype=float)))
@@ -128,7 +141,7 @@ def _attach(services, session, run, sequence, kind: str, write) -> None:
     from server import models
     from server.storage import ARTIFACT_KINDS, file_digest
 
-    filename, content_type = ARTIFACT_KINDS[kind]
+    filename, content_type = ARTIFACT_KINDS[kind].filename, ARTIFACT_KINDS[kind].content_type
     relpath = f"{services.store.run_sequence_relpath(run.id, sequence.slug)}/{filename}"
     path = services.store.path(relpath)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -139,7 +139,7 @@ def test_run_page_draws_the_trajectory_curves_and_an_interactive_mesh(site, page
         points = page.locator(f"{plot} polyline").get_attribute("points").split()
         assert len(points) == 40  # one per mapping iteration of curves.json
     assert page.locator("#mesh-status").inner_text().startswith("642 vertices, 1,280 triangles")
-    assert page.locator("#downloads a").all_inner_texts() == ["curves", "mesh", "trajectory_tum"]
+    assert page.locator("#downloads a").all_inner_texts() == ["curves", "mesh", "trajectory_plot", "trajectory_tum"]
     page.wait_for_timeout(200)  # let the first frame reach the compositor
 
     canvas = page.locator("#mesh-viewer")

@@ -7,7 +7,8 @@ import httpx
 import pytest
 from web_scene import GT_FRAMES
 
-from server.routers import pages
+from server.routers.pages import boards as board_pages
+from server.routers.pages import runs as run_pages
 
 
 def get(site, path: str) -> httpx.Response:
@@ -76,15 +77,15 @@ def test_plot_data_of_a_sequence_with_ground_truth(site):
     assert body["curves"]["psnr"][0] == pytest.approx(18.0)
 
 
-def test_plot_data_says_why_the_ground_truth_is_missing(site):
+def test_plot_data_of_a_run_stored_before_aligned_trajectories_says_so(site):
     body = get(site, f"/runs/{site.runs['P1']}/sequences/br/plots.json").json()
-    assert body["problems"] == ["ground truth: the dataset of sequence 'br' is not registered on this server"]
+    assert body["problems"] == [run_pages.NOT_ALIGNED]
     assert body["trajectory"]["gt"] is None and len(body["trajectory"]["estimate"][0]) == GT_FRAMES
     assert body["curves"] is None
 
 
 def test_runs_are_paged_on_the_server_newest_first(site, monkeypatch):
-    monkeypatch.setattr(pages, "RUNS_PAGE_SIZE", 5)
+    monkeypatch.setattr(run_pages, "RUNS_PAGE_SIZE", 5)
     total = len(site.runs)
     second = get(site, "/runs?page=2").text
     newest_first = sorted(site.runs.values(), reverse=True)
@@ -97,7 +98,7 @@ def test_runs_are_paged_on_the_server_newest_first(site, monkeypatch):
 
 
 def test_the_board_is_paged_and_each_page_keeps_its_g_groups(site, monkeypatch):
-    monkeypatch.setattr(pages, "BOARD_PAGE_SIZE", 2)
+    monkeypatch.setattr(board_pages, "BOARD_PAGE_SIZE", 2)
     second = get(site, "/scenarios/lab?page=2").text
     rows = [name for name in ("C", "A", "B", "D", "E", "X") if f'data-run="{site.runs[name]}"' in second]
     assert rows == ["B", "D"]  # grouped order C A | B D | E X

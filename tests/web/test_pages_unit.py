@@ -1,24 +1,26 @@
-"""The pages' pure helpers on hand-computed cases: trajectory plot data, compare verdicts, config diffs."""
+"""The pages' pure helpers on hand-computed cases: trajectory plot data from the stored artifact, compare
+verdicts, config diffs."""
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 import pytest
 
 from engine.metrics.trajectory import write_tum_trajectory
-from server.routers.pages import compare_cells, config_differences, format_metric, top_view_axes, trajectory_plot
+from server.routers.pages.common import format_metric
+from server.routers.pages.compare import compare_cells, config_differences
+from server.routers.pages.runs import estimate_plot, top_view_axes, trajectory_plot
 from web_scene import GT_FRAMES, circle_poses, estimated_poses
 
 
-class _GroundTruth:
-    """The part of engine.data.Sequence that trajectory_plot reads."""
-
-    def __init__(self, poses: np.ndarray, timestamps: np.ndarray | None = None) -> None:
-        self.gt_poses, self.timestamps = poses, timestamps
-
-    def __len__(self) -> int:
-        return len(self.gt_poses)
+def _stored(estimate: np.ndarray, ground_truth: np.ndarray | None, error_cm, frames) -> dict:
+    """A trajectory_plot.json in the engine's format (engine.pipeline)."""
+    rows = lambda xyz: [[None if not math.isfinite(v) else float(v) for v in p] for p in xyz]  # noqa: E731
+    return {"aligned": ground_truth is not None, "frames": [float(f) for f in frames], "estimate_aligned": rows(estimate),
+            "ground_truth": None if ground_truth is None else rows(ground_truth),
+            "error_cm": error_cm, "ate_cm": None if error_cm is None else 1.0}
 
 
 def test_top_view_drops_the_axis_the_camera_moves_least_along():
@@ -27,46 +29,41 @@ def test_top_view_drops_the_axis_the_camera_moves_least_along():
     assert top_view_axes(circle_poses()[:, :3, 3]) == (0, 1)
 
 
-def test_trajectory_plot_aligns_the_estimate_and_reports_the_exact_error(tmp_path):
-    gt = circle_poses()
-    write_tum_trajectory(tmp_path / "est.txt", estimated_poses(gt), np.arange(GT_FRAMES, dtype=float))
-    plot = trajectory_plot(tmp_path / "est.txt", _GroundTruth(gt))
-    assert plot["axes"] == ["x", "y"]
+def test_trajectory_plot_draws_the_stored_alignment_as_it_is():
+    gt = circle_poses()[:, :3, 3]
+    aligned = gt + np.array([0.0, 0.0, 0.01])  # what the engine stored: already aligned, 1 cm above
+    plot = trajectory_plot(_stored(aligned, gt, [1.0] * GT_FRAMES, range(GT_FRAMES)))
+    assert plot["axes"] == ["x", "y"]  # the circle lies in z = const: the top view is x-y
     assert plot["frames"] == list(range(GT_FRAMES))
-    # the rigid move is undone exactly; what is left is the +-1 cm height error on every frame
-    assert np.allclose(plot["error_cm"], 1.0, atol=1e-9)
-    assert plot["ate_rmse_cm"] == pytest.approx(1.0, abs=1e-9)
-    assert np.allclose(plot["estimate"], plot["gt"], atol=1e-9)
-    assert np.allclose(plot["gt"][0], np.cos(2 * np.pi * np.arange(GT_FRAMES) / GT_FRAMES))
+    assert plot["error_cm"] == [1.0] * GT_FRAMES and plot["ate_rmse_cm"] == 1.0  # the stored numbers, not recomputed
+    assert np.allclose(plot["gt"], [gt[:, 0], gt[:, 1]]) and np.allclose(plot["estimate"], plot["gt"])
 
 
-def test_trajectory_plot_without_ground_truth_draws_the_estimate_as_it_is(tmp_path):
+def test_trajectory_plot_keeps_a_frame_without_a_pose_as_a_gap():
+    gt = circle_poses()[:, :3, 3]
+    aligned = gt.copy()
+    aligned[5] = np.nan  # a diverged pose
+    plot = trajectory_plot(_stored(aligned, gt, [0.0] * GT_FRAMES, range(GT_FRAMES)))
+    assert plot["estimate"][0][5] is None and plot["estimate"][1][5] is None
+    assert all(v is not None for i, v in enumerate(plot["estimate"][0]) if i != 5)
+    assert json.loads(json.dumps(plot)) == plot  # no NaN left in the JSON
+
+
+def test_trajectory_plot_without_ground_truth_draws_the_estimate_alone():
+    est = estimated_poses(circle_poses())[:, :3, 3]
+    plot = trajectory_plot(_stored(est, None, None, range(GT_FRAMES)))
+    assert plot["gt"] is None and plot["error_cm"] is None and plot["ate_rmse_cm"] is None
+    a, b = ("xyz".index(axis) for axis in plot["axes"])
+    assert np.allclose(plot["estimate"], [est[:, a], est[:, b]])
+
+
+def test_a_trajectory_stored_before_aligned_plots_is_drawn_as_estimated(tmp_path):
     est = estimated_poses(circle_poses())
     write_tum_trajectory(tmp_path / "est.txt", est, np.arange(GT_FRAMES, dtype=float))
-    plot = trajectory_plot(tmp_path / "est.txt", None)
+    plot = estimate_plot(tmp_path / "est.txt")
     assert plot["gt"] is None and plot["error_cm"] is None
-    assert np.allclose(plot["estimate"][0], est[:, 0, 3], atol=1e-6)
-
-
-def test_trajectory_plot_matches_timestamps_and_keeps_only_matched_frames(tmp_path):
-    gt = circle_poses()
-    stamps = 100.0 + 0.1 * np.arange(GT_FRAMES)
-    rows = np.arange(0, GT_FRAMES, 2)  # an external system that kept every second frame, with timestamps
-    write_tum_trajectory(tmp_path / "est.txt", estimated_poses(gt)[rows], stamps[rows] + 0.005)
-    plot = trajectory_plot(tmp_path / "est.txt", _GroundTruth(gt, stamps))
-    assert plot["frames"] == rows.tolist()
-    # every second frame carries the same +1 cm height error: a pure shift, which the alignment removes
-    assert np.allclose(plot["error_cm"], 0.0, atol=1e-6)
-
-
-def test_a_diverged_pose_is_left_out_of_the_plot(tmp_path):
-    gt = circle_poses()
-    est = estimated_poses(gt)
-    est[5] = np.nan
-    write_tum_trajectory(tmp_path / "est.txt", est, np.arange(GT_FRAMES, dtype=float))
-    plot = trajectory_plot(tmp_path / "est.txt", _GroundTruth(gt))
-    assert 5 not in plot["frames"] and len(plot["frames"]) == GT_FRAMES - 1
-    assert all(math.isfinite(v) for v in plot["error_cm"])
+    a, b = ("xyz".index(axis) for axis in plot["axes"])
+    assert np.allclose(plot["estimate"], [est[:, a, 3], est[:, b, 3]], atol=1e-6)
 
 
 def test_compare_cells_judge_by_direction_at_display_precision():

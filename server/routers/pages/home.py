@@ -39,10 +39,10 @@ def home(request: Request) -> HTMLResponse:
         ranked = dict(session.execute(
             runs_query().where(models.Run.is_current.is_(True), models.Run.status.in_(RANKED))
             .group_by(models.Scenario.slug).with_only_columns(*per_scenario)
-        ).tuples().all())
+        ).all())
         active = dict(session.execute(
             runs_query(status=ACTIVE_FILTER).group_by(models.Scenario.slug).with_only_columns(*per_scenario)
-        ).tuples().all())
+        ).all())
         latest = run_rows(session, runs_query().order_by(models.Run.id.desc()).limit(LATEST_RUNS_SHOWN))
     scenarios = [{"slug": s.slug, "title": s.title, "sequences": [q.slug for q in s.sequences],
                   "ranked": ranked.get(s.slug, 0), "active": active.get(s.slug, 0)}

@@ -29,9 +29,10 @@ from server.services import Services
 
 RUNS_PAGE_SIZE = 50
 LOG_TAIL_LINES = 200
-# why a sequence's trajectory is drawn without ground truth when no trajectory_plot artifact was stored
-NO_ALIGNMENT = ("trajectory: drawn as estimated, without ground truth (the sequence has no ground-truth poses, "
-                "or the run was stored before aligned trajectories were recorded: rerun it to see them)")
+# why a trajectory is drawn without ground truth
+NO_GROUND_TRUTH = "trajectory: drawn as estimated; this sequence has no ground-truth poses"
+NOT_ALIGNED = ("trajectory: drawn as estimated, without ground truth; this run was stored before aligned "
+               "trajectories were recorded (rerun it to see them)")
 
 router = APIRouter(include_in_schema=False)
 
@@ -95,7 +96,7 @@ def run_page(request: Request, run_id: RunId) -> HTMLResponse:
             sequences.append({
                 "slug": seq.sequence, "status": seq.status, "error": seq.error,
                 "failed": seq.status == SequenceStatus.FAILED,
-                "values": result.metrics.model_dump() if result else {},
+                "metric_values": result.metrics.model_dump() if result else {},
                 "log_tail": _log_tail(svc, artifacts.get((seq.sequence, "log"))) if seq.error else None,
             })
     spec = svc.manifest.get(out.scenario)
@@ -174,18 +175,21 @@ def _floats(values: Sequence[float | None] | np.ndarray) -> list[float | None]:
     return [None if v is None or not math.isfinite(float(v)) else float(v) for v in values]
 
 
-def trajectory_plot(stored: dict[str, Any], ate_cm: float | None) -> dict[str, Any]:
-    """The run page's top view and error curve from a stored trajectory_plot.json (engine.pipeline wrote it,
-    the estimate already aligned as ATE aligns it), with the stored ATE RMSE for the curve's title."""
-    estimate, ground_truth = _points(stored["estimate_aligned"]), _points(stored["ground_truth"])
-    a, b = top_view_axes(ground_truth if np.isfinite(ground_truth).any() else estimate)
+def trajectory_plot(stored: dict[str, Any]) -> dict[str, Any]:
+    """The run page's top view and error curve from a stored trajectory_plot.json: engine.pipeline wrote the
+    estimate aligned as ATE aligns it, the ground truth, the per-frame error and the ATE RMSE, so nothing
+    here is recomputed. Without ground truth (`ground_truth` null) the estimate is drawn as it is."""
+    estimate = _points(stored["estimate_aligned"])
+    ground_truth = None if stored.get("ground_truth") is None else _points(stored["ground_truth"])
+    a, b = top_view_axes(ground_truth if ground_truth is not None and np.isfinite(ground_truth).any() else estimate)
+    error = stored.get("error_cm")
     return {
         "axes": ["xyz"[a], "xyz"[b]],
-        "frames": [int(f) for f in stored["frames"]],
-        "gt": [_floats(ground_truth[:, a]), _floats(ground_truth[:, b])],
+        "frames": _floats(stored["frames"]),
+        "gt": None if ground_truth is None else [_floats(ground_truth[:, a]), _floats(ground_truth[:, b])],
         "estimate": [_floats(estimate[:, a]), _floats(estimate[:, b])],
-        "error_cm": _floats(stored["error_cm"]),
-        "ate_rmse_cm": ate_cm,
+        "error_cm": None if error is None else _floats(error),
+        "ate_rmse_cm": stored.get("ate_cm"),
     }
 
 
@@ -207,16 +211,15 @@ def plot_data(request: Request, run_id: RunId, sequence: str) -> JSONResponse:
     svc = services(request)
     with session_scope(svc.factory) as session:
         files = _sequence_files(svc, session, run_id, sequence)
-        result = session.scalar(select(models.SequenceResult).join(models.Sequence)
-                                .where(models.SequenceResult.run_id == run_id, models.Sequence.slug == sequence))
-        ate_cm = result.metrics.ate_cm if result is not None else None
     body: dict[str, Any] = {"trajectory": None, "curves": None, "problems": []}
     try:
         if "trajectory_plot" in files:
-            body["trajectory"] = trajectory_plot(json.loads(files["trajectory_plot"].read_text()), ate_cm)
+            body["trajectory"] = trajectory_plot(json.loads(files["trajectory_plot"].read_text()))
+            if body["trajectory"]["gt"] is None:
+                body["problems"].append(NO_GROUND_TRUTH)
         elif "trajectory_tum" in files:
             body["trajectory"] = estimate_plot(files["trajectory_tum"])
-            body["problems"].append(NO_ALIGNMENT)
+            body["problems"].append(NOT_ALIGNED)
     except (OSError, ValueError, KeyError) as exc:  # an unreadable or malformed file: say why instead of plotting
         body["problems"].append(f"trajectory: {exc}")
     if "curves" in files:
