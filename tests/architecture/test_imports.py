@@ -1,0 +1,90 @@
+"""The dependency rules of docs/architecture.md, checked on the source: no import cycle between files, and
+the engine imports nothing of the service (server/, worker/), statically or by name."""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+PACKAGES = ("engine", "server", "worker")
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _modules() -> dict[str, Path]:
+    return {_module_name(p): p for package in PACKAGES for p in (ROOT / package).rglob("*.py")}
+
+
+def _imported(path: Path, name: str, known: dict[str, Path]) -> set[str]:
+    """Modules of this project that a file imports, at module level or inside functions."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        targets: list[str] = []
+        if isinstance(node, ast.Import):
+            targets = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*anchor, base] if base else anchor)
+            # `from a import b`: the module a.b where it is one, else the module a (b is a name in it)
+            targets = [f"{base}.{alias.name}" if f"{base}.{alias.name}" in known else base for alias in node.names]
+        for target in targets:
+            while target and target not in known:
+                target = target.rpartition(".")[0]
+            if target and target != name:
+                found.add(target)
+    return found
+
+
+def _graph() -> dict[str, set[str]]:
+    known = _modules()
+    return {name: _imported(path, name, known) for name, path in known.items()}
+
+
+def _cycle_from(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle, as a list of modules that ends where it starts; None when the graph has none."""
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        state[node] = 1
+        stack.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                return [*stack[stack.index(nxt):], nxt]
+            if nxt not in state and (found := visit(nxt)):
+                return found
+        stack.pop()
+        state[node] = 2
+        return None
+
+    for start in sorted(graph):
+        if start not in state and (found := visit(start)):
+            return found
+    return None
+
+
+def test_no_import_cycle_between_files():
+    cycle = _cycle_from(_graph())
+    assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
+
+
+def test_the_cycle_finder_finds_a_cycle():
+    assert _cycle_from({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert _cycle_from({"a": {"b"}, "b": set()}) is None
+
+
+def test_the_engine_imports_nothing_of_the_service():
+    graph = _graph()
+    upward = sorted((src, dst) for src, dsts in graph.items() if src.startswith("engine")
+                    for dst in dsts if dst.split(".")[0] in ("server", "worker"))
+    assert upward == []
+    # by name too (importlib.import_module("server..."), entry points spelled in code)
+    named = [str(p.relative_to(ROOT)) for p in (ROOT / "engine").rglob("*.py")
+             if any(f'"{pkg}.' in p.read_text() or f"'{pkg}." in p.read_text() for pkg in ("server", "worker"))]
+    assert named == []
