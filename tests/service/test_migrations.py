@@ -36,3 +36,40 @@ def test_migrations_round_trip_on_sqlite(tmp_path):
 @pytest.mark.services
 def test_migrations_round_trip_on_postgresql(pg_url):
     _round_trip(pg_url)
+
+
+def test_0002_renames_the_progress_count_and_completes_failed_summaries(tmp_path):
+    """Rows written under 0001 read as engine.results.SequenceSummary after 0002; the count keeps its value."""
+    from sqlalchemy import text
+
+    from engine.results import SequenceSummary
+
+    url = f"sqlite:///{tmp_path / 'm.sqlite'}"
+    engine = make_engine(url)
+    try:
+        upgrade_database(url, "0001")
+        with engine.begin() as conn:
+            conn.execute(text("INSERT INTO scenario (id, slug, title) VALUES (1, 'tiny', 'Tiny')"))
+            conn.execute(text("INSERT INTO sequence (id, scenario_id, slug, position) VALUES (1, 1, 'plane-a', 0)"))
+            conn.execute(text("INSERT INTO api_token (id, name, prefix, token_hash, is_admin, created_at) "
+                              "VALUES (1, 't', 'nsb_', 'h', 0, '2026-01-01')"))
+            conn.execute(text("INSERT INTO submission (id, scenario_id, token_id, kind, method_name, description, "
+                              "overrides, sequence_slugs, request_sha256, created_at) VALUES (1, 1, 1, 'engine', 'm', "
+                              "'', '[]', '[\"plane-a\"]', 'x', '2026-01-01')"))
+            conn.execute(text("INSERT INTO run (id, submission_id, number, is_current, status, cancel_requested, "
+                              "claim_count, queued_at) VALUES (1, 1, 1, 1, 'failed', 0, 1, '2026-01-01')"))
+            conn.execute(text("INSERT INTO sequence_result (id, run_id, sequence_id, status, error, metrics, created_at) "
+                              "VALUES (1, 1, 1, 'failed', 'OOM', '{}', '2026-01-01')"))
+            conn.execute(text("INSERT INTO progress (id, run_id, sequence_id, frame, total, stage, updated_at) "
+                              "VALUES (1, 1, 1, 60, 60, 'tracking', '2026-01-01')"))
+        upgrade_database(url)
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT frames_done, total FROM progress")).one() == (60, 60)
+            stored = conn.execute(text("SELECT metrics FROM sequence_result")).scalar_one()
+        summary = SequenceSummary.model_validate_json(stored)
+        assert (summary.sequence, summary.status, summary.error) == ("plane-a", "failed", "OOM")
+        downgrade_database(url, "0001")
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT frame FROM progress")).scalar_one() == 60
+    finally:
+        engine.dispose()

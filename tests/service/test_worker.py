@@ -12,7 +12,7 @@ from sqlalchemy.exc import IntegrityError
 from engine.data import open_sequence
 from engine.metrics.trajectory import write_tum_trajectory
 from engine.pipeline import Evaluated
-from engine.results import SequenceStatus, SequenceSummary
+from engine.results import SequenceStatus
 from server import lifecycle, models
 from server.db import session_scope, utcnow
 from server.lifecycle import ClaimLost, RunStatus
