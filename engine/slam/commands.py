@@ -11,6 +11,7 @@ from engine.errors import UserError
 def register(sub) -> None:
     """Add `run` and `schema` to the `nerfslam` parser."""
     from engine import presets
+    from engine.pipeline import DEFAULT_EVAL_SAMPLES
 
     run = sub.add_parser("run", help="run the SLAM engine on one sequence, evaluate it and write the results")
     source = run.add_mutually_exclusive_group()
@@ -23,6 +24,8 @@ def register(sub) -> None:
     run.add_argument("--poses", metavar="gt|FILE",
                      help="map from given poses, tracking off: 'gt' or a TUM / traj.txt trajectory file")
     run.add_argument("--no-eval", action="store_true", help="skip the evaluation against ground truth")
+    run.add_argument("--eval-samples", type=int, default=DEFAULT_EVAL_SAMPLES, metavar="N",
+                     help=f"surface samples per mesh for Acc / Comp (default {DEFAULT_EVAL_SAMPLES}, the service's)")
     run.set_defaults(func=run_command)
 
     schema = sub.add_parser("schema", help="print the JSON Schema of the experiment config")
@@ -68,7 +71,8 @@ def run_command(args) -> int:
             ate_text = "-" if progress.ate_cm is None else f"{progress.ate_cm:.2f} cm"
             bar.set_postfix_str(f"{progress.stage}, loss {progress.loss:.4f}, ATE {ate_text}")
 
-        outcome = run_and_evaluate(config, sequence, args.out, on_progress=on_progress, evaluate=not args.no_eval)
+        outcome = run_and_evaluate(config, sequence, args.out, on_progress=on_progress, evaluate=not args.no_eval,
+                                   eval_samples=args.eval_samples)
     for line in outcome.log:
         print(line)
     _print_summary(outcome.summary)
