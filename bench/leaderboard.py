@@ -36,8 +36,8 @@ from engine.config import ConfigError, overrides_layer
 from engine.data import open_sequence
 from engine.data.synthetic.generate import generate_scene
 from engine.grid import leaderboard_grid
-from engine.slam.commands import evaluate
-from engine.slam.loop import finite_mean, run_sequence
+from engine.pipeline import run_and_evaluate
+from engine.slam.runtime import finite_mean
 
 LAB_COLUMNS = [("Acc.[cm]", "acc_cm"), ("Comp.[cm]", "comp_cm"), ("Comp.[%]", "comp_ratio"), ("ATE[cm]", "ate_cm"),
                ("PSNR[db]", "procedural_psnr"), ("DepthL1[cm]", "procedural_depth_l1_cm"),
@@ -76,17 +76,17 @@ def run_entry(name: str, config, sequence_dir: Path, out_dir: Path, threads: int
     start = time.perf_counter()
 
     def report(progress) -> None:  # a line per PROGRESS_EVERY frames: parallel runs cannot share one bar
-        if (progress.frame + 1) % PROGRESS_EVERY == 0 or progress.frame + 1 == progress.total:
-            ate = "-" if progress.ate_cm is None else f"{progress.ate_cm:.2f} cm"
-            print(f"  {name}: frame {progress.frame + 1}/{progress.total}, running ATE {ate}, "
-                  f"{time.perf_counter() - start:.0f} s", flush=True)
+        if progress.stage == "tracking" and progress.frames_done % PROGRESS_EVERY and progress.frames_done < progress.total:
+            return
+        ate = "-" if progress.ate_cm is None else f"{progress.ate_cm:.2f} cm"
+        print(f"  {name}: {progress.stage}, frame {progress.frames_done}/{progress.total}, running ATE {ate}, "
+              f"{time.perf_counter() - start:.0f} s", flush=True)
 
-    result = run_sequence(config, sequence, on_progress=report)
-    result.metrics = evaluate(sequence, result)
-    row = result.summary()
-    row["wall_s"] = time.perf_counter() - start
     shutil.rmtree(out_dir, ignore_errors=True)  # a rerun replaces the folder of the earlier one
-    result.write(out_dir)
+    # the service's composition (engine.pipeline), so these rows are the board's numbers
+    outcome = run_and_evaluate(config, sequence, out_dir, on_progress=report)
+    row = dict(outcome.summary)
+    row["wall_s"] = time.perf_counter() - start
     (out_dir / "row.json").write_text(json.dumps(row, indent=2))
     return row
 

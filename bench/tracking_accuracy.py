@@ -30,7 +30,7 @@ from engine.metrics.evaluate import load_trajectory_for
 from engine.grid import leaderboard_grid
 from engine.slam.bounds import scene_bound
 from engine.slam.keyframes import KeyframeStore
-from engine.slam.loop import resolve_device, seed_everything
+from engine.slam.runtime import resolve_device, seed_everything
 from engine.slam.mapper import Mapper
 from engine.slam.pose import constant_velocity
 from engine.slam.scene import FrameTensors, SceneModel

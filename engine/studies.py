@@ -79,7 +79,7 @@ def base_config(preset: str | None, overrides: list[str]) -> StudyBase:
 def init_study(sequence: Sequence, base: StudyBase, iters: int, frame: int) -> list[InitRow]:
     """Fit every F x structure to frame `frame` at its ground-truth pose for `iters` steps (Table 2)."""
     from engine.slam.bounds import scene_bound
-    from engine.slam.loop import Clock, finite_mean, resolve_device, seed_everything
+    from engine.slam.runtime import Clock, finite_mean, resolve_device, seed_everything
     from engine.slam.mapper import Mapper
     from engine.slam.scene import FrameTensors, SceneModel
 
