@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import typing
 from pathlib import Path
-from typing import Annotated, Any, ClassVar, Literal, Union
+from typing import Annotated, Any, ClassVar, Literal
 
 import yaml
 from pydantic import BaseModel, Discriminator, Field, Tag, TypeAdapter, ValidationError, field_validator, model_validator
@@ -176,7 +176,7 @@ def system_of(data: Any) -> str:
 
 _CONFIG_ADAPTER: TypeAdapter = TypeAdapter(
     Annotated[
-        Union[Annotated[ImplicitExperiment, Tag("implicit")], Annotated[ExplicitExperiment, Tag("explicit")]],
+        Annotated[ImplicitExperiment, Tag("implicit")] | Annotated[ExplicitExperiment, Tag("explicit")],
         Discriminator(system_of),
     ]
 )

@@ -85,7 +85,7 @@ class Manifest(_Strict):
     scenarios: list[ScenarioSpec]
 
     @model_validator(mode="after")
-    def _resolve(self) -> "Manifest":
+    def _resolve(self) -> Manifest:
         resolved = []
         for scenario in self.scenarios:
             if scenario.layout not in self.layouts:

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from engine.fields.explicit import ExplicitField, morton_decode
+from engine.fields.explicit import ExplicitField
 from engine.results import Mesh
 
 

@@ -142,7 +142,7 @@ class ExplicitMapper:
             depths.append(frame.depth[pick])
         return torch.cat(origins), torch.cat(dirs), torch.cat(rgbs), torch.cat(depths)
 
-    def render(self, origins: torch.Tensor, dirs: torch.Tensor, jitter: bool = True) -> "VoxelRender":
+    def render(self, origins: torch.Tensor, dirs: torch.Tensor, jitter: bool = True) -> VoxelRender:
         """Colour and depth of world rays from samples inside the allocated voxels (spec 14.4)."""
         hits = self.octree.intersect(origins, dirs, self.mapping.max_hits, self.mapping.max_depth_m)
         samples = sample_in_hits(hits, self.mapping.step_m, self.generator if jitter else None)

@@ -34,7 +34,7 @@ class KeyframeStore:
         self._owner: torch.Tensor | None = None  # [total] keyframe position of every cached ray
 
     @classmethod
-    def for_image(cls, height: int, width: int, fraction: float, device: torch.device) -> "KeyframeStore":
+    def for_image(cls, height: int, width: int, fraction: float, device: torch.device) -> KeyframeStore:
         """The store of a run on height x width images: `fraction` of each keyframe's pixels, at least one."""
         return cls(max(1, int(height * width * fraction)), device)
 

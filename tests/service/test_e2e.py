@@ -15,7 +15,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
 from server import models
-from server.commands import start_worker, stop_worker
+from server.embedded import start_worker, stop_worker
 from server.db import session_scope, upgrade_database
 from tests.service.conftest import Api, make_settings, write_tiny_dataset
 
@@ -63,7 +63,7 @@ def _kill_then_recover(settings, tiny_root: Path, tmp_path: Path) -> None:
         try:
             def running_frame():
                 seqs = api.client.get(f"/api/v1/runs/{run['id']}").json()["sequences"]
-                return any(q["status"] == "running" and q["frame"] >= 2 for q in seqs)
+                return any(q["status"] == "running" and q["frames_done"] >= 2 for q in seqs)
 
             _wait(running_frame, 120, "the first worker to run frames", first)
         finally:

@@ -29,7 +29,7 @@ class ProceduralTexture:
     mixing: np.ndarray  # [N_WAVES, 3] float32: each channel's weights of the waves, unit variance
 
     @classmethod
-    def random(cls, rng: np.random.Generator, n_materials: int) -> "ProceduralTexture":
+    def random(cls, rng: np.random.Generator, n_materials: int) -> ProceduralTexture:
         """A texture for `n_materials` materials, drawn from `rng`."""
         directions = rng.normal(size=(3, N_WAVES))
         directions /= np.linalg.norm(directions, axis=0)
