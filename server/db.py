@@ -3,16 +3,16 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
-from datetime import datetime, timezone
+from datetime import datetime, UTC
 from pathlib import Path
 
-from sqlalchemy import Engine, create_engine, event
+from sqlalchemy import CursorResult, Engine, Executable, create_engine, event
 from sqlalchemy.orm import Session, sessionmaker
 
 
 def utcnow() -> datetime:
     """Timezone-naive UTC now: SQLite drops tz info, so every stored time is naive UTC."""
-    return datetime.now(timezone.utc).replace(tzinfo=None)
+    return datetime.now(UTC).replace(tzinfo=None)
 
 
 def normalize_url(url: str) -> str:
@@ -61,6 +61,13 @@ def session_scope(factory: sessionmaker[Session]) -> Iterator[Session]:
         raise
     finally:
         session.close()
+
+
+def changed(session: Session, statement: Executable) -> int:
+    """Execute an UPDATE (or DELETE) and return how many rows it changed: a compare-and-set's outcome."""
+    result = session.execute(statement)
+    assert isinstance(result, CursorResult)
+    return result.rowcount
 
 
 MIGRATIONS_DIR = Path(__file__).resolve().parent.parent / "migrations"

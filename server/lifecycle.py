@@ -18,13 +18,14 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from enum import StrEnum
+from typing import Any
 
 from sqlalchemy import func, or_, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from engine.results import SequenceStatus
 from server import models
-from server.db import session_scope, utcnow
+from server.db import changed, session_scope, utcnow
 from server.errors import Conflict, NotFound
 
 
@@ -90,15 +91,12 @@ def cancel(session: Session, run_id: int) -> None:
     """
     now = utcnow()
     run = models.Run
-    if session.execute(
-        update(run).where(run.id == run_id, run.status == RunStatus.QUEUED)
-        .values(status=RunStatus.CANCELLED, cancel_requested=True, finished_at=now,
-                failure_reason="cancelled before it started")
-    ).rowcount == 1:
+    cancelled_now = update(run).where(run.id == run_id, run.status == RunStatus.QUEUED).values(
+        status=RunStatus.CANCELLED, cancel_requested=True, finished_at=now, failure_reason="cancelled before it started")
+    if changed(session, cancelled_now) == 1:
         return
-    if session.execute(
-        update(run).where(run.id == run_id, run.status == RunStatus.RUNNING).values(cancel_requested=True)
-    ).rowcount == 1:
+    flagged = update(run).where(run.id == run_id, run.status == RunStatus.RUNNING).values(cancel_requested=True)
+    if changed(session, flagged) == 1:
         return
     status = session.scalar(select(run.status).where(run.id == run_id))
     if status is None:
@@ -113,11 +111,10 @@ def rerun(session: Session, run: models.Run) -> models.Run:
     """
     submission = run.submission
     current = next(r for r in submission.runs if r.is_current)
-    left = session.execute(
-        update(models.Run)
-        .where(models.Run.id == current.id, models.Run.is_current.is_(True), models.Run.status.in_(TERMINAL))
-        .values(is_current=False)
-    ).rowcount
+    left = changed(session, update(models.Run)
+                   .where(models.Run.id == current.id, models.Run.is_current.is_(True),
+                          models.Run.status.in_(TERMINAL))
+                   .values(is_current=False))
     if left != 1:
         raise Conflict(f"run {current.id} of submission {submission.id} is still {current.status}; cancel it first")
     session.flush()  # the old row leaves "current" before the new one joins
@@ -134,26 +131,23 @@ def claim(factory: sessionmaker[Session], run_id: int, worker: str, lease_s: flo
     """queued -> running under a new claim token; None if the run is not claimable (held, finished, cancelled)."""
     token, now = uuid.uuid4().hex, utcnow()
     with session_scope(factory) as s:
-        claimed = s.execute(
-            update(models.Run)
-            .where(models.Run.id == run_id, models.Run.status == RunStatus.QUEUED,
-                   models.Run.cancel_requested.is_(False))
-            .values(status=RunStatus.RUNNING, claim_token=token, worker=worker,
-                    claim_count=models.Run.claim_count + 1, lease_expires_at=now + timedelta(seconds=lease_s),
-                    started_at=func.coalesce(models.Run.started_at, now))
-        ).rowcount
+        claimed = changed(s, update(models.Run)
+                          .where(models.Run.id == run_id, models.Run.status == RunStatus.QUEUED,
+                                 models.Run.cancel_requested.is_(False))
+                          .values(status=RunStatus.RUNNING, claim_token=token, worker=worker,
+                                  claim_count=models.Run.claim_count + 1,
+                                  lease_expires_at=now + timedelta(seconds=lease_s),
+                                  started_at=func.coalesce(models.Run.started_at, now)))
     return Claim(run_id, token, worker) if claimed == 1 else None
 
 
 def extend_lease(factory: sessionmaker[Session], claim: Claim, lease_s: float) -> bool:
     """Extend the lease if the claim is still ours; False (and claim.lost set) otherwise."""
     with session_scope(factory) as s:
-        held = s.execute(
-            update(models.Run)
-            .where(models.Run.id == claim.run_id, models.Run.claim_token == claim.token,
-                   models.Run.status == RunStatus.RUNNING)
-            .values(lease_expires_at=utcnow() + timedelta(seconds=lease_s))
-        ).rowcount
+        held = changed(s, update(models.Run)
+                       .where(models.Run.id == claim.run_id, models.Run.claim_token == claim.token,
+                              models.Run.status == RunStatus.RUNNING)
+                       .values(lease_expires_at=utcnow() + timedelta(seconds=lease_s)))
     if held != 1:
         claim.lost.set()
     return held == 1
@@ -213,7 +207,7 @@ class StaleRun:
     claims: int
     cancel_requested: bool
     worker: str | None
-    lease_expires_at: datetime
+    lease_expires_at: datetime | None
 
 
 def stale_runs(factory: sessionmaker[Session], now: datetime) -> list[StaleRun]:
@@ -240,17 +234,15 @@ def requeue(factory: sessionmaker[Session], stale: StaleRun, max_claims: int, no
                   f"giving up after NERFSLAM_MAX_CLAIMS={max_claims}")
     else:
         status, reason = RunStatus.QUEUED, None
-    values = {"status": status, "claim_token": None, "lease_expires_at": None, "failure_reason": reason}
+    values: dict[str, Any] = {"status": status, "claim_token": None, "lease_expires_at": None, "failure_reason": reason}
     if status in TERMINAL:
         values["finished_at"] = now
     with session_scope(factory) as s:
-        changed = s.execute(
-            update(models.Run)
-            .where(models.Run.id == stale.run_id, models.Run.status == RunStatus.RUNNING,
-                   models.Run.lease_expires_at == stale.lease_expires_at)
-            .values(**values)
-        ).rowcount
-    return status if changed == 1 else None
+        won = changed(s, update(models.Run)
+                      .where(models.Run.id == stale.run_id, models.Run.status == RunStatus.RUNNING,
+                             models.Run.lease_expires_at == stale.lease_expires_at)
+                      .values(**values))
+    return status if won == 1 else None
 
 
 def unsent_runs(factory: sessionmaker[Session], now: datetime, resend_after_s: float) -> list[int]:

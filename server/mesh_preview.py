@@ -49,7 +49,7 @@ def mesh_for_display(mesh_path: Path, max_triangles: int = MAX_PREVIEW_TRIANGLES
         return cached
     import open3d as o3d  # heavy; only the first request for a large mesh needs it
 
-    source = o3d.io.read_triangle_mesh(str(mesh_path))
+    source = o3d.io.read_triangle_mesh(mesh_path)
     reduced = source.simplify_quadric_decimation(target_number_of_triangles=max_triangles)
     colors = np.asarray(reduced.vertex_colors) if reduced.has_vertex_colors() else None
     mesh = Mesh(np.asarray(reduced.vertices), np.asarray(reduced.triangles), colors)

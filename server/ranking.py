@@ -55,7 +55,7 @@ def rank_table(
     rows: Sequence[Mapping[str, float | None]], columns: Sequence[RankColumn]
 ) -> list[dict[str, int | None]]:
     """Per row, the rank of each column's value among all rows."""
-    ranks = [dict() for _ in rows]
+    ranks: list[dict[str, int | None]] = [{} for _ in rows]
     for col in columns:
         for row_ranks, rank in zip(ranks, rank_values([r.get(col.key) for r in rows], col.direction, col.precision)):
             row_ranks[col.key] = rank

@@ -29,7 +29,7 @@ class RunCreate(_Request):
     overrides: list[str] = Field([], max_length=100, examples=[["mapping.iters=5"]])
 
     @model_validator(mode="after")
-    def _one_config_source(self) -> "RunCreate":
+    def _one_config_source(self) -> RunCreate:
         if (self.preset is None) == (self.config is None):
             raise ValueError("give exactly one of 'preset' (e.g. \"quick\") or 'config' (a complete engine config)")
         return self

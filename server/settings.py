@@ -36,7 +36,7 @@ class Settings(BaseSettings):
     public_url: str = Field("http://127.0.0.1:8000", description="base URL printed in messages and the demo")
 
     @model_validator(mode="after")
-    def _lease_outlives_heartbeat(self) -> "Settings":
+    def _lease_outlives_heartbeat(self) -> Settings:
         if self.lease_s <= 2 * self.heartbeat_s:
             raise ValueError(
                 f"NERFSLAM_LEASE_S ({self.lease_s}) must exceed twice NERFSLAM_HEARTBEAT_S ({self.heartbeat_s}),"

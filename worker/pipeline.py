@@ -34,7 +34,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from engine.pipeline import Evaluated
 from engine.results import Progress, SequenceStatus, SequenceSummary
 from server import datasets, lifecycle, models
-from server.db import session_scope, utcnow
+from server.db import changed, session_scope, utcnow
 from server.lifecycle import Claim, ClaimLost, RunStatus
 from server.scenarios import Manifest, ScenarioSpec
 from server.settings import Settings
@@ -106,11 +106,10 @@ def write_progress(factory: sessionmaker[Session], run_id: int, sequence_id: int
     """Upsert the progress row of (run, sequence)."""
     values["updated_at"] = utcnow()
     with session_scope(factory) as s:
-        changed = s.execute(
-            update(models.Progress)
-            .where(models.Progress.run_id == run_id, models.Progress.sequence_id == sequence_id).values(**values)
-        ).rowcount
-    if changed == 0:
+        updated = changed(s, update(models.Progress)
+                          .where(models.Progress.run_id == run_id, models.Progress.sequence_id == sequence_id)
+                          .values(**values))
+    if updated == 0:
         try:
             with session_scope(factory) as s:
                 s.add(models.Progress(run_id=run_id, sequence_id=sequence_id, **values))
@@ -128,6 +127,8 @@ def ensure_synthetic(settings: Settings, spec: ScenarioSpec, sequence_slug: str)
     from engine.data.synthetic import generate_scene
 
     seq, synth = spec.sequence(sequence_slug), spec.synthetic
+    if seq is None or synth is None:
+        raise ValueError(f"scenario {spec.slug!r} has no synthetic sequence {sequence_slug!r}")
     final = settings.generated_root / spec.dataset / seq.path
     if not final.exists():
         tmp = final.with_name(f".{final.name}.tmp-{uuid.uuid4().hex}")
@@ -193,17 +194,17 @@ def execute_run(settings: Settings, factory: sessionmaker[Session], manifest: Ma
 def _process(settings: Settings, factory: sessionmaker[Session], manifest: Manifest, claim: Claim) -> str:
     store = ArtifactStore(settings.artifact_root)
     with session_scope(factory) as s:
-        run = s.get(models.Run, claim.run_id)
+        run = s.get_one(models.Run, claim.run_id)
         submission = run.submission
         spec = manifest.get(submission.scenario.slug)
         done = {r.sequence.slug for r in run.results}
         seq_ids = {seq.slug: seq.id for seq in submission.scenario.sequences}
         uploads = {(f.sequence.slug, f.kind): store.path(f.relpath) for f in submission.files}
-        dirs = {slug: datasets.sequence_dir(s, settings, spec, slug) for slug in submission.sequence_slugs}
         kind, config = submission.kind, submission.config
-    if spec is None:
-        reason = f"scenario {submission.scenario.slug!r} left the manifest"
-        return lifecycle.finish(factory, claim, RunStatus.FAILED, reason) or CLAIM_LOST
+        if spec is None:
+            reason = f"scenario {submission.scenario.slug!r} left the manifest"
+            return lifecycle.finish(factory, claim, RunStatus.FAILED, reason) or CLAIM_LOST
+        dirs = {slug: datasets.sequence_dir(s, settings, spec, slug) for slug in submission.sequence_slugs}
     for slug in submission.sequence_slugs:
         if slug in done:
             continue  # stored by an earlier claim of this run

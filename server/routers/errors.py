@@ -48,7 +48,8 @@ async def _service_error(request: Request, exc: Exception) -> Response:
 
 async def _http_error(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, HTTPException)
-    return _respond(request, exc.status_code, exc.detail, str(exc.detail), exc.headers)
+    headers = dict(exc.headers) if exc.headers else None
+    return _respond(request, exc.status_code, exc.detail, str(exc.detail), headers)
 
 
 async def _validation_error(request: Request, exc: Exception) -> Response:

@@ -1,6 +1,8 @@
 """Dataset roots: list them; register (or re-point) one with an admin token."""
 from __future__ import annotations
 
+from pathlib import Path
+
 from fastapi import APIRouter
 from sqlalchemy import select
 
@@ -25,7 +27,7 @@ def register_dataset(body: DatasetRegister, svc: ServicesDep, token: AdminDep) -
     """Register (or re-point) a dataset root by its path on the server; verified before it is stored."""
     with session_scope(svc.factory) as s:
         try:
-            row = datasets.register(s, svc.manifest, body.name, body.root)
+            row = datasets.register(s, svc.manifest, body.name, Path(body.root))
         except DatasetError as exc:
             raise ConfigInvalid([{"loc": ["body", "root"], "field": "root", "msg": str(exc), "type": "dataset"}]) from None
         return DatasetOut.model_validate(row, from_attributes=True)

@@ -5,6 +5,7 @@ import re
 import uuid
 
 from fastapi import APIRouter, Request
+from fastapi.responses import JSONResponse
 
 from server import models, runs
 from server.configs import ConfigInvalid
@@ -23,14 +24,14 @@ def _problem(name: str, msg: str, kind: str) -> dict:
     return {"loc": ["body", name], "field": name, "msg": msg, "type": kind}
 
 
-@router.post("/external-runs", status_code=202, openapi_extra={"requestBody": {"content": {"multipart/form-data": {
+@router.post("/external-runs", status_code=202, response_model=RunOut, openapi_extra={"requestBody": {"content": {"multipart/form-data": {
     "schema": {"type": "object", "required": ["method_name", "scenario"], "properties": {
         "method_name": {"type": "string"}, "description": {"type": "string"}, "scenario": {"type": "string"},
         "sequences": {"type": "string", "description": "comma-separated subset; default all"},
         "mesh:<sequence>": {"type": "string", "format": "binary"},
         "trajectory:<sequence>": {"type": "string", "format": "binary", "description": "TUM format"}}}}}}})
 async def submit_external(request: Request, svc: ServicesDep, token: TokenDep,
-                          idempotency_key: IdempotencyKey = None) -> RunOut:
+                          idempotency_key: IdempotencyKey = None) -> JSONResponse:
     """Results of another SLAM system: a mesh (PLY) and a trajectory (TUM) per sequence, scored like engine runs."""
     form = await request.form(max_files=256, max_fields=64)
     fields = {k: v for k, v in form.items() if isinstance(v, str)}

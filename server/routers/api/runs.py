@@ -63,8 +63,10 @@ def validate_run(body: RunCreate, svc: ServicesDep, session: SessionDep) -> Vali
     return ValidateOut(scenario=spec.slug, sequences=sequences, config=config, config_sha256=config_digest(config))
 
 
-@router.post("/runs", status_code=202, responses={200: {"description": "replay of an Idempotency-Key"}})
-def submit_run(body: RunCreate, svc: ServicesDep, token: TokenDep, idempotency_key: IdempotencyKey = None) -> RunOut:
+@router.post("/runs", status_code=202, response_model=RunOut,
+             responses={200: {"description": "replay of an Idempotency-Key"}})
+def submit_run(body: RunCreate, svc: ServicesDep, token: TokenDep,
+               idempotency_key: IdempotencyKey = None) -> JSONResponse:
     """Submit an engine config (preset or complete config, plus overrides) on a scenario or some of its sequences."""
     try:
         with session_scope(svc.factory) as s:
@@ -86,16 +88,16 @@ def run_response(svc: Services, run_id: int, status: int) -> JSONResponse:
     return JSONResponse(out.model_dump(mode="json"), status_code=status, headers={"Location": out.url})
 
 
-@router.post("/runs/{run_id}/cancel", status_code=202)
-def cancel_run(run_id: RunId, svc: ServicesDep, token: TokenDep) -> RunOut:
+@router.post("/runs/{run_id}/cancel", status_code=202, response_model=RunOut)
+def cancel_run(run_id: RunId, svc: ServicesDep, token: TokenDep) -> JSONResponse:
     """Cancel a queued run now, or a running one between frames; 409 if it already finished."""
     with session_scope(svc.factory) as s:
         lifecycle.cancel(s, run_id)
     return run_response(svc, run_id, 202)
 
 
-@router.post("/runs/{run_id}/rerun", status_code=202)
-def rerun_run(run_id: RunId, svc: ServicesDep, token: TokenDep) -> RunOut:
+@router.post("/runs/{run_id}/rerun", status_code=202, response_model=RunOut)
+def rerun_run(run_id: RunId, svc: ServicesDep, token: TokenDep) -> JSONResponse:
     """A new run of the same submission (the old one is kept and leaves the leaderboard)."""
     with session_scope(svc.factory) as s:
         new_id = lifecycle.rerun(s, runs.get_run(s, run_id)).id

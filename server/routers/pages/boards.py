@@ -54,7 +54,7 @@ def sort_board(items: list[BoardItem], key: str | None, order: str) -> list[Boar
     """Rows in the paper's grouped order (key None) or by one column; rows without a value stay last."""
     if key is None:
         return sorted(items, key=_grouped_order)
-    value = TEXT_SORTS.get(key) or (lambda it: it.row.cells[key].value)
+    value: Callable[[BoardItem], Any] = TEXT_SORTS.get(key) or (lambda it: it.row.cells[key].value)
     present = [it for it in items if value(it) is not None]
     missing = [it for it in items if value(it) is None]
     return sorted(present, key=value, reverse=order == "desc") + missing

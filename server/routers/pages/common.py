@@ -138,7 +138,8 @@ def run_rows(session: Session, query: Select) -> list[RunRow]:
         query.with_only_columns(models.Run.id, models.Submission.method_name, models.Submission.kind,
                                 models.Scenario.slug, models.Run.status, models.Run.queued_at, models.Run.finished_at)
     ).all()
-    return [RunRow(*row) for row in rows]
+    return [RunRow(run_id, method, kind, scenario, RunStatus(status), queued, finished)
+            for run_id, method, kind, scenario, status, queued, finished in rows]
 
 
 def runs_query(scenario: str | None = None, status: str | None = None) -> Select:

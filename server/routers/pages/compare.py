@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator, Mapping, Sequence
-from typing import Any
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import HTMLResponse
@@ -56,7 +56,7 @@ def compare_cells(values: Sequence[float | None], failed: Sequence[bool], direct
 
 
 @router.get("/compare", response_class=HTMLResponse)
-def compare(request: Request, run: list[int] = Query([])) -> HTMLResponse:
+def compare(request: Request, run: Annotated[list[int], Query()] = []) -> HTMLResponse:  # noqa: B006 (FastAPI copies it)
     """Two or more runs of one scenario side by side, metric by metric, against the first one."""
     svc = services(request)
     if len(set(run)) < 2:
