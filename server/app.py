@@ -4,6 +4,7 @@ It wires the REST API (server/routers/api, OpenAPI at /api/v1/openapi.json), the
 (server/routers/pages), the error handler (server/routers/errors.py) and the body limit; the routers get
 what they share from server/deps.py, so nothing imports this module back.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -41,10 +42,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         yield
         sweeper.cancel()
 
-    app = FastAPI(title="nerfslam-bench", version="0.1.0", lifespan=lifespan, openapi_url="/api/v1/openapi.json",
-                  docs_url="/api/v1/docs", redoc_url=None,
-                  description="Evaluation service for neural implicit RGB-D SLAM. Reads are public; writes need "
-                              "`Authorization: Bearer <token>` (`nerfslam tokens create`).")
+    app = FastAPI(
+        title="nerfslam-bench",
+        version="0.1.0",
+        lifespan=lifespan,
+        openapi_url="/api/v1/openapi.json",
+        docs_url="/api/v1/docs",
+        redoc_url=None,
+        description="Evaluation service for neural implicit RGB-D SLAM. Reads are public; writes need "
+        "`Authorization: Bearer <token>` (`nerfslam tokens create`).",
+    )
     app.state.services = services
     app.add_middleware(BodyLimit, settings=services.settings)
     errors.install(app)
@@ -97,5 +104,10 @@ class BodyLimit:
 
 
 def _too_large(limit: int) -> JSONResponse:
-    return JSONResponse(status_code=413, content={"detail": f"request body larger than {limit} bytes; "
-                        "raise NERFSLAM_MAX_UPLOAD_MB / NERFSLAM_MAX_JSON_KB on the server or send less"})
+    return JSONResponse(
+        status_code=413,
+        content={
+            "detail": f"request body larger than {limit} bytes; "
+            "raise NERFSLAM_MAX_UPLOAD_MB / NERFSLAM_MAX_JSON_KB on the server or send less"
+        },
+    )

@@ -1,4 +1,5 @@
 """Service subcommands of `nerfslam`: serve, db, tokens, datasets register, demo (see engine/cli.py)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -12,7 +13,9 @@ from server.settings import Settings
 def register(sub) -> None:
     """Add the service's subcommands to the `nerfslam` parser."""
     serve = sub.add_parser("serve", help="run the evaluation service: REST API + one worker (embedded by default)")
-    serve.add_argument("--data-dir", type=Path, help="database, broker and artifacts (default $NERFSLAM_DATA_DIR or ./data)")
+    serve.add_argument(
+        "--data-dir", type=Path, help="database, broker and artifacts (default $NERFSLAM_DATA_DIR or ./data)"
+    )
     serve.add_argument("--host", default="127.0.0.1")
     serve.add_argument("--port", type=int, default=8000)
     serve.add_argument("--no-worker", action="store_true", help="API only (workers run elsewhere)")
@@ -47,8 +50,14 @@ def register(sub) -> None:
     demo.add_argument("--workdir", type=Path, default=Path(".demo"), help="data directory of the demo service")
     demo.add_argument("--port", type=int, default=8000)
     demo.add_argument("--scenario", default="demo-lab")
-    demo.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                      help="override of the quick preset (repeatable)")
+    demo.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override of the quick preset (repeatable)",
+    )
     demo.add_argument("--exit", action="store_true", help="stop the service after printing the leaderboard")
     demo.set_defaults(func=run_demo)
 
@@ -85,8 +94,9 @@ def run_serve(args) -> int:
     exit_on_sigterm()
     worker = None if args.no_worker else start_worker(settings)
     try:
-        uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info",
-                    access_log=not args.no_access_log)
+        uvicorn.run(
+            create_app(settings), host=args.host, port=args.port, log_level="info", access_log=not args.no_access_log
+        )
     finally:
         if worker is not None:
             stop_worker(worker)
@@ -130,8 +140,10 @@ def run_datasets_register(args) -> int:
     services = open_services(_settings())
     with session_scope(services.factory) as s:
         row = datasets.register(s, services.manifest, args.name, args.root)
-        print(f"dataset {row.name} registered at {row.root}: {len(row.sequences_found)} sequences "
-              f"({', '.join(row.sequences_found)})")
+        print(
+            f"dataset {row.name} registered at {row.root}: {len(row.sequences_found)} sequences "
+            f"({', '.join(row.sequences_found)})"
+        )
     return 0
 
 

@@ -1,4 +1,5 @@
 """Dataset roots: registered by path, verified by the engine's readers, resolved per scenario sequence."""
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -1,4 +1,5 @@
 """Database engine and sessions. Tables are created by Alembic only (see migrations/)."""
+
 from __future__ import annotations
 
 from collections.abc import Iterator
@@ -19,7 +20,7 @@ def normalize_url(url: str) -> str:
     """postgresql:// means the installed psycopg2 driver (SQLAlchemy 2.1 would pick psycopg 3)."""
     for prefix in ("postgresql://", "postgres://"):
         if url.startswith(prefix):
-            return "postgresql+psycopg2://" + url[len(prefix):]
+            return "postgresql+psycopg2://" + url[len(prefix) :]
     return url
 
 

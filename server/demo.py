@@ -4,6 +4,7 @@ Starts `nerfslam serve` on 127.0.0.1 (SQLite database and broker under the work 
 token, submits a `quick` run on the demo scenario, shows its progress, waits for it, prints the leaderboard
 and the page URL, then keeps serving until Ctrl-C (or stops at once with --exit).
 """
+
 from __future__ import annotations
 
 import subprocess
@@ -49,8 +50,9 @@ def format_board(board: dict) -> str:
         rows.append([f"#{row['run_id']}", name, *cells])
     table = [["run", "method", *heads], *rows]
     widths = [max(len(r[i]) for r in table) for i in range(len(table[0]))]
-    return "\n".join("  ".join(v.rjust(w) if i > 1 else v.ljust(w) for i, (v, w) in enumerate(zip(r, widths)))
-                     for r in table)
+    return "\n".join(
+        "  ".join(v.rjust(w) if i > 1 else v.ljust(w) for i, (v, w) in enumerate(zip(r, widths))) for r in table
+    )
 
 
 def run_demo(workdir: Path, port: int, scenario: str, overrides: list[str], exit_after: bool) -> int:
@@ -67,26 +69,49 @@ def run_demo(workdir: Path, port: int, scenario: str, overrides: list[str], exit
     base = settings.public_url
     print(f"starting the service on {base} (data under {workdir})", flush=True)
     # no access log: the demo polls the run every 2 s, and a line per request would bury its progress lines
-    proc = subprocess.Popen([sys.executable, "-m", "engine.cli", "serve", "--data-dir", str(workdir),
-                             "--host", "127.0.0.1", "--port", str(port), "--no-access-log"])
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "engine.cli",
+            "serve",
+            "--data-dir",
+            str(workdir),
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--no-access-log",
+        ]
+    )
     try:
         wait_healthy(base, proc)
         headers = {"Authorization": f"Bearer {token}"}
-        body = {"method_name": "Dense grid, SDF(direct), quick", "scenario": scenario, "preset": "quick",
-                "overrides": overrides, "description": "submitted by `nerfslam demo`"}
+        body = {
+            "method_name": "Dense grid, SDF(direct), quick",
+            "scenario": scenario,
+            "preset": "quick",
+            "overrides": overrides,
+            "description": "submitted by `nerfslam demo`",
+        }
         resp = httpx.post(f"{base}/api/v1/runs", json=body, headers=headers, timeout=60)
         if resp.status_code not in (200, 202):
             raise UserError(f"submission refused ({resp.status_code}): {resp.text}")
         run = resp.json()
-        print(f"submitted run {run['id']} on {scenario} ({len(run['sequences'])} synthetic sequences, generated on "
-              "first use; the quick preset takes a few minutes per sequence on a laptop CPU)", flush=True)
+        print(
+            f"submitted run {run['id']} on {scenario} ({len(run['sequences'])} synthetic sequences, generated on "
+            "first use; the quick preset takes a few minutes per sequence on a laptop CPU)",
+            flush=True,
+        )
         shown = ""
         while run["status"] not in TERMINAL:
             time.sleep(2)
             run = httpx.get(f"{base}/api/v1/runs/{run['id']}", timeout=30).json()
             line = f"run {run['id']} {run['status']}: " + ", ".join(
-                f"{q['sequence']} {q['status']}" + (f" {q['frames_done']}/{q['total']}" if q["status"] == SequenceActivity.RUNNING else "")
-                for q in run["sequences"])
+                f"{q['sequence']} {q['status']}"
+                + (f" {q['frames_done']}/{q['total']}" if q["status"] == SequenceActivity.RUNNING else "")
+                for q in run["sequences"]
+            )
             if line != shown:
                 print(line, flush=True)
                 shown = line

@@ -2,6 +2,7 @@
 
 Routers import these (never server.app), so the app imports its routers and nothing imports back.
 """
+
 from __future__ import annotations
 
 from collections.abc import Iterator
@@ -36,8 +37,11 @@ def require_token(svc: ServicesDep, authorization: Annotated[str | None, Header(
     """The caller's live token, else 401."""
     scheme, _, token = (authorization or "").partition(" ")
     if scheme.lower() != "bearer" or not token:
-        raise HTTPException(401, "this endpoint needs `Authorization: Bearer <token>`; create one with "
-                                 "`nerfslam tokens create --name NAME`", headers={"WWW-Authenticate": "Bearer"})
+        raise HTTPException(
+            401,
+            "this endpoint needs `Authorization: Bearer <token>`; create one with `nerfslam tokens create --name NAME`",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
     with session_scope(svc.factory) as s:
         row = verify_token(s, svc.secret_key, token.strip())
     if row is None:

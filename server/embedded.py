@@ -2,6 +2,7 @@
 
 `nerfslam serve` (server/commands.py) and `nerfslam demo` (server/demo.py) both use these.
 """
+
 from __future__ import annotations
 
 import os
@@ -47,13 +48,28 @@ def worker_env(settings: Settings) -> dict[str, str]:
 
 def start_worker(settings: Settings, log_file: Path | None = None) -> subprocess.Popen:
     """One Celery worker (prefork, concurrency 1) in its own process group; output to `log_file` if given."""
-    command = [sys.executable, "-m", "celery", "-A", "worker.celery_app", "worker", "-Q", "evaluation", "-c", "1",
-               "--loglevel", "INFO", "-n", f"embedded-{os.getpid()}@%h"]
+    command = [
+        sys.executable,
+        "-m",
+        "celery",
+        "-A",
+        "worker.celery_app",
+        "worker",
+        "-Q",
+        "evaluation",
+        "-c",
+        "1",
+        "--loglevel",
+        "INFO",
+        "-n",
+        f"embedded-{os.getpid()}@%h",
+    ]
     if log_file is None:
         return subprocess.Popen(command, env=worker_env(settings), start_new_session=True)
     with open(log_file, "ab") as out:  # the child keeps its own copy of the descriptor
-        return subprocess.Popen(command, env=worker_env(settings), start_new_session=True, stdout=out,
-                                stderr=subprocess.STDOUT)
+        return subprocess.Popen(
+            command, env=worker_env(settings), start_new_session=True, stdout=out, stderr=subprocess.STDOUT
+        )
 
 
 def stop_worker(worker: subprocess.Popen, timeout: float = 20.0) -> None:

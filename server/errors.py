@@ -3,6 +3,7 @@
 They are raised anywhere below the routers (runs, lifecycle, the pages) and turned into a response in one
 place, server/routers/errors.py: JSON under /api, the error page for the HTML routes.
 """
+
 from __future__ import annotations
 
 

@@ -2,6 +2,7 @@
 
 `BoardCache` is the one cache of built and rendered boards; the API and the pages both read through it.
 """
+
 from __future__ import annotations
 
 import csv
@@ -26,8 +27,15 @@ BoardFormat = Literal["json", "csv", "latex"]
 
 def column_out(col: Column) -> MetricOut:
     m = col.metric
-    return MetricOut(key=m.key, label=m.label, unit=m.unit, direction=m.direction, precision=m.precision,
-                     group=col.group, marked_ranks=col.marked_ranks)
+    return MetricOut(
+        key=m.key,
+        label=m.label,
+        unit=m.unit,
+        direction=m.direction,
+        precision=m.precision,
+        group=col.group,
+        marked_ranks=col.marked_ranks,
+    )
 
 
 def describe_config(config: Mapping[str, Any] | None) -> dict[str, str]:
@@ -68,8 +76,7 @@ def board_version(session: Session, scenario_slug: str) -> tuple:
         select(func.count(models.Run.id), func.max(models.Run.finished_at), func.sum(models.Run.id))
         .join(models.Submission)
         .join(models.Scenario)
-        .where(models.Scenario.slug == scenario_slug, models.Run.is_current.is_(True),
-               models.Run.status.in_(RANKED))
+        .where(models.Scenario.slug == scenario_slug, models.Run.is_current.is_(True), models.Run.status.in_(RANKED))
     )
     return tuple(session.execute(q).one())
 
@@ -80,10 +87,11 @@ def build_board(session: Session, spec: ScenarioSpec, sequence_slug: str | None 
         select(models.Run)
         .join(models.Submission)
         .join(models.Scenario)
-        .where(models.Scenario.slug == spec.slug, models.Run.is_current.is_(True),
-               models.Run.status.in_(RANKED))
-        .options(selectinload(models.Run.submission),
-                 selectinload(models.Run.results).selectinload(models.SequenceResult.sequence))
+        .where(models.Scenario.slug == spec.slug, models.Run.is_current.is_(True), models.Run.status.in_(RANKED))
+        .options(
+            selectinload(models.Run.submission),
+            selectinload(models.Run.results).selectinload(models.SequenceResult.sequence),
+        )
         .order_by(models.Run.id)
     ).all()
     wanted = [sequence_slug] if sequence_slug else [s.slug for s in spec.sequences]
@@ -94,22 +102,32 @@ def build_board(session: Session, spec: ScenarioSpec, sequence_slug: str | None 
         if found is not None:
             candidates.append((run, found))
     values = [found.means for _, found in candidates]
-    rank_cols = [ranking.RankColumn(c.metric.key, c.metric.direction, c.metric.precision, c.marked_ranks)
-                 for c in spec.columns]
+    rank_cols = [
+        ranking.RankColumn(c.metric.key, c.metric.direction, c.metric.precision, c.marked_ranks) for c in spec.columns
+    ]
     table_ranks = ranking.rank_table(values, rank_cols)
     tops = ranking.top_marks(table_ranks, rank_cols)
     rows = []
     for (run, found), vals, ranks, top in zip(candidates, values, table_ranks, tops):
         cell_marks = ranking.marks(ranks, rank_cols)
-        rows.append(LeaderboardRow(
-            run_id=run.id, submission_id=run.submission_id, method_name=run.submission.method_name,
-            kind=run.submission.kind, labels=describe_config(run.submission.config), top_mark=top,
-            cells={k: LeaderboardCell(value=vals[k], rank=ranks[k], mark=cell_marks[k]) for k in keys},
-            per_sequence=found.per_sequence, diverged=found.diverged, created_at=run.submission.created_at,
-        ))
+        rows.append(
+            LeaderboardRow(
+                run_id=run.id,
+                submission_id=run.submission_id,
+                method_name=run.submission.method_name,
+                kind=run.submission.kind,
+                labels=describe_config(run.submission.config),
+                top_mark=top,
+                cells={k: LeaderboardCell(value=vals[k], rank=ranks[k], mark=cell_marks[k]) for k in keys},
+                per_sequence=found.per_sequence,
+                diverged=found.diverged,
+                created_at=run.submission.created_at,
+            )
+        )
     rows.sort(key=lambda r: (group_of(r), r.created_at, r.run_id))
-    return LeaderboardOut(scenario=spec.slug, sequence=sequence_slug, columns=[column_out(c) for c in spec.columns],
-                          rows=rows)
+    return LeaderboardOut(
+        scenario=spec.slug, sequence=sequence_slug, columns=[column_out(c) for c in spec.columns], rows=rows
+    )
 
 
 def group_of(row: LeaderboardRow) -> str:
@@ -128,15 +146,35 @@ def to_csv(board: LeaderboardOut) -> str:
     keys = [c.key for c in board.columns]
     writer.writerow(["run_id", "method", "kind", "renderer", "representation", *keys, "top_mark"])
     for row in board.rows:
-        values = ["" if row.cells[c.key].value is None else _fmt(row.cells[c.key].value, c.precision)
-                  for c in board.columns]
-        writer.writerow([row.run_id, row.method_name, row.kind, row.labels.get("renderer", ""),
-                         row.labels.get("representation", ""), *values, row.top_mark or ""])
+        values = [
+            "" if row.cells[c.key].value is None else _fmt(row.cells[c.key].value, c.precision) for c in board.columns
+        ]
+        writer.writerow(
+            [
+                row.run_id,
+                row.method_name,
+                row.kind,
+                row.labels.get("renderer", ""),
+                row.labels.get("representation", ""),
+                *values,
+                row.top_mark or "",
+            ]
+        )
     return out.getvalue()
 
 
-_LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
-                  "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}"}
+_LATEX_SPECIAL = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+}
 
 
 def latex_escape(text: str) -> str:
@@ -145,8 +183,11 @@ def latex_escape(text: str) -> str:
 
 def _latex_cell(cell: LeaderboardCell, precision: int) -> str:
     text = _fmt(cell.value, precision)
-    return {"best": rf"\textbf{{{text}}}", "second": rf"\textcolor{{blue}}{{\textbf{{{text}}}}}",
-            "third": rf"\underline{{{text}}}"}.get(cell.mark or "", text)
+    return {
+        "best": rf"\textbf{{{text}}}",
+        "second": rf"\textcolor{{blue}}{{\textbf{{{text}}}}}",
+        "third": rf"\underline{{{text}}}",
+    }.get(cell.mark or "", text)
 
 
 def _latex_header(col: MetricOut) -> str:
@@ -168,7 +209,8 @@ def to_latex(board: LeaderboardOut) -> str:
         "\\begin{tabular}{cc" + "c" * len(board.columns) + "}",
         "\\toprule",
         "\\multirow{2}{*}{$\\mathcal{G}$} & \\multirow{2}{*}{$\\mathcal{F}$} & "
-        + " & ".join(f"\\multicolumn{{{n}}}{{c}}{{{latex_escape(title)}}}" for title, n in groups) + "\\\\",
+        + " & ".join(f"\\multicolumn{{{n}}}{{c}}{{{latex_escape(title)}}}" for title, n in groups)
+        + "\\\\",
     ]
     start = 3
     for _, n in groups:

@@ -10,6 +10,7 @@ other sees a row count of 0 and backs off. A worker's right to write is its clai
 extends while it runs is what the sweeper checks. Results are stored once per (run, sequence) by the table's
 unique key (server/models.py), after `hold` has locked the run row and checked the claim.
 """
+
 from __future__ import annotations
 
 import threading
@@ -91,8 +92,16 @@ def cancel(session: Session, run_id: int) -> None:
     """
     now = utcnow()
     run = models.Run
-    cancelled_now = update(run).where(run.id == run_id, run.status == RunStatus.QUEUED).values(
-        status=RunStatus.CANCELLED, cancel_requested=True, finished_at=now, failure_reason="cancelled before it started")
+    cancelled_now = (
+        update(run)
+        .where(run.id == run_id, run.status == RunStatus.QUEUED)
+        .values(
+            status=RunStatus.CANCELLED,
+            cancel_requested=True,
+            finished_at=now,
+            failure_reason="cancelled before it started",
+        )
+    )
     if changed(session, cancelled_now) == 1:
         return
     flagged = update(run).where(run.id == run_id, run.status == RunStatus.RUNNING).values(cancel_requested=True)
@@ -111,10 +120,12 @@ def rerun(session: Session, run: models.Run) -> models.Run:
     """
     submission = run.submission
     current = next(r for r in submission.runs if r.is_current)
-    left = changed(session, update(models.Run)
-                   .where(models.Run.id == current.id, models.Run.is_current.is_(True),
-                          models.Run.status.in_(TERMINAL))
-                   .values(is_current=False))
+    left = changed(
+        session,
+        update(models.Run)
+        .where(models.Run.id == current.id, models.Run.is_current.is_(True), models.Run.status.in_(TERMINAL))
+        .values(is_current=False),
+    )
     if left != 1:
         raise Conflict(f"run {current.id} of submission {submission.id} is still {current.status}; cancel it first")
     session.flush()  # the old row leaves "current" before the new one joins
@@ -131,23 +142,37 @@ def claim(factory: sessionmaker[Session], run_id: int, worker: str, lease_s: flo
     """queued -> running under a new claim token; None if the run is not claimable (held, finished, cancelled)."""
     token, now = uuid.uuid4().hex, utcnow()
     with session_scope(factory) as s:
-        claimed = changed(s, update(models.Run)
-                          .where(models.Run.id == run_id, models.Run.status == RunStatus.QUEUED,
-                                 models.Run.cancel_requested.is_(False))
-                          .values(status=RunStatus.RUNNING, claim_token=token, worker=worker,
-                                  claim_count=models.Run.claim_count + 1,
-                                  lease_expires_at=now + timedelta(seconds=lease_s),
-                                  started_at=func.coalesce(models.Run.started_at, now)))
+        claimed = changed(
+            s,
+            update(models.Run)
+            .where(
+                models.Run.id == run_id, models.Run.status == RunStatus.QUEUED, models.Run.cancel_requested.is_(False)
+            )
+            .values(
+                status=RunStatus.RUNNING,
+                claim_token=token,
+                worker=worker,
+                claim_count=models.Run.claim_count + 1,
+                lease_expires_at=now + timedelta(seconds=lease_s),
+                started_at=func.coalesce(models.Run.started_at, now),
+            ),
+        )
     return Claim(run_id, token, worker) if claimed == 1 else None
 
 
 def extend_lease(factory: sessionmaker[Session], claim: Claim, lease_s: float) -> bool:
     """Extend the lease if the claim is still ours; False (and claim.lost set) otherwise."""
     with session_scope(factory) as s:
-        held = changed(s, update(models.Run)
-                       .where(models.Run.id == claim.run_id, models.Run.claim_token == claim.token,
-                              models.Run.status == RunStatus.RUNNING)
-                       .values(lease_expires_at=utcnow() + timedelta(seconds=lease_s)))
+        held = changed(
+            s,
+            update(models.Run)
+            .where(
+                models.Run.id == claim.run_id,
+                models.Run.claim_token == claim.token,
+                models.Run.status == RunStatus.RUNNING,
+            )
+            .values(lease_expires_at=utcnow() + timedelta(seconds=lease_s)),
+        )
     if held != 1:
         claim.lost.set()
     return held == 1
@@ -156,8 +181,9 @@ def extend_lease(factory: sessionmaker[Session], claim: Claim, lease_s: float) -
 def poll(factory: sessionmaker[Session], claim: Claim) -> bool:
     """Whether a cancel was requested; sets claim.lost when the claim token changed hands."""
     with session_scope(factory) as s:
-        row = s.execute(select(models.Run.cancel_requested, models.Run.claim_token)
-                        .where(models.Run.id == claim.run_id)).one()
+        row = s.execute(
+            select(models.Run.cancel_requested, models.Run.claim_token).where(models.Run.id == claim.run_id)
+        ).one()
     if row.claim_token != claim.token:
         claim.lost.set()
     return bool(row.cancel_requested)
@@ -172,8 +198,9 @@ def hold(session: Session, claim: Claim) -> models.Run:
     return run
 
 
-def finish(factory: sessionmaker[Session], claim: Claim, status: RunStatus | None = None,
-           reason: str | None = None) -> RunStatus | None:
+def finish(
+    factory: sessionmaker[Session], claim: Claim, status: RunStatus | None = None, reason: str | None = None
+) -> RunStatus | None:
     """running -> the final status (given, or from the results) if the claim holds; returns it (None if lost)."""
     with session_scope(factory) as s:
         try:
@@ -188,8 +215,11 @@ def finish(factory: sessionmaker[Session], claim: Claim, status: RunStatus | Non
 
 def final_status(wanted: Sequence[str], results: Mapping[str, models.SequenceResult]) -> tuple[RunStatus, str | None]:
     """succeeded: every sequence succeeded; partial: some have numbers; failed: none has."""
-    bad = [f"{slug}: {results[slug].status}" + (f" ({results[slug].error})" if results[slug].error else "")
-           for slug in wanted if results[slug].status != SequenceStatus.SUCCEEDED]
+    bad = [
+        f"{slug}: {results[slug].status}" + (f" ({results[slug].error})" if results[slug].error else "")
+        for slug in wanted
+        if results[slug].status != SequenceStatus.SUCCEEDED
+    ]
     if not bad:
         return RunStatus.SUCCEEDED, None
     with_numbers = [slug for slug in wanted if results[slug].status in WITH_NUMBERS]
@@ -213,9 +243,13 @@ class StaleRun:
 def stale_runs(factory: sessionmaker[Session], now: datetime) -> list[StaleRun]:
     with session_scope(factory) as s:
         rows = s.execute(
-            select(models.Run.id, models.Run.claim_count, models.Run.cancel_requested, models.Run.worker,
-                   models.Run.lease_expires_at)
-            .where(models.Run.status == RunStatus.RUNNING, models.Run.lease_expires_at < now)
+            select(
+                models.Run.id,
+                models.Run.claim_count,
+                models.Run.cancel_requested,
+                models.Run.worker,
+                models.Run.lease_expires_at,
+            ).where(models.Run.status == RunStatus.RUNNING, models.Run.lease_expires_at < now)
         ).all()
     return [StaleRun(*row) for row in rows]
 
@@ -230,28 +264,39 @@ def requeue(factory: sessionmaker[Session], stale: StaleRun, max_claims: int, no
         status, reason = RunStatus.CANCELLED, f"cancelled; its worker {stale.worker} stopped answering"
     elif stale.claims >= max_claims:
         status = RunStatus.FAILED
-        reason = (f"worker lost {stale.claims} times (last: {stale.worker}); "
-                  f"giving up after NERFSLAM_MAX_CLAIMS={max_claims}")
+        reason = (
+            f"worker lost {stale.claims} times (last: {stale.worker}); giving up after NERFSLAM_MAX_CLAIMS={max_claims}"
+        )
     else:
         status, reason = RunStatus.QUEUED, None
     values: dict[str, Any] = {"status": status, "claim_token": None, "lease_expires_at": None, "failure_reason": reason}
     if status in TERMINAL:
         values["finished_at"] = now
     with session_scope(factory) as s:
-        won = changed(s, update(models.Run)
-                      .where(models.Run.id == stale.run_id, models.Run.status == RunStatus.RUNNING,
-                             models.Run.lease_expires_at == stale.lease_expires_at)
-                      .values(**values))
+        won = changed(
+            s,
+            update(models.Run)
+            .where(
+                models.Run.id == stale.run_id,
+                models.Run.status == RunStatus.RUNNING,
+                models.Run.lease_expires_at == stale.lease_expires_at,
+            )
+            .values(**values),
+        )
     return status if won == 1 else None
 
 
 def unsent_runs(factory: sessionmaker[Session], now: datetime, resend_after_s: float) -> list[int]:
     """Queued runs whose message was never sent, or sent longer than `resend_after_s` ago."""
     with session_scope(factory) as s:
-        return list(s.scalars(
-            select(models.Run.id).where(
-                models.Run.status == RunStatus.QUEUED,
-                or_(models.Run.enqueued_at.is_(None),
-                    models.Run.enqueued_at < now - timedelta(seconds=resend_after_s)),
-            )
-        ).all())
+        return list(
+            s.scalars(
+                select(models.Run.id).where(
+                    models.Run.status == RunStatus.QUEUED,
+                    or_(
+                        models.Run.enqueued_at.is_(None),
+                        models.Run.enqueued_at < now - timedelta(seconds=resend_after_s),
+                    ),
+                )
+            ).all()
+        )

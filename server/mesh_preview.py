@@ -4,6 +4,7 @@ A Replica room reconstructed at 2 cm has about a million triangles (tens of MB);
 gets at most `MAX_PREVIEW_TRIANGLES`, which keeps the download small and the viewer interactive.
 Artifacts are immutable, so a cached preview stays valid for as long as it is newer than its source.
 """
+
 from __future__ import annotations
 
 import os

@@ -4,6 +4,7 @@ A run's status and its transitions belong to server/lifecycle.py (the status col
 values); per-sequence results, progress and artifacts are keyed (run, sequence[, kind]) so a redelivered
 task can neither duplicate nor half-write them.
 """
+
 from __future__ import annotations
 
 from datetime import datetime
@@ -38,7 +39,9 @@ class SummaryJSON(TypeDecorator):
         if value is None:
             return None
         if not isinstance(value, SequenceSummary):
-            raise TypeError(f"sequence_result.metrics takes an engine.results.SequenceSummary, not {type(value).__name__}")
+            raise TypeError(
+                f"sequence_result.metrics takes an engine.results.SequenceSummary, not {type(value).__name__}"
+            )
         return value.model_dump(mode="json")
 
     def process_result_value(self, value: Any, dialect: Dialect) -> SequenceSummary | None:

@@ -10,6 +10,7 @@
   then of seconds, then of thirds; the first five such rows get 1..5 (rows with no marked place get none).
   This reproduces the superscripts of the paper's Table 3.
 """
+
 from __future__ import annotations
 
 import bisect

@@ -4,6 +4,7 @@ These functions never commit; the caller's transaction does, and only then is th
 (`Services.enqueue`), so a worker never sees a run that is not in the database. Cancel and rerun are
 transitions of server/lifecycle.py.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -51,7 +52,9 @@ def _request_digest(payload: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def replayed_run(session: Session, token: models.ApiToken, key: str | None, payload: dict[str, Any]) -> models.Run | None:
+def replayed_run(
+    session: Session, token: models.ApiToken, key: str | None, payload: dict[str, Any]
+) -> models.Run | None:
     """The current run of an earlier submission with this Idempotency-Key, or None if the key is new.
 
     Raises Conflict when the key was used for a different request.
@@ -59,7 +62,9 @@ def replayed_run(session: Session, token: models.ApiToken, key: str | None, payl
     if key is None:
         return None
     earlier = session.scalar(
-        select(models.Submission).where(models.Submission.token_id == token.id, models.Submission.idempotency_key == key)
+        select(models.Submission).where(
+            models.Submission.token_id == token.id, models.Submission.idempotency_key == key
+        )
     )
     if earlier is None:
         return None
@@ -68,19 +73,27 @@ def replayed_run(session: Session, token: models.ApiToken, key: str | None, payl
     return next(r for r in earlier.runs if r.is_current)
 
 
-def _new_submission(session: Session, spec: ScenarioSpec, token: models.ApiToken, key: str | None,
-                    payload: dict[str, Any], **fields: Any) -> models.Submission:
+def _new_submission(
+    session: Session,
+    spec: ScenarioSpec,
+    token: models.ApiToken,
+    key: str | None,
+    payload: dict[str, Any],
+    **fields: Any,
+) -> models.Submission:
     scenario = session.scalar(select(models.Scenario).where(models.Scenario.slug == spec.slug))
-    submission = models.Submission(scenario=scenario, token_id=token.id, idempotency_key=key,
-                                   request_sha256=_request_digest(payload), **fields)
+    submission = models.Submission(
+        scenario=scenario, token_id=token.id, idempotency_key=key, request_sha256=_request_digest(payload), **fields
+    )
     submission.runs.append(lifecycle.new_run(1))
     session.add(submission)
     session.flush()
     return submission
 
 
-def create_engine_run(session: Session, settings: Settings, manifest: Manifest, token: models.ApiToken,
-                      body: RunCreate, key: str | None) -> tuple[models.Run, bool]:
+def create_engine_run(
+    session: Session, settings: Settings, manifest: Manifest, token: models.ApiToken, body: RunCreate, key: str | None
+) -> tuple[models.Run, bool]:
     """Validate and store an engine submission with its first run; (run, created). A replayed key -> (run, False)."""
     payload = body.model_dump(mode="json")
     replay = replayed_run(session, token, key, payload)
@@ -90,19 +103,45 @@ def create_engine_run(session: Session, settings: Settings, manifest: Manifest, 
     sequences = select_sequences(session, settings, spec, body.sequences)
     config = resolve_config(body.preset, body.config, body.overrides)
     submission = _new_submission(
-        session, spec, token, key, payload, kind="engine", method_name=body.method_name,
-        description=body.description, preset=body.preset, overrides=body.overrides, config=config,
-        config_sha256=config_digest(config), sequence_slugs=sequences,
+        session,
+        spec,
+        token,
+        key,
+        payload,
+        kind="engine",
+        method_name=body.method_name,
+        description=body.description,
+        preset=body.preset,
+        overrides=body.overrides,
+        config=config,
+        config_sha256=config_digest(config),
+        sequence_slugs=sequences,
     )
     return submission.runs[0], True
 
 
-def create_external_run(session: Session, spec: ScenarioSpec, token: models.ApiToken, method_name: str,
-                        description: str, sequences: list[str], key: str | None,
-                        payload: dict[str, Any]) -> models.Submission:
+def create_external_run(
+    session: Session,
+    spec: ScenarioSpec,
+    token: models.ApiToken,
+    method_name: str,
+    description: str,
+    sequences: list[str],
+    key: str | None,
+    payload: dict[str, Any],
+) -> models.Submission:
     """Store an external submission (its files are attached by the caller) with its first run."""
-    return _new_submission(session, spec, token, key, payload, kind="external", method_name=method_name,
-                           description=description, sequence_slugs=sequences)
+    return _new_submission(
+        session,
+        spec,
+        token,
+        key,
+        payload,
+        kind="external",
+        method_name=method_name,
+        description=description,
+        sequence_slugs=sequences,
+    )
 
 
 def get_run(session: Session, run_id: int) -> models.Run:
@@ -123,16 +162,37 @@ def run_out(run: models.Run) -> RunOut:
             sequences.append(SequenceProgressOut(sequence=slug, status=results[slug].status, error=results[slug].error))
         elif slug in progress and run.status == RunStatus.RUNNING:
             p = progress[slug]
-            sequences.append(SequenceProgressOut(sequence=slug, status=SequenceActivity.RUNNING,
-                                                 frames_done=p.frames_done, total=p.total, stage=p.stage, loss=p.loss,
-                                                 ate_cm=p.ate_cm))
+            sequences.append(
+                SequenceProgressOut(
+                    sequence=slug,
+                    status=SequenceActivity.RUNNING,
+                    frames_done=p.frames_done,
+                    total=p.total,
+                    stage=p.stage,
+                    loss=p.loss,
+                    ate_cm=p.ate_cm,
+                )
+            )
         else:
             sequences.append(SequenceProgressOut(sequence=slug, status=SequenceActivity.PENDING))
     return RunOut(
-        id=run.id, submission_id=submission.id, number=run.number, is_current=run.is_current, status=run.status,
-        failure_reason=run.failure_reason, cancel_requested=run.cancel_requested, claim_count=run.claim_count,
-        scenario=submission.scenario.slug, kind=submission.kind, method_name=submission.method_name,
-        description=submission.description, preset=submission.preset, overrides=submission.overrides,
-        queued_at=run.queued_at, started_at=run.started_at, finished_at=run.finished_at, sequences=sequences,
+        id=run.id,
+        submission_id=submission.id,
+        number=run.number,
+        is_current=run.is_current,
+        status=run.status,
+        failure_reason=run.failure_reason,
+        cancel_requested=run.cancel_requested,
+        claim_count=run.claim_count,
+        scenario=submission.scenario.slug,
+        kind=submission.kind,
+        method_name=submission.method_name,
+        description=submission.description,
+        preset=submission.preset,
+        overrides=submission.overrides,
+        queued_at=run.queued_at,
+        started_at=run.started_at,
+        finished_at=run.finished_at,
+        sequences=sequences,
         url=f"/api/v1/runs/{run.id}",
     )

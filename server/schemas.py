@@ -1,4 +1,5 @@
 """Pydantic request and response models of the REST API (/api/v1)."""
+
 from __future__ import annotations
 
 from datetime import datetime

@@ -1,4 +1,5 @@
 """API tokens: a prefixed random secret shown once; only its HMAC-SHA256 (keyed by the server secret) is stored."""
+
 from __future__ import annotations
 
 import hashlib
@@ -23,7 +24,9 @@ def create_token(session: Session, secret_key: bytes, name: str, is_admin: bool 
     if not name.strip():
         raise ValueError("a token needs a non-empty name (--name)")
     token = TOKEN_PREFIX + secrets.token_urlsafe(32)
-    row = models.ApiToken(name=name.strip(), prefix=token[:12], token_hash=hash_token(secret_key, token), is_admin=is_admin)
+    row = models.ApiToken(
+        name=name.strip(), prefix=token[:12], token_hash=hash_token(secret_key, token), is_admin=is_admin
+    )
     session.add(row)
     session.flush()
     return row, token

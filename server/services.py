@@ -1,4 +1,5 @@
 """What the service's request handlers share, built once per process by `build_services`."""
+
 from __future__ import annotations
 
 import logging
@@ -49,5 +50,10 @@ def build_services(settings: Settings) -> Services:
     manifest = load_manifest(settings.scenarios_file)
     with session_scope(factory) as s:
         sync_scenarios(s, manifest)
-    return Services(settings=settings, factory=factory, manifest=manifest, store=ArtifactStore(settings.artifact_root),
-                    secret_key=settings.secret_key())
+    return Services(
+        settings=settings,
+        factory=factory,
+        manifest=manifest,
+        store=ArtifactStore(settings.artifact_root),
+        secret_key=settings.secret_key(),
+    )

@@ -4,6 +4,7 @@ The defaults are the embedded mode: a SQLite database, a SQLite-backed Celery br
 transport) and the artifact store, all under one data directory. Compose sets NERFSLAM_DATABASE_URL
 (PostgreSQL) and NERFSLAM_BROKER_URL (Redis) instead.
 """
+
 from __future__ import annotations
 
 import secrets

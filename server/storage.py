@@ -4,6 +4,7 @@ Run outputs go to a folder unique to the worker's claim (worker/pipeline.py) and
 their rows commit; uploads are streamed to a temporary file and renamed (`save_stream`). So a crashed or
 duplicate writer never leaves a half file where a reader looks.
 """
+
 from __future__ import annotations
 
 import hashlib

@@ -7,6 +7,7 @@ message goes back), prefetch 1 (one long run per worker slot), soft time limit 0
 visibility timeout 1.1x the hard limit, no result backend (the database is the source of truth), and no
 Celery-level retries: the sweeper (worker/sweeper.py) owns recovery and caps it by claims in the database.
 """
+
 from __future__ import annotations
 
 from celery import Celery

@@ -12,6 +12,7 @@ workers:
   exactly once; a resumed run skips the sequences already stored;
 - cancel: `should_stop` reads the run's cancel flag (and the claim) between frames.
 """
+
 from __future__ import annotations
 
 import logging
@@ -83,9 +84,16 @@ class RunMonitor:
         if now - self._last_write < PROGRESS_EVERY_S and progress.frames_done < progress.total:
             return
         self._last_write = now
-        write_progress(self.factory, self.claim.run_id, self.sequence_id, frames_done=progress.frames_done,
-                       total=progress.total, stage=str(progress.stage), loss=_finite(progress.loss),
-                       ate_cm=_finite(progress.ate_cm))
+        write_progress(
+            self.factory,
+            self.claim.run_id,
+            self.sequence_id,
+            frames_done=progress.frames_done,
+            total=progress.total,
+            stage=str(progress.stage),
+            loss=_finite(progress.loss),
+            ate_cm=_finite(progress.ate_cm),
+        )
 
     def should_stop(self) -> bool:
         if self.claim.lost.is_set():
@@ -106,9 +114,12 @@ def write_progress(factory: sessionmaker[Session], run_id: int, sequence_id: int
     """Upsert the progress row of (run, sequence)."""
     values["updated_at"] = utcnow()
     with session_scope(factory) as s:
-        updated = changed(s, update(models.Progress)
-                          .where(models.Progress.run_id == run_id, models.Progress.sequence_id == sequence_id)
-                          .values(**values))
+        updated = changed(
+            s,
+            update(models.Progress)
+            .where(models.Progress.run_id == run_id, models.Progress.sequence_id == sequence_id)
+            .values(**values),
+        )
     if updated == 0:
         try:
             with session_scope(factory) as s:
@@ -133,8 +144,16 @@ def ensure_synthetic(settings: Settings, spec: ScenarioSpec, sequence_slug: str)
     if not final.exists():
         tmp = final.with_name(f".{final.name}.tmp-{uuid.uuid4().hex}")
         tmp.mkdir(parents=True)
-        generate_scene(tmp, kind=synth.kind, frames=synth.frames, width=synth.width, height=synth.height,
-                       seed=seq.seed, fmt=synth.format, progress=False)
+        generate_scene(
+            tmp,
+            kind=synth.kind,
+            frames=synth.frames,
+            width=synth.width,
+            height=synth.height,
+            seed=seq.seed,
+            fmt=synth.format,
+            progress=False,
+        )
         try:
             tmp.rename(final)
         except OSError:  # another worker generated it first: theirs is identical (same seed)
@@ -151,28 +170,43 @@ def _failed(slug: str, error: str, files: dict[str, Path]) -> Evaluated:
 # persisting
 
 
-def store_sequence_result(factory: sessionmaker[Session], store: ArtifactStore, claim: Claim, sequence_id: int,
-                          evaluated: Evaluated) -> None:
+def store_sequence_result(
+    factory: sessionmaker[Session], store: ArtifactStore, claim: Claim, sequence_id: int, evaluated: Evaluated
+) -> None:
     """Commit one sequence's result and artifact rows if the claim still holds; exactly once per (run, sequence)."""
     with session_scope(factory) as s:
         lifecycle.hold(s, claim)
-        s.add(models.SequenceResult(run_id=claim.run_id, sequence_id=sequence_id, status=evaluated.status,
-                                    error=evaluated.error, metrics=SequenceSummary.model_validate(evaluated.summary)))
+        s.add(
+            models.SequenceResult(
+                run_id=claim.run_id,
+                sequence_id=sequence_id,
+                status=evaluated.status,
+                error=evaluated.error,
+                metrics=SequenceSummary.model_validate(evaluated.summary),
+            )
+        )
         for kind, path in evaluated.files.items():
             if kind in ARTIFACT_KINDS and path.exists():
-                s.add(models.Artifact(
-                    run_id=claim.run_id, sequence_id=sequence_id, kind=kind,
-                    relpath=str(path.relative_to(store.root)), bytes=path.stat().st_size, sha256=file_digest(path),
-                    content_type=ARTIFACT_KINDS[kind].content_type,
-                ))
+                s.add(
+                    models.Artifact(
+                        run_id=claim.run_id,
+                        sequence_id=sequence_id,
+                        kind=kind,
+                        relpath=str(path.relative_to(store.root)),
+                        bytes=path.stat().st_size,
+                        sha256=file_digest(path),
+                        content_type=ARTIFACT_KINDS[kind].content_type,
+                    )
+                )
 
 
 # ---------------------------------------------------------------------------------------------------------
 # the task body
 
 
-def execute_run(settings: Settings, factory: sessionmaker[Session], manifest: Manifest, run_id: int,
-                worker: str | None = None) -> str:
+def execute_run(
+    settings: Settings, factory: sessionmaker[Session], manifest: Manifest, run_id: int, worker: str | None = None
+) -> str:
     """Claim and process run `run_id`; returns its final status, or NOT_CLAIMED / CLAIM_LOST."""
     claim = lifecycle.claim(factory, run_id, worker or worker_name(), settings.lease_s)
     if claim is None:
@@ -223,8 +257,17 @@ def _process(settings: Settings, factory: sessionmaker[Session], manifest: Manif
     return lifecycle.finish(factory, claim) or CLAIM_LOST
 
 
-def _run_one(settings: Settings, spec: ScenarioSpec, slug: str, sequence_dir: Path | None, kind: str,
-             config: dict | None, uploads: dict[tuple[str, str], Path], out_dir: Path, monitor: RunMonitor) -> Evaluated:
+def _run_one(
+    settings: Settings,
+    spec: ScenarioSpec,
+    slug: str,
+    sequence_dir: Path | None,
+    kind: str,
+    config: dict | None,
+    uploads: dict[tuple[str, str], Path],
+    out_dir: Path,
+    monitor: RunMonitor,
+) -> Evaluated:
     """One sequence through engine.pipeline, with every failure turned into a stored 'failed' result carrying
     its error and traceback."""
     from engine.config import validate_config
@@ -238,12 +281,23 @@ def _run_one(settings: Settings, spec: ScenarioSpec, slug: str, sequence_dir: Pa
             raise FileNotFoundError(f"dataset {spec.dataset!r} is no longer registered or lacks {slug!r}")
         sequence = open_sequence(sequence_dir)
         if kind == "external":
-            return evaluate_external(sequence, uploads[(slug, "mesh")], uploads[(slug, "trajectory")], out_dir,
-                                     eval_samples=settings.eval_samples)
+            return evaluate_external(
+                sequence,
+                uploads[(slug, "mesh")],
+                uploads[(slug, "trajectory")],
+                out_dir,
+                eval_samples=settings.eval_samples,
+            )
         if config is None:
             raise ValueError(f"submission of run {monitor.claim.run_id} has no engine config")
-        return run_and_evaluate(validate_config(config), sequence, out_dir, on_progress=monitor.on_progress,
-                                should_stop=monitor.should_stop, eval_samples=settings.eval_samples)
+        return run_and_evaluate(
+            validate_config(config),
+            sequence,
+            out_dir,
+            on_progress=monitor.on_progress,
+            should_stop=monitor.should_stop,
+            eval_samples=settings.eval_samples,
+        )
     except (ClaimLost, SoftTimeLimitExceeded):
         raise
     except Exception as exc:

@@ -7,6 +7,7 @@
 Every change is server.lifecycle.requeue, a compare-and-set on the row's status and lease, so concurrent
 sweepers cannot clash.
 """
+
 from __future__ import annotations
 
 import logging
@@ -32,13 +33,17 @@ class SweepReport:
     resent: list[int] = field(default_factory=list)  # every run whose message was (re)sent
 
 
-def sweep(factory: sessionmaker[Session], settings: Settings, send: Callable[[int], None],
-          now: datetime | None = None) -> SweepReport:
+def sweep(
+    factory: sessionmaker[Session], settings: Settings, send: Callable[[int], None], now: datetime | None = None
+) -> SweepReport:
     """One sweep; `send(run_id)` publishes a run's message (called after the state change commits)."""
     now = now or utcnow()
     report = SweepReport()
-    buckets = {RunStatus.QUEUED: report.requeued, RunStatus.FAILED: report.failed,
-               RunStatus.CANCELLED: report.cancelled}
+    buckets = {
+        RunStatus.QUEUED: report.requeued,
+        RunStatus.FAILED: report.failed,
+        RunStatus.CANCELLED: report.cancelled,
+    }
     for stale in lifecycle.stale_runs(factory, now):
         status = lifecycle.requeue(factory, stale, settings.max_claims, now)
         if status is not None:

@@ -1,4 +1,5 @@
 """Celery tasks: thin wrappers around worker/pipeline.py."""
+
 from __future__ import annotations
 
 from functools import lru_cache

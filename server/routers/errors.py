@@ -1,5 +1,6 @@
 """The service's one error handler: every refused request gets a 4xx that says what to fix, as JSON under
 /api (and for the pages' data files), as the HTML error page everywhere else."""
+
 from __future__ import annotations
 
 from pathlib import PurePosixPath
@@ -13,8 +14,14 @@ from server.configs import ConfigInvalid
 from server.errors import ServiceError
 from server.routers.pages.common import render_error
 
-TITLES = {401: "Token needed", 403: "Not allowed", 404: "Not found", 405: "Method not allowed", 413: "Too large",
-          422: "Invalid request"}
+TITLES = {
+    401: "Token needed",
+    403: "Not allowed",
+    404: "Not found",
+    405: "Method not allowed",
+    413: "Too large",
+    422: "Invalid request",
+}
 
 
 def wants_json(request: Request) -> bool:
@@ -34,8 +41,14 @@ def _field_errors(exc: RequestValidationError) -> list[dict]:
     details = []
     for err in exc.errors():
         loc = [str(p) for p in err["loc"]]
-        details.append({"loc": loc, "field": ".".join(loc[1:] if loc[:1] == ["body"] else loc) or "body",
-                        "msg": err["msg"], "type": err["type"]})
+        details.append(
+            {
+                "loc": loc,
+                "field": ".".join(loc[1:] if loc[:1] == ["body"] else loc) or "body",
+                "msg": err["msg"],
+                "type": err["type"],
+            }
+        )
     return details
 
 

@@ -3,6 +3,7 @@
 The tiny dataset ("tiny": two Replica-layout sequences of 8 frames at 64x48) is a textured plane 1.5 m in
 front of a camera sliding along x, so depth, poses and the ground-truth mesh are exact by construction.
 """
+
 from __future__ import annotations
 
 import json
@@ -61,10 +62,21 @@ def write_tiny_dataset(root: Path, frames: int = FRAMES) -> Path:
 
 def tiny_manifest(path: Path) -> Path:
     """An extra scenario manifest: scenario "tiny" on dataset "tiny" with the lab layout."""
-    path.write_text(json.dumps({"scenarios": [{
-        "slug": "tiny", "title": "Tiny analytic plane", "layout": "lab", "dataset": "tiny",
-        "sequences": [{"slug": "plane-a", "path": "plane-a"}, {"slug": "plane-b", "path": "plane-b"}],
-    }]}))
+    path.write_text(
+        json.dumps(
+            {
+                "scenarios": [
+                    {
+                        "slug": "tiny",
+                        "title": "Tiny analytic plane",
+                        "layout": "lab",
+                        "dataset": "tiny",
+                        "sequences": [{"slug": "plane-a", "path": "plane-a"}, {"slug": "plane-b", "path": "plane-b"}],
+                    }
+                ]
+            }
+        )
+    )
     return path
 
 
@@ -75,8 +87,15 @@ def tiny_root(tmp_path_factory) -> Path:
 
 def make_settings(data_dir: Path, **overrides) -> Settings:
     data_dir.mkdir(parents=True, exist_ok=True)
-    values = dict(data_dir=data_dir, token_secret="test-secret", scenarios_file=tiny_manifest(data_dir / "extra.json"),
-                  heartbeat_s=0.5, lease_s=3.0, sweep_interval_s=0.5, requeue_after_s=60.0)
+    values = dict(
+        data_dir=data_dir,
+        token_secret="test-secret",
+        scenarios_file=tiny_manifest(data_dir / "extra.json"),
+        heartbeat_s=0.5,
+        lease_s=3.0,
+        sweep_interval_s=0.5,
+        requeue_after_s=60.0,
+    )
     return Settings(**{**values, **overrides})
 
 
@@ -146,8 +165,14 @@ class Api:
         from server import models
         from server.db import session_scope
 
-        tables = (models.Submission, models.Run, models.SequenceResult, models.Artifact, models.SubmissionFile,
-                  models.Dataset)
+        tables = (
+            models.Submission,
+            models.Run,
+            models.SequenceResult,
+            models.Artifact,
+            models.SubmissionFile,
+            models.Dataset,
+        )
         with session_scope(self.services.factory) as s:
             return {t.__tablename__: s.scalar(select(func.count()).select_from(t)) for t in tables}
 

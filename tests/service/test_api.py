@@ -1,4 +1,5 @@
 """REST API behaviour on the embedded database: validation, auth, idempotency, cancel/rerun, downloads, limits."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -17,8 +18,9 @@ def test_bad_config_gets_422_naming_the_field_and_stores_nothing(api: Api, tiny_
     resp = api.client.post("/api/v1/runs", json={**RUN, "overrides": ["tracking.iters=many"]}, headers=api.auth)
     assert resp.status_code == 422
     assert [d["field"] for d in resp.json()["detail"]] == ["config.tracking.iters"]
-    resp = api.client.post("/api/v1/runs", json={**RUN, "preset": None, "config": {"tracking": {"iterz": 3}}},
-                           headers=api.auth)
+    resp = api.client.post(
+        "/api/v1/runs", json={**RUN, "preset": None, "config": {"tracking": {"iterz": 3}}}, headers=api.auth
+    )
     assert resp.status_code == 422
     detail = resp.json()["detail"][0]
     assert detail["field"] == "config.tracking.iterz" and "valid keys under tracking" in detail["msg"]
@@ -59,8 +61,9 @@ def test_writes_need_a_token_and_admin_writes_an_admin_token(api: Api, tiny_root
 
 
 def test_dataset_register_verifies_the_root(api: Api, tmp_path: Path, tiny_root: Path):
-    resp = api.client.post("/api/v1/datasets", json={"name": "tiny", "root": str(tmp_path / "missing")},
-                           headers=api.admin)
+    resp = api.client.post(
+        "/api/v1/datasets", json={"name": "tiny", "root": str(tmp_path / "missing")}, headers=api.admin
+    )
     assert resp.status_code == 422 and resp.json()["detail"][0]["field"] == "root"
     assert "is not a directory" in resp.json()["detail"][0]["msg"]
     resp = api.client.post("/api/v1/datasets", json={"name": "tiny", "root": str(tmp_path)}, headers=api.admin)
@@ -121,8 +124,17 @@ def _stored_artifact(api: Api, tiny_root: Path) -> int:
     path.write_bytes(b"ply\nformat ascii 1.0\nend_header\n")
     with session_scope(api.services.factory) as s:
         seq = s.get(models.Run, run_id).submission.scenario.sequences[0]
-        s.add(models.Artifact(run_id=run_id, sequence_id=seq.id, kind="mesh", relpath=f"runs/{run_id}/plane-a/x/mesh.ply",
-                              bytes=path.stat().st_size, sha256="0" * 64, content_type="application/octet-stream"))
+        s.add(
+            models.Artifact(
+                run_id=run_id,
+                sequence_id=seq.id,
+                kind="mesh",
+                relpath=f"runs/{run_id}/plane-a/x/mesh.ply",
+                bytes=path.stat().st_size,
+                sha256="0" * 64,
+                content_type="application/octet-stream",
+            )
+        )
     return run_id
 
 
@@ -133,11 +145,13 @@ def test_artifact_download_by_id_and_traversal_is_404(api: Api, tiny_root: Path)
     assert "attachment" in ok.headers["content-disposition"] and ok.headers["x-content-type-options"] == "nosniff"
     (api.services.store.root.parent / "secret.txt").write_text("not yours")
     before = api.counts()
-    for path in (f"/api/v1/runs/{run_id}/artifacts/%2E%2E/mesh",
-                 f"/api/v1/runs/{run_id}/artifacts/plane-a/..",
-                 f"/api/v1/runs/{run_id}/artifacts/..%2F..%2F..%2Fsecret.txt/mesh",
-                 f"/api/v1/runs/{run_id}/artifacts/plane-a/..%2F..%2Fsecret.txt",
-                 f"/api/v1/runs/{run_id}/artifacts/plane-a/log"):
+    for path in (
+        f"/api/v1/runs/{run_id}/artifacts/%2E%2E/mesh",
+        f"/api/v1/runs/{run_id}/artifacts/plane-a/..",
+        f"/api/v1/runs/{run_id}/artifacts/..%2F..%2F..%2Fsecret.txt/mesh",
+        f"/api/v1/runs/{run_id}/artifacts/plane-a/..%2F..%2Fsecret.txt",
+        f"/api/v1/runs/{run_id}/artifacts/plane-a/log",
+    ):
         resp = api.client.get(path)
         assert resp.status_code == 404, path
         assert b"not yours" not in resp.content
@@ -157,18 +171,24 @@ def test_oversized_upload_gets_413_and_stores_nothing(tmp_path: Path, tiny_root:
     resp = api.client.post("/api/v1/external-runs", data=data, files=files, headers=api.auth)
     assert resp.status_code == 413 and "larger than" in resp.json()["detail"]
     assert api.counts() == before
-    assert not (api.services.store.root / "uploads").exists() or not any((api.services.store.root / "uploads").iterdir())
+    assert not (api.services.store.root / "uploads").exists() or not any(
+        (api.services.store.root / "uploads").iterdir()
+    )
 
 
 def test_external_submission_needs_both_files_per_sequence(api: Api, tiny_root: Path):
     api.register_tiny(tiny_root)
     before = api.counts()
     data = {"method_name": "other slam", "scenario": "tiny", "sequences": "plane-a"}
-    resp = api.client.post("/api/v1/external-runs", data=data, files={"mesh:plane-a": ("m.ply", b"ply")},
-                           headers=api.auth)
+    resp = api.client.post(
+        "/api/v1/external-runs", data=data, files={"mesh:plane-a": ("m.ply", b"ply")}, headers=api.auth
+    )
     assert resp.status_code == 422 and [d["field"] for d in resp.json()["detail"]] == ["trajectory:plane-a"]
-    resp = api.client.post("/api/v1/external-runs", data=data, headers=api.auth,
-                           files={"mesh:plane-a": ("m.ply", b"ply"), "trajectory:plane-a": ("t", b"1"),
-                                  "mesh:plane-b": ("m.ply", b"ply")})
+    resp = api.client.post(
+        "/api/v1/external-runs",
+        data=data,
+        headers=api.auth,
+        files={"mesh:plane-a": ("m.ply", b"ply"), "trajectory:plane-a": ("t", b"1"), "mesh:plane-b": ("m.ply", b"ply")},
+    )
     assert resp.status_code == 422 and [d["field"] for d in resp.json()["detail"]] == ["mesh:plane-b"]
     assert api.counts() == before

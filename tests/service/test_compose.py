@@ -1,4 +1,5 @@
 """docker-compose.yml and Dockerfile, checked by structure (no Docker engine runs here)."""
+
 from __future__ import annotations
 
 import re
@@ -44,7 +45,9 @@ def test_compose_workers_scale_and_share_the_volumes():
     assert _targets(services["api"]["volumes"]) == mounts
     assert {"pgdata", "data", "artifacts"} <= set(compose["volumes"])
     env = worker["environment"]
-    assert env["NERFSLAM_DATABASE_URL"].startswith("postgresql://") and env["NERFSLAM_BROKER_URL"].startswith("redis://")
+    assert env["NERFSLAM_DATABASE_URL"].startswith("postgresql://") and env["NERFSLAM_BROKER_URL"].startswith(
+        "redis://"
+    )
     assert env == services["api"]["environment"]  # one settings block for every process
     gpu = services["worker-gpu"]
     assert gpu["profiles"] == ["gpu"]

@@ -3,6 +3,7 @@ SIGKILLed mid-run, a new worker takes over after the sweeper requeues it, and th
 exactly one result per sequence and its metrics on the leaderboard. Once on PostgreSQL + Redis, once on the
 embedded default (SQLite database + SQLite broker).
 """
+
 from __future__ import annotations
 
 import os
@@ -22,10 +23,21 @@ from tests.service.conftest import Api, make_settings, write_tiny_dataset
 # the quick preset cut down to seconds per sequence of 40 frames at 64x48 on a shared CPU. 30 tracking steps
 # keep a run going for about 8 s after its first frames show (one step: about 1 s on an idle machine, which
 # the test's polling missed once, so the worker finished before it could be killed mid-run)
-TINY_ENGINE = ["mapping.first_iters=5", "mapping.iters=1", "tracking.iters=30", "heldout_frames=1",
-               "tracking.pixels=64", "tracking.edge_px=2", "mapping.pixels=128", "mapping.first_pixels=128",
-               "sampling.free_samples=8", "sampling.surface_samples=4", "mesh_voxel_m=0.1", "field.fine_cell_m=0.2",
-               "device=cpu"]
+TINY_ENGINE = [
+    "mapping.first_iters=5",
+    "mapping.iters=1",
+    "tracking.iters=30",
+    "heldout_frames=1",
+    "tracking.pixels=64",
+    "tracking.edge_px=2",
+    "mapping.pixels=128",
+    "mapping.first_pixels=128",
+    "sampling.free_samples=8",
+    "sampling.surface_samples=4",
+    "mesh_voxel_m=0.1",
+    "field.fine_cell_m=0.2",
+    "device=cpu",
+]
 
 
 @pytest.fixture(scope="module")
@@ -61,6 +73,7 @@ def _kill_then_recover(settings, tiny_root: Path, tmp_path: Path) -> None:
         run = api.client.post("/api/v1/runs", json=body, headers=api.auth).json()
         first = start_worker(settings, log_file=tmp_path / "worker1.log")
         try:
+
             def running_frame():
                 seqs = api.client.get(f"/api/v1/runs/{run['id']}").json()["sequences"]
                 return any(q["status"] == "running" and q["frames_done"] >= 2 for q in seqs)
@@ -72,16 +85,27 @@ def _kill_then_recover(settings, tiny_root: Path, tmp_path: Path) -> None:
         assert api.client.get(f"/api/v1/runs/{run['id']}").json()["status"] == "running"  # nobody told the DB
         second = start_worker(settings, log_file=tmp_path / "worker2.log")
         try:
-            done = _wait(lambda: (r := api.client.get(f"/api/v1/runs/{run['id']}").json())["status"]
-                         in ("succeeded", "partial", "failed", "cancelled") and r, 300, "the run to finish", second)
+            done = _wait(
+                lambda: (
+                    (r := api.client.get(f"/api/v1/runs/{run['id']}").json())["status"]
+                    in ("succeeded", "partial", "failed", "cancelled")
+                    and r
+                ),
+                300,
+                "the run to finish",
+                second,
+            )
         finally:
             stop_worker(second)
         log = (tmp_path / "worker2.log").read_text()
         assert done["status"] == "succeeded", f"{done}\n{log[-3000:]}"
         assert done["claim_count"] == 2  # claimed by the killed worker, swept, claimed by the new one
         with session_scope(api.services.factory) as s:
-            per_sequence = s.execute(select(models.Sequence.slug, func.count())
-                                     .join(models.SequenceResult.sequence).group_by(models.Sequence.slug)).all()
+            per_sequence = s.execute(
+                select(models.Sequence.slug, func.count())
+                .join(models.SequenceResult.sequence)
+                .group_by(models.Sequence.slug)
+            ).all()
         assert sorted(per_sequence) == [("plane-a", 1), ("plane-b", 1)]
         board = api.client.get("/api/v1/leaderboards/tiny").json()
         (row,) = board["rows"]

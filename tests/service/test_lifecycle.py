@@ -1,5 +1,6 @@
 """server/lifecycle.py's transitions as the API, the worker and the sweeper use them; frames_done end to end;
 the one board cache; the one error handler (JSON under /api, the error page elsewhere)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -81,7 +82,9 @@ def test_a_failed_sequence_is_stored_as_a_complete_summary(api: Api, tiny_root: 
     log = store.path(f"runs/{run_id}/plane-a/{claim.token[:12]}/{ARTIFACTS['log'].filename}")
     log.parent.mkdir(parents=True)
     log.write_text("Traceback ...\n")
-    pipeline.store_sequence_result(factory, store, claim, seq_id, pipeline._failed("plane-a", "OSError: disk", {"log": log}))
+    pipeline.store_sequence_result(
+        factory, store, claim, seq_id, pipeline._failed("plane-a", "OSError: disk", {"log": log})
+    )
     assert lifecycle.finish(factory, claim) == RunStatus.FAILED
     (result,) = api.client.get(f"/api/v1/runs/{run_id}/results").json()
     assert result["status"] == SequenceStatus.FAILED and result["error"] == "OSError: disk"
@@ -100,24 +103,30 @@ def test_the_api_and_the_pages_share_one_board_cache(api: Api, tiny_root: Path, 
     assert builds == ["tiny"]  # built once, by the page; the API's JSON and CSV come from the same entry
 
 
-@pytest.mark.parametrize(("path", "status", "says"), [
-    ("/api/v1/nowhere", 404, "Not Found"),
-    ("/api/v1/runs?status=done", 422, "query.status"),
-    ("/api/v1/runs/0", 422, "path.run_id"),
-    ("/api/v1/runs/12345", 404, "no run 12345"),
-])
+@pytest.mark.parametrize(
+    ("path", "status", "says"),
+    [
+        ("/api/v1/nowhere", 404, "Not Found"),
+        ("/api/v1/runs?status=done", 422, "query.status"),
+        ("/api/v1/runs/0", 422, "path.run_id"),
+        ("/api/v1/runs/12345", 404, "no run 12345"),
+    ],
+)
 def test_api_errors_are_json(api: Api, path: str, status: int, says: str):
     resp = api.client.get(path)
     assert resp.status_code == status and resp.headers["content-type"] == "application/json"
     assert says in resp.text
 
 
-@pytest.mark.parametrize(("path", "status", "says"), [
-    ("/nowhere", 404, "Not Found"),
-    ("/runs/abc", 422, "path.run_id: Input should be a valid integer"),
-    ("/runs?page=0", 422, "query.page"),
-    ("/runs/12345", 404, "There is no run 12345"),
-])
+@pytest.mark.parametrize(
+    ("path", "status", "says"),
+    [
+        ("/nowhere", 404, "Not Found"),
+        ("/runs/abc", 422, "path.run_id: Input should be a valid integer"),
+        ("/runs?page=0", 422, "query.page"),
+        ("/runs/12345", 404, "There is no run 12345"),
+    ],
+)
 def test_page_errors_are_the_error_page(api: Api, path: str, status: int, says: str):
     resp = api.client.get(path)
     assert resp.status_code == status and resp.headers["content-type"].startswith("text/html")

@@ -1,4 +1,5 @@
 """Alembic migrations: upgrade, no drift from the models, downgrade, upgrade again; SQLite and PostgreSQL."""
+
 from __future__ import annotations
 
 import pytest
@@ -9,8 +10,18 @@ from sqlalchemy import inspect
 from server.db import downgrade_database, make_engine, upgrade_database
 from server.models import Base
 
-TABLES = {"api_token", "artifact", "dataset", "progress", "run", "scenario", "sequence", "sequence_result",
-          "submission", "submission_file"}
+TABLES = {
+    "api_token",
+    "artifact",
+    "dataset",
+    "progress",
+    "run",
+    "scenario",
+    "sequence",
+    "sequence_result",
+    "submission",
+    "submission_file",
+}
 
 
 def _round_trip(url: str) -> None:
@@ -51,17 +62,37 @@ def test_0002_renames_the_progress_count_and_completes_failed_summaries(tmp_path
         with engine.begin() as conn:
             conn.execute(text("INSERT INTO scenario (id, slug, title) VALUES (1, 'tiny', 'Tiny')"))
             conn.execute(text("INSERT INTO sequence (id, scenario_id, slug, position) VALUES (1, 1, 'plane-a', 0)"))
-            conn.execute(text("INSERT INTO api_token (id, name, prefix, token_hash, is_admin, created_at) "
-                              "VALUES (1, 't', 'nsb_', 'h', 0, '2026-01-01')"))
-            conn.execute(text("INSERT INTO submission (id, scenario_id, token_id, kind, method_name, description, "
-                              "overrides, sequence_slugs, request_sha256, created_at) VALUES (1, 1, 1, 'engine', 'm', "
-                              "'', '[]', '[\"plane-a\"]', 'x', '2026-01-01')"))
-            conn.execute(text("INSERT INTO run (id, submission_id, number, is_current, status, cancel_requested, "
-                              "claim_count, queued_at) VALUES (1, 1, 1, 1, 'failed', 0, 1, '2026-01-01')"))
-            conn.execute(text("INSERT INTO sequence_result (id, run_id, sequence_id, status, error, metrics, created_at) "
-                              "VALUES (1, 1, 1, 'failed', 'OOM', '{}', '2026-01-01')"))
-            conn.execute(text("INSERT INTO progress (id, run_id, sequence_id, frame, total, stage, updated_at) "
-                              "VALUES (1, 1, 1, 60, 60, 'tracking', '2026-01-01')"))
+            conn.execute(
+                text(
+                    "INSERT INTO api_token (id, name, prefix, token_hash, is_admin, created_at) "
+                    "VALUES (1, 't', 'nsb_', 'h', 0, '2026-01-01')"
+                )
+            )
+            conn.execute(
+                text(
+                    "INSERT INTO submission (id, scenario_id, token_id, kind, method_name, description, "
+                    "overrides, sequence_slugs, request_sha256, created_at) VALUES (1, 1, 1, 'engine', 'm', "
+                    "'', '[]', '[\"plane-a\"]', 'x', '2026-01-01')"
+                )
+            )
+            conn.execute(
+                text(
+                    "INSERT INTO run (id, submission_id, number, is_current, status, cancel_requested, "
+                    "claim_count, queued_at) VALUES (1, 1, 1, 1, 'failed', 0, 1, '2026-01-01')"
+                )
+            )
+            conn.execute(
+                text(
+                    "INSERT INTO sequence_result (id, run_id, sequence_id, status, error, metrics, created_at) "
+                    "VALUES (1, 1, 1, 'failed', 'OOM', '{}', '2026-01-01')"
+                )
+            )
+            conn.execute(
+                text(
+                    "INSERT INTO progress (id, run_id, sequence_id, frame, total, stage, updated_at) "
+                    "VALUES (1, 1, 1, 60, 60, 'tracking', '2026-01-01')"
+                )
+            )
         upgrade_database(url)
         with engine.connect() as conn:
             assert conn.execute(text("SELECT frames_done, total FROM progress")).one() == (60, 60)

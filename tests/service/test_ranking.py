@@ -1,4 +1,5 @@
 """Ranking as pure functions, on hand-made numbers and on the paper's Table 3 (lab leaderboard)."""
+
 from __future__ import annotations
 
 from datetime import datetime
@@ -32,11 +33,13 @@ def test_marks_respect_the_columns_marked_ranks():
 
 def test_top_marks_count_marked_places_then_firsts():
     cols = [RankColumn(k, "lower", 0, 2) for k in "abc"]
-    table = [{"a": 1, "b": 1, "c": 5},  # 2 marked, 2 firsts
-             {"a": 2, "b": 2, "c": 2},  # 3 marked -> top
-             {"a": 3, "b": 3, "c": 1},  # 1 marked
-             {"a": 2, "b": 2, "c": 2},  # same as row 1: shares its mark
-             {"a": 4, "b": 4, "c": 4}]  # nothing marked -> no mark
+    table = [
+        {"a": 1, "b": 1, "c": 5},  # 2 marked, 2 firsts
+        {"a": 2, "b": 2, "c": 2},  # 3 marked -> top
+        {"a": 3, "b": 3, "c": 1},  # 1 marked
+        {"a": 2, "b": 2, "c": 2},  # same as row 1: shares its mark
+        {"a": 4, "b": 4, "c": 4},
+    ]  # nothing marked -> no mark
     assert ranking.top_marks(table, cols) == [3, 1, 4, 1, None]
     assert ranking.top_marks(table, cols, n=2) == [None, 1, None, 1, None]
 
@@ -59,9 +62,16 @@ TABLE3 = [
     ("surface", "Tri.", 30.28, 18.06, 41.77, 87.71, 16.05, 180.68, 490, 897),
     ("surface", "Fact.", 30.75, 20.45, 31.31, 85.63, 16.43, 168.81, 584, 1009),
 ]
-LAB = [RankColumn("acc", "lower", 2), RankColumn("comp", "lower", 2), RankColumn("comp_ratio", "higher", 2),
-       RankColumn("ate", "lower", 2), RankColumn("psnr", "higher", 2), RankColumn("depth_l1", "lower", 2),
-       RankColumn("tracking", "lower", 0), RankColumn("mapping", "lower", 0)]
+LAB = [
+    RankColumn("acc", "lower", 2),
+    RankColumn("comp", "lower", 2),
+    RankColumn("comp_ratio", "higher", 2),
+    RankColumn("ate", "lower", 2),
+    RankColumn("psnr", "higher", 2),
+    RankColumn("depth_l1", "lower", 2),
+    RankColumn("tracking", "lower", 0),
+    RankColumn("mapping", "lower", 0),
+]
 
 
 def test_reproduces_the_marks_and_top5_of_the_papers_table3():
@@ -71,34 +81,76 @@ def test_reproduces_the_marks_and_top5_of_the_papers_table3():
     names = [f"{g}/{f}" for g, f, *_ in TABLE3]
     best = {c.key: [n for n, m in zip(names, marks) if m[c.key] == "best"] for c in LAB}
     second = {c.key: [n for n, m in zip(names, marks) if m[c.key] == "second"] for c in LAB}
-    assert best == {"acc": ["density/Dense"], "comp": ["density/Dense"], "comp_ratio": ["density/Dense"],
-                    "ate": ["density/Dense"], "psnr": ["direct/Sparse"], "depth_l1": ["direct/Dense"],
-                    "tracking": ["direct/Sparse"], "mapping": ["direct/Dense"]}
-    assert second == {"acc": ["direct/Dense"], "comp": ["density/Tri."], "comp_ratio": ["direct/Dense"],
-                      "ate": ["direct/Dense"], "psnr": ["density/Sparse"], "depth_l1": ["direct/Sparse"],
-                      "tracking": ["density/Sparse"], "mapping": ["direct/Sparse"]}
+    assert best == {
+        "acc": ["density/Dense"],
+        "comp": ["density/Dense"],
+        "comp_ratio": ["density/Dense"],
+        "ate": ["density/Dense"],
+        "psnr": ["direct/Sparse"],
+        "depth_l1": ["direct/Dense"],
+        "tracking": ["direct/Sparse"],
+        "mapping": ["direct/Dense"],
+    }
+    assert second == {
+        "acc": ["direct/Dense"],
+        "comp": ["density/Tri."],
+        "comp_ratio": ["direct/Dense"],
+        "ate": ["direct/Dense"],
+        "psnr": ["density/Sparse"],
+        "depth_l1": ["direct/Sparse"],
+        "tracking": ["density/Sparse"],
+        "mapping": ["direct/Sparse"],
+    }
     tops = dict(zip(names, ranking.top_marks(ranks, LAB)))
     # the superscripts 1-5 of the paper: Dense^1, Dense^2 (density), Sparse^3, Sparse^4 (density), Tri.^5
-    assert {n: t for n, t in tops.items() if t} == {"direct/Dense": 1, "density/Dense": 2, "direct/Sparse": 3,
-                                                     "density/Sparse": 4, "density/Tri.": 5}
+    assert {n: t for n, t in tops.items() if t} == {
+        "direct/Dense": 1,
+        "density/Dense": 2,
+        "direct/Sparse": 3,
+        "density/Sparse": 4,
+        "density/Tri.": 5,
+    }
 
 
 def _board() -> LeaderboardOut:
-    cols = [MetricOut(key="ate_cm", label="ATE", unit="cm", direction="lower", precision=2, group="Targets",
-                      marked_ranks=3),
-            MetricOut(key="comp_ratio", label="Comp.", unit="%", direction="higher", precision=2, group="Indicators",
-                      marked_ranks=2)]
+    cols = [
+        MetricOut(
+            key="ate_cm", label="ATE", unit="cm", direction="lower", precision=2, group="Targets", marked_ranks=3
+        ),
+        MetricOut(
+            key="comp_ratio",
+            label="Comp.",
+            unit="%",
+            direction="higher",
+            precision=2,
+            group="Indicators",
+            marked_ranks=2,
+        ),
+    ]
 
     def row(run_id, name, renderer, ate, comp, marks, top):
-        cells = {"ate_cm": LeaderboardCell(value=ate, rank=None, mark=marks[0]),
-                 "comp_ratio": LeaderboardCell(value=comp, rank=None, mark=marks[1])}
-        return LeaderboardRow(run_id=run_id, submission_id=run_id, method_name=name, kind="engine",
-                              labels={"renderer": renderer, "representation": name}, top_mark=top, cells=cells,
-                              per_sequence={}, diverged=[], created_at=datetime(2024, 1, 1))
+        cells = {
+            "ate_cm": LeaderboardCell(value=ate, rank=None, mark=marks[0]),
+            "comp_ratio": LeaderboardCell(value=comp, rank=None, mark=marks[1]),
+        }
+        return LeaderboardRow(
+            run_id=run_id,
+            submission_id=run_id,
+            method_name=name,
+            kind="engine",
+            labels={"renderer": renderer, "representation": name},
+            top_mark=top,
+            cells=cells,
+            per_sequence={},
+            diverged=[],
+            created_at=datetime(2024, 1, 1),
+        )
 
-    rows = [row(1, "Dense", "SDF(direct)", 1.234, 83.9, ("best", "second"), 1),
-            row(2, "Tri_plane & co", "SDF(direct)", 2.0, None, ("third", None), None),
-            row(3, "MLP", "SDF(density)", 3.5, 90.0, (None, "best"), 2)]
+    rows = [
+        row(1, "Dense", "SDF(direct)", 1.234, 83.9, ("best", "second"), 1),
+        row(2, "Tri_plane & co", "SDF(direct)", 2.0, None, ("third", None), None),
+        row(3, "MLP", "SDF(density)", 3.5, 90.0, (None, "best"), 2),
+    ]
     return LeaderboardOut(scenario="demo", sequence=None, columns=cols, rows=rows)
 
 
@@ -112,26 +164,28 @@ def test_csv_of_known_rows():
 
 
 def test_latex_of_known_rows_in_the_papers_style():
-    assert to_latex(_board()) == "\n".join([
-        r"% \usepackage{booktabs,multirow,graphicx,xcolor}",
-        r"\begin{tabular}{cccc}",
-        r"\toprule",
-        r"\multirow{2}{*}{$\mathcal{G}$} & \multirow{2}{*}{$\mathcal{F}$} & \multicolumn{1}{c}{Targets} & "
-        r"\multicolumn{1}{c}{Indicators}\\",
-        r"\cmidrule(lr){3-3}",
-        r"\cmidrule(lr){4-4}",
-        r" & & ATE{[}cm{]}$\downarrow$ & Comp.{[}$\%${]}$\uparrow$ \\",
-        r"\hline",
-        r"\multirow{2}{*}{\rotatebox{90}{SDF(direct)}}",
-        r" & Dense$^{1}$ & \textbf{1.23} & \textcolor{blue}{\textbf{83.90}} \\",
-        r" & Tri\_plane \& co & \underline{2.00} & - \\",
-        r"\hline",
-        r"\multirow{1}{*}{\rotatebox{90}{SDF(density)}}",
-        r" & MLP$^{2}$ & 3.50 & \textbf{90.00} \\",
-        r"\bottomrule",
-        r"\end{tabular}",
-        "",
-    ])
+    assert to_latex(_board()) == "\n".join(
+        [
+            r"% \usepackage{booktabs,multirow,graphicx,xcolor}",
+            r"\begin{tabular}{cccc}",
+            r"\toprule",
+            r"\multirow{2}{*}{$\mathcal{G}$} & \multirow{2}{*}{$\mathcal{F}$} & \multicolumn{1}{c}{Targets} & "
+            r"\multicolumn{1}{c}{Indicators}\\",
+            r"\cmidrule(lr){3-3}",
+            r"\cmidrule(lr){4-4}",
+            r" & & ATE{[}cm{]}$\downarrow$ & Comp.{[}$\%${]}$\uparrow$ \\",
+            r"\hline",
+            r"\multirow{2}{*}{\rotatebox{90}{SDF(direct)}}",
+            r" & Dense$^{1}$ & \textbf{1.23} & \textcolor{blue}{\textbf{83.90}} \\",
+            r" & Tri\_plane \& co & \underline{2.00} & - \\",
+            r"\hline",
+            r"\multirow{1}{*}{\rotatebox{90}{SDF(density)}}",
+            r" & MLP$^{2}$ & 3.50 & \textbf{90.00} \\",
+            r"\bottomrule",
+            r"\end{tabular}",
+            "",
+        ]
+    )
 
 
 def test_configs_are_labelled_as_in_the_papers_tables():
@@ -139,11 +193,18 @@ def test_configs_are_labelled_as_in_the_papers_tables():
         return describe_config({"field": {"type": field_type, **field}, "renderer": {"type": renderer_type}})
 
     assert labels("hash", "sdf_density", structure="decoupled", feature_dim=2, levels=2) == {
-        "renderer": "SDF(density)", "representation": "Sparse", "structure": "Decoupled", "dims": "2x2"}
+        "renderer": "SDF(density)",
+        "representation": "Sparse",
+        "structure": "Decoupled",
+        "dims": "2x2",
+    }
     assert labels("hash+tri", "sdf_direct")["representation"] == "Hash+Tri"
     assert labels("dense+tri", "sdf_direct")["representation"] == "Dense+Tri"
     assert labels("explicit", "sdf_direct")["representation"] == "Explicit"
     # the pure MLP and Fact. name no structure: the paper's vocabulary (engine.labels) shows "-"
-    assert labels("factorisation", "sdf_surface") == {"renderer": "SDF(surface)", "representation": "Fact.",
-                                                      "structure": "-"}
+    assert labels("factorisation", "sdf_surface") == {
+        "renderer": "SDF(surface)",
+        "representation": "Fact.",
+        "structure": "-",
+    }
     assert describe_config(None) == {}  # external results carry no engine config

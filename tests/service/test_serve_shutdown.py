@@ -1,4 +1,5 @@
 """`nerfslam serve` stopped with SIGTERM (what `kill`, the demo and container runtimes send) stops its worker."""
+
 import signal
 import socket
 import subprocess
@@ -38,8 +39,19 @@ def _alive(pid: int) -> bool:
 
 def test_sigterm_stops_the_embedded_worker(tmp_path):
     port = _free_port()
-    serve = subprocess.Popen([sys.executable, "-m", "engine.cli", "serve", "--data-dir", str(tmp_path / "data"),
-                              "--port", str(port), "--no-access-log"])
+    serve = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "engine.cli",
+            "serve",
+            "--data-dir",
+            str(tmp_path / "data"),
+            "--port",
+            str(port),
+            "--no-access-log",
+        ]
+    )
     try:
         wait_healthy(f"http://127.0.0.1:{port}", serve, timeout_s=120)
         workers = _children(serve.pid)

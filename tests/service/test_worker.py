@@ -1,4 +1,5 @@
 """Worker pieces on a real (SQLite) database: claim, heartbeat, sweeper, exactly-once results, external runs."""
+
 from __future__ import annotations
 
 from datetime import timedelta
@@ -23,8 +24,9 @@ from worker.sweeper import sweep
 
 def _queued_run(api: Api, tiny_root: Path, **body) -> int:
     api.register_tiny(tiny_root)
-    resp = api.client.post("/api/v1/runs", json={"method_name": "m", "scenario": "tiny", "preset": "quick", **body},
-                           headers=api.auth)
+    resp = api.client.post(
+        "/api/v1/runs", json={"method_name": "m", "scenario": "tiny", "preset": "quick", **body}, headers=api.auth
+    )
     assert resp.status_code == 202, resp.text
     return resp.json()["id"]
 
@@ -113,7 +115,9 @@ def test_final_status_of_mixed_results():
     ok, diverged, failed = SequenceStatus.SUCCEEDED, SequenceStatus.DIVERGED, SequenceStatus.FAILED
     assert lifecycle.final_status(["a", "b"], {"a": result(ok), "b": result(ok)}) == (RunStatus.SUCCEEDED, None)
     assert lifecycle.final_status(["a", "b"], {"a": result(ok), "b": result(diverged, "NaN loss")}) == (
-        RunStatus.PARTIAL, "b: diverged (NaN loss)")
+        RunStatus.PARTIAL,
+        "b: diverged (NaN loss)",
+    )
     assert lifecycle.final_status(["a"], {"a": result(failed, "OOM")}) == (RunStatus.FAILED, "a: failed (OOM)")
 
 
@@ -129,8 +133,9 @@ def test_external_results_are_scored_and_ranked(api: Api, tiny_root: Path, tmp_p
         write_tum_trajectory(traj, poses, np.arange(len(poses), dtype=float))
         files[f"trajectory:{slug}"] = (traj.name, traj.read_bytes())
         files[f"mesh:{slug}"] = ("mesh.ply", (tiny_root / f"{slug}_mesh.ply").read_bytes())
-    resp = api.client.post("/api/v1/external-runs", data={"method_name": "GT upload", "scenario": "tiny"},
-                           files=files, headers=api.auth)
+    resp = api.client.post(
+        "/api/v1/external-runs", data={"method_name": "GT upload", "scenario": "tiny"}, files=files, headers=api.auth
+    )
     assert resp.status_code == 202, resp.text
     run_id = resp.json()["id"]
     status = pipeline.execute_run(api.services.settings, api.services.factory, api.services.manifest, run_id)
@@ -146,7 +151,10 @@ def test_external_results_are_scored_and_ranked(api: Api, tiny_root: Path, tmp_p
     assert row["kind"] == "external" and row["cells"]["ate_cm"]["value"] == pytest.approx(0.25, abs=0.03)
     assert row["cells"]["ate_cm"]["mark"] == "best"
     # a rerun leaves the board until it finishes, then replaces the old run
-    assert pipeline.execute_run(api.services.settings, api.services.factory, api.services.manifest, run_id) == "not-claimed"
+    assert (
+        pipeline.execute_run(api.services.settings, api.services.factory, api.services.manifest, run_id)
+        == "not-claimed"
+    )
     rerun = api.client.post(f"/api/v1/runs/{run_id}/rerun", headers=api.auth).json()
     assert api.client.get("/api/v1/leaderboards/tiny").json()["rows"] == []
     pipeline.execute_run(api.services.settings, api.services.factory, api.services.manifest, rerun["id"])

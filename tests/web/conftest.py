@@ -1,6 +1,7 @@
 """The web tests' world: a migrated database seeded through the service's models (the runs of web_scene.py),
 artifacts on disk, the app served by uvicorn on 127.0.0.1 (random port, in a thread) and one headless Chromium.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -14,9 +15,21 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from web_scene import (FAILED_ERROR, FAILED_LOG, FAILED_SEQUENCE, GT_FRAMES, LAB_KEYS, LAB_RUNS, PRACTICAL_KEYS,
-                       PRACTICAL_RUNS, circle_poses, coloured_mesh, estimated_poses, sequence_offsets,
-                       write_ground_truth)
+from web_scene import (
+    FAILED_ERROR,
+    FAILED_LOG,
+    FAILED_SEQUENCE,
+    GT_FRAMES,
+    LAB_KEYS,
+    LAB_RUNS,
+    PRACTICAL_KEYS,
+    PRACTICAL_RUNS,
+    circle_poses,
+    coloured_mesh,
+    estimated_poses,
+    sequence_offsets,
+    write_ground_truth,
+)
 
 from engine.config import load_config
 from engine.data import open_sequence
@@ -26,8 +39,16 @@ from engine.results import SequenceStatus, SequenceSummary
 
 ARTIFACTS_DIR = Path(__file__).resolve().parents[2] / "test-artifacts"
 CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 
 
 @dataclass
@@ -43,8 +64,9 @@ class Site:
 
 
 def _summary(sequence: str, keys: list[str], values: list[float], offset: float) -> SequenceSummary:
-    return SequenceSummary(sequence=sequence, status=SequenceStatus.SUCCEEDED,
-                           **{k: v + offset for k, v in zip(keys, values)})
+    return SequenceSummary(
+        sequence=sequence, status=SequenceStatus.SUCCEEDED, **{k: v + offset for k, v in zip(keys, values)}
+    )
 
 
 def seed(services, dataset_root: Path) -> dict[str, int]:
@@ -64,15 +86,30 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
 
         def submission(name: str, scenario: str, field_type: str | None, structure: str, renderer: str):
             """An engine submission on the quick preset, or (field_type None) an external one without config."""
-            config = None if field_type is None else load_config(preset="quick", overrides=[
-                f"field.type={field_type}", f"field.structure={structure}", f"renderer.type={renderer}",
-            ]).model_dump(mode="json")
+            config = (
+                None
+                if field_type is None
+                else load_config(
+                    preset="quick",
+                    overrides=[
+                        f"field.type={field_type}",
+                        f"field.structure={structure}",
+                        f"renderer.type={renderer}",
+                    ],
+                ).model_dump(mode="json")
+            )
             sc = scenarios[scenario]
             sub = models.Submission(
-                scenario=sc, token_id=token.id, kind="external" if config is None else "engine",
-                method_name=f"run {name}", preset=None if config is None else "quick", overrides=[], config=config,
+                scenario=sc,
+                token_id=token.id,
+                kind="external" if config is None else "engine",
+                method_name=f"run {name}",
+                preset=None if config is None else "quick",
+                overrides=[],
+                config=config,
                 config_sha256=None if config is None else hashlib.sha256(json.dumps(config).encode()).hexdigest(),
-                sequence_slugs=[q.slug for q in sc.sequences], request_sha256=hashlib.sha256(name.encode()).hexdigest(),
+                sequence_slugs=[q.slug for q in sc.sequences],
+                request_sha256=hashlib.sha256(name.encode()).hexdigest(),
             )
             s.add(sub)
             return sub
@@ -86,11 +123,17 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
             for seq, offset in zip(sequences, sequence_offsets(len(sequences))):
                 if seq.slug == failed:
                     summary = SequenceSummary(sequence=seq.slug, status=SequenceStatus.FAILED, error=FAILED_ERROR)
-                    run.results.append(models.SequenceResult(sequence=seq, status=summary.status, error=FAILED_ERROR,
-                                                             metrics=summary))
+                    run.results.append(
+                        models.SequenceResult(sequence=seq, status=summary.status, error=FAILED_ERROR, metrics=summary)
+                    )
                 else:
-                    run.results.append(models.SequenceResult(sequence=seq, status=SequenceStatus.SUCCEEDED,
-                                                             metrics=_summary(seq.slug, keys, values, offset)))
+                    run.results.append(
+                        models.SequenceResult(
+                            sequence=seq,
+                            status=SequenceStatus.SUCCEEDED,
+                            metrics=_summary(seq.slug, keys, values, offset),
+                        )
+                    )
             s.flush()
             ids[name] = run.id
             return run
@@ -104,33 +147,58 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
         queued = submission("Q", "lab", "hash", "decoupled", "sdf_surface")
         queued.runs.append(models.Run(number=1, status="queued", enqueued_at=now))  # recent: the sweeper leaves it
         running = submission("R", "lab", "factorisation", "decoupled", "sdf_direct")
-        running_run = models.Run(number=1, status="running", started_at=now, worker="test-worker",
-                                 lease_expires_at=now + timedelta(days=1), claim_count=1)
+        running_run = models.Run(
+            number=1,
+            status="running",
+            started_at=now,
+            worker="test-worker",
+            lease_expires_at=now + timedelta(days=1),
+            claim_count=1,
+        )
         running.runs.append(running_run)
         room0 = next(q for q in scenarios["lab"].sequences if q.slug == "room0")
-        running_run.progress.append(models.Progress(sequence=room0, frames_done=10, total=20, stage="tracking",
-                                                    ate_cm=0.84))
+        running_run.progress.append(
+            models.Progress(sequence=room0, frames_done=10, total=20, stage="tracking", ate_cm=0.84)
+        )
         s.flush()
         ids["Q"], ids["R"] = queued.runs[0].id, running_run.id
 
         run_a = s.get(models.Run, ids["A"])
         _attach(services, s, run_a, room0, "mesh", lambda p: coloured_mesh().write_ply(p))
         est = estimated_poses(circle_poses())
-        _attach(services, s, run_a, room0, "trajectory_tum",
-                lambda p: write_tum_trajectory(p, est, np.arange(GT_FRAMES, dtype=float)))
+        _attach(
+            services,
+            s,
+            run_a,
+            room0,
+            "trajectory_tum",
+            lambda p: write_tum_trajectory(p, est, np.arange(GT_FRAMES, dtype=float)),
+        )
         # the aligned trajectory as the engine stores it: evaluate_external on the ground truth written here
-        scored = evaluate_external(open_sequence(dataset_root / "room0"), None,
-                                   services.store.path(f"runs/{run_a.id}/room0/trajectory.txt"),
-                                   services.store.path(f"runs/{run_a.id}/room0/scored"))
+        scored = evaluate_external(
+            open_sequence(dataset_root / "room0"),
+            None,
+            services.store.path(f"runs/{run_a.id}/room0/trajectory.txt"),
+            services.store.path(f"runs/{run_a.id}/room0/scored"),
+        )
         plot = scored.files["trajectory_plot"].read_text()
         _attach(services, s, run_a, room0, "trajectory_plot", lambda p: p.write_text(plot))
-        curves = {"psnr": [18.0 + 10 * (1 - np.exp(-i / 8)) for i in range(40)],
-                  "depth_l1_cm": [6.0 * np.exp(-i / 10) + 1.0 for i in range(40)], "loss": []}
+        curves = {
+            "psnr": [18.0 + 10 * (1 - np.exp(-i / 8)) for i in range(40)],
+            "depth_l1_cm": [6.0 * np.exp(-i / 10) + 1.0 for i in range(40)],
+            "loss": [],
+        }
         _attach(services, s, run_a, room0, "curves", lambda p: p.write_text(json.dumps(curves)))
         # a practical run's trajectory stored before trajectory_plot.json existed: drawn without ground truth
         br = next(q for q in scenarios["practical"].sequences if q.slug == "br")
-        _attach(services, s, s.get(models.Run, ids["P1"]), br, "trajectory_tum",
-                lambda p: write_tum_trajectory(p, est, np.arange(GT_FRAMES, dtype=float)))
+        _attach(
+            services,
+            s,
+            s.get(models.Run, ids["P1"]),
+            br,
+            "trajectory_tum",
+            lambda p: write_tum_trajectory(p, est, np.arange(GT_FRAMES, dtype=float)),
+        )
         office4 = next(q for q in scenarios["lab"].sequences if q.slug == FAILED_SEQUENCE)
         _attach(services, s, failed, office4, "log", lambda p: p.write_text(FAILED_LOG + "\n"))
     return ids
@@ -146,8 +214,16 @@ def _attach(services, session, run, sequence, kind: str, write) -> None:
     path = services.store.path(relpath)
     path.parent.mkdir(parents=True, exist_ok=True)
     write(path)
-    run.artifacts.append(models.Artifact(sequence=sequence, kind=kind, relpath=relpath, bytes=path.stat().st_size,
-                                         sha256=file_digest(path), content_type=content_type))
+    run.artifacts.append(
+        models.Artifact(
+            sequence=sequence,
+            kind=kind,
+            relpath=relpath,
+            bytes=path.stat().st_size,
+            sha256=file_digest(path),
+            content_type=content_type,
+        )
+    )
 
 
 @pytest.fixture(scope="session")

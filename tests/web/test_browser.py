@@ -2,6 +2,7 @@
 
 Every test's page fixture also asserts that no request left 127.0.0.1 and that no script raised.
 """
+
 from __future__ import annotations
 
 import io
@@ -15,8 +16,13 @@ pytestmark = pytest.mark.browser
 
 # hand-ranked from web_scene.LAB_RUNS: (best, second) per column; the lab layout marks two places
 LAB_MARKS = {
-    "acc_cm": ("D", "A"), "comp_cm": ("D", "E"), "comp_ratio": ("D", "A"), "ate_cm": ("D", "A"),
-    "procedural_psnr": ("B", "A"), "procedural_depth_l1_cm": ("A", "B"), "tracking_ms": ("B", "D"),
+    "acc_cm": ("D", "A"),
+    "comp_cm": ("D", "E"),
+    "comp_ratio": ("D", "A"),
+    "ate_cm": ("D", "A"),
+    "procedural_psnr": ("B", "A"),
+    "procedural_depth_l1_cm": ("A", "B"),
+    "tracking_ms": ("B", "D"),
     "mapping_ms": ("A", "B"),
 }
 # marked places: A 6 (2 firsts), D 5 (4 firsts), B 4, E 1, C none
@@ -37,7 +43,8 @@ def marked(site, page, mark: str) -> dict[str, list[str]]:
     """metric key -> seeded names of the rows whose cell in that column carries `mark`."""
     names = {run_id: name for name, run_id in site.runs.items()}
     cells = page.eval_on_selector_all(
-        f"#leaderboard td.{mark}", "cells => cells.map(c => [c.dataset.key, Number(c.closest('tr').dataset.run)])")
+        f"#leaderboard td.{mark}", "cells => cells.map(c => [c.dataset.key, Number(c.closest('tr').dataset.run)])"
+    )
     out: dict[str, list[str]] = {}
     for key, run_id in cells:
         out.setdefault(key, []).append(names[run_id])
@@ -73,7 +80,8 @@ def test_lab_board_shows_the_rows_grouped_with_the_papers_marks(site, page, arti
     assert cell(site, page, "C", "ate_cm").evaluate(style)[0] == "400"
 
     tops = page.eval_on_selector_all(
-        "#leaderboard sup.top5", "sups => sups.map(s => [Number(s.closest('tr').dataset.run), s.textContent])")
+        "#leaderboard sup.top5", "sups => sups.map(s => [Number(s.closest('tr').dataset.run), s.textContent])"
+    )
     names = {run_id: name for name, run_id in site.runs.items()}
     assert {names[run_id]: mark for run_id, mark in tops} == LAB_TOP5
     in_progress = page.locator("#in-progress tbody tr").all_inner_texts()
@@ -188,8 +196,9 @@ def test_live_progress_comes_from_the_json_api(site, page):
     page.goto(site.url(f"/runs/{site.runs['R']}"))
     room0 = page.locator('#sequence-table tr[data-sequence="room0"]')
     # the server renders the status; the progress text appears only once the page's first poll returns
-    page.wait_for_function("row => row.querySelector('[data-sequence-progress]').textContent !== ''",
-                           arg=room0.element_handle())
+    page.wait_for_function(
+        "row => row.querySelector('[data-sequence-progress]').textContent !== ''", arg=room0.element_handle()
+    )
     assert room0.locator("[data-status]").inner_text() == "running"
     assert room0.locator("[data-sequence-progress]").inner_text().strip() == "tracking 10/20"
     assert page.locator('#sequence-table tr[data-sequence="room1"] [data-status]').inner_text() == "pending"

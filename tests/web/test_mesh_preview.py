@@ -1,4 +1,5 @@
 """The display copy of a mesh: decimated when large, the mesh itself when small, cached beside it."""
+
 from __future__ import annotations
 
 import os

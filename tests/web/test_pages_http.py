@@ -1,4 +1,5 @@
 """The pages over plain HTTP: error pages that say what to fix, downloads, plot data, server-side paging."""
+
 from __future__ import annotations
 
 import json
@@ -15,15 +16,18 @@ def get(site, path: str) -> httpx.Response:
     return httpx.get(site.url(path), timeout=30)
 
 
-@pytest.mark.parametrize(("path", "status", "says"), [
-    ("/scenarios/nope", 404, "There is no scenario &#39;nope&#39;. The scenarios are: lab, practical"),
-    ("/scenarios/lab?sort=speed", 400, "sort by one of: g, f, method, acc_cm"),
-    ("/scenarios/lab?order=up", 400, "order=&#39;up&#39;: use asc or desc"),
-    ("/scenarios/lab?per_sequence=fps", 400, "per_sequence=&#39;fps&#39; is not a metric of this board"),
-    ("/runs?status=done", 400, "use one of: active, queued, running"),
-    ("/runs?scenario=nope", 404, "There is no scenario &#39;nope&#39;"),
-    ("/runs/999999", 404, "There is no run 999999. The runs are listed at /runs."),
-])
+@pytest.mark.parametrize(
+    ("path", "status", "says"),
+    [
+        ("/scenarios/nope", 404, "There is no scenario &#39;nope&#39;. The scenarios are: lab, practical"),
+        ("/scenarios/lab?sort=speed", 400, "sort by one of: g, f, method, acc_cm"),
+        ("/scenarios/lab?order=up", 400, "order=&#39;up&#39;: use asc or desc"),
+        ("/scenarios/lab?per_sequence=fps", 400, "per_sequence=&#39;fps&#39; is not a metric of this board"),
+        ("/runs?status=done", 400, "use one of: active, queued, running"),
+        ("/runs?scenario=nope", 404, "There is no scenario &#39;nope&#39;"),
+        ("/runs/999999", 404, "There is no run 999999. The runs are listed at /runs."),
+    ],
+)
 def test_bad_page_requests_get_an_html_page_naming_the_fix(site, path, status, says):
     response = get(site, path)
     assert response.status_code == status
@@ -110,14 +114,26 @@ def test_pages_and_assets_name_no_other_host(site):
     """Every URL a page or script names is on this server (no CDN); w3.org names the SVG namespace, never fetched."""
     import re
 
-    paths = ["/", "/runs", "/scenarios/lab", f"/runs/{site.runs['A']}", "/static/js/run-page.js",
-             "/static/js/mesh-viewer.js", "/static/js/plots.js", "/static/js/ply.js", "/static/js/pages.js",
-             "/static/css/site.css"]
+    paths = [
+        "/",
+        "/runs",
+        "/scenarios/lab",
+        f"/runs/{site.runs['A']}",
+        "/static/js/run-page.js",
+        "/static/js/mesh-viewer.js",
+        "/static/js/plots.js",
+        "/static/js/ply.js",
+        "/static/js/pages.js",
+        "/static/css/site.css",
+    ]
     for path in paths:
         response = get(site, path)
         assert response.status_code == 200, path
-        foreign = [u for u in re.findall(r"(?:https?:)?//[\w.-]+", response.text)
-                   if "127.0.0.1" not in u and not u.endswith("//www.w3.org")]
+        foreign = [
+            u
+            for u in re.findall(r"(?:https?:)?//[\w.-]+", response.text)
+            if "127.0.0.1" not in u and not u.endswith("//www.w3.org")
+        ]
         assert not foreign, (path, foreign)
 
 

@@ -1,5 +1,6 @@
 """The pages' pure helpers on hand-computed cases: trajectory plot data from the stored artifact, compare
 verdicts, config diffs."""
+
 from __future__ import annotations
 
 import json
@@ -18,9 +19,14 @@ from web_scene import GT_FRAMES, circle_poses, estimated_poses
 def _stored(estimate: np.ndarray, ground_truth: np.ndarray | None, error_cm, frames) -> dict:
     """A trajectory_plot.json in the engine's format (engine.pipeline)."""
     rows = lambda xyz: [[None if not math.isfinite(v) else float(v) for v in p] for p in xyz]  # noqa: E731
-    return {"aligned": ground_truth is not None, "frames": [float(f) for f in frames], "estimate_aligned": rows(estimate),
-            "ground_truth": None if ground_truth is None else rows(ground_truth),
-            "error_cm": error_cm, "ate_cm": None if error_cm is None else 1.0}
+    return {
+        "aligned": ground_truth is not None,
+        "frames": [float(f) for f in frames],
+        "estimate_aligned": rows(estimate),
+        "ground_truth": None if ground_truth is None else rows(ground_truth),
+        "error_cm": error_cm,
+        "ate_cm": None if error_cm is None else 1.0,
+    }
 
 
 def test_top_view_drops_the_axis_the_camera_moves_least_along():

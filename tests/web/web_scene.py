@@ -13,6 +13,7 @@ Run A has artifacts on room0: a coloured mesh, its trajectory (the ground truth 
 with +-1 cm alternating height errors, so ATE is exactly 1 cm) and curves.json. The ground truth itself is a
 tiny Replica-layout room0 (a circle of 20 poses) registered as the "replica" dataset.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -28,8 +29,16 @@ GT_FRAMES = 20
 CIRCLE_RADIUS_M = 1.0
 HEIGHT_ERROR_M = 0.01
 
-LAB_KEYS = ["acc_cm", "comp_cm", "comp_ratio", "ate_cm", "procedural_psnr", "procedural_depth_l1_cm",
-            "tracking_ms", "mapping_ms"]
+LAB_KEYS = [
+    "acc_cm",
+    "comp_cm",
+    "comp_ratio",
+    "ate_cm",
+    "procedural_psnr",
+    "procedural_depth_l1_cm",
+    "tracking_ms",
+    "mapping_ms",
+]
 # name -> (field type, structure, renderer type, lab metrics in LAB_KEYS order); no field type: external results
 LAB_RUNS = {
     "C": ("mlp", "coupled", "sdf_direct", [11.95, 8.36, 76.82, 14.41, 24.20, 3.12, 293, 421]),
@@ -94,5 +103,3 @@ def coloured_mesh() -> Mesh:
     """An icosphere coloured by position: clearly not the viewer's background anywhere."""
     sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
     return Mesh(sphere.vertices, sphere.faces, 0.15 + 0.7 * (sphere.vertices + 0.5))
-
-

@@ -1,4 +1,5 @@
 """The REST API under /api/v1, one module per resource. Reads are public; writes need a bearer token."""
+
 from __future__ import annotations
 
 from fastapi import APIRouter

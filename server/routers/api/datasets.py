@@ -1,4 +1,5 @@
 """Dataset roots: list them; register (or re-point) one with an admin token."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -18,8 +19,10 @@ router = APIRouter(tags=["datasets"])
 
 @router.get("/datasets")
 def list_datasets(session: SessionDep) -> list[DatasetOut]:
-    return [DatasetOut.model_validate(d, from_attributes=True)
-            for d in session.scalars(select(models.Dataset).order_by(models.Dataset.name))]
+    return [
+        DatasetOut.model_validate(d, from_attributes=True)
+        for d in session.scalars(select(models.Dataset).order_by(models.Dataset.name))
+    ]
 
 
 @router.post("/datasets", status_code=201)
@@ -29,5 +32,7 @@ def register_dataset(body: DatasetRegister, svc: ServicesDep, token: AdminDep) -
         try:
             row = datasets.register(s, svc.manifest, body.name, Path(body.root))
         except DatasetError as exc:
-            raise ConfigInvalid([{"loc": ["body", "root"], "field": "root", "msg": str(exc), "type": "dataset"}]) from None
+            raise ConfigInvalid(
+                [{"loc": ["body", "root"], "field": "root", "msg": str(exc), "type": "dataset"}]
+            ) from None
         return DatasetOut.model_validate(row, from_attributes=True)

@@ -1,4 +1,5 @@
 """Leaderboards of a scenario or of one of its sequences, as JSON, CSV or LaTeX (through the shared cache)."""
+
 from __future__ import annotations
 
 from fastapi import APIRouter
@@ -21,13 +22,16 @@ def _board(svc: ServicesDep, session: SessionDep, scenario: str, sequence: str |
 
 
 @router.get("/leaderboards/{scenario}", response_model=LeaderboardOut)
-def scenario_leaderboard(scenario: str, svc: ServicesDep, session: SessionDep, format: BoardFormat = "json") -> Response:
+def scenario_leaderboard(
+    scenario: str, svc: ServicesDep, session: SessionDep, format: BoardFormat = "json"
+) -> Response:
     """Runs that finished every sequence of the scenario, metric means, ranks and the paper's marks."""
     return _board(svc, session, scenario, None, format)
 
 
 @router.get("/leaderboards/{scenario}/sequences/{sequence}", response_model=LeaderboardOut)
-def sequence_leaderboard(scenario: str, sequence: str, svc: ServicesDep, session: SessionDep,
-                         format: BoardFormat = "json") -> Response:
+def sequence_leaderboard(
+    scenario: str, sequence: str, svc: ServicesDep, session: SessionDep, format: BoardFormat = "json"
+) -> Response:
     """Runs that finished this sequence, ranked on it alone."""
     return _board(svc, session, scenario, sequence, format)

@@ -1,4 +1,5 @@
 """Runs: list, read, results; validate and submit engine configs; cancel; rerun."""
+
 from __future__ import annotations
 
 from fastapi import APIRouter
@@ -18,8 +19,13 @@ router = APIRouter(tags=["runs"])
 
 
 @router.get("/runs")
-def list_runs(session: SessionDep, scenario: str | None = None, status: RunStatus | None = None,
-              limit: Limit = 50, offset: Offset = 0) -> RunList:
+def list_runs(
+    session: SessionDep,
+    scenario: str | None = None,
+    status: RunStatus | None = None,
+    limit: Limit = 50,
+    offset: Offset = 0,
+) -> RunList:
     """Runs, newest first; filter by scenario slug and status."""
     q = select(models.Run).join(models.Submission).join(models.Scenario)
     if scenario is not None:
@@ -37,8 +43,13 @@ def get_run(run_id: RunId, session: SessionDep) -> RunOut:
 
 
 def artifact_out(run_id: int, a: models.Artifact) -> ArtifactOut:
-    return ArtifactOut(sequence=a.sequence.slug, kind=a.kind, bytes=a.bytes, sha256=a.sha256,
-                       url=f"/api/v1/runs/{run_id}/artifacts/{a.sequence.slug}/{a.kind}")
+    return ArtifactOut(
+        sequence=a.sequence.slug,
+        kind=a.kind,
+        bytes=a.bytes,
+        sha256=a.sha256,
+        url=f"/api/v1/runs/{run_id}/artifacts/{a.sequence.slug}/{a.kind}",
+    )
 
 
 @router.get("/runs/{run_id}/results")
@@ -49,8 +60,11 @@ def get_results(run_id: RunId, session: SessionDep) -> list[SequenceResultOut]:
     out = []
     for r in sorted(run.results, key=lambda r: order.get(r.sequence.slug, len(order))):
         arts = [artifact_out(run_id, a) for a in run.artifacts if a.sequence_id == r.sequence_id]
-        out.append(SequenceResultOut(sequence=r.sequence.slug, status=r.status, error=r.error,
-                                     metrics=r.metrics, artifacts=arts))
+        out.append(
+            SequenceResultOut(
+                sequence=r.sequence.slug, status=r.status, error=r.error, metrics=r.metrics, artifacts=arts
+            )
+        )
     return out
 
 
@@ -63,10 +77,12 @@ def validate_run(body: RunCreate, svc: ServicesDep, session: SessionDep) -> Vali
     return ValidateOut(scenario=spec.slug, sequences=sequences, config=config, config_sha256=config_digest(config))
 
 
-@router.post("/runs", status_code=202, response_model=RunOut,
-             responses={200: {"description": "replay of an Idempotency-Key"}})
-def submit_run(body: RunCreate, svc: ServicesDep, token: TokenDep,
-               idempotency_key: IdempotencyKey = None) -> JSONResponse:
+@router.post(
+    "/runs", status_code=202, response_model=RunOut, responses={200: {"description": "replay of an Idempotency-Key"}}
+)
+def submit_run(
+    body: RunCreate, svc: ServicesDep, token: TokenDep, idempotency_key: IdempotencyKey = None
+) -> JSONResponse:
     """Submit an engine config (preset or complete config, plus overrides) on a scenario or some of its sequences."""
     try:
         with session_scope(svc.factory) as s:

@@ -1,4 +1,5 @@
 """Health and scenarios: what the service serves and which sequences have their data here."""
+
 from __future__ import annotations
 
 from fastapi import APIRouter
@@ -23,11 +24,19 @@ def health(session: SessionDep) -> dict:
 
 def _scenario_out(svc: Services, session: Session, spec: ScenarioSpec) -> ScenarioOut:
     return ScenarioOut(
-        slug=spec.slug, title=spec.title, dataset=spec.dataset, synthetic=spec.synthetic is not None,
+        slug=spec.slug,
+        title=spec.title,
+        dataset=spec.dataset,
+        synthetic=spec.synthetic is not None,
         columns=[column_out(c) for c in spec.columns],
-        sequences=[SequenceOut(slug=q.slug, path=q.path,
-                               available=datasets.sequence_dir(session, svc.settings, spec, q.slug) is not None)
-                   for q in spec.sequences],
+        sequences=[
+            SequenceOut(
+                slug=q.slug,
+                path=q.path,
+                available=datasets.sequence_dir(session, svc.settings, spec, q.slug) is not None,
+            )
+            for q in spec.sequences
+        ],
     )
 
 

@@ -3,6 +3,7 @@
 Everything the pages load is served by this app (no CDN): `include_pages` mounts web/static next to them;
 the scripts there add live progress, plots and the mesh viewer to pages that work without them.
 """
+
 from __future__ import annotations
 
 from fastapi import FastAPI

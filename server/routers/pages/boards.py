@@ -3,6 +3,7 @@
 The board comes from the service's shared cache (`Services.boards`, server/leaderboard.py: ranking, marks,
 top-5 marks); this module only filters, orders and pages it for display.
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
@@ -18,8 +19,20 @@ from server.db import session_scope
 from server.deps import PageNumber
 from server.errors import BadRequest
 from server.leaderboard import column_out
-from server.routers.pages.common import (ACTIVE_FILTER, EXTERNAL, Identity, Page, count, identity, page_url, render,
-                                         run_rows, runs_query, services, unknown_scenario)
+from server.routers.pages.common import (
+    ACTIVE_FILTER,
+    EXTERNAL,
+    Identity,
+    Page,
+    count,
+    identity,
+    page_url,
+    render,
+    run_rows,
+    runs_query,
+    services,
+    unknown_scenario,
+)
 from server.schemas import LeaderboardRow, MetricOut
 
 BOARD_PAGE_SIZE = 100
@@ -38,8 +51,17 @@ class BoardItem:
 def _grouped_order(item: BoardItem) -> tuple:
     """The paper's row order: by G, then F (external results last), then structure, dims, submission time."""
     i = item.identity
-    return (i.g_label == EXTERNAL, position(RENDERER_ORDER, i.g_label), i.g_label, position(FIELD_ORDER, i.f_label),
-            i.f_label, i.structure_label, i.dims, item.row.created_at, item.row.run_id)
+    return (
+        i.g_label == EXTERNAL,
+        position(RENDERER_ORDER, i.g_label),
+        i.g_label,
+        position(FIELD_ORDER, i.f_label),
+        i.f_label,
+        i.structure_label,
+        i.dims,
+        item.row.created_at,
+        item.row.run_id,
+    )
 
 
 # the columns a board sorts by besides its metrics
@@ -83,8 +105,12 @@ FILTER_ORDERS = {"g": RENDERER_ORDER, "f": FIELD_ORDER, "structure": STRUCTURE_O
 
 
 def _filter_value(item: BoardItem, name: str) -> str:
-    return {"g": item.identity.g_label, "f": item.identity.f_label, "structure": item.identity.structure_label,
-            "kind": item.row.kind}[name]
+    return {
+        "g": item.identity.g_label,
+        "f": item.identity.f_label,
+        "structure": item.identity.structure_label,
+        "kind": item.row.kind,
+    }[name]
 
 
 def _filter_options(items: list[BoardItem]) -> list[tuple[str, str, list[str]]]:
@@ -117,8 +143,16 @@ def _column_groups(columns: Sequence[MetricOut]) -> list[tuple[str, int]]:
 
 @router.get("/scenarios/{slug}", response_class=HTMLResponse)
 def scenario_board(
-    request: Request, slug: str, sort: str = "", order: str = "asc", g: str = "", f: str = "", structure: str = "",
-    kind: str = "", per_sequence: str = "", page: PageNumber = 1,
+    request: Request,
+    slug: str,
+    sort: str = "",
+    order: str = "asc",
+    g: str = "",
+    f: str = "",
+    structure: str = "",
+    kind: str = "",
+    per_sequence: str = "",
+    page: PageNumber = 1,
 ) -> HTMLResponse:
     """A scenario's leaderboard in the layout of the paper's Table 3 (lab) or 4 (practical)."""
     svc = services(request)
@@ -129,13 +163,17 @@ def scenario_board(
     directions = {c.key: c.direction for c in columns}
     sortable = [*TEXT_SORTS, *directions]
     if sort and sort not in sortable:
-        raise BadRequest(f"sort={sort!r} is not a column of this board; sort by one of: {', '.join(sortable)}",
-                         title="Unknown sort column")
+        raise BadRequest(
+            f"sort={sort!r} is not a column of this board; sort by one of: {', '.join(sortable)}",
+            title="Unknown sort column",
+        )
     if order not in ("asc", "desc"):
         raise BadRequest(f"order={order!r}: use asc or desc", title="Unknown sort order")
     if per_sequence and per_sequence not in directions:
-        raise BadRequest(f"per_sequence={per_sequence!r} is not a metric of this board; use one of: "
-                         f"{', '.join(directions)}", title="Unknown metric")
+        raise BadRequest(
+            f"per_sequence={per_sequence!r} is not a metric of this board; use one of: {', '.join(directions)}",
+            title="Unknown metric",
+        )
     with session_scope(svc.factory) as session:
         board = svc.boards.board(session, spec)
         in_progress_query = runs_query(slug, ACTIVE_FILTER)
@@ -143,19 +181,31 @@ def scenario_board(
         in_progress = run_rows(session, in_progress_query.order_by(models.Run.id.desc()).limit(IN_PROGRESS_SHOWN))
     items = [BoardItem(row, identity(row.labels, row.kind)) for row in board.rows]
     chosen = {"g": g, "f": f, "structure": structure, "kind": kind}
-    shown = sort_board([it for it in items if all(not v or _filter_value(it, k) == v for k, v in chosen.items())],
-                       sort or None, order)
+    shown = sort_board(
+        [it for it in items if all(not v or _filter_value(it, k) == v for k, v in chosen.items())], sort or None, order
+    )
     current = Page(page, BOARD_PAGE_SIZE, len(shown), lambda n: page_url(request, page=n))
-    rows = shown[current.offset:current.offset + current.size]
+    rows = shown[current.offset : current.offset + current.size]
     if not sort:
         _mark_groups(rows)
     api = f"/api/v1/leaderboards/{slug}"
     return render(
-        request, "board.html", scenario=spec, columns=columns, column_groups=_column_groups(columns), rows=rows,
-        grouped=not sort, filters=_filter_options(items), chosen=chosen, filtered=any(chosen.values()),
-        board_size=len(items), page=current, sort=BoardSort(sort or None, order, directions, request),
+        request,
+        "board.html",
+        scenario=spec,
+        columns=columns,
+        column_groups=_column_groups(columns),
+        rows=rows,
+        grouped=not sort,
+        filters=_filter_options(items),
+        chosen=chosen,
+        filtered=any(chosen.values()),
+        board_size=len(items),
+        page=current,
+        sort=BoardSort(sort or None, order, directions, request),
         per_sequence=next((c for c in columns if c.key == per_sequence), None),
         marks_third=any(c.marked_ranks >= 3 for c in columns),
         exports={"csv": f"{api}?format=csv", "latex": f"{api}?format=latex", "json": api},
-        in_progress=in_progress, in_progress_more=max(0, in_progress_total - len(in_progress)),
+        in_progress=in_progress,
+        in_progress_more=max(0, in_progress_total - len(in_progress)),
     )

@@ -3,6 +3,7 @@
 Every list that grows is paged on the server and every view is a plain GET with its state in the query
 string, so each one is linkable and works without JavaScript.
 """
+
 from __future__ import annotations
 
 import math
@@ -108,8 +109,12 @@ def identity(labels: Mapping[str, str], kind: str) -> Identity:
     if kind == EXTERNAL:
         return Identity(EXTERNAL, EXTERNAL, "–", "–")
     structure = labels.get("structure", "-")
-    return Identity(labels.get("renderer", "?"), labels.get("representation", "?"),
-                    "–" if structure == "-" else structure, labels.get("dims", "–").replace("x", "×"))
+    return Identity(
+        labels.get("renderer", "?"),
+        labels.get("representation", "?"),
+        "–" if structure == "-" else structure,
+        labels.get("dims", "–").replace("x", "×"),
+    )
 
 
 @dataclass
@@ -135,11 +140,20 @@ class RunRow:
 
 def run_rows(session: Session, query: Select) -> list[RunRow]:
     rows = session.execute(
-        query.with_only_columns(models.Run.id, models.Submission.method_name, models.Submission.kind,
-                                models.Scenario.slug, models.Run.status, models.Run.queued_at, models.Run.finished_at)
+        query.with_only_columns(
+            models.Run.id,
+            models.Submission.method_name,
+            models.Submission.kind,
+            models.Scenario.slug,
+            models.Run.status,
+            models.Run.queued_at,
+            models.Run.finished_at,
+        )
     ).all()
-    return [RunRow(run_id, method, kind, scenario, RunStatus(status), queued, finished)
-            for run_id, method, kind, scenario, status, queued, finished in rows]
+    return [
+        RunRow(run_id, method, kind, scenario, RunStatus(status), queued, finished)
+        for run_id, method, kind, scenario, status, queued, finished in rows
+    ]
 
 
 def runs_query(scenario: str | None = None, status: str | None = None) -> Select:

@@ -1,4 +1,5 @@
 """Two or more runs of one scenario side by side, metric by metric, against the first one."""
+
 from __future__ import annotations
 
 import json
@@ -39,8 +40,7 @@ def config_differences(configs: Sequence[Mapping[str, Any] | None]) -> list[tupl
     return rows
 
 
-def compare_cells(values: Sequence[float | None], failed: Sequence[bool], direction: str,
-                  precision: int) -> list[dict]:
+def compare_cells(values: Sequence[float | None], failed: Sequence[bool], direction: str, precision: int) -> list[dict]:
     """Each run's value against the first run's, at display precision: better / worse / equal, and the delta."""
     reference = values[0]
     cells = []
@@ -60,19 +60,31 @@ def compare(request: Request, run: Annotated[list[int], Query()] = []) -> HTMLRe
     """Two or more runs of one scenario side by side, metric by metric, against the first one."""
     svc = services(request)
     if len(set(run)) < 2:
-        raise BadRequest("Compare needs at least two different runs: tick them on a scenario board, or open "
-                         "/compare?run=1&run=2.", title="Pick two runs")
+        raise BadRequest(
+            "Compare needs at least two different runs: tick them on a scenario board, or open /compare?run=1&run=2.",
+            title="Pick two runs",
+        )
     with session_scope(svc.factory) as session:
         loaded = [load_run(session, run_id) for run_id in dict.fromkeys(run)]
         scenarios = {r.submission.scenario.slug for r in loaded}
         if len(scenarios) > 1:
-            raise BadRequest(f"These runs belong to different scenarios ({', '.join(sorted(scenarios))}); compare "
-                             "runs of one scenario.", title="Different scenarios")
+            raise BadRequest(
+                f"These runs belong to different scenarios ({', '.join(sorted(scenarios))}); compare "
+                "runs of one scenario.",
+                title="Different scenarios",
+            )
         outs = [run_out(r) for r in loaded]
         per_run = [{res.sequence.slug: res for res in r.results} for r in loaded]
         configs = [r.submission.config for r in loaded]
-        views = [{"id": o.id, "method_name": o.method_name, "status": o.status,
-                  "identity": identity(describe_config(c), o.kind)} for o, c in zip(outs, configs)]
+        views = [
+            {
+                "id": o.id,
+                "method_name": o.method_name,
+                "status": o.status,
+                "identity": identity(describe_config(c), o.kind),
+            }
+            for o, c in zip(outs, configs)
+        ]
     spec = svc.manifest.get(outs[0].scenario)
     if spec is None:
         raise BadRequest(f"scenario {outs[0].scenario!r} is no longer in the manifest", title="Unknown scenario")
@@ -91,10 +103,25 @@ def compare(request: Request, run: Annotated[list[int], Query()] = []) -> HTMLRe
         else:
             continue
         for n, column in enumerate(columns):
-            metric_rows.append({
-                "key": column.key, "label": column.label, "unit": column.unit, "direction": column.direction,
-                "precision": column.precision, "sequence": sequence, "first_of_sequence": n == 0,
-                "cells": compare_cells([v.get(column.key) for v in values], failed, column.direction, column.precision),
-            })
-    return render(request, "compare.html", scenario=spec, runs=views, metric_rows=metric_rows,
-                  config_rows=config_differences(configs))
+            metric_rows.append(
+                {
+                    "key": column.key,
+                    "label": column.label,
+                    "unit": column.unit,
+                    "direction": column.direction,
+                    "precision": column.precision,
+                    "sequence": sequence,
+                    "first_of_sequence": n == 0,
+                    "cells": compare_cells(
+                        [v.get(column.key) for v in values], failed, column.direction, column.precision
+                    ),
+                }
+            )
+    return render(
+        request,
+        "compare.html",
+        scenario=spec,
+        runs=views,
+        metric_rows=metric_rows,
+        config_rows=config_differences(configs),
+    )

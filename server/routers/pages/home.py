@@ -1,4 +1,5 @@
 """The home page: the scenarios, the latest runs with live status, and how to submit."""
+
 from __future__ import annotations
 
 import json
@@ -20,13 +21,21 @@ router = APIRouter(include_in_schema=False)
 
 def _curl_examples(request: Request, scenario: str) -> tuple[str, str]:
     base = str(request.base_url).rstrip("/")
-    body = json.dumps({"method_name": "Dense grid, SDF(direct)", "scenario": scenario, "preset": "quick",
-                       "overrides": ["field.type=dense", "renderer.type=sdf_direct"]})
+    body = json.dumps(
+        {
+            "method_name": "Dense grid, SDF(direct)",
+            "scenario": scenario,
+            "preset": "quick",
+            "overrides": ["field.type=dense", "renderer.type=sdf_direct"],
+        }
+    )
     json_header = '-H "Content-Type: application/json"'
     validate = f"curl -sS -X POST {base}/api/v1/runs/validate {json_header} \\\n  -d {shlex.quote(body)}"
-    submit = (f"curl -sS -X POST {base}/api/v1/runs {json_header} \\\n"
-              f"  -H \"Authorization: Bearer $NERFSLAM_TOKEN\" -H \"Idempotency-Key: $(uuidgen)\" \\\n"
-              f"  -d {shlex.quote(body)}")
+    submit = (
+        f"curl -sS -X POST {base}/api/v1/runs {json_header} \\\n"
+        f'  -H "Authorization: Bearer $NERFSLAM_TOKEN" -H "Idempotency-Key: $(uuidgen)" \\\n'
+        f"  -d {shlex.quote(body)}"
+    )
     return validate, submit
 
 
@@ -36,17 +45,37 @@ def home(request: Request) -> HTMLResponse:
     svc = services(request)
     with session_scope(svc.factory) as session:
         per_scenario = (models.Scenario.slug, func.count(models.Run.id))
-        ranked = dict(session.execute(
-            runs_query().where(models.Run.is_current.is_(True), models.Run.status.in_(RANKED))
-            .group_by(models.Scenario.slug).with_only_columns(*per_scenario)
-        ).all())
-        active = dict(session.execute(
-            runs_query(status=ACTIVE_FILTER).group_by(models.Scenario.slug).with_only_columns(*per_scenario)
-        ).all())
+        ranked = dict(
+            session.execute(
+                runs_query()
+                .where(models.Run.is_current.is_(True), models.Run.status.in_(RANKED))
+                .group_by(models.Scenario.slug)
+                .with_only_columns(*per_scenario)
+            ).all()
+        )
+        active = dict(
+            session.execute(
+                runs_query(status=ACTIVE_FILTER).group_by(models.Scenario.slug).with_only_columns(*per_scenario)
+            ).all()
+        )
         latest = run_rows(session, runs_query().order_by(models.Run.id.desc()).limit(LATEST_RUNS_SHOWN))
-    scenarios = [{"slug": s.slug, "title": s.title, "sequences": [q.slug for q in s.sequences],
-                  "ranked": ranked.get(s.slug, 0), "active": active.get(s.slug, 0)}
-                 for s in svc.manifest.scenarios]
+    scenarios = [
+        {
+            "slug": s.slug,
+            "title": s.title,
+            "sequences": [q.slug for q in s.sequences],
+            "ranked": ranked.get(s.slug, 0),
+            "active": active.get(s.slug, 0),
+        }
+        for s in svc.manifest.scenarios
+    ]
     validate, submit = _curl_examples(request, "demo-lab")
-    return render(request, "home.html", scenarios=scenarios, latest_runs=latest, curl_validate=validate,
-                  curl_submit=submit, token_command="NERFSLAM_DATA_DIR=/path/to/data nerfslam tokens create --name my-lab")
+    return render(
+        request,
+        "home.html",
+        scenarios=scenarios,
+        latest_runs=latest,
+        curl_validate=validate,
+        curl_submit=submit,
+        token_command="NERFSLAM_DATA_DIR=/path/to/data nerfslam tokens create --name my-lab",
+    )

@@ -1,5 +1,6 @@
 """The runs list and a run's page: config, timeline with live progress, per-sequence results and errors,
 plots from the stored artifacts, the mesh viewer, downloads."""
+
 from __future__ import annotations
 
 import json
@@ -22,8 +23,18 @@ from server.errors import BadRequest, NotFound
 from server.leaderboard import column_out, describe_config
 from server.lifecycle import TERMINAL, RunStatus
 from server.mesh_preview import mesh_for_display
-from server.routers.pages.common import (ACTIVE_FILTER, Page, count, identity, page_url, render, run_rows, runs_query,
-                                         services, unknown_scenario)
+from server.routers.pages.common import (
+    ACTIVE_FILTER,
+    Page,
+    count,
+    identity,
+    page_url,
+    render,
+    run_rows,
+    runs_query,
+    services,
+    unknown_scenario,
+)
 from server.runs import run_out
 from server.services import Services
 
@@ -31,8 +42,10 @@ RUNS_PAGE_SIZE = 50
 LOG_TAIL_LINES = 200
 # why a trajectory is drawn without ground truth
 NO_GROUND_TRUTH = "trajectory: drawn as estimated; this sequence has no ground-truth poses"
-NOT_ALIGNED = ("trajectory: drawn as estimated, without ground truth; this run was stored before aligned "
-               "trajectories were recorded (rerun it to see them)")
+NOT_ALIGNED = (
+    "trajectory: drawn as estimated, without ground truth; this run was stored before aligned "
+    "trajectories were recorded (rerun it to see them)"
+)
 
 router = APIRouter(include_in_schema=False)
 
@@ -43,16 +56,25 @@ def runs_list(request: Request, scenario: str = "", status: str = "", page: Page
     svc = services(request)
     statuses = [ACTIVE_FILTER, *RunStatus]
     if status and status not in statuses:
-        raise BadRequest(f"status={status!r} is not a run status; use one of: {', '.join(statuses)} "
-                         "(or leave it empty for all)", title="Unknown status")
+        raise BadRequest(
+            f"status={status!r} is not a run status; use one of: {', '.join(statuses)} (or leave it empty for all)",
+            title="Unknown status",
+        )
     if scenario and svc.manifest.get(scenario) is None:
         raise unknown_scenario(svc, scenario)
     with session_scope(svc.factory) as session:
         query = runs_query(scenario or None, status or None)
         current = Page(page, RUNS_PAGE_SIZE, count(session, query), lambda n: page_url(request, page=n))
         rows = run_rows(session, query.order_by(models.Run.id.desc()).offset(current.offset).limit(current.size))
-    return render(request, "runs.html", runs=rows, page=current, statuses=statuses,
-                  scenario_slugs=[s.slug for s in svc.manifest.scenarios], chosen={"scenario": scenario, "status": status})
+    return render(
+        request,
+        "runs.html",
+        runs=rows,
+        page=current,
+        statuses=statuses,
+        scenario_slugs=[s.slug for s in svc.manifest.scenarios],
+        chosen={"scenario": scenario, "status": status},
+    )
 
 
 def _log_tail(svc: Services, artifact: models.Artifact | None) -> dict | None:
@@ -68,7 +90,9 @@ def _log_tail(svc: Services, artifact: models.Artifact | None) -> dict | None:
 
 def load_run(session: Session, run_id: int) -> models.Run:
     run = session.scalar(
-        select(models.Run).where(models.Run.id == run_id).options(
+        select(models.Run)
+        .where(models.Run.id == run_id)
+        .options(
             selectinload(models.Run.submission).selectinload(models.Submission.scenario),
             selectinload(models.Run.results).selectinload(models.SequenceResult.sequence),
             selectinload(models.Run.progress).selectinload(models.Progress.sequence),
@@ -93,32 +117,53 @@ def run_page(request: Request, run_id: RunId) -> HTMLResponse:
         sequences = []
         for seq in out.sequences:
             result = results.get(seq.sequence)
-            sequences.append({
-                "slug": seq.sequence, "status": seq.status, "error": seq.error,
-                "failed": seq.status == SequenceStatus.FAILED,
-                "metric_values": result.metrics.model_dump() if result else {},
-                "log_tail": _log_tail(svc, artifacts.get((seq.sequence, "log"))) if seq.error else None,
-            })
+            sequences.append(
+                {
+                    "slug": seq.sequence,
+                    "status": seq.status,
+                    "error": seq.error,
+                    "failed": seq.status == SequenceStatus.FAILED,
+                    "metric_values": result.metrics.model_dump() if result else {},
+                    "log_tail": _log_tail(svc, artifacts.get((seq.sequence, "log"))) if seq.error else None,
+                }
+            )
     spec = svc.manifest.get(out.scenario)
     detail = []
     for seq in out.sequences:
         kinds = sorted(kind for (slug, kind) in artifacts if slug == seq.sequence)
         if not kinds:
             continue
-        detail.append({
-            "slug": seq.sequence,
-            "plots_url": f"/runs/{run_id}/sequences/{seq.sequence}/plots.json",
-            "mesh_url": f"/runs/{run_id}/sequences/{seq.sequence}/mesh.ply" if "mesh" in kinds else None,
-            "downloads": [{"kind": k, "url": f"/api/v1/runs/{run_id}/artifacts/{seq.sequence}/{k}",
-                           "bytes": artifacts[(seq.sequence, k)].bytes} for k in kinds],
-        })
+        detail.append(
+            {
+                "slug": seq.sequence,
+                "plots_url": f"/runs/{run_id}/sequences/{seq.sequence}/plots.json",
+                "mesh_url": f"/runs/{run_id}/sequences/{seq.sequence}/mesh.ply" if "mesh" in kinds else None,
+                "downloads": [
+                    {
+                        "kind": k,
+                        "url": f"/api/v1/runs/{run_id}/artifacts/{seq.sequence}/{k}",
+                        "bytes": artifacts[(seq.sequence, k)].bytes,
+                    }
+                    for k in kinds
+                ],
+            }
+        )
     terminal = out.status in TERMINAL
-    timeline = [(RunStatus.QUEUED.value, out.queued_at), ("started", out.started_at),
-                (out.status.value if terminal else "finished", out.finished_at)]
+    timeline = [
+        (RunStatus.QUEUED.value, out.queued_at),
+        ("started", out.started_at),
+        (out.status.value if terminal else "finished", out.finished_at),
+    ]
     return render(
-        request, "run.html", run=out, terminal=terminal,
-        identity=identity(describe_config(config), out.kind), columns=[column_out(c) for c in spec.columns] if spec else [],
-        sequences=sequences, detail_sequences=detail, timeline=timeline,
+        request,
+        "run.html",
+        run=out,
+        terminal=terminal,
+        identity=identity(describe_config(config), out.kind),
+        columns=[column_out(c) for c in spec.columns] if spec else [],
+        sequences=sequences,
+        detail_sequences=detail,
+        timeline=timeline,
         config_json=json.dumps(config, indent=2) if config else None,
     )
 
@@ -130,14 +175,18 @@ def run_config(request: Request, run_id: RunId) -> Response:
         config = load_run(session, run_id).submission.config
     if not config:
         raise NotFound(f"run {run_id} is an external submission: it has no engine config")
-    return Response(json.dumps(config, indent=2), media_type="application/json",
-                    headers={"Content-Disposition": f'attachment; filename="run-{run_id}-config.json"'})
+    return Response(
+        json.dumps(config, indent=2),
+        media_type="application/json",
+        headers={"Content-Disposition": f'attachment; filename="run-{run_id}-config.json"'},
+    )
 
 
 def _sequence_files(svc: Services, session: Session, run_id: int, sequence: str) -> dict[str, Path]:
     """kind -> stored file of one sequence of a run."""
     artifacts = session.scalars(
-        select(models.Artifact).join(models.Sequence)
+        select(models.Artifact)
+        .join(models.Sequence)
         .where(models.Artifact.run_id == run_id, models.Sequence.slug == sequence)
     )
     return {a.kind: svc.store.path(a.relpath) for a in artifacts}
@@ -200,8 +249,14 @@ def estimate_plot(trajectory_path: Path) -> dict[str, Any]:
     stamps, poses = read_trajectory(trajectory_path)
     xyz = poses[:, :3, 3]
     a, b = top_view_axes(xyz)
-    return {"axes": ["xyz"[a], "xyz"[b]], "frames": _floats(stamps), "gt": None,
-            "estimate": [_floats(xyz[:, a]), _floats(xyz[:, b])], "error_cm": None, "ate_rmse_cm": None}
+    return {
+        "axes": ["xyz"[a], "xyz"[b]],
+        "frames": _floats(stamps),
+        "gt": None,
+        "estimate": [_floats(xyz[:, a]), _floats(xyz[:, b])],
+        "error_cm": None,
+        "ate_rmse_cm": None,
+    }
 
 
 @router.get("/runs/{run_id}/sequences/{sequence}/plots.json")
