@@ -20,7 +20,7 @@ from engine.results import SequenceStatus
 from server import models, ranking
 from server.lifecycle import RANKED, WITH_NUMBERS
 from server.scenarios import Column, ScenarioSpec
-from server.schemas import LeaderboardCell, LeaderboardOut, LeaderboardRow, MetricOut
+from server.schemas import LeaderboardCell, LeaderboardOut, LeaderboardRow, MetricOut, SubmissionKind
 
 BoardFormat = Literal["json", "csv", "latex"]
 
@@ -132,7 +132,7 @@ def build_board(session: Session, spec: ScenarioSpec, sequence_slug: str | None 
 
 def group_of(row: LeaderboardRow) -> str:
     """The paper groups board rows by G; external results form their own group."""
-    return row.labels.get("renderer", "external" if row.kind == "external" else "unknown")
+    return row.labels.get("renderer", SubmissionKind.EXTERNAL if row.kind == SubmissionKind.EXTERNAL else "unknown")
 
 
 def _fmt(value: float | None, precision: int) -> str:

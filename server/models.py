@@ -16,7 +16,7 @@ from sqlalchemy.engine import Dialect
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 from sqlalchemy.types import TypeDecorator
 
-from engine.results import SequenceSummary
+from engine.results import SequenceSummary, Stage
 from server.db import utcnow
 
 # stable constraint names so Alembic diffs are the same on SQLite and PostgreSQL
@@ -42,7 +42,7 @@ class SummaryJSON(TypeDecorator):
             raise TypeError(
                 f"sequence_result.metrics takes an engine.results.SequenceSummary, not {type(value).__name__}"
             )
-        return value.model_dump(mode="json")
+        return value.model_dump(mode="json", exclude_unset=True)  # what metrics.json holds, key for key
 
     def process_result_value(self, value: Any, dialect: Dialect) -> SequenceSummary | None:
         return None if value is None else SequenceSummary.model_validate(value)
@@ -106,7 +106,7 @@ class Submission(Base):
     id: Mapped[int] = mapped_column(primary_key=True)
     scenario_id: Mapped[int] = mapped_column(ForeignKey("scenario.id"))
     token_id: Mapped[int] = mapped_column(ForeignKey("api_token.id"))
-    kind: Mapped[str] = mapped_column(String(16))  # "engine" | "external"
+    kind: Mapped[str] = mapped_column(String(16))  # server.schemas.SubmissionKind
     method_name: Mapped[str] = mapped_column(String(200))
     description: Mapped[str] = mapped_column(Text, default="")
     preset: Mapped[str | None] = mapped_column(String(64))
@@ -192,7 +192,7 @@ class Progress(Base):
     sequence_id: Mapped[int] = mapped_column(ForeignKey("sequence.id"))
     frames_done: Mapped[int] = mapped_column(Integer, default=0)  # engine.results.Progress.frames_done: 1..total
     total: Mapped[int] = mapped_column(Integer, default=0)
-    stage: Mapped[str] = mapped_column(String(32), default="init")
+    stage: Mapped[str] = mapped_column(String(32), default=Stage.INIT)  # engine.results.Stage
     loss: Mapped[float | None] = mapped_column(Float)
     ate_cm: Mapped[float | None] = mapped_column(Float)
     updated_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)

@@ -19,7 +19,7 @@ from server.configs import config_digest, resolve_config
 from server.errors import Conflict, NotFound
 from server.lifecycle import RunStatus, SequenceActivity
 from server.scenarios import Manifest, ScenarioSpec
-from server.schemas import RunCreate, RunOut, SequenceProgressOut
+from server.schemas import RunCreate, RunOut, SequenceProgressOut, SubmissionKind
 from server.settings import Settings
 
 
@@ -108,7 +108,7 @@ def create_engine_run(
         token,
         key,
         payload,
-        kind="engine",
+        kind=SubmissionKind.ENGINE,
         method_name=body.method_name,
         description=body.description,
         preset=body.preset,
@@ -137,7 +137,7 @@ def create_external_run(
         token,
         key,
         payload,
-        kind="external",
+        kind=SubmissionKind.EXTERNAL,
         method_name=method_name,
         description=description,
         sequence_slugs=sequences,

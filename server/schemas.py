@@ -3,13 +3,21 @@
 from __future__ import annotations
 
 from datetime import datetime
+from enum import StrEnum
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from engine.results import SequenceStatus, SequenceSummary
+from engine.results import SequenceStatus, SequenceSummary, Stage
 from server.lifecycle import RunStatus, SequenceActivity
 from server.scenarios import SLUG
+
+
+class SubmissionKind(StrEnum):
+    """Where a submission's results come from."""
+
+    ENGINE = "engine"  # an engine config, run by the worker
+    EXTERNAL = "external"  # another system's meshes and trajectories, scored by the worker
 
 
 class _Request(BaseModel):
@@ -79,7 +87,7 @@ class SequenceProgressOut(BaseModel):
     status: SequenceStatus | SequenceActivity  # a stored result's status, else pending / running
     frames_done: int | None = Field(None, description="frames processed so far, 1..total (while running)")
     total: int | None = None
-    stage: str | None = None
+    stage: Stage | None = None
     loss: float | None = None
     ate_cm: float | None = None
     error: str | None = None
@@ -95,7 +103,7 @@ class RunOut(BaseModel):
     cancel_requested: bool
     claim_count: int
     scenario: str
-    kind: Literal["engine", "external"]
+    kind: SubmissionKind
     method_name: str
     description: str
     preset: str | None
@@ -145,7 +153,7 @@ class LeaderboardRow(BaseModel):
     run_id: int
     submission_id: int
     method_name: str
-    kind: Literal["engine", "external"]
+    kind: SubmissionKind
     labels: dict[str, str]  # what the config says the method is: renderer, representation, structure
     top_mark: int | None
     cells: dict[str, LeaderboardCell]

@@ -38,6 +38,7 @@ from server import datasets, lifecycle, models
 from server.db import changed, session_scope, utcnow
 from server.lifecycle import Claim, ClaimLost, RunStatus
 from server.scenarios import Manifest, ScenarioSpec
+from server.schemas import SubmissionKind
 from server.settings import Settings
 from server.storage import ARTIFACT_KINDS, ArtifactStore, file_digest
 
@@ -161,7 +162,8 @@ def ensure_synthetic(settings: Settings, spec: ScenarioSpec, sequence_slug: str)
     return find_sequences(final)[0]  # the replica layout keeps the scene one folder down, beside its mesh
 
 
-def _failed(slug: str, error: str, files: dict[str, Path]) -> Evaluated:
+def failed_result(slug: str, error: str, files: dict[str, Path]) -> Evaluated:
+    """A sequence that raised: stored like any other result, its summary holding only the status and error."""
     summary = SequenceSummary(sequence=slug, status=SequenceStatus.FAILED, error=error).model_dump(mode="json")
     return Evaluated(SequenceStatus.FAILED, error, summary, files)
 
@@ -280,7 +282,7 @@ def _run_one(
         if sequence_dir is None:
             raise FileNotFoundError(f"dataset {spec.dataset!r} is no longer registered or lacks {slug!r}")
         sequence = open_sequence(sequence_dir)
-        if kind == "external":
+        if kind == SubmissionKind.EXTERNAL:
             return evaluate_external(
                 sequence,
                 uploads[(slug, "mesh")],
@@ -305,4 +307,4 @@ def _run_one(
         out_dir.mkdir(parents=True, exist_ok=True)
         log_path = out_dir / ARTIFACT_KINDS["log"].filename
         log_path.write_text(traceback.format_exc())
-        return _failed(slug, f"{type(exc).__name__}: {exc}", {"log": log_path})
+        return failed_result(slug, f"{type(exc).__name__}: {exc}", {"log": log_path})

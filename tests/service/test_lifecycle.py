@@ -83,7 +83,7 @@ def test_a_failed_sequence_is_stored_as_a_complete_summary(api: Api, tiny_root: 
     log.parent.mkdir(parents=True)
     log.write_text("Traceback ...\n")
     pipeline.store_sequence_result(
-        factory, store, claim, seq_id, pipeline._failed("plane-a", "OSError: disk", {"log": log})
+        factory, store, claim, seq_id, pipeline.failed_result("plane-a", "OSError: disk", {"log": log})
     )
     assert lifecycle.finish(factory, claim) == RunStatus.FAILED
     (result,) = api.client.get(f"/api/v1/runs/{run_id}/results").json()

@@ -33,7 +33,7 @@ from server.routers.pages.common import (
     services,
     unknown_scenario,
 )
-from server.schemas import LeaderboardRow, MetricOut
+from server.schemas import LeaderboardRow, MetricOut, SubmissionKind
 
 BOARD_PAGE_SIZE = 100
 IN_PROGRESS_SHOWN = 20
@@ -101,7 +101,12 @@ class BoardSort:
 
 
 BOARD_FILTERS = (("g", "𝒢 (rendering)"), ("f", "ℱ (representation)"), ("structure", "Structure"), ("kind", "Source"))
-FILTER_ORDERS = {"g": RENDERER_ORDER, "f": FIELD_ORDER, "structure": STRUCTURE_ORDER, "kind": ["engine", EXTERNAL]}
+FILTER_ORDERS: dict[str, list[str]] = {
+    "g": RENDERER_ORDER,
+    "f": FIELD_ORDER,
+    "structure": STRUCTURE_ORDER,
+    "kind": list(SubmissionKind),
+}
 
 
 def _filter_value(item: BoardItem, name: str) -> str:

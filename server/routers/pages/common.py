@@ -23,10 +23,11 @@ from sqlalchemy.orm import Session
 from server import models
 from server.errors import NotFound
 from server.lifecycle import ACTIVE, TERMINAL, RunStatus
+from server.schemas import SubmissionKind
 from server.services import Services
 
 WEB_DIR = Path(__file__).resolve().parents[3] / "web"
-EXTERNAL = "external"
+EXTERNAL = SubmissionKind.EXTERNAL.value  # what the G and F cells of external results say
 ACTIVE_FILTER = "active"  # the runs filter for queued and running runs together
 
 templates = Jinja2Templates(directory=str(WEB_DIR / "templates"))
@@ -49,6 +50,7 @@ templates.env.filters["when"] = format_when
 templates.env.globals["static"] = lambda path: f"/static/{path}"
 # the status vocabulary for web/static/js/pages.js, from server/lifecycle.py
 templates.env.globals["terminal_statuses"] = sorted(TERMINAL)
+templates.env.globals["external"] = SubmissionKind.EXTERNAL
 
 
 def services(request: Request) -> Services:
