@@ -5,8 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 from engine.config import preset_config
+from engine.metrics.catalog import METRICS
+from engine.results import SequenceStatus
 from server import models
 from server.db import session_scope
+from server.lifecycle import RunStatus
 from tests.service.conftest import Api, make_settings
 
 RUN = {"method_name": "dense quick", "scenario": "tiny", "preset": "quick"}
@@ -192,3 +195,10 @@ def test_external_submission_needs_both_files_per_sequence(api: Api, tiny_root: 
     )
     assert resp.status_code == 422 and [d["field"] for d in resp.json()["detail"]] == ["mesh:plane-b"]
     assert api.counts() == before
+
+
+def test_the_openapi_document_names_the_lifecycle_and_the_summary(api: Api):
+    schemas = api.client.get("/api/v1/openapi.json").json()["components"]["schemas"]
+    assert schemas["RunStatus"]["enum"] == [s.value for s in RunStatus]
+    assert set(schemas["SequenceStatus"]["enum"]) == {s.value for s in SequenceStatus}
+    assert set(METRICS) <= set(schemas["SequenceSummary"]["properties"])  # every catalog key, typed
