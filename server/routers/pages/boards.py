@@ -16,7 +16,7 @@ from fastapi.responses import HTMLResponse
 from engine.labels import FIELD_ORDER, RENDERER_ORDER, STRUCTURE_ORDER, position
 from server import models
 from server.db import session_scope
-from server.deps import PageNumber
+from server.deps import PageNumber, ServicesDep
 from server.errors import BadRequest
 from server.leaderboard import column_out
 from server.routers.pages.common import (
@@ -30,7 +30,6 @@ from server.routers.pages.common import (
     render,
     run_rows,
     runs_query,
-    services,
     unknown_scenario,
 )
 from server.schemas import LeaderboardRow, MetricOut, SubmissionKind
@@ -149,6 +148,7 @@ def _column_groups(columns: Sequence[MetricOut]) -> list[tuple[str, int]]:
 @router.get("/scenarios/{slug}", response_class=HTMLResponse)
 def scenario_board(
     request: Request,
+    svc: ServicesDep,
     slug: str,
     sort: str = "",
     order: str = "asc",
@@ -160,7 +160,6 @@ def scenario_board(
     page: PageNumber = 1,
 ) -> HTMLResponse:
     """A scenario's leaderboard in the layout of the paper's Table 3 (lab) or 4 (practical)."""
-    svc = services(request)
     spec = svc.manifest.get(slug)
     if spec is None:
         raise unknown_scenario(svc, slug)

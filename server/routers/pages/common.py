@@ -24,6 +24,7 @@ from server import models
 from server.errors import NotFound
 from server.lifecycle import ACTIVE, TERMINAL, RunStatus
 from server.schemas import SubmissionKind
+from server.deps import get_services
 from server.services import Services
 
 WEB_DIR = Path(__file__).resolve().parents[3] / "web"
@@ -53,12 +54,8 @@ templates.env.globals["terminal_statuses"] = sorted(TERMINAL)
 templates.env.globals["external"] = SubmissionKind.EXTERNAL
 
 
-def services(request: Request) -> Services:
-    return request.app.state.services
-
-
 def render(request: Request, template: str, status_code: int = 200, **context: Any) -> HTMLResponse:
-    nav = services(request).manifest.scenarios
+    nav = get_services(request).manifest.scenarios
     return templates.TemplateResponse(request, template, {"nav_scenarios": nav, **context}, status_code=status_code)
 
 

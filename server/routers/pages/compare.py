@@ -11,9 +11,10 @@ from fastapi.responses import HTMLResponse
 
 from engine.results import SequenceStatus
 from server.db import session_scope
+from server.deps import ServicesDep
 from server.errors import BadRequest
 from server.leaderboard import column_out, describe_config, score
-from server.routers.pages.common import identity, render, services
+from server.routers.pages.common import identity, render
 from server.routers.pages.runs import load_run
 from server.runs import run_out
 
@@ -56,9 +57,8 @@ def compare_cells(values: Sequence[float | None], failed: Sequence[bool], direct
 
 
 @router.get("/compare", response_class=HTMLResponse)
-def compare(request: Request, run: Annotated[list[int], Query()] = []) -> HTMLResponse:  # noqa: B006 (FastAPI copies it)
+def compare(request: Request, svc: ServicesDep, run: Annotated[list[int], Query()] = []) -> HTMLResponse:  # noqa: B006 (FastAPI copies it)
     """Two or more runs of one scenario side by side, metric by metric, against the first one."""
-    svc = services(request)
     if len(set(run)) < 2:
         raise BadRequest(
             "Compare needs at least two different runs: tick them on a scenario board, or open /compare?run=1&run=2.",

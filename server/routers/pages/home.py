@@ -11,8 +11,9 @@ from sqlalchemy import func
 
 from server import models
 from server.db import session_scope
+from server.deps import ServicesDep
 from server.lifecycle import RANKED
-from server.routers.pages.common import ACTIVE_FILTER, render, run_rows, runs_query, services
+from server.routers.pages.common import ACTIVE_FILTER, render, run_rows, runs_query
 
 LATEST_RUNS_SHOWN = 10
 
@@ -40,9 +41,8 @@ def _curl_examples(request: Request, scenario: str) -> tuple[str, str]:
 
 
 @router.get("/", response_class=HTMLResponse)
-def home(request: Request) -> HTMLResponse:
+def home(request: Request, svc: ServicesDep) -> HTMLResponse:
     """The scenarios, the latest runs with live status, and how to submit."""
-    svc = services(request)
     with session_scope(svc.factory) as session:
         per_scenario = (models.Scenario.slug, func.count(models.Run.id))
         ranked = dict(

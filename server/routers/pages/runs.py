@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session, selectinload
 from engine.results import SequenceStatus
 from server import models
 from server.db import session_scope
-from server.deps import PageNumber, RunId
+from server.deps import PageNumber, RunId, ServicesDep
 from server.errors import BadRequest, NotFound
 from server.leaderboard import column_out, describe_config
 from server.lifecycle import TERMINAL, RunStatus
@@ -32,7 +32,6 @@ from server.routers.pages.common import (
     render,
     run_rows,
     runs_query,
-    services,
     unknown_scenario,
 )
 from server.runs import run_out
@@ -51,9 +50,10 @@ router = APIRouter(include_in_schema=False)
 
 
 @router.get("/runs", response_class=HTMLResponse)
-def runs_list(request: Request, scenario: str = "", status: str = "", page: PageNumber = 1) -> HTMLResponse:
+def runs_list(
+    request: Request, svc: ServicesDep, scenario: str = "", status: str = "", page: PageNumber = 1
+) -> HTMLResponse:
     """Every run, newest first, paged on the server; filters by scenario and status."""
-    svc = services(request)
     statuses = [ACTIVE_FILTER, *RunStatus]
     if status and status not in statuses:
         raise BadRequest(
@@ -105,9 +105,8 @@ def load_run(session: Session, run_id: int) -> models.Run:
 
 
 @router.get("/runs/{run_id}", response_class=HTMLResponse)
-def run_page(request: Request, run_id: RunId) -> HTMLResponse:
+def run_page(request: Request, svc: ServicesDep, run_id: RunId) -> HTMLResponse:
     """Config, timeline with live progress, per-sequence metrics and errors, plots, mesh viewer, downloads."""
-    svc = services(request)
     with session_scope(svc.factory) as session:
         run = load_run(session, run_id)
         out = run_out(run)
@@ -169,9 +168,9 @@ def run_page(request: Request, run_id: RunId) -> HTMLResponse:
 
 
 @router.get("/runs/{run_id}/config.json")
-def run_config(request: Request, run_id: RunId) -> Response:
+def run_config(request: Request, svc: ServicesDep, run_id: RunId) -> Response:
     """The submission's complete engine config as a download."""
-    with session_scope(services(request).factory) as session:
+    with session_scope(svc.factory) as session:
         config = load_run(session, run_id).submission.config
     if not config:
         raise NotFound(f"run {run_id} is an external submission: it has no engine config")
@@ -193,9 +192,8 @@ def _sequence_files(svc: Services, session: Session, run_id: int, sequence: str)
 
 
 @router.get("/runs/{run_id}/sequences/{sequence}/mesh.ply")
-def mesh_preview(request: Request, run_id: RunId, sequence: str) -> Response:
+def mesh_preview(request: Request, svc: ServicesDep, run_id: RunId, sequence: str) -> Response:
     """The sequence's mesh for the viewer: decimated (and cached) when large."""
-    svc = services(request)
     with session_scope(svc.factory) as session:
         path = _sequence_files(svc, session, run_id, sequence).get("mesh")
     if path is None or not path.is_file():
@@ -260,10 +258,9 @@ def estimate_plot(trajectory_path: Path) -> dict[str, Any]:
 
 
 @router.get("/runs/{run_id}/sequences/{sequence}/plots.json")
-def plot_data(request: Request, run_id: RunId, sequence: str) -> JSONResponse:
+def plot_data(request: Request, svc: ServicesDep, run_id: RunId, sequence: str) -> JSONResponse:
     """What the run page plots for one sequence, all read from its stored artifacts: the trajectory (aligned
     by the engine, see `trajectory_plot`) and the curves. `problems` says why something is missing."""
-    svc = services(request)
     with session_scope(svc.factory) as session:
         files = _sequence_files(svc, session, run_id, sequence)
     body: dict[str, Any] = {"trajectory": None, "curves": None, "problems": []}
