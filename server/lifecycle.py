@@ -1,7 +1,9 @@
 """The one owner of a run's lifecycle: its status values and every transition between them.
 
-    queued -> running -> succeeded | partial | failed | cancelled
-       \\-> cancelled        running -(lease expired)-> queued | failed | cancelled
+    queued  --claim-->   running --finish--> succeeded | partial | failed | cancelled
+    queued  --cancel-->  cancelled           (a running run gets the flag; its worker finishes it)
+    running --requeue--> queued | failed | cancelled   (its lease expired: the worker is gone)
+    any finished run --rerun--> a new queued run of the same submission
 
 The API (server/routers), the worker (worker/pipeline.py) and the sweeper (worker/sweeper.py) change a
 run's status only through the functions here. Each is one compare-and-set: an UPDATE whose WHERE clause
