@@ -4,8 +4,8 @@ Both systems run in mapping mode (poses.source gt, tracking off) on the same gen
 mesh is evaluated by engine.metrics.evaluate_run (culled like the ground truth, ICP, 200 k samples).
 Mapping time per input frame = the summed wall time of all mapping work after frame 0 divided by the
 frames after frame 0 (the explicit system maps every frame, the dense grid every 5th); the first frame's
-fit is printed apart. Model size = every optimised tensor. Prints numbers, asserts nothing; the issue
-asks for Acc under 3 cm for the explicit system.
+fit is printed apart. Model size = every optimised tensor. Prints numbers, asserts nothing; the explicit
+system's target is Acc under 3 cm.
 
     .venv/bin/python bench/explicit_vs_dense.py [--frames 30] [--size 160x120] [--workdir DIR]
         [--explicit-set KEY=VALUE ...] [--dense-set KEY=VALUE ...]
@@ -25,8 +25,8 @@ from engine.data.synthetic import generate_scene
 from engine.metrics.evaluate import evaluate_run
 from engine.slam.loop import run_sequence
 
-# CPU-sized settings; everything else is the reference's (explicit: spec 14.8 ScanNet values, T = 5 cm;
-# dense: the paper's protocol)
+# CPU-sized settings; everything else is the reference implementation's (explicit: its ScanNet config,
+# T = 5 cm; dense: the paper's protocol)
 EXPLICIT = [
     "field.type=explicit", "truncation_m=0.05", "mapping.rays=1024",
     "field.min_points=2",  # at 160 x 120 a 10 cm voxel 3 m away holds ~7 depth points (Replica: ~400)

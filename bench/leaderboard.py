@@ -10,8 +10,8 @@ procedural PSNR / Depth L1, tracking and mapping ms and the wall time of the run
 
 With --seeds every combination runs once per seed (only `seed` differs) and the board shows the mean over
 the seeds, followed by each combination's ATE per seed, its mean and standard deviation: one run's ATE
-moves by up to 2 cm with the seed on the synthetic lab loop, so close pairs are ranked by the mean
-(evaluation-and-datasets.md, item 28).
+moves with the seed on the synthetic lab loop (the spread is in docs/benchmarks.md), so close pairs are
+ranked by the mean.
 
 Every run writes its folder (trajectory, mesh, metrics.json, row.json) under WORKDIR/runs; a later call
 prints the cached row instead of running again (--rerun forces it), so a board can be filled by several

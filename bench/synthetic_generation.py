@@ -1,4 +1,4 @@
-"""Wall and CPU time of `generate_scene` for both kinds (default: 100 frames at 320x240, as issue 2 asks).
+"""Wall and CPU time of `generate_scene` for both kinds (default: 100 frames at 320x240).
 
     .venv/bin/python bench/synthetic_generation.py [--frames 100] [--size 320x240] [--seed 0]
 """

@@ -11,8 +11,9 @@ import copy
 from engine.errors import ConfigError
 from engine.labels import FIELD_LABELS, RENDERER_LABELS
 
-# The supplementary's protocol (engine-spec 13.1 / the paper's implementation details). The defaults of
-# ExperimentConfig already are these values; they are spelled out so the preset documents itself.
+# The supplementary's protocol (its Implementation Details; the reference implementation's standard
+# config where the paper is silent). The defaults of ExperimentConfig already are these values; they are
+# spelled out so the preset documents itself.
 PAPER: dict = {
     "field": {"type": "dense", "structure": "coupled_base", "feature_dim": 2, "levels": 2,
               "coarse_cell_m": 0.24, "fine_cell_m": 0.02, "decoder_hidden": 32},
@@ -42,13 +43,12 @@ QUICK: dict = {
 }  # fmt: skip
 # Field keys of `quick` for the types whose keys differ from the dense grid's (the preset's own field is
 # one type, so they cannot sit in QUICK).
-# - The pure MLP's trunk at the paper's 4 x 256 costs about 9x a grid per point (bench/engine_speed.py);
-#   4 x 128 does a quarter of the multiply-adds.
+# - The pure MLP's trunk at the paper's 4 x 256 costs several times a grid per point (docs/benchmarks.md,
+#   "Speed per iteration"); 4 x 128 does a quarter of the multiply-adds.
 # - The MLP's Fourier bandwidth is lowered with quick's resolution, as the grids' fine cell is coarsened
-#   (2 -> 6 cm): at the paper's scale 25 the MLP loses track on the synthetic lab loop (ATE 27 cm); at 10,
-#   with QUICK's 1024 tracking rays and 16 mapping steps, it ends at 1.8-2.7 cm over five seeds (2.7 on the
-#   board's; 2.7-10.8 with the earlier 512 rays and 8 steps), the grids at 1.1-2.6 on seeds
-#   919 and 3 (docs/benchmarks.md).
+#   (2 -> 6 cm): at the paper's scale 25 the MLP loses track on the synthetic lab loop; at 10, with QUICK's
+#   1024 tracking rays and 16 mapping steps, it tracks the loop on every seed tried (the runs are in
+#   docs/benchmarks.md).
 # - The hash table shrinks with the fine cell: quick's 6 cm cells hold 27x fewer vertices than the paper's
 #   2 cm, so a 2^19 table would index a room densely and "Sparse" would be a dense grid; 2^14 keeps the
 #   paper's ratio of table rows to fine-level vertices (2^19 / 27 = 2^14.2), so the fine level is hashed.

@@ -1,7 +1,8 @@
 """Published scene bounds of the paper's sequences, shipped as data in bounds.json.
 
 Readers use the 'benchmark' source: the CVPR 2024 benchmark's own configs where it has them (Replica, whose
-boxes differ from Co-SLAM's and set the grid sizes of engine-spec 11.4), Co-SLAM's everywhere else.
+boxes differ from Co-SLAM's and set the reference implementation's grid sizes, so its published numbers),
+Co-SLAM's everywhere else (docs/protocol.md, "published scene bounds").
 """
 from __future__ import annotations
 

@@ -44,7 +44,7 @@ class DatasetSource:
     archives: tuple[Archive, ...]
 
 
-# The archives the reference names (evaluation-and-datasets.md D.2, D.3, D.5) at their official hosts.
+# The published archives of each dataset (those NICE-SLAM and Co-SLAM use), at their official hosts.
 # None of them publishes a byte size or a checksum (the NeuralRGBD zip is described only as "7.25 GB").
 SOURCES = {
     "replica": DatasetSource("https://cvg-data.inf.ethz.ch/nice-slam/data/", (Archive("Replica.zip"),)),

@@ -15,7 +15,7 @@ import numpy as np
 from engine.data.sequence import DatasetError, Frame, Sequence
 
 UINT16_MAX = 65535
-# depth PNG value / scale = metres, per on-disk format (evaluation-and-datasets.md D.2-D.5)
+# depth PNG value / scale = metres, per on-disk format (each dataset's published convention)
 DEPTH_SCALE = {"replica": 6553.5, "neuralrgbd": 1000.0, "scannet": 1000.0, "tum": 5000.0}
 
 

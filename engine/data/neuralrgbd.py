@@ -1,4 +1,4 @@
-"""NeuralRGBD synthetic scenes (evaluation-and-datasets.md D.3).
+"""NeuralRGBD synthetic scenes as their authors publish them (the paper's Practical scenario, section 3.4).
 
     <scene>/images/img0.png ...            colour (names not zero-padded: natural sort)
     <scene>/depth_filtered/depth0.png ...  input depth (what the system sees), PNG / 1000 = metres

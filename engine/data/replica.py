@@ -1,4 +1,4 @@
-"""Replica in the NICE-SLAM layout (evaluation-and-datasets.md D.2).
+"""Replica in the layout of NICE-SLAM's rendered sequences (the paper's Lab scenario, section 3.4).
 
     <root>/cam_params.json            optional {"camera": {"w", "h", "fx", "fy", "cx", "cy", "scale"}}
     <root>/<scene>_mesh.ply           ground-truth mesh

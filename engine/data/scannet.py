@@ -1,4 +1,4 @@
-"""ScanNet v2 as exported by the official SensReader (evaluation-and-datasets.md D.4).
+"""ScanNet v2 as exported by the official SensReader.
 
     <scene>/color/<i>.jpg         colour (1296x968), resized bilinearly to the depth size
     <scene>/depth/<i>.png         depth, PNG / 1000 = metres (640x480)

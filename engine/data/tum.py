@@ -1,4 +1,4 @@
-"""TUM RGB-D (evaluation-and-datasets.md D.5).
+"""TUM RGB-D, in the layout of its official download.
 
     <seq>/rgb.txt, depth.txt     '#' comments, then "timestamp relative/path" lines
     <seq>/groundtruth.txt        "timestamp tx ty tz qx qy qz qw" (colour optical centre, OpenCV camera,
@@ -97,7 +97,7 @@ def associate(rgb_times: np.ndarray, depth_times: np.ndarray, gt_times: np.ndarr
               max_dt: float = MAX_DT, frame_rate: float = FRAME_RATE) -> np.ndarray:
     """[M, 3] (rgb, depth, gt) indices: for each colour time the nearest depth and ground-truth entries,
     kept when both are strictly closer than `max_dt`; then a kept frame must come more than 1/frame_rate s
-    after the previous kept one (the reference loaders' de-duplication)."""
+    after the previous kept one (the de-duplication of the reference implementation's loaders)."""
     depth_idx, gt_idx = nearest(depth_times, rgb_times), nearest(gt_times, rgb_times)
     close = (np.abs(depth_times[depth_idx] - rgb_times) < max_dt) & (np.abs(gt_times[gt_idx] - rgb_times) < max_dt)
     candidates = np.flatnonzero(close)
@@ -135,8 +135,8 @@ def open_tum(seq_dir: Path, intrinsics: Intrinsics | None = None, distortion: tu
 
     Camera: by default the TUM-published intrinsics and distortion of fr1/fr2/fr3, detected from the folder
     name; pass `intrinsics` (and `distortion`, k1 k2 p1 p2 k3, default none) for any other recording.
-    Pre-processing, with the reference loaders' values as defaults: undistort the colour only (depth is
-    never undistorted), resize colour (bilinear, align_corners=True) and depth (nearest) to `crop_size`
+    Pre-processing, with the reference implementation's loader values as defaults: undistort the colour
+    only (depth is never undistorted), resize colour (bilinear, align_corners=True) and depth (nearest) to `crop_size`
     (H, W) = (384, 512), scaling the intrinsics by the size ratio (0.8), then cut `crop_edge` = 8 pixels
     per side, shifting cx, cy by 8 (368x496 images). `crop_size=None, crop_edge=0` keeps the native images.
     Association: `max_dt` 0.08 s, `frame_rate` 32 (see `associate`).

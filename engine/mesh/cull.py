@@ -1,15 +1,15 @@
 """Evaluation culling: keep only the part of a mesh that the ground-truth cameras could see.
 
-The rule is the "Neural-RGBD/GO-Surf" strategy of neural_slam_eval (`--remove_occlusion --gt_pose`,
-reference evaluation-and-datasets.md A.1-A.3): for every `skip`-th camera, render the z-depth D of the
-uncut mesh itself; a vertex is visible in that view iff it projects into the image
-(0 <= u <= W-1, 0 <= v <= H-1, z > 0) and z < D(floor(v), floor(u)) + eps (a vertex on an empty pixel,
-D = 0, thus only if z < eps). A face is kept iff any of its vertices is visible in some view; vertices no
-kept face uses are dropped, vertex colours are kept.
+The rule is the "Neural-RGBD/GO-Surf" strategy of neural_slam_eval (`--remove_occlusion --gt_pose`; the
+paper's section 3.3 culls after Neural-RGBD; docs/protocol.md, "culling for Acc / Comp"): for every
+`skip`-th camera, render the z-depth D of the uncut mesh itself; a vertex is visible in that view iff it
+projects into the image (0 <= u <= W-1, 0 <= v <= H-1, z > 0) and z < D(floor(v), floor(u)) + eps (a
+vertex on an empty pixel, D = 0, thus only if z < eps). A face is kept iff any of its vertices is visible
+in some view; vertices no kept face uses are dropped, vertex colours are kept.
 
 Depth comes from ray casting (open3d RaycastingScene) instead of pyrender. Ray casting hits triangles
-from both sides, which is what the reference gets by rendering twice with flipped winding. Unlike
-pyrender there is no 10 m far plane (indoor scenes never reach it).
+from both sides, which is what the reference implementation gets by rendering twice with flipped
+winding. Unlike pyrender there is no 10 m far plane (indoor scenes never reach it).
 """
 from __future__ import annotations
 

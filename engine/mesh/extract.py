@@ -1,8 +1,9 @@
-"""Marching-cubes mesh extraction from a field (spec section 10).
+"""Marching-cubes mesh extraction from a field (docs/protocol.md, "meshing").
 
 The raw normalised SDF is sampled on linspace(min, max, N + 1) per axis with N = round(L / voxel), and
 skimage's marching cubes runs at level 0 on the cubes whose 8 corners all have |s| < truncation_units
-(the reference skips the others, so a truncated or unobserved region gives no spurious surface).
+(the reference implementation skips the others, so a truncated or unobserved region gives no spurious
+surface).
 Vertices are in world metres, coloured by the field's colour at the vertices.
 """
 from __future__ import annotations

@@ -10,13 +10,14 @@ from engine.results import Mesh
 
 @torch.no_grad()
 def extract_voxel_mesh(field: ExplicitField, samples: int = 8, chunk: int = 262_144) -> Mesh:
-    """Marching cubes inside every allocated voxel (spec 14.6), the pieces joined into one mesh.
+    """Marching cubes inside every allocated voxel, the pieces joined into one mesh.
 
     Each voxel's SDF is sampled on a samples^3 lattice spanning the voxel, faces included; voxels
     without a sign change are skipped. The lattices of all voxels form one global lattice, and every
     global lattice point is evaluated once, so neighbouring voxels see bit-identical values on their
     shared face, marching cubes puts identical vertices there, and those are merged exactly (the
-    reference keeps them duplicated). Vertex colours come from the colour head at the vertex.
+    reference implementation keeps them duplicated). Vertex colours come from the colour head at the
+    vertex.
     """
     from skimage.measure import marching_cubes
 

@@ -6,5 +6,5 @@
 * `evaluate`: `evaluate_run`, the one entry point that scores a run on a sequence (uses all of the above).
 
 Nothing is imported here: `engine.results` needs only the trajectory writers, and the mesh metrics
-pull in open3d and trimesh (about 2 s of import time).
+pull in open3d and trimesh, which are slow to import.
 """

@@ -22,7 +22,7 @@ def register(sub) -> None:
         "--mode",
         choices=("points", "surface"),
         default="points",
-        help="distance to the other mesh's samples (reference protocol) or to its exact surface",
+        help="distance to the other mesh's samples (the published protocol) or to its exact surface",
     )
     parser.add_argument("--no-icp", dest="icp", action="store_false", help="skip ICP pre-alignment of the mesh")
     parser.add_argument("--no-cull", dest="cull", action="store_false", help="compare the meshes uncut")

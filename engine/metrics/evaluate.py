@@ -42,10 +42,11 @@ def evaluate_run(
     Culling (`cull`): the reconstruction is culled against the ground-truth poses of the evaluated frames
     (those of the trajectory when one is given, else every frame), every second one, 3 cm depth tolerance
     (engine.mesh.cull). The ground-truth mesh is culled with exactly the same views and rule. Protocol
-    choice: a GT culled differently from the reconstruction gives meaningless Comp / Comp% (reference
-    pitfall 2); without virtual cameras, culling both the same way scores only what the cameras saw, for
-    partial (practical) coverage as for full (Replica) coverage. Published Replica numbers use the uncut GT,
-    so Comp there can differ slightly. `cull=False` compares the meshes as given (e.g. a pre-culled GT).
+    choice: a GT culled differently from the reconstruction gives meaningless Comp / Comp% (it scores
+    what the cameras never saw; docs/protocol.md); without virtual cameras, culling both the same way
+    scores only what the cameras saw, for partial (practical) coverage as for full (Replica) coverage.
+    Published Replica numbers use the uncut GT, so Comp there can differ slightly. `cull=False` compares
+    the meshes as given (e.g. a pre-culled GT).
     Raises ValueError (DatasetError for the sequence) naming the problem for any bad input.
     """
     metrics: dict[str, float] = {}

@@ -1,6 +1,6 @@
 """3D reconstruction metrics: accuracy, completion, completion ratio, precision, recall, F-score.
 
-The protocol of neural_slam_eval / NICE-SLAM `eval_recon.py` (reference evaluation-and-datasets.md A.6):
+The protocol of neural_slam_eval / NICE-SLAM `eval_recon.py` (the paper's Evaluation Metrics, section 3.3):
 optional point-to-point ICP of the reconstruction's vertices onto the ground truth's (0.1 m, identity
 start), then `n_samples` area-uniform surface samples on each mesh, then nearest-neighbour distances:
 
@@ -8,12 +8,12 @@ start), then `n_samples` area-uniform surface samples on each mesh, then nearest
 * Comp (cm) = mean over ground-truth samples of the distance to the reconstruction,
 * Comp% = share of ground-truth samples closer than 5 cm (strict <),
 * precision / recall = share of reconstruction / ground-truth samples closer than `threshold` (strict <),
-  F-score their harmonic mean (all in percent; the reference itself has no F-score).
+  F-score their harmonic mean (all in percent; the reference implementation has no F-score).
 
-`mode="points"` measures to the nearest *sample* of the other mesh (the reference; published numbers
-use it). Its "sampling floor" is about 1 cm at room scale even for a perfect mesh. `mode="surface"`
+`mode="points"` measures to the nearest *sample* of the other mesh (the reference implementation; published
+numbers use it). Its "sampling floor" is about 1 cm at room scale even for a perfect mesh. `mode="surface"`
 measures the exact distance to the other mesh's triangles, which has no floor.
-Samples are seeded, so a result is reproducible (the reference does not seed).
+Samples are seeded, so a result is reproducible (the reference implementation does not seed).
 """
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ import open3d as o3d
 import trimesh
 from scipy.spatial import cKDTree
 
-COMP_RATIO_THRESHOLD_M = 0.05  # fixed by the reference protocol, independent of `threshold`
+COMP_RATIO_THRESHOLD_M = 0.05  # fixed by the paper's Comp% (< 5 cm, section 3.3), independent of `threshold`
 
 DistanceMode = Literal["points", "surface"]
 

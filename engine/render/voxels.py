@@ -12,7 +12,7 @@ import torch
 
 from engine.fields.explicit import SparseVoxels, morton_encode
 
-PAD_DEPTH = 10.0  # depth given to padding samples (the reference's value)
+PAD_DEPTH = 10.0  # depth given to padding samples (the reference implementation's value)
 
 
 @dataclass
@@ -113,9 +113,10 @@ class VoxelSamples:
 
 
 def sample_in_hits(hits: VoxelHits, step: float, generator: torch.Generator | None = None) -> VoxelSamples:
-    """Stratified samples, about one per `step` of t inside allocated voxels (spec 14.4).
+    """Stratified samples, about one per `step` of t inside allocated voxels.
 
-    t is the ray parameter: z-depth for the |z| = 1 camera rays, as in the reference (1 cm steps).
+    t is the ray parameter: z-depth for the |z| = 1 camera rays, as in the reference implementation
+    (1 cm steps).
 
     The hit segments of a ray are laid end to end; its total length L gets ceil(L / step) strata, each
     with one uniform draw (the stratum centre when generator is None), mapped back into its segment.

@@ -39,7 +39,7 @@ class FrameReport:
 
 
 class ExplicitMapper:
-    """The explicit hybrid map and its per-frame mapping with given poses (spec 14.1)."""
+    """The explicit hybrid map and its per-frame mapping with given poses (the paper's section 4.2)."""
 
     def __init__(
         self,
@@ -63,7 +63,7 @@ class ExplicitMapper:
         self.device = device
         self.max_loss = max_loss
         self.field = ExplicitField(config, bound, device)
-        # fused: one kernel over the whole dense grid (a 10M-entry table costs 6x less than the per-tensor loop)
+        # fused: one kernel over the whole dense grid, whose millions of entries make the per-tensor loop slow
         groups = self.field.param_groups() + _renderer_groups(renderer, config.lr.decoder)
         self.optimiser = torch.optim.Adam(groups, fused=True)
         self.keyframes = CoverageKeyframes(self.mapping.keyframe_window, self.mapping.insert_ratio, self.mapping.max_keyframe_gap)
@@ -73,7 +73,7 @@ class ExplicitMapper:
         self.frames_mapped = 0
 
     def map_frame(self, index: int, rgb: torch.Tensor, depth: torch.Tensor, c2w: torch.Tensor) -> FrameReport:
-        """Allocate, initialise the prior, optimise over keyframes + this frame, maybe insert it (spec 14.1)."""
+        """Allocate, initialise the prior, optimise over keyframes + this frame, maybe insert it."""
         depth = torch.where((depth > 0.01) & (depth < self.mapping.max_depth_m), depth, torch.zeros_like(depth))
         flat_depth = depth.reshape(-1)
         pixels = torch.nonzero(flat_depth > 0).squeeze(1)
@@ -120,7 +120,7 @@ class ExplicitMapper:
             report.loss = value
             report.psnr.append(-10.0 * math.log10(max(float(loss.rgb_mse), 1e-12)))
             report.depth_l1_cm.append(100.0 * float(loss.depth_l1))
-            # adaptive ending (spec 14.5): stop after two steps in a row above the running mean
+            # adaptive ending (H2-Mapping's): stop after two steps in a row above the running mean
             running_mean += (value - running_mean) / (step + 1)
             above = above + 1 if value > running_mean else 0
             if adaptive and above >= 2:
@@ -143,13 +143,13 @@ class ExplicitMapper:
         return torch.cat(origins), torch.cat(dirs), torch.cat(rgbs), torch.cat(depths)
 
     def render(self, origins: torch.Tensor, dirs: torch.Tensor, jitter: bool = True) -> VoxelRender:
-        """Colour and depth of world rays from samples inside the allocated voxels (spec 14.4)."""
+        """Colour and depth of world rays from samples inside the allocated voxels."""
         hits = self.octree.intersect(origins, dirs, self.mapping.max_hits, self.mapping.max_depth_m)
         samples = sample_in_hits(hits, self.mapping.step_m, self.generator if jitter else None)
         valid = samples.valid
         points = origins[:, None, :] + samples.z[..., None] * dirs[:, None, :]
         sdf_valid, rgb_valid = self.field(points[valid], samples.voxel[valid])
-        # padding: s = 1 (free space), colour 0, far depth, as the reference pads
+        # padding: s = 1 (free space), colour 0, far depth, as the reference implementation pads
         sdf = torch.ones(valid.shape, device=self.device).masked_scatter(valid, sdf_valid)
         rgb = torch.zeros(valid.shape + (3,), device=self.device).masked_scatter(valid[..., None], rgb_valid)
         z = torch.where(valid, samples.z, torch.full_like(samples.z, PAD_DEPTH))

@@ -1,4 +1,4 @@
-"""The keyframe ray store (Co-SLAM style, engine-spec 9.2).
+"""The keyframe ray store (Co-SLAM style; docs/protocol.md, "keyframe ray store").
 
 Each keyframe keeps a fixed fraction of its pixels, chosen uniformly without replacement over the whole
 image and without depth filtering: camera-frame direction, colour and depth. Bundle adjustment draws its
@@ -111,7 +111,7 @@ class MappedFrame:
 
 
 class CoverageKeyframes:
-    """Keyframes and their selection by voxel coverage (spec 14.1.6, 14.5).
+    """Keyframes and their selection by voxel coverage (H2-Mapping's, as in the reference implementation).
 
     Selection is greedy max coverage: the keyframe seeing the most voxels not optimised recently goes
     first; its voxels are then marked covered. When all are covered, everything but the last pick's

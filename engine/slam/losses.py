@@ -1,4 +1,4 @@
-"""The one SLAM objective shared by initialisation, tracking and mapping (engine-spec section 7).
+"""The one SLAM objective shared by initialisation, tracking and mapping (the supplementary's total loss).
 
 L = w_rgb L_rgb + w_depth L_depth + w_fs L_fs + w_center L_center + w_tail L_tail, where
 - L_rgb: mean over all rays and channels of the squared colour error (rays without depth included);
@@ -6,8 +6,9 @@ L = w_rgb L_rgb + w_depth L_depth + w_fs L_fs + w_center L_center + w_tail L_tai
 - L_fs: mean over free-space samples (z < d - T) of (s - 1)^2, s the SDF in truncation units;
 - L_center / L_tail: mean over samples within 0.4 T of d (centre) or between 0.4 T and T (tail) of
   (z + s T - d)^2, in metres^2.
-Every mean is a global mean over the masked entries of the batch (the reference code's normalisation).
-An empty mask contributes 0 instead of the reference's NaN.
+Every mean is a global mean over the masked entries of the batch (the reference implementation's
+normalisation, not the paper's per-ray means; docs/protocol.md, "loss"). An empty mask contributes 0
+instead of the reference implementation's NaN.
 """
 from __future__ import annotations
 
@@ -18,7 +19,8 @@ import torch
 
 from engine.fields.explicit import ExplicitLossWeights
 
-CENTER_BAND = 0.4  # fraction of T around the surface that counts as "centre" (hard-coded in the reference)
+# fraction of T around the surface that counts as "centre" (hard-coded in the reference implementation)
+CENTER_BAND = 0.4
 
 
 @dataclass
@@ -106,13 +108,13 @@ def explicit_loss(
     truncation: float,
     weights: ExplicitLossWeights,
 ) -> ExplicitLoss:
-    """The H2-Mapping criterion of the explicit system (spec 14.5) over rays with valid depth.
+    """The H2-Mapping criterion of the explicit system over rays with valid depth.
 
     L = w_rgb mean|c^ - c| + w_d mean|d^ - d| + w_fs (1 - n_fs/n) mean((s - 1)^2 [z < d - T])
         + w_sdf (1 - n_sdf/n) mean((z + s T - d)^2 [|z - d| <= T]),
     the sample means taken over the real (non-padding) samples. The (1 - n_x/n) factors balance the two
-    SDF terms by how few samples each has. Protocol choice: the reference divides by every padded slot,
-    which makes the weights depend on the longest ray in the batch.
+    SDF terms by how few samples each has. Protocol choice: the reference implementation divides by
+    every padded slot, which makes the weights depend on the longest ray in the batch.
     """
     d = target_depth[:, None]
     free = valid & (z < d - truncation)

@@ -1,9 +1,9 @@
 """Camera pose parametrisation for tracking and bundle adjustment.
 
 A pose is a camera-to-world matrix [4, 4] (OpenGL convention, metres). The optimised parameters are a
-quaternion q = (w, x, y, z), real part first, and the translation t of c2w, as in the reference
+quaternion q = (w, x, y, z), real part first, and the translation t of c2w, as in the reference implementation
 (pytorch3d convention). The rotation formula scales by 2/|q|^2, so an unnormalised q still yields a
-rotation; q is never renormalised after an optimiser step (the reference does not either).
+rotation; q is never renormalised after an optimiser step (the reference implementation does not either).
 """
 from __future__ import annotations
 

@@ -29,7 +29,7 @@ def test_replica_round_trip(tmp_path):
     assert seq.intrinsics == SMALL_K  # exactly as written, cx 7.5 / cy 5.75 not floored
     np.testing.assert_allclose(seq.gt_poses, c2ws, atol=1e-12)
     assert seq.gt_mesh_path == tmp_path / "Replica" / "room0_mesh.ply"
-    # the benchmark's room0 box (engine-spec 13.2)
+    # the benchmark's room0 box (its Replica config, not Co-SLAM's)
     np.testing.assert_array_equal(seq.bound, [[-2.9, 8.9], [-3.2, 5.5], [-3.5, 3.3]])
     expected_depth = coded_depths(N, 12, 16, 6553.5)
     for i, frame in enumerate(seq):

@@ -101,7 +101,7 @@ def test_hybrid_sdf_sees_grid_plane_gamma_and_colour_sees_gamma_grid():
     colour_in = first_linear_input(field.colour, lambda: field(points))
     torch.testing.assert_close(sdf_in, torch.cat([torch.tensor([1.0, 2, 3, 4, 1.5, 1.5]).expand(4, 6), p_hat], -1))
     torch.testing.assert_close(colour_in, torch.cat([p_hat, torch.tensor([1.0, 2, 3, 4]).expand(4, 4)], -1))
-    # Decoders as spec 4.4: 9 -> 32 -> 1 and 7 -> 32 -> 3, no biases.
+    # Hybrid decoders as the reference implementation: 9 -> 32 -> 1 and 7 -> 32 -> 3, no biases.
     assert linear_shapes(field.geometry) == [(32, 9), (1, 32)]
     assert linear_shapes(field.colour) == [(32, 7), (3, 32)]
     assert all(m.bias is None for m in field.modules() if isinstance(m, torch.nn.Linear))

@@ -23,7 +23,7 @@ def test_mesh_against_itself_surface_mode_is_exact():
 
 
 def test_mesh_against_itself_points_mode_has_a_sampling_floor():
-    # the reference protocol: 200k samples per mesh, nearest sample of the other set
+    # the reference implementation's protocol: 200k samples per mesh, nearest sample of the other set
     mesh = room()
     metrics = evaluate_reconstruction(mesh, mesh, n_samples=200_000, mode="points")
     print(f"points-mode sampling floor on a {mesh.area:.1f} m^2 room at 200k samples: "

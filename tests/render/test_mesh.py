@@ -47,7 +47,7 @@ def test_sphere_mesh_within_half_a_voxel_with_vertex_colours():
 
 def test_cubes_with_a_truncated_corner_are_skipped():
     # Beyond 0.32 m from the sphere the SDF flips sign (|s| = 5 > 3 on one side): a spurious surface
-    # that the reference's truncation test removes. The real sphere must stay complete.
+    # that the reference implementation's truncation test removes. The real sphere must stay complete.
     clean = extract_mesh(SphereField(), BOUND, voxel_m=0.04)
     flipped = extract_mesh(SphereField(flip_beyond_m=0.32), BOUND, voxel_m=0.04)
     radial = np.linalg.norm(flipped.vertices - CENTRE, axis=1) - RADIUS

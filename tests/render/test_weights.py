@@ -43,8 +43,8 @@ def test_neus_uses_the_ray_direction_on_oblique_rays():
     sdf, z, dirs, grad = plane_case(torch.tensor([0.6, -0.3, -1.0]))
     depth = (renderer.weights(sdf, z, truncation=T, dirs=dirs, grad=grad, progress=1.0) * z).sum(1)
     assert (depth - PLANES).abs().max() < 0.001
-    # With the reference's bug (ray origin instead of direction: here the origin is 0, so cos = 0)
-    # the per-sample SDF change vanishes and no weight survives: the fix is what renders the plane.
+    # With the reference implementation's bug (ray origin instead of direction: here the origin is 0, so
+    # cos = 0) the per-sample SDF change vanishes and no weight survives: the fix is what renders the plane.
     broken = renderer.weights(sdf, z, truncation=T, dirs=dirs, grad=torch.zeros_like(grad), progress=1.0)
     assert broken.sum(1).max() < 1e-3
 

@@ -1,4 +1,5 @@
-"""Bundle adjustment's pose steps: a fresh Adam per mapping call (the reference) against persistent moments."""
+"""Bundle adjustment's pose steps: a fresh Adam per mapping call (the reference implementation)
+against persistent moments."""
 import numpy as np
 import pytest
 import torch
@@ -48,8 +49,8 @@ def two_mapping_calls(sequence, moments: str):
 
 
 def test_a_fresh_pose_adam_moves_every_keyframe_by_the_learning_rate(tiny_sequence):
-    """Adam's first step is lr * g / |g|: with a fresh optimiser in every call (the reference), each call moves
-    each translation component of every keyframe by lr, whatever the size of its gradient."""
+    """Adam's first step is lr * g / |g|: with a fresh optimiser in every call (the reference implementation),
+    each call moves each translation component of every keyframe by lr, whatever the size of its gradient."""
     _, translations = two_mapping_calls(tiny_sequence, "per_call")
     steps = (translations[1:] - translations[:-1]).abs()
     torch.testing.assert_close(steps, torch.full_like(steps, LR), atol=2e-6, rtol=0)

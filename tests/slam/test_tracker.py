@@ -57,7 +57,8 @@ def test_tracking_recovers_a_3cm_2deg_perturbation_to_5mm(tmp_path):
 
 def test_fixed_jitter_makes_the_tracking_loss_a_function_of_the_pose(tmp_path):
     """With tracking.fixed_jitter every step renders the same samples, so steps that leave the pose where it
-    is score exactly the same loss; a redrawn jitter (the reference) scores the same pose differently."""
+    is score exactly the same loss; a redrawn jitter (the reference implementation) scores the same pose
+    differently."""
     sequence = open_sequence(generate_scene(tmp_path, "lab", 2, 32, 24, seed=0, fmt="replica", progress=False))
     bound = estimate_bound(sequence, np.arange(len(sequence)), sequence.gt_poses)
     directions = torch.as_tensor(sequence.intrinsics.camera_directions()).reshape(-1, 3)
