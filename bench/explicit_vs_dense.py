@@ -18,11 +18,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
 from engine.config import load_config
 from engine.data import open_sequence
 from engine.data.synthetic import generate_scene
 from engine.metrics.evaluate import evaluate_run
+from engine.results import Mesh
 from engine.slam.loop import run_sequence
 
 # CPU-sized settings; everything else is the reference implementation's (explicit: its ScanNet config,
@@ -39,7 +41,8 @@ def run(label: str, overrides: list[str], sequence, frames: int) -> dict:
     start = time.perf_counter()
     result = run_sequence(config, sequence)
     wall = time.perf_counter() - start
-    metrics = evaluate_run(sequence, result.trajectory, result.frame_indices, result.mesh and _trimesh(result.mesh))
+    mesh = None if result.mesh is None else _trimesh(result.mesh)
+    metrics = evaluate_run(sequence, result.trajectory, result.frame_indices, mesh)
     after_first = result.mapping_ms[1:] if config.field.type == "explicit" else result.mapping_ms
     first_s = result.mapping_ms[0] / 1000 if config.field.type == "explicit" else _init_seconds(result.log)
     return {
@@ -57,9 +60,7 @@ def run(label: str, overrides: list[str], sequence, frames: int) -> dict:
     }
 
 
-def _trimesh(mesh):
-    import trimesh
-
+def _trimesh(mesh: Mesh) -> trimesh.Trimesh:
     return trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
 
 

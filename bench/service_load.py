@@ -24,8 +24,8 @@ import httpx
 from sqlalchemy import insert, select
 
 from server import models
-from server.commands import worker_env
 from server.db import make_engine, session_scope, upgrade_database, utcnow
+from server.embedded import worker_env
 from server.settings import Settings
 
 
@@ -38,6 +38,7 @@ def seed(settings: Settings, runs: int) -> str:
     with session_scope(services.factory) as s:
         _, token = create_token(s, services.secret_key, "bench")
         scenario = s.scalar(select(models.Scenario).where(models.Scenario.slug == "demo-lab"))
+        assert scenario is not None, "build_services syncs the scenario manifest, which holds demo-lab"
         seq_ids = [q.id for q in scenario.sequences]
         token_id = s.scalar(select(models.ApiToken.id))
     rng = random.Random(0)

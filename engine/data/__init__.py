@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import inspect
+from collections.abc import Callable
 from pathlib import Path
 
 from engine.data.sequence import DatasetError, Frame, Intrinsics, Sequence
@@ -37,7 +38,9 @@ def open_sequence(path: Path, format: str | None = None, **options) -> Sequence:
     from engine.data.scannet import open_scannet
     from engine.data.tum import open_tum
 
-    readers = {"replica": open_replica, "neuralrgbd": open_neuralrgbd, "scannet": open_scannet, "tum": open_tum}
+    readers: dict[str, Callable[..., Sequence]] = {
+        "replica": open_replica, "neuralrgbd": open_neuralrgbd, "scannet": open_scannet, "tum": open_tum,
+    }
     path = Path(path)
     if not path.is_dir():
         raise DatasetError(f"{path}: folder is missing (expected an RGB-D sequence folder)")

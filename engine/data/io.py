@@ -8,6 +8,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import imageio.v3 as iio
 import numpy as np
@@ -63,7 +64,7 @@ def rgb_to_uint8(rgb: np.ndarray) -> np.ndarray:
 def write_rgb(path: Path, rgb: np.ndarray) -> None:
     """Write colour (uint8, or float in [0, 1]) as PNG or JPEG (quality 95), chosen by the suffix."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    options = {"quality": 95} if path.suffix.lower() in (".jpg", ".jpeg") else {}
+    options: dict[str, Any] = {"quality": 95} if path.suffix.lower() in (".jpg", ".jpeg") else {}
     iio.imwrite(path, rgb_to_uint8(rgb), **options)
 
 

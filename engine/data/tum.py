@@ -101,12 +101,12 @@ def associate(rgb_times: np.ndarray, depth_times: np.ndarray, gt_times: np.ndarr
     depth_idx, gt_idx = nearest(depth_times, rgb_times), nearest(gt_times, rgb_times)
     close = (np.abs(depth_times[depth_idx] - rgb_times) < max_dt) & (np.abs(gt_times[gt_idx] - rgb_times) < max_dt)
     candidates = np.flatnonzero(close)
-    kept = []
-    for i in candidates:
+    kept: list[int] = []
+    for i in candidates.tolist():
         if not kept or rgb_times[i] - rgb_times[kept[-1]] > 1.0 / frame_rate:
             kept.append(i)
-    kept = np.array(kept, dtype=np.int64)
-    return np.stack([kept, depth_idx[kept], gt_idx[kept]], axis=1) if len(kept) else np.zeros((0, 3), np.int64)
+    rows = np.array(kept, dtype=np.int64)
+    return np.stack([rows, depth_idx[rows], gt_idx[rows]], axis=1) if len(rows) else np.zeros((0, 3), np.int64)
 
 
 @dataclass

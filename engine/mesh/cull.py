@@ -21,6 +21,9 @@ from engine.data.sequence import Intrinsics
 
 # Upper bound on rays or vertex projections held at once (elements), to bound memory per chunk of views.
 _CHUNK_ELEMENTS = 4_000_000
+# open3d tensors get an explicit dtype (the array's own) and device: open3d's stubs mark both required,
+# though at runtime they default to exactly these
+_CPU = o3d.core.Device("CPU:0")
 
 
 def cull_mesh(
@@ -54,8 +57,8 @@ def visible_vertices(mesh: trimesh.Trimesh, c2ws: np.ndarray, intrinsics: Intrin
     """[V] bool: vertex passes the frustum and depth test (module docstring) in at least one of the views c2ws."""
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
-        o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32)),
-        o3d.core.Tensor(np.asarray(mesh.faces, dtype=np.uint32)),
+        o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32), o3d.core.float32, _CPU),
+        o3d.core.Tensor(np.asarray(mesh.faces, dtype=np.uint32), o3d.core.uint32, _CPU),
     )
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     visible = np.zeros(len(vertices), dtype=bool)
@@ -95,7 +98,7 @@ def _render_depth(scene: o3d.t.geometry.RaycastingScene, c2ws: np.ndarray, pixel
     directions = (pixel_rays @ _stacked_transforms(c2ws[:, :3, :3])).reshape(len(pixel_rays), len(c2ws), 3)
     origins = np.broadcast_to(c2ws[:, :3, 3], directions.shape)
     rays = np.concatenate([origins, directions], axis=-1).astype(np.float32)
-    depth = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+    depth = scene.cast_rays(o3d.core.Tensor(rays, o3d.core.float32, _CPU))["t_hit"].numpy()
     depth[~np.isfinite(depth)] = 0.0
     return depth
 

@@ -57,7 +57,9 @@ def extract_mesh(
     extent = b[:, 1] - b[:, 0]
     cells = np.maximum(np.round(extent / voxel_m + 0.0005).astype(int), 1)
     axes = [np.linspace(b[i, 0], b[i, 1], cells[i] + 1, dtype=np.float32) for i in range(3)]
-    device = field.bound_min.device
+    bound_min = field.bound_min
+    assert isinstance(bound_min, torch.Tensor)  # the buffer Field.__init__ registers
+    device = bound_min.device
     # Slabs of x planes, so that the sample coordinates never exist all at once (a room at 2 cm has ~10^8).
     slab = max(1, chunk // (len(axes[1]) * len(axes[2])))
     slabs = []

@@ -55,9 +55,11 @@ def extract_voxel_mesh(field: ExplicitField, samples: int = 8, chunk: int = 262_
     faces = inverse_np.reshape(-1)[np.concatenate(faces)]
     faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
     vertices = merged * (voxels.voxel_size / cells)
-    owners = torch.as_tensor(np.concatenate(owners)[first], device=device)
+    owner_ids = torch.as_tensor(np.concatenate(owners)[first], device=device)
     corners = torch.as_tensor(vertices, dtype=torch.float32, device=device)
-    colours = torch.cat([field(corners[i : i + chunk], owners[i : i + chunk])[1] for i in range(0, len(corners), chunk)])
+    colours = torch.cat(
+        [field(corners[i : i + chunk], owner_ids[i : i + chunk])[1] for i in range(0, len(corners), chunk)]
+    )
     return Mesh(vertices, faces.astype(np.int64), colours.cpu().numpy().astype(np.float64))
 
 

@@ -27,6 +27,9 @@ from scipy.spatial import cKDTree
 COMP_RATIO_THRESHOLD_M = 0.05  # fixed by the paper's Comp% (< 5 cm, section 3.3), independent of `threshold`
 
 DistanceMode = Literal["points", "surface"]
+# open3d tensors get an explicit dtype (the array's own) and device: open3d's stubs mark both required,
+# though at runtime they default to exactly these
+_CPU = o3d.core.Device("CPU:0")
 
 
 def evaluate_reconstruction(
@@ -108,7 +111,8 @@ def _surface_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
     """[P] exact unsigned distance from each point to the mesh's triangles."""
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
-        o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32)),
-        o3d.core.Tensor(np.asarray(mesh.faces, dtype=np.uint32)),
+        o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32), o3d.core.float32, _CPU),
+        o3d.core.Tensor(np.asarray(mesh.faces, dtype=np.uint32), o3d.core.uint32, _CPU),
     )
-    return scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy().astype(np.float64)
+    distance = scene.compute_distance(o3d.core.Tensor(points.astype(np.float32), o3d.core.float32, _CPU))
+    return distance.numpy().astype(np.float64)

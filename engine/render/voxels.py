@@ -51,7 +51,8 @@ class VoxelOctree:
         order = torch.argsort(codes)
         self.leaf_voxel = order  # level-0 node -> voxel id
         self.levels_coords = [voxels.coords[order]]  # per level: node coords [N_l, 3] in units of 2^l voxels
-        self.levels_children = [None]  # per level l >= 1: CSR offsets [N_l + 1] into level l - 1
+        # per level l >= 1: CSR offsets [N_l + 1] into level l - 1 (level 0, the voxels, has no children)
+        self.levels_children: list[torch.Tensor | None] = [None]
         level_codes = codes[order]
         while len(level_codes) > top_nodes:
             parent_codes, counts = torch.unique_consecutive(level_codes >> 3, return_counts=True)
@@ -77,6 +78,7 @@ class VoxelOctree:
             ray, node, t_in, t_out = ray[hit], node[hit], t_in[hit], t_out[hit]
             if level > 0:
                 offsets = self.levels_children[level]
+                assert offsets is not None  # every level above 0 has its offsets
                 counts = offsets[node + 1] - offsets[node]
                 first = offsets[node].repeat_interleave(counts)
                 ray = ray.repeat_interleave(counts)

@@ -17,7 +17,7 @@ from engine.config import ExplicitExperiment
 from engine.data.sequence import Frame, Intrinsics, Sequence
 from engine.fields.explicit import ExplicitField, ExplicitFieldConfig, ExplicitLossWeights, ExplicitMappingConfig
 from engine.mesh.voxels import extract_voxel_mesh
-from engine.render import build_renderer
+from engine.render import Renderer, build_renderer
 from engine.render.voxels import PAD_DEPTH, VoxelOctree, VoxelRender, sample_in_hits
 from engine.results import Mesh, Stage
 from engine.slam.keyframes import CoverageKeyframes, MappedFrame
@@ -46,7 +46,7 @@ class ExplicitMapper:
         config: ExplicitFieldConfig,
         mapping: ExplicitMappingConfig,
         loss_weights: ExplicitLossWeights,
-        renderer: torch.nn.Module,
+        renderer: Renderer,
         intrinsics: Intrinsics,
         bound: torch.Tensor,
         truncation: float,
@@ -144,6 +144,7 @@ class ExplicitMapper:
 
     def render(self, origins: torch.Tensor, dirs: torch.Tensor, jitter: bool = True) -> VoxelRender:
         """Colour and depth of world rays from samples inside the allocated voxels."""
+        assert self.octree is not None, "render after the first mapped frame, which builds the octree"
         hits = self.octree.intersect(origins, dirs, self.mapping.max_hits, self.mapping.max_depth_m)
         samples = sample_in_hits(hits, self.mapping.step_m, self.generator if jitter else None)
         valid = samples.valid

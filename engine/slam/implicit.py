@@ -16,6 +16,7 @@ import torch
 
 from engine.config import ImplicitExperiment
 from engine.data.sequence import Frame, Sequence
+from engine.fields.field import Field
 from engine.mesh.extract import extract_mesh
 from engine.results import Mesh, Stage
 from engine.slam.keyframes import KeyframeStore
@@ -154,11 +155,18 @@ class ImplicitSystem:
                 final[position] = self.relative[position] @ raw[anchor]
         return final, raw
 
+    @property
+    def _field(self) -> Field:
+        """The scene's F; SceneModel.build makes it with build_field, so it is a Field."""
+        field = self.scene.field
+        assert isinstance(field, Field)
+        return field
+
     def mesh(self) -> Mesh | None:
         if not all(torch.isfinite(p).all() for p in self.scene.parameters()):
             self.ctx.log.append("no mesh: the map parameters are not finite")
             return None
-        return extract_mesh(self.scene.field, self.ctx.bound, self.config.mesh_voxel_m)
+        return extract_mesh(self._field, self.ctx.bound, self.config.mesh_voxel_m)
 
     def render(self, c2w: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Colour [H, W, 3] and depth [H, W] rendered at c2w, samples guided by the sensor depth."""
@@ -177,7 +185,7 @@ class ImplicitSystem:
         return rgb, torch.cat(depths).reshape(height, width).cpu().numpy()
 
     def size_mb(self) -> float:
-        return self.scene.field.size_mb()
+        return self._field.size_mb()
 
     def procedural(self) -> dict[str, float]:
         return {"psnr": finite_mean(self.ba.psnr), "depth_l1_cm": 100.0 * finite_mean(self.ba.depth_l1_m)}

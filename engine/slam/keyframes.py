@@ -65,6 +65,7 @@ class KeyframeStore:
             self._owner = torch.cat(
                 [torch.full((len(r),), k, dtype=torch.long, device=self.device) for k, r in enumerate(self._rays)]
             )
+        assert self._owner is not None  # built together with self._all
         count = min(count, len(self._all))
         chosen = sample_without_replacement(len(self._all), count, generator).to(self.device)
         rays = self._all[chosen]

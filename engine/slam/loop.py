@@ -39,6 +39,7 @@ def given_poses(config: ExperimentConfig, sequence: Sequence) -> tuple[np.ndarra
         return frames, sequence.gt_poses[frames]
     from engine.metrics.evaluate import load_trajectory_for
 
+    assert config.poses.path is not None  # PosesConfig requires a path with source 'file'
     path = Path(config.poses.path)
     try:
         c2w, frames = load_trajectory_for(sequence, path)

@@ -47,7 +47,8 @@ def edge_masks(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     padded = np.pad(z, 1, mode="edge")
     neighbours = np.stack([padded[:-2, 1:-1], padded[2:, 1:-1], padded[1:-1, :-2], padded[1:-1, 2:]])
     jump = EDGE_JUMP * z
-    return (neighbours < z - jump).any(axis=0), (neighbours > z + jump).any(axis=0)
+    # np.asarray: numpy's stubs type .any(axis=...) as maybe a scalar; over axis 0 of [4, H, W] it is [H, W]
+    return np.asarray((neighbours < z - jump).any(axis=0)), np.asarray((neighbours > z + jump).any(axis=0))
 
 
 def hole_mask(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:

@@ -16,6 +16,9 @@ from engine.data.synthetic.texture import ProceduralTexture
 
 LIGHT_DIRECTION = np.array([0.3, 0.5, 1.0]) / np.linalg.norm([0.3, 0.5, 1.0])  # towards the light, builder frame
 AMBIENT = 0.4
+# open3d tensors get an explicit dtype (the array's own) and device: open3d's stubs mark both required,
+# though at runtime they default to exactly these
+_CPU = o3d.core.Device("CPU:0")
 
 
 class Renderer:
@@ -24,8 +27,8 @@ class Renderer:
     def __init__(self, room: Room, texture: ProceduralTexture):
         vertices, faces, self._face_material = room.triangles()
         self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)),
-                                  o3d.core.Tensor(faces.astype(np.uint32)))
+        self._scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32), o3d.core.float32, _CPU),
+                                  o3d.core.Tensor(faces.astype(np.uint32), o3d.core.uint32, _CPU))
         self._texture = texture
         self._directions_for: Intrinsics | None = None
         self._directions = np.zeros((0, 3), dtype=np.float32)
@@ -37,7 +40,7 @@ class Renderer:
         rays = np.empty((len(camera_directions), 6), dtype=np.float32)
         rays[:, :3] = c2w[:3, 3]
         rays[:, 3:] = camera_directions @ np.ascontiguousarray(c2w[:3, :3].T, dtype=np.float32)  # C order: BLAS
-        hits = self._scene.cast_rays(o3d.core.Tensor(rays))
+        hits = self._scene.cast_rays(o3d.core.Tensor(rays, o3d.core.float32, _CPU))
         t_hit = hits["t_hit"].numpy()
         hit = np.isfinite(t_hit)
         depth = np.where(hit, t_hit, 0.0)
@@ -57,4 +60,5 @@ class Renderer:
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """Unsigned distance [N] from points [N, 3] (builder frame) to the nearest surface of the room."""
-        return self._scene.compute_distance(o3d.core.Tensor(np.asarray(points, dtype=np.float32))).numpy()
+        query = o3d.core.Tensor(np.asarray(points, dtype=np.float32), o3d.core.float32, _CPU)
+        return self._scene.compute_distance(query).numpy()

@@ -33,7 +33,8 @@ class ProceduralTexture:
         """A texture for `n_materials` materials, drawn from `rng`."""
         directions = rng.normal(size=(3, N_WAVES))
         directions /= np.linalg.norm(directions, axis=0)
-        wavelengths = np.exp(rng.uniform(*np.log(WAVELENGTH_RANGE), size=N_WAVES))  # log-uniform
+        low, high = np.log(WAVELENGTH_RANGE)
+        wavelengths = np.exp(rng.uniform(low, high, size=N_WAVES))  # log-uniform
         mixing = rng.normal(size=(N_WAVES, 3))
         mixing /= np.linalg.norm(mixing, axis=0) / np.sqrt(2.0)  # sum of w_k sin(.) then has variance 1
         return cls(
