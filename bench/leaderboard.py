@@ -84,7 +84,8 @@ def run_entry(name: str, config, sequence_dir: Path, out_dir: Path, threads: int
 
     shutil.rmtree(out_dir, ignore_errors=True)  # a rerun replaces the folder of the earlier one
     # the service's composition (engine.pipeline), so these rows are the board's numbers
-    outcome = run_and_evaluate(config, sequence, out_dir, on_progress=report)
+    # synthetic loops see part of a room: the symmetric protocol, as the service's synthetic scenarios
+    outcome = run_and_evaluate(config, sequence, out_dir, on_progress=report, protocol="symmetric")
     row = dict(outcome.summary)
     row["wall_s"] = time.perf_counter() - start
     (out_dir / "row.json").write_text(json.dumps(row, indent=2))

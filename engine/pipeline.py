@@ -19,10 +19,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from engine.config import ExperimentConfig
 from engine.data.sequence import Sequence
-from engine.metrics.evaluate import TrajectoryScore, load_trajectory_for, score_reconstruction, score_trajectory
+from engine.metrics.evaluate import (EvalProtocol, TrajectoryScore, load_trajectory_for, score_reconstruction,
+                                    score_trajectory)
+from engine.provenance import collect
 from engine.results import Progress, SequenceResult, SequenceStatus, Stage, summary_dict
 
 DEFAULT_EVAL_SAMPLES = 200_000  # surface samples per mesh for Acc / Comp (docs/protocol.md)
@@ -73,6 +76,7 @@ def score(
     mesh,
     *,
     raw_trajectory: np.ndarray | None = None,
+    protocol: EvalProtocol = "paper",
     eval_samples: int = DEFAULT_EVAL_SAMPLES,
 ) -> Scores:
     """Score the trajectory and the reconstruction separately; each failure becomes a note, not an error."""
@@ -90,7 +94,7 @@ def score(
         notes.append("no reconstruction metrics: the run produced no surface")
     else:
         try:
-            metrics.update(score_reconstruction(sequence, mesh, frame_indices, n_samples=eval_samples))
+            metrics.update(score_reconstruction(sequence, mesh, frame_indices, protocol=protocol, n_samples=eval_samples))
         except ValueError as exc:
             notes.append(f"no reconstruction metrics: {exc}")
     return Scores(metrics, notes, scored)
@@ -104,12 +108,14 @@ def run_and_evaluate(
     on_progress: Callable[[Progress], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
     evaluate: bool = True,
+    protocol: EvalProtocol = "paper",
     eval_samples: int = DEFAULT_EVAL_SAMPLES,
 ) -> Evaluated:
     """Run the engine on `sequence`, score the result in memory against ground truth, write every artifact once.
 
     A cancelled run writes nothing and returns status cancelled. A diverged run is scored on what it
-    computed (its board cells say so). `evaluate=False` skips scoring (`nerfslam run --no-eval`).
+    computed (its board cells say so). `evaluate=False` skips scoring (`nerfslam run --no-eval`). The
+    reconstruction is scored by `protocol` (engine.metrics.evaluate.PROTOCOLS), which the summary names.
     """
     from engine.slam.loop import run_sequence
 
@@ -123,8 +129,9 @@ def run_and_evaluate(
             on_progress(Progress(done, done, math.nan, None, Stage.EVALUATING))
         mesh = _trimesh_of(result)
         scores = score(sequence, result.trajectory, result.frame_indices, mesh,
-                       raw_trajectory=result.raw_trajectory, eval_samples=eval_samples)
+                       raw_trajectory=result.raw_trajectory, protocol=protocol, eval_samples=eval_samples)
         result.metrics = scores.metrics
+        result.protocol = protocol
         result.log.extend(scores.notes)
     files = result.write(out_dir)
     files.update(_write_trajectory_plot(out_dir, result.trajectory, result.frame_indices, scores))
@@ -132,7 +139,13 @@ def run_and_evaluate(
 
 
 def evaluate_external(
-    sequence: Sequence, mesh: Path | None, trajectory: Path, out_dir: Path, *, eval_samples: int = DEFAULT_EVAL_SAMPLES
+    sequence: Sequence,
+    mesh: Path | None,
+    trajectory: Path,
+    out_dir: Path,
+    *,
+    protocol: EvalProtocol = "paper",
+    eval_samples: int = DEFAULT_EVAL_SAMPLES,
 ) -> Evaluated:
     """Score a trajectory file (TUM or traj.txt) and optionally a mesh from another system; write the artifacts.
 
@@ -140,7 +153,7 @@ def evaluate_external(
     scored leaves the trajectory's numbers and a note.
     """
     c2w, frames = load_trajectory_for(sequence, trajectory)
-    scores = score(sequence, c2w, frames, mesh, eval_samples=eval_samples)
+    scores = score(sequence, c2w, frames, mesh, protocol=protocol, eval_samples=eval_samples)
     if scores.trajectory is None:
         raise ValueError(f"trajectory {trajectory.name}: " + scores.notes[0].removeprefix("no trajectory metrics: "))
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -149,7 +162,9 @@ def evaluate_external(
     if mesh is not None:
         files["mesh"] = out_dir / ARTIFACTS["mesh"].filename
         shutil.copyfile(mesh, files["mesh"])
-    summary = summary_dict(sequence=sequence.name, status=SequenceStatus.SUCCEEDED, frames=len(frames), **scores.metrics)
+    provenance = collect("cpu", torch.get_num_threads())  # of the evaluation: scoring runs on the CPU
+    summary = summary_dict(sequence=sequence.name, status=SequenceStatus.SUCCEEDED, frames=len(frames),
+                           protocol=protocol, provenance=provenance.model_dump(), **scores.metrics)
     files["metrics"] = out_dir / ARTIFACTS["metrics"].filename
     files["metrics"].write_text(json.dumps(summary, indent=2))
     files["log"] = out_dir / ARTIFACTS["log"].filename

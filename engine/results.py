@@ -16,6 +16,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, create_model
 
 from engine.metrics.catalog import METRICS
+from engine.provenance import Provenance
 
 
 class SequenceStatus(StrEnum):
@@ -79,7 +80,9 @@ class SequenceResult:
     peak_memory_mb: float
     bound: np.ndarray  # [3, 2] the scene bound used
     config: dict  # the complete resolved config
+    provenance: Provenance | None = None  # code, libraries and machine of the run
     metrics: dict[str, float] = field(default_factory=dict)  # filled by evaluation (ate_cm, acc_cm, ...)
+    protocol: str | None = None  # the evaluation protocol of the reconstruction metrics, once scored
     log: list[str] = field(default_factory=list)
 
     def timing_summary(self) -> dict[str, float]:
@@ -107,6 +110,8 @@ class SequenceResult:
             "heldout_depth_l1_cm": _finite_or_none(self.heldout.get("depth_l1_cm")),
             **{k: _finite_or_none(v) for k, v in self.timing_summary().items()},
             "bound": self.bound.tolist(),
+            "protocol": self.protocol,
+            "provenance": None if self.provenance is None else self.provenance.model_dump(),
         })
 
     def write(self, out_dir: Path) -> dict[str, Path]:
@@ -154,6 +159,8 @@ class _SummaryBase(BaseModel):
     frames: int | None = None
     keyframes: int | None = None
     bound: list[list[float]] | None = None
+    protocol: str | None = None  # the evaluation protocol of the reconstruction metrics (docs/protocol.md)
+    provenance: Provenance | None = None
 
 
 # The schema of metrics.json and of one sequence's metrics in the service's database: the run's own fields

@@ -73,6 +73,9 @@ class ScenarioSpec(_Strict):
     layout: str
     dataset: str = Field(pattern=SLUG)
     synthetic: Synthetic | None = None
+    # how reconstructions are scored (engine.metrics.evaluate.PROTOCOLS, docs/protocol.md): the real
+    # scenarios as the paper's numbers were made, synthetic ones (which see part of a room) symmetric
+    protocol: Literal["paper", "symmetric"] = "paper"
     sequences: list[SequenceSpec] = Field(min_length=1)
     columns: list[Column] = []  # resolved from the layout by Manifest
 

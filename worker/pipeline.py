@@ -288,6 +288,7 @@ def _run_one(
                 uploads[(slug, "mesh")],
                 uploads[(slug, "trajectory")],
                 out_dir,
+                protocol=spec.protocol,
                 eval_samples=settings.eval_samples,
             )
         if config is None:
@@ -298,6 +299,7 @@ def _run_one(
             out_dir,
             on_progress=monitor.on_progress,
             should_stop=monitor.should_stop,
+            protocol=spec.protocol,
             eval_samples=settings.eval_samples,
         )
     except (ClaimLost, SoftTimeLimitExceeded):

@@ -6,6 +6,8 @@
     <scene>/poses.txt                      4 lines of 4 floats per frame, c2w, already OpenGL; NaN blocks = invalid
     <scene>/focal.txt                      one float: fx = fy; the principal point is the image centre
     <scene>/gt_mesh.ply                    ground-truth mesh
+    <scene>/gt_mesh_cull_virt_cams.ply     optional: the ground truth culled with virtual cameras, which the
+                                           paper's practical numbers are scored against (the `paper` protocol)
 """
 from __future__ import annotations
 
@@ -17,6 +19,10 @@ from engine.data.bounds import published_bound
 from engine.data.io import (DEPTH_SCALE, ImageSequence, check_counts, image_size, invalid_to_nan, listing,
                             natural_key, read_float_rows, require_dir, require_file)
 from engine.data.sequence import DatasetError, Intrinsics
+
+PAPER_GT_MESH = "gt_mesh_cull_virt_cams.ply"
+PAPER_GT_MESH_SOURCE = ("the evaluation data of neural_slam_eval (its eval_data release, SyntheticRGBD/{scene}/"
+                        "gt_mesh_cull_virt_cams.ply)")
 
 
 def read_focal(path: Path) -> float:
@@ -68,8 +74,10 @@ def open_neuralrgbd(scene_dir: Path) -> ImageSequence:
     return ImageSequence(
         name=scene_dir.name, format="neuralrgbd", root=scene_dir, intrinsics=intrinsics, gt_poses=gt_poses,
         bound=published_bound("neuralrgbd", scene_dir.name), gt_mesh_path=mesh,
+        paper_gt_mesh_path=scene_dir / PAPER_GT_MESH,
         depth_scale=DEPTH_SCALE["neuralrgbd"],
-        extra={"marching_cubes_bound": published_bound("neuralrgbd", scene_dir.name, "marching_cubes_bound")},
+        extra={"marching_cubes_bound": published_bound("neuralrgbd", scene_dir.name, "marching_cubes_bound"),
+               "paper_gt_mesh_source": PAPER_GT_MESH_SOURCE.format(scene=scene_dir.name)},
         rgb_paths=rgb_paths, depth_paths=depth_paths, clean_depth_paths=clean_paths,
         rgb_size=(height, width), depth_size=(height, width),
     )

@@ -68,6 +68,7 @@ def open_replica(scene_dir: Path) -> ImageSequence:
         name=scene_dir.name, format="replica", root=scene_dir, intrinsics=intrinsics,
         gt_poses=opencv_to_opengl(invalid_to_nan(c2w_cv)),
         bound=published_bound("replica", scene_dir.name), gt_mesh_path=mesh,
+        paper_gt_mesh_path=mesh,  # Replica's numbers are scored against the raw mesh, uncut
         depth_scale=scale, extra={"marching_cubes_bound": published_bound("replica", scene_dir.name,
                                                                            "marching_cubes_bound")},
         rgb_paths=rgb_paths, depth_paths=depth_paths, rgb_size=size, depth_size=size,

@@ -72,6 +72,9 @@ class Sequence(ABC):
     gt_poses: np.ndarray
     bound: np.ndarray | None = None  # [3, 2] published scene bound (metres, world frame) where known
     gt_mesh_path: Path | None = None  # where the format keeps the GT mesh (may not exist); None: no such place
+    # the ground truth the paper's numbers were scored against, as the dataset releases it for evaluation
+    # (docs/protocol.md, evaluation protocols); None: the format has none
+    paper_gt_mesh_path: Path | None = None
     timestamps: np.ndarray | None = None
     depth_scale: float = 1.0
     extra: dict = field(default_factory=dict)

@@ -19,6 +19,12 @@ import trimesh
 
 from engine.data.sequence import Intrinsics
 
+# Faces with an edge longer than this are split before the visibility test, so culling does not depend on
+# how coarsely a mesh is tessellated (docs/protocol.md). It lies above the longest edge marching cubes makes
+# at the quick preset's 4 cm voxel (4 * sqrt(3) = 6.9 cm), so a reconstruction is never re-tessellated and
+# its ICP (which uses mesh vertices) is unchanged.
+CULL_MAX_EDGE_M = 0.08
+
 # Upper bound on rays or vertex projections held at once (elements), to bound memory per chunk of views.
 _CHUNK_ELEMENTS = 4_000_000
 # open3d tensors get an explicit dtype (the array's own) and device: open3d's stubs mark both required,
@@ -120,3 +126,15 @@ def _visible_in_any(
     row = np.clip(np.floor(v), 0, intrinsics.height - 1).astype(np.int64)
     surface = depth[row * intrinsics.width + col, np.arange(len(c2ws))]
     return (in_frustum & (z < surface + eps)).any(axis=1)
+
+
+def subdivided(mesh: trimesh.Trimesh, max_edge: float) -> trimesh.Trimesh:
+    """The mesh with faces split until no edge is longer than `max_edge` (metres); the same mesh when none is.
+
+    Only the geometry is kept (scoring samples the surface; colours play no part); the surface does not move.
+    """
+    edges = mesh.vertices[mesh.edges_unique]
+    if len(edges) == 0 or np.linalg.norm(edges[:, 0] - edges[:, 1], axis=1).max() <= max_edge:
+        return mesh
+    vertices, faces = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge, max_iter=32)
+    return trimesh.Trimesh(vertices, faces, process=False)

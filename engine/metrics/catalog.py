@@ -29,6 +29,9 @@ METRICS: dict[str, MetricSpec] = {
     "ate_median_cm": _spec("ATE median", "cm", "lower", 2, "ATE median (cm)"),
     "ate_max_cm": _spec("ATE max", "cm", "lower", 2, "ATE max (cm)"),
     "ate_raw_cm": _spec("ATE raw", "cm", "lower", 2, "ATE RMSE of the raw tracked poses (cm)"),
+    "ate_rot_deg": _spec("ATE rot.", "deg", "lower", 2, "ATE rotation RMSE after alignment (deg)"),
+    "rpe_trans_cm": _spec("RPE", "cm", "lower", 2, "RPE translation RMSE, 1-frame pairs (cm)"),
+    "rpe_rot_deg": _spec("RPE rot.", "deg", "lower", 2, "RPE rotation RMSE, 1-frame pairs (deg)"),
     "acc_cm": _spec("Acc.", "cm", "lower", 2, "Acc (cm)"),
     "comp_cm": _spec("Comp.", "cm", "lower", 2, "Comp (cm)"),
     "comp_ratio": _spec("Comp.", "%", "higher", 2, "Comp% (< 5 cm)"),
@@ -47,5 +50,5 @@ METRICS: dict[str, MetricSpec] = {
 }
 
 # the keys that scoring against ground truth produces (the rest come from the run itself)
-TRAJECTORY_KEYS = ("ate_cm", "ate_mean_cm", "ate_median_cm", "ate_max_cm")
+TRAJECTORY_KEYS = ("ate_cm", "ate_mean_cm", "ate_median_cm", "ate_max_cm", "ate_rot_deg", "rpe_trans_cm", "rpe_rot_deg")
 RECONSTRUCTION_KEYS = ("acc_cm", "comp_cm", "comp_ratio", "precision", "recall", "fscore")

@@ -24,6 +24,13 @@ def register(sub) -> None:
         default="points",
         help="distance to the other mesh's samples (the published protocol) or to its exact surface",
     )
+    parser.add_argument(
+        "--protocol",
+        choices=("paper", "symmetric"),
+        default="paper",
+        help="paper: cull the reconstruction only and score it against the ground truth as released (the paper's "
+        "numbers); symmetric: cull both with the same views (sequences that see part of a room); docs/protocol.md",
+    )
     parser.add_argument("--no-icp", dest="icp", action="store_false", help="skip ICP pre-alignment of the mesh")
     parser.add_argument("--no-cull", dest="cull", action="store_false", help="compare the meshes uncut")
     parser.add_argument("--samples", type=int, default=200_000, help="surface samples per mesh (default 200000)")
@@ -45,6 +52,7 @@ def run_eval(args) -> int:
             trajectory,
             frame_indices,
             args.mesh,
+            protocol=args.protocol,
             gt_mesh=args.gt_mesh,
             cull=args.cull,
             icp=args.icp,
@@ -55,6 +63,8 @@ def run_eval(args) -> int:
         raise UserError(str(exc)) from None
     print(f"{sequence.name} ({sequence.format}): {len(frame_indices)} of {len(sequence)} frames in the trajectory")
     print(format_metrics_table(metrics))
+    if args.mesh is not None:
+        print(f"reconstruction scored with the {args.protocol} protocol" + ("" if args.cull else ", uncut"))
     if args.json is not None:
         finite = {k: (v if math.isfinite(v) else None) for k, v in metrics.items()}
         args.json.parent.mkdir(parents=True, exist_ok=True)

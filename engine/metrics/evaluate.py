@@ -8,15 +8,24 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import trimesh
 
 from engine.data.sequence import Sequence
-from engine.mesh.cull import cull_mesh
+from engine.mesh.cull import CULL_MAX_EDGE_M, cull_mesh, subdivided
 from engine.metrics.catalog import METRICS
 from engine.metrics.reconstruction import DistanceMode, evaluate_reconstruction
-from engine.metrics.trajectory import AteResult, ate, match_frames, read_trajectory
+from engine.metrics.trajectory import AteResult, ate, ate_rotation_deg, match_frames, read_trajectory, rpe
+
+EvalProtocol = Literal["paper", "symmetric"]
+PROTOCOLS: dict[str, str] = {
+    "paper": "the reconstruction culled (ground-truth poses of every 2nd frame, frustum + occlusion) and scored "
+    "against the ground-truth mesh as released (uncut Replica, virtual-camera-culled NeuralRGBD)",
+    "symmetric": "the reconstruction and the ground-truth mesh culled with the same views and rule",
+}
+
 
 def evaluate_run(
     sequence: Sequence,
@@ -24,6 +33,7 @@ def evaluate_run(
     frame_indices: np.ndarray | None,
     mesh: trimesh.Trimesh | Path | None,
     *,
+    protocol: EvalProtocol = "paper",
     gt_mesh: Path | None = None,
     cull: bool = True,
     icp: bool = True,
@@ -38,15 +48,14 @@ def evaluate_run(
     ate_mean_cm, ate_median_cm, ate_max_cm, acc_cm, comp_cm, comp_ratio, precision, recall, fscore (only
     those whose inputs were given).
 
-    The ground-truth mesh is `gt_mesh`, else `sequence.gt_mesh_path` (where the format keeps it).
-    Culling (`cull`): the reconstruction is culled against the ground-truth poses of the evaluated frames
-    (those of the trajectory when one is given, else every frame), every second one, 3 cm depth tolerance
-    (engine.mesh.cull). The ground-truth mesh is culled with exactly the same views and rule. Protocol
-    choice: a GT culled differently from the reconstruction gives meaningless Comp / Comp% (it scores
-    what the cameras never saw; docs/protocol.md); without virtual cameras, culling both the same way
-    scores only what the cameras saw, for partial (practical) coverage as for full (Replica) coverage.
-    Published Replica numbers use the uncut GT, so Comp there can differ slightly. `cull=False` compares
-    the meshes as given (e.g. a pre-culled GT).
+    The reconstruction is scored by `protocol` (PROTOCOLS, docs/protocol.md): the reconstruction is culled
+    against the ground-truth poses of the evaluated frames (those of the trajectory when one is given, else
+    every frame), every second one, frustum plus a 3 cm occlusion test (engine.mesh.cull); `paper` scores
+    it against the ground-truth mesh as the dataset releases it for evaluation (`sequence.paper_gt_mesh_path`:
+    uncut for Replica, the virtual-camera-culled `gt_mesh_cull_virt_cams.ply` for NeuralRGBD), as the
+    paper's numbers were made; `symmetric` culls the ground truth (`sequence.gt_mesh_path`) with the same
+    views and rule, for sequences that see only part of a room. `gt_mesh` names another ground truth;
+    `cull=False` compares the meshes as given.
     Raises ValueError (DatasetError for the sequence) naming the problem for any bad input.
     """
     metrics: dict[str, float] = {}
@@ -58,7 +67,8 @@ def evaluate_run(
     if mesh is not None:
         metrics.update(
             score_reconstruction(
-                sequence, mesh, view_frames, gt_mesh=gt_mesh, cull=cull, icp=icp, mode=mode, n_samples=n_samples, seed=seed
+                sequence, mesh, view_frames, protocol=protocol, gt_mesh=gt_mesh, cull=cull, icp=icp, mode=mode,
+                n_samples=n_samples, seed=seed,
             )
         )
     return metrics
@@ -66,7 +76,7 @@ def evaluate_run(
 
 @dataclass
 class TrajectoryScore:
-    metrics: dict[str, float]  # ate_cm, ate_mean_cm, ate_median_cm, ate_max_cm
+    metrics: dict[str, float]  # engine.metrics.catalog.TRAJECTORY_KEYS
     frames: np.ndarray  # [N] the frame indices of the trajectory, checked
     ground_truth: np.ndarray  # [N, 4, 4] the ground-truth c2w of those frames (NaN where invalid)
     ate: AteResult  # alignment, per-frame errors and aligned positions of the valid frames (for plots)
@@ -77,11 +87,17 @@ def score_trajectory(sequence: Sequence, trajectory_c2w: np.ndarray, frame_indic
     trajectory_c2w, frame_indices = _checked_trajectory(sequence, trajectory_c2w, frame_indices)
     ground_truth = sequence.gt_poses[frame_indices]
     result = ate(trajectory_c2w, ground_truth)
+    # RPE over consecutive frames of the trajectory, in frame order
+    order = np.argsort(frame_indices)
+    relative = rpe(trajectory_c2w[order], ground_truth[order])
     metrics = {
         "ate_cm": result.rmse_cm,
         "ate_mean_cm": result.mean_cm,
         "ate_median_cm": result.median_cm,
         "ate_max_cm": result.max_cm,
+        "ate_rot_deg": ate_rotation_deg(trajectory_c2w, ground_truth, result),
+        "rpe_trans_cm": relative.trans_rmse_cm,
+        "rpe_rot_deg": relative.rot_rmse_deg,
     }
     return TrajectoryScore(metrics, frame_indices, ground_truth, result)
 
@@ -91,6 +107,7 @@ def score_reconstruction(
     mesh: trimesh.Trimesh | Path,
     view_frames: np.ndarray | None = None,
     *,
+    protocol: EvalProtocol = "paper",
     gt_mesh: Path | None = None,
     cull: bool = True,
     icp: bool = True,
@@ -103,12 +120,15 @@ def score_reconstruction(
     Culling uses the ground-truth poses of `view_frames` (None: every frame of the sequence); see
     evaluate_run. ValueError naming the problem for a missing or unreadable mesh.
     """
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"unknown evaluation protocol {protocol!r}; choose one of: {', '.join(PROTOCOLS)}")
     views = sequence.gt_poses if view_frames is None else sequence.gt_poses[np.sort(view_frames)]
     pred = load_mesh(mesh, "reconstructed mesh")
-    gt = load_mesh(_gt_mesh_path(sequence, gt_mesh), "ground-truth mesh")
+    gt = load_mesh(_gt_mesh_path(sequence, gt_mesh, protocol), "ground-truth mesh")
     if cull:
         pred = _culled(pred, views, sequence, "reconstructed mesh")
-        gt = _culled(gt, views, sequence, "ground-truth mesh")
+        if protocol == "symmetric":
+            gt = _culled(gt, views, sequence, "ground-truth mesh")
     return evaluate_reconstruction(pred, gt, n_samples=n_samples, seed=seed, icp=icp, mode=mode)
 
 
@@ -180,22 +200,34 @@ def _checked_trajectory(
     return trajectory_c2w, frame_indices
 
 
-def _gt_mesh_path(sequence: Sequence, gt_mesh: Path | None) -> Path:
-    path = gt_mesh if gt_mesh is not None else sequence.gt_mesh_path
+def _gt_mesh_path(sequence: Sequence, gt_mesh: Path | None, protocol: EvalProtocol) -> Path:
+    if gt_mesh is not None:
+        if not Path(gt_mesh).is_file():
+            raise ValueError(f"ground-truth mesh {gt_mesh} does not exist")
+        return Path(gt_mesh)
+    # a format without a separate release for evaluation scores against its ground-truth mesh in both
+    path = (sequence.paper_gt_mesh_path or sequence.gt_mesh_path) if protocol == "paper" else sequence.gt_mesh_path
     if path is None:
         raise ValueError(
-            f"sequence {sequence.name!r} at {sequence.root} has no ground-truth mesh where the {sequence.format} "
-            f"format keeps it; name one with --gt-mesh"
+            f"sequence {sequence.name!r} has no ground-truth mesh in the {sequence.format} format, so only its "
+            f"trajectory is scored; name a mesh with --gt-mesh to score a reconstruction"
         )
     path = Path(path)
     if not path.is_file():
-        hint = "" if gt_mesh is not None else f" (where the {sequence.format} format keeps it); or pass --gt-mesh"
-        raise ValueError(f"ground-truth mesh {path} does not exist{hint}")
+        where = sequence.extra.get("paper_gt_mesh_source") if protocol == "paper" else None
+        hint = f", which comes from {where}" if where else ""
+        other = "symmetric" if protocol == "paper" else "paper"
+        raise ValueError(
+            f"ground-truth mesh {path} does not exist (the {protocol} protocol scores against it{hint}); "
+            f"put it there, pass --gt-mesh, or use the {other} protocol"
+        )
     return path
 
 
 def _culled(mesh: trimesh.Trimesh, views: np.ndarray, sequence: Sequence, role: str) -> trimesh.Trimesh:
-    culled = cull_mesh(mesh, views, sequence.intrinsics)
+    # faces longer than the culling resolution are split first, so the result does not depend on how
+    # finely the mesh happens to be tessellated (a two-triangle wall is otherwise kept whole)
+    culled = cull_mesh(subdivided(mesh, CULL_MAX_EDGE_M), views, sequence.intrinsics)
     if len(culled.faces) == 0:
         raise ValueError(
             f"no part of the {role} is seen by the ground-truth cameras of {sequence.name!r}; is it in the "

@@ -70,6 +70,61 @@ class AteResult:
         return 100.0 * self.std
 
 
+@dataclass
+class RpeResult:
+    """Relative pose error over frame pairs `delta` apart: RMSE of the translation and of the rotation angle."""
+
+    trans_rmse: float  # metres
+    rot_rmse_deg: float
+    pairs: int
+
+    @property
+    def trans_rmse_cm(self) -> float:
+        return 100.0 * self.trans_rmse
+
+
+def rotation_angle_deg(rotations: np.ndarray) -> np.ndarray:
+    """[N] angle in degrees of each rotation matrix [N, 3, 3] (the geodesic distance to the identity)."""
+    cos = (np.trace(rotations, axis1=1, axis2=2) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def rpe(est_c2w: np.ndarray, gt_c2w: np.ndarray, delta: int = 1) -> RpeResult:
+    """Relative pose error, evo's `evo_rpe` defaults: pairs of frames `delta` apart (in the frames whose
+    estimate and ground truth are finite), error E = (Q_i^-1 Q_j)^-1 (P_i^-1 P_j) of the estimate P against
+    the ground truth Q, RMSE of |translation(E)| and of the angle of rotation(E). No alignment: a relative
+    motion does not depend on the world frame. The camera-axis convention does not change either number.
+    Raises ValueError for mismatched shapes or fewer than delta + 1 usable frames.
+    """
+    est_c2w = np.asarray(est_c2w, dtype=np.float64)
+    gt_c2w = np.asarray(gt_c2w, dtype=np.float64)
+    if est_c2w.ndim != 3 or est_c2w.shape[1:] != (4, 4) or est_c2w.shape != gt_c2w.shape:
+        raise ValueError(f"rpe needs estimated and ground-truth poses of equal shape [N, 4, 4], got {est_c2w.shape} "
+                         f"and {gt_c2w.shape}")
+    if delta < 1:
+        raise ValueError(f"rpe: delta must be at least 1 frame, got {delta}")
+    usable = np.flatnonzero(np.isfinite(gt_c2w).all(axis=(1, 2)) & np.isfinite(est_c2w).all(axis=(1, 2)))
+    if len(usable) <= delta:
+        raise ValueError(f"RPE needs more than {delta} frames with finite estimated and ground-truth poses, "
+                         f"got {len(usable)}")
+    first, second = usable[:-delta], usable[delta:]
+    moved_est = np.linalg.inv(est_c2w[first]) @ est_c2w[second]
+    moved_gt = np.linalg.inv(gt_c2w[first]) @ gt_c2w[second]
+    error = np.linalg.inv(moved_gt) @ moved_est
+    trans = np.linalg.norm(error[:, :3, 3], axis=1)
+    angles = rotation_angle_deg(error[:, :3, :3])
+    return RpeResult(float(np.sqrt(np.mean(trans**2))), float(np.sqrt(np.mean(angles**2))), len(first))
+
+
+def ate_rotation_deg(est_c2w: np.ndarray, gt_c2w: np.ndarray, result: AteResult) -> float:
+    """RMSE in degrees of the rotation error of each valid frame after ATE's alignment (evo_ape's
+    rot_angle_deg with --align): angle of Q_i^-1 (R_align P_i)."""
+    est = np.asarray(est_c2w, dtype=np.float64)[result.valid, :3, :3]
+    gt = np.asarray(gt_c2w, dtype=np.float64)[result.valid, :3, :3]
+    error = np.swapaxes(gt, 1, 2) @ (result.rotation @ est)
+    return float(np.sqrt(np.mean(rotation_angle_deg(error) ** 2)))
+
+
 def align_rigid(
     est_xyz: np.ndarray, gt_xyz: np.ndarray, with_scale: bool = False
 ) -> tuple[np.ndarray, np.ndarray, float]:

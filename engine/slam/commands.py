@@ -24,6 +24,9 @@ def register(sub) -> None:
     run.add_argument("--poses", metavar="gt|FILE",
                      help="map from given poses, tracking off: 'gt' or a TUM / traj.txt trajectory file")
     run.add_argument("--no-eval", action="store_true", help="skip the evaluation against ground truth")
+    run.add_argument("--protocol", choices=("paper", "symmetric"), default="paper",
+                     help="how the reconstruction is scored: paper (the reconstruction culled, the ground truth as "
+                     "released) or symmetric (both culled; sequences that see part of a room); docs/protocol.md")
     run.add_argument("--eval-samples", type=int, default=DEFAULT_EVAL_SAMPLES, metavar="N",
                      help=f"surface samples per mesh for Acc / Comp (default {DEFAULT_EVAL_SAMPLES}, the service's)")
     run.set_defaults(func=run_command)
@@ -72,7 +75,7 @@ def run_command(args) -> int:
             bar.set_postfix_str(f"{progress.stage}, loss {progress.loss:.4f}, ATE {ate_text}")
 
         outcome = run_and_evaluate(config, sequence, args.out, on_progress=on_progress, evaluate=not args.no_eval,
-                                   eval_samples=args.eval_samples)
+                                   protocol=args.protocol, eval_samples=args.eval_samples)
     for line in outcome.log:
         print(line)
     _print_summary(outcome.summary)

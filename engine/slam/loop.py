@@ -18,11 +18,12 @@ from engine.data.sequence import DatasetError, Sequence
 from engine.errors import UserError
 from engine.metrics.image import depth_l1_cm, psnr
 from engine.metrics.trajectory import ate
+from engine.provenance import collect
 from engine.results import Progress, SequenceResult, SequenceStatus
 from engine.slam.bounds import scene_bound
 from engine.slam.explicit import ExplicitSystem
 from engine.slam.implicit import ImplicitSystem
-from engine.slam.runtime import Clock, finite_mean, peak_memory_mb, resolve_device, seed_everything
+from engine.slam.runtime import Clock, device_name, finite_mean, peak_memory_mb, resolve_device, seed_everything
 from engine.slam.system import SlamSystem, SystemContext
 from engine.slam.tracker import Diverged
 
@@ -132,6 +133,7 @@ def run_sequence(
         peak_memory_mb=peak_memory_mb(device),
         bound=bound,
         config=config.model_dump(mode="json"),
+        provenance=collect(device_name(device), torch.get_num_threads()),
         log=log,
     )
 

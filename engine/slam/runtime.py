@@ -22,6 +22,11 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def device_name(device: torch.device) -> str:
+    """'cpu', or the CUDA device's product name (for provenance and grouping timings by hardware)."""
+    return torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
+
+
 def seed_everything(seed: int) -> None:
     """Seed python, numpy and torch (the field's initial parameters come from torch's global generator)."""
     random.seed(seed)

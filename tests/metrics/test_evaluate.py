@@ -10,6 +10,7 @@ from scipy.spatial.transform import Rotation
 from engine.cli import main
 from engine.data.sequence import Frame, Intrinsics, Sequence
 from engine.data.writers import write_replica
+from engine.metrics.catalog import TRAJECTORY_KEYS
 from engine.metrics.evaluate import evaluate_run, format_metrics_table, load_trajectory_for
 from engine.metrics.trajectory import write_tum_trajectory
 
@@ -62,7 +63,7 @@ def test_trajectory_only_gives_the_ate_keys(tmp_path):
     estimate = rigid([0.0, 0.7, 0.1], [1.0, 2.0, -1.0]) @ camera_loop(16)
     estimate[:, :3, 3] += [[0.0, 0.01 * (-1) ** i, 0.0] for i in range(16)]  # +-1 cm along y
     metrics = evaluate_run(sequence, estimate, None, None)
-    assert set(metrics) == {"ate_cm", "ate_mean_cm", "ate_median_cm", "ate_max_cm"}
+    assert set(metrics) == set(TRAJECTORY_KEYS)
     # the alternating +-1 cm is not absorbed by a rigid motion, up to the one dropped frame's imbalance
     assert metrics["ate_cm"] == pytest.approx(1.0, abs=0.01)
 
@@ -72,12 +73,44 @@ def test_culling_scores_only_what_the_ground_truth_cameras_see(tmp_path):
     outside = trimesh.creation.box(extents=(0.5, 0.5, 0.5))
     outside.apply_translation((4.0, 0.0, 0.0))  # behind the x = 2 wall: no camera sees it
     prediction = trimesh.util.concatenate([room_mesh(), outside])
-    culled = evaluate_run(sequence, None, None, prediction, mode="surface", n_samples=20_000)
+    culled = evaluate_run(sequence, None, None, prediction, protocol="symmetric", mode="surface", n_samples=20_000)
     uncut = evaluate_run(sequence, None, None, prediction, mode="surface", n_samples=20_000, cull=False)
     assert set(culled) == {"acc_cm", "comp_cm", "comp_ratio", "precision", "recall", "fscore"}
     assert culled["acc_cm"] < 1e-3 and culled["comp_cm"] < 1e-3 and culled["comp_ratio"] == 100.0
     assert uncut["acc_cm"] > 1.0 and uncut["precision"] < 100.0
     assert uncut["comp_cm"] < 1e-3
+
+
+def test_the_paper_protocol_scores_against_the_uncut_ground_truth(tmp_path):
+    """paper: only the reconstruction is culled, so ground truth no camera saw (the table's underside) counts
+    against Comp; symmetric culls both and does not see it. Acc is the same under both."""
+    sequence = make_sequence(tmp_path)
+    kwargs = {"mode": "surface", "n_samples": 20_000, "icp": False}  # the protocols alone, no alignment
+    paper = evaluate_run(sequence, None, None, room_mesh(), **kwargs)
+    symmetric = evaluate_run(sequence, None, None, room_mesh(), protocol="symmetric", **kwargs)
+    assert paper["acc_cm"] < 1e-3 and symmetric["acc_cm"] < 1e-3
+    assert symmetric["comp_cm"] < 1e-3 and paper["comp_cm"] > 0.1
+    with pytest.raises(ValueError, match="unknown evaluation protocol 'both'"):
+        evaluate_run(sequence, None, None, room_mesh(), protocol="both")
+
+
+def test_culling_does_not_depend_on_the_tessellation(tmp_path):
+    """A room whose walls are two triangles each culls like the same room finely tessellated: a face is kept
+    when one corner is seen, so unsplit faces would keep every wall whole."""
+    sequence = make_sequence(tmp_path)
+    coarse = trimesh.creation.box(extents=(4.0, 2.5, 3.0))  # 12 triangles
+    fine = coarse.subdivide_to_size(0.04)
+    partial = trimesh.creation.box(extents=(4.0, 2.5, 3.0)).subdivide_to_size(0.04)
+    partial.update_faces(partial.triangles_center[:, 0] > 1.0)  # only the +x end of the room was reconstructed
+    scores = [evaluate_run(sequence, None, None, partial, protocol="symmetric", gt_mesh=_export(gt, tmp_path / f"{i}.ply"),
+                           mode="surface", n_samples=20_000) for i, gt in enumerate((coarse, fine))]
+    assert scores[0]["comp_cm"] == pytest.approx(scores[1]["comp_cm"], rel=0.05)
+    assert scores[0]["comp_ratio"] == pytest.approx(scores[1]["comp_ratio"], abs=2.0)
+
+
+def _export(mesh: trimesh.Trimesh, path: Path) -> Path:
+    mesh.export(path)
+    return path
 
 
 def test_ground_truth_mesh_is_found_or_named(tmp_path):
@@ -88,7 +121,7 @@ def test_ground_truth_mesh_is_found_or_named(tmp_path):
     sequence.gt_mesh_path.unlink()
     with pytest.raises(ValueError, match=f"ground-truth mesh {sequence.gt_mesh_path} does not exist"):
         evaluate_run(sequence, None, None, mesh)
-    metrics = evaluate_run(sequence, None, None, mesh, gt_mesh=other, mode="surface", n_samples=2_000)
+    metrics = evaluate_run(sequence, None, None, mesh, gt_mesh=other, mode="surface", n_samples=2_000, icp=False)
     assert metrics["acc_cm"] < 1e-3
     sequence.gt_mesh_path = None
     with pytest.raises(ValueError, match="--gt-mesh"):
@@ -139,7 +172,7 @@ def test_eval_command_on_a_replica_layout(tmp_path, capsys):
     write_tum_trajectory(estimate, rigid([0.2, 0.0, 0.0], [0.5, 0.0, 0.0]) @ poses, np.arange(6.0))
     out = tmp_path / "out" / "metrics.json"
     code = main(["eval", "--dataset", str(scene), "--trajectory", str(estimate), "--mesh", str(gt_path),
-                 "--mode", "surface", "--samples", "5000", "--json", str(out)])
+                 "--protocol", "symmetric", "--mode", "surface", "--samples", "5000", "--json", str(out)])
     printed = capsys.readouterr().out
     assert code == 0
     assert "ATE RMSE (cm)" in printed and "Comp% (< 5 cm)" in printed

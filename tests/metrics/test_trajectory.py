@@ -8,8 +8,10 @@ from engine.data.sequence import CV_TO_GL
 from engine.metrics.trajectory import (
     align_rigid,
     ate,
+    ate_rotation_deg,
     match_frames,
     read_trajectory,
+    rpe,
     write_replica_traj,
     write_tum_trajectory,
 )
@@ -130,6 +132,52 @@ def test_ate_agrees_with_evo_ape(with_scale):
         ]:
             assert ours_value == pytest.approx(stats[evo_key], abs=1e-6), evo_key
         np.testing.assert_allclose(ours.errors, ape.error, atol=1e-6)
+
+
+def _noisy(gt: np.ndarray, seed: int) -> np.ndarray:
+    """gt moved rigidly, then each pose disturbed by up to a few cm and degrees."""
+    rng = np.random.default_rng(seed)
+    est = rigid([0.1, 0.4, -0.2], [0.5, 0.1, -0.3]) @ gt
+    for pose in est:
+        pose[:3, :3] = Rotation.from_rotvec(rng.normal(scale=0.02, size=3)).as_matrix() @ pose[:3, :3]
+    est[:, :3, 3] += rng.normal(scale=0.03, size=(len(gt), 3))
+    return est
+
+
+def test_rpe_agrees_with_evo_rpe():
+    """evo_rpe's defaults: delta 1 frame, translation part; and the rotation angle in degrees."""
+    for seed in range(3):
+        gt = random_poses(50, seed=20 + seed)
+        est = _noisy(gt, seed)
+        ours = rpe(est, gt)
+        ref_path, est_path = PosePath3D(poses_se3=list(gt)), PosePath3D(poses_se3=list(est))
+        for relation, value in [(evo_metrics.PoseRelation.translation_part, ours.trans_rmse),
+                                (evo_metrics.PoseRelation.rotation_angle_deg, ours.rot_rmse_deg)]:
+            metric = evo_metrics.RPE(relation, delta=1, delta_unit=evo_metrics.Unit.frames, all_pairs=False)
+            metric.process_data((ref_path, est_path))
+            assert value == pytest.approx(metric.get_statistic(evo_metrics.StatisticsType.rmse), abs=1e-6)
+        assert ours.pairs == 49
+
+
+def test_rpe_is_zero_for_a_rigidly_moved_trajectory_and_skips_invalid_frames():
+    gt = random_poses(20, seed=3)
+    moved = rigid([0.3, -0.2, 0.1], [1.0, 0.0, 2.0]) @ gt
+    assert rpe(moved, gt).trans_rmse < 1e-9 and rpe(moved, gt).rot_rmse_deg < 1e-5
+    gt[4] = np.nan
+    assert rpe(moved, gt).pairs == 18  # the pair across the invalid frame joins frames 3 and 5
+    with pytest.raises(ValueError, match="more than 1 frames"):
+        rpe(moved[:1], gt[:1])
+
+
+def test_ate_rotation_agrees_with_evo_ape_after_alignment():
+    gt = random_poses(40, seed=7)
+    est = _noisy(gt, 5)
+    ours = ate_rotation_deg(est, gt, ate(est, gt))
+    ref_path, est_path = PosePath3D(poses_se3=list(gt)), PosePath3D(poses_se3=list(est))
+    est_path.align(ref_path, correct_scale=False)
+    ape = evo_metrics.APE(evo_metrics.PoseRelation.rotation_angle_deg)
+    ape.process_data((ref_path, est_path))
+    assert ours == pytest.approx(ape.get_statistic(evo_metrics.StatisticsType.rmse), abs=1e-6)
 
 
 def test_replica_traj_stores_opencv_and_round_trips(tmp_path):

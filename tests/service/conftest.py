@@ -61,7 +61,8 @@ def write_tiny_dataset(root: Path, frames: int = FRAMES) -> Path:
 
 
 def tiny_manifest(path: Path) -> Path:
-    """An extra scenario manifest: scenario "tiny" on dataset "tiny" with the lab layout."""
+    """An extra scenario manifest: scenario "tiny" on dataset "tiny" with the lab layout; the cameras see part of
+    the plane, so reconstructions are scored with the symmetric protocol (both meshes culled)."""
     path.write_text(
         json.dumps(
             {
@@ -71,6 +72,7 @@ def tiny_manifest(path: Path) -> Path:
                         "title": "Tiny analytic plane",
                         "layout": "lab",
                         "dataset": "tiny",
+                        "protocol": "symmetric",
                         "sequences": [{"slug": "plane-a", "path": "plane-a"}, {"slug": "plane-b", "path": "plane-b"}],
                     }
                 ]

@@ -30,7 +30,7 @@ def test_cli_and_worker_write_the_same_metrics(api: Api, tiny_root: Path, tmp_pa
 
     out = tmp_path / "cli"
     code = main(["run", "--preset", "quick", *(f"--set={s}" for s in CHEAP), "--dataset", str(tiny_root / "plane-a"),
-                 "--out", str(out), "--eval-samples", str(settings.eval_samples)])
+                 "--out", str(out), "--eval-samples", str(settings.eval_samples), "--protocol", "symmetric"])
     assert code == 0
     cli_metrics = json.loads((out / "metrics.json").read_text())
 

@@ -1,0 +1,90 @@
+"""Where a number came from: the code, the libraries and the machine that produced a sequence's result.
+
+Stored with every sequence result (metrics.json, the service's database), so timing columns can be
+grouped by hardware and a run can be traced after a metric changes.
+"""
+from __future__ import annotations
+
+import platform
+import socket
+import subprocess
+from functools import cache
+from importlib import metadata
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict
+
+UNKNOWN = "unknown"
+_PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+class Provenance(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    engine_version: str
+    git_commit: str  # the checkout's HEAD (with "+dirty" for uncommitted changes), "unknown" outside one
+    python: str
+    torch: str
+    open3d: str
+    numpy: str
+    device: str  # "cpu" or the CUDA device's name
+    cpu_model: str
+    threads: int  # torch intra-op threads the run used
+    host: str
+
+    def hardware(self) -> str:
+        """One label for grouping timings: the device, or the CPU model and thread count."""
+        return self.device if self.device != "cpu" else f"{self.cpu_model} ({self.threads} threads)"
+
+
+def _version(package: str) -> str:
+    try:
+        return metadata.version(package)
+    except metadata.PackageNotFoundError:
+        return UNKNOWN
+
+
+@cache
+def _git_commit() -> str:
+    """HEAD of the checkout this package runs from; "unknown" for an installed copy or without git."""
+    try:
+        inside = subprocess.run(["git", "-C", str(_PACKAGE_DIR), "rev-parse", "--show-toplevel"], capture_output=True,
+                                text=True, timeout=5)
+        if inside.returncode != 0 or Path(inside.stdout.strip()) != _PACKAGE_DIR.parent:
+            return UNKNOWN  # not this project's own checkout (e.g. site-packages inside another repository)
+        head = subprocess.run(["git", "-C", str(_PACKAGE_DIR), "rev-parse", "HEAD"], capture_output=True, text=True,
+                              timeout=5)
+        dirty = subprocess.run(["git", "-C", str(_PACKAGE_DIR), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return UNKNOWN
+    if head.returncode != 0:
+        return UNKNOWN
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
+@cache
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.partition(":")[2].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or UNKNOWN
+
+
+def collect(device_name: str, threads: int) -> Provenance:
+    """The provenance of a result computed now, in this process, on `device_name` with `threads` threads."""
+    return Provenance(
+        engine_version=_version("nerfslam-bench"),
+        git_commit=_git_commit(),
+        python=platform.python_version(),
+        torch=_version("torch"),
+        open3d=_version("open3d"),
+        numpy=_version("numpy"),
+        device=device_name,
+        cpu_model=_cpu_model(),
+        threads=threads,
+        host=socket.gethostname(),
+    )
