@@ -42,31 +42,32 @@ def run_eval(args) -> int:
     """Handler of `nerfslam eval`: print the metrics table, write JSON if asked."""
     from engine.errors import UserError
     from engine.data import open_sequence
-    from engine.metrics.evaluate import evaluate_run, format_metrics_table, load_trajectory_for
+    from engine.metrics.evaluate import format_metrics_table, load_trajectory_for, score_reconstruction, score_trajectory
 
     sequence = open_sequence(args.dataset)
     try:
         trajectory, frame_indices = load_trajectory_for(sequence, args.trajectory)
-        metrics = evaluate_run(
-            sequence,
-            trajectory,
-            frame_indices,
-            args.mesh,
-            protocol=args.protocol,
-            gt_mesh=args.gt_mesh,
-            cull=args.cull,
-            icp=args.icp,
-            mode=args.mode,
-            n_samples=args.samples,
-        )
+        scored = score_trajectory(sequence, trajectory, frame_indices)
     except ValueError as exc:  # every bad input (incl. DatasetError) is a ValueError naming its cause
         raise UserError(str(exc)) from None
+    metrics = dict(scored.metrics)
     print(f"{sequence.name} ({sequence.format}): {len(frame_indices)} of {len(sequence)} frames in the trajectory")
+    mesh_error = None
+    if args.mesh is not None:  # scored on its own: a mesh that cannot be scored leaves the trajectory's numbers
+        try:
+            metrics.update(score_reconstruction(
+                sequence, args.mesh, scored.frames, protocol=args.protocol, gt_mesh=args.gt_mesh, cull=args.cull,
+                icp=args.icp, mode=args.mode, n_samples=args.samples,
+            ))
+        except ValueError as exc:
+            mesh_error = str(exc)
     print(format_metrics_table(metrics))
-    if args.mesh is not None:
+    if args.mesh is not None and mesh_error is None:
         print(f"reconstruction scored with the {args.protocol} protocol" + ("" if args.cull else ", uncut"))
     if args.json is not None:
         finite = {k: (v if math.isfinite(v) else None) for k, v in metrics.items()}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(finite, indent=2) + "\n")
+    if mesh_error is not None:
+        raise UserError(f"no reconstruction metrics: {mesh_error}")
     return 0

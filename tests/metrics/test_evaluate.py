@@ -183,3 +183,29 @@ def test_eval_command_on_a_replica_layout(tmp_path, capsys):
                  str(tmp_path / "missing.ply")])
     assert code == 2
     assert f"reconstructed mesh {tmp_path / 'missing.ply'} does not exist" in capsys.readouterr().err
+
+
+def test_eval_on_a_sequence_without_a_ground_truth_mesh_scores_the_trajectory(tmp_path, capsys):
+    """TUM RGB-D has no ground-truth mesh: `nerfslam eval` prints ATE and RPE and no error; with a mesh it
+    prints the trajectory's numbers and then says why the mesh cannot be scored."""
+    from engine.data.writers import write_tum
+
+    poses = camera_loop(10)
+    times = 100.0 + 0.1 * np.arange(10)
+    frames = [np.zeros((480, 640, 3), np.float32)] * 10  # the freiburg1 camera
+    scene = write_tum(tmp_path / "rgbd_dataset_freiburg1_test", frames, [np.ones((480, 640), np.float32)] * 10, times, times, poses, times)
+    estimate = poses.copy()
+    estimate[1::2, 0, 3] += 0.01  # every other camera 1 cm off
+    trajectory = tmp_path / "est.txt"
+    write_tum_trajectory(trajectory, estimate, times)
+    out = tmp_path / "eval.json"
+    assert main(["eval", "--dataset", str(scene), "--trajectory", str(trajectory), "--json", str(out)]) == 0
+    printed = capsys.readouterr()
+    assert "ATE RMSE (cm)" in printed.out and "RPE translation RMSE" in printed.out and printed.err == ""
+    metrics = json.loads(out.read_text())
+    assert metrics["rpe_trans_cm"] == pytest.approx(1.0, abs=1e-6)  # every 1-frame pair is 1 cm off
+    assert metrics["ate_cm"] == pytest.approx(0.5, abs=0.02)
+    mesh = _export(room_mesh(), tmp_path / "mesh.ply")
+    code = main(["eval", "--dataset", str(scene), "--trajectory", str(trajectory), "--mesh", str(mesh)])
+    captured = capsys.readouterr()
+    assert code == 2 and "ATE RMSE (cm)" in captured.out and "has no ground-truth mesh" in captured.err
