@@ -69,13 +69,15 @@ class SdfDensity(Renderer):
 
 
 class SdfSurface(Renderer):
-    """NeuS (spec 6.3, with the reference's bugs fixed; ARCHITECTURE "SDF(surface)").
+    """NeuS's unbiased weights (the paper's SDF(surface); docs/protocol.md, "SDF(surface)").
 
-    cos = <unit ray direction, unit SDF gradient>, annealed from the half-cosine to the true cosine over
-    the first `anneal_fraction` of the sequence; the SDF change over a sample's interval is estimated as
-    cos * (metric interval length) / T, consistent with s in truncation units (|grad s| = 1/T); alpha from
-    the logistic CDF with learnable sharpness k = exp(log_sharpness). The last interval repeats the one
-    before it (not 1e10).
+    cos is NeuS's unnormalised directional derivative of the SDF: in our units T * <unit ray direction,
+    grad s> (s in truncation units, so |grad s| = 1/T on a true SDF and cos is the cosine there), clamped to
+    [-1, 1]. The gradient is never normalised: a truncated SDF is flat in free space, where a normalised
+    gradient would still have length 1 and give empty space opacity. cos is annealed from NeuS's
+    half-cosine to the true one over the first `anneal_fraction` of the sequence. The SDF change over a
+    sample's interval is cos * (metric interval length) / T; alpha is the logistic CDF drop across it with
+    learnable sharpness k = exp(log_sharpness). The last interval repeats the one before it.
     """
 
     needs_gradient = True
@@ -98,7 +100,7 @@ class SdfSurface(Renderer):
         if dirs is None or grad is None:
             raise ValueError("SDF(surface) needs the ray directions and the SDF gradient at the samples")
         dir_norm = dirs.norm(dim=-1, keepdim=True)
-        cos = ((dirs / dir_norm)[:, None, :] * nn.functional.normalize(grad, dim=-1)).sum(-1)
+        cos = (truncation * ((dirs / dir_norm)[:, None, :] * grad).sum(-1)).clamp(-1.0, 1.0)
         r = self.anneal_ratio(progress)
         iter_cos = -(torch.relu(0.5 - 0.5 * cos) * (1.0 - r) + torch.relu(-cos) * r)
         dz = z[:, 1:] - z[:, :-1]

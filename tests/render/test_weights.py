@@ -38,6 +38,30 @@ def test_weights_peak_at_the_plane_and_depth_within_a_millimetre(cfg, progress):
     assert ((w * z).sum(1) - PLANES).abs().max() < 0.001
 
 
+@pytest.mark.parametrize("depth", [1.0, 2.0, 3.0])
+def test_neus_on_a_truncated_sdf_puts_no_weight_in_free_space(depth):
+    """A perfectly fitted truncated SDF is flat (s = 1) in free space; a fitted field's gradient there is
+    tiny noise, not zero. NeuS's unnormalised directional derivative keeps that space transparent; a
+    normalised gradient would turn the noise into unit cosines and make empty space opaque."""
+    from engine.render.config import SamplingConfig
+    from engine.render.sampling import sample_depths
+
+    torch.manual_seed(0)
+    rays = 512
+    dirs = torch.tensor([[0.0, 0.0, -1.0]]).expand(rays, 3)
+    z = sample_depths(torch.full((rays,), depth), torch.zeros(rays, 3), dirs, torch.tensor([[-5.0, 5.0]] * 3),
+                      SamplingConfig(), T)
+    sdf = ((depth - z) / T).clamp(-1.0, 1.0)
+    band = (depth - z).abs() < T
+    grad = 1e-3 / T * torch.randn(rays, z.shape[1], 3)  # the fitted field's noise in the flat parts
+    grad[band] = torch.tensor([0.0, 0.0, 1.0 / T])  # the plane's gradient inside the band
+    w = SdfSurface().weights(sdf, z, truncation=T, dirs=dirs, grad=grad, progress=1.0)
+    free = (w * (z < depth - T)).sum(1) / w.sum(1)
+    assert free.mean() < 0.01
+    composited = (w * z).sum(1) / w.sum(1)
+    assert (composited - depth).abs().max() < 0.01
+
+
 def test_neus_uses_the_ray_direction_on_oblique_rays():
     renderer = SdfSurface().double()
     sdf, z, dirs, grad = plane_case(torch.tensor([0.6, -0.3, -1.0]))
