@@ -26,7 +26,7 @@ from engine.strict import StrictModel
 
 
 class LossWeights(StrictModel):
-    """lambda of each loss term (the paper's supplementary, engine-spec 7)."""
+    """lambda of each loss term (the paper's supplementary, Implementation Details)."""
 
     rgb: float = Field(5.0, ge=0, le=1e6, description="colour MSE (lambda_p)")
     depth: float = Field(1.0, ge=0, le=1e6, description="rendered depth MSE (lambda_g)")
@@ -36,7 +36,7 @@ class LossWeights(StrictModel):
 
 
 class TrackingConfig(StrictModel):
-    """Per-frame camera tracking against the frozen map (engine-spec 8)."""
+    """Per-frame camera tracking against the frozen map (the paper's section 3.2; docs/protocol.md)."""
 
     enabled: bool = Field(True, description="false: poses are the constant-velocity prediction only")
     iters: int = Field(20, ge=1, le=10_000, description="optimisation steps per frame")
@@ -52,7 +52,7 @@ class TrackingConfig(StrictModel):
 
 
 class MappingConfig(StrictModel):
-    """First-frame initialisation, keyframes and global bundle adjustment (engine-spec 9)."""
+    """First-frame initialisation, keyframes and global bundle adjustment (the paper's section 3.2; docs/protocol.md)."""
 
     first_iters: int = Field(500, ge=1, le=100_000, description="map steps on frame 0 at its ground-truth pose")
     first_pixels: int = Field(2048, ge=1, le=1_000_000, description="rays per initialisation step")
