@@ -78,6 +78,7 @@ class ScenarioOut(BaseModel):
     title: str
     dataset: str
     synthetic: bool
+    protocol: str = Field(description="how its reconstructions are scored (docs/protocol.md)")
     columns: list[MetricOut]
     sequences: list[SequenceOut]
 

@@ -76,6 +76,8 @@ def test_dataset_register_verifies_the_root(api: Api, tmp_path: Path, tiny_root:
     tiny = api.client.get("/api/v1/scenarios/tiny").json()
     assert [(q["slug"], q["available"]) for q in tiny["sequences"]] == [("plane-a", True), ("plane-b", True)]
     assert [c["key"] for c in tiny["columns"]][:4] == ["acc_cm", "comp_cm", "comp_ratio", "ate_cm"]
+    assert tiny["protocol"] == "symmetric"  # as its manifest says (conftest.tiny_manifest)
+    assert api.client.get("/api/v1/scenarios/lab").json()["protocol"] == "paper"
 
 
 def test_submit_validate_idempotency(api: Api, tiny_root: Path):

@@ -27,6 +27,7 @@ def _scenario_out(svc: Services, session: Session, spec: ScenarioSpec) -> Scenar
         slug=spec.slug,
         title=spec.title,
         dataset=spec.dataset,
+        protocol=spec.protocol,
         synthetic=spec.synthetic is not None,
         columns=[column_out(c) for c in spec.columns],
         sequences=[
