@@ -1,4 +1,5 @@
 """Alembic environment: metadata from server.models, URL from the caller or from Settings."""
+
 from __future__ import annotations
 
 from alembic import context
@@ -12,8 +13,13 @@ url = config.get_main_option("sqlalchemy.url") or Settings().resolved_database_u
 
 
 def run_migrations_offline() -> None:
-    context.configure(url=url, target_metadata=Base.metadata, literal_binds=True, compare_type=True,
-                      render_as_batch=url.startswith("sqlite"))
+    context.configure(
+        url=url,
+        target_metadata=Base.metadata,
+        literal_binds=True,
+        compare_type=True,
+        render_as_batch=url.startswith("sqlite"),
+    )
     with context.begin_transaction():
         context.run_migrations()
 
@@ -23,8 +29,12 @@ def run_migrations_online() -> None:
     try:
         with engine.connect() as connection:
             # batch mode lets SQLite alter tables by copy-and-move, as later migrations will need
-            context.configure(connection=connection, target_metadata=Base.metadata, compare_type=True,
-                              render_as_batch=url.startswith("sqlite"))
+            context.configure(
+                connection=connection,
+                target_metadata=Base.metadata,
+                compare_type=True,
+                render_as_batch=url.startswith("sqlite"),
+            )
             with context.begin_transaction():
                 context.run_migrations()
     finally:
