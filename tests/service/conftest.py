@@ -1,104 +1,22 @@
-"""Fixtures of the service tests: a tiny analytic dataset, settings, a migrated database, an app client.
-
-The tiny dataset ("tiny": two Replica-layout sequences of 8 frames at 64x48) is a textured plane 1.5 m in
-front of a camera sliding along x, so depth, poses and the ground-truth mesh are exact by construction.
-"""
+"""Fixtures of the service tests (their helpers live in tests/support/service.py): the tiny dataset,
+settings on a migrated database, fresh PostgreSQL and Redis databases, an app client."""
 
 from __future__ import annotations
 
-import json
-import os
 import uuid
 from pathlib import Path
 
-import numpy as np
 import pytest
-import trimesh
 from sqlalchemy import create_engine, text
 
-from engine.data.sequence import Intrinsics
-from engine.data.writers import write_replica
 from server.db import normalize_url
 from server.settings import Settings
-
-PG_ADMIN_URL = os.environ.get("NERFSLAM_TEST_PG_URL", "postgresql://root@127.0.0.1:5432/test")
-REDIS_URL = os.environ.get("NERFSLAM_TEST_REDIS_URL", "redis://127.0.0.1:6379/15")
-TINY = Intrinsics(width=64, height=48, fx=40.0, fy=40.0, cx=32.0, cy=24.0)
-PLANE_Z = -1.5
-FRAMES = 8
-
-
-def tiny_poses(frames: int = FRAMES) -> np.ndarray:
-    """OpenGL c2w: identity rotation (looking along -z), sliding 2 cm per frame along x."""
-    poses = np.tile(np.eye(4), (frames, 1, 1))
-    poses[:, 0, 3] = 0.02 * np.arange(frames)
-    return poses
-
-
-def _render(c2w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    dirs = TINY.camera_directions()  # z = -1, so depth along the ray is the z-depth
-    depth = np.full((TINY.height, TINY.width), -PLANE_Z, np.float32)
-    x = c2w[0, 3] + dirs[..., 0] * depth
-    y = c2w[1, 3] + dirs[..., 1] * depth
-    rgb = np.stack([0.5 + 0.4 * np.sin(9 * x), 0.5 + 0.4 * np.cos(7 * y), 0.5 + 0.4 * np.sin(5 * (x + y))], -1)
-    return rgb.astype(np.float32), depth
-
-
-def write_tiny_dataset(root: Path, frames: int = FRAMES) -> Path:
-    """Two sequences, plane-a and plane-b, with their exact ground-truth mesh (the plane stays in view for up
-    to 40 frames)."""
-    root.mkdir(parents=True, exist_ok=True)
-    plane = trimesh.creation.box(extents=(4.0, 3.0, 0.01))
-    plane.apply_translation((0.1, 0.0, PLANE_Z - 0.005))
-    plane = plane.subdivide().subdivide().subdivide()
-    mesh_path = root / "plane.ply"
-    plane.export(mesh_path)
-    poses = tiny_poses(frames)
-    images = [_render(c2w) for c2w in poses]
-    for scene in ("plane-a", "plane-b"):
-        write_replica(root, scene, [i[0] for i in images], [i[1] for i in images], poses, TINY, mesh_path=mesh_path)
-    return root
-
-
-def tiny_manifest(path: Path) -> Path:
-    """An extra scenario manifest: scenario "tiny" on dataset "tiny" with the lab layout; the cameras see part of
-    the plane, so reconstructions are scored with the symmetric protocol (both meshes culled)."""
-    path.write_text(
-        json.dumps(
-            {
-                "scenarios": [
-                    {
-                        "slug": "tiny",
-                        "title": "Tiny analytic plane",
-                        "layout": "lab",
-                        "dataset": "tiny",
-                        "protocol": "symmetric",
-                        "sequences": [{"slug": "plane-a", "path": "plane-a"}, {"slug": "plane-b", "path": "plane-b"}],
-                    }
-                ]
-            }
-        )
-    )
-    return path
+from tests.support.service import PG_ADMIN_URL, REDIS_URL, Api, make_settings, write_tiny_dataset
 
 
 @pytest.fixture(scope="session")
 def tiny_root(tmp_path_factory) -> Path:
     return write_tiny_dataset(tmp_path_factory.mktemp("tiny-dataset"))
-
-
-def make_settings(data_dir: Path, **overrides) -> Settings:
-    data_dir.mkdir(parents=True, exist_ok=True)
-    values = dict(
-        data_dir=data_dir,
-        token_secret="test-secret",
-        scenarios_file=tiny_manifest(data_dir / "extra.json"),
-        heartbeat_s=0.5,
-        lease_s=3.0,
-        sweep_interval_s=0.5,
-        requeue_after_s=60.0,
-    )
-    return Settings(**{**values, **overrides})
 
 
 @pytest.fixture
@@ -140,47 +58,6 @@ def redis_url():
     finally:
         client.flushdb()
         client.close()
-
-
-class Api:
-    """A TestClient on the app plus tokens and direct database access for row-count checks."""
-
-    def __init__(self, settings: Settings) -> None:
-        from fastapi.testclient import TestClient
-
-        from server.app import create_app
-        from server.db import session_scope
-        from server.security import create_token
-
-        self.app = create_app(settings)
-        self.services = self.app.state.services
-        self.client = TestClient(self.app)
-        with session_scope(self.services.factory) as s:
-            self.token = create_token(s, self.services.secret_key, "tester")[1]
-            self.admin_token = create_token(s, self.services.secret_key, "admin", is_admin=True)[1]
-        self.auth = {"Authorization": f"Bearer {self.token}"}
-        self.admin = {"Authorization": f"Bearer {self.admin_token}"}
-
-    def counts(self) -> dict[str, int]:
-        from sqlalchemy import func, select
-
-        from server import models
-        from server.db import session_scope
-
-        tables = (
-            models.Submission,
-            models.Run,
-            models.SequenceResult,
-            models.Artifact,
-            models.SubmissionFile,
-            models.Dataset,
-        )
-        with session_scope(self.services.factory) as s:
-            return {t.__tablename__: s.scalar(select(func.count()).select_from(t)) for t in tables}
-
-    def register_tiny(self, root: Path) -> None:
-        resp = self.client.post("/api/v1/datasets", json={"name": "tiny", "root": str(root)}, headers=self.admin)
-        assert resp.status_code == 201, resp.text
 
 
 @pytest.fixture

@@ -10,7 +10,7 @@ from engine.results import SequenceStatus
 from server import models
 from server.db import session_scope
 from server.lifecycle import RunStatus
-from tests.service.conftest import Api, make_settings
+from tests.support.service import Api, make_settings
 
 RUN = {"method_name": "dense quick", "scenario": "tiny", "preset": "quick"}
 
@@ -76,7 +76,7 @@ def test_dataset_register_verifies_the_root(api: Api, tmp_path: Path, tiny_root:
     tiny = api.client.get("/api/v1/scenarios/tiny").json()
     assert [(q["slug"], q["available"]) for q in tiny["sequences"]] == [("plane-a", True), ("plane-b", True)]
     assert [c["key"] for c in tiny["columns"]][:4] == ["acc_cm", "comp_cm", "comp_ratio", "ate_cm"]
-    assert tiny["protocol"] == "symmetric"  # as its manifest says (conftest.tiny_manifest)
+    assert tiny["protocol"] == "symmetric"  # as its manifest says (tests/support/service.py tiny_manifest)
     assert api.client.get("/api/v1/scenarios/lab").json()["protocol"] == "paper"
 
 

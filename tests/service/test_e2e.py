@@ -18,7 +18,7 @@ from sqlalchemy import func, select
 from server import models
 from server.embedded import start_worker, stop_worker
 from server.db import session_scope, upgrade_database
-from tests.service.conftest import Api, make_settings, write_tiny_dataset
+from tests.support.service import Api, make_settings, write_tiny_dataset
 
 # the quick preset cut down to seconds per sequence of 40 frames at 64x48 on a shared CPU. 30 tracking steps
 # keep a run going for about 8 s after its first frames show (one step: about 1 s on an idle machine, which

@@ -13,7 +13,7 @@ from server import leaderboard, lifecycle, models
 from server.db import session_scope
 from server.errors import Conflict, NotFound
 from server.lifecycle import RunStatus
-from tests.service.conftest import Api
+from tests.support.service import Api
 from worker import pipeline
 
 RUN = {"method_name": "m", "scenario": "tiny", "preset": "quick"}

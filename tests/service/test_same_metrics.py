@@ -8,7 +8,7 @@ from pathlib import Path
 from engine.cli import main
 from server import models
 from server.db import session_scope
-from tests.service.conftest import Api
+from tests.support.service import Api
 from worker import pipeline
 
 CHEAP = ["max_frames=6", "mapping.first_iters=20", "mapping.iters=3", "tracking.iters=3", "mapping.every=3",

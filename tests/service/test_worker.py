@@ -17,7 +17,7 @@ from engine.results import SequenceStatus
 from server import lifecycle, models
 from server.db import session_scope, utcnow
 from server.lifecycle import ClaimLost, RunStatus
-from tests.service.conftest import Api
+from tests.support.service import Api
 from worker import pipeline
 from worker.sweeper import sweep
 

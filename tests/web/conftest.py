@@ -1,5 +1,6 @@
-"""The web tests' world: a migrated database seeded through the service's models (the runs of web_scene.py),
-artifacts on disk, the app served by uvicorn on 127.0.0.1 (random port, in a thread) and one headless Chromium.
+"""The web tests' world: a migrated database seeded through the service's models (the runs of
+tests/support/web_scene.py), artifacts on disk, the app served by uvicorn on 127.0.0.1 (random port, in a
+thread) and one headless Chromium.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from web_scene import (
+from tests.support.web_scene import (
     FAILED_ERROR,
     FAILED_LOG,
     FAILED_SEQUENCE,

@@ -1,4 +1,5 @@
-"""The pages in a real headless Chromium against the app on loopback (see conftest.py and web_scene.py).
+"""The pages in a real headless Chromium against the app on loopback (see conftest.py and
+tests/support/web_scene.py).
 
 Every test's page fixture also asserts that no request left 127.0.0.1 and that no script raised.
 """
@@ -10,11 +11,11 @@ import io
 import numpy as np
 import pytest
 from PIL import Image
-from web_scene import FAILED_ERROR, FAILED_SEQUENCE, sequence_offsets
+from tests.support.web_scene import FAILED_ERROR, FAILED_SEQUENCE, sequence_offsets
 
 pytestmark = pytest.mark.browser
 
-# hand-ranked from web_scene.LAB_RUNS: (best, second) per column; the lab layout marks two places
+# hand-ranked from tests/support/web_scene.py LAB_RUNS: (best, second) per column; the lab layout marks two places
 LAB_MARKS = {
     "acc_cm": ("D", "A"),
     "comp_cm": ("D", "E"),

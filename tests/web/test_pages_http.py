@@ -6,7 +6,7 @@ import json
 
 import httpx
 import pytest
-from web_scene import GT_FRAMES
+from tests.support.web_scene import GT_FRAMES
 
 from server.routers.pages import boards as board_pages
 from server.routers.pages import runs as run_pages

@@ -13,7 +13,7 @@ from engine.metrics.trajectory import write_tum_trajectory
 from server.routers.pages.common import format_metric
 from server.routers.pages.compare import compare_cells, config_differences
 from server.routers.pages.runs import estimate_plot, top_view_axes, trajectory_plot
-from web_scene import GT_FRAMES, circle_poses, estimated_poses
+from tests.support.web_scene import GT_FRAMES, circle_poses, estimated_poses
 
 
 def _stored(estimate: np.ndarray, ground_truth: np.ndarray | None, error_cm, frames) -> dict:
