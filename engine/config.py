@@ -111,7 +111,7 @@ class _ExperimentBase(StrictModel):
         5, ge=0, le=10_000, description="non-keyframes rendered in full at the end for PSNR / Depth L1"
     )
     max_frames: int | None = Field(None, ge=1, description="process only the first n frames")
-    seed: int = Field(919, ge=0, description="python, numpy and torch seeds (the reference uses 919)")
+    seed: int = Field(919, ge=0, le=2**32 - 1, description="python, numpy and torch seeds (the reference uses 919)")
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto: CUDA when present")
     divergence: DivergenceConfig = Field(default_factory=DivergenceConfig)
 

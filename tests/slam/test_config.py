@@ -107,3 +107,14 @@ def test_schema_is_exported_with_descriptions():
     assert implicit["additionalProperties"] is False and explicit["additionalProperties"] is False
     assert "tracking" in implicit["properties"] and "TrackingConfig" in schema["$defs"]
     assert "tracking" not in explicit["properties"]  # the explicit system does not track
+
+
+@pytest.mark.parametrize("override, key", [("truncation_m=.inf", "truncation_m"), ("loss.rgb=.nan", "loss.rgb"),
+                                           ("bound=[[0,.inf],[0,1],[0,1]]", "bound.0.1"), ("seed=4294967296", "seed"),
+                                           ("field.lr.grid=-.inf", "field.lr.grid")])
+def test_non_finite_numbers_and_seeds_beyond_32_bits_are_config_errors(override, key):
+    """A config must stay valid JSON (no NaN / Infinity) and its seed must fit numpy's 32-bit seeding."""
+    with pytest.raises(ConfigError) as caught:
+        load_config("quick", overrides=[override])
+    assert [path for path, _ in caught.value.issues] == [key]
+    assert load_config("quick", overrides=["seed=4294967295"]).seed == 2**32 - 1
