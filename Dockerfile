@@ -9,8 +9,10 @@ ARG TORCH_VERSION=2.13.0
 ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 \
     NERFSLAM_DATA_DIR=/data NERFSLAM_ARTIFACT_DIR=/artifacts
-# libusb for open3d, libgomp for torch on CPU, curl for the health check
-RUN apt-get update && apt-get install -y --no-install-recommends libusb-1.0-0 libgomp1 curl \
+# what the open3d and torch wheels load and do not ship (the list of scripts/system-deps.sh --runtime, checked
+# by tests/deploy/test_system_libraries.py); curl for the health check
+RUN apt-get update && apt-get install -y --no-install-recommends \
+        libusb-1.0-0 libudev1 libidn2-0 libgl1 libegl1 libx11-6 libgomp1 curl \
     && rm -rf /var/lib/apt/lists/*
 RUN useradd --create-home --uid 1000 nerfslam && mkdir -p /data /artifacts /datasets \
     && chown nerfslam /data /artifacts /datasets

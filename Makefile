@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 .PHONY: demo test venv services clean
 
 $(STAMP): pyproject.toml scripts/system-deps.sh
-	bash scripts/system-deps.sh libusb-1.0-0
+	bash scripts/system-deps.sh --runtime
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	# the CPU build that lies on disk; an unpinned torch would pull a multi-GB CUDA build
