@@ -91,7 +91,8 @@ def _kill_then_recover(settings, tiny_root: Path, tmp_path: Path) -> None:
                     in ("succeeded", "partial", "failed", "cancelled")
                     and r
                 ),
-                300,
+                # 80 frames at 30 tracking steps take minutes; beside a benchmark on the same cores, 5 min ran out
+                900,
                 "the run to finish",
                 second,
             )
