@@ -18,13 +18,16 @@ RUN useradd --create-home --uid 1000 nerfslam && mkdir -p /data /artifacts /data
     && chown nerfslam /data /artifacts /datasets
 WORKDIR /app
 RUN pip install --index-url ${TORCH_INDEX} torch==${TORCH_VERSION}
+# the dependency layer: only the lock is copied before it, so a code change does not reinstall it
+COPY requirements/lock.txt requirements/lock.txt
+RUN pip install --require-hashes -r requirements/lock.txt
 COPY pyproject.toml README.md alembic.ini ./
 COPY engine engine
 COPY server server
 COPY worker worker
 COPY web web
 COPY migrations migrations
-RUN pip install -e '.[service]'
+RUN pip install --no-deps -e . && pip check
 USER nerfslam
 
 FROM base AS api
