@@ -71,6 +71,11 @@ class MappingConfig(StrictModel):
         "pose by lr per parameter whatever its gradient; persistent: each keyframe keeps its Adam moments "
         "from call to call, so a noisy gradient moves it little",
     )
+    optimizer: Literal["adam", "sparse_adam"] = Field(
+        "sparse_adam",
+        description="map optimiser: adam steps every parameter every iteration (the reference); sparse_adam "
+        "steps only the grid rows the batch touched, each with its own step count (docs/protocol.md)",
+    )
 
 
 class PosesConfig(StrictModel):
@@ -118,6 +123,9 @@ class ExperimentConfig(StrictModel):
     max_frames: int | None = Field(None, ge=1, description="process only the first n frames")
     seed: int = Field(919, ge=0, description="python, numpy and torch seeds (the reference uses 919)")
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto: CUDA when present")
+    threads: int | None = Field(
+        None, ge=1, le=1024, description="torch CPU threads of the run; default: the cores this process may use"
+    )
     divergence: DivergenceConfig = Field(default_factory=DivergenceConfig)
 
     @model_validator(mode="after")

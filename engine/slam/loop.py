@@ -31,7 +31,7 @@ from engine.slam.bounds import scene_bound
 from engine.slam.keyframes import KeyframeStore
 from engine.slam.mapper import Mapper, MappingStats
 from engine.slam.pose import constant_velocity
-from engine.slam.scene import FrameTensors, SceneModel
+from engine.slam.scene import FrameTensors, SceneModel, configure_process
 from engine.slam.tracker import Diverged, track_frame
 
 RENDER_CHUNK = 8192  # rays per chunk of a full-frame render
@@ -103,6 +103,7 @@ def run_sequence(
     stops it with status 'diverged'. Either way the result holds what was computed up to then.
     """
     config = config if isinstance(config, ExperimentConfig) else validate_config(config)
+    configure_process(config.threads)
     if config.field.type == "explicit":  # a mapping-only system with its own per-frame protocol (spec 14)
         from engine.slam.explicit import map_sequence
 

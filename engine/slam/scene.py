@@ -1,6 +1,9 @@
 """What tracking and mapping share: the field F, the renderer G, the sampling and the one loss."""
 from __future__ import annotations
 
+import ctypes
+import os
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -12,6 +15,43 @@ from engine.data.sequence import Frame
 from engine.fields import build_field
 from engine.render import build_renderer, render_rays
 from engine.slam.losses import LossTerms, slam_loss
+
+
+def default_threads() -> int:
+    """The cores this process may use (its CPU affinity), where the OS tells; else os.cpu_count()."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def configure_process(threads: int | None) -> None:
+    """Set up the process for a run: torch's CPU threads (`threads` config key; None = default_threads())
+    and, under glibc, a heap that keeps freed memory for reuse.
+
+    Every iteration allocates and frees the same tens of MB of activations; glibc returns blocks above
+    its mmap threshold to the OS at once, so each new one is page-faulted and zeroed again (a large share
+    of a CPU step, docs/benchmarks.md). Serving them from the heap and never trimming it reuses the pages;
+    the process's resident size then stays at its peak until it exits. Device-agnostic: on CUDA only the
+    host-side threads and allocations are affected.
+    """
+    torch.set_num_threads(threads if threads is not None else default_threads())
+    if sys.platform.startswith("linux"):
+        _keep_heap()
+
+
+_M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_MAX = -1, -2, -4  # mallopt parameters (glibc malloc.h)
+
+
+def _keep_heap() -> None:
+    try:
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # not glibc (e.g. musl): keep its defaults
+        return
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    mallopt(_M_MMAP_MAX, 0)  # no per-block mmap: large blocks come from the heap and are reused
+    mallopt(_M_TRIM_THRESHOLD, 2**31 - 1)  # never hand the top of the heap back
+    mallopt(_M_TOP_PAD, 64 * 2**20)  # grow the heap in 64 MiB steps
 
 
 @dataclass
