@@ -3,6 +3,12 @@
 Level l has n_l = (nx, ny, nz) cells of at most the configured size in metres per axis, and a vertex at
 every cell corner: vertex (i, j, k) sits at p_hat = (i/nx, j/ny, k/nz), so the interpolant is exact at
 the vertices and trilinear inside a cell. Features are laid out level-major: [level0 f0..fC-1, level1 ...].
+
+The interpolation of one level is one autograd node (`_Trilinear`): the forward gathers the 8 corners
+once; the backward computes only what is asked for, the position gradient analytically from the saved
+corners (tracking: the table is frozen) and the table gradient from the corner weights (mapping), either
+dense or, with `sparse_grad`, as a coalesced sparse tensor over the rows the batch touched (for the lazy
+Adam of engine/fields/sparse_adam.py, so a step costs what the batch touches, not the table size).
 """
 from __future__ import annotations
 
@@ -12,14 +18,89 @@ from torch import nn
 from engine.fields.encoding import Encoding, axis_cells
 
 
+def _axis_weights(frac: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per axis the weights [N, 2] of the lower and upper corner."""
+    return tuple(torch.stack([1.0 - frac[:, a], frac[:, a]], -1) for a in range(3))
+
+
+class RowScratch:
+    """Per-table buffers that turn gathered rows into their sorted unique set without sorting:
+    a touched mask and each row's position in the unique list (only read where the mask was set)."""
+
+    def __init__(self) -> None:
+        self.mask: torch.Tensor | None = None
+        self.position: torch.Tensor | None = None
+
+    def unique(self, rows: torch.Tensor, table_rows: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(sorted unique rows [K], inverse [len(rows)]) of int64 rows in [0, table_rows)."""
+        if self.mask is None or self.mask.numel() != table_rows or self.mask.device != rows.device:
+            self.mask = torch.zeros(table_rows, dtype=torch.bool, device=rows.device)
+            self.position = torch.empty(table_rows, dtype=torch.int64, device=rows.device)
+        self.mask.index_fill_(0, rows, True)
+        unique = self.mask.nonzero().squeeze(1)
+        self.mask.index_fill_(0, unique, False)  # clean for the next call
+        self.position.index_copy_(0, unique, torch.arange(len(unique), device=rows.device))
+        return unique, self.position.index_select(0, rows)
+
+
+class _Trilinear(torch.autograd.Function):
+    """features [N, C] = sum over the 8 corners of w_corner * table[rows[:, corner]]; corners are laid
+    out [z, y, x] (corner index 4 kz + 2 ky + kx), w the product of the per-axis weights of frac [N, 3]."""
+
+    @staticmethod
+    def forward(ctx, frac, table, rows, scratch):
+        n, channels = len(frac), table.shape[1]
+        wx, wy, wz = _axis_weights(frac)
+        w = (wz[:, :, None, None] * wy[:, None, :, None] * wx[:, None, None, :]).reshape(n, 8, 1)
+        corners = table.index_select(0, rows.reshape(-1)).view(n, 8, channels)
+        out = (corners * w).sum(1)
+        ctx.table_shape = table.shape
+        ctx.scratch = scratch  # None: a dense table gradient
+        ctx.save_for_backward(frac, rows, w, corners if ctx.needs_input_grad[0] else None)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        frac, rows, w, corners = ctx.saved_tensors
+        grad_frac = grad_table = None
+        if ctx.needs_input_grad[1]:
+            values = (w * grad_out[:, None, :]).reshape(-1, grad_out.shape[1])
+            flat_rows = rows.reshape(-1)
+            if ctx.scratch is None:
+                grad_table = torch.zeros(ctx.table_shape, dtype=values.dtype, device=values.device)
+                grad_table.index_add_(0, flat_rows, values)
+            else:
+                unique, inverse = ctx.scratch.unique(flat_rows, ctx.table_shape[0])
+                summed = torch.zeros(len(unique), values.shape[1], dtype=values.dtype, device=values.device)
+                summed.index_add_(0, inverse, values)
+                grad_table = torch.sparse_coo_tensor(
+                    unique[None], summed, ctx.table_shape, is_coalesced=True, check_invariants=False
+                )
+        if ctx.needs_input_grad[0]:
+            # d out / d frac_a: the corner differences along axis a, weighted by the other two axes
+            g = (corners * grad_out[:, None, :]).sum(-1).view(-1, 2, 2, 2)  # [N, z, y, x]
+            wx, wy, wz = _axis_weights(frac)
+            gx = ((g[..., 1] - g[..., 0]) * (wz[:, :, None] * wy[:, None, :])).sum((1, 2))
+            gy = ((g[:, :, 1, :] - g[:, :, 0, :]) * (wz[:, :, None] * wx[:, None, :])).sum((1, 2))
+            gz = ((g[:, 1] - g[:, 0]) * (wy[:, :, None] * wx[:, None, :])).sum((1, 2))
+            grad_frac = torch.stack([gx, gy, gz], -1)
+        return grad_frac, grad_table, None, None
+
+
 class DenseGrid(Encoding):
-    """Trilinearly interpolated feature tables, one per level, indexed x + y*rx + z*rx*ry."""
+    """Trilinearly interpolated feature tables, one per level, indexed x + y*rx + z*rx*ry.
+
+    `sparse_grad` (set by the mapper for the lazy Adam): the tables' gradients are sparse tensors over
+    the touched rows instead of dense tensors of the tables' size.
+    """
 
     def __init__(self, extent: torch.Tensor, cells_m: list[float], feature_dim: int):
         super().__init__()
         self.feature_dim = feature_dim
         self.out_dim = feature_dim * len(cells_m)
         self.cells = [axis_cells(extent, c) for c in cells_m]
+        self.sparse_grad = False
+        self._scratch = [RowScratch() for _ in cells_m]
         # the same cell counts as a device tensor, so the forward pass needs no host-to-device copy
         self.register_buffer("cells_tensor", torch.tensor(self.cells, dtype=torch.int64), persistent=False)
         self.tables = nn.ParameterList(
@@ -43,6 +124,12 @@ class DenseGrid(Encoding):
     def parameter_kinds(self) -> dict[str, list[nn.Parameter]]:
         return {"grid": list(self.tables)}
 
+    def corner_rows(self, level: int, i0: torch.Tensor) -> torch.Tensor:
+        """Table rows [N, 8] of the corners of the cells with origin i0 [N, 3], laid out [z, y, x]."""
+        ix, iy, iz = (torch.stack([i0[:, a], i0[:, a] + 1], -1) for a in range(3))
+        rows = self.index(level, ix[:, None, None, :], iy[:, None, :, None], iz[:, :, None, None])
+        return rows.reshape(-1, 8)
+
     def forward(self, p_hat: torch.Tensor) -> torch.Tensor:
         p_hat = p_hat.clamp(0.0, 1.0)
         features = []
@@ -52,13 +139,6 @@ class DenseGrid(Encoding):
             # Clamping the cell origin puts p_hat = 1 in the last cell (at weight 1), not past the grid.
             i0 = torch.minimum(q.floor().long(), cells - 1)
             frac = q - i0
-            # Per axis the two corner coordinates and weights [N, 2]; the 8 corners are their outer
-            # product laid out [N, z, y, x] -> [N, 8], which avoids materialising [N, 8, 3] tensors.
-            ix, iy, iz = (torch.stack([i0[:, a], i0[:, a] + 1], -1) for a in range(3))
-            wx, wy, wz = (torch.stack([1.0 - frac[:, a], frac[:, a]], -1) for a in range(3))
-            rows = self.index(level, ix[:, None, None, :], iy[:, None, :, None], iz[:, :, None, None])
-            w = wz[:, :, None, None] * wy[:, None, :, None] * wx[:, None, None, :]
-            # index_select: several times faster than advanced indexing on the CPU
-            corners = table.index_select(0, rows.reshape(-1)).view(-1, 8, self.feature_dim)
-            features.append((corners * w.reshape(-1, 8, 1)).sum(1))
+            scratch = self._scratch[level] if self.sparse_grad else None
+            features.append(_Trilinear.apply(frac, table, self.corner_rows(level, i0), scratch))
         return torch.cat(features, -1)
