@@ -1,6 +1,7 @@
 """Map optimisation: first-frame initialisation and global bundle adjustment (engine-spec 9).
 
-One Adam over the map for the whole run (its state persists across calls), groups per parameter kind
+One Adam over the map for the whole run (its state persists across calls; `mapping.optimizer` picks
+torch's Adam or the lazy SparseAdam of engine/fields/sparse_adam.py), groups per parameter kind
 with the field's learning rates; a learnable parameter of G (beta, NeuS sharpness) joins the decoder
 group's rate. Bundle adjustment draws its rays from the keyframe store plus the current frame; keyframe
 poses (the first stays fixed) and the current pose step every `pose_step_every` iterations on the
@@ -17,6 +18,7 @@ from dataclasses import dataclass, field
 import torch
 
 from engine.config import ExperimentConfig
+from engine.fields.sparse_adam import SparseAdam
 from engine.slam.keyframes import KeyframeStore, sample_without_replacement
 from engine.slam.pose import PoseParameters
 from engine.slam.scene import FrameTensors, SceneModel
@@ -48,11 +50,21 @@ class Mapper:
         renderer_params = [p for p in scene.renderer.parameters() if p.requires_grad]
         if renderer_params:
             groups.append({"name": "renderer", "params": renderer_params, "lr": config.field.lr.decoder})
-        self.optimizer = torch.optim.Adam(groups)
+        self.optimizer = self._map_optimizer(groups, config.mapping.optimizer)
         # pose_moments 'persistent': the pose parameters of every frame that has joined BA, by frame index,
         # and one Adam over all of them (a pose that is not in a call has no gradient and is not stepped)
         self.persistent_poses: dict[int, PoseParameters] = {}
         self.persistent_pose_optimizer: torch.optim.Adam | None = None
+
+    def _map_optimizer(self, groups: list[dict], kind: str) -> torch.optim.Optimizer:
+        """`mapping.optimizer`: adam, or sparse_adam with the grids' gradients sparse over the touched rows."""
+        if kind not in ("adam", "sparse_adam"):
+            raise ValueError(f"mapping.optimizer: unknown optimiser '{kind}'; choose adam or sparse_adam")
+        sparse = kind == "sparse_adam"
+        for module in self.scene.field.modules():
+            if hasattr(module, "sparse_grad"):
+                module.sparse_grad = sparse
+        return SparseAdam(groups) if sparse else torch.optim.Adam(groups)
 
     def _pixels(self, frame: FrameTensors, count: int) -> torch.Tensor:
         total = frame.height * frame.width
