@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from engine.fields.encoding import Encoding
-from engine.fields.triplane import TriPlane, _normal_parameter, sample_line
+from engine.fields.triplane import TriPlane, _normal_parameter, plane_coordinates, sample_plane_cn
 
 
 class Factorisation(Encoding):
@@ -27,13 +27,21 @@ class Factorisation(Encoding):
 
     def line_sum(self, p_hat: torch.Tensor) -> torch.Tensor:
         """Per-level sums of the three line features, levels concatenated [N, C*L]."""
+        return self._line_sum_cn(p_hat).t()
+
+    def _line_sum_cn(self, p_hat: torch.Tensor) -> torch.Tensor:
+        """line_sum in the channel-major layout [C*L, N]."""
         g = p_hat.clamp(0.0, 1.0) * 2.0 - 1.0
+        # a line [1, C, R, 1] is sampled as a plane of width 1 at (0, t): uv [3, N, 2] for the three axes
+        uv = torch.stack([torch.zeros_like(g), g], -1).transpose(0, 1).contiguous()
         lines = list(self.lines)
         sums = [
-            sum(sample_line(lines[3 * level + axis], g[:, axis]) for axis in range(3))
+            sample_plane_cn(lines[3 * level], uv[0])
+            + sample_plane_cn(lines[3 * level + 1], uv[1])
+            + sample_plane_cn(lines[3 * level + 2], uv[2])
             for level in range(len(self.planes.cells))
         ]
-        return torch.cat(sums, -1)
+        return sums[0] if len(sums) == 1 else torch.cat(sums, 0)
 
     def forward(self, p_hat: torch.Tensor) -> torch.Tensor:
-        return self.planes(p_hat) * self.line_sum(p_hat)
+        return (self.planes.features_cn(plane_coordinates(p_hat)) * self._line_sum_cn(p_hat)).t()

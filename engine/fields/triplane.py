@@ -15,12 +15,24 @@ from engine.fields.encoding import Encoding, axis_cells
 
 # (first, second) p_hat axes of each plane; the first indexes the plane's last (width) tensor axis.
 PLANE_AXES = ((0, 1), (0, 2), (1, 2))
+_PLANE_COLUMNS = [axis for pair in PLANE_AXES for axis in pair]
+
+
+def sample_plane_cn(plane: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """Bilinear features [C, N] (grid_sample's own layout, no copy) of plane [1, C, H, W] at uv [N, 2]."""
+    out = F.grid_sample(plane, uv.view(1, 1, -1, 2), mode="bilinear", padding_mode="border", align_corners=True)
+    return out[0, :, 0]
 
 
 def sample_plane(plane: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     """Bilinear features [N, C] of plane [1, C, H, W] at uv [N, 2] in [-1, 1] (u along W)."""
-    out = F.grid_sample(plane, uv.view(1, 1, -1, 2), mode="bilinear", padding_mode="border", align_corners=True)
-    return out[0, :, 0].t()
+    return sample_plane_cn(plane, uv).t()
+
+
+def plane_coordinates(p_hat: torch.Tensor) -> torch.Tensor:
+    """uv [3, N, 2] in [-1, 1] of every point on the xy, xz and yz planes (one gather for all planes)."""
+    g = p_hat.clamp(0.0, 1.0) * 2.0 - 1.0
+    return g[:, _PLANE_COLUMNS].view(-1, 3, 2).transpose(0, 1).contiguous()
 
 
 def sample_line(line: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
@@ -51,9 +63,14 @@ class TriPlane(Encoding):
         return list(self.planes)[3 * level : 3 * level + 3]
 
     def forward(self, p_hat: torch.Tensor) -> torch.Tensor:
-        g = p_hat.clamp(0.0, 1.0) * 2.0 - 1.0
-        features = []
+        return self.features_cn(plane_coordinates(p_hat)).t()
+
+    def features_cn(self, uv: torch.Tensor) -> torch.Tensor:
+        """Features [L*C, N] (levels stacked) at the plane coordinates uv [3, N, 2] of plane_coordinates;
+        summed and stacked in grid_sample's channel-major layout, transposed once by the caller."""
+        planes = list(self.planes)
+        levels = []
         for level in range(len(self.cells)):
-            planes = self.level_planes(level)
-            features.append(sum(sample_plane(p, g[:, [a, b]]) for p, (a, b) in zip(planes, PLANE_AXES)))
-        return torch.cat(features, -1)
+            xy, xz, yz = planes[3 * level : 3 * level + 3]
+            levels.append(sample_plane_cn(xy, uv[0]) + sample_plane_cn(xz, uv[1]) + sample_plane_cn(yz, uv[2]))
+        return levels[0] if len(levels) == 1 else torch.cat(levels, 0)
