@@ -9,14 +9,56 @@ import torch
 from torch import nn
 
 
+class _LinearFunction(torch.autograd.Function):
+    """y = x W^T + b with a backward that picks its matrix-product layout by the layer's shape.
+
+    The decoders see ~10^5 samples per step through layers as narrow as 7 inputs; for a layer with fewer
+    inputs than outputs, the CPU BLAS computes grad_x = g W and grad_W = g^T x several times slower than
+    the same products written as (W^T g^T)^T and (x^T g)^T (docs/benchmarks.md), so those are used there.
+    The values are the same products; only the summation order inside the BLAS may differ.
+    """
+
+    @staticmethod
+    def forward(ctx, x, weight, bias):
+        ctx.save_for_backward(x, weight)
+        ctx.has_bias = bias is not None
+        return nn.functional.linear(x, weight, bias)
+
+    @staticmethod
+    def backward(ctx, grad):
+        x, weight = ctx.saved_tensors
+        narrow = weight.shape[1] < weight.shape[0]  # fewer inputs than outputs
+        grad_x = grad_w = grad_b = None
+        if ctx.needs_input_grad[0]:
+            grad_x = (weight.t() @ grad.t()).t() if narrow else grad @ weight
+        if ctx.needs_input_grad[1]:
+            grad_w = (x.t() @ grad).t().contiguous() if narrow else grad.t() @ x
+        if ctx.has_bias and ctx.needs_input_grad[2]:
+            grad_b = grad.sum(0)
+        return grad_x, grad_w, grad_b
+
+
+class Linear(nn.Linear):
+    """nn.Linear (same parameters, init and state dict) with the shape-aware backward of _LinearFunction."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dim() != 2:
+            return super().forward(x)
+        return _LinearFunction.apply(x, self.weight, self.bias)
+
+
 def mlp(in_dim: int, out_dim: int, hidden: int, hidden_layers: int, bias: bool) -> nn.Sequential:
-    """Linear-ReLU repeated `hidden_layers` times, then a Linear to out_dim (PyTorch default init)."""
+    """Linear-ReLU repeated `hidden_layers` times, then a Linear to out_dim (PyTorch default init).
+
+    The ReLUs work in place: a Linear saves its input, not its output, so nothing needs the value the
+    ReLU overwrites, and each layer allocates one activation fewer.
+    """
     layers: list[nn.Module] = []
     width = in_dim
     for _ in range(hidden_layers):
-        layers += [nn.Linear(width, hidden, bias=bias), nn.ReLU()]
+        layers += [Linear(width, hidden, bias=bias), nn.ReLU(inplace=True)]
         width = hidden
-    layers.append(nn.Linear(width, out_dim, bias=bias))
+    layers.append(Linear(width, out_dim, bias=bias))
     return nn.Sequential(*layers)
 
 
@@ -42,5 +84,5 @@ class FourierTrunk(nn.Sequential):
     def __init__(self, in_dim: int, width: int, depth: int):
         layers: list[nn.Module] = []
         for i in range(depth):
-            layers += [nn.Linear(in_dim if i == 0 else width, width), nn.ReLU()]
+            layers += [Linear(in_dim if i == 0 else width, width), nn.ReLU(inplace=True)]
         super().__init__(*layers)
