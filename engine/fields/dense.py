@@ -19,8 +19,9 @@ from engine.fields.encoding import Encoding, axis_cells
 
 
 def _axis_weights(frac: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Per axis the weights [N, 2] of the lower and upper corner."""
-    return tuple(torch.stack([1.0 - frac[:, a], frac[:, a]], -1) for a in range(3))
+    """Per axis the weights [2, N] of the lower and upper corner, from frac [N, 3]."""
+    fx, fy, fz = frac.t().contiguous()
+    return tuple(torch.stack([1.0 - f, f]) for f in (fx, fy, fz))
 
 
 class RowScratch:
@@ -44,16 +45,21 @@ class RowScratch:
 
 
 class _Trilinear(torch.autograd.Function):
-    """features [N, C] = sum over the 8 corners of w_corner * table[rows[:, corner]]; corners are laid
-    out [z, y, x] (corner index 4 kz + 2 ky + kx), w the product of the per-axis weights of frac [N, 3]."""
+    """features [N, C] = sum over the 8 corners of w_corner * table[rows[corner]], w the product of the
+    per-axis weights of frac [N, 3]; rows [8, N] are corner-major, corner index 4 kz + 2 ky + kx.
+
+    Corner-major [8, N] (rather than [N, 8]) keeps the long axis innermost in every elementwise product
+    and reduction, which the CPU vectorises; with only C = 2 channels per row an [N, 8, C] layout leaves
+    loops of length 2 (docs/benchmarks.md).
+    """
 
     @staticmethod
     def forward(ctx, frac, table, rows, scratch):
         n, channels = len(frac), table.shape[1]
         wx, wy, wz = _axis_weights(frac)
-        w = (wz[:, :, None, None] * wy[:, None, :, None] * wx[:, None, None, :]).reshape(n, 8, 1)
-        corners = table.index_select(0, rows.reshape(-1)).view(n, 8, channels)
-        out = (corners * w).sum(1)
+        w = (wz[:, None, None] * wy[None, :, None] * wx[None, None, :]).view(8, n, 1)
+        corners = table.index_select(0, rows.view(-1)).view(8, n, channels)
+        out = (corners * w).sum(0)
         ctx.table_shape = table.shape
         ctx.scratch = scratch  # None: a dense table gradient
         ctx.save_for_backward(frac, rows, w, corners if ctx.needs_input_grad[0] else None)
@@ -64,8 +70,8 @@ class _Trilinear(torch.autograd.Function):
         frac, rows, w, corners = ctx.saved_tensors
         grad_frac = grad_table = None
         if ctx.needs_input_grad[1]:
-            values = (w * grad_out[:, None, :]).reshape(-1, grad_out.shape[1])
-            flat_rows = rows.reshape(-1)
+            values = (w * grad_out[None]).reshape(-1, grad_out.shape[1])
+            flat_rows = rows.view(-1)
             if ctx.scratch is None:
                 grad_table = torch.zeros(ctx.table_shape, dtype=values.dtype, device=values.device)
                 grad_table.index_add_(0, flat_rows, values)
@@ -78,11 +84,11 @@ class _Trilinear(torch.autograd.Function):
                 )
         if ctx.needs_input_grad[0]:
             # d out / d frac_a: the corner differences along axis a, weighted by the other two axes
-            g = (corners * grad_out[:, None, :]).sum(-1).view(-1, 2, 2, 2)  # [N, z, y, x]
+            g = (corners * grad_out[None]).sum(-1).view(2, 2, 2, -1)  # [z, y, x, N]
             wx, wy, wz = _axis_weights(frac)
-            gx = ((g[..., 1] - g[..., 0]) * (wz[:, :, None] * wy[:, None, :])).sum((1, 2))
-            gy = ((g[:, :, 1, :] - g[:, :, 0, :]) * (wz[:, :, None] * wx[:, None, :])).sum((1, 2))
-            gz = ((g[:, 1] - g[:, 0]) * (wy[:, :, None] * wx[:, None, :])).sum((1, 2))
+            gx = ((g[:, :, 1] - g[:, :, 0]) * (wz[:, None] * wy[None, :])).sum((0, 1))
+            gy = ((g[:, 1] - g[:, 0]) * (wz[:, None] * wx[None, :])).sum((0, 1))
+            gz = ((g[1] - g[0]) * (wy[:, None] * wx[None, :])).sum((0, 1))
             grad_frac = torch.stack([gx, gy, gz], -1)
         return grad_frac, grad_table, None, None
 
@@ -125,10 +131,10 @@ class DenseGrid(Encoding):
         return {"grid": list(self.tables)}
 
     def corner_rows(self, level: int, i0: torch.Tensor) -> torch.Tensor:
-        """Table rows [N, 8] of the corners of the cells with origin i0 [N, 3], laid out [z, y, x]."""
-        ix, iy, iz = (torch.stack([i0[:, a], i0[:, a] + 1], -1) for a in range(3))
-        rows = self.index(level, ix[:, None, None, :], iy[:, None, :, None], iz[:, :, None, None])
-        return rows.reshape(-1, 8)
+        """Table rows [8, N] of the corners of the cells with origin i0 [N, 3], corner-major [z, y, x]."""
+        ix, iy, iz = (torch.stack([origin, origin + 1]) for origin in i0.t())  # [2, N] each
+        rows = self.index(level, ix[None, None], iy[None, :, None], iz[:, None, None])
+        return rows.reshape(8, -1)
 
     def forward(self, p_hat: torch.Tensor) -> torch.Tensor:
         p_hat = p_hat.clamp(0.0, 1.0)
