@@ -1,0 +1,87 @@
+"""The fused grid interpolation and the shape-aware Linear against plain autograd of the same formulas."""
+import pytest
+import torch
+
+from engine.fields.decoders import Linear, mlp
+from engine.fields.dense import DenseGrid
+from engine.fields.hash import HashGrid
+
+EXTENT = torch.tensor([1.0, 0.5, 0.3], dtype=torch.float64)
+
+
+def reference_grid(grid: DenseGrid, p_hat: torch.Tensor) -> torch.Tensor:
+    """The interpolation written as plain differentiable torch ops (the formula of spec 3.2)."""
+    p_hat = p_hat.clamp(0.0, 1.0)
+    features = []
+    for level, table in enumerate(grid.tables):
+        cells = grid.cells_tensor[level]
+        q = p_hat * cells
+        i0 = torch.minimum(q.floor().long(), cells - 1)
+        frac = q - i0
+        out = 0.0
+        for kz in (0, 1):
+            for ky in (0, 1):
+                for kx in (0, 1):
+                    row = grid.index(level, i0[:, 0] + kx, i0[:, 1] + ky, i0[:, 2] + kz)
+                    w = (frac[:, 0] if kx else 1 - frac[:, 0]) * (frac[:, 1] if ky else 1 - frac[:, 1])
+                    w = w * (frac[:, 2] if kz else 1 - frac[:, 2])
+                    out = out + w[:, None] * table[row]
+        features.append(out)
+    return torch.cat(features, -1)
+
+
+@pytest.mark.parametrize("grid_class", [DenseGrid, HashGrid])
+def test_grid_values_and_both_gradients_match_plain_autograd(grid_class):
+    torch.manual_seed(0)
+    kwargs = {"log2_table_size": 6} if grid_class is HashGrid else {}
+    grid = grid_class(EXTENT, [0.24, 0.05], 3, **kwargs).double()
+    for table in grid.tables:
+        table.data.normal_()
+    # points inside, on the faces and outside the box (clamped there)
+    p = torch.cat([torch.rand(200, 3, dtype=torch.float64), torch.tensor([[0.0, 1.0, 0.5], [1.2, -0.1, 0.3]], dtype=torch.float64)])
+    weights = torch.randn(len(p), grid.out_dim, dtype=torch.float64)
+    results = []
+    for fn in (grid, lambda x: reference_grid(grid, x)):
+        grid.zero_grad(set_to_none=True)
+        x = p.clone().requires_grad_(True)
+        out = fn(x)
+        (out * weights).sum().backward()
+        results.append((out.detach(), x.grad, [t.grad.clone() for t in grid.tables]))
+    (out, gx, gt), (ref, ref_gx, ref_gt) = results
+    torch.testing.assert_close(out, ref, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(gx, ref_gx, rtol=1e-10, atol=1e-10)
+    for a, b in zip(gt, ref_gt):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_grid_gradcheck_in_double():
+    torch.manual_seed(1)
+    grid = DenseGrid(EXTENT, [0.24], 2).double()
+    grid.tables[0].data.normal_()
+    p = (torch.rand(20, 3, dtype=torch.float64) * 0.9 + 0.05).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda x, t: grid(x), (p, grid.tables[0]), eps=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("shape", [(7, 32), (32, 1), (32, 3), (11, 32), (40, 16)])
+@pytest.mark.parametrize("bias", [False, True])
+def test_linear_backward_matches_nn_linear(shape, bias):
+    torch.manual_seed(2)
+    fast = Linear(*shape, bias=bias)
+    plain = torch.nn.Linear(*shape, bias=bias)
+    plain.load_state_dict(fast.state_dict())
+    x = torch.randn(300, shape[0])
+    grad = torch.randn(300, shape[1])
+    grads = []
+    for layer in (fast, plain):
+        xi = x.clone().requires_grad_(True)
+        out = layer(xi)
+        out.backward(grad)
+        grads.append([out.detach(), xi.grad, *(p.grad for p in layer.parameters())])
+    for a, b in zip(*grads):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-4)  # sums of 300 products ~ 17: fp32 rounding
+
+
+def test_mlp_keeps_the_state_dict_layout_of_plain_linear_relu_layers():
+    net = mlp(7, 4, 32, 2, bias=True)
+    assert list(net.state_dict()) == ["0.weight", "0.bias", "2.weight", "2.bias", "4.weight", "4.bias"]
+    assert all(m.inplace for m in net if isinstance(m, torch.nn.ReLU))
