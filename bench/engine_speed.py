@@ -1,8 +1,9 @@
 """Engine speed per F at the `paper` preset, optionally side by side with the engine of another git revision.
 
-Generates one synthetic lab sequence (default 11 frames at 160x120; the per-ray work does not depend on
-the image size, the preset fixes the rays: 1024 per tracking step, 2048 + current-frame rays per mapping
-step, 20 steps each) and runs the SLAM loop (`run_sequence`) on it once per F, each run in a fresh
+Generates one synthetic lab loop (200 frames at 160x120, of which the runs process the first `--frames`,
+default 11; the per-ray work does not depend on the image size, the preset fixes the rays: 1024 per
+tracking step, 2048 + current-frame rays per mapping step, 20 steps each) and runs the SLAM loop
+(`run_sequence`) on it once per F, each run in a fresh
 subprocess with PYTHONPATH pointing at the engine under test. With `--against REV` the engine of REV is
 extracted with `git archive` into a temporary folder and run on the same sequence, with the same config
 and thread count, right before this tree's engine for each F, so load on the machine hits both alike.
@@ -128,7 +129,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--against", metavar="REV", help="also run the engine of this git revision (e.g. eb9fd3e)")
     parser.add_argument("--fields", nargs="*", choices=list(FIELDS), help="F to run (default: all)")
-    parser.add_argument("--frames", type=int, default=11, help="frames of the sequence (mapping every 5th)")
+    parser.add_argument("--frames", type=int, default=11, help="frames processed (mapping every 5th)")
+    parser.add_argument("--loop-frames", type=int, default=200, help="frames of the generated loop (its camera speed)")
     parser.add_argument("--first-iters", type=int, default=50, help="map steps on the first frame (preset: 500)")
     parser.add_argument("--width", type=int, default=160)
     parser.add_argument("--height", type=int, default=120)
@@ -146,8 +148,8 @@ def main() -> None:
     if args.child:
         child(args)
         return
-    if args.frames < 2 or args.first_iters < 1 or args.threads < 1:
-        parser.error("--frames must be at least 2, --first-iters and --threads at least 1")
+    if not 2 <= args.frames <= args.loop_frames or args.first_iters < 1 or args.threads < 1:
+        parser.error("--frames must lie in [2, --loop-frames]; --first-iters and --threads must be at least 1")
 
     with tempfile.TemporaryDirectory(prefix="engine_speed_") as tmp:
         tmp_path = Path(tmp)
@@ -159,10 +161,11 @@ def main() -> None:
              "import sys; from pathlib import Path; from engine.data.synthetic.generate import generate_scene; "
              "print(generate_scene(Path(sys.argv[1]), 'lab', int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), "
              "int(sys.argv[5]), 'replica', progress=False))",
-             str(tmp_path / "data"), str(args.frames), str(args.width), str(args.height), str(args.seed)],
+             str(tmp_path / "data"), str(args.loop_frames), str(args.width), str(args.height), str(args.seed)],
             env={**os.environ, "PYTHONPATH": str(REPO)}, check=True, capture_output=True, text=True)
         sequence = Path(gen.stdout.strip().splitlines()[-1])
-        print(f"sequence synth lab seed {args.seed}, {args.frames} frames {args.width}x{args.height}; preset paper, "
+        print(f"sequence synth lab seed {args.seed}, first {args.frames} of {args.loop_frames} frames "
+              f"{args.width}x{args.height}; preset paper, "
               f"first frame {args.first_iters} steps; device {args.device}; threads {args.threads}; "
               f"against {args.against or '-'}; new-engine overrides {args.set or '-'}", flush=True)
         header = (f"{'F':<10} {'engine':<6} {'first s':>8} {'track ms/frame':>15} {'map ms/call':>12} "
