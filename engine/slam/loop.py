@@ -24,6 +24,7 @@ from engine.slam.bounds import scene_bound
 from engine.slam.explicit import ExplicitSystem
 from engine.slam.implicit import ImplicitSystem
 from engine.slam.runtime import Clock, device_name, finite_mean, peak_memory_mb, resolve_device, seed_everything
+from engine.slam.scene import configure_process
 from engine.slam.system import SlamSystem, SystemContext
 from engine.slam.tracker import Diverged
 
@@ -67,6 +68,7 @@ def run_sequence(
     stops it with status 'diverged'. Either way the result holds what was computed up to then.
     """
     config = config if isinstance(config, ImplicitExperiment | ExplicitExperiment) else validate_config(config)
+    configure_process(config.threads)
     device = resolve_device(config.device)
     clock = Clock(device)
     log: list[str] = []
