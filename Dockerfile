@@ -1,12 +1,15 @@
-# nerfslam-bench: one image, two targets.
+# nerfslam-bench: one image, two targets; the worker in a CPU and a CUDA build (docs/deploy.md).
 #   docker build --target api -t nerfslam-api .
-#   docker build --target worker -t nerfslam-worker .                       (CPU torch)
-#   docker build --target worker --build-arg TORCH_INDEX=https://download.pytorch.org/whl/cu124 .  (CUDA)
+#   docker build --target worker -t nerfslam-worker .                                  (CPU torch)
+#   docker build --target worker --build-arg TORCH_BUILD=cuda -t nerfslam-worker-cuda .   (CUDA torch)
 ARG PYTHON_VERSION=3.11
+# cpu: PyTorch's CPU index (PyPI has no CPU-only Linux wheel); cuda: PyPI's own Linux wheel, the CUDA build with
+# its nvidia-* runtime wheels (the cu124 index has no 2.13.0)
+ARG TORCH_BUILD=cpu
 
 FROM python:${PYTHON_VERSION}-slim AS base
 ARG TORCH_VERSION=2.13.0
-ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
+ARG TORCH_BUILD
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 \
     NERFSLAM_DATA_DIR=/data NERFSLAM_ARTIFACT_DIR=/artifacts
 # what the open3d and torch wheels load and do not ship (the list of scripts/system-deps.sh --runtime, checked
@@ -17,7 +20,12 @@ RUN apt-get update && apt-get install -y --no-install-recommends \
 RUN useradd --create-home --uid 1000 nerfslam && mkdir -p /data /artifacts /datasets \
     && chown nerfslam /data /artifacts /datasets
 WORKDIR /app
-RUN pip install --index-url ${TORCH_INDEX} torch==${TORCH_VERSION}
+RUN case "${TORCH_BUILD}" in \
+        cpu) index=https://download.pytorch.org/whl/cpu ;; \
+        cuda) index=https://pypi.org/simple ;; \
+        *) echo "TORCH_BUILD must be cpu or cuda, not '${TORCH_BUILD}'" >&2; exit 1 ;; \
+    esac \
+    && pip install --index-url "$index" "torch==${TORCH_VERSION}"
 # the dependency layer: only the lock is copied before it, so a code change does not reinstall it
 COPY requirements/lock.txt requirements/lock.txt
 RUN pip install --require-hashes -r requirements/lock.txt
@@ -37,6 +45,9 @@ HEALTHCHECK --interval=10s --timeout=3s --start-period=30s --retries=5 \
 CMD ["nerfslam", "serve", "--host", "0.0.0.0", "--port", "8000", "--no-worker"]
 
 FROM base AS worker
+ARG TORCH_BUILD
+# the worker's kind is its torch build: it takes runs from the queue evaluation.<kind> (docs/deploy.md)
+ENV NERFSLAM_WORKER_KIND=${TORCH_BUILD}
 # concurrency 1 per container: one GPU (or the CPU) per run; scale with --scale worker=N
 HEALTHCHECK --interval=30s --timeout=10s --start-period=60s --retries=3 \
     CMD celery -A worker.celery_app inspect ping -d "celery@$HOSTNAME" || exit 1

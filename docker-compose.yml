@@ -96,7 +96,7 @@ services:
     build:
       context: .
       target: worker
-      args: {TORCH_INDEX: "https://download.pytorch.org/whl/cu124"}
+      args: {TORCH_BUILD: cuda}
     deploy:
       resources:
         reservations:

@@ -58,7 +58,7 @@ def test_dockerfile_targets_and_commands():
     text = (ROOT / "Dockerfile").read_text()
     stages = re.findall(r"^FROM \S+ AS (\w+)", text, flags=re.M)
     assert stages == ["base", "api", "worker"]
-    assert "torch==${TORCH_VERSION}" in text and "ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu" in text
+    assert 'torch==${TORCH_VERSION}"' in text and "ARG TORCH_BUILD=cpu" in text
     cmds = re.findall(r"^CMD (.+)$", text, flags=re.M)
     assert '"serve"' in cmds[0] and '"--no-worker"' in cmds[0]
     assert '"worker.celery_app", "worker"' in cmds[1] and '"-c", "1"' in cmds[1]
