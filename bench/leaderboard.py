@@ -30,8 +30,6 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
-import torch
-
 from engine.config import ConfigError, overrides_layer
 from engine.data import open_sequence
 from engine.data.synthetic.generate import generate_scene
@@ -70,8 +68,8 @@ def entry_key(kind: str, entry, args) -> str:
 
 def run_entry(name: str, config, sequence_dir: Path, out_dir: Path, threads: int | None) -> dict:
     """One combination: run, evaluate, write the run folder (trajectory, mesh, metrics) and return its row."""
-    if threads:
-        torch.set_num_threads(threads)
+    if threads:  # the run sets torch's threads from its config (engine.slam.scene.configure_process)
+        config = config.model_copy(update={"threads": threads})
     sequence = open_sequence(sequence_dir)
     start = time.perf_counter()
 
