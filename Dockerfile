@@ -48,7 +48,8 @@ FROM base AS worker
 ARG TORCH_BUILD
 # the worker's kind is its torch build: it takes runs from the queue evaluation.<kind> (docs/deploy.md)
 ENV NERFSLAM_WORKER_KIND=${TORCH_BUILD}
-# concurrency 1 per container: one GPU (or the CPU) per run; scale with --scale worker=N
+# concurrency 1 per container: one GPU (or the CPU) per run; scale with --scale worker=N. No -Q: the worker
+# consumes the queue of its kind (worker/celery_app.py prepare_worker)
 HEALTHCHECK --interval=30s --timeout=10s --start-period=60s --retries=3 \
     CMD celery -A worker.celery_app inspect ping -d "celery@$HOSTNAME" || exit 1
-CMD ["celery", "-A", "worker.celery_app", "worker", "-Q", "evaluation", "-c", "1", "--loglevel", "INFO"]
+CMD ["celery", "-A", "worker.celery_app", "worker", "-c", "1", "--loglevel", "INFO"]

@@ -30,10 +30,11 @@ class Services:
 
     def enqueue(self, run_id: int) -> None:
         """Send a run's message to the broker (after its row committed) and note when."""
-        from worker.celery_app import RUN_TASK, make_celery
+        from worker.celery_app import RUN_TASK, make_celery, queue_for
 
         celery = self.__dict__.setdefault("_celery", make_celery(self.settings))
-        celery.send_task(RUN_TASK, args=[run_id])
+        # the queue of the kind of worker runs go to (NERFSLAM_DEFAULT_HARDWARE; docs/deploy.md)
+        celery.send_task(RUN_TASK, args=[run_id], queue=queue_for(self.settings.default_hardware))
         lifecycle.mark_sent(self.factory, run_id)
 
     def try_enqueue(self, run_id: int) -> None:

@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import secrets
 from pathlib import Path
+from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -35,6 +36,24 @@ class Settings(BaseSettings):
     requeue_after_s: float = Field(300.0, gt=0, description="re-send a queued run's message after this long")
     eval_samples: int = Field(200_000, ge=1000, description="surface samples per mesh for Acc/Comp (protocol: 200k)")
     public_url: str = Field("http://127.0.0.1:8000", description="base URL printed in messages and the demo")
+
+    # hardware-aware queues (docs/deploy.md): a worker of kind K takes runs from the queue evaluation.K; without a
+    # kind it takes the kindless queue `evaluation`, which is where the embedded mode sends and consumes runs
+    worker_kind: Literal["cpu", "cuda"] | None = Field(
+        None, description="this worker's hardware; it consumes evaluation.<kind>; empty: the queue `evaluation`"
+    )
+    worker_threads: int | None = Field(
+        None, ge=1, le=1024, description="torch CPU threads of a worker's runs; empty: the cores it is given"
+    )
+    default_hardware: Literal["cpu", "cuda"] | None = Field(
+        None, description="the worker kind the API sends runs to; empty: the kindless queue `evaluation`"
+    )
+
+    @field_validator("worker_kind", "worker_threads", "default_hardware", mode="before")
+    @classmethod
+    def _empty_is_unset(cls, value: object) -> object:
+        # compose passes `${VAR:-}` through as an empty string
+        return None if value == "" else value
 
     @model_validator(mode="after")
     def _lease_outlives_heartbeat(self) -> Settings:

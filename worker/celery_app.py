@@ -1,6 +1,10 @@
 """The Celery app, configured from Settings. Start a worker with:
 
-    celery -A worker.celery_app worker -Q evaluation -c 1
+    NERFSLAM_WORKER_KIND=cpu celery -A worker.celery_app worker -c 1      # takes runs from evaluation.cpu
+
+Queues (docs/deploy.md): a worker of kind `cpu` or `cuda` (NERFSLAM_WORKER_KIND) consumes only
+`evaluation.<kind>`; a worker without a kind consumes the kindless `evaluation` (the embedded mode's worker, which
+names it with -Q). The API sends a run to the queue of NERFSLAM_DEFAULT_HARDWARE. A `-Q` on the command line wins.
 
 Reliability settings (see docs/rest.md "Operations"): late acks with reject on worker loss (a killed worker's
 message goes back), prefetch 1 (one long run per worker slot), soft time limit 0.9x the hard one, Redis
@@ -10,13 +14,99 @@ Celery-level retries: the sweeper (worker/sweeper.py) owns recovery and caps it 
 
 from __future__ import annotations
 
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
 from celery import Celery
+from celery.signals import celeryd_init
 from kombu import Queue
 
 from server.settings import Settings
 
 EVALUATION_QUEUE = "evaluation"
+WORKER_KINDS = ("cpu", "cuda")
 RUN_TASK = "worker.tasks.run_evaluation"
+
+
+def queue_for(kind: str | None) -> str:
+    """The queue of a worker kind's runs: evaluation.cpu, evaluation.cuda; None: the kindless `evaluation`."""
+    if kind is None:
+        return EVALUATION_QUEUE
+    if kind not in WORKER_KINDS:
+        raise ValueError(f"unknown worker kind {kind!r}; expected one of {', '.join(WORKER_KINDS)}")
+    return f"{EVALUATION_QUEUE}.{kind}"
+
+
+def _cgroup_cpu_quota(root: Path) -> float | None:
+    """The CPU quota of this process's cgroup in cores (cgroup v2 cpu.max, else v1 cfs), None if unlimited."""
+    try:
+        v2 = root / "cpu.max"
+        if v2.exists():
+            quota, period = v2.read_text().split()
+            return None if quota == "max" else int(quota) / int(period)
+        v1 = root / "cpu" / "cpu.cfs_quota_us"
+        if v1.exists():
+            quota_us = int(v1.read_text())
+            return None if quota_us <= 0 else quota_us / int((root / "cpu" / "cpu.cfs_period_us").read_text())
+    except (OSError, ValueError):
+        return None
+    return None
+
+
+def cores_given(cgroup: Path = Path("/sys/fs/cgroup")) -> int:
+    """The cores this process is given: its CPU affinity, capped by its cgroup's CPU quota (compose's `cpus`,
+    docker --cpus), which the affinity does not show; a quota of 1.5 cores gives 2."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    quota = _cgroup_cpu_quota(cgroup)
+    return cores if quota is None else max(1, min(cores, math.ceil(quota)))
+
+
+def worker_threads(settings: Settings) -> int:
+    """torch CPU threads of a worker's runs: NERFSLAM_WORKER_THREADS, else the cores it is given."""
+    return settings.worker_threads or cores_given()
+
+
+def _require_cuda() -> None:
+    # NVML answers without creating a CUDA context, which the pool's forked children could not use
+    os.environ.setdefault("PYTORCH_NVML_BASED_CUDA_CHECK", "1")
+    import torch
+
+    if not torch.cuda.is_available():
+        raise RuntimeError(
+            f"NERFSLAM_WORKER_KIND=cuda but torch {torch.__version__} sees no CUDA device (CUDA build:"
+            f" {torch.version.cuda or 'no'}, NVIDIA_VISIBLE_DEVICES={os.environ.get('NVIDIA_VISIBLE_DEVICES', '')!r});"
+            " it would run and time GPU runs on the CPU"
+        )
+
+
+def prepare_worker(settings: Settings, app: Celery, cli_queues: Any = None) -> str:
+    """A worker's start, before its pool forks: check its kind, hide GPUs from a CPU worker, size the OpenMP
+    threads, and consume the queue of its kind unless -Q named queues. Returns the line it logs."""
+    kind = settings.worker_kind
+    if kind == "cuda":
+        _require_cuda()
+    elif kind == "cpu":
+        # a CPU worker on a GPU host must not let the engine pick the GPU: its runs are timed as CPU runs
+        os.environ["CUDA_VISIBLE_DEVICES"] = ""
+    threads = worker_threads(settings)
+    os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = str(threads)
+    if not cli_queues:
+        app.amqp.queues.select([queue_for(kind)])
+    queues = ", ".join(sorted(app.amqp.queues.consume_from))
+    return f"nerfslam worker: kind {kind or 'none'}, queues {queues}, {threads} torch threads"
+
+
+@celeryd_init.connect
+def _on_worker_start(sender: Any = None, instance: Any = None, options: Any = None, **_: Any) -> None:
+    try:
+        line = prepare_worker(Settings(), instance.app, (options or {}).get("queues"))
+    except (RuntimeError, ValueError) as exc:
+        # Celery logs and swallows a signal handler's exceptions; SystemExit stops the worker instead
+        raise SystemExit(f"worker not started: {exc}") from exc
+    print(line, file=sys.stderr, flush=True)
 
 
 def make_celery(settings: Settings) -> Celery:
@@ -36,10 +126,11 @@ def make_celery(settings: Settings) -> Celery:
         task_soft_time_limit=int(hard * 0.9),
         broker_transport_options={"visibility_timeout": int(hard * 1.1)} if redis_broker else {},
         task_ignore_result=True,
-        task_queues=[Queue(EVALUATION_QUEUE)],
+        # every queue is declared, so the API can send to any kind; a worker consumes one (prepare_worker). Each
+        # binds on its own name (the default key is the default queue's), so a publish by key reaches one kind
+        task_queues=[Queue(queue_for(kind), routing_key=queue_for(kind)) for kind in (None, *WORKER_KINDS)],
         task_default_queue=EVALUATION_QUEUE,
         task_create_missing_queues=False,
-        task_routes={RUN_TASK: {"queue": EVALUATION_QUEUE}},
         broker_connection_retry_on_startup=True,
         worker_hijack_root_logger=False,
         task_serializer="json",

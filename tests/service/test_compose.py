@@ -21,8 +21,8 @@ def _targets(volumes: list[str]) -> set[str]:
 
 def test_compose_has_the_services_with_health_checks_and_ordering():
     services = _compose()["services"]
-    assert {"postgres", "redis", "migrate", "api", "worker", "worker-gpu"} <= set(services)
-    for name in ("postgres", "redis", "api", "worker"):
+    assert {"postgres", "redis", "migrate", "api", "worker", "worker-gpu0"} <= set(services)
+    for name in ("postgres", "redis", "api", "worker", "worker-gpu0"):
         assert services[name]["healthcheck"]["test"], f"{name} has no health check"
     assert "pg_isready" in " ".join(services["postgres"]["healthcheck"]["test"])
     assert services["migrate"]["command"] == ["nerfslam", "db", "upgrade"]
@@ -48,10 +48,20 @@ def test_compose_workers_scale_and_share_the_volumes():
     assert env["NERFSLAM_DATABASE_URL"].startswith("postgresql://") and env["NERFSLAM_BROKER_URL"].startswith(
         "redis://"
     )
-    assert env == services["api"]["environment"]  # one settings block for every process
-    gpu = services["worker-gpu"]
-    assert gpu["profiles"] == ["gpu"]
+    # one settings block for every process; each adds only its role's settings
+    shared = {k: v for k, v in compose["x-service-env"].items()}
+    for name in ("api", "worker", "worker-gpu0"):
+        env = services[name]["environment"]
+        assert {k: env[k] for k in shared} == shared, name
+        assert set(env) - set(shared) <= {
+            "NERFSLAM_DEFAULT_HARDWARE",
+            "NERFSLAM_WORKER_KIND",
+            "NERFSLAM_WORKER_THREADS",
+        }
+    gpu = services["worker-gpu0"]
+    assert "gpu" in gpu["profiles"]
     assert gpu["deploy"]["resources"]["reservations"]["devices"][0]["capabilities"] == ["gpu"]
+    assert _targets(gpu["volumes"]) == mounts
 
 
 def test_dockerfile_targets_and_commands():

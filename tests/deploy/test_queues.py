@@ -1,0 +1,221 @@
+"""Hardware-aware queues: workers consume the queue of their kind, the API sends to the configured kind, compose
+runs CPU and GPU workers on separate queues with each GPU worker pinned to its own device."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+import torch
+import yaml
+from kombu import Connection
+from kombu.exceptions import ChannelError
+
+import engine.slam.scene as scene
+from server.services import Services
+from server.settings import Settings
+from tests.deploy.dockerfile import ROOT, instructions
+from tests.support.service import REDIS_URL
+from worker import celery_app, tasks
+from worker.celery_app import RUN_TASK, WORKER_KINDS, cores_given, make_celery, prepare_worker, queue_for
+
+KIND_ENV = ("CUDA_VISIBLE_DEVICES", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "PYTORCH_NVML_BASED_CUDA_CHECK")
+
+
+@pytest.fixture
+def worker_env(monkeypatch: pytest.MonkeyPatch):
+    """prepare_worker writes the process environment: put it back afterwards."""
+    for name in KIND_ENV:
+        monkeypatch.setenv(name, "sentinel")
+        monkeypatch.delenv(name)
+    return monkeypatch
+
+
+def _settings(tmp_path: Path, **values) -> Settings:
+    return Settings(data_dir=tmp_path, **values)
+
+
+def _compose() -> dict:
+    return yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+
+
+def _default(value: str) -> str:
+    """The value compose gives `${VAR:-default}` when VAR is unset."""
+    match = re.fullmatch(r"\$\{\w+:-([^}]*)\}", str(value))
+    return match.group(1) if match else str(value)
+
+
+def test_queue_names():
+    assert [queue_for(kind) for kind in (None, "cpu", "cuda")] == ["evaluation", "evaluation.cpu", "evaluation.cuda"]
+    with pytest.raises(ValueError, match="unknown worker kind 'tpu'"):
+        queue_for("tpu")
+
+
+def test_the_app_declares_every_queue_so_the_api_can_send_to_any(tmp_path: Path):
+    app = make_celery(_settings(tmp_path))
+    assert set(app.amqp.queues) == {"evaluation", "evaluation.cpu", "evaluation.cuda"}
+    # each binds on its own name: a publish by exchange and key reaches one kind's queue, never all of them
+    assert {name: q.routing_key for name, q in app.amqp.queues.items()} == {n: n for n in app.amqp.queues}
+    assert app.conf.task_default_queue == "evaluation"
+
+
+@pytest.mark.parametrize("kind", ["cpu", None])
+def test_a_worker_consumes_only_the_queue_of_its_kind(tmp_path: Path, worker_env, kind):
+    app = make_celery(_settings(tmp_path))
+    line = prepare_worker(_settings(tmp_path, worker_kind=kind, worker_threads=3), app)
+    assert set(app.amqp.queues.consume_from) == {queue_for(kind)}
+    assert f"queues {queue_for(kind)}, 3 torch threads" in line
+    assert celery_app.os.environ["OMP_NUM_THREADS"] == "3"
+    if kind == "cpu":
+        assert celery_app.os.environ["CUDA_VISIBLE_DEVICES"] == ""  # the engine cannot pick a GPU
+    else:
+        assert "CUDA_VISIBLE_DEVICES" not in celery_app.os.environ
+
+
+def test_queues_named_with_q_win(tmp_path: Path, worker_env):
+    # the embedded worker names `-Q evaluation`; Celery selects it after this hook, so the hook must not narrow
+    app = make_celery(_settings(tmp_path))
+    prepare_worker(_settings(tmp_path, worker_kind="cpu"), app, cli_queues="evaluation")
+    assert set(app.amqp.queues.consume_from) == set(app.amqp.queues)
+
+
+def test_a_cuda_worker_without_a_gpu_does_not_start(tmp_path: Path, worker_env):
+    worker_env.setenv("NERFSLAM_WORKER_KIND", "cuda")
+    worker_env.setenv("NERFSLAM_DATA_DIR", str(tmp_path))
+    app = make_celery(_settings(tmp_path))
+    if torch.cuda.is_available():
+        celery_app._on_worker_start(instance=SimpleNamespace(app=app), options={})
+        assert set(app.amqp.queues.consume_from) == {"evaluation.cuda"}
+    else:
+        with pytest.raises(SystemExit, match="worker not started: NERFSLAM_WORKER_KIND=cuda but torch"):
+            celery_app._on_worker_start(instance=SimpleNamespace(app=app), options={})
+
+
+@pytest.mark.parametrize(
+    ("files", "expected"),
+    [
+        ({"cpu.max": "150000 100000\n"}, 2),  # 1.5 cores of quota: 2 threads
+        ({"cpu.max": "100000 100000\n"}, 1),
+        ({"cpu.max": "max 100000\n"}, None),  # no quota: the affinity
+        ({"cpu/cpu.cfs_quota_us": "300000\n", "cpu/cpu.cfs_period_us": "100000\n"}, 3),  # cgroup v1
+        ({"cpu/cpu.cfs_quota_us": "-1\n", "cpu/cpu.cfs_period_us": "100000\n"}, None),
+        ({"cpu.max": "garbage"}, None),
+    ],
+)
+def test_cores_given_reads_the_containers_cpu_quota(tmp_path: Path, files: dict[str, str], expected: int | None):
+    for name, text in files.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text)
+    affinity = len(celery_app.os.sched_getaffinity(0))
+    assert cores_given(tmp_path) == (affinity if expected is None else min(affinity, expected))
+
+
+def test_worker_threads_become_the_default_of_runs_that_name_none(monkeypatch: pytest.MonkeyPatch):
+    before = torch.get_num_threads()
+    monkeypatch.setattr(scene, "default_threads", scene.default_threads)  # restored after the test
+    try:
+        tasks.apply_threads(1)
+        torch.set_num_threads(2)
+        scene.configure_process(None)  # what the engine does at a run's start
+        assert torch.get_num_threads() == 1
+        scene.configure_process(2)  # a config's own `threads` still wins
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
+@pytest.fixture(params=["sqlite", pytest.param("redis", marks=pytest.mark.services)])
+def broker_url(request, tmp_path: Path):
+    """The embedded SQLite broker, and Redis (database 14, emptied before and after; fails without Redis),
+    where queue bindings live in the server as they do between compose's processes."""
+    if request.param == "sqlite":
+        yield ""
+        return
+    import redis
+
+    url = REDIS_URL.rsplit("/", 1)[0] + "/14"
+    client = redis.Redis.from_url(url)
+    client.flushdb()
+    try:
+        yield url
+    finally:
+        client.flushdb()
+        client.close()
+
+
+def _messages(conn: Connection, queue) -> int:
+    channel = conn.channel()
+    try:
+        return queue(channel).queue_declare(passive=True).message_count
+    except ChannelError:  # Redis keeps no key for an empty queue, so a passive declare finds none
+        return 0
+    finally:
+        channel.close()
+
+
+@pytest.mark.parametrize("hardware", ["cpu", "cuda", None])
+def test_the_api_sends_runs_to_the_queue_of_the_default_hardware(tmp_path: Path, monkeypatch, broker_url, hardware):
+    settings = _settings(tmp_path, default_hardware=hardware, broker_url=broker_url)
+    settings.ensure_dirs()
+    monkeypatch.setattr("server.lifecycle.mark_sent", lambda factory, run_id: None)
+    services = Services(settings=settings, factory=None, manifest=None, store=None, secret_key=b"")  # type: ignore[arg-type]
+    queues = make_celery(settings).amqp.queues
+    with Connection(settings.resolved_broker_url) as conn:
+        for queue in queues.values():  # bound as each kind's workers bind them, so a copy to the wrong one shows
+            queue(conn.default_channel).declare()
+    services.enqueue(41)
+    with Connection(settings.resolved_broker_url) as conn:
+        counts = {name: _messages(conn, q) for name, q in queues.items()}
+        assert counts == {name: int(name == queue_for(hardware)) for name in queues}
+        with conn.SimpleQueue(queues[queue_for(hardware)]) as simple:
+            message = simple.get(timeout=10)
+            assert message.headers["task"] == RUN_TASK and message.headers["argsrepr"] == "[41]"
+            message.ack()
+
+
+def test_the_worker_image_names_no_queue():
+    worker_cmd = [args for word, args in instructions() if word == "CMD"][-1]
+    assert '"-Q"' not in worker_cmd, "the worker picks the queue of its kind; -Q would override it"
+
+
+def test_compose_runs_cpu_and_gpu_workers_on_their_own_queues():
+    compose = _compose()
+    services = compose["services"]
+    workers = {name: s for name, s in services.items() if name.startswith("worker")}
+    assert "worker" in workers and any(name.startswith("worker-gpu") for name in workers)
+    for name, service in workers.items():
+        kind = service["environment"]["NERFSLAM_WORKER_KIND"]
+        assert kind == ("cuda" if name.startswith("worker-gpu") else "cpu"), name
+        assert "command" not in service, f"{name} overrides the image's command (and its queue)"
+        Settings(worker_kind=kind, worker_threads=_default(service["environment"]["NERFSLAM_WORKER_THREADS"]))
+    # the API sends to a kind some worker consumes, never to the kindless queue no compose worker takes
+    hardware = _default(services["api"]["environment"]["NERFSLAM_DEFAULT_HARDWARE"])
+    assert hardware in WORKER_KINDS and Settings(default_hardware=hardware).default_hardware == hardware
+    for name, service in services.items():
+        if not name.startswith("worker"):
+            assert "NERFSLAM_WORKER_KIND" not in (service.get("environment") or {}), name
+
+
+def test_compose_cpu_workers_size_their_threads_from_their_cpus():
+    worker = _compose()["services"]["worker"]
+    assert worker["cpus"] == worker["environment"]["NERFSLAM_WORKER_THREADS"]
+    assert int(_default(worker["cpus"])) >= 1
+
+
+def test_compose_pins_each_gpu_worker_to_its_own_device():
+    services = _compose()["services"]
+    gpus = {name: s for name, s in services.items() if name.startswith("worker-gpu")}
+    assert len(gpus) >= 2
+    seen: dict[str, str] = {}
+    for name, service in gpus.items():
+        devices = service["deploy"]["resources"]["reservations"]["devices"]
+        assert len(devices) == 1 and devices[0]["driver"] == "nvidia" and "count" not in devices[0], name
+        (device,) = devices[0]["device_ids"]
+        assert device not in seen, f"{name} and {seen.get(device)} share GPU {device}"
+        seen[device] = name
+        assert name == f"worker-gpu{device}" and f"gpu{device}" in service["profiles"], name
+    # `--profile gpu` starts exactly one GPU worker; GPU workers never start without a profile
+    assert [name for name, s in gpus.items() if "gpu" in s["profiles"]] == ["worker-gpu0"]
+    assert "profiles" not in services["worker"]
