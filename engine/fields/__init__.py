@@ -2,9 +2,10 @@
 
 Components are looked up in an explicit type -> builder table; a config never names a Python path.
 """
+
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -51,7 +52,8 @@ def _build_grid_or_plane(cfg, bound: torch.Tensor) -> Field:
         h_dim=cfg.geo_feature_dim,
         hidden=cfg.decoder_hidden,
         hidden_layers=cfg.decoder_hidden_layers,
-        # spec 4.1 vs 4.2: grid decoders have no biases; decomposition decoders have biases and a tanh SDF
+        # As the reference implementation: grid decoders have no biases; decomposition decoders have
+        # biases and a tanh SDF
         bias=decomposition,
         sdf_tanh=decomposition,
     )

@@ -1,4 +1,4 @@
-"""Typed configuration of a scene representation F (paper Table 1 and eq. 6; engine-spec sections 3-4).
+"""Typed configuration of a scene representation F (paper section 3.1: Table 1 and eq. 6).
 
 One model per F, selected by the discriminator `type`:
 "mlp", "dense", "hash", "triplane", "factorisation", "dense+tri", "hash+tri".
@@ -6,16 +6,18 @@ Every key has the paper's default, unknown keys are rejected and combinations th
 (e.g. a hybrid in the decoupled structure) fail with a message naming the key.
 
 Learning rates: each field config carries `lr` (a `LearningRates`: grid / plane / decoder, all 0.01 as
-the reference `map_lr`). The mapper builds its Adam groups with `field.param_groups(cfg.field.lr)`; the
-loop config (engine/config.py) does not hold map learning rates of its own.
+the reference implementation's `map_lr`). The mapper builds its Adam groups with
+`field.param_groups(cfg.field.lr)`; the loop config (engine/config.py) does not hold map learning rates
+of its own.
 
-Grid resolutions are per axis in metres (ARCHITECTURE "grid cell sizes"): level l of L has cells of
+Grid resolutions are per axis in metres (docs/protocol.md, "grid cells"): level l of L has cells of
 c_l = coarse_cell_m * (fine_cell_m / coarse_cell_m) ** (l / (L - 1)), i.e. geometric between the two,
 and an axis of length A gets ceil(A / c_l) cells (so no cell is larger than asked).
 """
+
 from __future__ import annotations
 
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
@@ -25,7 +27,7 @@ Structure = Literal["coupled_base", "coupled", "decoupled"]
 
 
 class LearningRates(StrictModel):
-    """Adam learning rates per parameter kind (the reference uses 0.01 for every map group)."""
+    """Adam learning rates per parameter kind (0.01 for every map group, as the reference implementation)."""
 
     grid: float = Field(0.01, gt=0, le=1.0, description="dense / hash grid tables")
     plane: float = Field(0.01, gt=0, le=1.0, description="tri-plane planes and factorisation lines")
@@ -54,13 +56,9 @@ class _LevelledField(_FieldBase):
     @model_validator(mode="after")
     def _check_levels(self):
         if self.fine_cell_m > self.coarse_cell_m:
-            raise ValueError(
-                f"fine_cell_m ({self.fine_cell_m}) must not exceed coarse_cell_m ({self.coarse_cell_m})"
-            )
+            raise ValueError(f"fine_cell_m ({self.fine_cell_m}) must not exceed coarse_cell_m ({self.coarse_cell_m})")
         if self.levels == 1 and self.fine_cell_m != self.coarse_cell_m:
-            raise ValueError(
-                "levels = 1 has a single cell size: set coarse_cell_m and fine_cell_m to the same value"
-            )
+            raise ValueError("levels = 1 has a single cell size: set coarse_cell_m and fine_cell_m to the same value")
         return self
 
 
@@ -76,9 +74,7 @@ class _GridOrPlaneField(_LevelledField):
 
     @model_validator(mode="after")
     def _check_appearance(self):
-        if self.structure != "decoupled" and (
-            self.app_coarse_cell_m is not None or self.app_fine_cell_m is not None
-        ):
+        if self.structure != "decoupled" and (self.app_coarse_cell_m is not None or self.app_fine_cell_m is not None):
             raise ValueError(
                 "app_coarse_cell_m / app_fine_cell_m configure the appearance encoding, which exists only "
                 "in structure 'decoupled'; remove them or set structure: decoupled"
@@ -98,8 +94,8 @@ class _GridOrPlaneField(_LevelledField):
 
 
 class MLPField(_FieldBase):
-    """Pure MLP on Gaussian Fourier features sin(p_hat B), B ~ N(0, 1) * fourier_scale, fixed (spec 3.1, 4.3);
-    [sin, cos] with `fourier_cos` (docs/benchmarks.md measures it on the lab loop)."""
+    """Pure MLP (paper Table 1, MLP) on Gaussian Fourier features sin(p_hat B), B ~ N(0, 1) * fourier_scale,
+    fixed; [sin, cos] with `fourier_cos` (docs/benchmarks.md measures it on the lab loop)."""
 
     type: Literal["mlp"] = "mlp"
     fourier_features: int = Field(93, ge=1, le=4096)
@@ -112,14 +108,14 @@ class MLPField(_FieldBase):
 
 
 class DenseField(_GridOrPlaneField):
-    """Multi-level dense feature grid, trilinear interpolation (spec 3.2, decoder 4.1)."""
+    """Multi-level dense feature grid, trilinear interpolation (paper Table 1, Phi_dense)."""
 
     type: Literal["dense"] = "dense"
     decoder_hidden_layers: int = Field(1, ge=1, le=8, description="hidden layers of each decoder MLP")
 
 
 class HashField(_GridOrPlaneField):
-    """Multi-level hash grid with the instant-ngp spatial hash (spec 3.3, 3.7, decoder 4.1)."""
+    """Multi-level hash grid with the instant-ngp spatial hash (paper Table 1, Phi_hash; the boards' Sparse)."""
 
     type: Literal["hash"] = "hash"
     log2_table_size: int = Field(19, ge=4, le=26, description="entries per level = 2 ** log2_table_size")
@@ -127,21 +123,22 @@ class HashField(_GridOrPlaneField):
 
 
 class TriplaneField(_GridOrPlaneField):
-    """Tri-plane, sum of the three plane features per level (spec 3.4, decoder 4.2)."""
+    """Tri-plane, sum of the three plane features per level (paper Table 1, Phi_tri)."""
 
     type: Literal["triplane"] = "triplane"
     decoder_hidden_layers: int = Field(2, ge=1, le=8, description="hidden layers of each decoder MLP")
 
 
 class FactorisationField(_GridOrPlaneField):
-    """(sum of the three planes) * (sum of the three lines) per level (spec 3.5, decoder 4.2)."""
+    """(sum of the three planes) * (sum of the three lines) per level (paper Table 1, Phi_fac)."""
 
     type: Literal["factorisation"] = "factorisation"
     decoder_hidden_layers: int = Field(2, ge=1, le=8, description="hidden layers of each decoder MLP")
 
 
 class _HybridField(_LevelledField):
-    """Grid levels plus a single-level tri-plane joined to the coarse level (spec 3.6, decoder 4.4)."""
+    """Grid levels plus a single-level tri-plane joined to the coarse level (paper section 4.2, Hybrid
+    Encoding)."""
 
     plane_cell_m: float = Field(0.24, gt=0, le=100.0, description="cell size of the tri-plane (m)")
     decoder_hidden_layers: int = Field(1, ge=1, le=8, description="hidden layers of each decoder MLP")
@@ -166,15 +163,7 @@ class HybridHashTriField(_HybridField):
 
 
 FieldConfig = Annotated[
-    Union[
-        MLPField,
-        DenseField,
-        HashField,
-        TriplaneField,
-        FactorisationField,
-        HybridDenseTriField,
-        HybridHashTriField,
-    ],
+    MLPField | DenseField | HashField | TriplaneField | FactorisationField | HybridDenseTriField | HybridHashTriField,
     Field(discriminator="type"),
 ]
 

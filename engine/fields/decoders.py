@@ -1,8 +1,9 @@
-"""Decoders (spec section 4): small MLPs from features to the normalised SDF s and colour logits.
+"""Decoders: the small MLPs of paper Table 1, from features to the normalised SDF s and colour logits.
 
 Raw outputs: s has no activation except tanh for the decomposition decoders (tri-plane, factorisation);
 colour logits pass through a sigmoid in the field. In the coupled structure the SDF head also emits h.
 """
+
 from __future__ import annotations
 
 import torch
@@ -79,7 +80,8 @@ class GeometryHead(nn.Module):
 
 
 class FourierTrunk(nn.Sequential):
-    """The pure MLP's trunk (spec 4.3): `depth` Linear+ReLU layers, no skip connection."""
+    """The pure MLP's trunk (paper Table 1, MLP): `depth` Linear+ReLU layers, no skip connection (the
+    reference implementation declares a skip after layer 4, which its 4 layers never reach)."""
 
     def __init__(self, in_dim: int, width: int, depth: int):
         layers: list[nn.Module] = []

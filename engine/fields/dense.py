@@ -1,4 +1,4 @@
-"""Multi-level dense feature grid with trilinear interpolation (spec 3.2), pure torch.
+"""Multi-level dense feature grid with trilinear interpolation (paper Table 1, Phi_dense), pure torch.
 
 Level l has n_l = (nx, ny, nz) cells of at most the configured size in metres per axis, and a vertex at
 every cell corner: vertex (i, j, k) sits at p_hat = (i/nx, j/ny, k/nz), so the interpolant is exact at
@@ -10,6 +10,7 @@ corners (tracking: the table is frozen) and the table gradient from the corner w
 dense or, with `sparse_grad`, as a coalesced sparse tensor over the rows the batch touched (for the lazy
 Adam of engine/fields/sparse_adam.py, so a step costs what the batch touches, not the table size).
 """
+
 from __future__ import annotations
 
 import torch

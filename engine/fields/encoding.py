@@ -2,8 +2,10 @@
 
 An encoding owns its parameters and says which learning-rate kind each belongs to, so the mapper can
 give grids, planes and decoders their own rates. Its input is p_hat in [0, 1]^3 (points outside the box
-are clamped onto its faces by the spatial encodings: a clean choice, where the reference tcnn grid wraps).
+are clamped onto its faces by the spatial encodings: a clean choice, where the reference implementation's
+tcnn grid wraps).
 """
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
@@ -19,7 +21,8 @@ class Encoding(nn.Module, ABC):
 
     out_dim: int
     # Channels of the output that feed the colour decoder in the coupled(base) structure.
-    # All of them, except in the hybrids whose tri-plane features are geometry-only (spec 4.4).
+    # All of them, except in the hybrids, whose tri-plane features are geometry-only (as the reference
+    # implementation's hybrid decoder).
     colour_channels: slice = slice(None)
 
     @abstractmethod
@@ -32,6 +35,6 @@ class Encoding(nn.Module, ABC):
 
 
 def axis_cells(extent: torch.Tensor, cell_m: float) -> tuple[int, int, int]:
-    """Cells per axis so that no cell exceeds cell_m metres (ARCHITECTURE: per-axis cells in metres)."""
+    """Cells per axis so that no cell exceeds cell_m metres (docs/protocol.md, "grid cells")."""
     # The small tolerance keeps an axis that is an exact multiple of the cell from gaining one cell.
     return tuple(max(1, math.ceil(float(length) / cell_m - 1e-6)) for length in extent)

@@ -1,4 +1,5 @@
-"""Explicit hybrid encoding (paper section 4.2, engine-spec section 14.2-14.3).
+"""Explicit hybrid encoding (paper section 4.2, Explicit Hybrid Encoding; docs/protocol.md, "The explicit
+hybrid encoding").
 
 A sparse set of 10 cm voxels allocated from back-projected depth holds a learnable SDF prior at its
 vertices (initialised by projective SDF); one fine dense feature grid (2 cm) decoded by a small MLP adds
@@ -7,10 +8,12 @@ an SDF residual and gives the colour:
     s(p) = MLP_sdf([f(p), p_hat]) + prior(p)        (truncation units, metric SDF = s * T)
     c(p) = sigmoid(MLP_rgb([p_hat, f(p)]))
 
-The reference keeps the voxels in a C++ octree; here two torch hash maps (sorted Morton codes +
-searchsorted) map integer voxel and vertex coordinates to ids. Morton order also groups the children of
-an octree node contiguously, which the ray-voxel intersection in engine/slam/explicit.py relies on.
+The reference implementation keeps the voxels in a C++ octree; here two torch hash maps (sorted Morton
+codes + searchsorted) map integer voxel and vertex coordinates to ids. Morton order also groups the
+children of an octree node contiguously, which the ray-voxel intersection in engine/slam/explicit.py
+relies on.
 """
+
 from __future__ import annotations
 
 import math
@@ -31,7 +34,8 @@ CORNERS = torch.tensor([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1
 
 
 class ExplicitLearningRates(StrictModel):
-    """Adam learning rates of the explicit field (the reference: 0.01 for the decoder+grid and the prior)."""
+    """Adam learning rates of the explicit field (the reference implementation: 0.01 for the decoder+grid
+    and the prior)."""
 
     grid: float = Field(0.01, gt=0, le=1.0, description="fine dense feature grid")
     decoder: float = Field(0.01, gt=0, le=1.0, description="SDF-residual and colour MLPs")
@@ -39,7 +43,8 @@ class ExplicitLearningRates(StrictModel):
 
 
 class ExplicitLossWeights(StrictModel):
-    """Weights of the H2-Mapping criterion the explicit system optimises (spec 14.5, ScanNet config)."""
+    """Weights of the H2-Mapping criterion the explicit system optimises (the reference implementation's
+    ScanNet configuration; docs/protocol.md, "loss normalisation")."""
 
     rgb: float = Field(5.0, ge=0, le=1e6, description="colour L1")
     depth: float = Field(1.0, ge=0, le=1e6, description="rendered depth L1")
@@ -48,14 +53,18 @@ class ExplicitLossWeights(StrictModel):
 
 
 class ExplicitMappingConfig(StrictModel):
-    """Per-frame mapping of the explicit system with given poses (spec 14.1, 14.5; ScanNet values)."""
+    """Per-frame mapping of the explicit system with given poses (the reference implementation's ScanNet
+    values; docs/protocol.md, "iterations, keyframes")."""
 
     iters: int = Field(10, ge=1, le=10_000, description="optimisation steps per frame")
     first_iters: int = Field(100, ge=1, le=100_000, description="optimisation steps on the first frame")
     rays: int = Field(2048, ge=1, le=1_000_000, description="rays per step, split evenly over the target frames")
     keyframe_window: int = Field(10, ge=1, le=1000, description="keyframes optimised with the current frame")
     insert_ratio: float = Field(
-        0.55, gt=0, le=1.0, description="a frame becomes a keyframe when its voxels' IoU with the last keyframe's is below this"
+        0.55,
+        gt=0,
+        le=1.0,
+        description="a frame becomes a keyframe when its voxels' IoU with the last keyframe's is below this",
     )
     max_keyframe_gap: int = Field(100, ge=1, description="frames after which a keyframe is inserted anyway")
     step_m: float = Field(0.01, gt=0, le=1.0, description="sample spacing inside the voxels (m)")
@@ -70,7 +79,8 @@ class ExplicitFieldConfig(StrictModel):
 
     It only maps with given poses (poses.source gt or file); its per-frame protocol is the experiment's
     `mapping` and `loss` (engine.config.ExplicitExperiment). The SDF unit T is the experiment's
-    truncation_m (the explicit system of the paper's section 4.2 uses 0.05 m).
+    truncation_m (the explicit system's reference implementation uses 0.05 m; docs/protocol.md,
+    "truncation").
     """
 
     type: Literal["explicit"] = "explicit"
@@ -81,7 +91,10 @@ class ExplicitFieldConfig(StrictModel):
     max_vertices: int = Field(200_000, ge=8, description="capacity of the per-vertex SDF prior table")
     min_points: int = Field(10, ge=1, description="a voxel is allocated when more depth points fall in it")
     inflate_margin: float = Field(
-        0.1, ge=0, lt=0.5, description="add the face neighbour when the points' mean is this close to a face (fraction of a voxel)"
+        0.1,
+        ge=0,
+        lt=0.5,
+        description="add the face neighbour when the points' mean is this close to a face (fraction of a voxel)",
     )
     lr: ExplicitLearningRates = Field(default_factory=ExplicitLearningRates)
 
@@ -166,7 +179,7 @@ class SparseVoxels:
     """Allocated voxels and their vertices. Voxel v spans [coords[v], coords[v] + 1] * voxel_size.
 
     `corner_vertices[v, 4x + 2y + z]` is the vertex id of corner (x, y, z) in {0,1}^3 (z fastest), the
-    reference's corner order. Vertex ids index the SDF prior table.
+    reference implementation's corner order. Vertex ids index the SDF prior table.
     """
 
     def __init__(self, voxel_size: float, max_vertices: int, device: torch.device | str = "cpu") -> None:
@@ -212,7 +225,7 @@ class SparseVoxels:
         return ids
 
     def allocate_from_points(self, points: torch.Tensor, min_points: int, inflate_margin: float) -> torch.Tensor:
-        """Allocate the voxels that hold more than `min_points` of the points [N,3] (spec 14.1.2).
+        """Allocate the voxels that hold more than `min_points` of the points [N,3].
 
         A kept voxel whose points' mean lies within `inflate_margin` (fraction of a voxel) of a face also
         allocates the face neighbour on that side, so that surfaces near a face stay inside the map.
@@ -239,7 +252,8 @@ class SparseVoxels:
 
 
 class ExplicitField(nn.Module):
-    """SDF prior on sparse voxel vertices + fine dense grid + residual/colour MLPs (spec 14.3).
+    """SDF prior on sparse voxel vertices + fine dense grid + residual/colour MLPs (paper section 4.2: the
+    decoded SDF residual plus the prior stored with the voxels).
 
     Every query names the voxel each point lies in (sampling and meshing know it), so a point on a face
     shared by two voxels is never looked up in an unallocated neighbour.
@@ -251,7 +265,7 @@ class ExplicitField(nn.Module):
         self.register_buffer("bound", torch.as_tensor(bound, dtype=torch.float32).reshape(3, 2).clone())
         self.voxels = SparseVoxels(config.voxel_m, config.max_vertices, device)
         self.prior = nn.Parameter(torch.zeros(config.max_vertices))
-        # first writer wins (spec 14.1.3): a vertex keeps the prior of the first voxel accepted around it
+        # first writer wins: a vertex keeps the prior of the first voxel accepted around it
         self.register_buffer("vertex_has_prior", torch.zeros(config.max_vertices, dtype=torch.bool))
         # a voxel has at most as many ids as there are vertices (its min corner is its own vertex)
         self.register_buffer("voxel_has_prior", torch.zeros(config.max_vertices, dtype=torch.bool))
@@ -259,10 +273,14 @@ class ExplicitField(nn.Module):
         self.grid = DenseGrid(extent, [config.fine_cell_m], config.feature_dim)
         inputs = config.feature_dim + 3
         self.sdf_mlp = nn.Sequential(
-            nn.Linear(inputs, config.decoder_hidden, bias=False), nn.ReLU(), nn.Linear(config.decoder_hidden, 1, bias=False)
+            nn.Linear(inputs, config.decoder_hidden, bias=False),
+            nn.ReLU(),
+            nn.Linear(config.decoder_hidden, 1, bias=False),
         )
         self.rgb_mlp = nn.Sequential(
-            nn.Linear(inputs, config.decoder_hidden, bias=False), nn.ReLU(), nn.Linear(config.decoder_hidden, 3, bias=False)
+            nn.Linear(inputs, config.decoder_hidden, bias=False),
+            nn.ReLU(),
+            nn.Linear(config.decoder_hidden, 3, bias=False),
         )
         self.to(device)
 
@@ -271,7 +289,11 @@ class ExplicitField(nn.Module):
         lr = self.config.lr
         return [
             {"params": list(self.grid.parameters()), "lr": lr.grid, "name": "grid"},
-            {"params": list(self.sdf_mlp.parameters()) + list(self.rgb_mlp.parameters()), "lr": lr.decoder, "name": "decoder"},
+            {
+                "params": list(self.sdf_mlp.parameters()) + list(self.rgb_mlp.parameters()),
+                "lr": lr.decoder,
+                "name": "decoder",
+            },
             {"params": [self.prior], "lr": lr.prior, "name": "prior"},
         ]
 
@@ -295,8 +317,10 @@ class ExplicitField(nn.Module):
         return residual + self.prior_at(points, voxel_ids), rgb
 
     @torch.no_grad()
-    def initialise_prior(self, depth: torch.Tensor, c2w: torch.Tensor, intrinsics: Intrinsics, truncation: float) -> int:
-        """Projective SDF prior for voxels not initialised yet (spec 14.1.3); returns how many were accepted.
+    def initialise_prior(
+        self, depth: torch.Tensor, c2w: torch.Tensor, intrinsics: Intrinsics, truncation: float
+    ) -> int:
+        """Projective SDF prior for voxels not initialised yet; returns how many were accepted.
 
         Each corner of a voxel is projected into the depth map (OpenGL camera, looking along -z); its prior
         is (D[v, u] - z) / T at the rounded pixel. A voxel is accepted only when all 8 corners project

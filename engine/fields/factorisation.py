@@ -1,9 +1,10 @@
-"""Factorisation encoding, the paper's "Fact." (spec 3.5): per level (sum of planes) * (sum of lines).
+"""Factorisation encoding, the paper's "Fact." (Table 1, Phi_fac): per level (sum of planes) * (sum of lines).
 
 The planes are a tri-plane (whole-plane sampling); each level adds three lines [1, C, R, 1] along x, y, z
 sampled linearly at p_hat mapped to [-1, 1]. This elementwise product of the plane sum and the line sum
-is what the benchmark implements (not TensoRF's sum of matched plane-line products).
+is what the reference implementation computes (not TensoRF's sum of matched plane-line products).
 """
+
 from __future__ import annotations
 
 import torch

@@ -1,4 +1,4 @@
-"""Fields F: points in world metres -> (normalised SDF s, colour in [0, 1]) (paper eq. 6, spec section 4).
+"""Fields F: points in world metres -> (normalised SDF s, colour in [0, 1]) (paper section 3.1, eqs. 1, 6).
 
 `Field` holds the scene box and the normalisation p_hat = (p - b_min) / (b_max - b_min); two families:
 - `EncodedField`: a spatial encoding (dense, hash, tri-plane, factorisation, hybrid) and two small MLPs;
@@ -6,6 +6,7 @@
 Both implement the three structures. Decoder inputs are ordered [features, gamma] for the SDF head and
 [gamma, features] (or [h, gamma] when coupled) for the colour head; gamma is the identity p_hat.
 """
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
@@ -72,7 +73,8 @@ class Field(nn.Module, ABC):
 
 
 class EncodedField(Field):
-    """Spatial encoding + geometry MLP + colour MLP in one of the three structures (spec 4.1, 4.2, 4.4).
+    """Spatial encoding + geometry MLP + colour MLP in one of the three structures (paper eq. 6;
+    docs/protocol.md, "coupled structure").
 
     coupled_base: colour sees [gamma, encoding channels `colour_channels`];
     coupled:      the SDF head also emits h (h_dim) and colour sees [h, gamma];
@@ -137,7 +139,8 @@ class EncodedField(Field):
 
 
 class FourierMLPField(Field):
-    """The pure MLP (spec 4.3): trunk of `depth` x `width` on Fourier features, 32-wide heads.
+    """The pure MLP (paper Table 1, MLP): trunk of `depth` x `width` on Fourier features, 32-wide heads (the
+    reference implementation's sizes).
 
     coupled_base: the colour head reads the shared trunk; coupled: colour reads [h, Fourier features];
     decoupled: colour has a second trunk on the same Fourier features.

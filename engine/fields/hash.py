@@ -1,10 +1,12 @@
-"""Multi-level hash grid (spec 3.3 / 3.7): the dense grid's interpolation with instant-ngp indexing.
+"""Multi-level hash grid (paper Table 1, Phi_hash): the dense grid's interpolation with instant-ngp indexing.
 
 A level whose vertices fit the table is indexed densely (as tiny-cuda-nn does); a larger level uses the
 spatial hash (x * 1) xor (y * 2654435761) xor (z * 805459861) in uint32 arithmetic, modulo the table size.
 tiny-cuda-nn is deliberately not used even where installed: its grid is isotropic in p_hat, which would
-contradict the per-axis cells in metres (ARCHITECTURE decision) and make results machine-dependent.
+contradict the per-axis cells in metres (docs/protocol.md, "grid cells") and make results
+machine-dependent.
 """
+
 from __future__ import annotations
 
 import torch

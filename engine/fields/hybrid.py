@@ -1,10 +1,12 @@
-"""Hybrid encodings Dense+Tri and Hash+Tri (spec 3.6, paper section 4.2).
+"""Hybrid encodings Dense+Tri and Hash+Tri (paper section 4.2, Hybrid Encoding).
 
 A grid of L levels (dense or hash) plus a single-level tri-plane at the plane cell size: the coarse level is
 described by grid and plane features together, the fine levels by the grid only.
 Output layout [N, L*C + C]: channels [0, L*C) are the grid features (level-major), the last C channels the
-tri-plane features. Only the grid channels feed the colour decoder (spec 4.4), hence `colour_channels`.
+tri-plane features. Only the grid channels feed the colour decoder (as the reference implementation's
+hybrid decoder), hence `colour_channels`.
 """
+
 from __future__ import annotations
 
 import torch

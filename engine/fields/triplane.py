@@ -1,10 +1,14 @@
-"""Tri-plane encoding (spec 3.4) with whole-plane sampling (ARCHITECTURE decision: no half-range bug).
+"""Tri-plane encoding (paper Table 1, Phi_tri) sampled over the whole plane.
+
+The reference implementation passes p_hat in [0, 1] to grid_sample, whose coordinates span [-1, 1], so
+it reads only one half of each plane axis; here p_hat is mapped onto [-1, 1] first.
 
 Per level three feature planes xy [1, C, Ry, Rx], xz [1, C, Rz, Rx], yz [1, C, Rz, Ry] with R = cells + 1
 pixels per axis; p_hat in [0, 1] is mapped to [-1, 1] and sampled bilinearly with align_corners=True,
 so pixel k of an axis with n cells sits at p_hat = k / n (the same vertices as the dense grid).
 Per-level feature = f_xy + f_xz + f_yz; levels concatenated.
 """
+
 from __future__ import annotations
 
 import torch

@@ -1,4 +1,5 @@
-"""Typed configuration of the geometric rendering function G and of the ray sampling (spec sections 5-6).
+"""Typed configuration of the geometric rendering function G (paper Table 1) and of the ray sampling
+(paper section 3.2, Sampling).
 
 `RendererConfig` is a discriminated union on `type`: "sdf_direct", "sdf_density", "sdf_surface".
 
@@ -7,9 +8,10 @@ sampling band, SDF(direct) and the losses all share it, so it lives once in the 
 (engine/config.py, key `truncation_m`, default `DEFAULT_TRUNCATION_M` = 0.1 m) and is passed to
 `sample_depths`, `Renderer.weights` and `render_rays` as `truncation`.
 """
+
 from __future__ import annotations
 
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
@@ -19,23 +21,22 @@ DEFAULT_TRUNCATION_M = 0.1
 
 
 class SdfDirectConfig(StrictModel):
-    """SDF(direct), Co-SLAM style: w = sig(s/T) sig(-s/T), first-surface mask, normalised (spec 6.1)."""
+    """SDF(direct), Co-SLAM style: w = sig(s/T) sig(-s/T), first-surface mask, normalised (paper Table 1)."""
 
     type: Literal["sdf_direct"] = "sdf_direct"
 
 
 class SdfDensityConfig(StrictModel):
-    """SDF(density), ESLAM style: alpha = 1 - exp(-beta sig(-beta s)) (spec 6.2)."""
+    """SDF(density), ESLAM style: alpha = 1 - exp(-beta sig(-beta s)) (paper Table 1)."""
 
     type: Literal["sdf_density"] = "sdf_density"
     beta: float = Field(10.0, gt=0, le=1e4, description="initial beta on the normalised SDF")
-    learnable: bool = Field(
-        False, description="optimise beta with the map (the published numbers kept it fixed at 10)"
-    )
+    learnable: bool = Field(False, description="optimise beta with the map (the published numbers kept it fixed at 10)")
 
 
 class SdfSurfaceConfig(StrictModel):
-    """SDF(surface), NeuS: alpha from the logistic CDF of the SDF at the interval ends (spec 6.3, fixed)."""
+    """SDF(surface), NeuS: alpha from the logistic CDF of the SDF at the interval ends (paper Table 1;
+    docs/protocol.md, "SDF(surface)")."""
 
     type: Literal["sdf_surface"] = "sdf_surface"
     init_log_sharpness: float = Field(
@@ -47,13 +48,12 @@ class SdfSurfaceConfig(StrictModel):
     )
 
 
-RendererConfig = Annotated[
-    Union[SdfDirectConfig, SdfDensityConfig, SdfSurfaceConfig], Field(discriminator="type")
-]
+RendererConfig = Annotated[SdfDirectConfig | SdfDensityConfig | SdfSurfaceConfig, Field(discriminator="type")]
 
 
 class SamplingConfig(StrictModel):
-    """Depths along a ray (spec 5): a surface band around the measured depth plus free-space samples."""
+    """Depths along a ray (paper section 3.2, Sampling): a surface band around the measured depth plus
+    free-space samples."""
 
     free_samples: int = Field(48, ge=0, le=1024, description="uniform samples on [0, free_range * depth]")
     surface_samples: int = Field(12, ge=0, le=1024, description="uniform samples on depth +- surface_band*T")

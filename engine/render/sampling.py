@@ -1,12 +1,13 @@
-"""Depths along camera rays (spec 5; ARCHITECTURE "sampling extents": as the reference code).
+"""Depths along camera rays (paper section 3.2, Sampling; docs/protocol.md, "sampling extents").
 
 Rays are not normalised (camera-frame |z| = 1), so a sample depth z is a z-depth and p = o + z d.
-Rays with depth d > 0: `surface_samples` uniform on d +- surface_band*T plus `free_samples` uniform on
-[0, free_range*d]. Rays without depth: all samples uniform on [0, far], far = box exit + 0.01 m.
-Then sorted, and (with jitter) each sample is redrawn uniformly between the midpoints to its neighbours.
-The jitter's uniform draws can be passed in, so that repeated renders of the same rays (one frame's
-tracking iterations) place their samples identically.
+Extents as the reference implementation. Rays with depth d > 0: `surface_samples` uniform on
+d +- surface_band*T plus `free_samples` uniform on [0, free_range*d]. Rays without depth: all samples
+uniform on [0, far], far = box exit + 0.01 m. Then sorted, and (with jitter) each sample is redrawn
+uniformly between the midpoints to its neighbours. The jitter's uniform draws can be passed in, so that
+repeated renders of the same rays (one frame's tracking iterations) place their samples identically.
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,10 +1,12 @@
-"""Geometric rendering functions G (spec 6, ARCHITECTURE decisions): normalised SDF s -> ray weights.
+"""Geometric rendering functions G (paper Table 1; docs/protocol.md, "SDF(density) beta", "SDF(surface)"):
+normalised SDF s -> ray weights.
 
 Every renderer maps sdf [R, S] (in truncation units) and sorted depths z [R, S] to weights [R, S];
 colour and depth are sum(w c) and sum(w z). SDF(surface) also needs the ray directions and the SDF
 gradient at the samples (`needs_gradient`). Renderers are modules so they can own a learnable beta or
 sharpness (the mapper optimises those at the decoder learning rate).
 """
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
@@ -39,13 +41,14 @@ class Renderer(nn.Module, ABC):
 
 
 class SdfDirect(Renderer):
-    """Co-SLAM style (spec 6.1): w = sig(s/T) sig(-s/T) on the normalised s, kept up to T behind the
-    first surface crossing, normalised to sum 1 (mask and normalisation as the reference code)."""
+    """Co-SLAM style (paper Table 1, SDF(direct)): w = sig(s/T) sig(-s/T) on the normalised s, kept up to T
+    behind the first surface crossing, normalised to sum 1 (mask and normalisation as the reference
+    implementation)."""
 
     def weights(self, sdf, z, *, truncation, dirs=None, grad=None, progress=0.0):
         w = torch.sigmoid(sdf / truncation) * torch.sigmoid(-sdf / truncation)
-        # A sign change between neighbours; unlike the reference's s_k * s_k+1 < 0 this also catches a
-        # sample lying exactly on the surface (s = 0), which would otherwise mask the whole ray.
+        # A sign change between neighbours; unlike the reference implementation's s_k * s_k+1 < 0 this also
+        # catches a sample lying exactly on the surface (s = 0), which would otherwise mask the whole ray.
         crossing = (torch.sign(sdf[:, :-1]) != torch.sign(sdf[:, 1:])).to(sdf.dtype)
         first = crossing.argmax(-1, keepdim=True)  # 0 where the ray never crosses
         z_min = z.gather(-1, first)
@@ -54,7 +57,8 @@ class SdfDirect(Renderer):
 
 
 class SdfDensity(Renderer):
-    """ESLAM style (spec 6.2): alpha = 1 - exp(-beta sig(-beta s)), no interval length, w = alpha T_i."""
+    """ESLAM style (paper Table 1, SDF(density)): alpha = 1 - exp(-beta sig(-beta s)), no interval length,
+    w = alpha T_i."""
 
     def __init__(self, beta: float = 10.0, learnable: bool = False):
         super().__init__()

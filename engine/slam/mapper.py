@@ -1,4 +1,5 @@
-"""Map optimisation: first-frame initialisation and global bundle adjustment (engine-spec 9).
+"""Map optimisation: first-frame initialisation and global bundle adjustment (paper section 3.2 and the
+supplementary's Implementation Details; docs/protocol.md, "first frame", "global BA", "map optimiser").
 
 One Adam over the map for the whole run (its state persists across calls; `mapping.optimizer` picks
 torch's Adam or the lazy SparseAdam of engine/fields/sparse_adam.py), groups per parameter kind
@@ -6,11 +7,12 @@ with the field's learning rates; a learnable parameter of G (beta, NeuS sharpnes
 group's rate. Bundle adjustment draws its rays from the keyframe store plus the current frame; keyframe
 poses (the first stays fixed) and the current pose step every `pose_step_every` iterations on the
 gradients summed since their last step. With `pose_moments: per_call` they get a fresh Adam each call, as
-in the reference: Adam's first step is lr times the sign of the gradient, so every call moves every
-keyframe by about lr per parameter, however noisy its few rays make its gradient. With `persistent` each
+in the reference implementation: Adam's first step is lr times the sign of the gradient, so every call
+moves every keyframe by about lr per parameter, however noisy its few rays make its gradient. With `persistent` each
 pose keeps its parameters and Adam moments from call to call, and a gradient that keeps changing sign
 averages out in the first moment.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -117,7 +119,9 @@ class Mapper:
         current_rays = max(cfg.pixels // n_kf, cfg.min_current_pixels)
         stats = MappingStats()
         for step in range(cfg.iters):
-            poses = fixed if pose_params is None else torch.cat([keyframe_poses[:1], *(p.matrices() for p in pose_params)])
+            poses = (
+                fixed if pose_params is None else torch.cat([keyframe_poses[:1], *(p.matrices() for p in pose_params)])
+            )
             batch = store.sample(cfg.pixels, self.generator)
             chosen = self._pixels(frame, current_rays)
             owner = torch.cat([batch.keyframe, torch.full((len(chosen),), n_kf, device=chosen.device)])
@@ -128,7 +132,9 @@ class Mapper:
                 torch.cat([batch.depth, frame.depth[chosen]]),
                 progress,
             )
-            check_loss(terms.total.item(), self.config.divergence.max_loss, f"mapping at frame {frame.index}, step {step}")
+            check_loss(
+                terms.total.item(), self.config.divergence.max_loss, f"mapping at frame {frame.index}, step {step}"
+            )
             stats.record(terms)
             self.map_step(terms.total)  # pose gradients are not cleared here: they sum until the pose step
             if pose_optimizer is not None and (step + 1) % cfg.pose_step_every == 0:

@@ -1,12 +1,14 @@
-"""Camera tracking against the frozen map (engine-spec 8).
+"""Camera tracking against the frozen map (paper section 3.2; docs/protocol.md, "tracking").
 
 Per frame: a fresh Adam over (quaternion, translation), a fixed set of pixels away from the image edge,
 the full SLAM loss, and the pose with the lowest loss among those evaluated is kept. Each pose is scored
 before its step, so the prediction itself is a candidate and the pose after the last step is not (as in
-the reference). With `fixed_jitter` the samples along each ray are also the same in every step: the
-reference redraws their jitter, which moved the loss by about as much as a 1 cm pose error does on the
-quick preset with 512 rays, so its best-loss pick partly chooses sampling noise.
+the reference implementation). With `fixed_jitter` the samples along each ray are also the same in every
+step: the reference implementation redraws their jitter, which adds sampling noise to the loss, so its
+best-loss pick partly chooses noise (measured in docs/benchmarks.md, "Tracking with a fixed sampling
+jitter").
 """
+
 from __future__ import annotations
 
 import math
@@ -48,7 +50,9 @@ def track_frame(
 ) -> TrackResult:
     """Optimise the pose of `frame` starting from `prediction` [4, 4]; the map is not changed."""
     interior = frame.interior(cfg.edge_px)
-    chosen = interior[sample_without_replacement(len(interior), min(cfg.pixels, len(interior)), generator).to(interior.device)]
+    chosen = interior[
+        sample_without_replacement(len(interior), min(cfg.pixels, len(interior)), generator).to(interior.device)
+    ]
     directions, rgb, depth = frame.directions[chosen], frame.rgb[chosen], frame.depth[chosen]
     jitter = None
     if cfg.fixed_jitter:

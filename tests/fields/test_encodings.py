@@ -1,4 +1,5 @@
 """Every spatial encoding interpolates exactly at its vertices and (tri/bi)linearly between them."""
+
 import numpy as np
 import pytest
 import torch
@@ -118,7 +119,8 @@ def test_triplane_whole_plane_bilinear():
     out = triplane(p)
     torch.testing.assert_close(out[:, 0:2], linear_target(p), atol=1e-5, rtol=0)
     torch.testing.assert_close(out[:, 2:4], linear_target(p), atol=1e-5, rtol=0)
-    # Random pixels are read back at their own positions: the whole plane is addressed (no half-range bug).
+    # Random pixels are read back at their own positions: the whole plane is addressed (not one
+    # half of each axis, as [0, 1] coordinates passed unmapped to grid_sample would).
     with torch.no_grad():
         for plane in triplane.planes:
             plane.normal_()

@@ -1,4 +1,5 @@
 """The fused grid interpolation and the shape-aware Linear against plain autograd of the same formulas."""
+
 import pytest
 import torch
 
@@ -10,7 +11,7 @@ EXTENT = torch.tensor([1.0, 0.5, 0.3], dtype=torch.float64)
 
 
 def reference_grid(grid: DenseGrid, p_hat: torch.Tensor) -> torch.Tensor:
-    """The interpolation written as plain differentiable torch ops (the formula of spec 3.2)."""
+    """The dense grid's trilinear interpolation written as plain differentiable torch ops."""
     p_hat = p_hat.clamp(0.0, 1.0)
     features = []
     for level, table in enumerate(grid.tables):
@@ -38,7 +39,12 @@ def test_grid_values_and_both_gradients_match_plain_autograd(grid_class):
     for table in grid.tables:
         table.data.normal_()
     # points inside, on the faces and outside the box (clamped there)
-    p = torch.cat([torch.rand(200, 3, dtype=torch.float64), torch.tensor([[0.0, 1.0, 0.5], [1.2, -0.1, 0.3]], dtype=torch.float64)])
+    p = torch.cat(
+        [
+            torch.rand(200, 3, dtype=torch.float64),
+            torch.tensor([[0.0, 1.0, 0.5], [1.2, -0.1, 0.3]], dtype=torch.float64),
+        ]
+    )
     weights = torch.randn(len(p), grid.out_dim, dtype=torch.float64)
     results = []
     for fn in (grid, lambda x: reference_grid(grid, x)):
