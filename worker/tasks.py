@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from functools import lru_cache
 
 from worker.celery_app import RUN_TASK, app, worker_threads
@@ -16,6 +17,11 @@ def _context():
 
     settings = Settings()
     apply_threads(worker_threads(settings))
+    if settings.worker_kind == "cuda":
+        # named here, in the pool's process: asking in the parent would create a CUDA context before the fork
+        import torch
+
+        print(f"nerfslam worker: runs on {torch.cuda.get_device_name(0)}", file=sys.stderr, flush=True)
     factory = make_session_factory(make_engine(settings.resolved_database_url))
     return settings, factory, load_manifest(settings.scenarios_file)
 
