@@ -13,6 +13,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException
 
 from server.routers import api, errors, pages
 from server.services import Services, build_services
@@ -53,61 +54,101 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         "`Authorization: Bearer <token>` (`nerfslam tokens create`).",
     )
     app.state.services = services
-    app.add_middleware(BodyLimit, settings=services.settings)
+    app.add_middleware(BodyLimit, settings=services.settings, services=services)
     errors.install(app)
     app.include_router(api.router)
     pages.include_pages(app)
     return app
 
 
-class BodyLimit:
-    """ASGI middleware: 413 before any handler runs when a body exceeds its limit, so nothing is stored.
+# writes that need no token (everything else under /api that is not a read needs one)
+PUBLIC_WRITES = frozenset({"/api/v1/runs/validate"})
+UPLOAD_PATHS = frozenset({"/api/v1/external-runs"})  # the only routes that take multipart bodies
+WRITE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 
-    A declared Content-Length is checked up front; a chunked body is buffered under the limit and replayed.
-    Uploads (multipart) get NERFSLAM_MAX_UPLOAD_MB, everything else NERFSLAM_MAX_JSON_KB.
+
+class BodyTooLarge(HTTPException):
+    """Raised from the request's receive channel once the bytes read pass the route's limit."""
+
+    def __init__(self, limit: int) -> None:
+        super().__init__(
+            413,
+            f"request body larger than {limit} bytes; send less (the server's limits: NERFSLAM_MAX_UPLOAD_MB for "
+            "external uploads, NERFSLAM_MAX_JSON_KB for everything else)",
+        )
+
+
+class BodyLimit:
+    """ASGI middleware: a write under /api is authenticated before any of its body is read, and its body is
+    capped on the bytes actually received (chunked or under-declared bodies included), so nothing over the
+    limit is ever held in memory or stored.
+
+    /api/v1/external-runs gets NERFSLAM_MAX_UPLOAD_MB, every other route NERFSLAM_MAX_JSON_KB. A declared
+    Content-Length over the limit is refused up front; past the limit mid-stream the app's read raises
+    BodyTooLarge (a 413 through the error handler, before anything is stored).
     """
 
-    def __init__(self, app, settings: Settings) -> None:
-        self.app, self.settings = app, settings
+    def __init__(self, app, settings: Settings, services: Services | None = None) -> None:
+        self.app, self.settings, self.services = app, settings, services
 
     async def __call__(self, scope, receive, send) -> None:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
+        path, method = scope["path"], scope["method"]
         headers = dict(scope["headers"])
-        is_upload = headers.get(b"content-type", b"").startswith(b"multipart/")
+        needs_token = method in WRITE_METHODS and path.startswith("/api/") and path not in PUBLIC_WRITES
+        if self.services is not None and needs_token:
+            refused = await _refuse_token(self.services, headers.get(b"authorization", b""))
+            if refused is not None:
+                return await refused(scope, receive, send)
+        is_upload = path in UPLOAD_PATHS and headers.get(b"content-type", b"").startswith(b"multipart/")
         limit = int((self.settings.max_upload_mb * 1024 if is_upload else self.settings.max_json_kb) * 1024)
         declared = headers.get(b"content-length")
-        if declared is not None:
-            if not declared.isdigit() or int(declared) > limit:
-                return await _too_large(limit)(scope, receive, send)
-            return await self.app(scope, receive, send)
-        chunks, size, more = [], 0, True
-        while more:
+        if declared is not None and (not declared.isdigit() or int(declared) > limit):
+            return await _too_large(limit)(scope, receive, send)
+        size = 0
+
+        async def capped():
+            nonlocal size
             message = await receive()
-            if message["type"] != "http.request":
-                return
-            chunks.append(message.get("body", b""))
-            size += len(chunks[-1])
-            if size > limit:
-                return await _too_large(limit)(scope, receive, send)
-            more = message.get("more_body", False)
-        replayed = False
+            if message["type"] == "http.request":
+                size += len(message.get("body", b""))
+                if size > limit:
+                    raise BodyTooLarge(limit)
+            return message
 
-        async def replay():
-            nonlocal replayed
-            if replayed:
-                return await receive()
-            replayed = True
-            return {"type": "http.request", "body": b"".join(chunks), "more_body": False}
+        started = False
 
-        await self.app(scope, replay, send)
+        async def tracked_send(message) -> None:
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, capped, tracked_send)
+        except BodyTooLarge:  # read outside FastAPI's body parsing (none today): answer here if still possible
+            if not started:
+                await _too_large(limit)(scope, receive, send)
+
+
+async def _refuse_token(services: Services, header: bytes) -> JSONResponse | None:
+    """The 401 for a write without a live token (as server.deps.require_token words it), else None."""
+    from server.db import session_scope
+    from server.deps import NEEDS_TOKEN
+    from server.security import verify_token
+
+    scheme, _, token = header.decode("latin-1").partition(" ")
+    if scheme.lower() != "bearer" or not token.strip():
+        return JSONResponse({"detail": NEEDS_TOKEN}, status_code=401, headers={"WWW-Authenticate": "Bearer"})
+
+    def check() -> bool:
+        with session_scope(services.factory) as s:
+            return verify_token(s, services.secret_key, token.strip()) is not None
+
+    if await asyncio.to_thread(check):
+        return None
+    return JSONResponse({"detail": "unknown or revoked token"}, status_code=401, headers={"WWW-Authenticate": "Bearer"})
 
 
 def _too_large(limit: int) -> JSONResponse:
-    return JSONResponse(
-        status_code=413,
-        content={
-            "detail": f"request body larger than {limit} bytes; "
-            "raise NERFSLAM_MAX_UPLOAD_MB / NERFSLAM_MAX_JSON_KB on the server or send less"
-        },
-    )
+    return JSONResponse(status_code=413, content={"detail": BodyTooLarge(limit).detail})

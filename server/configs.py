@@ -1,4 +1,5 @@
 """Submitted engine configs: resolved and validated by the engine's own loader, errors as 422 field paths."""
+
 from __future__ import annotations
 
 import hashlib
@@ -32,7 +33,37 @@ def resolve_config(preset: str | None, config: dict[str, Any] | None, overrides:
         resolved = load_config(preset=preset, layers=[] if config is None else [config], overrides=overrides)
     except ConfigError as exc:
         raise ConfigInvalid(_details(exc)) from None
-    return resolved.model_dump(mode="json")
+    config = resolved.model_dump(mode="json")
+    refused = server_file_keys(config)
+    if refused:
+        raise ConfigInvalid(refused)
+    return config
+
+
+# Keys that make the worker open a file by its path on the server. A submission may use only what it uploads
+# (/external-runs) or the registered datasets, so these are refused: a path would let a caller probe the
+# server's files through the run's error message.
+SERVER_FILE_KEYS = {
+    "poses.source": (
+        "file",
+        "poses.source 'file' reads a trajectory from the server's disk; a submission may "
+        "use 'track' or 'gt' (submit another system's trajectory through /api/v1/external-runs)",
+    ),
+    "poses.path": (None, "a submission may not name a file on the server; remove poses.path"),
+}
+
+
+def server_file_keys(config: dict[str, Any]) -> list[dict[str, Any]]:
+    """422 entries for every key of a resolved config that names a server file (empty when there is none)."""
+    entries = []
+    for dotted, (refused_value, message) in SERVER_FILE_KEYS.items():
+        value: Any = config
+        for part in dotted.split("."):
+            value = value.get(part) if isinstance(value, dict) else None
+        if value is not None and (refused_value is None or value == refused_value):
+            field = f"config.{dotted}"
+            entries.append({"loc": ["body", *field.split(".")], "field": field, "msg": message, "type": "config"})
+    return entries
 
 
 def config_digest(config: dict[str, Any]) -> str:

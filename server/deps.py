@@ -33,15 +33,16 @@ def read_session(svc: ServicesDep) -> Iterator[Session]:
 SessionDep = Annotated[Session, Depends(read_session)]
 
 
+NEEDS_TOKEN = (
+    "this endpoint needs `Authorization: Bearer <token>`; create one with `nerfslam tokens create --name NAME`"
+)
+
+
 def require_token(svc: ServicesDep, authorization: Annotated[str | None, Header()] = None) -> models.ApiToken:
     """The caller's live token, else 401."""
     scheme, _, token = (authorization or "").partition(" ")
     if scheme.lower() != "bearer" or not token:
-        raise HTTPException(
-            401,
-            "this endpoint needs `Authorization: Bearer <token>`; create one with `nerfslam tokens create --name NAME`",
-            headers={"WWW-Authenticate": "Bearer"},
-        )
+        raise HTTPException(401, NEEDS_TOKEN, headers={"WWW-Authenticate": "Bearer"})
     with session_scope(svc.factory) as s:
         row = verify_token(s, svc.secret_key, token.strip())
     if row is None:
@@ -59,7 +60,9 @@ TokenDep = Annotated[models.ApiToken, Depends(require_token)]
 AdminDep = Annotated[models.ApiToken, Depends(require_admin)]
 IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", max_length=200)]
 
-RunId = Annotated[int, Path(ge=1, description="a run's id")]
-PageNumber = Annotated[int, Query(ge=1, description="1 for the first page")]
+# ids are 32-bit INTEGER columns on PostgreSQL; bounding them (and offsets) here turns 2^63 into a 422, not a 500
+ID_MAX = 2**31 - 1
+RunId = Annotated[int, Path(ge=1, le=ID_MAX, description="a run's id")]
+PageNumber = Annotated[int, Query(ge=1, le=1_000_000, description="1 for the first page")]
 Limit = Annotated[int, Query(ge=1, le=500)]
-Offset = Annotated[int, Query(ge=0)]
+Offset = Annotated[int, Query(ge=0, le=ID_MAX)]

@@ -24,6 +24,13 @@ class BadRequest(ServiceError):
     """A query parameter or form value the service does not understand (HTTP 400)."""
 
 
+class Forbidden(ServiceError):
+    """The caller's token may not do this (HTTP 403)."""
+
+    status_code = 403
+    title = "Not allowed"
+
+
 class NotFound(ServiceError):
     """Something the request names does not exist (HTTP 404)."""
 

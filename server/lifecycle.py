@@ -29,7 +29,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from engine.results import SequenceStatus
 from server import models
 from server.db import changed, session_scope, utcnow
-from server.errors import Conflict, NotFound
+from server.errors import Conflict, Forbidden, NotFound
 
 
 class RunStatus(StrEnum):
@@ -135,6 +135,33 @@ def rerun(session: Session, run: models.Run) -> models.Run:
     submission.runs.append(new)
     session.flush()
     return new
+
+
+class Action(StrEnum):
+    """What a token may ask of a run it owns (an admin token: of any run); each ask is a run_action row."""
+
+    CANCEL = "cancel"
+    RERUN = "rerun"
+
+
+def act(session: Session, run_id: int, actor: models.ApiToken, action: Action) -> models.Run:
+    """Check that `actor` may cancel or rerun the run, do it and record who did it; returns the run acted on
+    (the new run for a rerun). NotFound without the run, Forbidden for another token's run (unless admin)."""
+    run = session.get(models.Run, run_id)
+    if run is None:
+        raise NotFound(f"no run {run_id}")
+    owner = run.submission.token_id == actor.id
+    if not owner and not actor.is_admin:
+        raise Forbidden(
+            f"run {run_id} was submitted with another token; only its owner or an admin token may {action} it"
+        )
+    result = run
+    if action is Action.CANCEL:
+        cancel(session, run_id)
+    else:
+        result = rerun(session, run)
+    session.add(models.RunAction(run_id=run_id, token_id=actor.id, action=action, as_admin=not owner, at=utcnow()))
+    return result
 
 
 # ---------------------------------------------------------------------------------------- the worker side

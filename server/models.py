@@ -166,6 +166,21 @@ class Run(Base):
     results: Mapped[list[SequenceResult]] = relationship(back_populates="run")
     progress: Mapped[list[Progress]] = relationship(back_populates="run")
     artifacts: Mapped[list[Artifact]] = relationship(back_populates="run")
+    actions: Mapped[list[RunAction]] = relationship(back_populates="run", order_by="RunAction.id")
+
+
+class RunAction(Base):
+    """A cancel or rerun someone asked for: who (the token), when, and whether it was an admin acting on
+    another token's run (the owner check lives in server/routers/api/runs.py)."""
+
+    __tablename__ = "run_action"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("run.id", ondelete="CASCADE"), index=True)
+    token_id: Mapped[int] = mapped_column(ForeignKey("api_token.id"))
+    action: Mapped[str] = mapped_column(String(16))  # "cancel" | "rerun"
+    as_admin: Mapped[bool] = mapped_column(Boolean, default=False)
+    at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    run: Mapped[Run] = relationship(back_populates="actions")
 
 
 class SequenceResult(Base):

@@ -19,7 +19,7 @@ from server.configs import config_digest, resolve_config
 from server.errors import Conflict, NotFound
 from server.lifecycle import RunStatus, SequenceActivity
 from server.scenarios import Manifest, ScenarioSpec
-from server.schemas import RunCreate, RunOut, SequenceProgressOut, SubmissionKind
+from server.schemas import RunActionOut, RunCreate, RunOut, SequenceProgressOut, SubmissionKind
 from server.settings import Settings
 
 
@@ -194,5 +194,6 @@ def run_out(run: models.Run) -> RunOut:
         started_at=run.started_at,
         finished_at=run.finished_at,
         sequences=sequences,
+        actions=[RunActionOut(action=a.action, at=a.at, by_admin=a.as_admin) for a in run.actions],
         url=f"/api/v1/runs/{run.id}",
     )

@@ -5,6 +5,7 @@ the data directory), its sequences and its leaderboard layout: column groups of 
 Tables 3 (lab) and 4 (practical). Labels, units, directions and precision come from the engine's metric
 catalog (engine.metrics.catalog), the one place metric keys are spelled.
 """
+
 from __future__ import annotations
 
 import json
@@ -76,6 +77,9 @@ class ScenarioSpec(_Strict):
     # how reconstructions are scored (engine.metrics.evaluate.PROTOCOLS, docs/protocol.md): the real
     # scenarios as the paper's numbers were made, synthetic ones (which see part of a room) symmetric
     protocol: Literal["paper", "symmetric"] = "paper"
+    # false where the dataset ships no ground-truth mesh (TUM, ScanNet): only trajectories are scored, so an
+    # external submission's mesh is optional there
+    ground_truth_mesh: bool = True
     sequences: list[SequenceSpec] = Field(min_length=1)
     columns: list[Column] = []  # resolved from the layout by Manifest
 
@@ -98,9 +102,12 @@ class Manifest(_Strict):
                 for key in group.metrics:
                     spec = METRICS.get(key)
                     if spec is None:
-                        raise ValueError(f"layout {scenario.layout}: unknown metric {key!r}; known: {', '.join(METRICS)}")
-                    metric = Metric(key=key, label=spec.label, unit=spec.unit, direction=spec.direction,
-                                    precision=spec.precision)
+                        raise ValueError(
+                            f"layout {scenario.layout}: unknown metric {key!r}; known: {', '.join(METRICS)}"
+                        )
+                    metric = Metric(
+                        key=key, label=spec.label, unit=spec.unit, direction=spec.direction, precision=spec.precision
+                    )
                     columns.append(Column(metric=metric, group=group.title, marked_ranks=group.marked_ranks))
             resolved.append(scenario.model_copy(update={"columns": columns}))
         object.__setattr__(self, "scenarios", resolved)

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from datetime import datetime
 from enum import StrEnum
-from typing import Any, Literal
+import re
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from engine.results import SequenceStatus, SequenceSummary, Stage
 from server.lifecycle import RunStatus, SequenceActivity
@@ -24,18 +25,97 @@ class _Request(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+# limits of the text a submission carries (docs/rest.md lists them); the columns hold at least this much
+METHOD_NAME_MAX = 200
+DESCRIPTION_MAX = 5000
+OVERRIDE_MAX = 500  # characters of one `key=value` override
+NESTING_MAX = 32  # levels of a submitted config (and of an override's value); far beyond any real config
+# control characters (NUL, ...), bidirectional overrides and isolates: they garble the boards and the LaTeX table
+_UNPRINTABLE = re.compile(r"[\x00-\x1f\x7f-\x9f\u200b-\u200f\u202a-\u202e\u2066-\u2069\ufeff]")
+
+
+def check_method_name(value: str) -> str:
+    """A method name as boards show it: stripped, not blank, printable, one line."""
+    value = value.strip()
+    if not value:
+        raise ValueError("a method name must not be blank")
+    if _UNPRINTABLE.search(value):
+        raise ValueError("a method name may hold no control or bidirectional-override characters")
+    return value
+
+
+def check_description(value: str) -> str:
+    """Free text, several lines allowed; still no NUL or bidirectional overrides."""
+    if _UNPRINTABLE.search(value.replace("\n", "").replace("\r", "").replace("\t", "")):
+        raise ValueError("a description may hold no control or bidirectional-override characters")
+    return value
+
+
+def nesting(value: Any) -> int:
+    """How deep lists and mappings nest in a JSON value, walked without recursion (a 300-deep body must not
+    exhaust the stack before it is refused)."""
+    deepest, stack = 0, [(value, 1)]
+    while stack:
+        item, depth = stack.pop()
+        if isinstance(item, dict | list):
+            deepest = max(deepest, depth)
+            if depth <= NESTING_MAX:
+                stack.extend((child, depth + 1) for child in (item.values() if isinstance(item, dict) else item))
+    return deepest
+
+
+def _bracket_depth(text: str) -> int:
+    depth = deepest = 0
+    for char in text:
+        depth += char in "[{"
+        depth -= char in "]}"
+        deepest = max(deepest, depth)
+    return deepest
+
+
 class RunCreate(_Request):
     """A submission of an engine configuration: a preset or a complete config, plus `key=value` overrides."""
 
-    method_name: str = Field(min_length=1, max_length=200, examples=["Dense grid, SDF(direct)"])
-    description: str = Field("", max_length=5000)
+    method_name: str = Field(min_length=1, max_length=METHOD_NAME_MAX, examples=["Dense grid, SDF(direct)"])
+    description: str = Field("", max_length=DESCRIPTION_MAX)
     scenario: str = Field(pattern=SLUG, examples=["lab"])
-    sequences: list[str] | None = Field(
-        None, min_length=1, description="a subset of the scenario's sequences; default all", examples=[["room0"]]
+    sequences: list[Annotated[str, Field(max_length=64)]] | None = Field(
+        None,
+        min_length=1,
+        max_length=256,
+        description="a subset of the scenario's sequences; default all",
+        examples=[["room0"]],
     )
-    preset: str | None = Field(None, examples=["quick"])
+    preset: str | None = Field(None, max_length=64, examples=["quick"])
     config: dict[str, Any] | None = Field(None, description="a complete engine config (see engine/config.py)")
-    overrides: list[str] = Field([], max_length=100, examples=[["mapping.iters=5"]])
+    overrides: list[Annotated[str, Field(max_length=OVERRIDE_MAX)]] = Field(
+        [], max_length=100, examples=[["mapping.iters=5"]]
+    )
+
+    # before other validation: pydantic and YAML recurse over what they read, so depth is checked first
+    @field_validator("config", mode="before")
+    @classmethod
+    def _config_not_too_deep(cls, value: Any) -> Any:
+        if nesting(value) > NESTING_MAX:
+            raise ValueError(f"config nests deeper than {NESTING_MAX} levels; an engine config needs a few")
+        return value
+
+    @field_validator("overrides", mode="before")
+    @classmethod
+    def _overrides_not_too_deep(cls, value: Any) -> Any:
+        if isinstance(value, list) and any(isinstance(o, str) and _bracket_depth(o) > NESTING_MAX for o in value):
+            raise ValueError(f"an override's value nests deeper than {NESTING_MAX} levels")
+        return value
+
+    @field_validator("method_name")
+    @classmethod
+    def _method_name(cls, value: str) -> str:
+        return check_method_name(value)
+
+    @field_validator("description")
+    @classmethod
+    def _description(cls, value: str) -> str:
+        return check_description(value)
 
     @model_validator(mode="after")
     def _one_config_source(self) -> RunCreate:
@@ -94,6 +174,12 @@ class SequenceProgressOut(BaseModel):
     error: str | None = None
 
 
+class RunActionOut(BaseModel):
+    action: str  # server.lifecycle.Action
+    at: datetime
+    by_admin: bool  # an admin token acted on another token's run
+
+
 class RunOut(BaseModel):
     id: int
     submission_id: int
@@ -113,6 +199,7 @@ class RunOut(BaseModel):
     started_at: datetime | None
     finished_at: datetime | None
     sequences: list[SequenceProgressOut]
+    actions: list[RunActionOut] = Field([], description="cancels and reruns asked of this run, oldest first")
     url: str
 
 
@@ -161,13 +248,22 @@ class LeaderboardRow(BaseModel):
     per_sequence: dict[str, dict[str, float | None]]
     diverged: list[str]  # sequences that diverged (their numbers are still reported)
     created_at: datetime
+    protocol: str | None = Field(
+        None, description="evaluation protocol of its sequences' numbers: paper / symmetric, mixed, unrecorded"
+    )
+    hardware: str | None = Field(
+        None, description="its sequences' hardware (engine.provenance.Provenance.hardware), mixed, unrecorded"
+    )
 
 
 class LeaderboardOut(BaseModel):
     scenario: str
     sequence: str | None
+    protocol: str = Field("paper", description="the scenario's evaluation protocol (docs/protocol.md)")
     columns: list[MetricOut]
     rows: list[LeaderboardRow]
+    hardware: list[str] = Field([], description="the distinct hardware of the rows")
+    mixed_hardware: bool = Field(False, description="the rows' timings come from more than one machine")
 
 
 class TokenOut(BaseModel):

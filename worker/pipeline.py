@@ -285,7 +285,7 @@ def _run_one(
         if kind == SubmissionKind.EXTERNAL:
             return evaluate_external(
                 sequence,
-                uploads[(slug, "mesh")],
+                uploads.get((slug, "mesh")),  # optional where the scenario has no ground-truth mesh
                 uploads[(slug, "trajectory")],
                 out_dir,
                 protocol=spec.protocol,

@@ -16,6 +16,7 @@ TABLES = {
     "dataset",
     "progress",
     "run",
+    "run_action",
     "scenario",
     "sequence",
     "sequence_result",

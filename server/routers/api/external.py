@@ -2,23 +2,39 @@
 
 from __future__ import annotations
 
+import asyncio
+import logging
 import re
 import uuid
+from pathlib import Path
 
+import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 
-from server import models, runs
+from server import datasets, models, runs
 from server.configs import ConfigInvalid
 from server.db import session_scope
 from server.deps import IdempotencyKey, ServicesDep, TokenDep
 from server.errors import PayloadTooLarge
 from server.routers.api.runs import run_response
-from server.schemas import RunOut
-from server.storage import TooLarge
+from server.scenarios import SLUG
+from server.schemas import DESCRIPTION_MAX, METHOD_NAME_MAX, RunOut, check_description, check_method_name
+from server.services import Services
+from server.storage import StoredFile, TooLarge, file_digest
+from server.uploads import UploadInvalid, check_mesh, check_trajectory, sniff_mesh
 
 router = APIRouter(tags=["runs"])
+log = logging.getLogger(__name__)
 UPLOAD_FIELD = re.compile(r"^(mesh|trajectory):([a-z0-9][a-z0-9_-]{0,63})$")
+# the form's text fields and their lengths (docs/rest.md); `sequences` is a comma-separated list of slugs
+TEXT_LIMITS = {
+    "method_name": METHOD_NAME_MAX,
+    "description": DESCRIPTION_MAX,
+    "scenario": 64,
+    "sequences": 65 * 256,
+}
+TEXT_PART_MAX = 64 * 1024  # bytes of one text part as the multipart parser reads it (the limits above are less)
 
 
 def _problem(name: str, msg: str, kind: str) -> dict:
@@ -57,15 +73,12 @@ def _problem(name: str, msg: str, kind: str) -> dict:
 async def submit_external(
     request: Request, svc: ServicesDep, token: TokenDep, idempotency_key: IdempotencyKey = None
 ) -> JSONResponse:
-    """Results of another SLAM system: a mesh (PLY) and a trajectory (TUM) per sequence, scored like engine runs."""
-    form = await request.form(max_files=256, max_fields=64)
+    """Results of another SLAM system: a mesh (PLY or OBJ; optional where the scenario has no ground-truth mesh)
+    and a trajectory (TUM or traj.txt) per sequence, checked at upload and scored like engine runs."""
+    form = await request.form(max_files=256, max_fields=64, max_part_size=TEXT_PART_MAX)
     fields = {k: v for k, v in form.items() if isinstance(v, str)}
     files = {k: v for k, v in form.items() if not isinstance(v, str)}
-    problems = [
-        _problem(name, "required", "missing")
-        for name in ("method_name", "scenario")
-        if not fields.get(name, "").strip()
-    ]
+    problems = _text_problems(fields)
     problems += [
         _problem(name, "expected mesh:<sequence> or trajectory:<sequence>", "value_error")
         for name in files
@@ -78,9 +91,9 @@ async def submit_external(
     wanted = [x.strip() for x in fields["sequences"].split(",")] if fields.get("sequences", "").strip() else None
     with session_scope(svc.factory) as s:
         sequences = runs.select_sequences(s, svc.settings, spec, wanted)
-    missing = [
-        f"{kind}:{slug}" for slug in sequences for kind in ("mesh", "trajectory") if f"{kind}:{slug}" not in files
-    ]
+        dirs = {slug: datasets.sequence_dir(s, svc.settings, spec, slug) for slug in sequences}
+    kinds = ("mesh", "trajectory") if spec.ground_truth_mesh else ("trajectory",)
+    missing = [f"{kind}:{slug}" for slug in sequences for kind in kinds if f"{kind}:{slug}" not in files]
     extra = [name for name, (_, slug) in uploads.items() if slug not in sequences]
     if missing or extra:
         raise ConfigInvalid(
@@ -93,8 +106,9 @@ async def submit_external(
     try:
         for name, upload in files.items():
             kind, slug = uploads[name]
-            relpath = f"{batch}/{slug}/{'mesh.ply' if kind == 'mesh' else 'trajectory.txt'}"
-            stored[(kind, slug)] = await svc.store.save_stream(_chunks(upload), relpath, max_bytes)
+            stored[(kind, slug)] = await _store_checked(
+                svc, name, kind, upload, f"{batch}/{slug}", max_bytes, dirs[slug]
+            )
         payload = {**fields, "files": {f"{k}:{q}": f.sha256 for (k, q), f in sorted(stored.items())}}
         with session_scope(svc.factory) as s:
             replay = runs.replayed_run(s, token, idempotency_key, payload)
@@ -122,11 +136,74 @@ async def submit_external(
     except TooLarge as exc:
         svc.store.remove(batch)
         raise PayloadTooLarge(str(exc)) from None
+    except UploadInvalid as exc:
+        svc.store.remove(batch)
+        raise ConfigInvalid([_problem(exc.field, exc.message, "upload")]) from None
     except BaseException:
         svc.store.remove(batch)
         raise
     svc.try_enqueue(run_id)
     return run_response(svc, run_id, 202)
+
+
+def _text_problems(fields: dict[str, str]) -> list[dict]:
+    """422 entries for the form's text fields: required ones, lengths and printable method names."""
+    problems = [
+        _problem(name, "required", "missing")
+        for name in ("method_name", "scenario")
+        if not fields.get(name, "").strip()
+    ]
+    for name, value in fields.items():
+        limit = TEXT_LIMITS.get(name)
+        if limit is None:
+            problems.append(
+                _problem(name, f"unknown field; the text fields are {', '.join(TEXT_LIMITS)}", "value_error")
+            )
+        elif len(value) > limit:
+            problems.append(_problem(name, f"at most {limit} characters (got {len(value)})", "string_too_long"))
+    for name, check in (("method_name", check_method_name), ("description", check_description)):
+        if name in fields and fields[name].strip() and len(fields[name]) <= TEXT_LIMITS[name]:
+            try:
+                check(fields[name])
+            except ValueError as exc:
+                problems.append(_problem(name, str(exc), "value_error"))
+    if fields.get("scenario", "").strip() and not re.match(SLUG, fields["scenario"]):
+        problems.append(_problem("scenario", "a scenario slug (lower-case letters, digits, '-', '_')", "value_error"))
+    return problems
+
+
+async def _store_checked(
+    svc: Services, field: str, kind: str, upload, folder: str, max_bytes: int, sequence_dir: Path | None
+) -> StoredFile:
+    """Stream one upload into the batch and check it (a worker thread: trimesh and numpy hold the CPU)."""
+    if kind == "trajectory":
+        stored = await svc.store.save_stream(_chunks(upload), f"{folder}/trajectory.txt", max_bytes)
+        frames, stamps = await asyncio.to_thread(_sequence_frames, sequence_dir)
+        await asyncio.to_thread(check_trajectory, field, svc.store.path(stored.relpath), frames, stamps)
+        return stored
+    head = await upload.read(4096)
+    await upload.seek(0)
+    fmt = sniff_mesh(field, head)
+    stored = await svc.store.save_stream(_chunks(upload), f"{folder}/mesh{fmt.suffix}", max_bytes)
+    kept = await asyncio.to_thread(check_mesh, field, svc.store.path(stored.relpath), fmt)
+    if kept == svc.store.path(stored.relpath):
+        return stored
+    relpath = f"{folder}/{kept.name}"  # an OBJ, rewritten as PLY
+    return StoredFile(relpath=relpath, bytes=kept.stat().st_size, sha256=await asyncio.to_thread(file_digest, kept))
+
+
+def _sequence_frames(sequence_dir: Path | None) -> tuple[int | None, np.ndarray | None]:
+    """The frame count and timestamps of a sequence whose data is on the server, else (None, None)."""
+    from engine.data import open_sequence
+
+    if sequence_dir is None or not sequence_dir.is_dir():
+        return None, None  # a synthetic sequence not generated yet: rows are checked when it is scored
+    try:
+        sequence = open_sequence(sequence_dir)
+    except Exception:  # a reader's error belongs to the dataset, not this upload; the worker reports it
+        log.warning("cannot open %s to check an upload against it", sequence_dir.name, exc_info=False)
+        return None, None
+    return len(sequence), sequence.timestamps
 
 
 async def _chunks(upload):

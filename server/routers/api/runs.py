@@ -106,16 +106,18 @@ def run_response(svc: Services, run_id: int, status: int) -> JSONResponse:
 
 @router.post("/runs/{run_id}/cancel", status_code=202, response_model=RunOut)
 def cancel_run(run_id: RunId, svc: ServicesDep, token: TokenDep) -> JSONResponse:
-    """Cancel a queued run now, or a running one between frames; 409 if it already finished."""
+    """Cancel a queued run now, or a running one between frames; 409 if it already finished, 403 for a run of
+    another token (an admin token may cancel any run)."""
     with session_scope(svc.factory) as s:
-        lifecycle.cancel(s, run_id)
+        lifecycle.act(s, run_id, token, lifecycle.Action.CANCEL)
     return run_response(svc, run_id, 202)
 
 
 @router.post("/runs/{run_id}/rerun", status_code=202, response_model=RunOut)
 def rerun_run(run_id: RunId, svc: ServicesDep, token: TokenDep) -> JSONResponse:
-    """A new run of the same submission (the old one is kept and leaves the leaderboard)."""
+    """A new run of the same submission (the old one is kept and leaves the leaderboard); 403 for a run of
+    another token (an admin token may rerun any run)."""
     with session_scope(svc.factory) as s:
-        new_id = lifecycle.rerun(s, runs.get_run(s, run_id)).id
+        new_id = lifecycle.act(s, run_id, token, lifecycle.Action.RERUN).id
     svc.try_enqueue(new_id)
     return run_response(svc, new_id, 202)

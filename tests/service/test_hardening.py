@@ -1,0 +1,486 @@
+"""Issue 21: every bad request gets a clear 4xx over real HTTP and stores nothing, nothing leaks, no body
+escapes its limit. The app runs under uvicorn on loopback; after each refused request the rows and the upload
+folder are as before and the log holds no traceback."""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+import socket
+import threading
+import time
+import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import httpx
+import pytest
+import trimesh
+
+from server import models
+from server.db import session_scope, upgrade_database
+from server.security import create_token
+from tests.support.service import FRAMES, Api, make_settings
+
+RUN = {"method_name": "dense quick", "scenario": "tiny", "preset": "quick"}
+
+
+class Live:
+    """An Api (tokens, row counts) whose app is served by uvicorn on a random loopback port."""
+
+    def __init__(self, api: Api, base_url: str) -> None:
+        self.api, self.base = api, base_url
+        self.http = httpx.Client(base_url=base_url, timeout=30)
+        with session_scope(api.services.factory) as s:
+            self.other_token = create_token(s, api.services.secret_key, "other")[1]
+        self.auth, self.admin = api.auth, api.admin
+        self.other = {"Authorization": f"Bearer {self.other_token}"}
+
+    def state(self) -> tuple[dict[str, int], list[str]]:
+        """Row counts and every file under the artifact root (a refused request must change neither)."""
+        root = self.api.services.store.root
+        files = sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file()) if root.exists() else []
+        return self.api.counts(), files
+
+
+@contextmanager
+def serve(api: Api) -> Iterator[str]:
+    import uvicorn
+
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(api.app, log_level="info", lifespan="on", log_config=None))
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 30
+    while not server.started:
+        if time.monotonic() > deadline or not thread.is_alive():
+            raise RuntimeError("uvicorn did not start within 30 s")
+        time.sleep(0.05)
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=10)
+        sock.close()
+
+
+def _live(settings, tiny_root: Path) -> Iterator[Live]:
+    api = Api(settings)
+    api.register_tiny(tiny_root)
+    with serve(api) as base:
+        live = Live(api, base)
+        yield live
+        live.http.close()
+
+
+@pytest.fixture
+def live(settings, tiny_root: Path) -> Iterator[Live]:
+    yield from _live(settings, tiny_root)
+
+
+@pytest.fixture
+def live_pg(pg_url, tmp_path: Path, tiny_root: Path) -> Iterator[Live]:
+    """The same on PostgreSQL, where column types and integer ranges are enforced."""
+    settings = make_settings(tmp_path / "pg-data", database_url=pg_url)
+    upgrade_database(settings.resolved_database_url)
+    yield from _live(settings, tiny_root)
+
+
+@pytest.fixture(autouse=True)
+def no_traceback(caplog):
+    """Every test here: nothing logged a traceback (or an error) while it ran."""
+    caplog.set_level(logging.INFO)
+    yield
+    bad = [r for r in caplog.records if r.exc_info or r.levelno >= logging.ERROR or "Traceback" in r.getMessage()]
+    assert not bad, [r.getMessage()[:300] for r in bad]
+
+
+def refused(live: Live, method: str, path: str, status: int, says: str, **kwargs) -> httpx.Response:
+    """Send a request that must be refused with `status` and a detail containing `says`, changing nothing."""
+    before = live.state()
+    resp = live.http.request(method, path, **kwargs)
+    assert resp.status_code == status, resp.text[:500]
+    assert says in json.dumps(resp.json()), resp.text[:500]
+    assert "Traceback" not in resp.text and str(live.api.services.store.root) not in resp.text
+    assert live.state() == before
+    return resp
+
+
+# ------------------------------------------------------------------------------- item 1: owner checks
+
+
+@pytest.mark.services
+def test_only_the_owner_or_an_admin_cancels_or_reruns_a_run_and_each_act_is_recorded(live_pg: Live):
+    live = live_pg
+    run = live.http.post("/api/v1/runs", json=RUN, headers=live.auth).json()
+    for action in ("cancel", "rerun"):
+        refused(live, "POST", f"/api/v1/runs/{run['id']}/{action}", 403, "only its owner", headers=live.other)
+    refused(live, "POST", "/api/v1/runs/999999/cancel", 404, "no run 999999", headers=live.auth)
+    assert live.http.get(f"/api/v1/runs/{run['id']}").json()["status"] == "queued"
+
+    cancelled = live.http.post(f"/api/v1/runs/{run['id']}/cancel", headers=live.auth)  # the owner
+    assert cancelled.status_code == 202 and cancelled.json()["status"] == "cancelled"
+    rerun = live.http.post(f"/api/v1/runs/{run['id']}/rerun", headers=live.admin)  # an admin, on another's run
+    assert rerun.status_code == 202
+    refused(live, "POST", f"/api/v1/runs/{rerun.json()['id']}/cancel", 403, "only its owner", headers=live.other)
+
+    shown = live.http.get(f"/api/v1/runs/{run['id']}").json()["actions"]
+    assert [(a["action"], a["by_admin"]) for a in shown] == [("cancel", False), ("rerun", True)]
+    with session_scope(live.api.services.factory) as s:
+        acts = s.query(models.RunAction).order_by(models.RunAction.id).all()
+        names = {t.id: t.name for t in s.query(models.ApiToken)}
+        assert [(a.run_id, names[a.token_id], a.action) for a in acts] == [
+            (run["id"], "tester", "cancel"),
+            (run["id"], "admin", "rerun"),
+        ]
+        assert all(a.at is not None for a in acts)
+
+
+# -------------------------------------------------------------------- items 2 and 9: body limits, auth first
+
+
+def _chunks(total: int, size: int = 64 * 1024) -> Iterator[bytes]:
+    sent = 0
+    yield b'{"method_name": "x", "scenario": "tiny", "preset": "quick", "overrides": ["a='
+    while sent < total:
+        yield b"x" * size
+        sent += size
+    yield b'"]}'
+
+
+def test_a_chunked_body_over_the_limit_gets_413_and_stores_nothing(live: Live):
+    # no Content-Length: httpx sends a generator with Transfer-Encoding: chunked
+    resp = refused(
+        live,
+        "POST",
+        "/api/v1/runs",
+        413,
+        "request body larger than",
+        content=_chunks(2 << 20),
+        headers={**live.auth, "Content-Type": "application/json"},
+    )
+    assert "content-length" not in resp.request.headers
+    refused(
+        live,
+        "POST",
+        "/api/v1/runs/validate",
+        413,
+        "request body larger than",
+        content=_chunks(2 << 20),
+        headers={"Content-Type": "application/json"},
+    )
+    assert live.http.get("/api/v1/runs").json()["total"] == 0
+
+
+def test_an_under_declared_body_is_read_only_to_its_declared_length(live: Live):
+    """A Content-Length smaller than what follows: the server reads the declared bytes only (the rest is not
+    a body), so nothing past the limit is ever read into the app."""
+    body = json.dumps({**RUN, "description": "y" * 400_000}).encode()
+    with socket.create_connection(("127.0.0.1", int(live.base.rsplit(":", 1)[1]))) as sock:
+        sock.sendall(
+            b"POST /api/v1/runs HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nConnection: close\r\n"
+            + f"Authorization: {live.auth['Authorization']}\r\nContent-Length: 100\r\n\r\n".encode()
+            + body
+        )
+        reply = b""
+        try:
+            while chunk := sock.recv(65536):
+                reply += chunk
+        except ConnectionResetError:  # the bytes past the declared length are a bad next request: dropped
+            pass
+    assert reply.startswith(b"HTTP/1.1 4")  # the 100 declared bytes are not JSON: 422, never a 202
+    assert live.api.counts()["submission"] == 0
+
+
+def test_writes_check_the_token_before_reading_the_body(live: Live):
+    huge = _chunks(50 << 20)  # 50 MB that must not be read: the 401 comes first
+    started = time.monotonic()
+    refused(
+        live,
+        "POST",
+        "/api/v1/runs",
+        401,
+        "Authorization: Bearer",
+        content=huge,
+        headers={"Content-Type": "application/json"},
+    )
+    refused(
+        live,
+        "POST",
+        "/api/v1/external-runs",
+        401,
+        "unknown or revoked token",
+        files={"mesh:plane-a": ("m.ply", io.BytesIO(b"x" * (1 << 20)))},
+        headers={"Authorization": "Bearer nsb_x"},
+    )
+    assert time.monotonic() - started < 20
+    # /runs/validate needs no token; its multipart body still gets the JSON limit, not the upload limit
+    refused(
+        live,
+        "POST",
+        "/api/v1/runs/validate",
+        413,
+        "request body larger than",
+        files={"f": ("f", io.BytesIO(b"x" * (1 << 20)))},
+    )
+
+
+def test_a_long_override_is_refused_naming_it(live: Live):
+    body = {**RUN, "overrides": ["tracking.iters=" + "9" * 600]}
+    refused(live, "POST", "/api/v1/runs", 422, "overrides.0", json=body, headers=live.auth)
+
+
+# ------------------------------------------------------------------------- item 3: no server files by path
+
+
+def test_a_config_may_not_name_a_server_file(live: Live):
+    overrides = ["poses.source=file", "poses.path=/etc/shadow"]
+    resp = refused(
+        live,
+        "POST",
+        "/api/v1/runs",
+        422,
+        "config.poses.source",
+        json={**RUN, "overrides": overrides},
+        headers=live.auth,
+    )
+    assert {d["field"] for d in resp.json()["detail"]} == {"config.poses.source", "config.poses.path"}
+    refused(
+        live,
+        "POST",
+        "/api/v1/runs/validate",
+        422,
+        "reads a trajectory from the server",
+        json={**RUN, "overrides": overrides},
+    )
+
+
+# ------------------------------------------------------------------------------------ item 4: deep nesting
+
+
+def test_deeply_nested_json_gets_422_without_a_traceback(live: Live):
+    deep = "{}"
+    for _ in range(300):
+        deep = '{"a": ' + deep + "}"
+    body = '{"method_name": "m", "scenario": "tiny", "config": ' + deep + "}"
+    refused(
+        live,
+        "POST",
+        "/api/v1/runs/validate",
+        422,
+        "nests deeper than 32",
+        content=body,
+        headers={"Content-Type": "application/json"},
+    )
+    refused(
+        live,
+        "POST",
+        "/api/v1/runs",
+        422,
+        "nests deeper than 32",
+        content=body,
+        headers={**live.auth, "Content-Type": "application/json"},
+    )
+    refused(live, "POST", "/api/v1/runs/validate", 422, "overrides", json={**RUN, "overrides": ["a=" + "[" * 300]})
+
+
+# ------------------------------------------------------------------------------------- item 5: huge ids
+
+
+@pytest.mark.services
+@pytest.mark.parametrize(
+    "path",
+    [
+        "/api/v1/runs/9223372036854775808",
+        "/api/v1/runs/9223372036854775808/results",
+        "/api/v1/runs/2147483648/artifacts/plane-a/mesh",
+        "/api/v1/runs?offset=9223372036854775808",
+    ],
+)
+def test_ids_and_offsets_beyond_the_columns_get_422(live_pg: Live, path: str):
+    refused(live_pg, "GET", path, 422, "less than or equal to 2147483647")
+
+
+@pytest.mark.services
+def test_huge_page_numbers_and_ids_on_pages_get_the_error_page(live_pg: Live):
+    for path in ("/runs?page=9223372036854775808", "/runs/9223372036854775808"):
+        resp = live_pg.http.get(path)
+        assert resp.status_code == 422 and resp.headers["content-type"].startswith("text/html"), path
+    refused(live_pg, "POST", "/api/v1/runs/9223372036854775808/cancel", 422, "less than", headers=live_pg.auth)
+
+
+# -------------------------------------------------------------------------- items 6 and 8: external uploads
+
+
+def _mesh_ply() -> bytes:
+    return trimesh.creation.box().export(file_type="ply")
+
+
+def _trajectory(rows: int = FRAMES, fields: int = 8, bad: str | None = None) -> bytes:
+    lines = []
+    for i in range(rows):
+        row = [str(i), f"{0.02 * i}", "0", "0", "0", "0", "0", "1"] + ["0"] * (fields - 8)
+        lines.append(" ".join(row[:fields]))
+    if bad is not None:
+        lines[1] = bad
+    return ("\n".join(lines) + "\n").encode()
+
+
+def _zip_bomb() -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("mesh.ply", b"\0" * (20 << 20))
+    return buf.getvalue()
+
+
+EXTERNAL = {"method_name": "other slam", "scenario": "tiny", "sequences": "plane-a"}
+
+
+@pytest.mark.parametrize(
+    ("field", "content", "says"),
+    [
+        ("mesh:plane-a", _zip_bomb(), "is a zip archive"),
+        ("mesh:plane-a", b"\x1f\x8b\x08\x00" + b"\0" * 64, "is a gzip stream"),
+        ("mesh:plane-a", b"", "is empty"),
+        ("mesh:plane-a", b"hello, this is text\n", "neither a PLY nor an OBJ"),
+        (
+            "mesh:plane-a",
+            b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+            b"property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
+            b"nan 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",
+            "NaN or infinite",
+        ),
+        ("mesh:plane-a", b"v 0 0 0\nv 1 0 0\nv 0 1 0\n", "holds no triangles"),
+        ("trajectory:plane-a", _trajectory(bad="1 nan 0 0 0 0 0 1"), "pose row 2 has a NaN"),
+        ("trajectory:plane-a", _trajectory(bad="1 0 0 0 0 0 1"), "7 values, but earlier lines have 8"),
+        ("trajectory:plane-a", _trajectory(rows=1), "at least 3"),
+        ("trajectory:plane-a", _trajectory(rows=FRAMES + 5), "does not match the sequence's 8 frames"),
+        ("trajectory:plane-a", b"", "holds no poses"),
+    ],
+)
+def test_bad_external_files_get_422_naming_the_file(live: Live, field: str, content: bytes, says: str):
+    files = {"mesh:plane-a": ("m.ply", _mesh_ply()), "trajectory:plane-a": ("t.txt", _trajectory())}
+    files[field] = ("upload", content)
+    resp = refused(live, "POST", "/api/v1/external-runs", 422, says, data=EXTERNAL, files=files, headers=live.auth)
+    assert [d["field"] for d in resp.json()["detail"]] == [field]
+
+
+def test_good_external_files_are_accepted_and_an_obj_mesh_is_kept_as_ply(live: Live):
+    obj = trimesh.creation.box().export(file_type="obj").encode()
+    files = {"mesh:plane-a": ("m.obj", obj), "trajectory:plane-a": ("t.txt", _trajectory())}
+    resp = live.http.post("/api/v1/external-runs", data=EXTERNAL, files=files, headers=live.auth)
+    assert resp.status_code == 202, resp.text
+    assert not list(live.api.services.store.root.rglob("mesh.obj"))
+    with session_scope(live.api.services.factory) as s:
+        assert sorted(f.relpath.rsplit("/", 1)[1] for f in s.query(models.SubmissionFile)) == [
+            "mesh.ply",
+            "trajectory.txt",
+        ]
+
+
+@pytest.mark.services
+@pytest.mark.parametrize(
+    ("field", "value", "says"),
+    [
+        ("method_name", "m" * 201, "at most 200 characters"),
+        ("description", "d" * 5001, "at most 5000 characters"),
+        ("method_name", "   ", "required"),
+        ("method_name", "a\x00b", "control or bidirectional"),
+        ("method_name", "abc\u202edcba", "control or bidirectional"),
+        ("colour", "red", "unknown field"),
+    ],
+)
+def test_external_text_fields_have_limits(live_pg: Live, field: str, value: str, says: str):
+    files = {"mesh:plane-a": ("m.ply", _mesh_ply()), "trajectory:plane-a": ("t.txt", _trajectory())}
+    resp = refused(
+        live_pg,
+        "POST",
+        "/api/v1/external-runs",
+        422,
+        says,
+        data={**EXTERNAL, field: value},
+        files=files,
+        headers=live_pg.auth,
+    )
+    assert [d["field"] for d in resp.json()["detail"]] == [field]
+
+
+@pytest.mark.services
+@pytest.mark.parametrize("field", ["method_name", "description"])
+def test_an_external_text_part_past_64_kib_is_refused_while_it_is_parsed(live_pg: Live, field: str):
+    files = {"mesh:plane-a": ("m.ply", _mesh_ply()), "trajectory:plane-a": ("t.txt", _trajectory())}
+    refused(
+        live_pg,
+        "POST",
+        "/api/v1/external-runs",
+        400,
+        "Part exceeded maximum size",
+        data={**EXTERNAL, field: "m" * 900_000},
+        files=files,
+        headers=live_pg.auth,
+    )
+
+
+@pytest.mark.services
+@pytest.mark.parametrize(
+    ("field", "value", "says"),
+    [
+        ("method_name", "m" * 201, "at most 200 characters"),
+        ("method_name", "a\x00b", "control or bidirectional"),
+        ("method_name", "\u202eabc", "control or bidirectional"),
+        ("method_name", " \t ", "must not be blank"),
+        ("description", "d" * 5001, "at most 5000 characters"),
+        ("seed", None, "config.seed"),
+    ],
+)
+def test_engine_submission_text_fields_have_limits(live_pg: Live, field: str, value, says: str):
+    body = {**RUN, field: value} if field != "seed" else {**RUN, "overrides": [f"seed={2**32}"]}
+    resp = refused(live_pg, "POST", "/api/v1/runs", 422, says, json=body, headers=live_pg.auth)
+    assert resp.json()["detail"][0]["field"] in (field, "config.seed")
+
+
+def test_infinite_numbers_in_a_config_get_422(live: Live):
+    body = (
+        '{"method_name": "m", "scenario": "tiny", "preset": "quick", "config": null, "overrides": ["mapping.lr=inf"]}'
+    )
+    refused(
+        live,
+        "POST",
+        "/api/v1/runs/validate",
+        422,
+        "config.mapping.lr",
+        content=body,
+        headers={"Content-Type": "application/json"},
+    )
+
+
+def test_a_scenario_without_a_ground_truth_mesh_takes_a_trajectory_alone(tmp_path: Path, tiny_root: Path):
+    manifest = json.loads((make_settings(tmp_path / "probe").scenarios_file or Path()).read_text())
+    manifest["scenarios"][0].update(slug="tiny-nomesh", ground_truth_mesh=False)
+    extra = tmp_path / "nomesh.json"
+    extra.write_text(json.dumps(manifest))
+    settings = make_settings(tmp_path / "data")
+    settings = settings.model_copy(update={"scenarios_file": extra})
+    upgrade_database(settings.resolved_database_url)
+    for live in _live(settings, tiny_root):
+        data = {**EXTERNAL, "scenario": "tiny-nomesh"}
+        resp = live.http.post(
+            "/api/v1/external-runs", data=data, files={"trajectory:plane-a": ("t", _trajectory())}, headers=live.auth
+        )
+        assert resp.status_code == 202, resp.text
+        refused(
+            live,
+            "POST",
+            "/api/v1/external-runs",
+            422,
+            "trajectory:plane-a",
+            data=data,
+            files={"mesh:plane-a": ("m.ply", _mesh_ply())},
+            headers=live.auth,
+        )
+        with session_scope(live.api.services.factory) as s:
+            assert [f.kind for f in s.query(models.SubmissionFile)] == ["trajectory"]
