@@ -6,6 +6,7 @@ Components are looked up in an explicit type -> builder table; a config never na
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -30,15 +31,22 @@ from engine.fields.hybrid import HybridGridTriPlane
 from engine.fields.triplane import TriPlane
 
 
-def _spatial_encoding(cfg, extent: torch.Tensor, coarse: float, fine: float) -> Encoding:
+# the plain (non-hybrid) spatial encodings, built by _build_grid_or_plane
+GridOrPlaneConfig = DenseField | HashField | TriplaneField | FactorisationField
+
+
+def _spatial_encoding(cfg: GridOrPlaneConfig, extent: torch.Tensor, coarse: float, fine: float) -> Encoding:
     cells = level_cells(coarse, fine, cfg.levels)
     if isinstance(cfg, HashField):
         return HashGrid(extent, cells, cfg.feature_dim, cfg.log2_table_size)
-    encoding_class = {DenseField: DenseGrid, TriplaneField: TriPlane, FactorisationField: Factorisation}[type(cfg)]
-    return encoding_class(extent, cells, cfg.feature_dim)
+    if isinstance(cfg, DenseField):
+        return DenseGrid(extent, cells, cfg.feature_dim)
+    if isinstance(cfg, TriplaneField):
+        return TriPlane(extent, cells, cfg.feature_dim)
+    return Factorisation(extent, cells, cfg.feature_dim)
 
 
-def _build_grid_or_plane(cfg, bound: torch.Tensor) -> Field:
+def _build_grid_or_plane(cfg: GridOrPlaneConfig, bound: torch.Tensor) -> Field:
     extent = bound[:, 1] - bound[:, 0]
     decomposition = isinstance(cfg, (TriplaneField, FactorisationField))
     appearance = None
@@ -62,6 +70,7 @@ def _build_grid_or_plane(cfg, bound: torch.Tensor) -> Field:
 def _build_hybrid(cfg: HybridDenseTriField | HybridHashTriField, bound: torch.Tensor) -> Field:
     extent = bound[:, 1] - bound[:, 0]
     cells = level_cells(cfg.coarse_cell_m, cfg.fine_cell_m, cfg.levels)
+    grid: DenseGrid  # or its subclass HashGrid
     if isinstance(cfg, HybridHashTriField):
         grid = HashGrid(extent, cells, cfg.feature_dim, cfg.log2_table_size)
     else:
@@ -90,7 +99,9 @@ def _build_mlp(cfg: MLPField, bound: torch.Tensor) -> Field:
     )
 
 
-FIELD_BUILDERS: dict[str, Callable[[FieldConfig, torch.Tensor], Field]] = {
+# Each builder takes the config classes of its keys, not the whole union: build_field picks it by cfg.type,
+# which the discriminator ties to the class, a pairing the checker cannot see in a dict, hence Any.
+FIELD_BUILDERS: dict[str, Callable[[Any, torch.Tensor], Field]] = {
     "mlp": _build_mlp,
     "dense": _build_grid_or_plane,
     "hash": _build_grid_or_plane,

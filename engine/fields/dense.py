@@ -22,7 +22,7 @@ from engine.fields.encoding import Encoding, axis_cells
 def _axis_weights(frac: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Per axis the weights [2, N] of the lower and upper corner, from frac [N, 3]."""
     fx, fy, fz = frac.t().contiguous()
-    return tuple(torch.stack([1.0 - f, f]) for f in (fx, fy, fz))
+    return torch.stack([1.0 - fx, fx]), torch.stack([1.0 - fy, fy]), torch.stack([1.0 - fz, fz])
 
 
 class RowScratch:
@@ -30,12 +30,13 @@ class RowScratch:
     a touched mask and each row's position in the unique list (only read where the mask was set)."""
 
     def __init__(self) -> None:
-        self.mask: torch.Tensor | None = None
-        self.position: torch.Tensor | None = None
+        # empty until the first call, whose table (at least one row) never matches their size
+        self.mask = torch.zeros(0, dtype=torch.bool)
+        self.position = torch.empty(0, dtype=torch.int64)
 
     def unique(self, rows: torch.Tensor, table_rows: int) -> tuple[torch.Tensor, torch.Tensor]:
         """(sorted unique rows [K], inverse [len(rows)]) of int64 rows in [0, table_rows)."""
-        if self.mask is None or self.mask.numel() != table_rows or self.mask.device != rows.device:
+        if self.mask.numel() != table_rows or self.mask.device != rows.device:
             self.mask = torch.zeros(table_rows, dtype=torch.bool, device=rows.device)
             self.position = torch.empty(table_rows, dtype=torch.int64, device=rows.device)
         self.mask.index_fill_(0, rows, True)
@@ -101,6 +102,8 @@ class DenseGrid(Encoding):
     the touched rows instead of dense tensors of the tables' size.
     """
 
+    cells_tensor: torch.Tensor  # buffer [levels, 3] int64
+
     def __init__(self, extent: torch.Tensor, cells_m: list[float], feature_dim: int):
         super().__init__()
         self.feature_dim = feature_dim
@@ -117,7 +120,8 @@ class DenseGrid(Encoding):
 
     def vertices(self, level: int) -> tuple[int, int, int]:
         """Vertices per axis of a level (cells + 1)."""
-        return tuple(n + 1 for n in self.cells[level])
+        nx, ny, nz = self.cells[level]
+        return nx + 1, ny + 1, nz + 1
 
     def table_size(self, level: int) -> int:
         rx, ry, rz = self.vertices(level)

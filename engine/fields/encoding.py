@@ -37,4 +37,5 @@ class Encoding(nn.Module, ABC):
 def axis_cells(extent: torch.Tensor, cell_m: float) -> tuple[int, int, int]:
     """Cells per axis so that no cell exceeds cell_m metres (docs/protocol.md, "grid cells")."""
     # The small tolerance keeps an axis that is an exact multiple of the cell from gaining one cell.
-    return tuple(max(1, math.ceil(float(length) / cell_m - 1e-6)) for length in extent)
+    nx, ny, nz = (max(1, math.ceil(float(length) / cell_m - 1e-6)) for length in extent)
+    return nx, ny, nz

@@ -259,6 +259,11 @@ class ExplicitField(nn.Module):
     shared by two voxels is never looked up in an unallocated neighbour.
     """
 
+    # buffers
+    bound: torch.Tensor  # [3, 2] float32
+    vertex_has_prior: torch.Tensor  # [max_vertices] bool
+    voxel_has_prior: torch.Tensor  # [max_vertices] bool
+
     def __init__(self, config: ExplicitFieldConfig, bound: torch.Tensor, device: torch.device | str = "cpu") -> None:
         super().__init__()
         self.config = config

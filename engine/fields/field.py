@@ -34,6 +34,9 @@ def as_bound(bound: torch.Tensor | np.ndarray) -> torch.Tensor:
 class Field(nn.Module, ABC):
     """A scene representation over a box; subclasses define `forward`, `sdf` and `parameter_kinds`."""
 
+    bound_min: torch.Tensor  # buffer [3]
+    bound_size: torch.Tensor  # buffer [3]
+
     def __init__(self, bound: torch.Tensor | np.ndarray):
         super().__init__()
         b = as_bound(bound)
@@ -118,8 +121,10 @@ class EncodedField(Field):
         p_hat = self.normalise(points)
         features, s, h = self._geometry(p_hat)
         if self.structure == "coupled":
+            assert h is not None  # the coupled SDF head emits h (h_dim > 0)
             colour_in = torch.cat([h, p_hat], -1)
         elif self.structure == "decoupled":
+            assert self.appearance is not None  # __init__: decoupled has an appearance encoding
             colour_in = torch.cat([p_hat, self.appearance(p_hat)], -1)
         else:
             colour_in = torch.cat([p_hat, features[:, self.encoding.colour_channels]], -1)
@@ -178,6 +183,7 @@ class FourierMLPField(Field):
         if self.structure == "coupled":
             colour_in = torch.cat([h, gamma], -1)
         elif self.structure == "decoupled":
+            assert self.colour_trunk is not None  # __init__ builds it for decoupled
             colour_in = self.colour_trunk(gamma)
         else:
             colour_in = trunk

@@ -18,6 +18,8 @@ class FourierFeatures(nn.Module):
     optimises it.
     """
 
+    B: torch.Tensor  # buffer [3, n_features]
+
     def __init__(self, n_features: int = 93, scale: float = 25.0, cos: bool = False):
         super().__init__()
         self.register_buffer("B", torch.randn(3, n_features) * scale)

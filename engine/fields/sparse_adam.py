@@ -12,6 +12,7 @@ Adam bit for bit (tests/fields/test_sparse_adam.py), and an untouched row is lef
 difference from Adam is only for rows not touched at every step: Adam decays their moments and keeps
 stepping them on the stale first moment; here they wait (docs/protocol.md).
 """
+
 from __future__ import annotations
 
 import torch
@@ -98,7 +99,10 @@ def _corrections(state: dict, steps: int, lr: float, beta1: float, beta2: float,
     table = state.get("corrections")
     if table is None or state.get("corrections_key") != key or table.shape[1] < steps:
         size = max(steps, 2 * (table.shape[1] if table is not None else 64))
-        values = [[lr / (1 - beta1**k) for k in range(1, size + 1)], [(1 - beta2**k) ** 0.5 for k in range(1, size + 1)]]
+        values = [
+            [lr / (1 - beta1**k) for k in range(1, size + 1)],
+            [(1 - beta2**k) ** 0.5 for k in range(1, size + 1)],
+        ]
         table = torch.tensor(values, dtype=torch.float64).to(device=p.device, dtype=p.dtype)
         state["corrections"], state["corrections_key"] = table, key
     return table

@@ -1,4 +1,5 @@
 """The one renderer entry point: sample rays, query the field, weigh with G, composite colour and depth."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass

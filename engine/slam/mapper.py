@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 
 import torch
 
-from engine.config import ExperimentConfig
+from engine.config import ImplicitExperiment
+from engine.fields.dense import DenseGrid
 from engine.fields.sparse_adam import SparseAdam
 from engine.slam.keyframes import KeyframeStore, sample_without_replacement
 from engine.slam.pose import PoseParameters
@@ -44,7 +45,7 @@ class MappingStats:
 class Mapper:
     """Owns the map optimiser; `initialise` fits frame 0, `bundle_adjust` runs one mapping call."""
 
-    def __init__(self, scene: SceneModel, config: ExperimentConfig, generator: torch.Generator) -> None:
+    def __init__(self, scene: SceneModel, config: ImplicitExperiment, generator: torch.Generator) -> None:
         self.scene = scene
         self.config = config
         self.generator = generator
@@ -64,7 +65,7 @@ class Mapper:
             raise ValueError(f"mapping.optimizer: unknown optimiser '{kind}'; choose adam or sparse_adam")
         sparse = kind == "sparse_adam"
         for module in self.scene.field.modules():
-            if hasattr(module, "sparse_grad"):
+            if isinstance(module, DenseGrid):  # the grids (dense, hash, the hybrids' grid) have sparse_grad
                 module.sparse_grad = sparse
         return SparseAdam(groups) if sparse else torch.optim.Adam(groups)
 
@@ -142,6 +143,7 @@ class Mapper:
                 pose_optimizer.zero_grad(set_to_none=True)
         if pose_params is None:
             return keyframe_poses, current, stats
+        assert pose_optimizer is not None  # both branches that set pose_params give it an optimiser
         pose_optimizer.zero_grad(set_to_none=True)  # the steps after the last pose step do not carry over
         refined = torch.cat([keyframe_poses[:1], *(p.matrices().detach() for p in pose_params)])
         return refined[:n_kf], refined[n_kf], stats

@@ -1,4 +1,5 @@
 """What tracking and mapping share: the field F, the renderer G, the sampling and the one loss."""
+
 from __future__ import annotations
 
 import ctypes
@@ -10,10 +11,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from engine.config import ExperimentConfig
+from engine.config import ImplicitExperiment
 from engine.data.sequence import Frame
-from engine.fields import build_field
-from engine.render import build_renderer, render_rays
+from engine.fields import Field, build_field
+from engine.render import Renderer, build_renderer, render_rays
 from engine.slam.losses import LossTerms, slam_loss
 
 
@@ -66,7 +67,7 @@ class FrameTensors:
     width: int
 
     @classmethod
-    def from_frame(cls, frame: Frame, directions: torch.Tensor, device: torch.device) -> "FrameTensors":
+    def from_frame(cls, frame: Frame, directions: torch.Tensor, device: torch.device) -> FrameTensors:
         h, w = frame.depth.shape
         return cls(
             frame.index,
@@ -94,9 +95,12 @@ def world_rays(c2w: torch.Tensor, directions: torch.Tensor) -> tuple[torch.Tenso
 
 
 class SceneModel(nn.Module):
-    """The map (F and G) plus the settings that turn rays into the SLAM loss."""
+    """The map (F and G) plus the settings that turn rays into the SLAM loss (the implicit system only: the
+    explicit one has its own mapper, engine/slam/explicit.py)."""
 
-    def __init__(self, config: ExperimentConfig, field: nn.Module, renderer: nn.Module, bound: torch.Tensor) -> None:
+    bound: torch.Tensor  # buffer [3, 2] float32, metres
+
+    def __init__(self, config: ImplicitExperiment, field: Field, renderer: Renderer, bound: torch.Tensor) -> None:
         super().__init__()
         self.config = config
         self.field = field
@@ -104,7 +108,7 @@ class SceneModel(nn.Module):
         self.register_buffer("bound", bound)
 
     @classmethod
-    def build(cls, config: ExperimentConfig, bound: np.ndarray, device: torch.device) -> "SceneModel":
+    def build(cls, config: ImplicitExperiment, bound: np.ndarray, device: torch.device) -> SceneModel:
         """F and G of the config, freshly initialised from torch's global generator, over bound [3, 2]."""
         field = build_field(config.field, bound)
         renderer = build_renderer(config.renderer)
@@ -148,7 +152,7 @@ class SceneModel(nn.Module):
             jitter_uniforms=jitter_uniforms,
         )
 
-    def frozen(self) -> "_Frozen":
+    def frozen(self) -> _Frozen:
         """Context manager: no map gradients (tracking optimises the pose only)."""
         return _Frozen(self)
 
