@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from engine.config import ExperimentConfig, overrides_layer, resolve_preset, validate_config
+from engine.config import ExperimentConfig, ImplicitExperiment, overrides_layer, resolve_preset, validate_config
 from engine.errors import UserError
 from engine.labels import FIELD_LABELS, STRUCTURE_LABELS
 from engine.data.sequence import Sequence
@@ -92,6 +92,7 @@ def init_study(sequence: Sequence, base: StudyBase, iters: int, frame: int) -> l
     for field_label, field_type in INIT_FIELDS:
         for structure_label, structure in STRUCTURES:
             config = base.config({"field": {"type": field_type, "structure": structure}, "mapping": {"first_iters": iters}})
+            assert isinstance(config, ImplicitExperiment)  # every F of Table 2 is one of the loop's
             device = resolve_device(config.device)
             clock = Clock(device)
             bound, _ = scene_bound(sequence, config.bound, np.array([frame]), pose[None])
