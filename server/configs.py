@@ -66,5 +66,31 @@ def server_file_keys(config: dict[str, Any]) -> list[dict[str, Any]]:
     return entries
 
 
+def check_budget(config: dict[str, Any], bounds: list[tuple[str, Any]], max_model_gb: float) -> None:
+    """422 when the config would allocate more than NERFSLAM_MAX_MODEL_GB over a sequence's scene box.
+
+    `bounds` are (sequence, [3, 2] box) pairs: the config's own `bound` or the sequences' published boxes
+    (engine.data.bounds); a sequence without either is sized when it runs (its box comes from its depth).
+    """
+    from engine.budget import over_budget
+    from engine.config import validate_config
+
+    experiment = validate_config(config)
+    for sequence, bound in bounds:
+        issues = over_budget(experiment, bound, max_model_gb * 1e9)
+        if issues:
+            raise ConfigInvalid(
+                [
+                    {
+                        "loc": ["body", "config", *key.split(".")],
+                        "field": f"config.{key}",
+                        "msg": f"{message} (sequence {sequence}; NERFSLAM_MAX_MODEL_GB)",
+                        "type": "budget",
+                    }
+                    for key, message in issues
+                ]
+            )
+
+
 def config_digest(config: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()

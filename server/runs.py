@@ -15,7 +15,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server import datasets, lifecycle, models
-from server.configs import config_digest, resolve_config
+from server.configs import check_budget, config_digest, resolve_config
 from server.errors import Conflict, NotFound
 from server.lifecycle import RunStatus, SequenceActivity
 from server.scenarios import Manifest, ScenarioSpec
@@ -46,6 +46,29 @@ def select_sequences(session: Session, settings: Settings, spec: ScenarioSpec, w
                 f"run `nerfslam datasets register {spec.dataset} /path/to/root` (or POST /api/v1/datasets)"
             )
     return [slug for slug in slugs if slug in wanted]
+
+
+def sequence_bounds(spec: ScenarioSpec, sequences: list[str], config: dict[str, Any]) -> list[tuple[str, Any]]:
+    """The scene box each selected sequence will run in, where it is known before the run: the config's
+    `bound`, else the sequence's published box (engine.data.bounds); sequences without one are left out."""
+    from engine.data.bounds import published_bound
+
+    if config.get("bound") is not None:
+        return [(slug, config["bound"]) for slug in sequences]
+    found = []
+    for slug in sequences:
+        seq = spec.sequence(slug)
+        bound = None if seq is None or spec.synthetic is not None else published_bound(spec.dataset, seq.path)
+        if bound is not None:
+            found.append((slug, bound))
+    return found
+
+
+def resolve_checked(settings: Settings, spec: ScenarioSpec, sequences: list[str], body: RunCreate) -> dict[str, Any]:
+    """The resolved config of a submission, checked against the worker's memory budget on its sequences."""
+    config = resolve_config(body.preset, body.config, body.overrides)
+    check_budget(config, sequence_bounds(spec, sequences, config), settings.max_model_gb)
+    return config
 
 
 def _request_digest(payload: dict[str, Any]) -> str:
@@ -101,7 +124,7 @@ def create_engine_run(
         return replay, False
     spec = scenario_spec(manifest, body.scenario)
     sequences = select_sequences(session, settings, spec, body.sequences)
-    config = resolve_config(body.preset, body.config, body.overrides)
+    config = resolve_checked(settings, spec, sequences, body)
     submission = _new_submission(
         session,
         spec,

@@ -28,6 +28,9 @@ class Settings(BaseSettings):
 
     max_upload_mb: float = Field(200.0, gt=0, description="largest request body of an external submission")
     max_json_kb: float = Field(256.0, gt=0, description="largest JSON request body")
+    max_model_gb: float = Field(
+        8.0, gt=0, description="largest field (with gradients and Adam moments) or mesh grid a submitted config may ask"
+    )
     run_time_limit_s: int = Field(6 * 3600, gt=0, description="hard Celery time limit of one run")
     heartbeat_s: float = Field(10.0, gt=0, description="how often a running worker extends its lease")
     lease_s: float = Field(60.0, gt=0, description="a running run whose lease is older than this is swept")

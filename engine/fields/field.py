@@ -23,7 +23,7 @@ from engine.fields.positional import FourierFeatures
 
 def as_bound(bound: torch.Tensor | np.ndarray) -> torch.Tensor:
     """A validated [3, 2] float64 scene box [[xmin, xmax], [ymin, ymax], [zmin, zmax]] in metres."""
-    b = torch.as_tensor(bound, dtype=torch.float64).cpu()
+    b = torch.as_tensor(bound, dtype=torch.float64, device="cpu")  # CPU even under torch.device("meta")
     if b.shape != (3, 2) or not torch.isfinite(b).all():
         raise ValueError(f"bound must be a finite [3, 2] array of [min, max] per axis, got shape {tuple(b.shape)}")
     if not (b[:, 1] > b[:, 0]).all():

@@ -484,3 +484,26 @@ def test_a_scenario_without_a_ground_truth_mesh_takes_a_trajectory_alone(tmp_pat
         )
         with session_scope(live.api.services.factory) as s:
             assert [f.kind for f in s.query(models.SubmissionFile)] == ["trajectory"]
+
+
+# --------------------------------------------------------------------------- item 10: what a config allocates
+
+
+@pytest.mark.parametrize(
+    ("overrides", "field", "says"),
+    [
+        (["mesh_voxel_m=0.000000001"], "config.mesh_voxel_m", "points over this scene's box"),
+        (["field.fine_cell_m=0.000000001"], "config.field.fine_cell_m", "cells over this scene's box"),
+        (["field.fine_cell_m=0.002"], "config.field.fine_cell_m", "with gradients and Adam moments"),
+    ],
+)
+def test_a_config_past_the_memory_budget_gets_422_naming_key_memory_and_limit(
+    live: Live, overrides: list[str], field: str, says: str
+):
+    body = {**RUN, "overrides": ["bound=[[0, 4], [0, 4], [0, 4]]", *overrides]}
+    for path, headers in (("/api/v1/runs/validate", {}), ("/api/v1/runs", live.auth)):
+        resp = refused(live, "POST", path, 422, says, json=body, headers=headers)
+        [entry, *_] = resp.json()["detail"]
+        assert entry["field"] == field and "GB" in entry["msg"] and "above the limit of 8 GB" in entry["msg"]
+    fits = {**RUN, "overrides": ["bound=[[0, 4], [0, 4], [0, 4]]"]}
+    assert live.http.post("/api/v1/runs/validate", json=fits).status_code == 200

@@ -8,7 +8,7 @@ from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 
 from server import lifecycle, models, runs
-from server.configs import config_digest, resolve_config
+from server.configs import config_digest
 from server.db import session_scope
 from server.deps import IdempotencyKey, Limit, Offset, RunId, ServicesDep, SessionDep, TokenDep
 from server.lifecycle import RunStatus
@@ -73,7 +73,7 @@ def validate_run(body: RunCreate, svc: ServicesDep, session: SessionDep) -> Vali
     """Everything a submission checks, without submitting (no token needed): the resolved config, or a 404/422."""
     spec = runs.scenario_spec(svc.manifest, body.scenario)
     sequences = runs.select_sequences(session, svc.settings, spec, body.sequences)
-    config = resolve_config(body.preset, body.config, body.overrides)
+    config = runs.resolve_checked(svc.settings, spec, sequences, body)
     return ValidateOut(scenario=spec.slug, sequences=sequences, config=config, config_sha256=config_digest(config))
 
 
