@@ -1,6 +1,9 @@
 """Leaderboards: current runs that finished every sequence, ranked by server.ranking, rendered as JSON/CSV/LaTeX.
 
-`BoardCache` is the one cache of built and rendered boards; the API and the pages both read through it.
+A board is built once per scenario (or sequence) with every metric of the catalog averaged (`build_board`);
+`view` picks its columns (the layout's, plus extra ones a user switches on) and its rows (all, or one
+hardware's) and ranks them. `BoardCache` is the one cache of built boards and of the default view's
+renderings; the API and the pages both read through it.
 """
 
 from __future__ import annotations
@@ -16,13 +19,23 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session, selectinload
 
 from engine.labels import describe
+from engine.metrics.catalog import METRICS
+from engine.provenance import Provenance
 from engine.results import SequenceStatus
 from server import models, ranking
 from server.lifecycle import RANKED, WITH_NUMBERS
-from server.scenarios import Column, ScenarioSpec
+from server.errors import BadRequest
+from server.scenarios import Column, Metric, ScenarioSpec
 from server.schemas import LeaderboardCell, LeaderboardOut, LeaderboardRow, MetricOut, SubmissionKind
 
 BoardFormat = Literal["json", "csv", "latex"]
+EXTRA_GROUP = "Extra"  # the group of the columns a user switches on; the paper's top-5 marks ignore it
+# the catalog's columns whose value depends on the machine that ran (a board mixing hardware says so)
+HARDWARE_DEPENDENT = frozenset({"tracking_ms", "mapping_ms", "total_s", "peak_memory_mb"})
+MIXED = "mixed"  # a run whose sequences disagree (on hardware or protocol)
+UNRECORDED = "unrecorded"  # results stored before provenance / protocols were recorded
+# what `extra=trajectory` stands for: the issue's RPE and ATE rotation columns (docs/protocol.md, RPE)
+EXTRA_SETS = {"trajectory": ("rpe_trans_cm", "rpe_rot_deg", "ate_rot_deg")}
 
 
 def column_out(col: Column) -> MetricOut:
@@ -36,6 +49,42 @@ def column_out(col: Column) -> MetricOut:
         group=col.group,
         marked_ranks=col.marked_ranks,
     )
+
+
+def extra_column(key: str) -> Column:
+    spec = METRICS[key]
+    metric = Metric(key=key, label=spec.label, unit=spec.unit, direction=spec.direction, precision=spec.precision)
+    return Column(metric=metric, group=EXTRA_GROUP, marked_ranks=2)
+
+
+def parse_extra(values: Sequence[str], spec: ScenarioSpec) -> tuple[str, ...]:
+    """The extra columns asked for (`extra=a,b` or repeated, or a name of EXTRA_SETS), in catalog order.
+
+    BadRequest names the value that is not a catalog metric; a key the layout already shows is dropped."""
+    asked: set[str] = set()
+    for value in values:
+        for item in filter(None, (part.strip() for part in value.split(","))):
+            if item in EXTRA_SETS:
+                asked.update(EXTRA_SETS[item])
+            elif item in METRICS:
+                asked.add(item)
+            else:
+                known = ", ".join([*EXTRA_SETS, *METRICS])
+                raise BadRequest(f"extra={item!r} is not a metric; use any of: {known}", title="Unknown column")
+    shown = {c.metric.key for c in spec.columns}
+    return tuple(k for k in METRICS if k in asked and k not in shown)
+
+
+def hardware_of(summaries: Sequence[Provenance | None]) -> str:
+    """A run's hardware: its sequences' (Provenance.hardware) if they agree, else "mixed"."""
+    labels = {UNRECORDED if p is None else p.hardware() for p in summaries}
+    return labels.pop() if len(labels) == 1 else MIXED
+
+
+def protocol_of(protocols: Sequence[str | None]) -> str:
+    """A run's evaluation protocol: its sequences' if they agree, else "mixed"."""
+    found = {UNRECORDED if p is None else p for p in protocols}
+    return found.pop() if len(found) == 1 else MIXED
 
 
 def describe_config(config: Mapping[str, Any] | None) -> dict[str, str]:
@@ -81,8 +130,25 @@ def board_version(session: Session, scenario_slug: str) -> tuple:
     return tuple(session.execute(q).one())
 
 
-def build_board(session: Session, spec: ScenarioSpec, sequence_slug: str | None = None) -> LeaderboardOut:
-    """The board of a scenario (means over all its sequences) or of one of its sequences."""
+@dataclass(frozen=True)
+class Entry:
+    """A ranked run of a built board: who it is and its numbers on every catalog metric."""
+
+    row: LeaderboardRow  # cells empty: `view` ranks them
+    score: Score
+    protocol: str
+    hardware: str
+
+
+@dataclass(frozen=True)
+class Board:
+    spec: ScenarioSpec
+    sequence: str | None
+    entries: list[Entry]
+
+
+def build_board(session: Session, spec: ScenarioSpec, sequence_slug: str | None = None) -> Board:
+    """The runs of a scenario's board (means over all its sequences) or of one of its sequences."""
     runs = session.scalars(
         select(models.Run)
         .join(models.Submission)
@@ -95,38 +161,73 @@ def build_board(session: Session, spec: ScenarioSpec, sequence_slug: str | None 
         .order_by(models.Run.id)
     ).all()
     wanted = [sequence_slug] if sequence_slug else [s.slug for s in spec.sequences]
-    keys = [c.metric.key for c in spec.columns]
-    candidates = []
+    keys = list(METRICS)
+    entries = []
     for run in runs:
-        found = score({r.sequence.slug: r for r in run.results}, wanted, keys)
-        if found is not None:
-            candidates.append((run, found))
-    values = [found.means for _, found in candidates]
+        results = {r.sequence.slug: r for r in run.results}
+        found = score(results, wanted, keys)
+        if found is None:
+            continue
+        summaries = [results[slug].metrics for slug in wanted]
+        row = LeaderboardRow(
+            run_id=run.id,
+            submission_id=run.submission_id,
+            method_name=run.submission.method_name,
+            kind=run.submission.kind,
+            labels=describe_config(run.submission.config),
+            top_mark=None,
+            cells={},
+            per_sequence={},
+            diverged=found.diverged,
+            created_at=run.submission.created_at,
+        )
+        entries.append(
+            Entry(
+                row, found, protocol_of([m.protocol for m in summaries]), hardware_of([m.provenance for m in summaries])
+            )
+        )
+    return Board(spec, sequence_slug, entries)
+
+
+def view(board: Board, extra: Sequence[str] = (), hardware: str | None = None) -> LeaderboardOut:
+    """The board with the layout's columns plus `extra` (catalog keys), over every run or one hardware's, ranked.
+
+    Ranks and marks are among the rows shown (a hardware filter makes a board of that machine); the paper's
+    top-5 marks count the layout's columns only, so switching extra columns on moves no superscript."""
+    spec = board.spec
+    columns = [*spec.columns, *(extra_column(k) for k in extra)]
+    keys = [c.metric.key for c in columns]
+    entries = [e for e in board.entries if hardware is None or e.hardware == hardware]
+    values = [{k: e.score.means[k] for k in keys} for e in entries]
     rank_cols = [
-        ranking.RankColumn(c.metric.key, c.metric.direction, c.metric.precision, c.marked_ranks) for c in spec.columns
+        ranking.RankColumn(c.metric.key, c.metric.direction, c.metric.precision, c.marked_ranks) for c in columns
     ]
     table_ranks = ranking.rank_table(values, rank_cols)
-    tops = ranking.top_marks(table_ranks, rank_cols)
+    tops = ranking.top_marks(table_ranks, [c for c, col in zip(rank_cols, columns) if col.group != EXTRA_GROUP])
     rows = []
-    for (run, found), vals, ranks, top in zip(candidates, values, table_ranks, tops):
+    for entry, vals, ranks, top in zip(entries, values, table_ranks, tops):
         cell_marks = ranking.marks(ranks, rank_cols)
         rows.append(
-            LeaderboardRow(
-                run_id=run.id,
-                submission_id=run.submission_id,
-                method_name=run.submission.method_name,
-                kind=run.submission.kind,
-                labels=describe_config(run.submission.config),
-                top_mark=top,
-                cells={k: LeaderboardCell(value=vals[k], rank=ranks[k], mark=cell_marks[k]) for k in keys},
-                per_sequence=found.per_sequence,
-                diverged=found.diverged,
-                created_at=run.submission.created_at,
+            entry.row.model_copy(
+                update={
+                    "top_mark": top,
+                    "cells": {k: LeaderboardCell(value=vals[k], rank=ranks[k], mark=cell_marks[k]) for k in keys},
+                    "per_sequence": {slug: {k: seq[k] for k in keys} for slug, seq in entry.score.per_sequence.items()},
+                    "protocol": entry.protocol,
+                    "hardware": entry.hardware,
+                }
             )
         )
     rows.sort(key=lambda r: (group_of(r), r.created_at, r.run_id))
+    present = sorted({r.hardware for r in rows if r.hardware is not None})
     return LeaderboardOut(
-        scenario=spec.slug, sequence=sequence_slug, columns=[column_out(c) for c in spec.columns], rows=rows
+        scenario=spec.slug,
+        sequence=board.sequence,
+        protocol=spec.protocol,
+        columns=[column_out(c) for c in columns],
+        rows=rows,
+        hardware=present,
+        mixed_hardware=len(present) > 1 or MIXED in present,
     )
 
 
@@ -139,25 +240,41 @@ def _fmt(value: float | None, precision: int) -> str:
     return "-" if value is None else f"{value:.{precision}f}"
 
 
+# a spreadsheet runs a cell that starts with one of these as a formula (CSV injection): method names are
+# user input, so such a cell gets a leading quote, which spreadsheets show and never evaluate
+_FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+
+
+def csv_cell(value: object) -> str:
+    text = str(value)
+    return "'" + text if text.startswith(_FORMULA_START) else text
+
+
 def to_csv(board: LeaderboardOut) -> str:
-    """One line per row: identity, G/F labels, each metric at its display precision, the top-5 mark."""
+    """One line per row: identity, G/F labels, each metric at its display precision, the top-5 mark, and the
+    evaluation protocol and hardware the row's numbers came from (the scenario's protocol is the usual one)."""
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
     keys = [c.key for c in board.columns]
-    writer.writerow(["run_id", "method", "kind", "renderer", "representation", *keys, "top_mark"])
+    writer.writerow(
+        ["run_id", "method", "kind", "renderer", "representation", *keys, "top_mark", "protocol", "hardware"]
+    )
     for row in board.rows:
         values = [
             "" if row.cells[c.key].value is None else _fmt(row.cells[c.key].value, c.precision) for c in board.columns
         ]
+        # the numbers are formatted here (never user text); everything else goes through csv_cell
         writer.writerow(
             [
                 row.run_id,
-                row.method_name,
-                row.kind,
-                row.labels.get("renderer", ""),
-                row.labels.get("representation", ""),
+                csv_cell(row.method_name),
+                csv_cell(row.kind),
+                csv_cell(row.labels.get("renderer", "")),
+                csv_cell(row.labels.get("representation", "")),
                 *values,
                 row.top_mark or "",
+                csv_cell(row.protocol or ""),
+                csv_cell(row.hardware or ""),
             ]
         )
     return out.getvalue()
@@ -225,10 +342,27 @@ def to_latex(board: LeaderboardOut) -> str:
         lines.append(f"\\multirow{{{len(rows)}}}{{*}}{{\\rotatebox{{90}}{{{latex_escape(group)}}}}}")
         for row in rows:
             name = latex_escape(row.method_name) + (f"$^{{{row.top_mark}}}$" if row.top_mark else "")
+            name += r"$^\dagger$" if _other_protocol(board, row) else ""
             cells = [_latex_cell(row.cells[c.key], c.precision) for c in board.columns]
             lines.append(f" & {name} & " + " & ".join(cells) + " \\\\")
-    lines += ["\\bottomrule", "\\end{tabular}", ""]
+    lines += ["\\bottomrule", _latex_caption(board), "\\end{tabular}", ""]
     return "\n".join(lines)
+
+
+def _other_protocol(board: LeaderboardOut, row: LeaderboardRow) -> bool:
+    return row.protocol is not None and row.protocol != board.protocol
+
+
+def _latex_caption(board: LeaderboardOut) -> str:
+    """A note under the table: the evaluation protocol of its numbers and, where rows mix, their hardware."""
+    width = 2 + len(board.columns)
+    text = f"Evaluation protocol: {latex_escape(board.protocol)}."
+    other = sorted({r.protocol for r in board.rows if r.protocol is not None and r.protocol != board.protocol})
+    if other:
+        text += r" $^\dagger$: protocol " + ", ".join(latex_escape(p) for p in other) + "."
+    if board.mixed_hardware and any(c.key in HARDWARE_DEPENDENT for c in board.columns):
+        text += " Timings from mixed hardware: " + "; ".join(latex_escape(h) for h in board.hardware) + "."
+    return f"\\multicolumn{{{width}}}{{l}}{{\\footnotesize {text}}} \\\\"
 
 
 # format -> (media type, renderer)
@@ -240,12 +374,13 @@ FORMATS: dict[str, tuple[str, Callable[[LeaderboardOut], str]]] = {
 
 
 class BoardCache:
-    """Built boards and their renderings, rebuilt when `board_version` of their scenario changes."""
+    """Built boards, and the default view and its renderings, rebuilt when `board_version` of their scenario
+    changes. Other views (extra columns, a hardware) are ranked from the built board on each request."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        # (scenario, sequence) -> (version, board, {format: body})
-        self._entries: dict[tuple[str, str | None], tuple[tuple, LeaderboardOut, dict[str, str]]] = {}
+        # (scenario, sequence) -> (version, built board, default view, {format: body of the default view})
+        self._entries: dict[tuple[str, str | None], tuple[tuple, Board, LeaderboardOut, dict[str, str]]] = {}
 
     def _entry(self, session: Session, spec: ScenarioSpec, sequence: str | None):
         version = board_version(session, spec.slug)
@@ -253,16 +388,35 @@ class BoardCache:
         with self._lock:
             entry = self._entries.get(key)
         if entry is None or entry[0] != version:
-            entry = (version, build_board(session, spec, sequence), {})
+            built = build_board(session, spec, sequence)
+            entry = (version, built, view(built), {})
             with self._lock:
                 self._entries[key] = entry
         return entry
 
-    def board(self, session: Session, spec: ScenarioSpec, sequence: str | None = None) -> LeaderboardOut:
-        return self._entry(session, spec, sequence)[1]
+    def board(
+        self,
+        session: Session,
+        spec: ScenarioSpec,
+        sequence: str | None = None,
+        extra: Sequence[str] = (),
+        hardware: str | None = None,
+    ) -> LeaderboardOut:
+        _, built, default, _ = self._entry(session, spec, sequence)
+        return default if not extra and hardware is None else view(built, extra, hardware)
 
-    def rendered(self, session: Session, spec: ScenarioSpec, sequence: str | None, fmt: BoardFormat) -> str:
-        _, board, bodies = self._entry(session, spec, sequence)
+    def rendered(
+        self,
+        session: Session,
+        spec: ScenarioSpec,
+        sequence: str | None,
+        fmt: BoardFormat,
+        extra: Sequence[str] = (),
+        hardware: str | None = None,
+    ) -> str:
+        _, built, default, bodies = self._entry(session, spec, sequence)
+        if extra or hardware is not None:
+            return FORMATS[fmt][1](view(built, extra, hardware))
         if fmt not in bodies:
-            bodies[fmt] = FORMATS[fmt][1](board)
+            bodies[fmt] = FORMATS[fmt][1](default)
         return bodies[fmt]

@@ -2,36 +2,74 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from typing import Annotated
+
+from fastapi import APIRouter, Query
 from fastapi.responses import Response
 
 from server import runs
 from server.deps import ServicesDep, SessionDep
 from server.errors import NotFound
-from server.leaderboard import FORMATS, BoardFormat
+from server.leaderboard import EXTRA_SETS, FORMATS, BoardFormat, parse_extra
 from server.schemas import LeaderboardOut
 
 router = APIRouter(tags=["leaderboards"])
 
+Extra = Annotated[
+    list[str],
+    Query(
+        max_length=50,
+        description="extra columns beside the layout's: catalog metric keys (engine/metrics/catalog.py), comma-"
+        f"separated or repeated, or {', '.join(EXTRA_SETS)} (RPE translation and rotation, ATE rotation)",
+    ),
+]
+Hardware = Annotated[
+    str | None,
+    Query(
+        max_length=300,
+        description="only the runs of this hardware (a row's `hardware`), ranked among themselves",
+    ),
+]
 
-def _board(svc: ServicesDep, session: SessionDep, scenario: str, sequence: str | None, fmt: BoardFormat) -> Response:
+
+def _board(
+    svc: ServicesDep,
+    session: SessionDep,
+    scenario: str,
+    sequence: str | None,
+    fmt: BoardFormat,
+    extra: list[str],
+    hardware: str | None,
+) -> Response:
     spec = runs.scenario_spec(svc.manifest, scenario)
     if sequence is not None and spec.sequence(sequence) is None:
         raise NotFound(f"scenario {scenario!r} has no sequence {sequence!r}")
-    return Response(svc.boards.rendered(session, spec, sequence, fmt), media_type=FORMATS[fmt][0])
+    body = svc.boards.rendered(session, spec, sequence, fmt, parse_extra(extra, spec), hardware or None)
+    return Response(body, media_type=FORMATS[fmt][0])
 
 
 @router.get("/leaderboards/{scenario}", response_model=LeaderboardOut)
 def scenario_leaderboard(
-    scenario: str, svc: ServicesDep, session: SessionDep, format: BoardFormat = "json"
+    scenario: str,
+    svc: ServicesDep,
+    session: SessionDep,
+    format: BoardFormat = "json",
+    extra: Extra = [],  # noqa: B006 (FastAPI copies query defaults)
+    hardware: Hardware = None,
 ) -> Response:
     """Runs that finished every sequence of the scenario, metric means, ranks and the paper's marks."""
-    return _board(svc, session, scenario, None, format)
+    return _board(svc, session, scenario, None, format, extra, hardware)
 
 
 @router.get("/leaderboards/{scenario}/sequences/{sequence}", response_model=LeaderboardOut)
 def sequence_leaderboard(
-    scenario: str, sequence: str, svc: ServicesDep, session: SessionDep, format: BoardFormat = "json"
+    scenario: str,
+    sequence: str,
+    svc: ServicesDep,
+    session: SessionDep,
+    format: BoardFormat = "json",
+    extra: Extra = [],  # noqa: B006 (FastAPI copies query defaults)
+    hardware: Hardware = None,
 ) -> Response:
     """Runs that finished this sequence, ranked on it alone."""
-    return _board(svc, session, scenario, sequence, format)
+    return _board(svc, session, scenario, sequence, format, extra, hardware)

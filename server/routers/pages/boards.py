@@ -8,9 +8,10 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
+from urllib.parse import urlencode
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Query, Request
 from fastapi.responses import HTMLResponse
 
 from engine.labels import FIELD_ORDER, RENDERER_ORDER, STRUCTURE_ORDER, position
@@ -18,7 +19,8 @@ from server import models
 from server.db import session_scope
 from server.deps import PageNumber, ServicesDep
 from server.errors import BadRequest
-from server.leaderboard import column_out
+from engine.metrics.catalog import METRICS
+from server.leaderboard import HARDWARE_DEPENDENT, parse_extra
 from server.routers.pages.common import (
     ACTIVE_FILTER,
     EXTERNAL,
@@ -32,10 +34,11 @@ from server.routers.pages.common import (
     runs_query,
     unknown_scenario,
 )
-from server.schemas import LeaderboardRow, MetricOut, SubmissionKind
+from server.schemas import LeaderboardOut, LeaderboardRow, MetricOut, SubmissionKind
 
 BOARD_PAGE_SIZE = 100
 IN_PROGRESS_SHOWN = 20
+GROUPINGS = ("g", "hardware")  # the paper's G groups (default), or one block of rows per hardware
 
 router = APIRouter(include_in_schema=False)
 
@@ -45,6 +48,7 @@ class BoardItem:
     row: LeaderboardRow
     identity: Identity
     group_span: int = 0  # > 0 on the first row of a G group in the grouped view: the rowspan of its G cell
+    hardware_head: str | None = None  # on the first row of a hardware block (group=hardware): its label
 
 
 def _grouped_order(item: BoardItem) -> tuple:
@@ -71,9 +75,12 @@ TEXT_SORTS: dict[str, Callable[[BoardItem], Any]] = {
 }
 
 
-def sort_board(items: list[BoardItem], key: str | None, order: str) -> list[BoardItem]:
-    """Rows in the paper's grouped order (key None) or by one column; rows without a value stay last."""
+def sort_board(items: list[BoardItem], key: str | None, order: str, by_hardware: bool = False) -> list[BoardItem]:
+    """Rows in the paper's grouped order (key None) or by one column; rows without a value stay last.
+    `by_hardware`: the paper's order within one block per hardware."""
     if key is None:
+        if by_hardware:
+            return sorted(items, key=lambda it: (it.row.hardware or "", _grouped_order(it)))
         return sorted(items, key=_grouped_order)
     value: Callable[[BoardItem], Any] = TEXT_SORTS.get(key) or (lambda it: it.row.cells[key].value)
     present = [it for it in items if value(it) is not None]
@@ -126,13 +133,33 @@ def _filter_options(items: list[BoardItem]) -> list[tuple[str, str, list[str]]]:
     return out
 
 
-def _mark_groups(items: list[BoardItem]) -> None:
-    """Set the rowspan of the G cell on the first row of each run of rows with the same G."""
+def _mark_groups(items: list[BoardItem], by_hardware: bool = False) -> None:
+    """Set the rowspan of the G cell on the first row of each run of rows with the same G (and hardware), and
+    the label of each hardware block's first row."""
     start = 0
     for i in range(1, len(items) + 1):
-        if i == len(items) or items[i].identity.g_label != items[start].identity.g_label:
+        if (
+            i == len(items)
+            or items[i].identity.g_label != items[start].identity.g_label
+            or (by_hardware and items[i].row.hardware != items[start].row.hardware)
+        ):
             items[start].group_span = i - start
             start = i
+    if by_hardware:
+        for i, item in enumerate(items):
+            if i == 0 or item.row.hardware != items[i - 1].row.hardware:
+                item.hardware_head = item.row.hardware or "unrecorded"
+
+
+def hardware_note(board: LeaderboardOut) -> str | None:
+    """What the board says beside its timing columns when its rows ran on different machines."""
+    timing = [c.label for c in board.columns if c.key in HARDWARE_DEPENDENT]
+    if not board.mixed_hardware or not timing:
+        return None
+    return (
+        f"{' and '.join(timing)} come from different hardware: {'; '.join(board.hardware)}. "
+        "Filter or group by hardware to compare like with like."
+    )
 
 
 def _column_groups(columns: Sequence[MetricOut]) -> list[tuple[str, int]]:
@@ -157,13 +184,27 @@ def scenario_board(
     structure: str = "",
     kind: str = "",
     per_sequence: str = "",
+    extra: Annotated[list[str], Query(max_length=50)] = [],  # noqa: B006 (FastAPI copies query defaults)
+    hardware: Annotated[str, Query(max_length=300)] = "",
+    group: str = "g",
     page: PageNumber = 1,
 ) -> HTMLResponse:
-    """A scenario's leaderboard in the layout of the paper's Table 3 (lab) or 4 (practical)."""
+    """A scenario's leaderboard in the layout of the paper's Table 3 (lab) or 4 (practical); `extra` switches
+    more catalog columns on, `hardware` keeps one machine's runs (ranked among themselves), `group=hardware`
+    shows one block of rows per machine."""
     spec = svc.manifest.get(slug)
     if spec is None:
         raise unknown_scenario(svc, slug)
-    columns = [column_out(c) for c in spec.columns]
+    extra_keys = parse_extra(extra, spec)
+    if group not in GROUPINGS:
+        raise BadRequest(f"group={group!r}: use one of {', '.join(GROUPINGS)}", title="Unknown grouping")
+    with session_scope(svc.factory) as session:
+        every = svc.boards.board(session, spec)
+        board = svc.boards.board(session, spec, None, extra_keys, hardware or None)
+        in_progress_query = runs_query(slug, ACTIVE_FILTER)
+        in_progress_total = count(session, in_progress_query)
+        in_progress = run_rows(session, in_progress_query.order_by(models.Run.id.desc()).limit(IN_PROGRESS_SHOWN))
+    columns = board.columns
     directions = {c.key: c.direction for c in columns}
     sortable = [*TEXT_SORTS, *directions]
     if sort and sort not in sortable:
@@ -178,21 +219,23 @@ def scenario_board(
             f"per_sequence={per_sequence!r} is not a metric of this board; use one of: {', '.join(directions)}",
             title="Unknown metric",
         )
-    with session_scope(svc.factory) as session:
-        board = svc.boards.board(session, spec)
-        in_progress_query = runs_query(slug, ACTIVE_FILTER)
-        in_progress_total = count(session, in_progress_query)
-        in_progress = run_rows(session, in_progress_query.order_by(models.Run.id.desc()).limit(IN_PROGRESS_SHOWN))
     items = [BoardItem(row, identity(row.labels, row.kind)) for row in board.rows]
     chosen = {"g": g, "f": f, "structure": structure, "kind": kind}
+    by_hardware = group == "hardware"
     shown = sort_board(
-        [it for it in items if all(not v or _filter_value(it, k) == v for k, v in chosen.items())], sort or None, order
+        [it for it in items if all(not v or _filter_value(it, k) == v for k, v in chosen.items())],
+        sort or None,
+        order,
+        by_hardware,
     )
     current = Page(page, BOARD_PAGE_SIZE, len(shown), lambda n: page_url(request, page=n))
     rows = shown[current.offset : current.offset + current.size]
     if not sort:
-        _mark_groups(rows)
+        _mark_groups(rows, by_hardware)
     api = f"/api/v1/leaderboards/{slug}"
+    # the exports carry the same columns and hardware as the page
+    query = urlencode([*(("extra", k) for k in extra_keys), *((("hardware", hardware),) if hardware else ())])
+    export = f"{api}?{query}&" if query else f"{api}?"
     return render(
         request,
         "board.html",
@@ -201,6 +244,7 @@ def scenario_board(
         column_groups=_column_groups(columns),
         rows=rows,
         grouped=not sort,
+        by_hardware=by_hardware and not sort,
         filters=_filter_options(items),
         chosen=chosen,
         filtered=any(chosen.values()),
@@ -209,7 +253,15 @@ def scenario_board(
         sort=BoardSort(sort or None, order, directions, request),
         per_sequence=next((c for c in columns if c.key == per_sequence), None),
         marks_third=any(c.marked_ranks >= 3 for c in columns),
-        exports={"csv": f"{api}?format=csv", "latex": f"{api}?format=latex", "json": api},
+        exports={"csv": f"{export}format=csv", "latex": f"{export}format=latex", "json": f"{export}format=json"},
+        protocol=board.protocol,
+        extra_choices=[(k, METRICS[k]) for k in METRICS if k not in {c.metric.key for c in spec.columns}],
+        extra_keys=extra_keys,
+        hardware_options=every.hardware,
+        hardware=hardware,
+        group=group,
+        hardware_note=hardware_note(board),
+        timing_keys=HARDWARE_DEPENDENT,
         in_progress=in_progress,
         in_progress_more=max(0, in_progress_total - len(in_progress)),
     )

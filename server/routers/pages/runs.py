@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -15,12 +16,13 @@ from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from sqlalchemy import select
 from sqlalchemy.orm import Session, selectinload
 
+from engine.provenance import Provenance
 from engine.results import SequenceStatus
 from server import models
 from server.db import session_scope
 from server.deps import PageNumber, RunId, ServicesDep
 from server.errors import BadRequest, NotFound
-from server.leaderboard import column_out, describe_config
+from server.leaderboard import EXTRA_SETS, column_out, describe_config, extra_column
 from server.lifecycle import TERMINAL, RunStatus
 from server.mesh_preview import mesh_for_display
 from server.routers.pages.common import (
@@ -77,7 +79,52 @@ def runs_list(
     )
 
 
-def _log_tail(svc: Services, artifact: models.Artifact | None) -> dict | None:
+# what the run page shows of each sequence's provenance (engine.provenance.Provenance), in this order
+PROVENANCE_FIELDS = (
+    ("hardware", "Hardware"),
+    ("device", "Device"),
+    ("cpu_model", "CPU"),
+    ("threads", "Threads"),
+    ("host", "Host"),
+    ("engine_version", "Engine"),
+    ("git_commit", "Commit"),
+    ("python", "Python"),
+    ("torch", "torch"),
+    ("open3d", "Open3D"),
+    ("numpy", "NumPy"),
+)
+CODE_ROOT = Path(__file__).resolve().parents[3]
+
+
+def server_paths(svc: Services, session: Session) -> list[tuple[str, str]]:
+    """The server's folders a stored message may name (data, datasets, code, Python), each with the name a
+    visitor sees instead; longest first, so a folder inside another is replaced by its own name."""
+    named = [
+        (svc.settings.data_dir, "<data>"),
+        (svc.store.root, "<artifacts>"),
+        (svc.settings.generated_root, "<datasets>"),
+    ]
+    named += [(Path(d.root), f"<dataset {d.name}>") for d in session.scalars(select(models.Dataset))]
+    named += [(CODE_ROOT, "<code>"), (Path(sys.prefix), "<python>"), (Path(sys.base_prefix), "<python>")]
+    named.append((Path.home(), "<home>"))
+    pairs: dict[str, str] = {}
+    for path, name in named:
+        for form in {str(path.absolute()), str(path.resolve())}:
+            if len(form) > 1:  # never "/" itself
+                pairs.setdefault(form, name)
+    return sorted(pairs.items(), key=lambda p: -len(p[0]))
+
+
+def redact(text: str | None, paths: Sequence[tuple[str, str]]) -> str | None:
+    """`text` without the server's absolute paths (errors, tracebacks and logs name files by where they lie)."""
+    if text is None:
+        return None
+    for path, name in paths:
+        text = text.replace(path, name)
+    return text
+
+
+def _log_tail(svc: Services, artifact: models.Artifact | None, paths: Sequence[tuple[str, str]]) -> dict | None:
     if artifact is None:
         return None
     try:
@@ -85,7 +132,14 @@ def _log_tail(svc: Services, artifact: models.Artifact | None) -> dict | None:
     except OSError:
         return None
     tail = lines[-LOG_TAIL_LINES:]
-    return {"text": "\n".join(tail), "lines": len(tail), "truncated": len(lines) > len(tail)}
+    return {"text": redact("\n".join(tail), paths), "lines": len(tail), "truncated": len(lines) > len(tail)}
+
+
+def provenance_rows(provenance: Provenance | None) -> dict[str, str] | None:
+    if provenance is None:
+        return None
+    values = {**provenance.model_dump(), "hardware": provenance.hardware()}
+    return {key: str(values[key]) for key, _ in PROVENANCE_FIELDS}
 
 
 def load_run(session: Session, run_id: int) -> models.Run:
@@ -113,20 +167,27 @@ def run_page(request: Request, svc: ServicesDep, run_id: RunId) -> HTMLResponse:
         config = run.submission.config
         results = {r.sequence.slug: r for r in run.results}
         artifacts = {(a.sequence.slug, a.kind): a for a in run.artifacts}
+        paths = server_paths(svc, session)
         sequences = []
         for seq in out.sequences:
             result = results.get(seq.sequence)
+            log = _log_tail(svc, artifacts.get((seq.sequence, "log")), paths) if seq.error else None
             sequences.append(
                 {
                     "slug": seq.sequence,
                     "status": seq.status,
-                    "error": seq.error,
+                    "error": redact(seq.error, paths),
                     "failed": seq.status == SequenceStatus.FAILED,
                     "metric_values": result.metrics.model_dump() if result else {},
-                    "log_tail": _log_tail(svc, artifacts.get((seq.sequence, "log"))) if seq.error else None,
+                    "protocol": result.metrics.protocol if result else None,
+                    "provenance": provenance_rows(result.metrics.provenance) if result else None,
+                    "log_tail": log,
                 }
             )
     spec = svc.manifest.get(out.scenario)
+    columns = [column_out(c) for c in spec.columns] if spec else []
+    # the trajectory's extra metrics (RPE, ATE rotation) beside the board's columns
+    columns += [column_out(extra_column(k)) for k in EXTRA_SETS["trajectory"] if k not in {c.key for c in columns}]
     detail = []
     for seq in out.sequences:
         kinds = sorted(kind for (slug, kind) in artifacts if slug == seq.sequence)
@@ -159,8 +220,12 @@ def run_page(request: Request, svc: ServicesDep, run_id: RunId) -> HTMLResponse:
         run=out,
         terminal=terminal,
         identity=identity(describe_config(config), out.kind),
-        columns=[column_out(c) for c in spec.columns] if spec else [],
+        columns=columns,
+        protocol=spec.protocol if spec else None,
         sequences=sequences,
+        provenance_fields=PROVENANCE_FIELDS,
+        with_provenance=[seq for seq in sequences if seq["provenance"]],
+        failure_reason=redact(out.failure_reason, paths),
         detail_sequences=detail,
         timeline=timeline,
         config_json=json.dumps(config, indent=2) if config else None,
