@@ -507,3 +507,54 @@ def test_a_config_past_the_memory_budget_gets_422_naming_key_memory_and_limit(
         assert entry["field"] == field and "GB" in entry["msg"] and "above the limit of 8 GB" in entry["msg"]
     fits = {**RUN, "overrides": ["bound=[[0, 4], [0, 4], [0, 4]]"]}
     assert live.http.post("/api/v1/runs/validate", json=fits).status_code == 200
+
+
+# ------------------------------------------------------------------ item 7: logs for the owner, paths relative
+
+
+def _failed_with_log(live: Live) -> tuple[int, Path]:
+    """A run whose plane-a failed with a log that names files under the data directory and the dataset."""
+    api = live.api
+    run_id = live.http.post("/api/v1/runs", json=RUN, headers=live.auth).json()["id"]
+    rel = f"runs/{run_id}/plane-a/x/log.txt"
+    path = api.services.store.path(rel)
+    path.parent.mkdir(parents=True)
+    data_dir = api.services.settings.data_dir.resolve()
+    path.write_text(
+        f'Traceback (most recent call last):\n  File "{data_dir}/datasets/x.py"\nFileNotFoundError: {path}\n'
+    )
+    with session_scope(api.services.factory) as s:
+        seq = s.get(models.Run, run_id).submission.scenario.sequences[0]
+        s.add(
+            models.Artifact(
+                run_id=run_id,
+                sequence_id=seq.id,
+                kind="log",
+                relpath=rel,
+                bytes=path.stat().st_size,
+                sha256="0" * 64,
+                content_type="text/plain",
+            )
+        )
+    return run_id, data_dir
+
+
+def test_a_log_is_for_its_owner_and_admins_with_paths_relative_to_the_data_directory(live: Live):
+    run_id, data_dir = _failed_with_log(live)
+    url = f"/api/v1/runs/{run_id}/artifacts/plane-a/log"
+    refused(live, "GET", url, 401, "Authorization: Bearer")
+    refused(live, "GET", url, 403, "the token that submitted it", headers=live.other)
+    for headers in (live.auth, live.admin):
+        resp = live.http.get(url, headers=headers)
+        assert resp.status_code == 200 and "FileNotFoundError: artifacts/runs/" in resp.text
+        assert str(data_dir) not in resp.text
+
+
+def test_a_symlinked_artifact_is_a_404(live: Live, tmp_path: Path):
+    run_id, _ = _failed_with_log(live)
+    outside = tmp_path / "secret.txt"
+    outside.write_text("secret")
+    log = live.api.services.store.path(f"runs/{run_id}/plane-a/x/log.txt")
+    log.unlink()
+    log.symlink_to(outside)
+    refused(live, "GET", f"/api/v1/runs/{run_id}/artifacts/plane-a/log", 404, "missing", headers=live.auth)

@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
-from fastapi.responses import FileResponse
+from typing import Annotated
+
+from fastapi import APIRouter, Header
+from fastapi.responses import FileResponse, Response
 from sqlalchemy import select
 
 from server import models
-from server.deps import RunId, ServicesDep, SessionDep
-from server.errors import NotFound
+from server.deps import RunId, ServicesDep, SessionDep, require_token
+from server.errors import Forbidden, NotFound
+from server.redact import path_names, relative
 from server.storage import ARTIFACT_KINDS, SLUG_RE
+
+PRIVATE_KINDS = frozenset({"log"})  # a log holds tracebacks: its run's token or an admin token only
 
 router = APIRouter(tags=["runs"])
 
@@ -19,8 +24,17 @@ router = APIRouter(tags=["runs"])
     response_class=FileResponse,
     responses={404: {"description": "no such run, sequence or artifact kind"}},
 )
-def download_artifact(run_id: RunId, sequence: str, kind: str, svc: ServicesDep, session: SessionDep) -> FileResponse:
-    """A stored file; kinds: mesh, trajectory_tum, trajectory_plot, metrics, log, ... (server/storage.py)."""
+def download_artifact(
+    run_id: RunId,
+    sequence: str,
+    kind: str,
+    svc: ServicesDep,
+    session: SessionDep,
+    authorization: Annotated[str | None, Header()] = None,
+) -> Response:
+    """A stored file; kinds: mesh, trajectory_tum, trajectory_plot, metrics, log, ... (server/storage.py).
+
+    The log needs the run's own token or an admin token and comes with the server's paths made relative."""
     if not SLUG_RE.match(sequence) or kind not in ARTIFACT_KINDS:
         raise NotFound(f"no artifact {sequence!r}/{kind!r}; kinds: {', '.join(ARTIFACT_KINDS)}")
     art = session.scalar(
@@ -30,10 +44,23 @@ def download_artifact(run_id: RunId, sequence: str, kind: str, svc: ServicesDep,
     )
     if art is None:
         raise NotFound(f"run {run_id} has no {kind} artifact for sequence {sequence!r}")
-    path = svc.store.path(art.relpath)
-    if not path.is_file():
+    try:
+        path = svc.store.path(art.relpath)
+    except ValueError:  # a link out of the artifact root
+        raise NotFound(f"the {kind} file of run {run_id} / {sequence} is missing from the artifact store") from None
+    if not path.is_file() or path.is_symlink():
         raise NotFound(f"the {kind} file of run {run_id} / {sequence} is missing from the artifact store")
     filename = f"run{run_id}-{sequence}-{ARTIFACT_KINDS[kind].filename}"
+    if kind in PRIVATE_KINDS:
+        token = require_token(svc, authorization)
+        if token.id != art.run.submission.token_id and not token.is_admin:
+            raise Forbidden(f"the log of run {run_id} is for the token that submitted it and admin tokens")
+        text = relative(path.read_text(errors="replace"), path_names(svc.settings, session))
+        return Response(
+            text,
+            media_type="text/plain; charset=utf-8",
+            headers={"Content-Disposition": f'attachment; filename="{filename}"', "X-Content-Type-Options": "nosniff"},
+        )
     return FileResponse(
         path, media_type=art.content_type, filename=filename, headers={"X-Content-Type-Options": "nosniff"}
     )

@@ -12,6 +12,7 @@ from server.configs import config_digest
 from server.db import session_scope
 from server.deps import IdempotencyKey, Limit, Offset, RunId, ServicesDep, SessionDep, TokenDep
 from server.lifecycle import RunStatus
+from server.redact import path_names, relative
 from server.schemas import ArtifactOut, RunCreate, RunList, RunOut, SequenceResultOut, ValidateOut
 from server.services import Services
 
@@ -53,16 +54,21 @@ def artifact_out(run_id: int, a: models.Artifact) -> ArtifactOut:
 
 
 @router.get("/runs/{run_id}/results")
-def get_results(run_id: RunId, session: SessionDep) -> list[SequenceResultOut]:
+def get_results(run_id: RunId, svc: ServicesDep, session: SessionDep) -> list[SequenceResultOut]:
     """Per-sequence results of a run (with error messages of failed or diverged sequences) and artifact links."""
     run = runs.get_run(session, run_id)
+    names = path_names(svc.settings, session)  # errors name files where they lie: made relative
     order = {slug: i for i, slug in enumerate(run.submission.sequence_slugs)}
     out = []
     for r in sorted(run.results, key=lambda r: order.get(r.sequence.slug, len(order))):
         arts = [artifact_out(run_id, a) for a in run.artifacts if a.sequence_id == r.sequence_id]
         out.append(
             SequenceResultOut(
-                sequence=r.sequence.slug, status=r.status, error=r.error, metrics=r.metrics, artifacts=arts
+                sequence=r.sequence.slug,
+                status=r.status,
+                error=relative(r.error, names),
+                metrics=r.metrics,
+                artifacts=arts,
             )
         )
     return out
