@@ -195,3 +195,14 @@ def test_trajectory_only_scenarios_rank_without_reconstruction_columns(api: Api)
     assert rows[better]["top_mark"] == 1 and rows[worse]["top_mark"] == 2
     page = api.client.get("/scenarios/tum").text
     assert f'data-run="{better}"' in page and 'data-key="acc_cm"' not in page
+
+
+def test_compare_names_each_runs_hardware_and_warns_when_they_differ(api: Api):
+    values = {"ate_cm": 1.0, "tracking_ms": 10.0}
+    laptop = seed_run(api, "tiny", "laptop", values, {"plane-a": LAPTOP, "plane-b": LAPTOP})
+    also = seed_run(api, "tiny", "laptop too", values, {"plane-a": LAPTOP, "plane-b": LAPTOP})
+    gpu = seed_run(api, "tiny", "gpu", values, {"plane-a": SERVER, "plane-b": SERVER})
+    same = api.client.get(f"/compare?run={laptop}&run={also}").text
+    assert "Laptop CPU (4 threads) · protocol symmetric" in same and 'id="hardware-note"' not in same
+    differ = api.client.get(f"/compare?run={laptop}&run={gpu}").text
+    assert 'id="hardware-note"' in differ and "NVIDIA H100 · protocol symmetric" in differ

@@ -13,7 +13,7 @@ from engine.results import SequenceStatus
 from server.db import session_scope
 from server.deps import ServicesDep
 from server.errors import BadRequest
-from server.leaderboard import column_out, describe_config, score
+from server.leaderboard import column_out, describe_config, hardware_of, protocol_of, score
 from server.routers.pages.common import identity, render
 from server.routers.pages.runs import load_run
 from server.runs import run_out
@@ -82,8 +82,11 @@ def compare(request: Request, svc: ServicesDep, run: Annotated[list[int], Query(
                 "method_name": o.method_name,
                 "status": o.status,
                 "identity": identity(describe_config(c), o.kind),
+                # where its numbers came from (server.leaderboard: "mixed" when its sequences disagree)
+                "protocol": protocol_of([res.metrics.protocol for res in r.results]) if r.results else None,
+                "hardware": hardware_of([res.metrics.provenance for res in r.results]) if r.results else None,
             }
-            for o, c in zip(outs, configs)
+            for o, c, r in zip(outs, configs, loaded)
         ]
     spec = svc.manifest.get(outs[0].scenario)
     if spec is None:
@@ -123,5 +126,6 @@ def compare(request: Request, svc: ServicesDep, run: Annotated[list[int], Query(
         scenario=spec,
         runs=views,
         metric_rows=metric_rows,
+        hardware_differs=len({v["hardware"] for v in views if v["hardware"]}) > 1,
         config_rows=config_differences(configs),
     )
