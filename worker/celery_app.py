@@ -14,10 +14,8 @@ Celery-level retries: the sweeper (worker/sweeper.py) owns recovery and caps it 
 
 from __future__ import annotations
 
-import math
 import os
 import sys
-from pathlib import Path
 from typing import Any
 
 from celery import Celery
@@ -40,33 +38,12 @@ def queue_for(kind: str | None) -> str:
     return f"{EVALUATION_QUEUE}.{kind}"
 
 
-def _cgroup_cpu_quota(root: Path) -> float | None:
-    """The CPU quota of this process's cgroup in cores (cgroup v2 cpu.max, else v1 cfs), None if unlimited."""
-    try:
-        v2 = root / "cpu.max"
-        if v2.exists():
-            quota, period = v2.read_text().split()
-            return None if quota == "max" else int(quota) / int(period)
-        v1 = root / "cpu" / "cpu.cfs_quota_us"
-        if v1.exists():
-            quota_us = int(v1.read_text())
-            return None if quota_us <= 0 else quota_us / int((root / "cpu" / "cpu.cfs_period_us").read_text())
-    except (OSError, ValueError):
-        return None
-    return None
-
-
-def cores_given(cgroup: Path = Path("/sys/fs/cgroup")) -> int:
-    """The cores this process is given: its CPU affinity, capped by its cgroup's CPU quota (compose's `cpus`,
-    docker --cpus), which the affinity does not show; a quota of 1.5 cores gives 2."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    quota = _cgroup_cpu_quota(cgroup)
-    return cores if quota is None else max(1, min(cores, math.ceil(quota)))
-
-
 def worker_threads(settings: Settings) -> int:
-    """torch CPU threads of a worker's runs: NERFSLAM_WORKER_THREADS, else the cores it is given."""
-    return settings.worker_threads or cores_given()
+    """torch CPU threads of a worker's runs: NERFSLAM_WORKER_THREADS, else the cores it is given (the
+    engine's default: affinity capped by the container's CPU quota)."""
+    from engine.slam.scene import default_threads
+
+    return settings.worker_threads or default_threads()
 
 
 def _require_cuda() -> None:

@@ -32,6 +32,7 @@ from sqlalchemy import update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
+from engine.config import ExperimentConfig, validate_config
 from engine.pipeline import Evaluated
 from engine.results import Progress, SequenceStatus, SequenceSummary
 from server import datasets, lifecycle, models
@@ -259,6 +260,15 @@ def _process(settings: Settings, factory: sessionmaker[Session], manifest: Manif
     return lifecycle.finish(factory, claim) or CLAIM_LOST
 
 
+def run_config(config: dict[str, Any], settings: Settings) -> ExperimentConfig:
+    """A submission's engine config as this worker runs it: where it names no `threads`, the worker's own
+    (NERFSLAM_WORKER_THREADS), so two workers on one machine do not oversubscribe its cores."""
+    resolved = validate_config(config)
+    if resolved.threads is None and settings.worker_threads is not None:
+        resolved = resolved.model_copy(update={"threads": settings.worker_threads})
+    return resolved
+
+
 def _run_one(
     settings: Settings,
     spec: ScenarioSpec,
@@ -272,7 +282,6 @@ def _run_one(
 ) -> Evaluated:
     """One sequence through engine.pipeline, with every failure turned into a stored 'failed' result carrying
     its error and traceback."""
-    from engine.config import validate_config
     from engine.data import open_sequence
     from engine.pipeline import evaluate_external, run_and_evaluate
 
@@ -294,7 +303,7 @@ def _run_one(
         if config is None:
             raise ValueError(f"submission of run {monitor.claim.run_id} has no engine config")
         return run_and_evaluate(
-            validate_config(config),
+            run_config(config, settings),
             sequence,
             out_dir,
             on_progress=monitor.on_progress,

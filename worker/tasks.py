@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from functools import lru_cache
 
-from worker.celery_app import RUN_TASK, app, worker_threads
+from worker.celery_app import RUN_TASK, app
 
 
 @lru_cache(maxsize=1)
@@ -16,7 +16,6 @@ def _context():
     from server.settings import Settings
 
     settings = Settings()
-    apply_threads(worker_threads(settings))
     if settings.worker_kind == "cuda":
         # named here, in the pool's process: asking in the parent would create a CUDA context before the fork
         import torch
@@ -24,18 +23,6 @@ def _context():
         print(f"nerfslam worker: runs on {torch.cuda.get_device_name(0)}", file=sys.stderr, flush=True)
     factory = make_session_factory(make_engine(settings.resolved_database_url))
     return settings, factory, load_manifest(settings.scenarios_file)
-
-
-def apply_threads(threads: int) -> None:
-    """Give this worker process's runs `threads` torch threads where their config names none. The engine sets
-    torch's threads at a run's start from the config's `threads`, else from engine.slam.scene.default_threads
-    (the CPU affinity, blind to a container's CPU quota), so the worker replaces that default in its process."""
-    import torch
-
-    import engine.slam.scene as scene
-
-    torch.set_num_threads(threads)
-    scene.default_threads = lambda: threads
 
 
 @app.task(name=RUN_TASK, acks_late=True, reject_on_worker_lost=True)

@@ -3,6 +3,7 @@ runs CPU and GPU workers on separate queues with each GPU worker pinned to its o
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 from types import SimpleNamespace
@@ -18,8 +19,8 @@ from server.services import Services
 from server.settings import Settings
 from tests.deploy.dockerfile import ROOT, instructions
 from tests.support.service import REDIS_URL
-from worker import celery_app, tasks
-from worker.celery_app import RUN_TASK, WORKER_KINDS, cores_given, make_celery, prepare_worker, queue_for
+from worker import celery_app
+from worker.celery_app import RUN_TASK, WORKER_KINDS, make_celery, prepare_worker, queue_for
 
 KIND_ENV = ("CUDA_VISIBLE_DEVICES", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "PYTORCH_NVML_BASED_CUDA_CHECK")
 
@@ -104,26 +105,25 @@ def test_a_cuda_worker_without_a_gpu_does_not_start(tmp_path: Path, worker_env):
         ({"cpu.max": "garbage"}, None),
     ],
 )
-def test_cores_given_reads_the_containers_cpu_quota(tmp_path: Path, files: dict[str, str], expected: int | None):
+def test_the_engine_default_threads_read_the_containers_cpu_quota(
+    tmp_path: Path, files: dict[str, str], expected: int | None
+):
     for name, text in files.items():
         (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / name).write_text(text)
-    affinity = len(celery_app.os.sched_getaffinity(0))
-    assert cores_given(tmp_path) == (affinity if expected is None else min(affinity, expected))
+    affinity = len(os.sched_getaffinity(0))
+    assert scene.default_threads(tmp_path) == (affinity if expected is None else min(affinity, expected))
 
 
-def test_worker_threads_become_the_default_of_runs_that_name_none(monkeypatch: pytest.MonkeyPatch):
-    before = torch.get_num_threads()
-    monkeypatch.setattr(scene, "default_threads", scene.default_threads)  # restored after the test
-    try:
-        tasks.apply_threads(1)
-        torch.set_num_threads(2)
-        scene.configure_process(None)  # what the engine does at a run's start
-        assert torch.get_num_threads() == 1
-        scene.configure_process(2)  # a config's own `threads` still wins
-        assert torch.get_num_threads() == 2
-    finally:
-        torch.set_num_threads(before)
+def test_worker_threads_go_into_runs_that_name_none(tmp_path: Path):
+    """NERFSLAM_WORKER_THREADS becomes a run's `threads` where its config names none; a config's own wins."""
+    from engine.config import load_config
+    from worker.pipeline import run_config
+
+    config = load_config("quick").model_dump(mode="json")
+    assert run_config(config, _settings(tmp_path, worker_threads=3)).threads == 3
+    assert run_config({**config, "threads": 2}, _settings(tmp_path, worker_threads=3)).threads == 2
+    assert run_config(config, _settings(tmp_path)).threads is None  # the engine's default then applies
 
 
 @pytest.fixture(params=["sqlite", pytest.param("redis", marks=pytest.mark.services)])
