@@ -10,11 +10,13 @@ from __future__ import annotations
 import asyncio
 import logging
 from contextlib import asynccontextmanager
+from pathlib import Path
 
 from fastapi import FastAPI
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException
 
+from server.db import private_file
 from server.routers import api, errors, pages
 from server.services import Services, build_services
 from server.settings import Settings
@@ -33,12 +35,34 @@ async def _sweep_forever(services: Services) -> None:
         await asyncio.sleep(services.settings.sweep_interval_s)
 
 
+ORPHAN_AGE_S = 3600.0  # an upload batch unreferenced for an hour is left from a killed process
+
+
+def _clean_orphans(services: Services) -> None:
+    """Remove what a process killed mid-upload left in the artifact store (no row refers to it)."""
+    from sqlalchemy import select
+
+    from server import models
+    from server.db import session_scope
+
+    with session_scope(services.factory) as s:
+        relpaths = s.scalars(select(models.SubmissionFile.relpath)).all()
+    referenced = {"/".join(r.split("/")[:2]) for r in relpaths if r.startswith("uploads/")}
+    removed = services.store.remove_orphans(referenced, ORPHAN_AGE_S)
+    if removed:
+        log.info("removed %d orphaned uploads left by an interrupted request", len(removed))
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The service: REST API, web pages, one error handler and the periodic sweeper."""
     services = build_services(settings or Settings())
+    broker = services.settings.resolved_broker_url
+    if broker.startswith("sqla+sqlite:///"):  # the embedded broker: private like the database (server/db.py)
+        private_file(Path(broker.removeprefix("sqla+sqlite:///")))
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
+        await asyncio.to_thread(_clean_orphans, services)
         sweeper = asyncio.create_task(_sweep_forever(services))
         yield
         sweeper.cancel()
@@ -81,7 +105,8 @@ class BodyTooLarge(HTTPException):
 class BodyLimit:
     """ASGI middleware: a write under /api is authenticated before any of its body is read, and its body is
     capped on the bytes actually received (chunked or under-declared bodies included), so nothing over the
-    limit is ever held in memory or stored.
+    limit is ever held in memory or stored. Every response gets the security headers (CSP, nosniff, no
+    framing, no referrer).
 
     /api/v1/external-runs gets NERFSLAM_MAX_UPLOAD_MB, every other route NERFSLAM_MAX_JSON_KB. A declared
     Content-Length over the limit is refused up front; past the limit mid-stream the app's read raises
@@ -96,16 +121,29 @@ class BodyLimit:
             return await self.app(scope, receive, send)
         path, method = scope["path"], scope["method"]
         headers = dict(scope["headers"])
+        started = False
+        extra = _security_headers(path)
+
+        async def secured_send(message) -> None:
+            # every response, refusals included, carries the security headers the handler did not set
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+                own = list(message.get("headers", []))
+                present = {k.lower() for k, _ in own}
+                message = {**message, "headers": own + [h for h in extra if h[0] not in present]}
+            await send(message)
+
         needs_token = method in WRITE_METHODS and path.startswith("/api/") and path not in PUBLIC_WRITES
         if self.services is not None and needs_token:
             refused = await _refuse_token(self.services, headers.get(b"authorization", b""))
             if refused is not None:
-                return await refused(scope, receive, send)
+                return await refused(scope, receive, secured_send)
         is_upload = path in UPLOAD_PATHS and headers.get(b"content-type", b"").startswith(b"multipart/")
         limit = int((self.settings.max_upload_mb * 1024 if is_upload else self.settings.max_json_kb) * 1024)
         declared = headers.get(b"content-length")
         if declared is not None and (not declared.isdigit() or int(declared) > limit):
-            return await _too_large(limit)(scope, receive, send)
+            return await _too_large(limit)(scope, receive, secured_send)
         size = 0
 
         async def capped():
@@ -117,18 +155,30 @@ class BodyLimit:
                     raise BodyTooLarge(limit)
             return message
 
-        started = False
-
-        async def tracked_send(message) -> None:
-            nonlocal started
-            started = started or message["type"] == "http.response.start"
-            await send(message)
-
         try:
-            await self.app(scope, capped, tracked_send)
+            await self.app(scope, capped, secured_send)
         except BodyTooLarge:  # read outside FastAPI's body parsing (none today): answer here if still possible
             if not started:
-                await _too_large(limit)(scope, receive, send)
+                await _too_large(limit)(scope, receive, secured_send)
+
+
+# The pages load only their own scripts, styles and data (web/static): no inline script, no framing.
+CSP = (
+    "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data: blob:; connect-src 'self'; "
+    "worker-src 'self' blob:; object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
+)
+DOCS_PATHS = frozenset({"/api/v1/docs", "/api/v1/docs/oauth2-redirect"})  # Swagger UI: its own inline script
+
+
+def _security_headers(path: str) -> list[tuple[bytes, bytes]]:
+    headers = [
+        (b"x-content-type-options", b"nosniff"),
+        (b"referrer-policy", b"no-referrer"),
+        (b"x-frame-options", b"DENY"),
+    ]
+    if path not in DOCS_PATHS:
+        headers.append((b"content-security-policy", CSP.encode()))
+    return headers
 
 
 async def _refuse_token(services: Services, header: bytes) -> JSONResponse | None:

@@ -131,7 +131,7 @@ class DatasetRegister(_Request):
 
 class DatasetOut(BaseModel):
     name: str
-    root: str
+    root: str | None = Field(description="its path on the server: shown to admin tokens only")
     sequences_found: list[str]
     registered_at: datetime
     verified_at: datetime

@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import re
 import shutil
+import time
 import uuid
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
@@ -75,6 +76,27 @@ class ArtifactStore:
         finally:
             tmp.unlink(missing_ok=True)
         return StoredFile(relpath=relpath, bytes=size, sha256=h.hexdigest())
+
+    def remove_orphans(self, referenced: set[str], older_than_s: float) -> list[str]:
+        """Delete upload batches no submission refers to and half-written temporary files, both older than
+        `older_than_s` (a batch younger than that may belong to an upload still in flight in another API
+        process). A process killed mid-upload leaves these behind. Returns the relpaths removed."""
+        cutoff = time.time() - older_than_s
+        removed = []
+        uploads = self.root / "uploads"
+        for batch in sorted(uploads.iterdir()) if uploads.is_dir() else []:
+            relpath = f"uploads/{batch.name}"
+            if relpath not in referenced and batch.lstat().st_mtime < cutoff:
+                if batch.is_symlink():
+                    batch.unlink()
+                else:
+                    self.remove(relpath)
+                removed.append(relpath)
+        for tmp in self.root.rglob(".*.tmp-*"):
+            if tmp.is_file() and tmp.lstat().st_mtime < cutoff:
+                tmp.unlink(missing_ok=True)
+                removed.append(str(tmp.relative_to(self.root)))
+        return removed
 
     def remove(self, relpath: str) -> None:
         """Delete a stored file or folder (used to undo the uploads of a rejected submission)."""

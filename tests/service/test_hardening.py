@@ -558,3 +558,58 @@ def test_a_symlinked_artifact_is_a_404(live: Live, tmp_path: Path):
     log.unlink()
     log.symlink_to(outside)
     refused(live, "GET", f"/api/v1/runs/{run_id}/artifacts/plane-a/log", 404, "missing", headers=live.auth)
+
+
+# ------------------------------------------------------------------------------------------- weak points
+
+
+def test_every_response_carries_the_security_headers(live: Live):
+    for method, path, headers in (
+        ("GET", "/", {}),
+        ("GET", "/api/v1/runs", {}),
+        ("POST", "/api/v1/runs", {}),  # a refusal before the app runs
+        ("GET", "/runs?page=abc", {}),
+    ):
+        resp = live.http.request(method, path, headers=headers)
+        assert resp.headers["x-content-type-options"] == "nosniff", path
+        assert resp.headers["referrer-policy"] == "no-referrer"
+        csp = resp.headers["content-security-policy"]
+        assert "script-src 'self'" in csp and "frame-ancestors 'none'" in csp and "unsafe-inline" not in csp
+
+
+def test_bad_page_values_on_pages_get_the_html_error_page(live: Live):
+    for path in ("/runs?page=abc", "/runs?page=0", "/runs/abc"):
+        resp = live.http.get(path)
+        assert resp.status_code == 422 and resp.headers["content-type"].startswith("text/html"), path
+        assert "Traceback" not in resp.text
+
+
+def test_dataset_roots_are_for_admin_tokens_only(live: Live, tiny_root: Path):
+    public = live.http.get("/api/v1/datasets").json()
+    assert [d["name"] for d in public] == ["tiny"] and public[0]["root"] is None
+    assert str(tiny_root) not in live.http.get("/api/v1/datasets", headers=live.auth).text
+    assert live.http.get("/api/v1/datasets", headers=live.admin).json()[0]["root"] == str(tiny_root)
+    refused(live, "GET", "/api/v1/datasets", 401, "unknown or revoked token", headers={"Authorization": "Bearer nsb_x"})
+
+
+def test_the_embedded_database_and_broker_are_private(live: Live):
+    settings = live.api.services.settings
+    for name in ("nerfslam.sqlite", "broker.sqlite"):
+        path = settings.data_dir / name
+        assert path.exists() and path.stat().st_mode & 0o077 == 0, (name, oct(path.stat().st_mode))
+
+
+def test_uploads_left_by_a_killed_request_are_removed_at_start(settings, tiny_root: Path):
+    import os
+
+    api = Api(settings)
+    root = api.services.store.root
+    old, fresh = root / "uploads" / "deadbeef", root / "uploads" / "cafe"
+    for batch in (old, fresh):
+        (batch / "plane-a").mkdir(parents=True)
+        (batch / "plane-a" / ".mesh.ply.tmp-1").write_bytes(b"half")
+    os.utime(old, (time.time() - 7200, time.time() - 7200))
+    os.utime(old / "plane-a" / ".mesh.ply.tmp-1", (time.time() - 7200, time.time() - 7200))
+    with serve(api):
+        pass
+    assert not old.exists() and fresh.exists()  # a young batch may be an upload still in flight

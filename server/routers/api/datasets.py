@@ -4,24 +4,33 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fastapi import APIRouter
+from typing import Annotated
+
+from fastapi import APIRouter, Header
 from sqlalchemy import select
 
 from engine.data.sequence import DatasetError
 from server import datasets, models
 from server.configs import ConfigInvalid
 from server.db import session_scope
-from server.deps import AdminDep, ServicesDep, SessionDep
+from server.deps import AdminDep, ServicesDep, SessionDep, require_token
 from server.schemas import DatasetOut, DatasetRegister
 
 router = APIRouter(tags=["datasets"])
 
 
 @router.get("/datasets")
-def list_datasets(session: SessionDep) -> list[DatasetOut]:
+def list_datasets(
+    session: SessionDep, svc: ServicesDep, authorization: Annotated[str | None, Header()] = None
+) -> list[DatasetOut]:
+    """The registered datasets; their roots (paths on the server) only for an admin token."""
+    admin = False
+    if authorization:
+        admin = require_token(svc, authorization).is_admin
+    rows = session.scalars(select(models.Dataset).order_by(models.Dataset.name))
     return [
-        DatasetOut.model_validate(d, from_attributes=True)
-        for d in session.scalars(select(models.Dataset).order_by(models.Dataset.name))
+        DatasetOut.model_validate(d, from_attributes=True).model_copy(update={} if admin else {"root": None})
+        for d in rows
     ]
 
 
