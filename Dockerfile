@@ -20,12 +20,13 @@ RUN apt-get update && apt-get install -y --no-install-recommends \
 RUN useradd --create-home --uid 1000 nerfslam && mkdir -p /data /artifacts /datasets \
     && chown nerfslam /data /artifacts /datasets
 WORKDIR /app
+# cpu: PyTorch's CPU wheel index; cuda: pip's default index, whose Linux wheel is the CUDA build
 RUN case "${TORCH_BUILD}" in \
-        cpu) index=https://download.pytorch.org/whl/cpu ;; \
-        cuda) index=https://pypi.org/simple ;; \
+        cpu) index_args="--index-url https://download.pytorch.org/whl/cpu" ;; \
+        cuda) index_args="" ;; \
         *) echo "TORCH_BUILD must be cpu or cuda, not '${TORCH_BUILD}'" >&2; exit 1 ;; \
     esac \
-    && pip install --index-url "$index" "torch==${TORCH_VERSION}"
+    && pip install $index_args "torch==${TORCH_VERSION}"
 # the dependency layer: only the lock is copied before it, so a code change does not reinstall it
 COPY requirements/lock.txt requirements/lock.txt
 RUN pip install --require-hashes -r requirements/lock.txt

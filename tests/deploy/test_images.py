@@ -10,7 +10,8 @@ import yaml
 
 from tests.deploy.dockerfile import ROOT, instructions
 
-BUILDS = {"cpu": "https://download.pytorch.org/whl/cpu", "cuda": "https://pypi.org/simple"}
+# the pip arguments each build passes before the torch pin (cuda: pip's default index)
+BUILDS = {"cpu": ["--index-url", "https://download.pytorch.org/whl/cpu"], "cuda": []}
 
 
 def _stages() -> dict[str, list[tuple[str, str]]]:
@@ -40,7 +41,7 @@ def test_the_torch_build_argument_picks_the_index(build: str):
         text=True,
         check=True,
     ).stdout.split()
-    assert out == ["install", "--index-url", BUILDS[build], "torch==2.13.0"]
+    assert out == ["install", *BUILDS[build], "torch==2.13.0"]
 
 
 def test_an_unknown_torch_build_fails_the_image_build():
