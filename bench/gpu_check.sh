@@ -5,11 +5,11 @@
 #
 #   bench/gpu_check.sh                      # CUDA: a fresh venv with torch from PyPI and `pip install -e .`
 #   bench/gpu_check.sh --device cpu         # the same on the CPU (CI keeps the script working)
-#   bench/gpu_check.sh --device cpu --tiny --python .venv/bin/python   # seconds, no install: a smoke run
+#   bench/gpu_check.sh --device cpu --tiny --python .venv/bin/python   # minutes, no install: a smoke run
 #
 # Options: --device cuda|cpu (default cuda); --python PY: use this interpreter, install nothing;
 # --against REV: also time the engine of REV (needs a git checkout); --frames N: the long sequence
-# (default 200); --tiny: a tiny budget everywhere (2 F, few frames and steps), to check the script runs.
+# (default 200); --tiny: a tiny budget everywhere (Dense only, few frames and steps), to check the script runs.
 set -euo pipefail
 
 DEVICE=cuda
@@ -32,8 +32,9 @@ case "$DEVICE" in cuda|cpu) ;; *) echo "gpu_check.sh: --device must be cuda or c
 
 cd "$(dirname "$0")/.."
 if [[ -z "$PYTHON" ]]; then
-    python3 -m venv .venv-gpu-check
-    PYTHON=.venv-gpu-check/bin/python
+    VENV="${TMPDIR:-/tmp}/nerfslam-gpu-check-venv"  # outside the checkout: nothing for git to see
+    python3 -m venv "$VENV"
+    PYTHON="$VENV/bin/python"
     "$PYTHON" -m pip install --quiet --upgrade pip
     "$PYTHON" -m pip install --quiet torch  # the PyPI wheel for Linux carries CUDA
     "$PYTHON" -m pip install --quiet -e .
@@ -52,7 +53,7 @@ EOF
 SPEED_ARGS=(--device "$DEVICE")
 RUN_SET=(--set "device=$DEVICE" --set heldout_frames=0)
 if [[ "$TINY" == 1 ]]; then
-    SPEED_ARGS+=(--fields Dense Tri. --frames 3 --first-iters 2)
+    SPEED_ARGS+=(--fields Dense --frames 6 --first-iters 2)
     FRAMES=6
     RUN_SET+=(--set mapping.first_iters=5 --set tracking.iters=2 --set mapping.iters=2 --set mesh_voxel_m=0.25)
 fi
