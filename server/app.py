@@ -134,6 +134,10 @@ class BodyLimit:
                 message = {**message, "headers": own + [h for h in extra if h[0] not in present]}
             await send(message)
 
+        if b"%00" in scope.get("query_string", b"") or "\x00" in path:
+            # PostgreSQL refuses NUL in text, so a NUL in a filter would be a 500 deep in the query
+            refusal = JSONResponse({"detail": "the URL holds a NUL byte (%00); remove it"}, status_code=400)
+            return await refusal(scope, receive, secured_send)
         needs_token = method in WRITE_METHODS and path.startswith("/api/") and path not in PUBLIC_WRITES
         if self.services is not None and needs_token:
             refused = await _refuse_token(self.services, headers.get(b"authorization", b""))

@@ -3,16 +3,20 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import PurePosixPath
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
+from psycopg2.errors import NumericValueOutOfRange
 from starlette.exceptions import HTTPException
 
 from server.configs import ConfigInvalid
 from server.errors import ServiceError
 from server.routers.pages.common import render_error
+
+log = logging.getLogger(__name__)
 
 TITLES = {
     401: "Token needed",
@@ -77,8 +81,22 @@ async def _config_invalid(request: Request, exc: Exception) -> Response:
     return _respond(request, 422, exc.details, str(exc))
 
 
+OUT_OF_RANGE = (
+    "a number in the request is beyond what the service stores; ids, pages and offsets are at most 2147483647"
+)
+
+
+async def _out_of_range(request: Request, exc: Exception) -> Response:
+    """A request number past the database's integers (SQLite: 2^63, PostgreSQL INTEGER: 2^31) that a route did
+    not bound itself: a 422, not a 500 (the bound route parameters of server/deps.py answer before this)."""
+    log.warning("%s %s: %s", request.method, request.url.path, type(exc).__name__)
+    return _respond(request, 422, OUT_OF_RANGE, OUT_OF_RANGE)
+
+
 def install(app: FastAPI) -> None:
     app.add_exception_handler(ServiceError, _service_error)
     app.add_exception_handler(HTTPException, _http_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(ConfigInvalid, _config_invalid)
+    app.add_exception_handler(OverflowError, _out_of_range)  # SQLite's driver, binding a too-large int
+    app.add_exception_handler(NumericValueOutOfRange, _out_of_range)  # PostgreSQL: integer out of range

@@ -613,3 +613,26 @@ def test_uploads_left_by_a_killed_request_are_removed_at_start(settings, tiny_ro
     with serve(api):
         pass
     assert not old.exists() and fresh.exists()  # a young batch may be an upload still in flight
+
+
+@pytest.mark.services
+@pytest.mark.parametrize(
+    ("path", "status"),
+    [
+        ("/compare?run=9223372036854775808&run=1", 404),  # PostgreSQL compares it as a bigint: no such run
+        ("/compare?run=2147483648&run=1", 404),
+        ("/api/v1/runs?scenario=%00", 400),
+        ("/runs?scenario=%00", 400),
+        ("/api/v1/leaderboards/tiny?hardware=%00", 400),
+    ],
+)
+def test_numbers_and_nul_bytes_no_route_bounds_are_still_4xx_on_postgresql(live_pg: Live, path: str, status: int):
+    resp = live_pg.http.get(path)
+    assert resp.status_code == status, (path, resp.status_code, resp.text[:200])
+    assert "Traceback" not in resp.text
+
+
+def test_a_number_past_sqlites_integers_in_an_unbounded_parameter_is_a_422(live: Live):
+    resp = live.http.get("/compare?run=9223372036854775808&run=1")
+    assert resp.status_code == 422 and "at most 2147483647" in resp.text
+    assert resp.headers["content-type"].startswith("text/html")
