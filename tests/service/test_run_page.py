@@ -105,7 +105,9 @@ def test_a_demo_run_page_shows_ground_truth_and_progress_within_the_total_and_no
     assert '<th title="lower is better">RPE' in page.text  # the trajectory's extra columns
 
 
-def test_a_failed_sequence_shows_its_error_and_log_without_server_paths(api: Api, tiny_root: Path, tmp_path: Path):
+def test_a_failed_sequence_shows_its_error_without_server_paths_and_its_log_to_its_owner(
+    api: Api, tiny_root: Path, tmp_path: Path
+):
     """The dataset moved after the submission: the error names the missing folder and the traceback every
     source file, by absolute path; the page names them from the dataset's and the code's roots."""
     api.register_tiny(tiny_root)
@@ -127,10 +129,12 @@ def test_a_failed_sequence_shows_its_error_and_log_without_server_paths(api: Api
         s.scalar(select(models.Dataset).where(models.Dataset.name == "tiny")).root = str(moved)
     assert pipeline.execute_run(api.services.settings, api.services.factory, api.services.manifest, run_id) == "failed"
     (result,) = api.client.get(f"/api/v1/runs/{run_id}/results").json()
-    assert str(moved) in result["error"]  # as stored: the page must not show it so
-    assert str(CODE_ROOT) in api.client.get(f"/api/v1/runs/{run_id}/artifacts/plane-a/log").text
+    assert str(moved) not in result["error"] and "<dataset tiny>/plane-a" in result["error"]  # the API, too
+    log_url = f"/api/v1/runs/{run_id}/artifacts/plane-a/log"
+    assert api.client.get(log_url).status_code == 401  # the log is for its submitter and admins (issue 21)
+    assert str(CODE_ROOT) in api.client.get(log_url, headers=api.auth).text
     page = api.client.get(f"/runs/{run_id}").text
-    assert 'class="error-message"' in page and "Traceback" in page
-    assert "&lt;dataset tiny&gt;/plane-a" in page and "&lt;code&gt;/worker/pipeline.py" in page
+    assert 'class="error-message"' in page and "Traceback" not in page and log_url in page
+    assert "&lt;dataset tiny&gt;/plane-a" in page
     leaked = [p for p in server_paths(api) | {str(moved), str(tiny_root)} if p in page]
     assert not leaked, leaked

@@ -171,17 +171,15 @@ def test_run_page_draws_the_trajectory_curves_and_an_interactive_mesh(site, page
     assert len(foreground(canvas.screenshot())) > 1.5 * len(mesh)  # zoomed in: the mesh fills more of it
 
 
-def test_a_failed_sequence_shows_its_error_and_log(site, page):
+def test_a_failed_sequence_shows_its_error_and_where_its_owner_gets_the_log(site, page):
     page.goto(site.url(f"/runs/{site.runs['J']}"))
     assert page.locator("#run-page [data-status]").first.inner_text() == "partial"
     row = page.locator(f'#sequence-table tr[data-sequence="{FAILED_SEQUENCE}"]')
     assert row.locator("td.fail").inner_text() == "fail"
     error = page.locator(f'tr[data-sequence-error="{FAILED_SEQUENCE}"]')
     assert error.locator(".error-message").inner_text() == FAILED_ERROR
-    log = error.locator("pre.log")
-    assert not log.is_visible()
-    error.locator("summary").click()
-    assert "frame 12 loss nan" in log.inner_text()
+    assert "frame 12 loss nan" not in page.content()  # the log is not for visitors (issue 21)
+    assert f"/api/v1/runs/{site.runs['J']}/artifacts/{FAILED_SEQUENCE}/log" in error.locator(".log-note").inner_text()
     assert page.locator('#sequence-table tr[data-sequence="room0"] [data-status]').inner_text() == "succeeded"
 
 

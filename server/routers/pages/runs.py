@@ -40,7 +40,6 @@ from server.runs import run_out
 from server.services import Services
 
 RUNS_PAGE_SIZE = 50
-LOG_TAIL_LINES = 200
 # why a trajectory is drawn without ground truth
 NO_GROUND_TRUTH = "trajectory: drawn as estimated; this sequence has no ground-truth poses"
 NOT_ALIGNED = (
@@ -124,17 +123,6 @@ def redact(text: str | None, paths: Sequence[tuple[str, str]]) -> str | None:
     return text
 
 
-def _log_tail(svc: Services, artifact: models.Artifact | None, paths: Sequence[tuple[str, str]]) -> dict | None:
-    if artifact is None:
-        return None
-    try:
-        lines = svc.store.path(artifact.relpath).read_text(errors="replace").splitlines()
-    except OSError:
-        return None
-    tail = lines[-LOG_TAIL_LINES:]
-    return {"text": redact("\n".join(tail), paths), "lines": len(tail), "truncated": len(lines) > len(tail)}
-
-
 def provenance_rows(provenance: Provenance | None) -> dict[str, str] | None:
     if provenance is None:
         return None
@@ -171,7 +159,8 @@ def run_page(request: Request, svc: ServicesDep, run_id: RunId) -> HTMLResponse:
         sequences = []
         for seq in out.sequences:
             result = results.get(seq.sequence)
-            log = _log_tail(svc, artifacts.get((seq.sequence, "log")), paths) if seq.error else None
+            # a log holds tracebacks: visitors get the error, the submitter and admins the log (API, token)
+            has_log = seq.error is not None and (seq.sequence, "log") in artifacts
             sequences.append(
                 {
                     "slug": seq.sequence,
@@ -181,7 +170,7 @@ def run_page(request: Request, svc: ServicesDep, run_id: RunId) -> HTMLResponse:
                     "metric_values": result.metrics.model_dump() if result else {},
                     "protocol": result.metrics.protocol if result else None,
                     "provenance": provenance_rows(result.metrics.provenance) if result else None,
-                    "log_tail": log,
+                    "log_url": f"/api/v1/runs/{run_id}/artifacts/{seq.sequence}/log" if has_log else None,
                 }
             )
     spec = svc.manifest.get(out.scenario)
