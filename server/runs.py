@@ -18,6 +18,7 @@ from server import datasets, lifecycle, models
 from server.configs import check_budget, config_digest, resolve_config
 from server.errors import Conflict, NotFound
 from server.lifecycle import RunStatus, SequenceActivity
+from server.redact import relative
 from server.scenarios import Manifest, ScenarioSpec
 from server.schemas import RunActionOut, RunCreate, RunOut, SequenceProgressOut, SubmissionKind
 from server.settings import Settings
@@ -174,15 +175,18 @@ def get_run(session: Session, run_id: int) -> models.Run:
     return run
 
 
-def run_out(run: models.Run) -> RunOut:
-    """The API view of a run with the status and progress of each of its sequences."""
+def run_out(run: models.Run, names: list[tuple[str, str]] | None = None) -> RunOut:
+    """The API view of a run with the status and progress of each of its sequences; `names`
+    (server.redact.path_names) make the server's paths in its errors relative."""
+    names = names or []
     submission = run.submission
     results = {r.sequence.slug: r for r in run.results}
     progress = {p.sequence.slug: p for p in run.progress}
     sequences = []
     for slug in submission.sequence_slugs:
         if slug in results:
-            sequences.append(SequenceProgressOut(sequence=slug, status=results[slug].status, error=results[slug].error))
+            error = relative(results[slug].error, names)
+            sequences.append(SequenceProgressOut(sequence=slug, status=results[slug].status, error=error))
         elif slug in progress and run.status == RunStatus.RUNNING:
             p = progress[slug]
             sequences.append(
@@ -204,7 +208,7 @@ def run_out(run: models.Run) -> RunOut:
         number=run.number,
         is_current=run.is_current,
         status=run.status,
-        failure_reason=run.failure_reason,
+        failure_reason=relative(run.failure_reason, names),
         cancel_requested=run.cancel_requested,
         claim_count=run.claim_count,
         scenario=submission.scenario.slug,

@@ -548,6 +548,11 @@ def test_a_log_is_for_its_owner_and_admins_with_paths_relative_to_the_data_direc
         resp = live.http.get(url, headers=headers)
         assert resp.status_code == 200 and "FileNotFoundError: artifacts/runs/" in resp.text
         assert str(data_dir) not in resp.text
+    with session_scope(live.api.services.factory) as s:
+        s.get(models.Run, run_id).failure_reason = f"plane-a: failed (FileNotFoundError: {data_dir}/artifacts/x)"
+    for path in (f"/api/v1/runs/{run_id}", "/api/v1/runs"):
+        shown = live.http.get(path).text
+        assert "FileNotFoundError: artifacts/x" in shown and str(data_dir) not in shown, path
 
 
 def test_a_symlinked_artifact_is_a_404(live: Live, tmp_path: Path):

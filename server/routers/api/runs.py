@@ -22,6 +22,7 @@ router = APIRouter(tags=["runs"])
 @router.get("/runs")
 def list_runs(
     session: SessionDep,
+    svc: ServicesDep,
     scenario: str | None = None,
     status: RunStatus | None = None,
     limit: Limit = 50,
@@ -35,12 +36,13 @@ def list_runs(
         q = q.where(models.Run.status == status)
     total = session.scalar(select(func.count()).select_from(q.subquery())) or 0
     page = session.scalars(q.order_by(models.Run.id.desc()).limit(limit).offset(offset)).all()
-    return RunList(total=total, items=[runs.run_out(r) for r in page])
+    names = path_names(svc.settings, session)
+    return RunList(total=total, items=[runs.run_out(r, names) for r in page])
 
 
 @router.get("/runs/{run_id}")
-def get_run(run_id: RunId, session: SessionDep) -> RunOut:
-    return runs.run_out(runs.get_run(session, run_id))
+def get_run(run_id: RunId, svc: ServicesDep, session: SessionDep) -> RunOut:
+    return runs.run_out(runs.get_run(session, run_id), path_names(svc.settings, session))
 
 
 def artifact_out(run_id: int, a: models.Artifact) -> ArtifactOut:
@@ -106,7 +108,7 @@ def submit_run(
 def run_response(svc: Services, run_id: int, status: int) -> JSONResponse:
     """A run's view with the given status code and its URL as Location."""
     with session_scope(svc.factory) as s:
-        out = runs.run_out(runs.get_run(s, run_id))
+        out = runs.run_out(runs.get_run(s, run_id), path_names(svc.settings, s))
     return JSONResponse(out.model_dump(mode="json"), status_code=status, headers={"Location": out.url})
 
 
