@@ -139,6 +139,9 @@ def load_trajectory_for(sequence: Sequence, path: Path) -> tuple[np.ndarray, np.
     timestamps matched to the sequence's frame timestamps within 0.02 s.
     """
     stamps, c2w = read_trajectory(path)
+    finite = np.isfinite(c2w).all(axis=(1, 2)) & np.isfinite(stamps)
+    if not finite.all():  # a file that says NaN is broken, not a frame to drop (issue 21)
+        raise ValueError(f"{path}: pose row {int(np.flatnonzero(~finite)[0]) + 1} has a NaN or infinite value")
     try:
         rows, frames = match_frames(stamps, len(sequence), sequence.timestamps)
     except ValueError as exc:
@@ -159,6 +162,8 @@ def load_mesh(mesh: trimesh.Trimesh | Path, role: str) -> trimesh.Trimesh:
         raise ValueError(f"cannot read {role} {path}: {exc}") from exc
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise ValueError(f"{role} {path} holds no triangles (a point cloud or an empty file?)")
+    if not np.isfinite(loaded.vertices).all():
+        raise ValueError(f"{role} {path} has vertices that are NaN or infinite")
     return loaded
 
 
