@@ -12,7 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tests.service.test_hardening import Live, _live
+from tests.support.live import Live, served
 
 BUDGET_S = 60.0
 KEYS = ["method_name", "description", "scenario", "sequences", "preset", "config", "overrides", "seed", "x"]
@@ -63,7 +63,7 @@ def live(tmp_path_factory, tiny_root: Path) -> Iterator[Live]:
 
     settings = make_settings(tmp_path_factory.mktemp("fuzz") / "data")
     upgrade_database(settings.resolved_database_url)
-    yield from _live(settings, tiny_root)
+    yield from served(settings, tiny_root)
 
 
 @pytest.fixture(scope="module")

@@ -8,11 +8,9 @@ import io
 import json
 import logging
 import socket
-import threading
 import time
 import zipfile
 from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -21,65 +19,15 @@ import trimesh
 
 from server import models
 from server.db import session_scope, upgrade_database
-from server.security import create_token
+from tests.support.live import Live, serve, served
 from tests.support.service import FRAMES, Api, make_settings
 
 RUN = {"method_name": "dense quick", "scenario": "tiny", "preset": "quick"}
 
 
-class Live:
-    """An Api (tokens, row counts) whose app is served by uvicorn on a random loopback port."""
-
-    def __init__(self, api: Api, base_url: str) -> None:
-        self.api, self.base = api, base_url
-        self.http = httpx.Client(base_url=base_url, timeout=30)
-        with session_scope(api.services.factory) as s:
-            self.other_token = create_token(s, api.services.secret_key, "other")[1]
-        self.auth, self.admin = api.auth, api.admin
-        self.other = {"Authorization": f"Bearer {self.other_token}"}
-
-    def state(self) -> tuple[dict[str, int], list[str]]:
-        """Row counts and every file under the artifact root (a refused request must change neither)."""
-        root = self.api.services.store.root
-        files = sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file()) if root.exists() else []
-        return self.api.counts(), files
-
-
-@contextmanager
-def serve(api: Api) -> Iterator[str]:
-    import uvicorn
-
-    sock = socket.socket()
-    sock.bind(("127.0.0.1", 0))
-    port = sock.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(api.app, log_level="info", lifespan="on", log_config=None))
-    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 30
-    while not server.started:
-        if time.monotonic() > deadline or not thread.is_alive():
-            raise RuntimeError("uvicorn did not start within 30 s")
-        time.sleep(0.05)
-    try:
-        yield f"http://127.0.0.1:{port}"
-    finally:
-        server.should_exit = True
-        thread.join(timeout=10)
-        sock.close()
-
-
-def _live(settings, tiny_root: Path) -> Iterator[Live]:
-    api = Api(settings)
-    api.register_tiny(tiny_root)
-    with serve(api) as base:
-        live = Live(api, base)
-        yield live
-        live.http.close()
-
-
 @pytest.fixture
 def live(settings, tiny_root: Path) -> Iterator[Live]:
-    yield from _live(settings, tiny_root)
+    yield from served(settings, tiny_root)
 
 
 @pytest.fixture
@@ -87,7 +35,7 @@ def live_pg(pg_url, tmp_path: Path, tiny_root: Path) -> Iterator[Live]:
     """The same on PostgreSQL, where column types and integer ranges are enforced."""
     settings = make_settings(tmp_path / "pg-data", database_url=pg_url)
     upgrade_database(settings.resolved_database_url)
-    yield from _live(settings, tiny_root)
+    yield from served(settings, tiny_root)
 
 
 @pytest.fixture(autouse=True)
@@ -466,7 +414,7 @@ def test_a_scenario_without_a_ground_truth_mesh_takes_a_trajectory_alone(tmp_pat
     settings = make_settings(tmp_path / "data")
     settings = settings.model_copy(update={"scenarios_file": extra})
     upgrade_database(settings.resolved_database_url)
-    for live in _live(settings, tiny_root):
+    for live in served(settings, tiny_root):
         data = {**EXTERNAL, "scenario": "tiny-nomesh"}
         resp = live.http.post(
             "/api/v1/external-runs", data=data, files={"trajectory:plane-a": ("t", _trajectory())}, headers=live.auth
