@@ -18,6 +18,7 @@ import pytest
 import trimesh
 
 from server import models
+from worker import pipeline
 from server.db import session_scope, upgrade_database
 from tests.support.live import Live, serve, served
 from tests.support.service import FRAMES, Api, make_settings
@@ -432,6 +433,11 @@ def test_a_scenario_without_a_ground_truth_mesh_takes_a_trajectory_alone(tmp_pat
         )
         with session_scope(live.api.services.factory) as s:
             assert [f.kind for f in s.query(models.SubmissionFile)] == ["trajectory"]
+        svc = live.api.services
+        # the worker scores the trajectory alone (engine.pipeline.evaluate_external with mesh=None)
+        assert pipeline.execute_run(svc.settings, svc.factory, svc.manifest, resp.json()["id"]) == "succeeded"
+        (result,) = live.http.get(f"/api/v1/runs/{resp.json()['id']}/results").json()
+        assert result["metrics"]["ate_cm"] is not None and result["metrics"]["acc_cm"] is None
 
 
 # --------------------------------------------------------------------------- item 10: what a config allocates
