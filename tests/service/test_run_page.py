@@ -78,6 +78,7 @@ def test_a_demo_run_page_shows_ground_truth_and_progress_within_the_total_and_no
         seen.append((live["frames_done"], live["total"], live["stage"]))
 
     monkeypatch.setattr(pipeline, "write_progress", recorded)
+    monkeypatch.setattr(pipeline, "PROGRESS_EVERY_S", 0.0)  # every frame writes (the throttle is timing-dependent)
     settings = api.services.settings
     assert pipeline.execute_run(settings, api.services.factory, api.services.manifest, run_id) == "succeeded"
 
