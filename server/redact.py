@@ -8,6 +8,7 @@ host's.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from sqlalchemy import select
@@ -17,14 +18,21 @@ from server import models
 from server.settings import Settings
 
 
+CODE_ROOT = Path(__file__).resolve().parents[1]  # a traceback names the service's own files
+
+
 def path_names(settings: Settings, session: Session) -> list[tuple[str, str]]:
-    """(absolute prefix with its trailing slash, what replaces it), longest first."""
+    """(absolute prefix with its trailing slash, what replaces it), longest first, so a folder inside
+    another is replaced by its own name: the service's folders, the datasets, and the code, Python and home
+    folders a traceback names."""
     named = [
         (settings.data_dir, ""),
         (settings.artifact_root, "artifacts/"),
         (settings.generated_root, "datasets/"),
     ]
     named += [(Path(d.root), f"<dataset {d.name}>/") for d in session.scalars(select(models.Dataset))]
+    named += [(CODE_ROOT, "<code>/"), (Path(sys.prefix), "<python>/"), (Path(sys.base_prefix), "<python>/")]
+    named.append((Path.home(), "<home>/"))
     pairs: dict[str, str] = {}
     for path, name in named:
         for form in {str(path.absolute()), str(path.resolve())}:

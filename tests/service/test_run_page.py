@@ -11,7 +11,7 @@ from sqlalchemy import select
 
 from server import models
 from server.db import session_scope, upgrade_database
-from server.routers.pages.runs import CODE_ROOT
+from server.redact import CODE_ROOT
 from tests.support.service import Api, make_settings
 from worker import pipeline
 
@@ -133,7 +133,8 @@ def test_a_failed_sequence_shows_its_error_without_server_paths_and_its_log_to_i
     assert str(moved) not in result["error"] and "<dataset tiny>/plane-a" in result["error"]  # the API, too
     log_url = f"/api/v1/runs/{run_id}/artifacts/plane-a/log"
     assert api.client.get(log_url).status_code == 401  # the log is for its submitter and admins (issue 21)
-    assert str(CODE_ROOT) in api.client.get(log_url, headers=api.auth).text
+    log = api.client.get(log_url, headers=api.auth).text  # the whole traceback, the server's folders named
+    assert "Traceback" in log and "<code>/worker/pipeline.py" in log and str(CODE_ROOT) not in log
     page = api.client.get(f"/runs/{run_id}").text
     assert 'class="error-message"' in page and "Traceback" not in page and log_url in page
     assert "&lt;dataset tiny&gt;/plane-a" in page

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,7 @@ from server.errors import BadRequest, NotFound
 from server.leaderboard import EXTRA_SETS, column_out, describe_config, extra_column
 from server.lifecycle import TERMINAL, RunStatus
 from server.mesh_preview import mesh_for_display
+from server.redact import path_names, relative
 from server.routers.pages.common import (
     ACTIVE_FILTER,
     Page,
@@ -92,37 +92,6 @@ PROVENANCE_FIELDS = (
     ("open3d", "Open3D"),
     ("numpy", "NumPy"),
 )
-CODE_ROOT = Path(__file__).resolve().parents[3]
-
-
-def server_paths(svc: Services, session: Session) -> list[tuple[str, str]]:
-    """The server's folders a stored message may name (data, datasets, code, Python), each with the name a
-    visitor sees instead; longest first, so a folder inside another is replaced by its own name."""
-    named = [
-        (svc.settings.data_dir, "<data>"),
-        (svc.store.root, "<artifacts>"),
-        (svc.settings.generated_root, "<datasets>"),
-    ]
-    named += [(Path(d.root), f"<dataset {d.name}>") for d in session.scalars(select(models.Dataset))]
-    named += [(CODE_ROOT, "<code>"), (Path(sys.prefix), "<python>"), (Path(sys.base_prefix), "<python>")]
-    named.append((Path.home(), "<home>"))
-    pairs: dict[str, str] = {}
-    for path, name in named:
-        for form in {str(path.absolute()), str(path.resolve())}:
-            if len(form) > 1:  # never "/" itself
-                pairs.setdefault(form, name)
-    return sorted(pairs.items(), key=lambda p: -len(p[0]))
-
-
-def redact(text: str | None, paths: Sequence[tuple[str, str]]) -> str | None:
-    """`text` without the server's absolute paths (errors, tracebacks and logs name files by where they lie)."""
-    if text is None:
-        return None
-    for path, name in paths:
-        text = text.replace(path, name)
-    return text
-
-
 def provenance_rows(provenance: Provenance | None) -> dict[str, str] | None:
     if provenance is None:
         return None
@@ -155,7 +124,7 @@ def run_page(request: Request, svc: ServicesDep, run_id: RunId) -> HTMLResponse:
         config = run.submission.config
         results = {r.sequence.slug: r for r in run.results}
         artifacts = {(a.sequence.slug, a.kind): a for a in run.artifacts}
-        paths = server_paths(svc, session)
+        paths = path_names(svc.settings, session)
         sequences = []
         for seq in out.sequences:
             result = results.get(seq.sequence)
@@ -165,7 +134,7 @@ def run_page(request: Request, svc: ServicesDep, run_id: RunId) -> HTMLResponse:
                 {
                     "slug": seq.sequence,
                     "status": seq.status,
-                    "error": redact(seq.error, paths),
+                    "error": relative(seq.error, paths),
                     "failed": seq.status == SequenceStatus.FAILED,
                     "metric_values": result.metrics.model_dump() if result else {},
                     "protocol": result.metrics.protocol if result else None,
@@ -214,7 +183,7 @@ def run_page(request: Request, svc: ServicesDep, run_id: RunId) -> HTMLResponse:
         sequences=sequences,
         provenance_fields=PROVENANCE_FIELDS,
         with_provenance=[seq for seq in sequences if seq["provenance"]],
-        failure_reason=redact(out.failure_reason, paths),
+        failure_reason=relative(out.failure_reason, paths),
         detail_sequences=detail,
         timeline=timeline,
         config_json=json.dumps(config, indent=2) if config else None,
