@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test venv services clean
+.PHONY: demo test check venv services clean
 
 $(STAMP): pyproject.toml requirements/lock.txt scripts/system-deps.sh
 	bash scripts/system-deps.sh --runtime
@@ -26,7 +26,13 @@ demo: $(STAMP)
 services:
 	bash scripts/ensure-services.sh
 
-test: $(STAMP)
+# lint, format and types (settings in pyproject.toml), before any test runs
+check: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/mypy
+
+test: check
 	bash scripts/system-deps.sh chromium
 	bash scripts/ensure-services.sh
 	$(BIN)/python -m pytest $(PYTEST_ARGS)

@@ -20,6 +20,7 @@ the paper's 4 x 256 takes several minutes alone (`--fields` picks F; `--frames 6
     .venv/bin/python bench/engine_speed.py --against eb9fd3e [--fields Dense Tri.] [--threads 2]
         [--frames 11] [--first-iters 50] [--device cpu|cuda|auto] [--set mapping.optimizer=adam]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -80,24 +81,32 @@ def child(args: argparse.Namespace) -> None:
             init_s = float(line.split(" in ")[1].split()[0])
     frames = result.frame_indices
     ate_cm = ate(result.trajectory, sequence.gt_poses[frames]).rmse_cm if result.status == "succeeded" else math.nan
-    print(json.dumps({
-        "status": result.status,
-        "first_frame_s": init_s,
-        "tracking_ms": float(np.mean(result.tracking_ms)) if result.tracking_ms else math.nan,
-        "mapping_ms": float(np.mean(result.mapping_ms)) if result.mapping_ms else math.nan,
-        "mapping_calls": len(result.mapping_ms),
-        "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,  # Linux reports KiB
-        "device_peak_mb": result.peak_memory_mb,  # CUDA: torch's peak allocation; CPU: the same RSS
-        "ate_cm": ate_cm,
-        "threads": torch.get_num_threads(),
-        "device": "cuda" if torch.cuda.is_available() and args.device != "cpu" else "cpu",
-    }))
+    print(
+        json.dumps(
+            {
+                "status": result.status,
+                "first_frame_s": init_s,
+                "tracking_ms": float(np.mean(result.tracking_ms)) if result.tracking_ms else math.nan,
+                "mapping_ms": float(np.mean(result.mapping_ms)) if result.mapping_ms else math.nan,
+                "mapping_calls": len(result.mapping_ms),
+                "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,  # Linux reports KiB
+                "device_peak_mb": result.peak_memory_mb,  # CUDA: torch's peak allocation; CPU: the same RSS
+                "ate_cm": ate_cm,
+                "threads": torch.get_num_threads(),
+                "device": "cuda" if torch.cuda.is_available() and args.device != "cpu" else "cpu",
+            }
+        )
+    )
 
 
 def extract_revision(rev: str, into: Path) -> Path:
     """The engine package of git revision `rev`, extracted under `into`; returns the PYTHONPATH root."""
-    sha = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--verify", f"{rev}^{{commit}}"],
-                         check=True, capture_output=True, text=True).stdout.strip()
+    sha = subprocess.run(
+        ["git", "-C", str(REPO), "rev-parse", "--verify", f"{rev}^{{commit}}"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
     root = into / f"engine-{sha[:10]}"
     root.mkdir(parents=True)
     archive = subprocess.run(["git", "-C", str(REPO), "archive", sha, "engine"], check=True, capture_output=True)
@@ -106,9 +115,23 @@ def extract_revision(rev: str, into: Path) -> Path:
 
 
 def run_child(root: Path, label: str, sequence: Path, args: argparse.Namespace, extra: list[str]) -> dict:
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", "--field", label, "--sequence", str(sequence),
-           "--threads", str(args.threads), "--frames", str(args.frames), "--first-iters", str(args.first_iters),
-           "--device", args.device]
+    cmd = [
+        sys.executable,
+        str(Path(__file__).resolve()),
+        "--child",
+        "--field",
+        label,
+        "--sequence",
+        str(sequence),
+        "--threads",
+        str(args.threads),
+        "--frames",
+        str(args.frames),
+        "--first-iters",
+        str(args.first_iters),
+        "--device",
+        args.device,
+    ]
     for item in extra:
         cmd += ["--set", item]
     env = {**os.environ, "PYTHONPATH": str(root)}
@@ -135,10 +158,17 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=160)
     parser.add_argument("--height", type=int, default=120)
     parser.add_argument("--seed", type=int, default=0, help="seed of the generated room")
-    parser.add_argument("--threads", type=int, default=None, help="torch threads of every run (default: the cores this process may use)")
+    parser.add_argument(
+        "--threads", type=int, default=None, help="torch threads of every run (default: the cores this process may use)"
+    )
     parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="config override for this tree's engine only (e.g. mapping.optimizer=adam)")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override for this tree's engine only (e.g. mapping.optimizer=adam)",
+    )
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--field", help=argparse.SUPPRESS)
     parser.add_argument("--sequence", help=argparse.SUPPRESS)
@@ -157,33 +187,55 @@ def main() -> None:
         if args.against:
             engines.insert(0, ("old", extract_revision(args.against, tmp_path), []))
         gen = subprocess.run(
-            [sys.executable, "-c",
-             "import sys; from pathlib import Path; from engine.data.synthetic.generate import generate_scene; "
-             "print(generate_scene(Path(sys.argv[1]), 'lab', int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), "
-             "int(sys.argv[5]), 'replica', progress=False))",
-             str(tmp_path / "data"), str(args.loop_frames), str(args.width), str(args.height), str(args.seed)],
-            env={**os.environ, "PYTHONPATH": str(REPO)}, check=True, capture_output=True, text=True)
+            [
+                sys.executable,
+                "-c",
+                "import sys; from pathlib import Path; from engine.data.synthetic.generate import generate_scene; "
+                "print(generate_scene(Path(sys.argv[1]), 'lab', int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), "
+                "int(sys.argv[5]), 'replica', progress=False))",
+                str(tmp_path / "data"),
+                str(args.loop_frames),
+                str(args.width),
+                str(args.height),
+                str(args.seed),
+            ],
+            env={**os.environ, "PYTHONPATH": str(REPO)},
+            check=True,
+            capture_output=True,
+            text=True,
+        )
         sequence = Path(gen.stdout.strip().splitlines()[-1])
-        print(f"sequence synth lab seed {args.seed}, first {args.frames} of {args.loop_frames} frames "
-              f"{args.width}x{args.height}; preset paper, "
-              f"first frame {args.first_iters} steps; device {args.device}; threads {args.threads}; "
-              f"against {args.against or '-'}; new-engine overrides {args.set or '-'}", flush=True)
-        header = (f"{'F':<10} {'engine':<6} {'first s':>8} {'track ms/frame':>15} {'map ms/call':>12} "
-                  f"{'peak RSS MB':>12} {'ATE cm':>7} {'wall s':>7}")
+        print(
+            f"sequence synth lab seed {args.seed}, first {args.frames} of {args.loop_frames} frames "
+            f"{args.width}x{args.height}; preset paper, "
+            f"first frame {args.first_iters} steps; device {args.device}; threads {args.threads}; "
+            f"against {args.against or '-'}; new-engine overrides {args.set or '-'}",
+            flush=True,
+        )
+        header = (
+            f"{'F':<10} {'engine':<6} {'first s':>8} {'track ms/frame':>15} {'map ms/call':>12} "
+            f"{'peak RSS MB':>12} {'ATE cm':>7} {'wall s':>7}"
+        )
         print(header, flush=True)
         for label in args.fields or list(FIELDS):
             rows = {}
             for name, root, extra in engines:
                 r = rows[name] = run_child(root, label, sequence, args, extra)
                 status = "" if r["status"] == "succeeded" else f"  ({r['status']})"
-                print(f"{label:<10} {name:<6} {r['first_frame_s']:>8.1f} {r['tracking_ms']:>15.1f} {r['mapping_ms']:>12.1f} "
-                      f"{r['peak_mb']:>12.0f} {r['ate_cm']:>7.2f} {r['wall_s']:>7.1f}{status}", flush=True)
+                print(
+                    f"{label:<10} {name:<6} {r['first_frame_s']:>8.1f} {r['tracking_ms']:>15.1f} {r['mapping_ms']:>12.1f} "
+                    f"{r['peak_mb']:>12.0f} {r['ate_cm']:>7.2f} {r['wall_s']:>7.1f}{status}",
+                    flush=True,
+                )
             if "old" in rows:
                 old, new = rows["old"], rows["new"]
                 ate_ok = new["ate_cm"] <= 1.5 * old["ate_cm"] + 0.2
-                print(f"{label:<10} {'ratio':<6} {_ratio(old['first_frame_s'], new['first_frame_s']):>8} "
-                      f"{_ratio(old['tracking_ms'], new['tracking_ms']):>15} {_ratio(old['mapping_ms'], new['mapping_ms']):>12} "
-                      f"{_ratio(old['peak_mb'], new['peak_mb']):>12} {'ok' if ate_ok else 'WORSE':>7}", flush=True)
+                print(
+                    f"{label:<10} {'ratio':<6} {_ratio(old['first_frame_s'], new['first_frame_s']):>8} "
+                    f"{_ratio(old['tracking_ms'], new['tracking_ms']):>15} {_ratio(old['mapping_ms'], new['mapping_ms']):>12} "
+                    f"{_ratio(old['peak_mb'], new['peak_mb']):>12} {'ok' if ate_ok else 'WORSE':>7}",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ system's target is Acc under 3 cm.
     .venv/bin/python bench/explicit_vs_dense.py [--frames 30] [--size 160x120] [--workdir DIR]
         [--explicit-set KEY=VALUE ...] [--dense-set KEY=VALUE ...]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -104,8 +105,10 @@ def main() -> None:
     for c in cells:
         print("  ".join(v.rjust(w) for v, w in zip(c, widths)))
     explicit, dense = rows
-    print(f"ratio explicit / dense: mapping time per frame {explicit['per_frame_ms'] / dense['per_frame_ms']:.2f}, "
-          f"model size {explicit['model_mb'] / dense['model_mb']:.2f}")
+    print(
+        f"ratio explicit / dense: mapping time per frame {explicit['per_frame_ms'] / dense['per_frame_ms']:.2f}, "
+        f"model size {explicit['model_mb'] / dense['model_mb']:.2f}"
+    )
     print("* held-out full-frame renders at the end")
 
 

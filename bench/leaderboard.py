@@ -17,6 +17,7 @@ Every run writes its folder (trajectory, mesh, metrics.json, row.json) under WOR
 prints the cached row instead of running again (--rerun forces it), so a board can be filled by several
 calls and printed whole at the end.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -37,9 +38,17 @@ from engine.grid import leaderboard_grid
 from engine.pipeline import run_and_evaluate
 from engine.slam.runtime import finite_mean
 
-LAB_COLUMNS = [("Acc.[cm]", "acc_cm"), ("Comp.[cm]", "comp_cm"), ("Comp.[%]", "comp_ratio"), ("ATE[cm]", "ate_cm"),
-               ("PSNR[db]", "procedural_psnr"), ("DepthL1[cm]", "procedural_depth_l1_cm"),
-               ("Track[ms]", "tracking_ms"), ("Map[ms]", "mapping_ms"), ("Wall[s]", "wall_s")]
+LAB_COLUMNS = [
+    ("Acc.[cm]", "acc_cm"),
+    ("Comp.[cm]", "comp_cm"),
+    ("Comp.[%]", "comp_ratio"),
+    ("ATE[cm]", "ate_cm"),
+    ("PSNR[db]", "procedural_psnr"),
+    ("DepthL1[cm]", "procedural_depth_l1_cm"),
+    ("Track[ms]", "tracking_ms"),
+    ("Map[ms]", "mapping_ms"),
+    ("Wall[s]", "wall_s"),
+]
 # the practical board drops the speed columns (the paper's Table 4); the wall time stays for the record
 PRACTICAL_COLUMNS = [c for c in LAB_COLUMNS if c[1] not in ("tracking_ms", "mapping_ms")]
 PROGRESS_EVERY = 25  # frames between the progress lines of a run
@@ -74,11 +83,18 @@ def run_entry(name: str, config, sequence_dir: Path, out_dir: Path, threads: int
     start = time.perf_counter()
 
     def report(progress) -> None:  # a line per PROGRESS_EVERY frames: parallel runs cannot share one bar
-        if progress.stage == "tracking" and progress.frames_done % PROGRESS_EVERY and progress.frames_done < progress.total:
+        if (
+            progress.stage == "tracking"
+            and progress.frames_done % PROGRESS_EVERY
+            and progress.frames_done < progress.total
+        ):
             return
         ate = "-" if progress.ate_cm is None else f"{progress.ate_cm:.2f} cm"
-        print(f"  {name}: {progress.stage}, frame {progress.frames_done}/{progress.total}, running ATE {ate}, "
-              f"{time.perf_counter() - start:.0f} s", flush=True)
+        print(
+            f"  {name}: {progress.stage}, frame {progress.frames_done}/{progress.total}, running ATE {ate}, "
+            f"{time.perf_counter() - start:.0f} s",
+            flush=True,
+        )
 
     shutil.rmtree(out_dir, ignore_errors=True)  # a rerun replaces the folder of the earlier one
     # the service's composition (engine.pipeline), so these rows are the board's numbers
@@ -140,15 +156,24 @@ def main() -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[], help="key=value over the preset")
     parser.add_argument("--jobs", type=int, default=1, help="runs at once, one torch thread each when > 1")
     parser.add_argument("--rerun", action="store_true", help="run again even where a cached row exists")
-    parser.add_argument("--seeds", nargs="+", type=int, help="run every combination once per seed; the board shows means")
+    parser.add_argument(
+        "--seeds", nargs="+", type=int, help="run every combination once per seed; the board shows means"
+    )
     args = parser.parse_args()
     seed_layers = [{"seed": seed} for seed in args.seeds] if args.seeds else [{}]
 
     # grids[k] is the board for the k-th seed; entry i is the same F x G in every one of them
     try:
-        grids = [leaderboard_grid("quick", overrides_layer(args.overrides), layer, fields=args.fields or None,
-                                  renderers=args.renderers or None)
-                 for layer in seed_layers]
+        grids = [
+            leaderboard_grid(
+                "quick",
+                overrides_layer(args.overrides),
+                layer,
+                fields=args.fields or None,
+                renderers=args.renderers or None,
+            )
+            for layer in seed_layers
+        ]
     except ConfigError as exc:  # a bad label or --set value: the usage line and the message, no traceback
         parser.error(str(exc))
     entries = grids[0]
@@ -163,30 +188,45 @@ def main() -> None:
                 out_dir = runs_dir / entry_key(kind, entry, args)
                 if (out_dir / "row.json").is_file() and not args.rerun:
                     rows[kind, position, k] = json.loads((out_dir / "row.json").read_text())
-                    print(f"[{kind}] {entry.renderer} {entry.field} seed {entry.config.seed}: cached in {out_dir}",
-                          flush=True)
+                    print(
+                        f"[{kind}] {entry.renderer} {entry.field} seed {entry.config.seed}: cached in {out_dir}",
+                        flush=True,
+                    )
                 else:
                     todo.append((kind, position, k, entry, out_dir))
     threads = 1 if args.jobs > 1 else None
     # spawn: a forked child would inherit the parent's torch thread pool state
     with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {pool.submit(run_entry, f"[{kind}] {entry.renderer} {entry.field} seed {entry.config.seed}",
-                               entry.config, sequences[kind], out_dir, threads): (kind, position, k, entry, out_dir)
-                   for kind, position, k, entry, out_dir in todo}
+        futures = {
+            pool.submit(
+                run_entry,
+                f"[{kind}] {entry.renderer} {entry.field} seed {entry.config.seed}",
+                entry.config,
+                sequences[kind],
+                out_dir,
+                threads,
+            ): (kind, position, k, entry, out_dir)
+            for kind, position, k, entry, out_dir in todo
+        }
         for future in as_completed(futures):
             kind, position, k, entry, out_dir = futures[future]
             row = rows[kind, position, k] = future.result()
-            print(f"[{kind}] {entry.renderer} {entry.field} seed {entry.config.seed}: ATE {row.get('ate_cm')}, "
-                  f"Acc {row.get('acc_cm')}, Comp% {row.get('comp_ratio')}, {row['wall_s']:.0f} s, {row['status']} "
-                  f"-> {out_dir}", flush=True)
+            print(
+                f"[{kind}] {entry.renderer} {entry.field} seed {entry.config.seed}: ATE {row.get('ate_cm')}, "
+                f"Acc {row.get('acc_cm')}, Comp% {row.get('comp_ratio')}, {row['wall_s']:.0f} s, {row['status']} "
+                f"-> {out_dir}",
+                flush=True,
+            )
     seeds_text = f", mean of seeds {' '.join(map(str, args.seeds))}" if args.seeds and len(args.seeds) > 1 else ""
     for kind in args.scenarios:
         title = "Lab scenario (Table 3 layout)" if kind == "lab" else "Practical scenario (Table 4 layout)"
         runs = [(e.renderer, e.field, [rows[kind, i, k] for k in range(len(grids))]) for i, e in enumerate(entries)]
-        print_board(f"{title}: {Path(sequences[kind]).name}, {args.frames} frames {args.width}x{args.height}, "
-                    "preset quick" + (f", overrides {' '.join(args.overrides)}" if args.overrides else "") + seeds_text,
-                    LAB_COLUMNS if kind == "lab" else PRACTICAL_COLUMNS,
-                    [(g, f, mean_row(per_seed)) for g, f, per_seed in runs])
+        print_board(
+            f"{title}: {Path(sequences[kind]).name}, {args.frames} frames {args.width}x{args.height}, "
+            "preset quick" + (f", overrides {' '.join(args.overrides)}" if args.overrides else "") + seeds_text,
+            LAB_COLUMNS if kind == "lab" else PRACTICAL_COLUMNS,
+            [(g, f, mean_row(per_seed)) for g, f, per_seed in runs],
+        )
         if len(grids) > 1:
             print_seed_spread(args.seeds, runs)
 

@@ -6,6 +6,7 @@ Prints p50/p95 latency of GET /leaderboards/demo-lab (JSON) and of POST /runs (a
 runs, so they stay queued), plus the time of one cold (uncached) leaderboard build over every seeded run.
 Uses a fresh embedded data directory (SQLite database and broker) unless NERFSLAM_DATABASE_URL is set.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -48,20 +49,69 @@ def seed(settings: Settings, runs: int) -> str:
         for start in range(0, runs, 1000):
             n = min(1000, runs - start)
             ids = range(start + 1, start + n + 1)
-            conn.execute(insert(models.Submission), [dict(
-                id=i, scenario_id=scenario.id, token_id=token_id, kind="engine", method_name=f"method {i}",
-                description="", preset="quick", overrides=[], config={"field": {"type": "dense"},
-                                                                      "renderer": {"type": "sdf_direct"}},
-                sequence_slugs=[q.slug for q in scenario.sequences], request_sha256="0" * 64, created_at=now)
-                for i in ids])
-            conn.execute(insert(models.Run), [dict(
-                id=i, submission_id=i, number=1, is_current=True, status="succeeded", cancel_requested=False,
-                claim_count=1, queued_at=now, finished_at=now) for i in ids])
-            conn.execute(insert(models.SequenceResult), [dict(
-                run_id=i, sequence_id=q, status="succeeded", created_at=now,
-                metrics={k: rng.uniform(1, 100) for k in ("acc_cm", "comp_cm", "comp_ratio", "ate_cm",
-                         "procedural_psnr", "procedural_depth_l1_cm", "tracking_ms", "mapping_ms")})
-                for i in ids for q in seq_ids])
+            conn.execute(
+                insert(models.Submission),
+                [
+                    dict(
+                        id=i,
+                        scenario_id=scenario.id,
+                        token_id=token_id,
+                        kind="engine",
+                        method_name=f"method {i}",
+                        description="",
+                        preset="quick",
+                        overrides=[],
+                        config={"field": {"type": "dense"}, "renderer": {"type": "sdf_direct"}},
+                        sequence_slugs=[q.slug for q in scenario.sequences],
+                        request_sha256="0" * 64,
+                        created_at=now,
+                    )
+                    for i in ids
+                ],
+            )
+            conn.execute(
+                insert(models.Run),
+                [
+                    dict(
+                        id=i,
+                        submission_id=i,
+                        number=1,
+                        is_current=True,
+                        status="succeeded",
+                        cancel_requested=False,
+                        claim_count=1,
+                        queued_at=now,
+                        finished_at=now,
+                    )
+                    for i in ids
+                ],
+            )
+            conn.execute(
+                insert(models.SequenceResult),
+                [
+                    dict(
+                        run_id=i,
+                        sequence_id=q,
+                        status="succeeded",
+                        created_at=now,
+                        metrics={
+                            k: rng.uniform(1, 100)
+                            for k in (
+                                "acc_cm",
+                                "comp_cm",
+                                "comp_ratio",
+                                "ate_cm",
+                                "procedural_psnr",
+                                "procedural_depth_l1_cm",
+                                "tracking_ms",
+                                "mapping_ms",
+                            )
+                        },
+                    )
+                    for i in ids
+                    for q in seq_ids
+                ],
+            )
     engine.dispose()
     return token
 
@@ -88,8 +138,12 @@ def main() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
-    server = subprocess.Popen([sys.executable, "-m", "engine.cli", "serve", "--no-worker", "--port", str(port)],
-                              env=worker_env(settings), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    server = subprocess.Popen(
+        [sys.executable, "-m", "engine.cli", "serve", "--no-worker", "--port", str(port)],
+        env=worker_env(settings),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     base = f"http://127.0.0.1:{port}/api/v1"
     try:
         from server.demo import wait_healthy
@@ -113,14 +167,20 @@ def main() -> int:
                     if kind == "leaderboard":
                         resp = http.get(f"{base}/leaderboards/demo-lab")
                     else:
-                        resp = http.post(f"{base}/runs", headers={"Authorization": f"Bearer {token}"}, json={
-                            "method_name": "load", "scenario": "demo-lab", "preset": "quick"})
+                        resp = http.post(
+                            f"{base}/runs",
+                            headers={"Authorization": f"Bearer {token}"},
+                            json={"method_name": "load", "scenario": "demo-lab", "preset": "quick"},
+                        )
                     resp.raise_for_status()
                     with lock:
                         latencies[kind].append((time.perf_counter() - t) * 1000)
 
-        threads = [threading.Thread(target=client, args=(kind,)) for kind in latencies
-                   for _ in range(max(1, args.clients // 2))]
+        threads = [
+            threading.Thread(target=client, args=(kind,))
+            for kind in latencies
+            for _ in range(max(1, args.clients // 2))
+        ]
         t0 = time.perf_counter()
         for t in threads:
             t.start()
@@ -129,8 +189,10 @@ def main() -> int:
         wall = time.perf_counter() - t0
         print(f"{args.clients} concurrent clients, {wall:.1f} s:")
         for kind, values in latencies.items():
-            print(f"  {kind:<12} n={len(values):<5} p50 {percentile(values, 50):8.1f} ms   "
-                  f"p95 {percentile(values, 95):8.1f} ms")
+            print(
+                f"  {kind:<12} n={len(values):<5} p50 {percentile(values, 50):8.1f} ms   "
+                f"p95 {percentile(values, 95):8.1f} ms"
+            )
     finally:
         server.terminate()
         server.wait(30)

@@ -1,7 +1,8 @@
 """Wall and CPU time of `generate_scene` for both kinds (default: 100 frames at 320x240).
 
-    .venv/bin/python bench/synthetic_generation.py [--frames 100] [--size 320x240] [--seed 0]
+.venv/bin/python bench/synthetic_generation.py [--frames 100] [--size 320x240] [--seed 0]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,8 +27,10 @@ def main() -> None:
             wall, cpu = time.perf_counter(), time.process_time()
             generate_scene(Path(tmp) / kind, kind, args.frames, width, height, args.seed, fmt, progress=False)
             wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-            print(f"{kind:9s} {fmt:10s} {args.frames} frames {width}x{height}: wall {wall:6.1f} s, "
-                  f"CPU {cpu:6.1f} s (all threads), load average before {load:.1f} on {os.cpu_count()} cores")
+            print(
+                f"{kind:9s} {fmt:10s} {args.frames} frames {width}x{height}: wall {wall:6.1f} s, "
+                f"CPU {cpu:6.1f} s (all threads), load average before {load:.1f} on {os.cpu_count()} cores"
+            )
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ folders for comparison. Prints numbers, asserts nothing.
         [--fields Dense Sparse] [--renderers "SDF(direct)"] [--set key=value ...] [--every 1]
         [--runs /tmp/bench/runs/lab_200_160x120__SDF_direct___Dense__*]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -64,8 +65,15 @@ def probe(config, sequence, every: int) -> dict[str, np.ndarray]:
 
     def track_error(position: int) -> tuple[float, float]:
         frame, prediction, progress = probed[position]
-        tracked = track_frame(scene, frame, prediction, config.tracking, torch.Generator().manual_seed(position),
-                              progress, config.divergence.max_loss)
+        tracked = track_frame(
+            scene,
+            frame,
+            prediction,
+            config.tracking,
+            torch.Generator().manual_seed(position),
+            progress,
+            config.divergence.max_loss,
+        )
         return pose_error(tracked.c2w.double().cpu().numpy(), gt[position])
 
     for position, index in enumerate(frames):
@@ -109,21 +117,28 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=200)
     parser.add_argument("--width", type=int, default=160)
     parser.add_argument("--height", type=int, default=120)
-    parser.add_argument("--fields", nargs="*", default=["Dense", "Sparse"], help="F labels: MLP Dense Sparse Tri. Fact.")
+    parser.add_argument(
+        "--fields", nargs="*", default=["Dense", "Sparse"], help="F labels: MLP Dense Sparse Tri. Fact."
+    )
     parser.add_argument("--renderers", nargs="*", default=["SDF(direct)"], help="G labels")
     parser.add_argument("--set", dest="overrides", action="append", default=[], help="key=value over the preset")
     parser.add_argument("--every", type=int, default=1, help="probe every n-th frame")
     parser.add_argument("--runs", nargs="*", type=Path, default=[], help="SLAM run folders to compare with")
     args = parser.parse_args()
     try:
-        entries = leaderboard_grid("quick", overrides_layer(args.overrides), fields=args.fields, renderers=args.renderers)
+        entries = leaderboard_grid(
+            "quick", overrides_layer(args.overrides), fields=args.fields, renderers=args.renderers
+        )
     except ConfigError as exc:  # a bad label or --set value: the usage line and the message, no traceback
         parser.error(str(exc))
 
     sequence = open_sequence(sequence_for("lab", args))  # the leaderboard's cached lab sequence
     header = f"{'G':<13} {'F':<6} {'map':<11} {'mean mm':>8} {'med mm':>8} {'p90 mm':>8} {'mean deg':>9}"
-    print(f"Tracking error on {sequence.name} ({args.frames} frames {args.width}x{args.height}), maps built from "
-          f"the ground truth, preset quick {' '.join(args.overrides)}\n{header}\n{'-' * len(header)}", flush=True)
+    print(
+        f"Tracking error on {sequence.name} ({args.frames} frames {args.width}x{args.height}), maps built from "
+        f"the ground truth, preset quick {' '.join(args.overrides)}\n{header}\n{'-' * len(header)}",
+        flush=True,
+    )
     for entry in entries:
         start = time.perf_counter()
         errors = probe(entry.config, sequence, args.every)
@@ -131,8 +146,10 @@ def main() -> None:
             print(f"{entry.renderer:<13} {entry.field:<6} {name:<11} {summary(errors[name])}", flush=True)
         print(f"{'':<21}({len(errors['young'])} frames, {time.perf_counter() - start:.0f} s)", flush=True)
     if args.runs:
-        print(f"\nFrame-to-frame error of SLAM runs (raw trajectory)\n{'run':<70} {'mean mm':>8} {'med mm':>8} "
-              f"{'p90 mm':>8} {'mean deg':>9}")
+        print(
+            f"\nFrame-to-frame error of SLAM runs (raw trajectory)\n{'run':<70} {'mean mm':>8} {'med mm':>8} "
+            f"{'p90 mm':>8} {'mean deg':>9}"
+        )
         for run_dir in args.runs:
             print(f"{run_dir.name:<70} {summary(frame_to_frame_error(run_dir, sequence))}")
 

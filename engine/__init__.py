@@ -3,6 +3,7 @@
 Library entry points: `run_sequence(config, sequence, on_progress=None, should_stop=None)`, `load_config`,
 and the named configs in `presets`.
 """
+
 from engine import presets
 from engine.config import ExperimentConfig, load_config
 

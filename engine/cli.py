@@ -5,6 +5,7 @@ engine's own commands (`run`, `eval`, `datasets`, `study`, `schema`) work from a
 alone, and the service's (`serve`, `db`, `tokens`, `demo`, `datasets register`) join them where the
 `service` extra is installed. This module knows no command module by name.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -14,7 +15,9 @@ from importlib.metadata import entry_points
 from engine.errors import UserError
 
 COMMAND_GROUP = "nerfslam.commands"  # name -> a function register(subparsers); each subcommand sets func(args) -> int
-SERVICE_HINT = "the service commands (serve, db, tokens, demo) need the service extra: pip install 'nerfslam-bench[service]'"
+SERVICE_HINT = (
+    "the service commands (serve, db, tokens, demo) need the service extra: pip install 'nerfslam-bench[service]'"
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -7,6 +7,7 @@ loop (`ImplicitExperiment`) or the explicit hybrid encoding (`ExplicitExperiment
 system does not have is an error. `config_schema()` is the JSON Schema (`nerfslam schema`).
 Key reference: docs/config.md; protocol choices: docs/protocol.md.
 """
+
 from __future__ import annotations
 
 import json
@@ -15,7 +16,16 @@ from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
 import yaml
-from pydantic import BaseModel, Discriminator, Field, Tag, TypeAdapter, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    Discriminator,
+    Field,
+    Tag,
+    TypeAdapter,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from engine import presets
 from engine.errors import ConfigError
@@ -159,10 +169,14 @@ class ExplicitExperiment(_ExperimentBase):
     def _what_it_can_run(self):
         """A mapping-only system without SDF gradients: refuse what it cannot run up front."""
         if self.poses.source == "track":
-            raise ValueError("poses.source: the explicit field maps with given poses only; set poses.source to gt or file")
+            raise ValueError(
+                "poses.source: the explicit field maps with given poses only; set poses.source to gt or file"
+            )
         if self.renderer.type == "sdf_surface":
-            raise ValueError("renderer.type: sdf_surface needs SDF gradients, which the explicit mapper does not "
-                             "compute; use sdf_direct (the reference) or sdf_density")
+            raise ValueError(
+                "renderer.type: sdf_surface needs SDF gradients, which the explicit mapper does not "
+                "compute; use sdf_direct (the reference) or sdf_density"
+            )
         return self
 
 
@@ -277,7 +291,9 @@ def _read_config_file(path: Path) -> dict:
 def _parse_override(item: str) -> tuple[list[str], Any]:
     key, sep, raw = item.partition("=")
     if not sep or not key.strip():
-        raise ConfigError(f"override {item!r} must look like key.path=value, e.g. tracking.iters=10", source="overrides")
+        raise ConfigError(
+            f"override {item!r} must look like key.path=value, e.g. tracking.iters=10", source="overrides"
+        )
     path = key.strip().split(".")
     try:
         value = yaml.safe_load(raw) if raw.strip() else None
@@ -301,8 +317,10 @@ def _describe(err, system: str) -> tuple[str, str]:
     model = SYSTEMS[system]
     if err["type"] == "extra_forbidden":
         if len(loc) == 1 and system == "explicit" and loc[0] in ImplicitExperiment.model_fields:
-            return loc[0], (f"not a key of the explicit system (field.type: explicit maps with given poses and has "
-                            f"its own mapping and loss keys); remove it. Top-level keys: {', '.join(sorted(model.model_fields))}")
+            return loc[0], (
+                f"not a key of the explicit system (field.type: explicit maps with given poses and has "
+                f"its own mapping and loss keys); remove it. Top-level keys: {', '.join(sorted(model.model_fields))}"
+            )
         return _key_path(model, loc), f"unknown key; {_valid_keys_hint(model, loc[:-1])}"
     return _key_path(model, loc), err["msg"]
 

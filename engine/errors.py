@@ -3,6 +3,7 @@
 They live here, below every module that raises them, so the library, its command line and the service
 all import them from one place that imports nothing of its own.
 """
+
 from __future__ import annotations
 
 

@@ -1,4 +1,5 @@
 """The leaderboard grid: the F x G combinations of the paper's Tables 3 and 4 as validated configs."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -27,7 +28,9 @@ def leaderboard_grid(
     _check_labels("F", fields, [label for label, _ in LEADERBOARD_FIELDS])
     _check_labels("G", renderers, [label for label, _ in LEADERBOARD_RENDERERS])
     return [
-        GridEntry(f_label, g_label, validate_config(resolve_preset(preset, {"field": field, "renderer": renderer}, *layers)))
+        GridEntry(
+            f_label, g_label, validate_config(resolve_preset(preset, {"field": field, "renderer": renderer}, *layers))
+        )
         for g_label, renderer in LEADERBOARD_RENDERERS
         if renderers is None or g_label in renderers
         for f_label, field in LEADERBOARD_FIELDS
@@ -38,4 +41,6 @@ def leaderboard_grid(
 def _check_labels(kind: str, given: list[str] | None, known: list[str]) -> None:
     unknown = [label for label in given or [] if label not in known]
     if unknown:
-        raise ConfigError(f"unknown {kind} label(s) {', '.join(unknown)}; choose from: {' '.join(known)}", source="preset")
+        raise ConfigError(
+            f"unknown {kind} label(s) {', '.join(unknown)}; choose from: {' '.join(known)}", source="preset"
+        )

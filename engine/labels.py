@@ -3,6 +3,7 @@
 One vocabulary for every table this project prints: the CLI's boards, the service's boards and pages,
 and the exports. A config names components by `type`; people read these labels.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -8,6 +8,7 @@ still gets its ATE, and each failure is a line in the log naming its cause.
 
 The files a run leaves are named here (`ARTIFACTS`); the service stores them under these kinds.
 """
+
 from __future__ import annotations
 
 import json
@@ -23,8 +24,13 @@ import torch
 
 from engine.config import ExperimentConfig
 from engine.data.sequence import Sequence
-from engine.metrics.evaluate import (EvalProtocol, TrajectoryScore, load_trajectory_for, score_reconstruction,
-                                    score_trajectory)
+from engine.metrics.evaluate import (
+    EvalProtocol,
+    TrajectoryScore,
+    load_trajectory_for,
+    score_reconstruction,
+    score_trajectory,
+)
 from engine.provenance import collect
 from engine.results import Progress, SequenceResult, SequenceStatus, Stage, summary_dict
 
@@ -94,7 +100,9 @@ def score(
         notes.append("no reconstruction metrics: the run produced no surface")
     else:
         try:
-            metrics.update(score_reconstruction(sequence, mesh, frame_indices, protocol=protocol, n_samples=eval_samples))
+            metrics.update(
+                score_reconstruction(sequence, mesh, frame_indices, protocol=protocol, n_samples=eval_samples)
+            )
         except ValueError as exc:
             notes.append(f"no reconstruction metrics: {exc}")
     return Scores(metrics, notes, scored)
@@ -128,8 +136,15 @@ def run_and_evaluate(
             done = len(result.frame_indices)
             on_progress(Progress(done, done, math.nan, None, Stage.EVALUATING))
         mesh = _trimesh_of(result)
-        scores = score(sequence, result.trajectory, result.frame_indices, mesh,
-                       raw_trajectory=result.raw_trajectory, protocol=protocol, eval_samples=eval_samples)
+        scores = score(
+            sequence,
+            result.trajectory,
+            result.frame_indices,
+            mesh,
+            raw_trajectory=result.raw_trajectory,
+            protocol=protocol,
+            eval_samples=eval_samples,
+        )
         result.metrics = scores.metrics
         result.protocol = protocol
         result.log.extend(scores.notes)
@@ -163,8 +178,14 @@ def evaluate_external(
         files["mesh"] = out_dir / ARTIFACTS["mesh"].filename
         shutil.copyfile(mesh, files["mesh"])
     provenance = collect("cpu", torch.get_num_threads())  # of the evaluation: scoring runs on the CPU
-    summary = summary_dict(sequence=sequence.name, status=SequenceStatus.SUCCEEDED, frames=len(frames),
-                           protocol=protocol, provenance=provenance.model_dump(), **scores.metrics)
+    summary = summary_dict(
+        sequence=sequence.name,
+        status=SequenceStatus.SUCCEEDED,
+        frames=len(frames),
+        protocol=protocol,
+        provenance=provenance.model_dump(),
+        **scores.metrics,
+    )
     files["metrics"] = out_dir / ARTIFACTS["metrics"].filename
     files["metrics"].write_text(json.dumps(summary, indent=2))
     files["log"] = out_dir / ARTIFACTS["log"].filename
@@ -182,15 +203,23 @@ def _trimesh_of(result: SequenceResult):
     return trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), process=False)
 
 
-def _write_trajectory_plot(out_dir: Path, c2w: np.ndarray, frames: np.ndarray, scores: Scores | None) -> dict[str, Path]:
+def _write_trajectory_plot(
+    out_dir: Path, c2w: np.ndarray, frames: np.ndarray, scores: Scores | None
+) -> dict[str, Path]:
     """trajectory_plot.json: the estimate aligned as ATE aligns it, the ground truth and the per-frame error,
     so pages draw the plot without recomputing a metric. Without ground truth: the estimate as it is."""
     path = Path(out_dir) / ARTIFACTS["trajectory_plot"].filename
     scored = scores.trajectory if scores is not None else None
     if scored is None:
         xyz = np.asarray(c2w, dtype=np.float64)[:, :3, 3]
-        plot = {"aligned": False, "frames": _floats(frames), "estimate_aligned": _rows(xyz),
-                "ground_truth": None, "error_cm": None, "ate_cm": None}
+        plot = {
+            "aligned": False,
+            "frames": _floats(frames),
+            "estimate_aligned": _rows(xyz),
+            "ground_truth": None,
+            "error_cm": None,
+            "ate_cm": None,
+        }
     else:
         valid = scored.ate.valid
         plot = {

@@ -4,6 +4,7 @@ A preset is a partial config (a plain dict) applied over the ExperimentConfig de
 data only, and `engine.config.load_config` applies a preset, a file and `--set` overrides on top. Every difference of `quick` from `paper` is listed
 with its reason in docs/protocol.md.
 """
+
 from __future__ import annotations
 
 import copy

@@ -3,6 +3,7 @@
 Stored with every sequence result (metrics.json, the service's database), so timing columns can be
 grouped by hardware and a run can be traced after a metric changes.
 """
+
 from __future__ import annotations
 
 import platform
@@ -48,14 +49,20 @@ def _version(package: str) -> str:
 def _git_commit() -> str:
     """HEAD of the checkout this package runs from; "unknown" for an installed copy or without git."""
     try:
-        inside = subprocess.run(["git", "-C", str(_PACKAGE_DIR), "rev-parse", "--show-toplevel"], capture_output=True,
-                                text=True, timeout=5)
+        inside = subprocess.run(
+            ["git", "-C", str(_PACKAGE_DIR), "rev-parse", "--show-toplevel"], capture_output=True, text=True, timeout=5
+        )
         if inside.returncode != 0 or Path(inside.stdout.strip()) != _PACKAGE_DIR.parent:
             return UNKNOWN  # not this project's own checkout (e.g. site-packages inside another repository)
-        head = subprocess.run(["git", "-C", str(_PACKAGE_DIR), "rev-parse", "HEAD"], capture_output=True, text=True,
-                              timeout=5)
-        dirty = subprocess.run(["git", "-C", str(_PACKAGE_DIR), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5)
+        head = subprocess.run(
+            ["git", "-C", str(_PACKAGE_DIR), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
+        )
+        dirty = subprocess.run(
+            ["git", "-C", str(_PACKAGE_DIR), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
     except (OSError, subprocess.SubprocessError):
         return UNKNOWN
     if head.returncode != 0:

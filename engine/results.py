@@ -3,6 +3,7 @@
 This is the contract between the engine and its callers (the CLI and the worker). Evaluation against
 ground truth (ATE, Acc/Comp) is a separate step in `engine.metrics` and lands in `metrics`.
 """
+
 from __future__ import annotations
 
 import json
@@ -97,22 +98,24 @@ class SequenceResult:
 
     def summary(self) -> dict:
         """The flat JSON written as metrics.json and stored by the service (validated as SequenceSummary)."""
-        return summary_dict(**{
-            "sequence": self.sequence,
-            "status": self.status,
-            "error": self.error,
-            "frames": int(len(self.frame_indices)),
-            "keyframes": len(self.keyframes),
-            **{k: _finite_or_none(v) for k, v in self.metrics.items()},
-            "procedural_psnr": _finite_or_none(self.procedural.get("psnr")),
-            "procedural_depth_l1_cm": _finite_or_none(self.procedural.get("depth_l1_cm")),
-            "heldout_psnr": _finite_or_none(self.heldout.get("psnr")),
-            "heldout_depth_l1_cm": _finite_or_none(self.heldout.get("depth_l1_cm")),
-            **{k: _finite_or_none(v) for k, v in self.timing_summary().items()},
-            "bound": self.bound.tolist(),
-            "protocol": self.protocol,
-            "provenance": None if self.provenance is None else self.provenance.model_dump(),
-        })
+        return summary_dict(
+            **{
+                "sequence": self.sequence,
+                "status": self.status,
+                "error": self.error,
+                "frames": int(len(self.frame_indices)),
+                "keyframes": len(self.keyframes),
+                **{k: _finite_or_none(v) for k, v in self.metrics.items()},
+                "procedural_psnr": _finite_or_none(self.procedural.get("psnr")),
+                "procedural_depth_l1_cm": _finite_or_none(self.procedural.get("depth_l1_cm")),
+                "heldout_psnr": _finite_or_none(self.heldout.get("psnr")),
+                "heldout_depth_l1_cm": _finite_or_none(self.heldout.get("depth_l1_cm")),
+                **{k: _finite_or_none(v) for k, v in self.timing_summary().items()},
+                "bound": self.bound.tolist(),
+                "protocol": self.protocol,
+                "provenance": None if self.provenance is None else self.provenance.model_dump(),
+            }
+        )
 
     def write(self, out_dir: Path) -> dict[str, Path]:
         """Write every artifact into out_dir; returns {kind: path}. The only writer of run outputs."""

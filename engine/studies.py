@@ -7,6 +7,7 @@
   run the full SLAM loop; model size and peak memory beside ATE, PSNR and Depth L1. Each run gets a
   fresh process, so the peak memory (the process's resident set on a CPU) is that run's own.
 """
+
 from __future__ import annotations
 
 import concurrent.futures
@@ -91,7 +92,9 @@ def init_study(sequence: Sequence, base: StudyBase, iters: int, frame: int) -> l
     rows = []
     for field_label, field_type in INIT_FIELDS:
         for structure_label, structure in STRUCTURES:
-            config = base.config({"field": {"type": field_type, "structure": structure}, "mapping": {"first_iters": iters}})
+            config = base.config(
+                {"field": {"type": field_type, "structure": structure}, "mapping": {"first_iters": iters}}
+            )
             assert isinstance(config, ImplicitExperiment)  # every F of Table 2 is one of the loop's
             device = resolve_device(config.device)
             clock = Clock(device)

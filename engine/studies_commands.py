@@ -1,4 +1,5 @@
 """`nerfslam study init | tradeoff`: the paper's initialisation and trade-off studies, printed as tables."""
+
 from __future__ import annotations
 
 import argparse
@@ -15,9 +16,17 @@ def register(sub) -> None:
 
     def common(parser) -> None:
         parser.add_argument("--dataset", type=Path, required=True, help="the sequence folder (any supported format)")
-        parser.add_argument("--preset", choices=presets.names(), help="the config every row starts from (default: paper)")
-        parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                            help="override one key of that config, e.g. --set field.fine_cell_m=0.06 (repeatable)")
+        parser.add_argument(
+            "--preset", choices=presets.names(), help="the config every row starts from (default: paper)"
+        )
+        parser.add_argument(
+            "--set",
+            dest="overrides",
+            action="append",
+            default=[],
+            metavar="KEY=VALUE",
+            help="override one key of that config, e.g. --set field.fine_cell_m=0.06 (repeatable)",
+        )
 
     init = kinds.add_parser("init", help="Table 2: every F x structure fitted to one posed frame")
     common(init)
@@ -27,8 +36,13 @@ def register(sub) -> None:
 
     tradeoff = kinds.add_parser("tradeoff", help="model size and memory vs ATE / PSNR / Depth L1 of the hybrids")
     common(tradeoff)
-    tradeoff.add_argument("--variant", dest="variants", action="append", metavar="TYPE:LEVELSxDIM",
-                          help=f"a hybrid to run, e.g. hash+tri:16x2 (repeatable; default: {', '.join(TRADEOFF_VARIANTS)})")
+    tradeoff.add_argument(
+        "--variant",
+        dest="variants",
+        action="append",
+        metavar="TYPE:LEVELSxDIM",
+        help=f"a hybrid to run, e.g. hash+tri:16x2 (repeatable; default: {', '.join(TRADEOFF_VARIANTS)})",
+    )
     tradeoff.set_defaults(func=run_tradeoff)
 
 

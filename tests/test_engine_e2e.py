@@ -1,4 +1,5 @@
 """The whole SLAM loop on a tiny synthetic sequence, on the CPU (engine.run_sequence and `nerfslam run`)."""
+
 import json
 
 import numpy as np
@@ -42,7 +43,8 @@ def test_tracking_beats_constant_velocity_by_3x(tiny_lab, slam_run):
     gt = sequence.gt_poses[:20]
     tracked = ate(result.trajectory, gt).rmse_cm
     blind = run_sequence(
-        load_config("quick", overrides=[*TINY, *CHEAP, "tracking.enabled=false", "mapping.optimise_poses=false"]), sequence
+        load_config("quick", overrides=[*TINY, *CHEAP, "tracking.enabled=false", "mapping.optimise_poses=false"]),
+        sequence,
     )
     constant_velocity = ate(blind.trajectory, gt).rmse_cm
     assert tracked * 3 <= constant_velocity, (tracked, constant_velocity)
@@ -69,8 +71,14 @@ def test_mapping_from_ground_truth_poses_reproduces_them_exactly(tiny_lab):
 
 @pytest.mark.slow
 def test_huge_learning_rates_diverge_and_still_write(tiny_lab, tmp_path):
-    overrides = [*TINY, "field.lr.grid=1.0", "field.lr.decoder=1.0", "mapping.first_iters=200",
-                 "tracking.lr_rot=1.0", "tracking.lr_trans=1.0"]
+    overrides = [
+        *TINY,
+        "field.lr.grid=1.0",
+        "field.lr.decoder=1.0",
+        "mapping.first_iters=200",
+        "tracking.lr_rot=1.0",
+        "tracking.lr_trans=1.0",
+    ]
     result = run_sequence(load_config("quick", overrides=overrides), open_sequence(tiny_lab))
     # an exploding loss or a camera thrown off by the tracker, whichever comes first: both name their limit
     assert result.status == "diverged" and "divergence." in result.error
@@ -95,23 +103,59 @@ def test_should_stop_cancels_between_frames(tiny_lab):
 @pytest.mark.slow
 def test_cli_run_writes_every_artifact_and_maps_from_a_trajectory_file(tiny_lab, tmp_path, capsys):
     # enough initialisation for a surface to mesh and evaluate; little tracking
-    sets = [arg for item in [*TINY, "mapping.first_iters=30", "mapping.iters=3", "tracking.iters=2"] for arg in ("--set", item)]
+    sets = [
+        arg
+        for item in [*TINY, "mapping.first_iters=30", "mapping.iters=3", "tracking.iters=2"]
+        for arg in ("--set", item)
+    ]
     out = tmp_path / "run"
     code = main(["run", "--preset", "quick", *sets, "--dataset", str(tiny_lab), "--out", str(out)])
     assert code == 0
-    for name in ("trajectory.txt", "traj.txt", "trajectory_raw.txt", "metrics.json", "curves.json", "config.json", "mesh.ply"):
+    for name in (
+        "trajectory.txt",
+        "traj.txt",
+        "trajectory_raw.txt",
+        "metrics.json",
+        "curves.json",
+        "config.json",
+        "mesh.ply",
+    ):
         assert (out / name).is_file(), name
     metrics = json.loads((out / "metrics.json").read_text())
-    for key in ("ate_cm", "ate_raw_cm", "acc_cm", "comp_cm", "comp_ratio", "procedural_psnr", "heldout_psnr",
-                "tracking_ms", "mapping_ms", "total_s", "model_mb", "peak_memory_mb"):
+    for key in (
+        "ate_cm",
+        "ate_raw_cm",
+        "acc_cm",
+        "comp_cm",
+        "comp_ratio",
+        "procedural_psnr",
+        "heldout_psnr",
+        "tracking_ms",
+        "mapping_ms",
+        "total_s",
+        "model_mb",
+        "peak_memory_mb",
+    ):
         assert metrics[key] is not None, key
     # the same output folder is refused: nothing stored is overwritten
     assert main(["run", "--preset", "quick", *sets, "--dataset", str(tiny_lab), "--out", str(out)]) == 2
     assert "already holds a run" in capsys.readouterr().err
     # mapping from the trajectory just written reproduces it (up to the file's 9 decimals)
     mapped = tmp_path / "mapped"
-    code = main(["run", "--preset", "quick", *sets, "--dataset", str(tiny_lab), "--out", str(mapped),
-                 "--poses", str(out / "trajectory.txt")])
+    code = main(
+        [
+            "run",
+            "--preset",
+            "quick",
+            *sets,
+            "--dataset",
+            str(tiny_lab),
+            "--out",
+            str(mapped),
+            "--poses",
+            str(out / "trajectory.txt"),
+        ]
+    )
     assert code == 0
     from engine.metrics.trajectory import read_trajectory
 
@@ -121,7 +165,9 @@ def test_cli_run_writes_every_artifact_and_maps_from_a_trajectory_file(tiny_lab,
 
 
 def test_cli_bad_config_exits_2_naming_the_key(tiny_lab, tmp_path, capsys):
-    code = main(["run", "--preset", "quick", "--set", "tracking.itres=3", "--dataset", str(tiny_lab), "--out", str(tmp_path)])
+    code = main(
+        ["run", "--preset", "quick", "--set", "tracking.itres=3", "--dataset", str(tiny_lab), "--out", str(tmp_path)]
+    )
     assert code == 2
     assert "tracking.itres: unknown key" in capsys.readouterr().err
     assert not (tmp_path / "metrics.json").exists()

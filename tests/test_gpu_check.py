@@ -1,4 +1,5 @@
 """bench/gpu_check.sh: valid shell, and bad options are refused before anything is installed or run."""
+
 import subprocess
 from pathlib import Path
 

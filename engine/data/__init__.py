@@ -1,4 +1,5 @@
 """RGB-D sequences: one reader per on-disk format, all producing `Sequence` in the internal OpenGL convention."""
+
 from __future__ import annotations
 
 import inspect
@@ -7,8 +8,16 @@ from pathlib import Path
 
 from engine.data.sequence import DatasetError, Frame, Intrinsics, Sequence
 
-__all__ = ["DatasetError", "Frame", "Intrinsics", "Sequence", "FORMATS", "detect_format", "find_sequences",
-           "open_sequence"]
+__all__ = [
+    "DatasetError",
+    "Frame",
+    "Intrinsics",
+    "Sequence",
+    "FORMATS",
+    "detect_format",
+    "find_sequences",
+    "open_sequence",
+]
 
 FORMATS = ("replica", "neuralrgbd", "scannet", "tum")
 
@@ -39,7 +48,10 @@ def open_sequence(path: Path, format: str | None = None, **options) -> Sequence:
     from engine.data.tum import open_tum
 
     readers: dict[str, Callable[..., Sequence]] = {
-        "replica": open_replica, "neuralrgbd": open_neuralrgbd, "scannet": open_scannet, "tum": open_tum,
+        "replica": open_replica,
+        "neuralrgbd": open_neuralrgbd,
+        "scannet": open_scannet,
+        "tum": open_tum,
     }
     path = Path(path)
     if not path.is_dir():

@@ -4,6 +4,7 @@ Readers use the 'benchmark' source: the CVPR 2024 benchmark's own configs where 
 boxes differ from Co-SLAM's and set the reference implementation's grid sizes, so its published numbers),
 Co-SLAM's everywhere else (docs/protocol.md, "published scene bounds").
 """
+
 from __future__ import annotations
 
 import json
@@ -32,8 +33,7 @@ def canonical_scene_name(format: str, scene_name: str) -> str | None:
     return entry["aliases"].get(scene_name)
 
 
-def published_bound(format: str, scene_name: str, kind: str = "bound",
-                    source: str = "benchmark") -> np.ndarray | None:
+def published_bound(format: str, scene_name: str, kind: str = "bound", source: str = "benchmark") -> np.ndarray | None:
     """[3, 2] float64 box [[x_min, x_max], [y_min, y_max], [z_min, z_max]] in metres, or None if unpublished.
 
     `kind` is 'bound' (the box that normalises coordinates) or 'marching_cubes_bound' (mesh extraction);

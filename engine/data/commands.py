@@ -1,4 +1,5 @@
 """`nerfslam datasets fetch | verify | synth` (see engine/cli.py for the command contract)."""
+
 from __future__ import annotations
 
 import argparse
@@ -26,16 +27,22 @@ def register(sub) -> None:
 
     fetch = commands.add_parser("fetch", help="download, unpack and verify an official dataset")
     fetch.add_argument("dataset", choices=FETCHABLE)
-    fetch.add_argument("--dest", type=Path, default=Path("datasets"),
-                       help="folder to unpack into, as <dest>/<dataset>/ (default: ./datasets)")
-    fetch.add_argument("--mirror", default=None,
-                       help="base URL replacing the official hosts (default: $NERFSLAM_DATASET_MIRROR)")
+    fetch.add_argument(
+        "--dest",
+        type=Path,
+        default=Path("datasets"),
+        help="folder to unpack into, as <dest>/<dataset>/ (default: ./datasets)",
+    )
+    fetch.add_argument(
+        "--mirror", default=None, help="base URL replacing the official hosts (default: $NERFSLAM_DATASET_MIRROR)"
+    )
     fetch.set_defaults(func=run_fetch)
 
     verify = commands.add_parser("verify", help="check a sequence folder or a dataset root holding several")
     verify.add_argument("dir", type=Path)
-    verify.add_argument("--all-frames", action="store_true",
-                        help="read every frame (default: the first and the last of each sequence)")
+    verify.add_argument(
+        "--all-frames", action="store_true", help="read every frame (default: the first and the last of each sequence)"
+    )
     verify.set_defaults(func=run_verify)
 
     synth = commands.add_parser("synth", help="generate a synthetic indoor scene in a real format")
@@ -68,11 +75,12 @@ def _image_size(text: str) -> tuple[int, int]:
 def describe(sequence: Sequence) -> str:
     """One line: name, format, frames, valid poses, image size, intrinsics and bound."""
     k = sequence.intrinsics
-    bound = ("none published" if sequence.bound is None else
-             " ".join(f"[{lo:g},{hi:g}]" for lo, hi in sequence.bound))
-    return (f"{sequence.name}: format {sequence.format}, {len(sequence)} frames, "
-            f"{int(sequence.valid.sum())} valid poses, {k.width}x{k.height}, "
-            f"fx {k.fx:g} fy {k.fy:g} cx {k.cx:g} cy {k.cy:g}, bound {bound}")
+    bound = "none published" if sequence.bound is None else " ".join(f"[{lo:g},{hi:g}]" for lo, hi in sequence.bound)
+    return (
+        f"{sequence.name}: format {sequence.format}, {len(sequence)} frames, "
+        f"{int(sequence.valid.sum())} valid poses, {k.width}x{k.height}, "
+        f"fx {k.fx:g} fy {k.fy:g} cx {k.cx:g} cy {k.cy:g}, bound {bound}"
+    )
 
 
 def run_verify(args) -> int:
@@ -80,8 +88,10 @@ def run_verify(args) -> int:
 
     paths = find_sequences(args.dir)
     if not paths:
-        raise DatasetError(f"{args.dir}: no sequence layout found here or below (Replica results/ + traj.txt, "
-                           "NeuralRGBD images/ + poses.txt, ScanNet color/ + pose/, TUM rgb.txt + depth.txt)")
+        raise DatasetError(
+            f"{args.dir}: no sequence layout found here or below (Replica results/ + traj.txt, "
+            "NeuralRGBD images/ + poses.txt, ScanNet color/ + pose/, TUM rgb.txt + depth.txt)"
+        )
     failures = 0
     for path in paths:
         try:
@@ -116,8 +126,15 @@ def run_synth(args) -> int:
 
     width, height = args.size
     try:
-        path = generate_scene(out=args.out, kind=args.kind, frames=args.frames, width=width, height=height,
-                              seed=args.seed, fmt=args.format)
+        path = generate_scene(
+            out=args.out,
+            kind=args.kind,
+            frames=args.frames,
+            width=width,
+            height=height,
+            seed=args.seed,
+            fmt=args.format,
+        )
     except ValueError as exc:  # the generator's word for a bad request, e.g. output that already exists
         raise UserError(str(exc)) from exc
     print(f"wrote {path}")

@@ -4,6 +4,7 @@ Downloads resume: bytes land in `<dest>/.downloads/<archive>.part` and a rerun a
 (HTTP Range). Size and sha256 are checked where they are known. The base URL of every dataset can be
 replaced by a mirror (`--mirror` or NERFSLAM_DATASET_MIRROR) holding the same relative paths.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -49,11 +50,14 @@ class DatasetSource:
 SOURCES = {
     "replica": DatasetSource("https://cvg-data.inf.ethz.ch/nice-slam/data/", (Archive("Replica.zip"),)),
     "neuralrgbd": DatasetSource("http://kaldir.vc.in.tum.de/neural_rgbd/", (Archive("neural_rgbd_data.zip"),)),
-    "tum": DatasetSource("https://cvg.cit.tum.de/rgbd/dataset/", (
-        Archive("freiburg1/rgbd_dataset_freiburg1_desk.tgz"),
-        Archive("freiburg2/rgbd_dataset_freiburg2_xyz.tgz"),
-        Archive("freiburg3/rgbd_dataset_freiburg3_long_office_household.tgz"),
-    )),
+    "tum": DatasetSource(
+        "https://cvg.cit.tum.de/rgbd/dataset/",
+        (
+            Archive("freiburg1/rgbd_dataset_freiburg1_desk.tgz"),
+            Archive("freiburg2/rgbd_dataset_freiburg2_xyz.tgz"),
+            Archive("freiburg3/rgbd_dataset_freiburg3_long_office_household.tgz"),
+        ),
+    ),
 }
 
 SCANNET_INSTRUCTIONS = """\
@@ -78,8 +82,7 @@ def archive_url(source: DatasetSource, archive: Archive, mirror: str | None = No
     return base.rstrip("/") + "/" + archive.path
 
 
-def download(url: str, target: Path, size: int | None = None, sha256: str | None = None,
-             progress: bool = True) -> Path:
+def download(url: str, target: Path, size: int | None = None, sha256: str | None = None, progress: bool = True) -> Path:
     """Download `url` to `target`, resuming from `target.part`; check size and sha256 when given.
 
     An interrupted transfer keeps the .part file and raises a DatasetError saying to run again. A file
@@ -101,28 +104,30 @@ def download(url: str, target: Path, size: int | None = None, sha256: str | None
         raise DatasetError(f"{url}: cannot connect ({exc}); check the network or the mirror URL") from exc
     if response is not None:
         with response:
-            resumed = response.status == 206 and response.headers.get("Content-Range", "").startswith(
-                f"bytes {have}-")
+            resumed = response.status == 206 and response.headers.get("Content-Range", "").startswith(f"bytes {have}-")
             if have and not resumed:  # the server ignored the Range header: start again
                 have = 0
             remaining = response.headers.get("Content-Length")
             total = have + int(remaining) if remaining is not None else size
-            written = _copy(response, part, append=have > 0, initial=have, total=total, desc=target.name,
-                            progress=progress)
+            written = _copy(
+                response, part, append=have > 0, initial=have, total=total, desc=target.name, progress=progress
+            )
         if remaining is not None and written < int(remaining):
-            raise DatasetError(f"{url}: download interrupted after {have + written} of {total} bytes; "
-                               f"run the same command again to resume from {part}")
+            raise DatasetError(
+                f"{url}: download interrupted after {have + written} of {total} bytes; "
+                f"run the same command again to resume from {part}"
+            )
     _check(part, target, size, sha256)
     part.replace(target)
     return target
 
 
-def _copy(response, part: Path, append: bool, initial: int, total: int | None, desc: str,
-          progress: bool) -> int:
+def _copy(response, part: Path, append: bool, initial: int, total: int | None, desc: str, progress: bool) -> int:
     written = 0
-    with open(part, "ab" if append else "wb") as out, tqdm(total=total, initial=initial, unit="B",
-                                                            unit_scale=True, desc=desc,
-                                                            disable=not progress) as bar:
+    with (
+        open(part, "ab" if append else "wb") as out,
+        tqdm(total=total, initial=initial, unit="B", unit_scale=True, desc=desc, disable=not progress) as bar,
+    ):
         while True:
             try:
                 chunk = response.read(CHUNK)
@@ -151,8 +156,10 @@ def _check(part: Path, target: Path, size: int | None, sha256: str | None) -> No
     if problem:
         bad = target.with_name(target.name + ".bad")
         part.replace(bad)
-        raise DatasetError(f"downloaded {target.name} {problem}; moved it to {bad}. Run again to download it "
-                           "afresh, or check the mirror")
+        raise DatasetError(
+            f"downloaded {target.name} {problem}; moved it to {bad}. Run again to download it "
+            "afresh, or check the mirror"
+        )
 
 
 def unpack(archive: Path, into: Path) -> None:
@@ -175,8 +182,9 @@ def unpack(archive: Path, into: Path) -> None:
         raise DatasetError(f"{archive}: corrupt archive ({exc}); delete it and fetch again") from exc
 
 
-def fetch(dataset: str, dest: Path, mirror: str | None = None, progress: bool = True,
-          source: DatasetSource | None = None) -> list[Sequence]:
+def fetch(
+    dataset: str, dest: Path, mirror: str | None = None, progress: bool = True, source: DatasetSource | None = None
+) -> list[Sequence]:
     """Download, check and unpack every archive of `dataset` into `<dest>/<dataset>/`, then open every
     sequence found there with its reader. Finished archives are skipped on a rerun. `source` replaces the
     built-in table (tests serve their own archives). Returns the opened sequences."""
@@ -191,8 +199,9 @@ def fetch(dataset: str, dest: Path, mirror: str | None = None, progress: bool = 
         done_marker = into / f".unpacked-{archive.filename}"
         if done_marker.is_file():
             continue
-        path = download(archive_url(source, archive, mirror), downloads / archive.filename, archive.size,
-                        archive.sha256, progress)
+        path = download(
+            archive_url(source, archive, mirror), downloads / archive.filename, archive.size, archive.sha256, progress
+        )
         unpack(path, into)
         done_marker.touch()
         path.unlink()  # the unpacked copy is what we keep; the archive would double the disk use

@@ -3,6 +3,7 @@
 Readers raise `DatasetError` naming the file; writers raise `ValueError` for arrays of the wrong shape.
 Resizing and remapping are done in NumPy/SciPy so that OpenCV is not a dependency.
 """
+
 from __future__ import annotations
 
 import re
@@ -240,8 +241,12 @@ class Remap:
         wr, wc = source[0] - r0, source[1] - c0
         self.size, self.out_shape = (height, width), source.shape[1:]
         indices, weights = [], []
-        for dr, dc, weight in ((0, 0, (1 - wr) * (1 - wc)), (0, 1, (1 - wr) * wc), (1, 0, wr * (1 - wc)),
-                               (1, 1, wr * wc)):
+        for dr, dc, weight in (
+            (0, 0, (1 - wr) * (1 - wc)),
+            (0, 1, (1 - wr) * wc),
+            (1, 0, wr * (1 - wc)),
+            (1, 1, wr * wc),
+        ):
             r, c = r0 + dr, c0 + dc
             inside = (r >= 0) & (r < height) & (c >= 0) & (c < width)
             indices.append((np.clip(r, 0, height - 1) * width + np.clip(c, 0, width - 1)).ravel())
@@ -272,16 +277,16 @@ class ImageSequence(Sequence):
 
     def frame(self, i: int) -> Frame:
         rgb = self._checked(read_rgb(self.rgb_paths[i]), self.rgb_paths[i], self.rgb_size, "colour")
-        depth = self._checked(read_depth(self.depth_paths[i], self.depth_scale), self.depth_paths[i],
-                              self.depth_size, "depth")
+        depth = self._checked(
+            read_depth(self.depth_paths[i], self.depth_scale), self.depth_paths[i], self.depth_size, "depth"
+        )
         clean = None
         if self.clean_depth_paths is not None:
             path = self.clean_depth_paths[i]
             clean = self._checked(read_depth(path, self.depth_scale), path, self.depth_size, "depth")
         rgb, depth, clean = self.prepare(rgb, depth, clean)
         timestamp = None if self.timestamps is None else float(self.timestamps[i])
-        return Frame(index=i, rgb=rgb, depth=depth, c2w=self.pose_or_none(i), clean_depth=clean,
-                     timestamp=timestamp)
+        return Frame(index=i, rgb=rgb, depth=depth, c2w=self.pose_or_none(i), clean_depth=clean, timestamp=timestamp)
 
     def prepare(self, rgb: np.ndarray, depth: np.ndarray, clean: np.ndarray | None):
         """Turn the file images into the frame the engine sees (identity here)."""

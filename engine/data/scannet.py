@@ -8,6 +8,7 @@
 Files are ordered by the integer value of their basename. NICE-SLAM's `<scene>/frames/...` layout is also
 accepted. `crop_edge` pixels (10 by default, as Co-SLAM) are cut from every side and cx, cy shift by it.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -16,8 +17,18 @@ from pathlib import Path
 import numpy as np
 
 from engine.data.bounds import published_bound
-from engine.data.io import (DEPTH_SCALE, ImageSequence, check_counts, image_size, integer_stem, invalid_to_nan,
-                            listing, read_matrix_file, require_dir, resize_bilinear)
+from engine.data.io import (
+    DEPTH_SCALE,
+    ImageSequence,
+    check_counts,
+    image_size,
+    integer_stem,
+    invalid_to_nan,
+    listing,
+    read_matrix_file,
+    require_dir,
+    resize_bilinear,
+)
 from engine.data.sequence import DatasetError, Intrinsics, opencv_to_opengl
 
 DEFAULT_CROP_EDGE = 10
@@ -34,24 +45,31 @@ class ScanNetSequence(ImageSequence):
         if rgb.shape[:2] != (height, width):
             rgb = resize_bilinear(rgb, height, width)
         c = self.crop_edge
-        return rgb[c:height - c, c:width - c], depth[c:height - c, c:width - c], clean
+        return rgb[c : height - c, c : width - c], depth[c : height - c, c : width - c], clean
 
 
 def open_scannet(scene_dir: Path, crop_edge: int = DEFAULT_CROP_EDGE) -> ScanNetSequence:
     """Open one exported ScanNet scene (lazy frames; poses read now and converted to OpenGL)."""
     scene_dir = Path(scene_dir)
     base = scene_dir / "frames" if (scene_dir / "frames" / "color").is_dir() else scene_dir
-    folders = {name: require_dir(base / name, f"{name}/ from the SensReader export") for name in
-               ("color", "depth", "pose")}
+    folders = {
+        name: require_dir(base / name, f"{name}/ from the SensReader export") for name in ("color", "depth", "pose")
+    }
     rgb_paths = listing(folders["color"], "*.jpg", integer_stem)
     depth_paths = listing(folders["depth"], "*.png", integer_stem)
     pose_paths = listing(folders["pose"], "*.txt", integer_stem)
-    check_counts({str(folders[name]): len(paths) for name, paths in
-                  (("color", rgb_paths), ("depth", depth_paths), ("pose", pose_paths))})
+    check_counts(
+        {
+            str(folders[name]): len(paths)
+            for name, paths in (("color", rgb_paths), ("depth", depth_paths), ("pose", pose_paths))
+        }
+    )
     for rgb, depth, pose in zip(rgb_paths, depth_paths, pose_paths):
         if not integer_stem(rgb) == integer_stem(depth) == integer_stem(pose):
-            raise DatasetError(f"frame numbers do not line up: {rgb}, {depth} and {pose} are at the same "
-                               "position; every frame needs color/<i>.jpg, depth/<i>.png and pose/<i>.txt")
+            raise DatasetError(
+                f"frame numbers do not line up: {rgb}, {depth} and {pose} are at the same "
+                "position; every frame needs color/<i>.jpg, depth/<i>.png and pose/<i>.txt"
+            )
     gt_poses = opencv_to_opengl(invalid_to_nan(np.stack([read_matrix_file(p) for p in pose_paths])))
 
     k_path = base / "intrinsic" / "intrinsic_depth.txt"
@@ -60,14 +78,30 @@ def open_scannet(scene_dir: Path, crop_edge: int = DEFAULT_CROP_EDGE) -> ScanNet
         raise DatasetError(f"{k_path}: expected a camera matrix with positive focal lengths, got {k[:3, :3].tolist()}")
     height, width = image_size(depth_paths[0])
     if not 0 <= crop_edge < min(height, width) / 2:
-        raise DatasetError(f"crop_edge {crop_edge} must be >= 0 and leave pixels of the {width}x{height} depth "
-                           f"images in {folders['depth']}")
-    intrinsics = Intrinsics(width=width - 2 * crop_edge, height=height - 2 * crop_edge, fx=float(k[0, 0]),
-                            fy=float(k[1, 1]), cx=float(k[0, 2]) - crop_edge, cy=float(k[1, 2]) - crop_edge)
+        raise DatasetError(
+            f"crop_edge {crop_edge} must be >= 0 and leave pixels of the {width}x{height} depth "
+            f"images in {folders['depth']}"
+        )
+    intrinsics = Intrinsics(
+        width=width - 2 * crop_edge,
+        height=height - 2 * crop_edge,
+        fx=float(k[0, 0]),
+        fy=float(k[1, 1]),
+        cx=float(k[0, 2]) - crop_edge,
+        cy=float(k[1, 2]) - crop_edge,
+    )
     return ScanNetSequence(
-        name=scene_dir.name, format="scannet", root=scene_dir, intrinsics=intrinsics, gt_poses=gt_poses,
-        bound=published_bound("scannet", scene_dir.name), depth_scale=DEPTH_SCALE["scannet"],
+        name=scene_dir.name,
+        format="scannet",
+        root=scene_dir,
+        intrinsics=intrinsics,
+        gt_poses=gt_poses,
+        bound=published_bound("scannet", scene_dir.name),
+        depth_scale=DEPTH_SCALE["scannet"],
         extra={"marching_cubes_bound": published_bound("scannet", scene_dir.name, "marching_cubes_bound")},
-        rgb_paths=rgb_paths, depth_paths=depth_paths, rgb_size=image_size(rgb_paths[0]),
-        depth_size=(height, width), crop_edge=crop_edge,
+        rgb_paths=rgb_paths,
+        depth_paths=depth_paths,
+        rgb_size=image_size(rgb_paths[0]),
+        depth_size=(height, width),
+        crop_edge=crop_edge,
     )

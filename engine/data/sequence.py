@@ -5,6 +5,7 @@ OpenGL convention (camera looks along -z, y up, x right), world units metres. Th
 integer pixel (u = column, v = row) is ((u - cx)/fx, -(v - cy)/fy, -1), so a sample at parameter z lies at
 z-depth z. Readers of OpenCV-convention poses (Replica, ScanNet, TUM) negate columns 1 and 2 of c2w.
 """
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod

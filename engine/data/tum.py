@@ -8,6 +8,7 @@
 Frames are the colour images that have a depth image and a ground-truth pose within `max_dt`, thinned to
 at most `frame_rate` per second. Poses stay in the motion-capture world frame (Co-SLAM; no re-basing).
 """
+
 from __future__ import annotations
 
 import re
@@ -18,8 +19,18 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from engine.data.bounds import published_bound
-from engine.data.io import (DEPTH_SCALE, ImageSequence, Remap, content_lines, image_size, read_float_rows,
-                            require_file, resize_bilinear, resize_nearest, undistortion_map)
+from engine.data.io import (
+    DEPTH_SCALE,
+    ImageSequence,
+    Remap,
+    content_lines,
+    image_size,
+    read_float_rows,
+    require_file,
+    resize_bilinear,
+    resize_nearest,
+    undistortion_map,
+)
 from engine.data.sequence import DatasetError, Intrinsics, opencv_to_opengl
 
 # TUM-published colour cameras; distortion in OpenCV order k1 k2 p1 p2 k3 (fr3 images need none).
@@ -51,8 +62,9 @@ def read_file_list(path: Path) -> tuple[np.ndarray, list[Path]]:
                 raise ValueError
             times.append(float(parts[0]))
         except ValueError:
-            raise DatasetError(f"{path}, line {number}: expected 'timestamp relative/path', got '{text[:80]}'"
-                               ) from None
+            raise DatasetError(
+                f"{path}, line {number}: expected 'timestamp relative/path', got '{text[:80]}'"
+            ) from None
         files.append(path.parent / parts[1])
     return _increasing(np.array(times), path), files
 
@@ -93,8 +105,13 @@ def nearest(sorted_times: np.ndarray, queries: np.ndarray) -> np.ndarray:
     return np.where(take_lower, lower, upper)
 
 
-def associate(rgb_times: np.ndarray, depth_times: np.ndarray, gt_times: np.ndarray,
-              max_dt: float = MAX_DT, frame_rate: float = FRAME_RATE) -> np.ndarray:
+def associate(
+    rgb_times: np.ndarray,
+    depth_times: np.ndarray,
+    gt_times: np.ndarray,
+    max_dt: float = MAX_DT,
+    frame_rate: float = FRAME_RATE,
+) -> np.ndarray:
     """[M, 3] (rgb, depth, gt) indices: for each colour time the nearest depth and ground-truth entries,
     kept when both are strictly closer than `max_dt`; then a kept frame must come more than 1/frame_rate s
     after the previous kept one (the de-duplication of the reference implementation's loaders)."""
@@ -125,12 +142,18 @@ class TumSequence(ImageSequence):
             depth = resize_nearest(depth, *self.crop_size)
         c = self.crop_edge
         height, width = depth.shape
-        return rgb[c:height - c, c:width - c], depth[c:height - c, c:width - c], clean
+        return rgb[c : height - c, c : width - c], depth[c : height - c, c : width - c], clean
 
 
-def open_tum(seq_dir: Path, intrinsics: Intrinsics | None = None, distortion: tuple[float, ...] | None = None,
-             max_dt: float = MAX_DT, frame_rate: float = FRAME_RATE,
-             crop_size: tuple[int, int] | None = CROP_SIZE, crop_edge: int = CROP_EDGE) -> TumSequence:
+def open_tum(
+    seq_dir: Path,
+    intrinsics: Intrinsics | None = None,
+    distortion: tuple[float, ...] | None = None,
+    max_dt: float = MAX_DT,
+    frame_rate: float = FRAME_RATE,
+    crop_size: tuple[int, int] | None = CROP_SIZE,
+    crop_edge: int = CROP_EDGE,
+) -> TumSequence:
     """Open one TUM RGB-D sequence folder (lazy frames; poses read now and converted to OpenGL).
 
     Camera: by default the TUM-published intrinsics and distortion of fr1/fr2/fr3, detected from the folder
@@ -145,8 +168,10 @@ def open_tum(seq_dir: Path, intrinsics: Intrinsics | None = None, distortion: tu
     if intrinsics is None:
         camera = detect_camera(seq_dir.name)
         if camera is None:
-            raise DatasetError(f"{seq_dir}: cannot tell the TUM camera (freiburg1/2/3) from the folder name; "
-                               "rename it as rgbd_dataset_freiburgN_... or pass intrinsics (and distortion)")
+            raise DatasetError(
+                f"{seq_dir}: cannot tell the TUM camera (freiburg1/2/3) from the folder name; "
+                "rename it as rgbd_dataset_freiburgN_... or pass intrinsics (and distortion)"
+            )
         intrinsics, published_distortion = CAMERAS[camera]
         distortion = published_distortion if distortion is None else distortion
     distortion = tuple(distortion or ())
@@ -159,31 +184,55 @@ def open_tum(seq_dir: Path, intrinsics: Intrinsics | None = None, distortion: tu
     gt_times, gt_c2w = read_groundtruth(gt_file)
     pairs = associate(rgb_times, depth_times, gt_times, max_dt, frame_rate)
     if len(pairs) == 0:
-        raise DatasetError(f"{seq_dir}: no colour image in rgb.txt has a depth image in depth.txt and a pose in "
-                           f"{gt_file.name} within {max_dt} s; check that the three files belong together")
+        raise DatasetError(
+            f"{seq_dir}: no colour image in rgb.txt has a depth image in depth.txt and a pose in "
+            f"{gt_file.name} within {max_dt} s; check that the three files belong together"
+        )
 
     raw_size = (intrinsics.height, intrinsics.width)
     for path in (rgb_files[pairs[0, 0]], depth_files[pairs[0, 1]]):
         if image_size(path) != raw_size:
             h, w = image_size(path)
-            raise DatasetError(f"{path}: image is {w}x{h} (WxH) but the camera intrinsics are for "
-                               f"{intrinsics.width}x{intrinsics.height}; pass the intrinsics of this recording")
+            raise DatasetError(
+                f"{path}: image is {w}x{h} (WxH) but the camera intrinsics are for "
+                f"{intrinsics.width}x{intrinsics.height}; pass the intrinsics of this recording"
+            )
     height, width = crop_size if crop_size is not None else raw_size
     if not 0 <= crop_edge < min(height, width) / 2:
         raise DatasetError(f"crop_edge {crop_edge} must be >= 0 and leave pixels of the {width}x{height} images")
     sx, sy = width / intrinsics.width, height / intrinsics.height
-    effective = Intrinsics(width=width - 2 * crop_edge, height=height - 2 * crop_edge, fx=intrinsics.fx * sx,
-                           fy=intrinsics.fy * sy, cx=intrinsics.cx * sx - crop_edge,
-                           cy=intrinsics.cy * sy - crop_edge)
-    undistort = (Remap(undistortion_map(intrinsics.matrix(), np.array(distortion), *raw_size), *raw_size)
-                 if any(distortion) else None)
+    effective = Intrinsics(
+        width=width - 2 * crop_edge,
+        height=height - 2 * crop_edge,
+        fx=intrinsics.fx * sx,
+        fy=intrinsics.fy * sy,
+        cx=intrinsics.cx * sx - crop_edge,
+        cy=intrinsics.cy * sy - crop_edge,
+    )
+    undistort = (
+        Remap(undistortion_map(intrinsics.matrix(), np.array(distortion), *raw_size), *raw_size)
+        if any(distortion)
+        else None
+    )
     return TumSequence(
-        name=seq_dir.name, format="tum", root=seq_dir, intrinsics=effective, gt_poses=gt_c2w[pairs[:, 2]],
-        bound=published_bound("tum", seq_dir.name), timestamps=rgb_times[pairs[:, 0]],
+        name=seq_dir.name,
+        format="tum",
+        root=seq_dir,
+        intrinsics=effective,
+        gt_poses=gt_c2w[pairs[:, 2]],
+        bound=published_bound("tum", seq_dir.name),
+        timestamps=rgb_times[pairs[:, 0]],
         depth_scale=DEPTH_SCALE["tum"],
-        extra={"marching_cubes_bound": published_bound("tum", seq_dir.name, "marching_cubes_bound"),
-               "camera": intrinsics, "distortion": distortion},
-        rgb_paths=[rgb_files[i] for i in pairs[:, 0]], depth_paths=[depth_files[i] for i in pairs[:, 1]],
-        rgb_size=raw_size, depth_size=raw_size, undistort=undistort, crop_size=crop_size,
+        extra={
+            "marching_cubes_bound": published_bound("tum", seq_dir.name, "marching_cubes_bound"),
+            "camera": intrinsics,
+            "distortion": distortion,
+        },
+        rgb_paths=[rgb_files[i] for i in pairs[:, 0]],
+        depth_paths=[depth_files[i] for i in pairs[:, 1]],
+        rgb_size=raw_size,
+        depth_size=raw_size,
+        undistort=undistort,
+        crop_size=crop_size,
         crop_edge=crop_edge,
     )

@@ -4,6 +4,7 @@ Inputs are in the internal convention of `engine.data.sequence`: colour [H, W, 3
 depth [H, W] metres (0, NaN, inf = no measurement), c2w [N, 4, 4] OpenGL camera-to-world (NaN or inf =
 no ground truth). Depth PNGs are uint16 `round(depth * scale)` clipped to 65535, 0 = invalid.
 """
+
 from __future__ import annotations
 
 import json
@@ -18,8 +19,15 @@ from engine.data.io import DEPTH_SCALE, invalid_to_nan, write_depth, write_matri
 from engine.data.sequence import Intrinsics, opencv_to_opengl
 
 
-def write_replica(root: Path, scene: str, rgbs: ArraySequence[np.ndarray], depths: ArraySequence[np.ndarray],
-                  c2ws: np.ndarray, intrinsics: Intrinsics, mesh_path: Path | None = None) -> Path:
+def write_replica(
+    root: Path,
+    scene: str,
+    rgbs: ArraySequence[np.ndarray],
+    depths: ArraySequence[np.ndarray],
+    c2ws: np.ndarray,
+    intrinsics: Intrinsics,
+    mesh_path: Path | None = None,
+) -> Path:
     """Write `<root>/<scene>/results/frame%06d.jpg, depth%06d.png`, `traj.txt` (OpenCV, 16 floats per line),
     `<root>/cam_params.json` and (optionally) the mesh as `<root>/<scene>_mesh.ply`. Returns the scene dir.
 
@@ -28,8 +36,15 @@ def write_replica(root: Path, scene: str, rgbs: ArraySequence[np.ndarray], depth
     c2ws = _check_frames(rgbs, depths, c2ws, intrinsics)
     root = Path(root)
     params_path = root / "cam_params.json"
-    camera = {"w": intrinsics.width, "h": intrinsics.height, "fx": intrinsics.fx, "fy": intrinsics.fy,
-              "cx": intrinsics.cx, "cy": intrinsics.cy, "scale": DEPTH_SCALE["replica"]}
+    camera = {
+        "w": intrinsics.width,
+        "h": intrinsics.height,
+        "fx": intrinsics.fx,
+        "fy": intrinsics.fy,
+        "cx": intrinsics.cx,
+        "cy": intrinsics.cy,
+        "scale": DEPTH_SCALE["replica"],
+    }
     if params_path.is_file() and json.loads(params_path.read_text()).get("camera") != camera:
         raise ValueError(f"{params_path} holds other intrinsics than this scene's; write it under another root")
     scene_dir = root / scene
@@ -45,9 +60,15 @@ def write_replica(root: Path, scene: str, rgbs: ArraySequence[np.ndarray], depth
     return scene_dir
 
 
-def write_neuralrgbd(scene_dir: Path, rgbs: ArraySequence[np.ndarray], depths: ArraySequence[np.ndarray],
-                     c2ws: np.ndarray, intrinsics: Intrinsics,
-                     clean_depths: ArraySequence[np.ndarray] | None = None, mesh_path: Path | None = None) -> Path:
+def write_neuralrgbd(
+    scene_dir: Path,
+    rgbs: ArraySequence[np.ndarray],
+    depths: ArraySequence[np.ndarray],
+    c2ws: np.ndarray,
+    intrinsics: Intrinsics,
+    clean_depths: ArraySequence[np.ndarray] | None = None,
+    mesh_path: Path | None = None,
+) -> Path:
     """Write `images/img%d.png`, `depth_filtered/depth%d.png` (the input depth), `depth/depth%d.png` (the
     clean depth, only when given), `focal.txt`, `poses.txt` (OpenGL, 4 lines per matrix, NaN blocks for
     missing ground truth) and `gt_mesh.ply`. Returns the scene dir.
@@ -55,8 +76,10 @@ def write_neuralrgbd(scene_dir: Path, rgbs: ArraySequence[np.ndarray], depths: A
     The format stores only one focal length, so fx must equal fy and (cx, cy) must be (W/2, H/2).
     """
     c2ws = _check_frames(rgbs, depths, c2ws, intrinsics)
-    if intrinsics.fx != intrinsics.fy or (intrinsics.cx, intrinsics.cy) != (intrinsics.width / 2,
-                                                                           intrinsics.height / 2):
+    if intrinsics.fx != intrinsics.fy or (intrinsics.cx, intrinsics.cy) != (
+        intrinsics.width / 2,
+        intrinsics.height / 2,
+    ):
         raise ValueError(
             f"NeuralRGBD stores one focal length with the principal point at the image centre: need fx == fy "
             f"and (cx, cy) == ({intrinsics.width / 2}, {intrinsics.height / 2}), got {intrinsics}"
@@ -77,8 +100,13 @@ def write_neuralrgbd(scene_dir: Path, rgbs: ArraySequence[np.ndarray], depths: A
     return scene_dir
 
 
-def write_scannet(scene_dir: Path, rgbs: ArraySequence[np.ndarray], depths: ArraySequence[np.ndarray],
-                  c2ws: np.ndarray, intrinsics: Intrinsics) -> Path:
+def write_scannet(
+    scene_dir: Path,
+    rgbs: ArraySequence[np.ndarray],
+    depths: ArraySequence[np.ndarray],
+    c2ws: np.ndarray,
+    intrinsics: Intrinsics,
+) -> Path:
     """Write the SensReader export: `color/%d.jpg` (any size; the reader resizes it to the depth size),
     `depth/%d.png` (mm), `pose/%d.txt` (OpenCV, all -inf for missing ground truth, as ScanNet marks it) and
     `intrinsic/intrinsic_depth.txt` (4x4). `intrinsics` are the depth camera's. Returns the scene dir.
@@ -88,17 +116,24 @@ def write_scannet(scene_dir: Path, rgbs: ArraySequence[np.ndarray], depths: Arra
     for i, (rgb, depth, c2w) in enumerate(zip(rgbs, depths, opencv_to_opengl(c2ws))):
         write_rgb(scene_dir / "color" / f"{i}.jpg", rgb)
         write_depth(scene_dir / "depth" / f"{i}.png", depth, DEPTH_SCALE["scannet"])
-        write_matrix_rows(scene_dir / "pose" / f"{i}.txt", (c2w if np.isfinite(c2w).all()
-                                                            else np.full((4, 4), -np.inf))[None])
+        write_matrix_rows(
+            scene_dir / "pose" / f"{i}.txt", (c2w if np.isfinite(c2w).all() else np.full((4, 4), -np.inf))[None]
+        )
     matrix = np.eye(4)
     matrix[:3, :3] = intrinsics.matrix()
     write_matrix_rows(scene_dir / "intrinsic" / "intrinsic_depth.txt", matrix[None])
     return scene_dir
 
 
-def write_tum(seq_dir: Path, rgbs: ArraySequence[np.ndarray], depths: ArraySequence[np.ndarray],
-              rgb_times: ArraySequence[float], depth_times: ArraySequence[float], gt_c2ws: np.ndarray,
-              gt_times: ArraySequence[float]) -> Path:
+def write_tum(
+    seq_dir: Path,
+    rgbs: ArraySequence[np.ndarray],
+    depths: ArraySequence[np.ndarray],
+    rgb_times: ArraySequence[float],
+    depth_times: ArraySequence[float],
+    gt_c2ws: np.ndarray,
+    gt_times: ArraySequence[float],
+) -> Path:
     """Write a TUM RGB-D sequence: `rgb/<t>.png`, `depth/<t>.png` (value / 5000 = metres), `rgb.txt`,
     `depth.txt` and `groundtruth.txt` ("timestamp tx ty tz qx qy qz qw", OpenCV camera, quaternion x y z w).
 
@@ -125,8 +160,7 @@ def write_tum(seq_dir: Path, rgbs: ArraySequence[np.ndarray], depths: ArraySeque
         else:
             values = [np.nan] * 7
         gt_lines.append(f"{t:.6f} " + " ".join(repr(float(v)) for v in values))
-    _write_tum_list(seq_dir / "groundtruth.txt", "ground truth trajectory", "timestamp tx ty tz qx qy qz qw",
-                    gt_lines)
+    _write_tum_list(seq_dir / "groundtruth.txt", "ground truth trajectory", "timestamp tx ty tz qx qy qz qw", gt_lines)
     return seq_dir
 
 
@@ -140,11 +174,15 @@ def _check_frames(rgbs, depths, c2ws, intrinsics: Intrinsics, check_rgb_size: bo
     if c2ws.ndim != 3 or c2ws.shape[1:] != (4, 4):
         raise ValueError(f"c2ws must be [N, 4, 4], got shape {c2ws.shape}")
     if not len(rgbs) == len(depths) == len(c2ws):
-        raise ValueError(f"got {len(rgbs)} colour images, {len(depths)} depth images and {len(c2ws)} poses; "
-                         "every frame needs one of each")
+        raise ValueError(
+            f"got {len(rgbs)} colour images, {len(depths)} depth images and {len(c2ws)} poses; "
+            "every frame needs one of each"
+        )
     size = (intrinsics.height, intrinsics.width)
     for i, (rgb, depth) in enumerate(zip(rgbs, depths)):
         if np.shape(depth) != size or (check_rgb_size and np.shape(rgb)[:2] != size):
-            raise ValueError(f"frame {i}: colour {np.shape(rgb)} / depth {np.shape(depth)} do not match the "
-                             f"intrinsics' image size {intrinsics.width}x{intrinsics.height} (WxH)")
+            raise ValueError(
+                f"frame {i}: colour {np.shape(rgb)} / depth {np.shape(depth)} do not match the "
+                f"intrinsics' image size {intrinsics.width}x{intrinsics.height} (WxH)"
+            )
     return invalid_to_nan(c2ws)

@@ -11,6 +11,7 @@ Depth comes from ray casting (open3d RaycastingScene) instead of pyrender. Ray c
 from both sides, which is what the reference implementation gets by rendering twice with flipped
 winding. Unlike pyrender there is no 10 m far plane (indoor scenes never reach it).
 """
+
 from __future__ import annotations
 
 import numpy as np

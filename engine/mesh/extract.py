@@ -6,6 +6,7 @@ skimage's marching cubes runs at level 0 on the cubes whose 8 corners all have |
 surface).
 Vertices are in world metres, coloured by the field's colour at the vertices.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -19,7 +20,9 @@ from engine.results import Mesh
 def _query(fn, points: np.ndarray, chunk: int, device: torch.device) -> torch.Tensor:
     """fn over points [N, 3] in chunks, without gradients; the results concatenated on the CPU."""
     with torch.no_grad():
-        return torch.cat([fn(torch.from_numpy(points[i : i + chunk]).to(device)).cpu() for i in range(0, len(points), chunk)])
+        return torch.cat(
+            [fn(torch.from_numpy(points[i : i + chunk]).to(device)).cpu() for i in range(0, len(points), chunk)]
+        )
 
 
 def cube_mask(volume: np.ndarray, truncation_units: float) -> tuple[np.ndarray, bool]:

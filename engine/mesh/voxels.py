@@ -1,4 +1,5 @@
 """Marching cubes inside the explicit system's allocated voxels (the paper's section 4.2)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -36,14 +37,16 @@ def extract_voxel_mesh(field: ExplicitField, samples: int = 8, chunk: int = 262_
     unique, inverse = torch.unique(keys, return_inverse=True)
     owner = torch.empty(len(unique), dtype=torch.int64, device=device)
     owner[inverse] = torch.arange(len(voxels), device=device).repeat_interleave(len(local))  # any owner will do
-    points = (torch.stack([unique // (span[1] * span[2]), unique // span[2] % span[1], unique % span[2]], -1) + lowest)
+    points = torch.stack([unique // (span[1] * span[2]), unique // span[2] % span[1], unique % span[2]], -1) + lowest
     points = points.to(torch.float32) * (voxels.voxel_size / cells)
     values = torch.cat([field(points[i : i + chunk], owner[i : i + chunk])[0] for i in range(0, len(points), chunk)])
     sdf = values[inverse].reshape(len(voxels), samples, samples, samples)
 
     crossing = torch.nonzero((sdf.amin((1, 2, 3)) < 0) & (sdf.amax((1, 2, 3)) > 0)).squeeze(1)
     pieces, faces, owners, offset = [], [], [], 0
-    for grid, coord, voxel in zip(sdf[crossing].cpu().numpy(), voxels.coords[crossing].cpu().numpy(), crossing.tolist()):
+    for grid, coord, voxel in zip(
+        sdf[crossing].cpu().numpy(), voxels.coords[crossing].cpu().numpy(), crossing.tolist()
+    ):
         verts, tris, _, _ = marching_cubes(grid, level=0.0)
         pieces.append(coord * cells + verts.astype(np.float64))  # global lattice units: exact on shared faces
         faces.append(tris + offset)

@@ -3,6 +3,7 @@
 The one place a metric key is spelled: evaluation writes these keys, metrics.json and the service's
 database store them, and the boards (`server/scenarios.json` layouts) choose among them by key.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

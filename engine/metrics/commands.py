@@ -1,4 +1,5 @@
 """`nerfslam eval`: score a trajectory (and a mesh) from any RGB-D SLAM system against a sequence's ground truth."""
+
 from __future__ import annotations
 
 import json
@@ -42,7 +43,12 @@ def run_eval(args) -> int:
     """Handler of `nerfslam eval`: print the metrics table, write JSON if asked."""
     from engine.errors import UserError
     from engine.data import open_sequence
-    from engine.metrics.evaluate import format_metrics_table, load_trajectory_for, score_reconstruction, score_trajectory
+    from engine.metrics.evaluate import (
+        format_metrics_table,
+        load_trajectory_for,
+        score_reconstruction,
+        score_trajectory,
+    )
 
     sequence = open_sequence(args.dataset)
     try:
@@ -55,10 +61,19 @@ def run_eval(args) -> int:
     mesh_error = None
     if args.mesh is not None:  # scored on its own: a mesh that cannot be scored leaves the trajectory's numbers
         try:
-            metrics.update(score_reconstruction(
-                sequence, args.mesh, scored.frames, protocol=args.protocol, gt_mesh=args.gt_mesh, cull=args.cull,
-                icp=args.icp, mode=args.mode, n_samples=args.samples,
-            ))
+            metrics.update(
+                score_reconstruction(
+                    sequence,
+                    args.mesh,
+                    scored.frames,
+                    protocol=args.protocol,
+                    gt_mesh=args.gt_mesh,
+                    cull=args.cull,
+                    icp=args.icp,
+                    mode=args.mode,
+                    n_samples=args.samples,
+                )
+            )
         except ValueError as exc:
             mesh_error = str(exc)
     print(format_metrics_table(metrics))

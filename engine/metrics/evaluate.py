@@ -3,6 +3,7 @@
 Used by `nerfslam eval`, by the engine's run command and by the service, for engine runs and for
 results uploaded from other systems alike, so every number on the leaderboard comes from here.
 """
+
 from __future__ import annotations
 
 import math
@@ -67,8 +68,16 @@ def evaluate_run(
     if mesh is not None:
         metrics.update(
             score_reconstruction(
-                sequence, mesh, view_frames, protocol=protocol, gt_mesh=gt_mesh, cull=cull, icp=icp, mode=mode,
-                n_samples=n_samples, seed=seed,
+                sequence,
+                mesh,
+                view_frames,
+                protocol=protocol,
+                gt_mesh=gt_mesh,
+                cull=cull,
+                icp=icp,
+                mode=mode,
+                n_samples=n_samples,
+                seed=seed,
             )
         )
     return metrics
@@ -82,7 +91,9 @@ class TrajectoryScore:
     ate: AteResult  # alignment, per-frame errors and aligned positions of the valid frames (for plots)
 
 
-def score_trajectory(sequence: Sequence, trajectory_c2w: np.ndarray, frame_indices: np.ndarray | None) -> TrajectoryScore:
+def score_trajectory(
+    sequence: Sequence, trajectory_c2w: np.ndarray, frame_indices: np.ndarray | None
+) -> TrajectoryScore:
     """ATE of a trajectory against the sequence's ground-truth poses; ValueError naming any problem."""
     trajectory_c2w, frame_indices = _checked_trajectory(sequence, trajectory_c2w, frame_indices)
     ground_truth = sequence.gt_poses[frame_indices]

@@ -3,6 +3,7 @@
 Both accept numpy arrays or torch tensors (any device) and return a Python float. They reduce over the
 selected pixels as one pool (a pixel-weighted mean), so a batch of rays and a full image are treated alike.
 """
+
 from __future__ import annotations
 
 import math

@@ -15,6 +15,7 @@ numbers use it). Its "sampling floor" is about 1 cm at room scale even for a per
 measures the exact distance to the other mesh's triangles, which has no floor.
 Samples are seeded, so a result is reproducible (the reference implementation does not seed).
 """
+
 from __future__ import annotations
 
 from typing import Literal

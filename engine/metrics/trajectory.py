@@ -11,6 +11,7 @@ the readers and writers convert with `opencv_to_opengl` (its own inverse).
 A pose that is not finite (a diverged estimate, invalid ground truth) is written as "nan" values and read
 back as a NaN matrix, so it survives a round trip and is dropped by `ate`.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -99,14 +100,17 @@ def rpe(est_c2w: np.ndarray, gt_c2w: np.ndarray, delta: int = 1) -> RpeResult:
     est_c2w = np.asarray(est_c2w, dtype=np.float64)
     gt_c2w = np.asarray(gt_c2w, dtype=np.float64)
     if est_c2w.ndim != 3 or est_c2w.shape[1:] != (4, 4) or est_c2w.shape != gt_c2w.shape:
-        raise ValueError(f"rpe needs estimated and ground-truth poses of equal shape [N, 4, 4], got {est_c2w.shape} "
-                         f"and {gt_c2w.shape}")
+        raise ValueError(
+            f"rpe needs estimated and ground-truth poses of equal shape [N, 4, 4], got {est_c2w.shape} "
+            f"and {gt_c2w.shape}"
+        )
     if delta < 1:
         raise ValueError(f"rpe: delta must be at least 1 frame, got {delta}")
     usable = np.flatnonzero(np.isfinite(gt_c2w).all(axis=(1, 2)) & np.isfinite(est_c2w).all(axis=(1, 2)))
     if len(usable) <= delta:
-        raise ValueError(f"RPE needs more than {delta} frames with finite estimated and ground-truth poses, "
-                         f"got {len(usable)}")
+        raise ValueError(
+            f"RPE needs more than {delta} frames with finite estimated and ground-truth poses, got {len(usable)}"
+        )
     first, second = usable[:-delta], usable[delta:]
     moved_est = np.linalg.inv(est_c2w[first]) @ est_c2w[second]
     moved_gt = np.linalg.inv(gt_c2w[first]) @ gt_c2w[second]

@@ -4,6 +4,7 @@ The explicit hybrid encoding (the paper's section 4.2) samples a ray only where 
 an octree walked level by level with slab tests finds the nearest voxels of each ray, and samples are
 spaced evenly inside them. Pure functions over tensors, as the other samplers.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

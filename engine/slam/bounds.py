@@ -4,6 +4,7 @@ The estimate back-projects the depth of a subset of frames with their poses (gro
 poses in mapping mode), takes robust percentiles of the points and the camera centres per axis (so a
 few depth outliers do not blow the box up) and adds a margin.
 """
+
 from __future__ import annotations
 
 import numpy as np

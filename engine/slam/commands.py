@@ -1,4 +1,5 @@
 """`nerfslam run` (one engine run on one sequence, evaluated and written) and `nerfslam schema`."""
+
 from __future__ import annotations
 
 import json
@@ -17,18 +18,36 @@ def register(sub) -> None:
     source = run.add_mutually_exclusive_group()
     source.add_argument("--preset", choices=presets.names(), help="a named config (default: paper)")
     source.add_argument("--config", type=Path, help="a YAML/JSON config file (over the paper defaults)")
-    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                     help="override one key, dotted path, e.g. --set tracking.iters=10 (repeatable)")
+    run.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one key, dotted path, e.g. --set tracking.iters=10 (repeatable)",
+    )
     run.add_argument("--dataset", type=Path, required=True, help="the sequence folder (any supported format)")
     run.add_argument("--out", type=Path, required=True, help="output folder (must not hold a run already)")
-    run.add_argument("--poses", metavar="gt|FILE",
-                     help="map from given poses, tracking off: 'gt' or a TUM / traj.txt trajectory file")
+    run.add_argument(
+        "--poses",
+        metavar="gt|FILE",
+        help="map from given poses, tracking off: 'gt' or a TUM / traj.txt trajectory file",
+    )
     run.add_argument("--no-eval", action="store_true", help="skip the evaluation against ground truth")
-    run.add_argument("--protocol", choices=("paper", "symmetric"), default="paper",
-                     help="how the reconstruction is scored: paper (the reconstruction culled, the ground truth as "
-                     "released) or symmetric (both culled; sequences that see part of a room); docs/protocol.md")
-    run.add_argument("--eval-samples", type=int, default=DEFAULT_EVAL_SAMPLES, metavar="N",
-                     help=f"surface samples per mesh for Acc / Comp (default {DEFAULT_EVAL_SAMPLES}, the service's)")
+    run.add_argument(
+        "--protocol",
+        choices=("paper", "symmetric"),
+        default="paper",
+        help="how the reconstruction is scored: paper (the reconstruction culled, the ground truth as "
+        "released) or symmetric (both culled; sequences that see part of a room); docs/protocol.md",
+    )
+    run.add_argument(
+        "--eval-samples",
+        type=int,
+        default=DEFAULT_EVAL_SAMPLES,
+        metavar="N",
+        help=f"surface samples per mesh for Acc / Comp (default {DEFAULT_EVAL_SAMPLES}, the service's)",
+    )
     run.set_defaults(func=run_command)
 
     schema = sub.add_parser("schema", help="print the JSON Schema of the experiment config")
@@ -65,8 +84,10 @@ def run_command(args) -> int:
         raise UserError(f"--out {args.out} already holds a run (metrics.json); choose another folder")
     sequence = open_sequence(args.dataset)
     frames = len(sequence) if config.max_frames is None else min(len(sequence), config.max_frames)
-    print(f"{sequence.name}: {len(sequence)} frames, {sequence.intrinsics.width}x{sequence.intrinsics.height}; "
-          f"F = {config.field.type}, G = {config.renderer.type}, poses = {config.poses.source}")
+    print(
+        f"{sequence.name}: {len(sequence)} frames, {sequence.intrinsics.width}x{sequence.intrinsics.height}; "
+        f"F = {config.field.type}, G = {config.renderer.type}, poses = {config.poses.source}"
+    )
     with tqdm(total=frames, unit="frame", file=sys.stderr) as bar:
 
         def on_progress(progress) -> None:
@@ -74,8 +95,15 @@ def run_command(args) -> int:
             ate_text = "-" if progress.ate_cm is None else f"{progress.ate_cm:.2f} cm"
             bar.set_postfix_str(f"{progress.stage}, loss {progress.loss:.4f}, ATE {ate_text}")
 
-        outcome = run_and_evaluate(config, sequence, args.out, on_progress=on_progress, evaluate=not args.no_eval,
-                                   protocol=args.protocol, eval_samples=args.eval_samples)
+        outcome = run_and_evaluate(
+            config,
+            sequence,
+            args.out,
+            on_progress=on_progress,
+            evaluate=not args.no_eval,
+            protocol=args.protocol,
+            eval_samples=args.eval_samples,
+        )
     for line in outcome.log:
         print(line)
     _print_summary(outcome.summary)

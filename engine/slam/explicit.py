@@ -5,6 +5,7 @@ projective SDF, optimise the map over keyframes chosen by voxel coverage plus th
 the frame as a keyframe when its voxels overlap the last keyframe's too little. Rays are intersected with
 the allocated voxels only (an octree walked level by level with slab tests) and sampled inside them.
 """
+
 from __future__ import annotations
 
 import math
@@ -66,7 +67,9 @@ class ExplicitMapper:
         # fused: one kernel over the whole dense grid, whose millions of entries make the per-tensor loop slow
         groups = self.field.param_groups() + _renderer_groups(renderer, config.lr.decoder)
         self.optimiser = torch.optim.Adam(groups, fused=True)
-        self.keyframes = CoverageKeyframes(self.mapping.keyframe_window, self.mapping.insert_ratio, self.mapping.max_keyframe_gap)
+        self.keyframes = CoverageKeyframes(
+            self.mapping.keyframe_window, self.mapping.insert_ratio, self.mapping.max_keyframe_gap
+        )
         self.directions = torch.as_tensor(intrinsics.camera_directions(), device=device).reshape(-1, 3)
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
         self.octree: VoxelOctree | None = None
@@ -155,9 +158,7 @@ class ExplicitMapper:
         rgb = torch.zeros(valid.shape + (3,), device=self.device).masked_scatter(valid[..., None], rgb_valid)
         z = torch.where(valid, samples.z, torch.full_like(samples.z, PAD_DEPTH))
         weights = self.renderer.weights(sdf, z, truncation=self.truncation) * valid
-        return VoxelRender(
-            (weights[..., None] * rgb).sum(1), (weights * z).sum(1), sdf, z, valid, valid.any(dim=1)
-        )
+        return VoxelRender((weights[..., None] * rgb).sum(1), (weights * z).sum(1), sdf, z, valid, valid.any(dim=1))
 
     @torch.no_grad()
     def render_image(self, c2w: torch.Tensor, chunk: int = 16_384) -> tuple[torch.Tensor, torch.Tensor]:
@@ -192,8 +193,9 @@ class ExplicitSystem:
     """The explicit hybrid encoding as a SLAM system (engine.slam.system.SlamSystem): it maps every frame
     with its given pose (the paper's section 4.2) and never tracks; the trajectory is the given one."""
 
-    def __init__(self, config: ExplicitExperiment, sequence: Sequence, ctx: SystemContext, device: torch.device,
-                 clock: Clock) -> None:
+    def __init__(
+        self, config: ExplicitExperiment, sequence: Sequence, ctx: SystemContext, device: torch.device, clock: Clock
+    ) -> None:
         if ctx.given_c2w is None:  # the config validator refuses poses.source track; this guards the contract
             raise ValueError("the explicit system maps with given poses only")
         self.ctx, self.device, self.clock = ctx, device, clock
@@ -240,7 +242,9 @@ class ExplicitSystem:
 
     def finish(self, done: int) -> tuple[np.ndarray, np.ndarray]:
         voxels = self.mapper.field.voxels
-        self.ctx.log.append(f"{len(voxels)} voxels, {voxels.num_vertices} vertices, {len(self.keyframe_positions)} keyframes")
+        self.ctx.log.append(
+            f"{len(voxels)} voxels, {voxels.num_vertices} vertices, {len(self.keyframe_positions)} keyframes"
+        )
         trajectory = np.asarray(self.given_c2w[:done], dtype=np.float64)
         return trajectory, trajectory.copy()
 

@@ -7,6 +7,7 @@ poses (`poses.source` gt | file) tracking is off, BA leaves the poses alone and 
 is the given one, bit for bit. The final trajectory has keyframes refined and non-keyframes re-anchored
 to their refined keyframe (docs/protocol.md, ATE).
 """
+
 from __future__ import annotations
 
 import math
@@ -33,8 +34,9 @@ RENDER_CHUNK = 8192  # rays per chunk of a full-frame render
 class ImplicitSystem:
     """Tracker, mapper, keyframe ray store and the pose estimates of one run (engine.slam.system.SlamSystem)."""
 
-    def __init__(self, config: ImplicitExperiment, sequence: Sequence, ctx: SystemContext, device: torch.device,
-                 clock: Clock) -> None:
+    def __init__(
+        self, config: ImplicitExperiment, sequence: Sequence, ctx: SystemContext, device: torch.device, clock: Clock
+    ) -> None:
         self.config, self.sequence, self.ctx = config, sequence, ctx
         self.device, self.clock = device, clock
         self.given = ctx.given_c2w is not None
@@ -65,7 +67,9 @@ class ImplicitSystem:
         self.estimate[0] = self._anchor_pose()
         begin = self.clock.now()
         self.init = self.mapper.initialise(tensors, self._pose_tensor(self.estimate[0]))
-        self.ctx.log.append(f"initialisation: {self.config.mapping.first_iters} steps in {self.clock.now() - begin:.1f} s")
+        self.ctx.log.append(
+            f"initialisation: {self.config.mapping.first_iters} steps in {self.clock.now() - begin:.1f} s"
+        )
         self._insert_keyframe(0, tensors)
         return StepReport(float(self.init.loss[-1]), Stage.INIT)
 

@@ -5,6 +5,7 @@ image and without depth filtering: camera-frame direction, colour and depth. Bun
 rays uniformly from all stored rays and transforms each with its own keyframe's current pose. Storing
 rays rather than images is what makes a global keyframe set affordable.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -46,7 +47,12 @@ class KeyframeStore:
         return sum(len(r) for r in self._rays)
 
     def add(
-        self, frame_id: int, directions: torch.Tensor, rgb: torch.Tensor, depth: torch.Tensor, generator: torch.Generator
+        self,
+        frame_id: int,
+        directions: torch.Tensor,
+        rgb: torch.Tensor,
+        depth: torch.Tensor,
+        generator: torch.Generator,
     ) -> None:
         """Store a random subset of one frame's pixels (directions [H, W, 3], rgb [H, W, 3], depth [H, W])."""
         flat = torch.cat([directions.reshape(-1, 3), rgb.reshape(-1, 3), depth.reshape(-1, 1)], -1)
@@ -169,6 +175,4 @@ class CoverageKeyframes:
         return [self.frames[i] for i in chosen]
 
     def _scores(self, chosen: list[int]) -> list[int]:
-        return [
-            -1 if i in chosen else int(self.uncovered[frame.voxels].sum()) for i, frame in enumerate(self.frames)
-        ]
+        return [-1 if i in chosen else int(self.uncovered[frame.voxels].sum()) for i, frame in enumerate(self.frames)]

@@ -5,6 +5,7 @@ seeds, builds the system the config names (engine.slam.system), feeds it the fra
 cancellation or divergence with what was computed so far, reports progress, and at the end asks the
 system for its trajectory and mesh and renders held-out frames in full for PSNR / Depth L1.
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable
@@ -112,8 +113,11 @@ def run_sequence(
         log.append(f"diverged: {exc}")
     trajectory, raw = system.finish(done)
     mesh = system.mesh() if done else None
-    heldout = _heldout(system, sequence, frames[:done], trajectory, config.heldout_frames, log) if (
-        status != SequenceStatus.DIVERGED) else {}
+    heldout = (
+        _heldout(system, sequence, frames[:done], trajectory, config.heldout_frames, log)
+        if (status != SequenceStatus.DIVERGED)
+        else {}
+    )
     total_s = clock.now() - start
     keyframes = [int(frames[p]) for p in system.keyframe_positions if p < done]
     return SequenceResult(
@@ -149,8 +153,9 @@ def _running_ate_cm(sequence: Sequence, frames: np.ndarray, estimates: np.ndarra
     return ate(estimates, gt).rmse_cm
 
 
-def _heldout(system: SlamSystem, sequence: Sequence, frames: np.ndarray, trajectory: np.ndarray, count: int,
-             log: list[str]) -> dict[str, float]:
+def _heldout(
+    system: SlamSystem, sequence: Sequence, frames: np.ndarray, trajectory: np.ndarray, count: int, log: list[str]
+) -> dict[str, float]:
     """Full-frame PSNR / Depth L1 of evenly spread non-keyframes, rendered at their final poses."""
     keyframes = set(system.keyframe_positions)
     candidates = [p for p in range(len(frames)) if p not in keyframes]

@@ -10,6 +10,7 @@ Every mean is a global mean over the masked entries of the batch (the reference 
 normalisation, not the paper's per-ray means; docs/protocol.md, "loss"). An empty mask contributes 0
 instead of the reference implementation's NaN.
 """
+
 from __future__ import annotations
 
 import math

@@ -5,6 +5,7 @@ quaternion q = (w, x, y, z), real part first, and the translation t of c2w, as i
 (pytorch3d convention). The rotation formula scales by 2/|q|^2, so an unnormalised q still yields a
 rotation; q is never renormalised after an optimiser step (the reference implementation does not either).
 """
+
 from __future__ import annotations
 
 import torch
@@ -36,10 +37,18 @@ def matrix_to_quaternion(rot: torch.Tensor) -> torch.Tensor:
         [1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1
     ).clamp_min(0.0)
     # candidate i is the quaternion scaled by 4*q_i, computed from the off-diagonal terms
-    w_row = torch.stack([squares[..., 0], m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1)
-    x_row = torch.stack([m[..., 2, 1] - m[..., 1, 2], squares[..., 1], m[..., 1, 0] + m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0]], -1)
-    y_row = torch.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] + m[..., 0, 1], squares[..., 2], m[..., 2, 1] + m[..., 1, 2]], -1)
-    z_row = torch.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 2, 0] + m[..., 0, 2], m[..., 2, 1] + m[..., 1, 2], squares[..., 3]], -1)
+    w_row = torch.stack(
+        [squares[..., 0], m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1
+    )
+    x_row = torch.stack(
+        [m[..., 2, 1] - m[..., 1, 2], squares[..., 1], m[..., 1, 0] + m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0]], -1
+    )
+    y_row = torch.stack(
+        [m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] + m[..., 0, 1], squares[..., 2], m[..., 2, 1] + m[..., 1, 2]], -1
+    )
+    z_row = torch.stack(
+        [m[..., 1, 0] - m[..., 0, 1], m[..., 2, 0] + m[..., 0, 2], m[..., 2, 1] + m[..., 1, 2], squares[..., 3]], -1
+    )
     candidates = torch.stack([w_row, x_row, y_row, z_row], -2)  # [..., 4, 4]
     best = squares.argmax(-1)
     chosen = torch.gather(candidates, -2, best[..., None, None].expand(best.shape + (1, 4))).squeeze(-2)

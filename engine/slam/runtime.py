@@ -1,4 +1,5 @@
 """What every SLAM system runs on: the device, seeding, a clock that counts queued device work, memory."""
+
 from __future__ import annotations
 
 import math

@@ -5,6 +5,7 @@ divergence, progress, the held-out renders and the result. A system owns its map
 each frame: the unified loop of the paper's section 3 (engine.slam.implicit) tracks and maps; the explicit
 hybrid encoding of section 4.2 (engine.slam.explicit) maps with given poses.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

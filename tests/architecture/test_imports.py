@@ -1,5 +1,6 @@
 """The dependency rules of docs/architecture.md, checked on the source: no import cycle between files, and
 the engine imports nothing of the service (server/, worker/), statically or by name."""
+
 from __future__ import annotations
 
 import ast
@@ -56,7 +57,7 @@ def _cycle_from(graph: dict[str, set[str]]) -> list[str] | None:
         stack.append(node)
         for nxt in sorted(graph.get(node, ())):
             if state.get(nxt) == 1:
-                return [*stack[stack.index(nxt):], nxt]
+                return [*stack[stack.index(nxt) :], nxt]
             if nxt not in state and (found := visit(nxt)):
                 return found
         stack.pop()
@@ -81,10 +82,18 @@ def test_the_cycle_finder_finds_a_cycle():
 
 def test_the_engine_imports_nothing_of_the_service():
     graph = _graph()
-    upward = sorted((src, dst) for src, dsts in graph.items() if src.startswith("engine")
-                    for dst in dsts if dst.split(".")[0] in ("server", "worker"))
+    upward = sorted(
+        (src, dst)
+        for src, dsts in graph.items()
+        if src.startswith("engine")
+        for dst in dsts
+        if dst.split(".")[0] in ("server", "worker")
+    )
     assert upward == []
     # by name too (importlib.import_module("server..."), entry points spelled in code)
-    named = [str(p.relative_to(ROOT)) for p in (ROOT / "engine").rglob("*.py")
-             if any(f'"{pkg}.' in p.read_text() or f"'{pkg}." in p.read_text() for pkg in ("server", "worker"))]
+    named = [
+        str(p.relative_to(ROOT))
+        for p in (ROOT / "engine").rglob("*.py")
+        if any(f'"{pkg}.' in p.read_text() or f"'{pkg}." in p.read_text() for pkg in ("server", "worker"))
+    ]
     assert named == []

@@ -1,4 +1,5 @@
 """Small RGB-D sequences with known content, written by the tests themselves."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -28,5 +29,4 @@ def coded_depths(n: int, height: int, width: int, scale: float) -> list[np.ndarr
 
 def flat_colours(n: int, height: int, width: int) -> list[np.ndarray]:
     """Frames of one uint8 colour each (survives JPEG and resizing up to +/-1 grey level)."""
-    return [np.full((height, width, 3), (20 * i + 10, 200 - 15 * i, 90 + 7 * i), dtype=np.uint8)
-            for i in range(n)]
+    return [np.full((height, width, 3), (20 * i + 10, 200 - 15 * i, 90 + 7 * i), dtype=np.uint8) for i in range(n)]

@@ -44,8 +44,13 @@ def test_verify_reports_a_bad_sequence_and_exits_2(tmp_path, capsys):
 
 def test_detection_and_open_sequence_errors(tmp_path):
     two_replica_scenes(tmp_path / "Replica")
-    scannet = write_scannet(tmp_path / "scans" / "scene0000_00", flat_colours(1, 12, 16),
-                            coded_depths(1, 12, 16, 1000.0), random_poses(1), SMALL_K)
+    scannet = write_scannet(
+        tmp_path / "scans" / "scene0000_00",
+        flat_colours(1, 12, 16),
+        coded_depths(1, 12, 16, 1000.0),
+        random_poses(1),
+        SMALL_K,
+    )
     assert detect_format(scannet) == "scannet" and detect_format(tmp_path / "Replica" / "room0") == "replica"
     assert find_sequences(tmp_path) == [tmp_path / "Replica" / "office9", tmp_path / "Replica" / "room0", scannet]
     with pytest.raises(DatasetError, match=r"Replica: not a known sequence layout"):
@@ -58,11 +63,33 @@ def test_detection_and_open_sequence_errors(tmp_path):
 
 def test_synth_wiring(tmp_path):
     out = tmp_path / "scene"
-    assert main(["datasets", "synth", str(out), "--kind", "practical", "--frames", "2", "--size", "24x16",
-                 "--seed", "3", "--format", "neuralrgbd"]) == 0
+    assert (
+        main(
+            [
+                "datasets",
+                "synth",
+                str(out),
+                "--kind",
+                "practical",
+                "--frames",
+                "2",
+                "--size",
+                "24x16",
+                "--seed",
+                "3",
+                "--format",
+                "neuralrgbd",
+            ]
+        )
+        == 0
+    )
     sequence = open_sequence(out)
     assert (sequence.format, len(sequence), sequence.intrinsics.width, sequence.intrinsics.height) == (
-        "neuralrgbd", 2, 24, 16)
+        "neuralrgbd",
+        2,
+        24,
+        16,
+    )
     assert sequence[1].clean_depth is not None
     assert main(["datasets", "synth", str(out), "--frames", "2", "--size", "24x16", "--format", "neuralrgbd"]) == 2
 

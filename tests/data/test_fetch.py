@@ -1,4 +1,5 @@
 """`datasets fetch` against archives served on 127.0.0.1 by a small HTTP server with Range support."""
+
 import hashlib
 import io
 import re
@@ -42,7 +43,7 @@ class ArchiveServer(BaseHTTPRequestHandler):
         self.end_headers()
         payload = body[start:]
         if cls.cut_next is not None:
-            payload, cls.cut_next = payload[:cls.cut_next], None
+            payload, cls.cut_next = payload[: cls.cut_next], None
             self.close_connection = True
         self.wfile.write(payload)
 
@@ -101,8 +102,11 @@ def test_checksum_mismatch_is_reported_and_set_aside(tmp_path, server):
     handler.files["/Replica.zip"] = body
     wrong = hashlib.sha256(b"something else").hexdigest()
     source = DatasetSource(url, (Archive("Replica.zip", size=len(body), sha256=wrong),))
-    with pytest.raises(DatasetError, match=rf"Replica\.zip has sha256 {hashlib.sha256(body).hexdigest()}, "
-                                           rf"expected {wrong}; moved it to .*Replica\.zip\.bad"):
+    with pytest.raises(
+        DatasetError,
+        match=rf"Replica\.zip has sha256 {hashlib.sha256(body).hexdigest()}, "
+        rf"expected {wrong}; moved it to .*Replica\.zip\.bad",
+    ):
         fetch("replica", tmp_path / "d", progress=False, source=source)
     assert (tmp_path / "d" / ".downloads" / "Replica.zip.bad").read_bytes() == body
     assert not (tmp_path / "d" / "replica").exists()
@@ -114,9 +118,13 @@ def test_checksum_mismatch_is_reported_and_set_aside(tmp_path, server):
 
 def test_fetch_tar_gz_with_known_size_and_checksum(tmp_path, server):
     handler, url = server
-    scene = write_neuralrgbd(tmp_path / "src" / "green_room", flat_colours(2, 12, 16),
-                             coded_depths(2, 12, 16, 1000.0), random_poses(2),
-                             SMALL_K.__class__(16, 12, 14.0, 14.0, 8.0, 6.0))
+    scene = write_neuralrgbd(
+        tmp_path / "src" / "green_room",
+        flat_colours(2, 12, 16),
+        coded_depths(2, 12, 16, 1000.0),
+        random_poses(2),
+        SMALL_K.__class__(16, 12, 14.0, 14.0, 8.0, 6.0),
+    )
     buffer = io.BytesIO()
     with tarfile.open(fileobj=buffer, mode="w:gz") as tf:
         tf.add(scene, arcname="green_room")

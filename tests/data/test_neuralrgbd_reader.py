@@ -17,8 +17,9 @@ def make_scene(tmp_path, c2ws=None, clean=True):
     mesh = tmp_path / "mesh_src.ply"
     mesh.write_text("ply\n")
     c2ws = random_poses(N, seed=3) if c2ws is None else c2ws
-    scene_dir = write_neuralrgbd(tmp_path / "breakfast_room", flat_colours(N, 12, 16), depths, c2ws, K,
-                                 clean_depths=clean_depths, mesh_path=mesh)
+    scene_dir = write_neuralrgbd(
+        tmp_path / "breakfast_room", flat_colours(N, 12, 16), depths, c2ws, K, clean_depths=clean_depths, mesh_path=mesh
+    )
     return scene_dir, c2ws, depths
 
 
@@ -51,8 +52,9 @@ def test_nan_blocks_are_invalid_not_identity(tmp_path):
 def test_writer_requires_one_focal_and_centred_principal_point(tmp_path):
     off_centre = Intrinsics(16, 12, 13.0, 13.0, 7.5, 6.0)
     with pytest.raises(ValueError, match=r"fx == fy and \(cx, cy\) == \(8.0, 6.0\)"):
-        write_neuralrgbd(tmp_path / "s", flat_colours(1, 12, 16), coded_depths(1, 12, 16, 1000.0),
-                         random_poses(1), off_centre)
+        write_neuralrgbd(
+            tmp_path / "s", flat_colours(1, 12, 16), coded_depths(1, 12, 16, 1000.0), random_poses(1), off_centre
+        )
 
 
 def test_bad_inputs_name_the_file(tmp_path):

@@ -17,8 +17,9 @@ def make_scene(tmp_path, c2ws=None, scene="room0"):
     c2ws = random_poses(N) if c2ws is None else c2ws
     mesh = tmp_path / "mesh_src.ply"
     mesh.write_text("ply\n")
-    scene_dir = write_replica(tmp_path / "Replica", scene, flat_colours(N, h, w), coded_depths(N, h, w, 6553.5),
-                              c2ws, SMALL_K, mesh_path=mesh)
+    scene_dir = write_replica(
+        tmp_path / "Replica", scene, flat_colours(N, h, w), coded_depths(N, h, w, 6553.5), c2ws, SMALL_K, mesh_path=mesh
+    )
     return scene_dir, c2ws
 
 
@@ -110,6 +111,12 @@ def test_writer_refuses_other_intrinsics_in_a_shared_root(tmp_path):
     params_before = (tmp_path / "Replica" / "cam_params.json").read_text()
     other = SMALL_K.__class__(16, 12, 20.0, 20.0, 8.0, 6.0)
     with pytest.raises(ValueError, match="cam_params.json holds other intrinsics"):
-        write_replica(tmp_path / "Replica", "room1", flat_colours(1, 12, 16), coded_depths(1, 12, 16, 6553.5),
-                      random_poses(1), other)
+        write_replica(
+            tmp_path / "Replica",
+            "room1",
+            flat_colours(1, 12, 16),
+            coded_depths(1, 12, 16, 6553.5),
+            random_poses(1),
+            other,
+        )
     assert (tmp_path / "Replica" / "cam_params.json").read_text() == params_before

@@ -30,15 +30,17 @@ def test_scannet_resize_crop_and_intrinsics(tmp_path):
         frame = seq[i]
         assert frame.rgb.shape == (8, 12, 3) and frame.depth.shape == (8, 12)
         np.testing.assert_allclose(frame.depth, coded_depths(N, 12, 16, 1000.0)[i][2:10, 2:14], rtol=1e-6)
-        np.testing.assert_allclose(frame.rgb, np.broadcast_to(flat_colours(N, 1, 1)[i] / 255.0, (8, 12, 3)),
-                                   atol=2 / 255)
+        np.testing.assert_allclose(
+            frame.rgb, np.broadcast_to(flat_colours(N, 1, 1)[i] / 255.0, (8, 12, 3)), atol=2 / 255
+        )
 
 
 def test_default_crop_edge_is_ten(tmp_path):
     h, w = 24, 28
     k = SMALL_K.__class__(w, h, 20.0, 21.0, 14.25, 12.5)
-    scene_dir = write_scannet(tmp_path / "scene0000_00", flat_colours(2, h, w), coded_depths(2, h, w, 1000.0),
-                              random_poses(2), k)
+    scene_dir = write_scannet(
+        tmp_path / "scene0000_00", flat_colours(2, h, w), coded_depths(2, h, w, 1000.0), random_poses(2), k
+    )
     seq = open_scannet(scene_dir)
     assert (seq.intrinsics.width, seq.intrinsics.height, seq.intrinsics.cx, seq.intrinsics.cy) == (8, 4, 4.25, 2.5)
     assert seq[0].depth.shape == (4, 8)

@@ -15,8 +15,7 @@ def test_association_on_hand_made_timestamps():
     # 0.30's nearest ground truth is 0.11 s away
     assert associate(rgb, depth, gt).tolist() == [[0, 0, 0], [2, 1, 1], [3, 2, 2]]
     # a looser threshold admits both, and a lower frame rate thins more
-    assert associate(rgb, depth, gt, max_dt=0.12).tolist() == [[0, 0, 0], [2, 1, 1], [3, 2, 2], [4, 2, 3],
-                                                                 [5, 3, 3]]
+    assert associate(rgb, depth, gt, max_dt=0.12).tolist() == [[0, 0, 0], [2, 1, 1], [3, 2, 2], [4, 2, 3], [5, 3, 3]]
     assert associate(rgb, depth, gt, frame_rate=12).tolist() == [[0, 0, 0], [3, 2, 2]]
 
 
@@ -37,8 +36,9 @@ def write_small(seq_dir, n=3, gt_c2ws=None):
     times = [1.0 + 0.1 * i for i in range(n)]
     depth = [np.full((12, 16), 1.0 + 0.0002 * i) for i in range(n)]  # multiples of 1/5000 m
     gt_c2ws = random_poses(n, seed=9) if gt_c2ws is None else gt_c2ws
-    return write_tum(seq_dir, flat_colours(n, 12, 16), depth, times, [t + 0.01 for t in times], gt_c2ws,
-                     [t - 0.02 for t in times]), gt_c2ws
+    return write_tum(
+        seq_dir, flat_colours(n, 12, 16), depth, times, [t + 0.01 for t in times], gt_c2ws, [t - 0.02 for t in times]
+    ), gt_c2ws
 
 
 def test_small_sequence_with_explicit_camera(tmp_path):
@@ -61,9 +61,10 @@ def test_small_sequence_with_explicit_camera(tmp_path):
 def test_groundtruth_quaternion_is_xyzw_and_flipped(tmp_path):
     seq_dir, _ = write_small(tmp_path / "custom")
     # 90 degrees about z: qz = qw = sqrt(1/2), written by hand in TUM's "tx ty tz qx qy qz qw" order
-    h = 0.5 ** 0.5
+    h = 0.5**0.5
     (seq_dir / "groundtruth.txt").write_text(
-        "# timestamp tx ty tz qx qy qz qw\n" + "".join(f"{t} 1 2 3 0 0 {h!r} {h!r}\n" for t in (0.98, 1.08, 1.18)))
+        "# timestamp tx ty tz qx qy qz qw\n" + "".join(f"{t} 1 2 3 0 0 {h!r} {h!r}\n" for t in (0.98, 1.08, 1.18))
+    )
     seq = open_tum(seq_dir, intrinsics=SMALL_K, crop_size=None, crop_edge=0)
     expected_gl = np.array([[0, 1, 0, 1], [1, 0, 0, 2], [0, 0, -1, 3], [0, 0, 0, 1]], dtype=float)
     np.testing.assert_allclose(seq.gt_poses[0], expected_gl, atol=1e-12)
@@ -73,8 +74,15 @@ def test_fr3_defaults_resize_and_crop(tmp_path):
     rows, cols = np.mgrid[0:480, 0:640]
     depth_units = rows * 100 + cols % 100 + 1
     name = "rgbd_dataset_freiburg3_long_office_household"
-    write_tum(tmp_path / name, flat_colours(2, 480, 640), [depth_units / 5000.0] * 2, [5.0, 5.5],
-              [5.0, 5.5], random_poses(2), [5.0, 5.5])
+    write_tum(
+        tmp_path / name,
+        flat_colours(2, 480, 640),
+        [depth_units / 5000.0] * 2,
+        [5.0, 5.5],
+        [5.0, 5.5],
+        random_poses(2),
+        [5.0, 5.5],
+    )
     seq = open_sequence(tmp_path / name)
     k = seq.intrinsics
     # TUM fr3 camera scaled by 0.8 then shifted by the 8-pixel crop; unfloored (NICE-SLAM's effective values)
@@ -87,14 +95,12 @@ def test_fr3_defaults_resize_and_crop(tmp_path):
     out_r, out_c = np.mgrid[0:368, 0:496]
     nearest_units = depth_units[((out_r + 8) * 1.25).astype(int), ((out_c + 8) * 1.25).astype(int)]
     np.testing.assert_allclose(frame.depth, nearest_units / 5000.0, rtol=1e-6)
-    np.testing.assert_allclose(frame.rgb, np.broadcast_to(flat_colours(2, 1, 1)[1] / 255.0, (368, 496, 3)),
-                               atol=1e-5)
+    np.testing.assert_allclose(frame.rgb, np.broadcast_to(flat_colours(2, 1, 1)[1] / 255.0, (368, 496, 3)), atol=1e-5)
 
 
 def test_fr1_colour_is_undistorted(tmp_path):
     name = "rgbd_dataset_freiburg1_desk"
-    write_tum(tmp_path / name, flat_colours(1, 480, 640), [np.ones((480, 640))], [0.0], [0.0], random_poses(1),
-              [0.0])
+    write_tum(tmp_path / name, flat_colours(1, 480, 640), [np.ones((480, 640))], [0.0], [0.0], random_poses(1), [0.0])
     frame = open_tum(tmp_path / name, crop_size=None, crop_edge=0)[0]
     colour = flat_colours(1, 1, 1)[0][0, 0] / 255.0
     np.testing.assert_allclose(frame.rgb[255, 318], colour, atol=1e-5)

@@ -1,4 +1,5 @@
 """The explicit system end to end in mapping mode on a tiny synthetic sequence."""
+
 import math
 
 import numpy as np
@@ -26,8 +27,16 @@ def sequence(tmp_path_factory):
 
 
 def config(**changes):
-    return validate_config({"field": FIELD, "mapping": MAPPING, "poses": {"source": "gt"}, "truncation_m": 0.05,
-                            "heldout_frames": 1, **changes})
+    return validate_config(
+        {
+            "field": FIELD,
+            "mapping": MAPPING,
+            "poses": {"source": "gt"},
+            "truncation_m": 0.05,
+            "heldout_frames": 1,
+            **changes,
+        }
+    )
 
 
 def test_mapping_with_ground_truth_poses_keeps_them_exactly(sequence, tmp_path):
@@ -74,8 +83,10 @@ def test_configs_the_explicit_system_cannot_run_are_refused(sequence, changes, k
         run_sequence(config(**changes), sequence)
 
 
-@pytest.mark.parametrize("override, key", [("tracking.iters=3", "tracking"), ("sampling.free_samples=8", "sampling"),
-                                           ("mapping.every=2", "mapping.every")])
+@pytest.mark.parametrize(
+    "override, key",
+    [("tracking.iters=3", "tracking"), ("sampling.free_samples=8", "sampling"), ("mapping.every=2", "mapping.every")],
+)
 def test_keys_of_the_slam_loop_are_errors_for_the_explicit_system(override, key):
     """The explicit system has its own protocol: a key it does not read is refused, naming the key."""
     from engine.config import load_config

@@ -1,4 +1,5 @@
 """Per-voxel meshing of an analytic sphere; keyframe insertion and selection by voxel coverage."""
+
 import math
 
 import numpy as np
@@ -16,7 +17,9 @@ RADIUS = 0.33
 
 def sphere_field() -> ExplicitField:
     """A field whose SDF is the trilinear interpolation of the sphere's SDF at the voxel vertices."""
-    field = ExplicitField(ExplicitFieldConfig(max_vertices=20_000, fine_cell_m=0.1), torch.tensor([[-1.0, 1], [-1, 1], [-1, 1]]))
+    field = ExplicitField(
+        ExplicitFieldConfig(max_vertices=20_000, fine_cell_m=0.1), torch.tensor([[-1.0, 1], [-1, 1], [-1, 1]])
+    )
     axis = torch.arange(-6, 6)
     coords = torch.cartesian_prod(axis, axis, axis)
     corners = coords[:, None, :].double() + torch.tensor([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)])

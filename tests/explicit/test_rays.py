@@ -1,4 +1,5 @@
 """Ray-voxel intersection against dense sampling along the rays, sampling inside voxels, the loss."""
+
 import math
 
 import pytest
@@ -46,7 +47,9 @@ def test_octree_hits_match_dense_sampling_along_the_rays():
     checked = 0
     for ray, spans in enumerate(reference):
         valid = hits.valid[ray]
-        found = dict(zip(hits.voxel[ray][valid].tolist(), zip(hits.t_in[ray][valid].tolist(), hits.t_out[ray][valid].tolist())))
+        found = dict(
+            zip(hits.voxel[ray][valid].tolist(), zip(hits.t_in[ray][valid].tolist(), hits.t_out[ray][valid].tolist()))
+        )
         # a corner clip shorter than the sampling step can hide between two samples: skip those
         long_enough = {v for v, (a, b) in found.items() if (b - a) > 2 * STEP and a + 2 * STEP < max_t}
         assert long_enough <= set(spans)

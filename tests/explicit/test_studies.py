@@ -1,4 +1,5 @@
 """The study commands on a tiny synthetic sequence: the tables' layout and their numbers' sanity."""
+
 import math
 
 import pytest
@@ -40,7 +41,10 @@ def test_study_init_refuses_a_frame_outside_the_sequence(dataset, capsys):
 
 def test_tradeoff_runs_each_variant_and_reports_size_and_memory(dataset):
     rows = tradeoff_study(dataset, base_config(None, TINY), ["hash+tri:2x2", "dense+tri:2x4"])
-    assert [(r.variant, r.levels, r.feature_dim) for r in rows] == [("Hybrid(Hash+Tri)", 2, 2), ("Hybrid(Dense+Tri)", 2, 4)]
+    assert [(r.variant, r.levels, r.feature_dim) for r in rows] == [
+        ("Hybrid(Hash+Tri)", 2, 2),
+        ("Hybrid(Dense+Tri)", 2, 4),
+    ]
     for row in rows:
         assert row.model_mb > 0 and row.peak_memory_mb > 0
         assert math.isfinite(row.ate_cm) and math.isfinite(row.psnr) and math.isfinite(row.depth_l1_cm)
@@ -61,5 +65,7 @@ def test_study_rows_get_the_presets_keys_for_their_field_type():
     hashed = base.config({"field": {"type": "hash", "structure": "decoupled"}})
     assert (mlp.field.width, hashed.field.log2_table_size, hashed.field.fine_cell_m) == (128, 14, 0.06)
     assert mlp.sampling.free_samples == 6
-    assert base_config("quick", ["field.type=mlp", "field.width=64"]).config({"field": {"type": "mlp"}}).field.width == 64
+    assert (
+        base_config("quick", ["field.type=mlp", "field.width=64"]).config({"field": {"type": "mlp"}}).field.width == 64
+    )
     assert base_config(None, []).config({"field": {"type": "mlp"}}).field.width == 256  # paper: no such keys

@@ -1,4 +1,5 @@
 """Sparse voxels, their hash maps and the projective SDF prior on analytic planes."""
+
 import math
 
 import numpy as np
@@ -104,8 +105,13 @@ def test_projective_prior_matches_the_true_sdf_at_the_vertices_near_a_plane():
     assert error.abs().max() < 1e-3
     # a second frame cannot overwrite an accepted prior (first writer wins); nothing is pending any more
     before = field.prior.detach().clone()
-    assert field.initialise_prior(depth + 0.3, torch.as_tensor(c2w, dtype=torch.float32), K, T) <= len(field.voxels) - accepted
-    assert torch.equal(field.prior.detach()[field.vertex_has_prior & (before != 0)], before[field.vertex_has_prior & (before != 0)])
+    assert (
+        field.initialise_prior(depth + 0.3, torch.as_tensor(c2w, dtype=torch.float32), K, T)
+        <= len(field.voxels) - accepted
+    )
+    assert torch.equal(
+        field.prior.detach()[field.vertex_has_prior & (before != 0)], before[field.vertex_has_prior & (before != 0)]
+    )
 
 
 def test_voxels_partly_outside_the_image_are_not_initialised():

@@ -1,4 +1,5 @@
 """build_field for every F x structure: shapes, decoder inputs, parameter groups, configs, fitting a sphere."""
+
 import re
 
 import pytest

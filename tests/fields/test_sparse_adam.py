@@ -1,4 +1,5 @@
 """The lazy SparseAdam against torch.optim.Adam, and the grids' sparse gradients against their dense ones."""
+
 import pytest
 import torch
 

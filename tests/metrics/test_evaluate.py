@@ -102,8 +102,19 @@ def test_culling_does_not_depend_on_the_tessellation(tmp_path):
     fine = coarse.subdivide_to_size(0.04)
     partial = trimesh.creation.box(extents=(4.0, 2.5, 3.0)).subdivide_to_size(0.04)
     partial.update_faces(partial.triangles_center[:, 0] > 1.0)  # only the +x end of the room was reconstructed
-    scores = [evaluate_run(sequence, None, None, partial, protocol="symmetric", gt_mesh=_export(gt, tmp_path / f"{i}.ply"),
-                           mode="surface", n_samples=20_000) for i, gt in enumerate((coarse, fine))]
+    scores = [
+        evaluate_run(
+            sequence,
+            None,
+            None,
+            partial,
+            protocol="symmetric",
+            gt_mesh=_export(gt, tmp_path / f"{i}.ply"),
+            mode="surface",
+            n_samples=20_000,
+        )
+        for i, gt in enumerate((coarse, fine))
+    ]
     assert scores[0]["comp_cm"] == pytest.approx(scores[1]["comp_cm"], rel=0.05)
     assert scores[0]["comp_ratio"] == pytest.approx(scores[1]["comp_ratio"], abs=2.0)
 
@@ -146,8 +157,9 @@ def test_tum_trajectory_with_timestamps_is_matched_to_the_sequence(tmp_path):
     sequence.timestamps = 1000.0 + 0.1 * np.arange(8)
     path = tmp_path / "estimate.txt"
     # frames 1, 3, 4, 6 at 5 ms clock offset, plus a pose between frames that matches nothing
-    write_tum_trajectory(path, sequence.gt_poses[[1, 3, 4, 6, 6]], np.array([1000.105, 1000.305, 1000.405,
-                                                                              1000.605, 1000.655]))
+    write_tum_trajectory(
+        path, sequence.gt_poses[[1, 3, 4, 6, 6]], np.array([1000.105, 1000.305, 1000.405, 1000.605, 1000.655])
+    )
     c2w, frames = load_trajectory_for(sequence, path)
     np.testing.assert_array_equal(frames, [1, 3, 4, 6])
     np.testing.assert_allclose(c2w, sequence.gt_poses[[1, 3, 4, 6]], atol=1e-8)
@@ -166,21 +178,40 @@ def test_eval_command_on_a_replica_layout(tmp_path, capsys):
     room_mesh().export(gt_path)
     poses = camera_loop(6)
     black = [np.zeros((24, 32, 3), np.float32)] * 6
-    scene = write_replica(tmp_path / "Replica", "room", black, [np.ones((24, 32), np.float32)] * 6, poses,
-                          INTRINSICS, mesh_path=gt_path)
+    scene = write_replica(
+        tmp_path / "Replica", "room", black, [np.ones((24, 32), np.float32)] * 6, poses, INTRINSICS, mesh_path=gt_path
+    )
     estimate = tmp_path / "trajectory.txt"
     write_tum_trajectory(estimate, rigid([0.2, 0.0, 0.0], [0.5, 0.0, 0.0]) @ poses, np.arange(6.0))
     out = tmp_path / "out" / "metrics.json"
-    code = main(["eval", "--dataset", str(scene), "--trajectory", str(estimate), "--mesh", str(gt_path),
-                 "--protocol", "symmetric", "--mode", "surface", "--samples", "5000", "--json", str(out)])
+    code = main(
+        [
+            "eval",
+            "--dataset",
+            str(scene),
+            "--trajectory",
+            str(estimate),
+            "--mesh",
+            str(gt_path),
+            "--protocol",
+            "symmetric",
+            "--mode",
+            "surface",
+            "--samples",
+            "5000",
+            "--json",
+            str(out),
+        ]
+    )
     printed = capsys.readouterr().out
     assert code == 0
     assert "ATE RMSE (cm)" in printed and "Comp% (< 5 cm)" in printed
     metrics = json.loads(out.read_text())
     assert metrics["ate_cm"] < 1e-5 and metrics["acc_cm"] < 1e-3 and metrics["comp_ratio"] == 100.0
 
-    code = main(["eval", "--dataset", str(scene), "--trajectory", str(estimate), "--mesh",
-                 str(tmp_path / "missing.ply")])
+    code = main(
+        ["eval", "--dataset", str(scene), "--trajectory", str(estimate), "--mesh", str(tmp_path / "missing.ply")]
+    )
     assert code == 2
     assert f"reconstructed mesh {tmp_path / 'missing.ply'} does not exist" in capsys.readouterr().err
 
@@ -193,7 +224,15 @@ def test_eval_on_a_sequence_without_a_ground_truth_mesh_scores_the_trajectory(tm
     poses = camera_loop(10)
     times = 100.0 + 0.1 * np.arange(10)
     frames = [np.zeros((480, 640, 3), np.float32)] * 10  # the freiburg1 camera
-    scene = write_tum(tmp_path / "rgbd_dataset_freiburg1_test", frames, [np.ones((480, 640), np.float32)] * 10, times, times, poses, times)
+    scene = write_tum(
+        tmp_path / "rgbd_dataset_freiburg1_test",
+        frames,
+        [np.ones((480, 640), np.float32)] * 10,
+        times,
+        times,
+        poses,
+        times,
+    )
     estimate = poses.copy()
     estimate[1::2, 0, 3] += 0.01  # every other camera 1 cm off
     trajectory = tmp_path / "est.txt"

@@ -26,8 +26,10 @@ def test_mesh_against_itself_points_mode_has_a_sampling_floor():
     # the reference implementation's protocol: 200k samples per mesh, nearest sample of the other set
     mesh = room()
     metrics = evaluate_reconstruction(mesh, mesh, n_samples=200_000, mode="points")
-    print(f"points-mode sampling floor on a {mesh.area:.1f} m^2 room at 200k samples: "
-          f"Acc {metrics['acc_cm']:.3f} cm, Comp {metrics['comp_cm']:.3f} cm")
+    print(
+        f"points-mode sampling floor on a {mesh.area:.1f} m^2 room at 200k samples: "
+        f"Acc {metrics['acc_cm']:.3f} cm, Comp {metrics['comp_cm']:.3f} cm"
+    )
     # independent samples never coincide, so the floor is positive; about 1 cm at room scale
     assert 0.3 < metrics["acc_cm"] < 2.0 and 0.3 < metrics["comp_cm"] < 2.0
     assert metrics["comp_ratio"] == 100.0

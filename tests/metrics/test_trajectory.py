@@ -151,8 +151,10 @@ def test_rpe_agrees_with_evo_rpe():
         est = _noisy(gt, seed)
         ours = rpe(est, gt)
         ref_path, est_path = PosePath3D(poses_se3=list(gt)), PosePath3D(poses_se3=list(est))
-        for relation, value in [(evo_metrics.PoseRelation.translation_part, ours.trans_rmse),
-                                (evo_metrics.PoseRelation.rotation_angle_deg, ours.rot_rmse_deg)]:
+        for relation, value in [
+            (evo_metrics.PoseRelation.translation_part, ours.trans_rmse),
+            (evo_metrics.PoseRelation.rotation_angle_deg, ours.rot_rmse_deg),
+        ]:
             metric = evo_metrics.RPE(relation, delta=1, delta_unit=evo_metrics.Unit.frames, all_pairs=False)
             metric.process_data((ref_path, est_path))
             assert value == pytest.approx(metric.get_statistic(evo_metrics.StatisticsType.rmse), abs=1e-6)

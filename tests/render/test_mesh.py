@@ -1,4 +1,5 @@
 """Marching-cubes extraction on analytic SDF fields."""
+
 import numpy as np
 import torch
 from skimage.measure import marching_cubes

@@ -1,4 +1,5 @@
 """Sample depths: surface band, free-space extent, rays without depth, stratified jitter."""
+
 import pytest
 import torch
 from pydantic import ValidationError
@@ -72,10 +73,13 @@ def test_given_jitter_draws_place_the_samples_exactly():
     lower = torch.cat([plain[:, :1], mids], -1)
     upper = torch.cat([mids, plain[:, -1:]], -1)
     torch.testing.assert_close(sample_depths(depth, o, d, BOUND, cfg, T, torch.zeros_like(plain)), lower)
-    torch.testing.assert_close(sample_depths(depth, o, d, BOUND, cfg, T, torch.full_like(plain, 0.25)),
-                               lower + 0.25 * (upper - lower))
+    torch.testing.assert_close(
+        sample_depths(depth, o, d, BOUND, cfg, T, torch.full_like(plain, 0.25)), lower + 0.25 * (upper - lower)
+    )
     draws = torch.rand(plain.shape, generator=torch.Generator().manual_seed(5))
-    assert torch.equal(sample_depths(depth, o, d, BOUND, cfg, T, draws), sample_depths(depth, o, d, BOUND, cfg, T, draws))
+    assert torch.equal(
+        sample_depths(depth, o, d, BOUND, cfg, T, draws), sample_depths(depth, o, d, BOUND, cfg, T, draws)
+    )
 
 
 def test_sample_counts_and_validation():

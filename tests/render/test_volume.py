@@ -1,4 +1,5 @@
 """render_rays end to end on an analytic plane field, for every G."""
+
 import pytest
 import torch
 
@@ -65,8 +66,16 @@ def test_surface_renderer_under_no_grad_and_the_paper_sampling():
     origins, dirs = camera_rays()
     torch.manual_seed(0)
     with torch.no_grad():
-        out = render_rays(field, build_renderer(SdfSurfaceConfig()), origins, dirs, torch.full((5,), 2.0),
-                          sampling=SamplingConfig(), truncation=T, bound=BOUND)
+        out = render_rays(
+            field,
+            build_renderer(SdfSurfaceConfig()),
+            origins,
+            dirs,
+            torch.full((5,), 2.0),
+            sampling=SamplingConfig(),
+            truncation=T,
+            bound=BOUND,
+        )
     assert not out.depth.requires_grad and not out.sdf.requires_grad
     # 48 + 12 jittered samples: the plane still composites within a few millimetres
     assert (out.depth - 2.0).abs().max() < 0.005
@@ -75,8 +84,16 @@ def test_surface_renderer_under_no_grad_and_the_paper_sampling():
 def test_density_renderer_depth_in_front_of_the_plane_with_the_paper_sampling():
     field = PlaneField()
     origins, dirs = camera_rays()
-    out = render_rays(field, build_renderer(SdfDensityConfig()), origins, dirs, torch.full((5,), 2.0),
-                      sampling=SamplingConfig(jitter=False), truncation=T, bound=BOUND)
+    out = render_rays(
+        field,
+        build_renderer(SdfDensityConfig()),
+        origins,
+        dirs,
+        torch.full((5,), 2.0),
+        sampling=SamplingConfig(jitter=False),
+        truncation=T,
+        bound=BOUND,
+    )
     torch.testing.assert_close(out.weights.sum(1), torch.ones(5), atol=1e-4, rtol=0)
     # the ESLAM-style G pulls depth towards the camera (see test_weights): ~19 mm at 48 + 12 samples
     assert ((2.0 - out.depth) > 0.01).all() and ((2.0 - out.depth) < 0.03).all()

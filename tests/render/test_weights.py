@@ -1,4 +1,5 @@
 """Each G on the analytic SDF of a plane, s = (d_plane - z) / T along the ray, plus hand-computed cases."""
+
 import math
 
 import pytest
@@ -49,8 +50,9 @@ def test_neus_on_a_truncated_sdf_puts_no_weight_in_free_space(depth):
     torch.manual_seed(0)
     rays = 512
     dirs = torch.tensor([[0.0, 0.0, -1.0]]).expand(rays, 3)
-    z = sample_depths(torch.full((rays,), depth), torch.zeros(rays, 3), dirs, torch.tensor([[-5.0, 5.0]] * 3),
-                      SamplingConfig(), T)
+    z = sample_depths(
+        torch.full((rays,), depth), torch.zeros(rays, 3), dirs, torch.tensor([[-5.0, 5.0]] * 3), SamplingConfig(), T
+    )
     sdf = ((depth - z) / T).clamp(-1.0, 1.0)
     band = (depth - z).abs() < T
     grad = 1e-3 / T * torch.randn(rays, z.shape[1], 3)  # the fitted field's noise in the flat parts

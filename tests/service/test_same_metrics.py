@@ -1,5 +1,6 @@
 """One composition of run, evaluate and write: `nerfslam run` and the service's worker give the same
 metrics.json for the same config and sequence (engine.pipeline.run_and_evaluate behind both)."""
+
 from __future__ import annotations
 
 import json
@@ -11,15 +12,31 @@ from server.db import session_scope
 from tests.support.service import Api
 from worker import pipeline
 
-CHEAP = ["max_frames=6", "mapping.first_iters=20", "mapping.iters=3", "tracking.iters=3", "mapping.every=3",
-         "heldout_frames=1", "mesh_voxel_m=0.1"]
+CHEAP = [
+    "max_frames=6",
+    "mapping.first_iters=20",
+    "mapping.iters=3",
+    "tracking.iters=3",
+    "mapping.every=3",
+    "heldout_frames=1",
+    "mesh_voxel_m=0.1",
+]
 WALL_CLOCK = {"tracking_ms", "mapping_ms", "total_s", "peak_memory_mb"}  # measured, not computed
 
 
 def test_cli_and_worker_write_the_same_metrics(api: Api, tiny_root: Path, tmp_path: Path):
     api.register_tiny(tiny_root)
-    resp = api.client.post("/api/v1/runs", headers=api.auth, json={
-        "method_name": "same", "scenario": "tiny", "sequences": ["plane-a"], "preset": "quick", "overrides": CHEAP})
+    resp = api.client.post(
+        "/api/v1/runs",
+        headers=api.auth,
+        json={
+            "method_name": "same",
+            "scenario": "tiny",
+            "sequences": ["plane-a"],
+            "preset": "quick",
+            "overrides": CHEAP,
+        },
+    )
     assert resp.status_code == 202, resp.text
     run_id = resp.json()["id"]
     settings = api.services.settings
@@ -29,8 +46,22 @@ def test_cli_and_worker_write_the_same_metrics(api: Api, tiny_root: Path, tmp_pa
     worker_metrics = stored.json()
 
     out = tmp_path / "cli"
-    code = main(["run", "--preset", "quick", *(f"--set={s}" for s in CHEAP), "--dataset", str(tiny_root / "plane-a"),
-                 "--out", str(out), "--eval-samples", str(settings.eval_samples), "--protocol", "symmetric"])
+    code = main(
+        [
+            "run",
+            "--preset",
+            "quick",
+            *(f"--set={s}" for s in CHEAP),
+            "--dataset",
+            str(tiny_root / "plane-a"),
+            "--out",
+            str(out),
+            "--eval-samples",
+            str(settings.eval_samples),
+            "--protocol",
+            "symmetric",
+        ]
+    )
     assert code == 0
     cli_metrics = json.loads((out / "metrics.json").read_text())
 

@@ -27,7 +27,9 @@ def test_out_of_bounds_and_wrong_type_name_the_key(tmp_path):
     assert "tracking.iters: Input should be greater than or equal to 1" in error_of(overrides=["tracking.iters=0"])
     assert "mapping.keyframe_fraction" in error_of(overrides=["mapping.keyframe_fraction=1.5"])
     assert "loss.tail: Input should be a valid number" in error_of(overrides=["loss.tail=lots"])
-    assert "bound: Value error, bound z: min 1.0 must be below max 0.0" in error_of(overrides=["bound=[[0,1],[0,1],[1,0]]"])
+    assert "bound: Value error, bound z: min 1.0 must be below max 0.0" in error_of(
+        overrides=["bound=[[0,1],[0,1],[1,0]]"]
+    )
     bad = tmp_path / "bad.yaml"
     bad.write_text("tracking:\n  pixels: -3\nsampling:\n  jitter: [1]\n")
     message = error_of(file=bad)
@@ -45,7 +47,12 @@ def test_presets_validate_and_paper_is_the_supplementary_protocol():
     assert paper.mapping.keyframe_fraction == 0.05 and paper.truncation_m == 0.1
     assert (paper.sampling.free_samples, paper.sampling.surface_samples) == (48, 12)
     assert (paper.loss.rgb, paper.loss.depth, paper.loss.fs, paper.loss.center, paper.loss.tail) == (5, 1, 10, 50, 200)
-    assert (paper.field.feature_dim, paper.field.levels, paper.field.coarse_cell_m, paper.field.fine_cell_m) == (2, 2, 0.24, 0.02)
+    assert (paper.field.feature_dim, paper.field.levels, paper.field.coarse_cell_m, paper.field.fine_cell_m) == (
+        2,
+        2,
+        0.24,
+        0.02,
+    )
     assert paper.field.decoder_hidden == 32
     quick = preset_config("quick")
     assert quick.tracking.iters < paper.tracking.iters and quick.field.fine_cell_m > paper.field.fine_cell_m
@@ -54,7 +61,9 @@ def test_presets_validate_and_paper_is_the_supplementary_protocol():
 def test_overrides_apply_in_order_over_preset_and_file(tmp_path):
     file = tmp_path / "c.json"
     file.write_text(json.dumps({"tracking": {"iters": 7, "pixels": 300}, "renderer": {"type": "sdf_density"}}))
-    config = load_config(preset="quick", file=file, overrides=["tracking.iters=9", "bound=[[0,1],[0,2],[0,3]]", "device=cpu"])
+    config = load_config(
+        preset="quick", file=file, overrides=["tracking.iters=9", "bound=[[0,1],[0,2],[0,3]]", "device=cpu"]
+    )
     assert config.tracking.iters == 9 and config.tracking.pixels == 300  # --set beats the file
     assert config.mapping.first_iters == presets.QUICK["mapping"]["first_iters"]  # the preset stays below
     assert config.renderer.type == "sdf_density" and config.bound == [[0, 1], [0, 2], [0, 3]]
@@ -109,9 +118,16 @@ def test_schema_is_exported_with_descriptions():
     assert "tracking" not in explicit["properties"]  # the explicit system does not track
 
 
-@pytest.mark.parametrize("override, key", [("truncation_m=.inf", "truncation_m"), ("loss.rgb=.nan", "loss.rgb"),
-                                           ("bound=[[0,.inf],[0,1],[0,1]]", "bound.0.1"), ("seed=4294967296", "seed"),
-                                           ("field.lr.grid=-.inf", "field.lr.grid")])
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("truncation_m=.inf", "truncation_m"),
+        ("loss.rgb=.nan", "loss.rgb"),
+        ("bound=[[0,.inf],[0,1],[0,1]]", "bound.0.1"),
+        ("seed=4294967296", "seed"),
+        ("field.lr.grid=-.inf", "field.lr.grid"),
+    ],
+)
 def test_non_finite_numbers_and_seeds_beyond_32_bits_are_config_errors(override, key):
     """A config must stay valid JSON (no NaN / Infinity) and its seed must fit numpy's 32-bit seeding."""
     with pytest.raises(ConfigError) as caught:

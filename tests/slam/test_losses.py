@@ -51,7 +51,14 @@ def test_gradients_reach_the_sdf_only_through_its_masks():
 def test_empty_masks_contribute_zero_not_nan():
     rgb = torch.zeros(2, 3)
     terms = slam_loss(
-        rgb, torch.zeros(2), torch.zeros(2, 3), torch.ones(2, 3), rgb, torch.zeros(2), truncation=T, weights=PAPER_WEIGHTS
+        rgb,
+        torch.zeros(2),
+        torch.zeros(2, 3),
+        torch.ones(2, 3),
+        rgb,
+        torch.zeros(2),
+        truncation=T,
+        weights=PAPER_WEIGHTS,
     )
     assert terms.total.item() == 0.0
     assert terms.depth.item() == 0.0 and terms.fs.item() == 0.0 and terms.center.item() == 0.0

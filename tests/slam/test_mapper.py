@@ -1,5 +1,6 @@
 """Bundle adjustment's pose steps: a fresh Adam per mapping call (the reference implementation)
 against persistent moments."""
+
 import numpy as np
 import pytest
 import torch
@@ -17,8 +18,9 @@ LR = 1e-3
 
 @pytest.fixture(scope="module")
 def tiny_sequence(tmp_path_factory):
-    return open_sequence(generate_scene(tmp_path_factory.mktemp("ba"), "lab", 12, 48, 36, seed=0, fmt="replica",
-                                        progress=False))
+    return open_sequence(
+        generate_scene(tmp_path_factory.mktemp("ba"), "lab", 12, 48, 36, seed=0, fmt="replica", progress=False)
+    )
 
 
 def two_mapping_calls(sequence, moments: str):

@@ -26,12 +26,16 @@ def test_quaternion_of_quarter_turn_about_z_is_the_known_matrix():
 
 
 def test_matrix_to_quaternion_known_values_real_part_first():
-    assert torch.allclose(matrix_to_quaternion(torch.eye(3, dtype=torch.float64)), torch.tensor([1.0, 0, 0, 0], dtype=torch.float64))
+    assert torch.allclose(
+        matrix_to_quaternion(torch.eye(3, dtype=torch.float64)), torch.tensor([1.0, 0, 0, 0], dtype=torch.float64)
+    )
     # half turn about x: w = 0, the branch where the trace formula would divide by ~0
     half_turn_x = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=torch.float64))
     assert torch.allclose(matrix_to_quaternion(half_turn_x), torch.tensor([0.0, 1.0, 0, 0], dtype=torch.float64))
     q = matrix_to_quaternion(rot_z(60))
-    assert torch.allclose(q, torch.tensor([math.cos(math.radians(30)), 0, 0, math.sin(math.radians(30))], dtype=torch.float64))
+    assert torch.allclose(
+        q, torch.tensor([math.cos(math.radians(30)), 0, 0, math.sin(math.radians(30))], dtype=torch.float64)
+    )
 
 
 def test_quaternion_round_trip_on_random_rotations():

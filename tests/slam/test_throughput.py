@@ -1,5 +1,6 @@
 """What the faster engine must keep: tracking changes no map parameter, the map optimiser keys validate,
 and a run applies its thread count."""
+
 import numpy as np
 import pytest
 import torch
@@ -30,7 +31,10 @@ def sequence(tmp_path_factory):
 def test_a_tracking_step_leaves_every_map_parameter_bit_identical(sequence, label, field, optimizer):
     overrides = [*(f"field.{k}={v}" for k, v in field.items()), f"mapping.optimizer={optimizer}", *TINY]
     if field["type"] == "mlp":
-        overrides = [o for o in overrides if not o.startswith("field.fine_cell_m")] + ["field.width=16", "field.depth=2"]
+        overrides = [o for o in overrides if not o.startswith("field.fine_cell_m")] + [
+            "field.width=16",
+            "field.depth=2",
+        ]
     config = load_config("quick", overrides=overrides)
     torch.manual_seed(0)
     generator = torch.Generator().manual_seed(0)
@@ -38,16 +42,21 @@ def test_a_tracking_step_leaves_every_map_parameter_bit_identical(sequence, labe
     scene = SceneModel.build(config, bound, torch.device("cpu"))
     directions = torch.as_tensor(sequence.intrinsics.camera_directions()).reshape(-1, 3)
     mapper = Mapper(scene, config, generator)
-    mapper.initialise(FrameTensors.from_frame(sequence.frame(0), directions, torch.device("cpu")),
-                      torch.tensor(sequence.gt_poses[0]).float())
+    mapper.initialise(
+        FrameTensors.from_frame(sequence.frame(0), directions, torch.device("cpu")),
+        torch.tensor(sequence.gt_poses[0]).float(),
+    )
     for p in scene.parameters():
         p.grad = None
     before = [p.detach().clone() for p in scene.parameters()]
-    state_before = {id(p): {k: v.clone() if torch.is_tensor(v) else v for k, v in s.items()}
-                    for p, s in mapper.optimizer.state.items()}
+    state_before = {
+        id(p): {k: v.clone() if torch.is_tensor(v) else v for k, v in s.items()}
+        for p, s in mapper.optimizer.state.items()
+    }
     frame = FrameTensors.from_frame(sequence.frame(1), directions, torch.device("cpu"))
     prediction = torch.tensor(sequence.gt_poses[0]).float()
-    result = track_frame(scene, frame, prediction, config.tracking, generator, 0.1, 1e4)
+    tracked = track_frame(scene, frame, prediction, config.tracking, generator, 0.1, 1e4)
+    assert torch.isfinite(tracked.c2w).all()  # the step ran and moved the pose estimate, not the map
     assert all(torch.equal(a, b) for a, b in zip(before, scene.parameters()))
     assert all(p.grad is None for p in scene.parameters())
     assert all(p.requires_grad for p in scene.field.parameters())  # unfrozen again for mapping
@@ -70,7 +79,9 @@ def test_bad_optimizer_and_thread_values_name_their_keys():
 def test_a_run_applies_its_thread_count(sequence):
     previous = torch.get_num_threads()
     try:
-        config = load_config("quick", overrides=[*TINY, "threads=1", "max_frames=2", "heldout_frames=0", "mesh_voxel_m=0.5"])
+        config = load_config(
+            "quick", overrides=[*TINY, "threads=1", "max_frames=2", "heldout_frames=0", "mesh_voxel_m=0.5"]
+        )
         torch.set_num_threads(2)
         result = run_sequence(config, sequence)
         assert result.status == "succeeded" and torch.get_num_threads() == 1

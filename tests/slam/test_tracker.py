@@ -1,4 +1,5 @@
 """Tracking against a frozen field fitted to ground truth recovers a 3 cm / 2 degree perturbation."""
+
 import math
 
 import numpy as np
@@ -32,7 +33,9 @@ def test_tracking_recovers_a_3cm_2deg_perturbation_to_5mm(tmp_path):
     generator = torch.Generator().manual_seed(0)
     gt = sequence.gt_poses[0]
     bound = estimate_bound(sequence, np.arange(len(sequence)), sequence.gt_poses)
-    scene = SceneModel(config, build_field(config.field, bound), build_renderer(config.renderer), torch.tensor(bound).float())
+    scene = SceneModel(
+        config, build_field(config.field, bound), build_renderer(config.renderer), torch.tensor(bound).float()
+    )
     directions = torch.as_tensor(sequence.intrinsics.camera_directions()).reshape(-1, 3)
     frame = FrameTensors.from_frame(sequence.frame(0), directions, torch.device("cpu"))
     Mapper(scene, config, generator).initialise(frame, torch.tensor(gt).float())  # fit the map at the true pose
@@ -65,9 +68,17 @@ def test_fixed_jitter_makes_the_tracking_loss_a_function_of_the_pose(tmp_path):
     frame = FrameTensors.from_frame(sequence.frame(0), directions, torch.device("cpu"))
     pose = torch.tensor(sequence.gt_poses[0]).float()
     # a step size far below float32 resolution: the pose cannot move, only the samples could
-    config = load_config("quick", overrides=["tracking.iters=6", "tracking.pixels=128", "tracking.edge_px=2",
-                                             "tracking.lr_rot=1e-12", "tracking.lr_trans=1e-12",
-                                             "tracking.fixed_jitter=true"])
+    config = load_config(
+        "quick",
+        overrides=[
+            "tracking.iters=6",
+            "tracking.pixels=128",
+            "tracking.edge_px=2",
+            "tracking.lr_rot=1e-12",
+            "tracking.lr_trans=1e-12",
+            "tracking.fixed_jitter=true",
+        ],
+    )
     torch.manual_seed(0)
     scene = SceneModel.build(config, bound, torch.device("cpu"))
     result = track_frame(scene, frame, pose, config.tracking, torch.Generator().manual_seed(0), 0.0, 1e4)

@@ -1,4 +1,5 @@
 """Small synthetic sequences shared by the tests (generated once per session, 64x48)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -44,6 +45,8 @@ def mesh_distance(mesh_path, points: np.ndarray) -> np.ndarray:
 
     mesh = trimesh.load(mesh_path, process=False)
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32)),
-                        o3d.core.Tensor(np.asarray(mesh.faces, dtype=np.uint32)))
+    scene.add_triangles(
+        o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32)),
+        o3d.core.Tensor(np.asarray(mesh.faces, dtype=np.uint32)),
+    )
     return scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()

@@ -1,4 +1,5 @@
 """generate_scene end to end: the written scenes open with the ordinary readers and agree with the mesh."""
+
 from __future__ import annotations
 
 import hashlib
@@ -15,8 +16,11 @@ from .conftest import FRAMES, SEED, SIZE, back_project, mesh_distance
 
 
 def _digest(folder) -> dict[str, str]:
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 def test_lab_replica_opens_with_the_written_poses_and_camera(lab_replica):
@@ -84,8 +88,8 @@ def test_practical_depth_has_holes_and_noise_of_the_modelled_size(practical_neur
     assert (dropped[clean > 4.0]).all()  # beyond the far range
     measured = ~dropped
     z = clean[measured]
-    step = z ** 2 / (SUBPIXEL * FOCAL_BASELINE)  # disparity quantisation step at depth z
-    normalised = (noisy[measured] - z) / np.sqrt(depth_sigma(z) ** 2 + step ** 2 / 12)
+    step = z**2 / (SUBPIXEL * FOCAL_BASELINE)  # disparity quantisation step at depth z
+    normalised = (noisy[measured] - z) / np.sqrt(depth_sigma(z) ** 2 + step**2 / 12)
     assert 0.85 < normalised.std() < 1.15
     assert abs(normalised.mean()) < 0.1
     assert (noisy[measured] != clean[measured]).mean() > 0.9
@@ -94,18 +98,22 @@ def test_practical_depth_has_holes_and_noise_of_the_modelled_size(practical_neur
 def test_same_seed_gives_identical_files(lab_replica, practical_neuralrgbd, tmp_path):
     lab = generate_scene(tmp_path / "lab", "lab", FRAMES, *SIZE, seed=SEED, fmt="replica", progress=False)
     assert _digest(lab.parent) == _digest(lab_replica[0].parent)
-    practical = generate_scene(tmp_path / "practical", "practical", FRAMES, *SIZE, seed=SEED, fmt="neuralrgbd",
-                               progress=False)
+    practical = generate_scene(
+        tmp_path / "practical", "practical", FRAMES, *SIZE, seed=SEED, fmt="neuralrgbd", progress=False
+    )
     assert _digest(practical) == _digest(practical_neuralrgbd[0])  # the sensor noise too
 
 
 def test_another_seed_gives_other_files(practical_neuralrgbd, tmp_path):
-    other = generate_scene(tmp_path / "other", "practical", FRAMES, *SIZE, seed=SEED + 1, fmt="neuralrgbd",
-                           progress=False)
+    other = generate_scene(
+        tmp_path / "other", "practical", FRAMES, *SIZE, seed=SEED + 1, fmt="neuralrgbd", progress=False
+    )
     digest, other_digest = _digest(practical_neuralrgbd[0]), _digest(other)
     assert other_digest.keys() == digest.keys()
-    assert all(other_digest[name] != digest[name] for name in ("gt_mesh.ply", "poses.txt", "images/img0.png",
-                                                               "depth_filtered/depth0.png"))
+    assert all(
+        other_digest[name] != digest[name]
+        for name in ("gt_mesh.ply", "poses.txt", "images/img0.png", "depth_filtered/depth0.png")
+    )
 
 
 def test_same_seed_gives_the_same_room_for_both_kinds(lab_replica, practical_neuralrgbd):
@@ -116,22 +124,33 @@ def test_same_seed_gives_the_same_room_for_both_kinds(lab_replica, practical_neu
     assert not np.allclose(lab.c2ws, practical.c2ws)
 
 
-@pytest.mark.parametrize("change, argument", [
-    ({"kind": "office"}, "kind"), ({"fmt": "tum"}, "fmt"), ({"frames": 1}, "frames"),
-    ({"frames": 2.5}, "frames"), ({"width": 0}, "width"), ({"height": True}, "height"),
-    ({"seed": -1}, "seed"),
-])
+@pytest.mark.parametrize(
+    "change, argument",
+    [
+        ({"kind": "office"}, "kind"),
+        ({"fmt": "tum"}, "fmt"),
+        ({"frames": 1}, "frames"),
+        ({"frames": 2.5}, "frames"),
+        ({"width": 0}, "width"),
+        ({"height": True}, "height"),
+        ({"seed": -1}, "seed"),
+    ],
+)
 def test_bad_arguments_are_refused_naming_the_argument(tmp_path, change, argument):
-    arguments = dict(out=tmp_path / "out", kind="lab", frames=4, width=32, height=24, seed=0, fmt="replica",
-                     progress=False) | change
+    arguments = (
+        dict(out=tmp_path / "out", kind="lab", frames=4, width=32, height=24, seed=0, fmt="replica", progress=False)
+        | change
+    )
     with pytest.raises(ValueError, match=rf"^{argument} must be"):
         generate_scene(**arguments)
     assert not (tmp_path / "out").exists()
 
 
 def test_existing_output_is_refused_and_left_untouched(lab_replica, practical_neuralrgbd):
-    for path, fmt, kind, out in ((lab_replica[0], "replica", "lab", lab_replica[0].parent),
-                                 (practical_neuralrgbd[0], "neuralrgbd", "practical", practical_neuralrgbd[0])):
+    for _path, fmt, kind, out in (
+        (lab_replica[0], "replica", "lab", lab_replica[0].parent),
+        (practical_neuralrgbd[0], "neuralrgbd", "practical", practical_neuralrgbd[0]),
+    ):
         before = _digest(out)
         with pytest.raises(ValueError, match="nothing was changed"):
             generate_scene(out, kind, FRAMES, *SIZE, seed=SEED, fmt=fmt, progress=False)

@@ -1,11 +1,19 @@
 """The depth sensor model on hand-made depth images with known answers."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from engine.data.synthetic.noise import (FAR_RANGE, depth_sigma, edge_masks, hole_mask, noisy_colour, noisy_depth,
-                                         quantise_disparity)
+from engine.data.synthetic.noise import (
+    FAR_RANGE,
+    depth_sigma,
+    edge_masks,
+    hole_mask,
+    noisy_colour,
+    noisy_depth,
+    quantise_disparity,
+)
 
 
 def test_sigma_grows_with_the_square_of_depth():
@@ -45,8 +53,8 @@ def test_noise_on_a_plane_has_the_modelled_spread():
     z = 2.5
     noisy = noisy_depth(np.full((200, 200), z), rng)
     measured = noisy[noisy > 0]
-    step = z ** 2 / 348.0  # disparity step of 1/8 px at 2.5 m (17.96 mm)
-    expected = np.sqrt(depth_sigma(z) ** 2 + step ** 2 / 12)  # Gaussian plus rounding variance
+    step = z**2 / 348.0  # disparity step of 1/8 px at 2.5 m (17.96 mm)
+    expected = np.sqrt(depth_sigma(z) ** 2 + step**2 / 12)  # Gaussian plus rounding variance
     assert measured.std() == pytest.approx(expected, rel=0.05)
     assert abs(measured.mean() - z) < 0.1 * expected
     assert len(np.unique(measured)) > 3  # several quantisation levels, not one

@@ -1,4 +1,5 @@
 """Ray casting against analytic answers: z-depth in an empty box room, and colour independent of the view."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -14,8 +15,9 @@ SIZE = np.array([5.0, 4.0, 2.6])
 
 
 def _box_room() -> Room:
-    box = trimesh.creation.box(extents=SIZE, transform=trimesh.transformations.translation_matrix(
-        [0.0, 0.0, SIZE[2] / 2]))
+    box = trimesh.creation.box(
+        extents=SIZE, transform=trimesh.transformations.translation_matrix([0.0, 0.0, SIZE[2] / 2])
+    )
     box.invert()
     return Room(parts=(box,), size=SIZE, free_half_extent=SIZE[:2] / 2)
 
@@ -41,8 +43,9 @@ def test_depth_is_the_z_depth_of_the_analytic_ray_box_hit():
     world = camera @ c2w[:3, :3].T
     low, high = np.array([-2.5, -2.0, 0.0]), np.array([2.5, 2.0, 2.6])
     with np.errstate(divide="ignore", invalid="ignore"):
-        exits = np.where(world > 0, (high - c2w[:3, 3]) / world,
-                         np.where(world < 0, (low - c2w[:3, 3]) / world, np.inf))
+        exits = np.where(
+            world > 0, (high - c2w[:3, 3]) / world, np.where(world < 0, (low - c2w[:3, 3]) / world, np.inf)
+        )
     expected = exits.min(axis=-1)  # the ray parameter of the first wall; |z_camera| = 1 makes it the z-depth
     np.testing.assert_allclose(depth, expected, atol=1e-5)
     ray_length = expected * np.linalg.norm(camera, axis=-1)
@@ -71,5 +74,5 @@ def test_texture_does_not_repeat_along_the_room():
     colour = texture.albedo(line, np.zeros(len(x), dtype=np.int64))
     window = int(5.0 / 0.005)
     for shift in range(10, int(2.5 / 0.005), 2):  # every shift from 5 cm to 2.5 m
-        assert np.abs(colour[shift:shift + window] - colour[:window]).mean() > 0.02
+        assert np.abs(colour[shift : shift + window] - colour[:window]).mean() > 0.02
     assert (colour >= 0).all() and (colour <= 1).all()

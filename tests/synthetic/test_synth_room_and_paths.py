@@ -1,4 +1,5 @@
 """The procedural room and the camera paths: layout guarantees, smoothness, loop closure, clearance."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -28,8 +29,11 @@ def _room_and_paths(seed: int, frames: int = 100):
 
 
 def test_room_is_deterministic_per_seed_and_varies_between_seeds():
-    a, b, c = build_room(np.random.default_rng(1)), build_room(np.random.default_rng(1)), build_room(
-        np.random.default_rng(2))
+    a, b, c = (
+        build_room(np.random.default_rng(1)),
+        build_room(np.random.default_rng(1)),
+        build_room(np.random.default_rng(2)),
+    )
     np.testing.assert_array_equal(a.triangles()[0], b.triangles()[0])
     assert not np.array_equal(a.size, c.size)
 
@@ -57,8 +61,10 @@ def test_subdivided_mesh_is_the_same_surface_with_short_edges():
     room = build_room(np.random.default_rng(0))
     vertices, faces, _ = room.triangles()
     fine_vertices, fine_faces, vertex_material = room.subdivided(0.2)
-    coarse, fine = trimesh.Trimesh(vertices, faces, process=False), trimesh.Trimesh(fine_vertices, fine_faces,
-                                                                                      process=False)
+    coarse, fine = (
+        trimesh.Trimesh(vertices, faces, process=False),
+        trimesh.Trimesh(fine_vertices, fine_faces, process=False),
+    )
     assert fine.area == pytest.approx(coarse.area, rel=1e-9)
     assert fine.edges_unique_length.max() <= 0.2
     assert len(vertex_material) == len(fine_vertices)
@@ -71,8 +77,9 @@ def test_paths_keep_their_distance_from_every_surface(seed):
     for c2ws in (lab, practical):
         assert renderer.distance(c2ws[:, :3, 3]).min() >= CLEARANCE
         rotations = c2ws[:, :3, :3]
-        np.testing.assert_allclose(rotations @ rotations.transpose(0, 2, 1), np.tile(np.eye(3), (100, 1, 1)),
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            rotations @ rotations.transpose(0, 2, 1), np.tile(np.eye(3), (100, 1, 1)), atol=1e-12
+        )
         np.testing.assert_allclose(np.linalg.det(rotations), 1.0)
         np.testing.assert_allclose(rotations[:, 2, 0], 0.0, atol=1e-12)  # no roll: the right axis is horizontal
 

@@ -1,4 +1,5 @@
 """`generate_scene`: render a procedural room along a camera path and write it in a real on-disk format."""
+
 from __future__ import annotations
 
 import os
@@ -54,20 +55,24 @@ class SyntheticSequence:
     mesh: Mesh  # ground truth with the texture's albedo as vertex colours
 
 
-def synthesize(kind: str, frames: int, width: int, height: int, seed: int, fmt: str,
-               progress: bool = False) -> SyntheticSequence:
+def synthesize(
+    kind: str, frames: int, width: int, height: int, seed: int, fmt: str, progress: bool = False
+) -> SyntheticSequence:
     """Build, render and (for 'practical') corrupt a sequence without writing it (see `generate_scene`)."""
     _check_arguments(kind, frames, width, height, seed, fmt)
-    scene_rng, texture_rng, path_rng, noise_rng = (np.random.default_rng(s)
-                                                   for s in np.random.SeedSequence(seed).spawn(4))
+    scene_rng, texture_rng, path_rng, noise_rng = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4)
+    )
     room = build_room(scene_rng)
     texture = ProceduralTexture.random(texture_rng, room.n_materials)
     c2ws = (lab_trajectory if kind == "lab" else practical_trajectory)(room, frames, path_rng)
     renderer = Renderer(room, texture)
     closest = float(renderer.distance(c2ws[:, :3, 3]).min())
     if closest < CLEARANCE - 1e-3:  # the layout and the paths are designed so that this cannot happen
-        raise RuntimeError(f"camera path comes {closest:.3f} m close to a surface (seed {seed}); "
-                           f"this is a bug in engine.data.synthetic")
+        raise RuntimeError(
+            f"camera path comes {closest:.3f} m close to a surface (seed {seed}); "
+            f"this is a bug in engine.data.synthetic"
+        )
 
     intrinsics = camera_intrinsics(kind, width, height)
     rgbs, depths, clean_depths = [], [], []
@@ -82,12 +87,14 @@ def synthesize(kind: str, frames: int, width: int, height: int, seed: int, fmt: 
     world = WORLD_FROM_BUILDER[fmt]
     vertices, faces, vertex_material = room.subdivided(MESH_MAX_EDGE)
     mesh = Mesh(vertices=vertices @ world[:3, :3].T, faces=faces, colors=texture.albedo(vertices, vertex_material))
-    return SyntheticSequence(intrinsics=intrinsics, c2ws=world @ c2ws, rgbs=rgbs, depths=depths,
-                             clean_depths=clean_depths, mesh=mesh)
+    return SyntheticSequence(
+        intrinsics=intrinsics, c2ws=world @ c2ws, rgbs=rgbs, depths=depths, clean_depths=clean_depths, mesh=mesh
+    )
 
 
-def generate_scene(out: Path, kind: str, frames: int, width: int, height: int, seed: int, fmt: str,
-                   progress: bool = True) -> Path:
+def generate_scene(
+    out: Path, kind: str, frames: int, width: int, height: int, seed: int, fmt: str, progress: bool = True
+) -> Path:
     """Generate a synthetic RGB-D sequence and return its folder (what `engine.data.open_sequence` opens).
 
     kind 'lab': clean depth and a closed loop covering the room (90 deg camera, like Replica);
@@ -118,13 +125,19 @@ def generate_scene(out: Path, kind: str, frames: int, width: int, height: int, s
         mesh_file = staging / "mesh.ply"
         sequence.mesh.write_ply(mesh_file)
         if fmt == "replica":
-            write_replica(staging, name, sequence.rgbs, sequence.depths, sequence.c2ws, sequence.intrinsics,
-                          mesh_file)
+            write_replica(staging, name, sequence.rgbs, sequence.depths, sequence.c2ws, sequence.intrinsics, mesh_file)
             for entry in (name, f"{name}_mesh.ply", "cam_params.json"):
                 os.replace(staging / entry, out / entry)
             return out / name
-        write_neuralrgbd(staging / name, sequence.rgbs, sequence.depths, sequence.c2ws, sequence.intrinsics,
-                         clean_depths=sequence.clean_depths, mesh_path=mesh_file)
+        write_neuralrgbd(
+            staging / name,
+            sequence.rgbs,
+            sequence.depths,
+            sequence.c2ws,
+            sequence.intrinsics,
+            clean_depths=sequence.clean_depths,
+            mesh_path=mesh_file,
+        )
         if out.is_dir():
             out.rmdir()  # _check_target allowed only an empty folder
         os.replace(staging / name, out)
@@ -158,14 +171,18 @@ def _check_target(out: Path, name: str, fmt: str, intrinsics: Intrinsics) -> Non
         raise ValueError(f"out: {out} is a file; give a folder")
     if fmt == "neuralrgbd":
         if out.is_dir() and any(out.iterdir()):
-            raise ValueError(f"out: {out} is not empty; give a new or empty folder for the NeuralRGBD scene "
-                             f"(nothing was changed)")
+            raise ValueError(
+                f"out: {out} is not empty; give a new or empty folder for the NeuralRGBD scene (nothing was changed)"
+            )
         return
     for existing in (out / name, out / f"{name}_mesh.ply"):
         if existing.exists():
-            raise ValueError(f"out: {existing} already exists; choose another OUT or seed, or delete it "
-                             f"(nothing was changed)")
+            raise ValueError(
+                f"out: {existing} already exists; choose another OUT or seed, or delete it (nothing was changed)"
+            )
     params = out / "cam_params.json"
     if params.is_file() and read_cam_params(params) != (intrinsics, DEPTH_SCALE["replica"]):
-        raise ValueError(f"out: {params} holds another camera than this scene's ({intrinsics}); Replica "
-                         f"scenes under one root share it, so write this scene under another OUT")
+        raise ValueError(
+            f"out: {params} holds another camera than this scene's ({intrinsics}); Replica "
+            f"scenes under one root share it, so write this scene under another OUT"
+        )

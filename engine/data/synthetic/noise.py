@@ -12,6 +12,7 @@ Applied to a clean z-depth image, in this order:
    elliptical holes per frame (specular or absorbing patches).
 Colour gets mild Gaussian noise (COLOUR_SIGMA) for the same scenes.
 """
+
 from __future__ import annotations
 
 import numpy as np

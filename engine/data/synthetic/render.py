@@ -5,6 +5,7 @@ engine.data.sequence); it is not normalised, so the ray parameter of the hit is 
 Colour is the texture at the hit point times Lambertian shading under one fixed directional light plus
 ambient light: it depends on the surface point only, never on the viewpoint.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -27,8 +28,10 @@ class Renderer:
     def __init__(self, room: Room, texture: ProceduralTexture):
         vertices, faces, self._face_material = room.triangles()
         self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32), o3d.core.float32, _CPU),
-                                  o3d.core.Tensor(faces.astype(np.uint32), o3d.core.uint32, _CPU))
+        self._scene.add_triangles(
+            o3d.core.Tensor(vertices.astype(np.float32), o3d.core.float32, _CPU),
+            o3d.core.Tensor(faces.astype(np.uint32), o3d.core.uint32, _CPU),
+        )
         self._texture = texture
         self._directions_for: Intrinsics | None = None
         self._directions = np.zeros((0, 3), dtype=np.float32)

@@ -9,6 +9,7 @@ anywhere. So the central rectangle `Room.free_half_extent` holds nothing taller 
 camera inside it at heights between `LOW_TOP` and the ceiling keeps its distance to every surface.
 Every part gets its own material index (texture base colour); the room box has one per face direction.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -44,12 +45,13 @@ class Room:
         Splitting flat triangles at edge midpoints leaves the surface unchanged; it only gives the
         ground-truth mesh enough vertices to carry the texture as vertex colours.
         """
-        return _concatenate([trimesh.remesh.subdivide_to_size(m.vertices, m.faces, max_edge, max_iter=16)
-                             for m in self.parts], per="vertex")
+        return _concatenate(
+            [trimesh.remesh.subdivide_to_size(m.vertices, m.faces, max_edge, max_iter=16) for m in self.parts],
+            per="vertex",
+        )
 
 
-def _concatenate(meshes: list[tuple[np.ndarray, np.ndarray]], per: str) -> tuple[np.ndarray, np.ndarray,
-                                                                                 np.ndarray]:
+def _concatenate(meshes: list[tuple[np.ndarray, np.ndarray]], per: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Stack (vertices, faces) of parts; the third array is the part index per face or per vertex."""
     offsets = np.cumsum([0] + [len(v) for v, _ in meshes])
     vertices = np.concatenate([v for v, _ in meshes]).astype(np.float64)
@@ -72,14 +74,21 @@ class _Parts:
     def box(self, lo, hi) -> None:
         """Axis-aligned box between the corners `lo` and `hi` (local frame)."""
         lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
-        self.add(trimesh.creation.box(extents=hi - lo, transform=trimesh.transformations.translation_matrix(
-            (lo + hi) / 2)))
+        self.add(
+            trimesh.creation.box(extents=hi - lo, transform=trimesh.transformations.translation_matrix((lo + hi) / 2))
+        )
 
     def cylinder(self, base, radius: float, height: float) -> None:
         """Vertical cylinder standing on the point `base`."""
         centre = np.asarray(base, dtype=float) + [0.0, 0.0, height / 2]
-        self.add(trimesh.creation.cylinder(radius=radius, height=height, sections=CYLINDER_SECTIONS,
-                                           transform=trimesh.transformations.translation_matrix(centre)))
+        self.add(
+            trimesh.creation.cylinder(
+                radius=radius,
+                height=height,
+                sections=CYLINDER_SECTIONS,
+                transform=trimesh.transformations.translation_matrix(centre),
+            )
+        )
 
     def sphere(self, centre, radius: float) -> None:
         mesh = trimesh.creation.icosphere(subdivisions=3, radius=radius)
@@ -150,9 +159,10 @@ def _bookshelf_and_cabinet(parts: _Parts, rng: np.random.Generator, u0: float) -
             thickness = rng.uniform(0.03, 0.08)
             if u + thickness > u0 + width - board - 0.05:
                 break
-            parts.box([u, board + 0.02, z_low],
-                      [u + thickness, depth - rng.uniform(0.02, 0.06), z_low + rng.uniform(0.5, 0.9) * (
-                          z_high - z_low)])
+            parts.box(
+                [u, board + 0.02, z_low],
+                [u + thickness, depth - rng.uniform(0.02, 0.06), z_low + rng.uniform(0.5, 0.9) * (z_high - z_low)],
+            )
             u += thickness + (rng.uniform(0.05, 0.15) if rng.random() < 0.3 else 0.003)
 
     cu = u0 + width + 0.1
@@ -189,8 +199,9 @@ def build_room(rng: np.random.Generator) -> Room:
     size = np.array([rng.uniform(4.6, 5.4), rng.uniform(3.7, 4.3), rng.uniform(2.5, 2.8)])
     half = size[:2] / 2
     parts = _Parts()
-    box = trimesh.creation.box(extents=size, transform=trimesh.transformations.translation_matrix(
-        [0.0, 0.0, size[2] / 2]))
+    box = trimesh.creation.box(
+        extents=size, transform=trimesh.transformations.translation_matrix([0.0, 0.0, size[2] / 2])
+    )
     box.invert()  # seen from inside: normals point into the room
     directions = np.round(box.face_normals).astype(int)
     for direction in np.unique(directions, axis=0):  # floor, ceiling and each wall: a material of its own

@@ -8,6 +8,7 @@ the per-material offset makes touching parts look different; tanh sharpens the p
 strong gradients, the signal photometric tracking needs. Wavelengths stay above about four
 pixel footprints at 320x240 and room distances, so the images do not alias.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -14,6 +14,7 @@ Orientation is given by a heading and a pitch (no roll) that vary smoothly, as a
 * practical: an open, loop-free sweep along part of the room, heading turning 100-140 deg in total while
   looking at one long side: partial coverage, as in NeuralRGBD's scans.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -65,8 +66,9 @@ def lab_trajectory(room: Room, frames: int, rng: np.random.Generator) -> np.ndar
     low, high = _height_range(room)
     mid, swing = (low + high) / 2, min(0.15, (high - low) / 2)
     phase = rng.uniform(0, 2 * np.pi, size=3)
-    positions = np.stack([radius[0] * np.cos(angle), radius[1] * np.sin(angle),
-                          mid + swing * np.sin(2 * theta + phase[0])], axis=-1)
+    positions = np.stack(
+        [radius[0] * np.cos(angle), radius[1] * np.sin(angle), mid + swing * np.sin(2 * theta + phase[0])], axis=-1
+    )
     heading = angle + np.radians(6.0) * np.sin(2 * theta + phase[1])
     pitch = np.radians(-22.0) + np.radians(10.0) * np.sin(3 * theta + phase[2])
     return _poses(positions, heading, pitch)
@@ -83,8 +85,14 @@ def practical_trajectory(room: Room, frames: int, rng: np.random.Generator) -> n
     height = rng.uniform(low + 0.1, high - 0.1)
     phase = rng.uniform(0, 2 * np.pi, size=2)
     direction = rng.choice([-1.0, 1.0])  # walking towards +x or -x
-    positions = np.stack([direction * span * (2 * s - 1), -side * bump * np.sin(np.pi * s),
-                          height + 0.08 * np.sin(3 * np.pi * s + phase[0])], axis=-1)
+    positions = np.stack(
+        [
+            direction * span * (2 * s - 1),
+            -side * bump * np.sin(np.pi * s),
+            height + 0.08 * np.sin(3 * np.pi * s + phase[0]),
+        ],
+        axis=-1,
+    )
     turn = np.radians(rng.uniform(100.0, 140.0))
     heading = side * np.pi / 2 - direction * side * turn * (s - 0.5)
     pitch = np.radians(-25.0) + np.radians(8.0) * np.sin(2.6 * np.pi * s + phase[1])

@@ -92,6 +92,8 @@ PROVENANCE_FIELDS = (
     ("open3d", "Open3D"),
     ("numpy", "NumPy"),
 )
+
+
 def provenance_rows(provenance: Provenance | None) -> dict[str, str] | None:
     if provenance is None:
         return None
