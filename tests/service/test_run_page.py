@@ -111,20 +111,7 @@ def test_a_failed_sequence_shows_its_error_without_server_paths_and_its_log_to_i
 ):
     """The dataset moved after the submission: the error names the missing folder and the traceback every
     source file, by absolute path; the page names them from the dataset's and the code's roots."""
-    api.register_tiny(tiny_root)
-    resp = api.client.post(
-        "/api/v1/runs",
-        headers=api.auth,
-        json={
-            "method_name": "moved",
-            "scenario": "tiny",
-            "sequences": ["plane-a"],
-            "preset": "quick",
-            "overrides": CHEAP,
-        },
-    )
-    assert resp.status_code == 202, resp.text
-    run_id = resp.json()["id"]
+    run_id = api.queue_tiny_run(tiny_root, method_name="moved", sequences=["plane-a"], overrides=CHEAP)
     moved = tmp_path / "moved"
     with session_scope(api.services.factory) as s:
         s.scalar(select(models.Dataset).where(models.Dataset.name == "tiny")).root = str(moved)

@@ -25,20 +25,7 @@ WALL_CLOCK = {"tracking_ms", "mapping_ms", "total_s", "peak_memory_mb"}  # measu
 
 
 def test_cli_and_worker_write_the_same_metrics(api: Api, tiny_root: Path, tmp_path: Path):
-    api.register_tiny(tiny_root)
-    resp = api.client.post(
-        "/api/v1/runs",
-        headers=api.auth,
-        json={
-            "method_name": "same",
-            "scenario": "tiny",
-            "sequences": ["plane-a"],
-            "preset": "quick",
-            "overrides": CHEAP,
-        },
-    )
-    assert resp.status_code == 202, resp.text
-    run_id = resp.json()["id"]
+    run_id = api.queue_tiny_run(tiny_root, method_name="same", sequences=["plane-a"], overrides=CHEAP)
     settings = api.services.settings
     assert pipeline.execute_run(settings, api.services.factory, api.services.manifest, run_id) == "succeeded"
     stored = api.client.get(f"/api/v1/runs/{run_id}/artifacts/plane-a/metrics")

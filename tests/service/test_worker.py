@@ -22,35 +22,26 @@ from worker import pipeline
 from worker.sweeper import sweep
 
 
-def _queued_run(api: Api, tiny_root: Path, **body) -> int:
-    api.register_tiny(tiny_root)
-    resp = api.client.post(
-        "/api/v1/runs", json={"method_name": "m", "scenario": "tiny", "preset": "quick", **body}, headers=api.auth
-    )
-    assert resp.status_code == 202, resp.text
-    return resp.json()["id"]
-
-
 def _run(api: Api, run_id: int) -> models.Run:
     with session_scope(api.services.factory) as s:
         return s.get(models.Run, run_id)
 
 
 def test_only_one_claim_wins_and_cancelled_runs_are_not_claimed(api: Api, tiny_root: Path):
-    run_id = _queued_run(api, tiny_root)
+    run_id = api.queue_tiny_run(tiny_root)
     first = lifecycle.claim(api.services.factory, run_id, "w1", lease_s=30)
     second = lifecycle.claim(api.services.factory, run_id, "w2", lease_s=30)
     assert first is not None and second is None
     run = _run(api, run_id)
     assert (run.status, run.worker, run.claim_count, run.claim_token) == ("running", "w1", 1, first.token)
-    other = _queued_run(api, tiny_root, method_name="other")
+    other = api.queue_tiny_run(tiny_root, method_name="other")
     api.client.post(f"/api/v1/runs/{other}/cancel", headers=api.auth)
     assert lifecycle.claim(api.services.factory, other, "w1", lease_s=30) is None
 
 
 def test_sweeper_requeues_stale_runs_then_fails_them_at_the_cap(api: Api, tiny_root: Path):
     factory, settings = api.services.factory, api.services.settings  # max_claims = 3
-    run_id = _queued_run(api, tiny_root)
+    run_id = api.queue_tiny_run(tiny_root)
     sent: list[int] = []
     for attempt in range(1, settings.max_claims + 1):
         claim = lifecycle.claim(factory, run_id, f"w{attempt}", lease_s=30)
@@ -70,11 +61,11 @@ def test_sweeper_requeues_stale_runs_then_fails_them_at_the_cap(api: Api, tiny_r
 
 def test_sweeper_cancels_stale_cancel_requests_and_resends_unsent_runs(api: Api, tiny_root: Path):
     factory, settings = api.services.factory, api.services.settings
-    running = _queued_run(api, tiny_root)
+    running = api.queue_tiny_run(tiny_root)
     lifecycle.claim(factory, running, "w1", lease_s=30)
     api.client.post(f"/api/v1/runs/{running}/cancel", headers=api.auth)
     assert _run(api, running).status == "running"  # a running run stops between frames
-    unsent = _queued_run(api, tiny_root, method_name="lost message")
+    unsent = api.queue_tiny_run(tiny_root, method_name="lost message")
     with session_scope(factory) as s:
         s.get(models.Run, unsent).enqueued_at = utcnow() - timedelta(seconds=settings.requeue_after_s + 1)
     sent: list[int] = []
@@ -85,7 +76,7 @@ def test_sweeper_cancels_stale_cancel_requests_and_resends_unsent_runs(api: Api,
 
 def test_a_sequence_result_is_stored_once_and_never_by_a_lost_claim(api: Api, tiny_root: Path):
     factory, store = api.services.factory, api.services.store
-    run_id = _queued_run(api, tiny_root)
+    run_id = api.queue_tiny_run(tiny_root)
     claim = lifecycle.claim(factory, run_id, "w1", lease_s=30)
     with session_scope(factory) as s:
         seq_id = s.get(models.Run, run_id).submission.scenario.sequences[0].id

@@ -132,3 +132,13 @@ class Api:
     def register_tiny(self, root: Path) -> None:
         resp = self.client.post("/api/v1/datasets", json={"name": "tiny", "root": str(root)}, headers=self.admin)
         assert resp.status_code == 201, resp.text
+
+    def queue_tiny_run(self, root: Path, **body) -> int:
+        """Register the tiny dataset and submit a quick-preset engine run on it (`body` adds or replaces keys);
+        the new run's id."""
+        self.register_tiny(root)
+        resp = self.client.post(
+            "/api/v1/runs", json={"method_name": "m", "scenario": "tiny", "preset": "quick", **body}, headers=self.auth
+        )
+        assert resp.status_code == 202, resp.text
+        return resp.json()["id"]
