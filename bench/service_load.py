@@ -24,15 +24,17 @@ from pathlib import Path
 import httpx
 from sqlalchemy import insert, select
 
+from engine.results import SequenceSummary
 from server import models
 from server.db import make_engine, session_scope, upgrade_database, utcnow
 from server.embedded import worker_env
+from server.scenarios import load_manifest
 from server.settings import Settings
 
 
 def seed(settings: Settings, runs: int) -> str:
     """`runs` succeeded runs on demo-lab with results on both sequences; returns a token."""
-    from server.app import build_services
+    from server.services import build_services
     from server.security import create_token
 
     services = build_services(settings)
@@ -40,8 +42,11 @@ def seed(settings: Settings, runs: int) -> str:
         _, token = create_token(s, services.secret_key, "bench")
         scenario = s.scalar(select(models.Scenario).where(models.Scenario.slug == "demo-lab"))
         assert scenario is not None, "build_services syncs the scenario manifest, which holds demo-lab"
-        seq_ids = [q.id for q in scenario.sequences]
+        seq_ids = {q.id: q.slug for q in scenario.sequences}
         token_id = s.scalar(select(models.ApiToken.id))
+    demo = load_manifest(settings.scenarios_file).get("demo-lab")
+    assert demo is not None
+    lab_keys = [column.metric.key for column in demo.columns]  # the board's own columns
     rng = random.Random(0)
     engine = make_engine(settings.resolved_database_url)
     now = utcnow()
@@ -94,19 +99,13 @@ def seed(settings: Settings, runs: int) -> str:
                         sequence_id=q,
                         status="succeeded",
                         created_at=now,
-                        metrics={
-                            k: rng.uniform(1, 100)
-                            for k in (
-                                "acc_cm",
-                                "comp_cm",
-                                "comp_ratio",
-                                "ate_cm",
-                                "procedural_psnr",
-                                "procedural_depth_l1_cm",
-                                "tracking_ms",
-                                "mapping_ms",
-                            )
-                        },
+                        metrics=SequenceSummary.model_validate(
+                            {
+                                "sequence": seq_ids[q],
+                                "status": "succeeded",
+                                **{k: rng.uniform(1, 100) for k in lab_keys},
+                            }
+                        ),
                     )
                     for i in ids
                     for q in seq_ids

@@ -24,21 +24,21 @@ import trimesh
 from engine.data.sequence import Intrinsics
 from engine.data.writers import write_replica
 from engine.results import Mesh
+from server.scenarios import load_manifest
+
+
+def _lab_columns():
+    spec = load_manifest().get("lab")
+    assert spec is not None, "the shipped manifest has a lab scenario"
+    return spec.columns
+
 
 GT_FRAMES = 20
 CIRCLE_RADIUS_M = 1.0
 HEIGHT_ERROR_M = 0.01
 
-LAB_KEYS = [
-    "acc_cm",
-    "comp_cm",
-    "comp_ratio",
-    "ate_cm",
-    "procedural_psnr",
-    "procedural_depth_l1_cm",
-    "tracking_ms",
-    "mapping_ms",
-]
+# the lab board's columns, in its order (server/scenarios.json's lab layout)
+LAB_KEYS = [column.metric.key for column in _lab_columns()]
 # name -> (field type, structure, renderer type, lab metrics in LAB_KEYS order); no field type: external results
 LAB_RUNS = {
     "C": ("mlp", "coupled", "sdf_direct", [11.95, 8.36, 76.82, 14.41, 24.20, 3.12, 293, 421]),
