@@ -118,16 +118,20 @@ def run_and_evaluate(
     evaluate: bool = True,
     protocol: EvalProtocol = "paper",
     eval_samples: int = DEFAULT_EVAL_SAMPLES,
+    max_model_bytes: float | None = None,
 ) -> Evaluated:
     """Run the engine on `sequence`, score the result in memory against ground truth, write every artifact once.
 
     A cancelled run writes nothing and returns status cancelled. A diverged run is scored on what it
     computed (its board cells say so). `evaluate=False` skips scoring (`nerfslam run --no-eval`). The
     reconstruction is scored by `protocol` (engine.metrics.evaluate.PROTOCOLS), which the summary names.
+    `max_model_bytes` is the memory budget run_sequence checks once the scene box is known.
     """
     from engine.slam.loop import run_sequence
 
-    result = run_sequence(config, sequence, on_progress=on_progress, should_stop=should_stop)
+    result = run_sequence(
+        config, sequence, on_progress=on_progress, should_stop=should_stop, max_model_bytes=max_model_bytes
+    )
     if result.status == SequenceStatus.CANCELLED:
         return Evaluated(result.status, result.error, {}, {}, result.log)
     scores = None

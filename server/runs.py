@@ -51,15 +51,21 @@ def select_sequences(session: Session, settings: Settings, spec: ScenarioSpec, w
 
 def sequence_bounds(spec: ScenarioSpec, sequences: list[str], config: dict[str, Any]) -> list[tuple[str, Any]]:
     """The scene box each selected sequence will run in, where it is known before the run: the config's
-    `bound`, else the sequence's published box (engine.data.bounds); sequences without one are left out."""
+    `bound`, else the sequence's published box (engine.data.bounds), else for a synthetic scenario the box
+    of the largest room the generator makes. Sequences without any are left out here; the worker checks
+    them once their box is estimated from the depth (engine.slam.loop.run_sequence's max_model_bytes)."""
     from engine.data.bounds import published_bound
+    from engine.data.synthetic.scene import largest_room_box
+    from engine.slam.bounds import MARGIN_M
 
     if config.get("bound") is not None:
         return [(slug, config["bound"]) for slug in sequences]
+    if spec.synthetic is not None:
+        return [(slug, largest_room_box(MARGIN_M).tolist()) for slug in sequences]
     found = []
     for slug in sequences:
         seq = spec.sequence(slug)
-        bound = None if seq is None or spec.synthetic is not None else published_bound(spec.dataset, seq.path)
+        bound = None if seq is None else published_bound(spec.dataset, seq.path)
         if bound is not None:
             found.append((slug, bound))
     return found

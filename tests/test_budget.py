@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from engine.budget import MESH_BYTES_PER_POINT, TRAINING_COPIES, estimate, mesh_points, over_budget
@@ -90,3 +91,42 @@ def test_a_huge_prior_table_names_max_vertices():
 def test_a_bad_box_is_refused(bound):
     with pytest.raises(ValueError, match="bound must be"):
         estimate(_dense(0.5), bound)
+
+
+@pytest.fixture(scope="module")
+def unpublished_room(tmp_path_factory):
+    """A generated lab sequence: no published box, so a run estimates its box from the depth."""
+    from engine.data.synthetic.generate import generate_scene
+
+    return generate_scene(tmp_path_factory.mktemp("room"), "lab", 10, 32, 24, seed=1, fmt="replica", progress=False)
+
+
+def test_a_run_checks_the_budget_once_its_box_is_estimated_before_allocating_anything(unpublished_room):
+    from engine import load_config, run_sequence
+    from engine.data import open_sequence
+    from engine.errors import UserError
+
+    sequence = open_sequence(unpublished_room)
+    assert sequence.bound is None
+    progress = []
+    config = load_config("quick", overrides=["field.type=dense", "field.fine_cell_m=0.002"])
+    with pytest.raises(UserError) as refused:
+        run_sequence(config, sequence, on_progress=progress.append, max_model_bytes=8e9)
+    assert "field.fine_cell_m: the field would hold" in str(refused.value)
+    assert "above the limit of 8 GB" in str(refused.value) and "(scene box estimated)" in str(refused.value)
+    assert progress == []  # refused before the first frame
+
+
+def test_the_largest_room_box_holds_the_estimated_box_of_a_generated_room(unpublished_room):
+    """The service sizes synthetic sequences by largest_room_box before they are generated; it must not be
+    smaller than the box a run then estimates."""
+    from engine.data import open_sequence
+    from engine.data.synthetic.scene import largest_room_box
+    from engine.slam.bounds import MARGIN_M, estimate_bound
+
+    sequence = open_sequence(unpublished_room)
+    frames = np.arange(len(sequence))
+    estimated = estimate_bound(sequence, frames, sequence.gt_poses[frames])
+    largest = largest_room_box(MARGIN_M)
+    assert (largest[:, 0] <= estimated[:, 0]).all() and (estimated[:, 1] <= largest[:, 1]).all()
+    assert np.allclose(largest, [[-2.95, 2.95], [-2.4, 2.4], [-0.25, 3.05]])

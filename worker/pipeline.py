@@ -310,6 +310,7 @@ def _run_one(
             should_stop=monitor.should_stop,
             protocol=spec.protocol,
             eval_samples=settings.eval_samples,
+            max_model_bytes=settings.max_model_gb * 1e9,
         )
     except (ClaimLost, SoftTimeLimitExceeded):
         raise

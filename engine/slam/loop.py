@@ -56,17 +56,28 @@ def given_poses(config: ExperimentConfig, sequence: Sequence) -> tuple[np.ndarra
     return frames[finite], c2w[finite]
 
 
+def _check_budget(config: ExperimentConfig, bound: np.ndarray, where: str, max_model_bytes: float) -> None:
+    from engine.budget import over_budget
+
+    issues = over_budget(config, bound, max_model_bytes)
+    if issues:
+        raise UserError("; ".join(f"{key}: {message} (scene box {where})" for key, message in issues))
+
+
 def run_sequence(
     config: ExperimentConfig | dict,
     sequence: Sequence,
     on_progress: Callable[[Progress], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
+    max_model_bytes: float | None = None,
 ) -> SequenceResult:
     """Run the config's SLAM system on one sequence and return everything it produced (not yet evaluated).
 
     on_progress gets a Progress after every frame; should_stop is polled between frames and True stops
     the run with status 'cancelled'. A NaN / exploding loss or a camera jump beyond divergence.max_step_m
     stops it with status 'diverged'. Either way the result holds what was computed up to then.
+    max_model_bytes (a service worker's memory budget) refuses, before anything is allocated, a config whose
+    field or mesh grid would pass it over this sequence's box: a UserError naming the key.
     """
     config = config if isinstance(config, ImplicitExperiment | ExplicitExperiment) else validate_config(config)
     configure_process(config.threads)
@@ -81,6 +92,8 @@ def run_sequence(
     bound_poses = sequence.gt_poses[frames] if given_c2w is None else given_c2w
     bound, where = scene_bound(sequence, config.bound, frames, bound_poses)
     log.append(f"scene bound ({where}): " + ", ".join(f"[{lo:.2f}, {hi:.2f}]" for lo, hi in bound))
+    if max_model_bytes is not None:
+        _check_budget(config, bound, where, max_model_bytes)
 
     seed_everything(config.seed)
     ctx = SystemContext(frames, given_c2w, bound, log)

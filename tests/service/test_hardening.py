@@ -463,6 +463,18 @@ def test_a_config_past_the_memory_budget_gets_422_naming_key_memory_and_limit(
     assert live.http.post("/api/v1/runs/validate", json=fits).status_code == 200
 
 
+def test_a_synthetic_scenario_is_budgeted_by_its_largest_room_before_it_is_generated(live: Live):
+    """demo-lab has no published box and no sequence on disk yet: the budget uses the generator's largest room."""
+    body = {**RUN, "scenario": "demo-lab", "overrides": ["field.type=dense", "field.fine_cell_m=0.002"]}
+    for path, headers in (("/api/v1/runs/validate", {}), ("/api/v1/runs", live.auth)):
+        resp = refused(live, "POST", path, 422, "with gradients and Adam moments", json=body, headers=headers)
+        [entry, *_] = resp.json()["detail"]
+        assert entry["field"] == "config.field.fine_cell_m" and "(sequence room-a;" in entry["msg"]
+    assert not (live.api.services.settings.generated_root / "demo-lab").exists()
+    fits = {**RUN, "scenario": "demo-lab", "overrides": ["field.type=dense"]}
+    assert live.http.post("/api/v1/runs/validate", json=fits).status_code == 200
+
+
 # ------------------------------------------------------------------ item 7: logs for the owner, paths relative
 
 

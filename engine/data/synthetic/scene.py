@@ -194,9 +194,26 @@ _LONG_WALL_GROUPS = ((_desk_and_chair, 2.1), (_sofa_and_ball, 2.44))
 _SHORT_WALL_GROUPS = ((_bookshelf_and_cabinet, 1.7), (_lamp_bin_and_stool, 1.5))
 
 
+# (low, high) of the room's size per axis in metres, drawn uniformly per seed
+ROOM_SIZE_RANGES = ((4.6, 5.4), (3.7, 4.3), (2.5, 2.8))
+
+
+# the depth noise (engine.data.synthetic.noise) puts back-projected points up to a few cm behind the walls
+DEPTH_NOISE_ALLOWANCE_M = 0.05
+
+
+def largest_room_box(margin_m: float) -> np.ndarray:
+    """[3, 2] box holding the room of any seed (centred on x, y; floor at z = 0), its depth noise and
+    `margin_m`: what a memory budget can size a synthetic sequence by before it is generated."""
+    size = np.array([high for _, high in ROOM_SIZE_RANGES])
+    low, high = np.array([-size[0] / 2, -size[1] / 2, 0.0]), np.array([size[0] / 2, size[1] / 2, size[2]])
+    pad = margin_m + DEPTH_NOISE_ALLOWANCE_M
+    return np.stack([low - pad, high + pad], axis=1)
+
+
 def build_room(rng: np.random.Generator) -> Room:
     """A closed room of about 5 x 4 x 2.7 m with furniture, thin structures and a free centre."""
-    size = np.array([rng.uniform(4.6, 5.4), rng.uniform(3.7, 4.3), rng.uniform(2.5, 2.8)])
+    size = np.array([rng.uniform(low, high) for low, high in ROOM_SIZE_RANGES])
     half = size[:2] / 2
     parts = _Parts()
     box = trimesh.creation.box(
