@@ -12,7 +12,7 @@ import logging
 from contextlib import asynccontextmanager
 from pathlib import Path
 
-from fastapi import FastAPI
+from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException
 
@@ -136,7 +136,8 @@ class BodyLimit:
 
         if b"%00" in scope.get("query_string", b"") or "\x00" in path:
             # PostgreSQL refuses NUL in text, so a NUL in a filter would be a 500 deep in the query
-            refusal = JSONResponse({"detail": "the URL holds a NUL byte (%00); remove it"}, status_code=400)
+            message = "the URL holds a NUL byte (%00); remove it"
+            refusal = errors.respond(Request(scope), 400, message, message)  # scope["app"] is set: pages render
             return await refusal(scope, receive, secured_send)
         needs_token = method in WRITE_METHODS and path.startswith("/api/") and path not in PUBLIC_WRITES
         if self.services is not None and needs_token:

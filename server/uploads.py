@@ -8,10 +8,14 @@ vertices and at least one face; a trajectory must be a TUM or traj.txt file of f
 
 from __future__ import annotations
 
+from contextlib import aclosing
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from starlette.datastructures import FormData
+from starlette.formparsers import MultiPartException, MultiPartParser
+from starlette.requests import Request
 
 MIN_TRAJECTORY_ROWS = 3  # ATE's own minimum (engine.metrics.trajectory.ate)
 MAX_MESH_VERTICES = 20_000_000  # far beyond any reconstruction of the paper's scenes; bounds the decoded size
@@ -28,6 +32,37 @@ _PACKED = {
     b"\x28\xb5\x2f\xfd": "a zstd stream",
     b"Rar!": "a rar archive",
 }
+
+
+class TextPartTooLong(Exception):
+    """A multipart text part passed the parser's limit while it was read; `field` is its form field."""
+
+    def __init__(self, field: str, limit: int) -> None:
+        super().__init__(f"{field}: longer than {limit} bytes")
+        self.field, self.limit = field, limit
+
+
+class _NamingParser(MultiPartParser):
+    """Starlette's multipart parser, naming the text field that passes `max_part_size` (its own message names
+    none, and arrives as a 400)."""
+
+    def on_part_data(self, data: bytes, start: int, end: int) -> None:
+        try:
+            super().on_part_data(data, start, end)
+        except MultiPartException:
+            raise TextPartTooLong(self._current_part.field_name, self.max_part_size) from None
+
+
+async def read_form(request: Request, *, max_files: int, max_fields: int, max_part_size: int) -> FormData:
+    """The multipart form of `request`, read as `request.form()` reads it (files spooled to disk, the app's
+    body cap applies to the stream); the caller closes it. Raises TextPartTooLong naming the field, or
+    MultiPartException for a body that is not a well-formed multipart form."""
+    if not request.headers.get("content-type", "").lower().startswith("multipart/form-data"):
+        raise MultiPartException("the body must be multipart/form-data")
+    async with aclosing(request.stream()) as stream:
+        return await _NamingParser(
+            request.headers, stream, max_files=max_files, max_fields=max_fields, max_part_size=max_part_size
+        ).parse()
 
 
 class UploadInvalid(ValueError):

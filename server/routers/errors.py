@@ -34,7 +34,8 @@ def wants_json(request: Request) -> bool:
     return path.startswith("/api/") or PurePosixPath(path).suffix != ""
 
 
-def _respond(request: Request, status: int, detail, message: str, headers: dict[str, str] | None = None) -> Response:
+def respond(request: Request, status: int, detail, message: str, headers: dict[str, str] | None = None) -> Response:
+    """`detail` as JSON where the client reads JSON (wants_json), else the error page with `message`."""
     if wants_json(request):
         return JSONResponse({"detail": detail}, status_code=status, headers=headers)
     return render_error(request, status, TITLES.get(status, "Bad request"), message)
@@ -66,19 +67,19 @@ async def _service_error(request: Request, exc: Exception) -> Response:
 async def _http_error(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, HTTPException)
     headers = dict(exc.headers) if exc.headers else None
-    return _respond(request, exc.status_code, exc.detail, str(exc.detail), headers)
+    return respond(request, exc.status_code, exc.detail, str(exc.detail), headers)
 
 
 async def _validation_error(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, RequestValidationError)
     details = _field_errors(exc)
     message = "; ".join(f"{d['field']}: {d['msg']}" for d in details)
-    return _respond(request, 422, details, message)
+    return respond(request, 422, details, message)
 
 
 async def _config_invalid(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, ConfigInvalid)
-    return _respond(request, 422, exc.details, str(exc))
+    return respond(request, 422, exc.details, str(exc))
 
 
 OUT_OF_RANGE = (
@@ -90,7 +91,7 @@ async def _out_of_range(request: Request, exc: Exception) -> Response:
     """A request number past the database's integers (SQLite: 2^63, PostgreSQL INTEGER: 2^31) that a route did
     not bound itself: a 422, not a 500 (the bound route parameters of server/deps.py answer before this)."""
     log.warning("%s %s: %s", request.method, request.url.path, type(exc).__name__)
-    return _respond(request, 422, OUT_OF_RANGE, OUT_OF_RANGE)
+    return respond(request, 422, OUT_OF_RANGE, OUT_OF_RANGE)
 
 
 def install(app: FastAPI) -> None:

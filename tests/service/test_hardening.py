@@ -360,16 +360,31 @@ def test_external_text_fields_have_limits(live_pg: Live, field: str, value: str,
 
 @pytest.mark.services
 @pytest.mark.parametrize("field", ["method_name", "description"])
-def test_an_external_text_part_past_64_kib_is_refused_while_it_is_parsed(live_pg: Live, field: str):
+def test_an_external_text_part_past_64_kib_is_refused_while_it_is_parsed_naming_the_field(live_pg: Live, field: str):
     files = {"mesh:plane-a": ("m.ply", _mesh_ply()), "trajectory:plane-a": ("t.txt", _trajectory())}
+    resp = refused(
+        live_pg,
+        "POST",
+        "/api/v1/external-runs",
+        422,
+        "(this part is over 65536 bytes)",
+        data={**EXTERNAL, field: "m" * 900_000},
+        files=files,
+        headers=live_pg.auth,
+    )
+    [entry] = resp.json()["detail"]
+    assert entry["field"] == field and entry["msg"].startswith("at most ") and entry["type"] == "string_too_long"
+
+
+@pytest.mark.services
+def test_an_external_run_that_is_not_a_multipart_form_is_a_400_naming_the_body(live_pg: Live):
     refused(
         live_pg,
         "POST",
         "/api/v1/external-runs",
         400,
-        "Part exceeded maximum size",
-        data={**EXTERNAL, field: "m" * 900_000},
-        files=files,
+        "body: the body must be multipart/form-data",
+        data=EXTERNAL,
         headers=live_pg.auth,
     )
 
@@ -601,6 +616,11 @@ def test_numbers_and_nul_bytes_no_route_bounds_are_still_4xx_on_postgresql(live_
     resp = live_pg.http.get(path)
     assert resp.status_code == status, (path, resp.status_code, resp.text[:200])
     assert "Traceback" not in resp.text
+    # the API answers in JSON, the pages with the error page
+    kind = "application/json" if path.startswith("/api/") else "text/html"
+    assert resp.headers["content-type"].startswith(kind), (path, resp.headers["content-type"])
+    if "%00" in path:
+        assert "NUL byte (%00)" in resp.text
 
 
 def test_a_number_past_sqlites_integers_in_an_unbounded_parameter_is_a_422(live: Live):

@@ -11,18 +11,20 @@ from pathlib import Path
 import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
+from starlette.datastructures import FormData
+from starlette.formparsers import MultiPartException
 
 from server import datasets, models, runs
 from server.configs import ConfigInvalid
 from server.db import session_scope
 from server.deps import IdempotencyKey, ServicesDep, TokenDep
-from server.errors import PayloadTooLarge
+from server.errors import BadRequest, PayloadTooLarge
 from server.routers.api.runs import run_response
 from server.scenarios import SLUG
 from server.schemas import DESCRIPTION_MAX, METHOD_NAME_MAX, RunOut, check_description, check_method_name
 from server.services import Services
 from server.storage import StoredFile, TooLarge, file_digest
-from server.uploads import UploadInvalid, check_mesh, check_trajectory, sniff_mesh
+from server.uploads import TextPartTooLong, UploadInvalid, check_mesh, check_trajectory, read_form, sniff_mesh
 
 router = APIRouter(tags=["runs"])
 log = logging.getLogger(__name__)
@@ -75,7 +77,27 @@ async def submit_external(
 ) -> JSONResponse:
     """Results of another SLAM system: a mesh (PLY or OBJ; optional where the scenario has no ground-truth mesh)
     and a trajectory (TUM or traj.txt) per sequence, checked at upload and scored like engine runs."""
-    form = await request.form(max_files=256, max_fields=64, max_part_size=TEXT_PART_MAX)
+    try:
+        form = await read_form(request, max_files=256, max_fields=64, max_part_size=TEXT_PART_MAX)
+    except TextPartTooLong as exc:
+        limit = TEXT_LIMITS.get(exc.field)
+        says = (
+            f"at most {limit} characters"
+            if limit
+            else f"not a text field; the text fields are {', '.join(TEXT_LIMITS)}"
+        )
+        raise ConfigInvalid(
+            [_problem(exc.field, f"{says} (this part is over {exc.limit} bytes)", "string_too_long")]
+        ) from None
+    except MultiPartException as exc:
+        raise BadRequest(f"body: {exc.message}") from None
+    try:
+        return await _submit(form, svc, token, idempotency_key)
+    finally:
+        await form.close()  # the spooled upload files
+
+
+async def _submit(form: FormData, svc: Services, token: models.ApiToken, idempotency_key: str | None) -> JSONResponse:
     fields = {k: v for k, v in form.items() if isinstance(v, str)}
     files = {k: v for k, v in form.items() if not isinstance(v, str)}
     problems = _text_problems(fields)
