@@ -220,7 +220,7 @@ def load_config(
     """
     stack: list[dict] = []
     if file is not None:
-        stack.append(_read_config_file(Path(file)))
+        stack.append(read_config_file(Path(file)))
     for layer in layers:
         if not isinstance(layer, dict):
             raise ConfigError(f"a config must be a mapping of keys, got {type(layer).__name__}", source="config")
@@ -274,7 +274,7 @@ def validate_config(data: dict) -> ExperimentConfig:
         raise ConfigError([_describe(err, system) for err in exc.errors()]) from None
 
 
-def _read_config_file(path: Path) -> dict:
+def read_config_file(path: Path) -> dict:
     try:
         data = yaml.safe_load(path.read_text())
     except OSError as exc:

@@ -1,4 +1,5 @@
-"""Service subcommands of `nerfslam`: serve, db, tokens, datasets register, demo (see engine/cli.py)."""
+"""Service subcommands of `nerfslam`: serve, db, tokens, datasets register, demo, and the client's submit and
+results (server/client.py; see engine/cli.py)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ from pathlib import Path
 
 from engine.errors import UserError
 from engine.data.commands import datasets_subcommands
+from server import client
 from server.embedded import exit_on_sigterm, open_services, start_worker, stop_worker
 from server.settings import Settings
 
@@ -60,6 +62,8 @@ def register(sub) -> None:
     )
     demo.add_argument("--exit", action="store_true", help="stop the service after printing the leaderboard")
     demo.set_defaults(func=run_demo)
+
+    client.register(sub)  # submit, results: a client of a remote service
 
 
 def _settings(data_dir: Path | None = None) -> Settings:

@@ -22,6 +22,7 @@ SLUG_RE = re.compile(r"^[a-z0-9][a-z0-9_-]{0,63}$")
 
 # the kinds a run's artifacts are stored and downloaded under: the files engine.pipeline writes
 ARTIFACT_KINDS: dict[str, ArtifactSpec] = dict(ARTIFACTS)
+PRIVATE_KINDS = frozenset({"log"})  # a log holds tracebacks: its run's token or an admin token only
 
 
 class TooLarge(Exception):

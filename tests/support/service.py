@@ -24,6 +24,25 @@ TINY = Intrinsics(width=64, height=48, fx=40.0, fy=40.0, cx=32.0, cy=24.0)
 PLANE_Z = -1.5
 FRAMES = 8
 
+# the quick preset cut down to seconds per sequence of 40 frames at 64x48 on a shared CPU (test_e2e.py). 30 tracking steps
+# keep a run going for about 8 s after its first frames show (one step: about 1 s on an idle machine, which
+# the test's polling missed once, so the worker finished before it could be killed mid-run)
+TINY_ENGINE = [
+    "mapping.first_iters=5",
+    "mapping.iters=1",
+    "tracking.iters=30",
+    "heldout_frames=1",
+    "tracking.pixels=64",
+    "tracking.edge_px=2",
+    "mapping.pixels=128",
+    "mapping.first_pixels=128",
+    "sampling.free_samples=8",
+    "sampling.surface_samples=4",
+    "mesh_voxel_m=0.1",
+    "field.fine_cell_m=0.2",
+    "device=cpu",
+]
+
 
 def tiny_poses(frames: int = FRAMES) -> np.ndarray:
     """OpenGL c2w: identity rotation (looking along -z), sliding 2 cm per frame along x."""

@@ -12,9 +12,7 @@ from server import models
 from server.deps import RunId, ServicesDep, SessionDep, require_token
 from server.errors import Forbidden, NotFound
 from server.redact import path_names, relative
-from server.storage import ARTIFACT_KINDS, SLUG_RE
-
-PRIVATE_KINDS = frozenset({"log"})  # a log holds tracebacks: its run's token or an admin token only
+from server.storage import ARTIFACT_KINDS, PRIVATE_KINDS, SLUG_RE
 
 router = APIRouter(tags=["runs"])
 
