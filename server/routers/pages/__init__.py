@@ -9,12 +9,12 @@ from __future__ import annotations
 from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
-from server.routers.pages import boards, compare, home, runs
+from server.routers.pages import boards, compare, figures, home, runs
 from server.routers.pages.common import WEB_DIR
 
 
 def include_pages(app: FastAPI) -> None:
     """Serve the pages and their static files."""
     app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")
-    for module in (home, runs, boards, compare):
+    for module in (home, runs, boards, figures, compare):
         app.include_router(module.router)

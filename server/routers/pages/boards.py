@@ -21,6 +21,7 @@ from server.deps import PageNumber, ServicesDep
 from server.errors import BadRequest
 from engine.metrics.catalog import METRICS
 from server.leaderboard import HARDWARE_DEPENDENT, parse_extra
+from server.routers.pages.figures import DEFAULT_METRIC, board_figures
 from server.routers.pages.common import (
     ACTIVE_FILTER,
     EXTERNAL,
@@ -204,6 +205,10 @@ def scenario_board(
         in_progress_query = runs_query(slug, ACTIVE_FILTER)
         in_progress_total = count(session, in_progress_query)
         in_progress = run_rows(session, in_progress_query.order_by(models.Run.id.desc()).limit(IN_PROGRESS_SHOWN))
+        # the per-sequence figure draws the metric of the per-sequence columns
+        figures = board_figures(
+            svc, session, spec, hardware or None, per_sequence if per_sequence in METRICS else DEFAULT_METRIC
+        )
     columns = board.columns
     directions = {c.key: c.direction for c in columns}
     sortable = [*TEXT_SORTS, *directions]
@@ -264,4 +269,5 @@ def scenario_board(
         timing_keys=HARDWARE_DEPENDENT,
         in_progress=in_progress,
         in_progress_more=max(0, in_progress_total - len(in_progress)),
+        figures=figures,
     )
