@@ -7,8 +7,8 @@ from pathlib import Path
 
 from engine.errors import UserError
 from engine.data.commands import datasets_subcommands
-from server import client
 from server.embedded import exit_on_sigterm, open_services, start_worker, stop_worker
+from server import client
 from server.settings import Settings
 
 

@@ -23,6 +23,7 @@ INK, MUTED, GRID = "#1d2330", "#5b6475", "#e3e6ec"
 # ten distinguishable colours, in the order keys are met
 PALETTE = ("#1f5fd1", "#d1495b", "#2a9d8f", "#e9a23b", "#7b4fc9", "#5c946e", "#c05299", "#3d8fd1", "#8c6d46", "#6b7280")
 LABEL_CHARS = 32  # a point's or a legend entry's label is cut here (the full text is in its <title>)
+CHAR_WIDTH = 6.5  # about the width of a character of an 11 px label
 LABELLED_POINTS = 30  # above this many points only the accuracy/speed front is labelled
 BAR_GAP = 1.0  # empty bar slots per group, half before and half after its bars
 BAR_FILL = 0.8  # a bar's share of its slot
@@ -227,9 +228,14 @@ def scatter(
             f"<title>{text(tip)}</title></circle>"
         )
         if id(p) in labelled:
+            label = clip(p.label)
+            # left of the point where the text would run past the figure's right edge
+            left = xscale(p.x) + 7 + CHAR_WIDTH * len(label) > WIDTH - 4
+            label_x = xscale(p.x) - 7 if left else xscale(p.x) + 7
+            anchor = ' text-anchor="end"' if left else ""
             body.append(
-                f'<text class="point-label" x="{_num(xscale(p.x) + 7)}" y="{_num(yscale(p.y) - 7)}" font-size="11">'
-                f"{text(clip(p.label))}</text>"
+                f'<text class="point-label" x="{_num(label_x)}" y="{_num(yscale(p.y) - 7)}" font-size="11"{anchor}>'
+                f"{text(label)}</text>"
             )
     legend, legend_height = _legend(colors, SCATTER_HEIGHT - 6)
     height = SCATTER_HEIGHT + legend_height

@@ -285,7 +285,8 @@ def page(browser):
     tab.on("pageerror", lambda error: errors.append(str(error)))
     yield tab
     context.close()
-    outside = [url for url in requested if urlsplit(url).hostname != "127.0.0.1"]
+    # a blob: URL (the figures' PNG export) names the page that made it and never leaves the browser
+    outside = [url for url in requested if urlsplit(url.removeprefix("blob:")).hostname != "127.0.0.1"]
     assert requested, "the test made no request at all"
     assert not outside, f"requests left loopback: {outside}"
     assert not errors, f"JavaScript errors: {errors}"

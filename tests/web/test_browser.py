@@ -220,3 +220,39 @@ def test_compare_two_runs_picked_on_the_board(site, page):
     assert room0[1:] == [f"{1.37 - 0.35:.2f}", f"{1.31 - 0.35:.2f} (-0.06)"]
     differing = page.locator("#compare-config tbody code").all_inner_texts()
     assert "renderer.type" in differing and '"sdf_density"' in differing
+
+
+def test_the_tradeoff_plot_has_a_point_per_run_and_exports_a_png(site, page, artifacts_dir):
+    page.goto(site.url("/scenarios/lab"))
+    rows = page.eval_on_selector_all("#leaderboard tbody tr[data-run]", "rows => rows.map(r => Number(r.dataset.run))")
+    figure = page.locator("#figure-tradeoff")
+    points = figure.locator("circle.point")
+    assert sorted(points.evaluate_all("cs => cs.map(c => Number(c.dataset.run))")) == sorted(rows)
+    assert len(rows) == 6
+    # drawn inside the plot: every point's box within the figure's
+    box = figure.locator("svg").bounding_box()
+    for i in range(points.count()):
+        p = points.nth(i).bounding_box()
+        assert box["x"] <= p["x"] and p["x"] + p["width"] <= box["x"] + box["width"]
+        assert box["y"] <= p["y"] and p["y"] + p["height"] <= box["y"] + box["height"]
+    # D (1.31 cm, 253 ms) is on the front, below and left of C (14.41 cm, 293 ms)
+    at = {name: points.locator(f"xpath=self::*[@data-run='{site.runs[name]}']").bounding_box() for name in "CD"}
+    assert at["D"]["y"] > at["C"]["y"] and at["D"]["x"] < at["C"]["x"]
+
+    with page.expect_download() as download_info:
+        figure.locator("[data-export-png]").click()
+    download = download_info.value
+    assert download.suggested_filename == "lab-tradeoff.png"
+    png = download.path().read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    image = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    width, height = (int(figure.locator("svg").get_attribute(a)) for a in ("width", "height"))
+    assert image.shape == (2 * height, 2 * width, 3)  # twice the SVG's size
+    blue = np.abs(image - np.array([0x1F, 0x5F, 0xD1])).max(axis=-1) < 16  # the first G's points (SDF(direct))
+    assert blue.sum() > 100
+    (artifacts_dir / "board-tradeoff.png").write_bytes(png)
+
+    svg = page.request.get(site.url(figure.locator("a", has_text="Export SVG").get_attribute("href")))
+    assert svg.status == 200 and svg.headers["content-type"] == "image/svg+xml"
+    assert svg.text().count('class="point"') == 6
+    page.locator("#figures").screenshot(path=artifacts_dir / "board-figures.png")
