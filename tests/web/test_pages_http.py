@@ -104,7 +104,8 @@ def test_runs_are_paged_on_the_server_newest_first(site, monkeypatch):
 def test_the_board_is_paged_and_each_page_keeps_its_g_groups(site, monkeypatch):
     monkeypatch.setattr(board_pages, "BOARD_PAGE_SIZE", 2)
     second = get(site, "/scenarios/lab?page=2").text
-    rows = [name for name in ("C", "A", "B", "D", "E", "X") if f'data-run="{site.runs[name]}"' in second]
+    table = second.split('id="leaderboard"', 1)[1].split("</table>", 1)[0]  # the figures name every run too
+    rows = [name for name in ("C", "A", "B", "D", "E", "X") if f'data-run="{site.runs[name]}"' in table]
     assert rows == ["B", "D"]  # grouped order C A | B D | E X
     assert second.count('class="g"') == 2  # B opens its SDF(direct) part, D its SDF(density) part
     assert "page 2 of 3 · 6 in all" in second
@@ -124,6 +125,8 @@ def test_pages_and_assets_name_no_other_host(site):
         "/static/js/plots.js",
         "/static/js/ply.js",
         "/static/js/pages.js",
+        "/static/js/figures.js",
+        "/scenarios/lab/figures/tradeoff.svg",
         "/static/css/site.css",
     ]
     for path in paths:
