@@ -26,6 +26,7 @@ from engine.config import ExperimentConfig
 from engine.data.sequence import Sequence
 from engine.metrics.evaluate import (
     EvalProtocol,
+    ReconstructionScore,
     TrajectoryScore,
     load_trajectory_for,
     score_reconstruction,
@@ -54,6 +55,10 @@ ARTIFACTS: dict[str, ArtifactSpec] = {
     "config": ArtifactSpec("config.json", _JSON),
     "log": ArtifactSpec("log.txt", _TEXT),
     "trajectory_plot": ArtifactSpec("trajectory_plot.json", _JSON),
+    # engine.mesh.distance_map: the reconstruction as scored, each vertex with its Acc distance, and the
+    # ground truth as scored, each vertex with its Comp distance (the run page's heat maps)
+    "accuracy_map": ArtifactSpec("accuracy_map.ply", "application/octet-stream"),
+    "completion_map": ArtifactSpec("completion_map.ply", "application/octet-stream"),
 }
 
 
@@ -73,6 +78,7 @@ class Scores:
     metrics: dict[str, float]
     notes: list[str]  # one line per part that could not be scored, naming why
     trajectory: TrajectoryScore | None
+    reconstruction: ReconstructionScore | None
 
 
 def score(
@@ -89,6 +95,7 @@ def score(
     metrics: dict[str, float] = {}
     notes: list[str] = []
     scored: TrajectoryScore | None = None
+    reconstruction: ReconstructionScore | None = None
     try:
         scored = score_trajectory(sequence, trajectory, frame_indices)
         metrics.update(scored.metrics)
@@ -100,12 +107,13 @@ def score(
         notes.append("no reconstruction metrics: the run produced no surface")
     else:
         try:
-            metrics.update(
-                score_reconstruction(sequence, mesh, frame_indices, protocol=protocol, n_samples=eval_samples)
+            reconstruction = score_reconstruction(
+                sequence, mesh, frame_indices, protocol=protocol, n_samples=eval_samples
             )
+            metrics.update(reconstruction.metrics)
         except ValueError as exc:
             notes.append(f"no reconstruction metrics: {exc}")
-    return Scores(metrics, notes, scored)
+    return Scores(metrics, notes, scored, reconstruction)
 
 
 def run_and_evaluate(
@@ -149,7 +157,9 @@ def run_and_evaluate(
         result.protocol = protocol
         result.log.extend(scores.notes)
     files = result.write(out_dir)
-    files.update(_write_trajectory_plot(out_dir, result.trajectory, result.frame_indices, scores))
+    keyframes = np.asarray(result.keyframes, dtype=np.int64)
+    files.update(_write_trajectory_plot(out_dir, sequence, result.trajectory, result.frame_indices, scores, keyframes))
+    files.update(_write_distance_maps(out_dir, scores))
     return Evaluated(result.status, result.error, result.summary(), files, result.log)
 
 
@@ -190,7 +200,8 @@ def evaluate_external(
     files["metrics"].write_text(json.dumps(summary, indent=2))
     files["log"] = out_dir / ARTIFACTS["log"].filename
     files["log"].write_text("".join(f"{line}\n" for line in scores.notes))
-    files.update(_write_trajectory_plot(out_dir, c2w, frames, scores))
+    files.update(_write_trajectory_plot(out_dir, sequence, c2w, frames, scores))
+    files.update(_write_distance_maps(out_dir, scores))
     return Evaluated(SequenceStatus.SUCCEEDED, None, summary, files, scores.notes)
 
 
@@ -204,24 +215,35 @@ def _trimesh_of(result: SequenceResult):
 
 
 def _write_trajectory_plot(
-    out_dir: Path, c2w: np.ndarray, frames: np.ndarray, scores: Scores | None
+    out_dir: Path,
+    sequence: Sequence,
+    c2w: np.ndarray,
+    frames: np.ndarray,
+    scores: Scores | None,
+    keyframes: np.ndarray | None = None,
 ) -> dict[str, Path]:
     """trajectory_plot.json: the estimate aligned as ATE aligns it, the ground truth and the per-frame error,
-    so pages draw the plot without recomputing a metric. Without ground truth: the estimate as it is."""
+    so pages draw the plot without recomputing a metric. Without ground truth: the estimate as it is.
+
+    For the run page's 3D view also the keyframes' camera-to-world poses (OpenGL, moved by the same
+    alignment; only engine runs know their keyframes) and the camera's image size and focal lengths."""
     path = Path(out_dir) / ARTIFACTS["trajectory_plot"].filename
+    c2w = np.asarray(c2w, dtype=np.float64)
     scored = scores.trajectory if scores is not None else None
+    alignment = np.eye(4)
     if scored is None:
-        xyz = np.asarray(c2w, dtype=np.float64)[:, :3, 3]
         plot = {
             "aligned": False,
             "frames": _floats(frames),
-            "estimate_aligned": _rows(xyz),
+            "estimate_aligned": _rows(c2w[:, :3, 3]),
             "ground_truth": None,
             "error_cm": None,
             "ate_cm": None,
         }
     else:
         valid = scored.ate.valid
+        alignment[:3, :3] = scored.ate.scale * scored.ate.rotation
+        alignment[:3, 3] = scored.ate.translation
         plot = {
             "aligned": True,
             "frames": _floats(scored.frames[valid]),
@@ -230,8 +252,28 @@ def _write_trajectory_plot(
             "error_cm": _floats(100.0 * scored.ate.errors),
             "ate_cm": scored.ate.rmse_cm,
         }
+    position = {int(f): i for i, f in enumerate(np.asarray(frames).reshape(-1))}
+    kept = [int(k) for k in (keyframes if keyframes is not None else []) if int(k) in position]
+    plot["keyframes"] = [{"frame": k, "c2w": _rows(alignment @ c2w[position[k]])} for k in kept]
+    camera = sequence.intrinsics
+    plot["camera"] = {"width": camera.width, "height": camera.height, "fx": camera.fx, "fy": camera.fy}
     path.write_text(json.dumps(plot))
     return {"trajectory_plot": path}
+
+
+def _write_distance_maps(out_dir: Path, scores: Scores | None) -> dict[str, Path]:
+    """accuracy_map.ply and completion_map.ply (engine.mesh.distance_map) of a scored reconstruction."""
+    reconstruction = scores.reconstruction if scores is not None else None
+    if reconstruction is None:
+        return {}
+    files = {kind: Path(out_dir) / ARTIFACTS[kind].filename for kind in ("accuracy_map", "completion_map")}
+    reconstruction.accuracy_map().write_ply(
+        files["accuracy_map"], "the reconstruction as scored; distance_m: to the ground-truth surface (Acc)"
+    )
+    reconstruction.completion_map().write_ply(
+        files["completion_map"], "the ground truth as scored; distance_m: to the reconstruction (Comp)"
+    )
+    return files
 
 
 def _floats(values) -> list[float | None]:

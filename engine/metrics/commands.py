@@ -72,7 +72,7 @@ def run_eval(args) -> int:
                     icp=args.icp,
                     mode=args.mode,
                     n_samples=args.samples,
-                )
+                ).metrics
             )
         except ValueError as exc:
             mesh_error = str(exc)

@@ -17,7 +17,8 @@ import trimesh
 from engine.data.sequence import Sequence
 from engine.mesh.cull import CULL_MAX_EDGE_M, cull_mesh, subdivided
 from engine.metrics.catalog import METRICS
-from engine.metrics.reconstruction import DistanceMode, evaluate_reconstruction
+from engine.mesh.distance_map import DistanceMap
+from engine.metrics.reconstruction import DistanceMode, evaluate_reconstruction, icp_align, surface_distance
 from engine.metrics.trajectory import AteResult, ate, ate_rotation_deg, match_frames, read_trajectory, rpe
 
 EvalProtocol = Literal["paper", "symmetric"]
@@ -78,7 +79,7 @@ def evaluate_run(
                 mode=mode,
                 n_samples=n_samples,
                 seed=seed,
-            )
+            ).metrics
         )
     return metrics
 
@@ -113,6 +114,24 @@ def score_trajectory(
     return TrajectoryScore(metrics, frame_indices, ground_truth, result)
 
 
+@dataclass
+class ReconstructionScore:
+    metrics: dict[str, float]  # engine.metrics.catalog.RECONSTRUCTION_KEYS
+    scored: trimesh.Trimesh  # the reconstruction as scored: culled, then ICP-aligned onto the ground truth
+    ground_truth: trimesh.Trimesh  # the ground truth as scored (culled too under the symmetric protocol)
+
+    def accuracy_map(self) -> DistanceMap:
+        """Each vertex of the scored reconstruction with its distance to the ground-truth surface (the Acc
+        distance, section 3.3), measured exactly to the triangles (mode "surface": no sampling floor)."""
+        vertices = np.asarray(self.scored.vertices)
+        return DistanceMap(vertices, np.asarray(self.scored.faces), surface_distance(self.ground_truth, vertices))
+
+    def completion_map(self) -> DistanceMap:
+        """Each ground-truth vertex with its distance to the scored reconstruction (the Comp distance)."""
+        vertices = np.asarray(self.ground_truth.vertices)
+        return DistanceMap(vertices, np.asarray(self.ground_truth.faces), surface_distance(self.scored, vertices))
+
+
 def score_reconstruction(
     sequence: Sequence,
     mesh: trimesh.Trimesh | Path,
@@ -125,8 +144,9 @@ def score_reconstruction(
     mode: DistanceMode = "points",
     n_samples: int = 200_000,
     seed: int = 0,
-) -> dict[str, float]:
-    """Acc / Comp / Comp% (and precision, recall, F-score) of a mesh against the ground-truth mesh.
+) -> ReconstructionScore:
+    """Acc / Comp / Comp% (and precision, recall, F-score) of a mesh against the ground-truth mesh, with
+    both meshes as scored (for the distance maps).
 
     Culling uses the ground-truth poses of `view_frames` (None: every frame of the sequence); see
     evaluate_run. ValueError naming the problem for a missing or unreadable mesh.
@@ -140,7 +160,11 @@ def score_reconstruction(
         pred = _culled(pred, views, sequence, "reconstructed mesh")
         if protocol == "symmetric":
             gt = _culled(gt, views, sequence, "ground-truth mesh")
-    return evaluate_reconstruction(pred, gt, n_samples=n_samples, seed=seed, icp=icp, mode=mode)
+    if icp:  # aligned here rather than inside evaluate_reconstruction, so the maps show the mesh as scored
+        pred = pred.copy()
+        pred.apply_transform(icp_align(pred, gt))
+    metrics = evaluate_reconstruction(pred, gt, n_samples=n_samples, seed=seed, icp=False, mode=mode)
+    return ReconstructionScore(metrics, pred, gt)
 
 
 def load_trajectory_for(sequence: Sequence, path: Path) -> tuple[np.ndarray, np.ndarray]:

@@ -67,8 +67,8 @@ def evaluate_reconstruction(
         to_gt = cKDTree(gt_points).query(pred_points, workers=-1)[0]
         to_pred = cKDTree(pred_points).query(gt_points, workers=-1)[0]
     else:
-        to_gt = _surface_distance(gt, pred_points)
-        to_pred = _surface_distance(pred, gt_points)
+        to_gt = surface_distance(gt, pred_points)
+        to_pred = surface_distance(pred, gt_points)
     precision = 100.0 * float(np.mean(to_gt < threshold))
     recall = 100.0 * float(np.mean(to_pred < threshold))
     fscore = 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
@@ -108,7 +108,7 @@ def _sample(mesh: trimesh.Trimesh, count: int, seed: np.random.SeedSequence) -> 
     return np.asarray(points, dtype=np.float64)
 
 
-def _surface_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
+def surface_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
     """[P] exact unsigned distance from each point to the mesh's triangles."""
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
