@@ -18,6 +18,7 @@ from starlette.exceptions import HTTPException
 
 from server.db import private_file
 from server.routers import api, errors, pages
+from server.routers.pages.common import IMPORT_MAP_SHA256
 from server.services import Services, build_services
 from server.settings import Settings
 
@@ -166,9 +167,10 @@ class BodyLimit:
                 await _too_large(limit)(scope, receive, secured_send)
 
 
-# The pages load only their own scripts, styles and data (web/static): no inline script, no framing.
+# The pages load only their own scripts, styles and data (web/static): no inline script but the import map
+# (its hash: server.routers.pages.common.IMPORT_MAP), no framing.
 CSP = (
-    "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data: blob:; connect-src 'self'; "
+    f"default-src 'self'; script-src 'self' 'sha256-{IMPORT_MAP_SHA256}'; style-src 'self'; img-src 'self' data: blob:; connect-src 'self'; "
     "worker-src 'self' blob:; object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
 )
 DOCS_PATHS = frozenset({"/api/v1/docs", "/api/v1/docs/oauth2-redirect"})  # Swagger UI: its own inline script

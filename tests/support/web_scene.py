@@ -10,7 +10,8 @@ so every board number is known by hand):
   practical: P1..P4 on the Targets/Indicators layout (marks up to the third place)
 
 Run A has artifacts on room0: a coloured mesh, its trajectory (the ground truth moved by a rigid transform
-with +-1 cm alternating height errors, so ATE is exactly 1 cm) and curves.json. The ground truth itself is a
+with +-1 cm alternating height errors, so ATE is exactly 1 cm), curves.json and the two distance maps of
+`scored_sphere` (the mesh against a ground truth 6 cm aside with a box under it). The ground truth itself is a
 tiny Replica-layout room0 (a circle of 20 poses) registered as the "replica" dataset.
 """
 
@@ -23,6 +24,7 @@ import trimesh
 
 from engine.data.sequence import Intrinsics
 from engine.data.writers import write_replica
+from engine.metrics.evaluate import ReconstructionScore
 from engine.results import Mesh
 from server.scenarios import load_manifest
 
@@ -103,3 +105,19 @@ def coloured_mesh() -> Mesh:
     """An icosphere coloured by position: clearly not the viewer's background anywhere."""
     sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
     return Mesh(sphere.vertices, sphere.faces, 0.15 + 0.7 * (sphere.vertices + 0.5))
+
+
+GT_SHIFT_M = 0.06  # the seeded ground-truth sphere lies this far along x from the reconstruction
+
+
+def scored_sphere() -> ReconstructionScore:
+    """The coloured mesh scored against a ground truth of the same sphere moved GT_SHIFT_M along x plus a
+    box 30 cm under it that the reconstruction lacks: Acc distances from 0 to 6 cm, Comp up to about 0.5 m."""
+    reconstruction = coloured_mesh()
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
+    sphere.apply_translation((GT_SHIFT_M, 0.0, 0.0))
+    box = trimesh.creation.box(extents=(0.8, 0.8, 0.2)).subdivide_to_size(0.1)
+    box.apply_translation((0.0, 0.0, -0.9))
+    ground_truth = trimesh.util.concatenate([sphere, box])
+    scored = trimesh.Trimesh(reconstruction.vertices, reconstruction.faces, process=False)
+    return ReconstructionScore({}, scored=scored, ground_truth=ground_truth)

@@ -28,6 +28,7 @@ from tests.support.web_scene import (
     circle_poses,
     coloured_mesh,
     estimated_poses,
+    scored_sphere,
     sequence_offsets,
     write_ground_truth,
 )
@@ -182,8 +183,13 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
             services.store.path(f"runs/{run_a.id}/room0/trajectory.txt"),
             services.store.path(f"runs/{run_a.id}/room0/scored"),
         )
-        plot = scored.files["trajectory_plot"].read_text()
-        _attach(services, s, run_a, room0, "trajectory_plot", lambda p: p.write_text(plot))
+        plot = json.loads(scored.files["trajectory_plot"].read_text())
+        # keyframes as an engine run names them (another system's trajectory has none): every 5th frame
+        plot["keyframes"] = [{"frame": f, "c2w": circle_poses()[f].tolist()} for f in range(0, GT_FRAMES, 5)]
+        _attach(services, s, run_a, room0, "trajectory_plot", lambda p: p.write_text(json.dumps(plot)))
+        maps = scored_sphere()
+        _attach(services, s, run_a, room0, "accuracy_map", lambda p: maps.accuracy_map().write_ply(p))
+        _attach(services, s, run_a, room0, "completion_map", lambda p: maps.completion_map().write_ply(p))
         curves = {
             "psnr": [18.0 + 10 * (1 - np.exp(-i / 8)) for i in range(40)],
             "depth_l1_cm": [6.0 * np.exp(-i / 10) + 1.0 for i in range(40)],

@@ -30,7 +30,7 @@ LAB_MARKS = {
 LAB_TOP5 = {"A": "1", "D": "2", "B": "3", "E": "4"}
 # the practical layout marks a third place in its target columns only
 PRACTICAL_THIRDS = {"ate_cm": "P1", "procedural_psnr": "P4", "procedural_depth_l1_cm": "P3"}
-MESH_BACKGROUND = np.array([245, 245, 247])  # mesh-viewer.js BACKGROUND in 8 bits
+MESH_BACKGROUND = np.array([245, 245, 247])  # mesh-viewer.js BACKGROUND (0xf5f5f7)
 
 
 def board_rows(site, page) -> list[str]:
@@ -136,9 +136,40 @@ def test_filters_and_per_sequence_columns(site, page):
     assert board_rows(site, page) == ["X"]
 
 
-def test_run_page_draws_the_trajectory_curves_and_an_interactive_mesh(site, page, artifacts_dir):
+VIEWER = "#mesh-viewer"
+CANVAS = "#mesh-viewer canvas.mesh-viewer"
+
+
+def open_viewer(site, page):
+    """The run page of run A with its viewer ready (mesh, distance maps and paths loaded and drawn)."""
     page.goto(site.url(f"/runs/{site.runs['A']}"))
-    page.wait_for_selector("#mesh-viewer[data-state=ready]", timeout=20_000)
+    page.wait_for_selector(f"{VIEWER}[data-state=ready]", timeout=30_000)
+    page.wait_for_timeout(300)  # let the first frame reach the compositor
+    return page.locator(CANVAS)
+
+
+def settle(page):
+    page.wait_for_timeout(250)  # the viewer draws on the next animation frame
+
+
+def pixels(png: bytes) -> np.ndarray:
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+
+
+def yellowish(png: bytes) -> int:
+    """How many pixels wear the colour map's top end (viridis yellow), lit or not."""
+    rgb = pixels(png)
+    return int(((rgb[..., 0] > 140) & (rgb[..., 1] > 130) & (rgb[..., 2] < 90)).sum())
+
+
+def reddish(png: bytes) -> int:
+    """Pixels of the estimated path's colour (#c0392b)."""
+    rgb = pixels(png)
+    return int(((rgb[..., 0] > 150) & (rgb[..., 1] < 90) & (rgb[..., 2] < 80)).sum())
+
+
+def test_run_page_draws_the_trajectory_curves_and_an_interactive_mesh(site, page, artifacts_dir):
+    canvas = open_viewer(site, page)
     page.wait_for_selector("#plot-trajectory svg")
     series = page.eval_on_selector_all("#plot-trajectory svg g[data-series]", "gs => gs.map(g => g.dataset.series)")
     assert series == ["ground truth", "estimate (aligned)"]
@@ -147,28 +178,157 @@ def test_run_page_draws_the_trajectory_curves_and_an_interactive_mesh(site, page
     for plot in ("#plot-psnr", "#plot-depth"):
         points = page.locator(f"{plot} polyline").get_attribute("points").split()
         assert len(points) == 40  # one per mapping iteration of curves.json
-    assert page.locator("#mesh-status").inner_text().startswith("642 vertices, 1,280 triangles")
-    assert page.locator("#downloads a").all_inner_texts() == ["curves", "mesh", "trajectory_plot", "trajectory_tum"]
-    page.wait_for_timeout(200)  # let the first frame reach the compositor
+    assert page.locator(f"{VIEWER} [data-status]").inner_text().startswith("642 vertices, 1,280 triangles")
+    assert page.locator("#downloads a").all_inner_texts() == [
+        "accuracy_map",
+        "completion_map",
+        "curves",
+        "mesh",
+        "trajectory_plot",
+        "trajectory_tum",
+    ]
 
-    canvas = page.locator("#mesh-viewer")
     first = canvas.screenshot()
     mesh = foreground(first)
     box = canvas.bounding_box()
-    assert len(mesh) > 0.05 * box["width"] * box["height"]  # the mesh covers a good part of the canvas
+    assert len(mesh) > 0.03 * box["width"] * box["height"]  # the mesh covers a good part of the canvas
     assert len(np.unique(mesh // 16, axis=0)) > 20  # in many vertex colours, not one flat colour
     page.screenshot(path=artifacts_dir / "run-page.png", full_page=True)
 
-    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    centre = (box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.mouse.move(*centre)
     page.mouse.down()
-    page.mouse.move(box["x"] + box["width"] / 2 + 150, box["y"] + box["height"] / 2 + 40, steps=5)
+    page.mouse.move(centre[0] + 150, centre[1] + 40, steps=5)
     page.mouse.up()
-    page.wait_for_timeout(200)
+    settle(page)
     rotated = canvas.screenshot()
     assert rotated != first  # dragging turned the mesh
+    page.mouse.move(*centre)
+    page.mouse.down(button="right")
+    page.mouse.move(centre[0] - 120, centre[1], steps=5)
+    page.mouse.up(button="right")
+    settle(page)
+    panned = canvas.screenshot()
+    assert panned != rotated  # right-dragging moved the view
+    page.mouse.move(*centre)
     page.mouse.wheel(0, -600)
-    page.wait_for_timeout(200)
-    assert len(foreground(canvas.screenshot())) > 1.5 * len(mesh)  # zoomed in: the mesh fills more of it
+    settle(page)
+    page.click(f"{VIEWER} [data-control=reset]")
+    settle(page)
+    after_reset = pixels(canvas.screenshot())
+    assert np.abs(after_reset - pixels(first)).max() < 3  # reset: the first view again
+
+
+def test_the_viewer_zooms_and_its_screenshot_button_saves_a_png(site, page):
+    canvas = open_viewer(site, page)
+    before = len(foreground(canvas.screenshot()))
+    box = canvas.bounding_box()
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.mouse.wheel(0, -600)
+    settle(page)
+    assert len(foreground(canvas.screenshot())) > 1.5 * before  # zoomed in: the mesh fills more of it
+    page.select_option(f"{VIEWER} [data-control=shading]", "error")
+    with page.expect_download() as download:
+        page.click(f"{VIEWER} [data-control=screenshot]")
+    assert download.value.suggested_filename == f"run-{site.runs['A']}-room0-error.png"
+    png = Image.open(download.value.path())
+    width, height = page.eval_on_selector(CANVAS, "c => [c.width, c.height]")
+    # the drawing buffer as shown, and 60 px of colour bar under it
+    assert png.format == "PNG" and png.size == (width, height + 60)
+
+
+def test_the_viewer_draws_at_the_devices_pixel_ratio_and_follows_resizes(site, browser):
+    context = browser.new_context(viewport={"width": 1000, "height": 900}, device_scale_factor=2)
+    tab = context.new_page()
+    try:
+        tab.goto(site.url(f"/runs/{site.runs['A']}"))
+        tab.wait_for_selector(f"{VIEWER}[data-state=ready]", timeout=30_000)
+        size = "c => [c.width, c.height, c.clientWidth, c.clientHeight]"
+        settle(tab)
+        width, height, css_width, css_height = tab.eval_on_selector(CANVAS, size)
+        assert (width, height) == (2 * css_width, 2 * css_height)
+        tab.set_viewport_size({"width": 700, "height": 900})
+        settle(tab)
+        width, height, css_width, css_height = tab.eval_on_selector(CANVAS, size)
+        assert css_width < 700 and (width, height) == (2 * css_width, 2 * css_height)
+    finally:
+        context.close()
+
+
+def test_the_heat_maps_colours_follow_the_colour_bars_maximum(site, page, artifacts_dir):
+    canvas = open_viewer(site, page)
+    colours = canvas.screenshot()
+    page.select_option(f"{VIEWER} [data-control=shading]", "error")
+    settle(page)
+    assert page.locator(f"{VIEWER}[data-shading=error] canvas.colour-bar").is_visible()
+    default = canvas.screenshot()  # clipped at 5 cm: the 0..6 cm distances span the whole map
+    assert default != colours
+    page.screenshot(path=artifacts_dir / "run-page-heat-map.png", full_page=True)
+    page.fill(f"{VIEWER} [data-control=clip]", "1")
+    settle(page)
+    tight = canvas.screenshot()  # most of the sphere is more than 1 cm off: yellow
+    page.fill(f"{VIEWER} [data-control=clip]", "20")
+    settle(page)
+    loose = canvas.screenshot()  # every distance under a third of the bar: no yellow
+    assert yellowish(tight) > 0.02 * len(foreground(tight))
+    assert yellowish(tight) > 10 * yellowish(loose)
+    assert yellowish(default) > yellowish(loose)
+    page.select_option(f"{VIEWER} [data-control=shading]", "normals")
+    settle(page)
+    assert canvas.screenshot() not in (colours, default)
+
+
+def test_the_ground_truth_shows_overlaid_or_side_by_side_coloured_by_its_completion(site, page, artifacts_dir):
+    canvas = open_viewer(site, page)
+    page.uncheck(f"{VIEWER} [data-control=paths]")
+    settle(page)
+    alone = canvas.screenshot()
+    page.select_option(f"{VIEWER} [data-control=gt]", "overlay")
+    settle(page)
+    overlay = canvas.screenshot()
+    assert overlay != alone
+    assert len(foreground(overlay)) > 1.1 * len(foreground(alone))  # the box under the sphere appears
+    page.select_option(f"{VIEWER} [data-control=gt]", "side")
+    settle(page)
+    side = pixels(canvas.screenshot())
+    half = side.shape[1] // 2
+    left, right = foreground_count(side[:, :half]), foreground_count(side[:, half:])
+    assert left > 0 and right > 0  # the reconstruction left, the ground truth right
+    # completion view: the box the reconstruction lacks is far from it, at the top of the colour bar
+    page.select_option(f"{VIEWER} [data-control=shading]", "error")
+    settle(page)
+    completion = canvas.screenshot()
+    right_half = pixels(completion)[:, half:]
+    assert yellowish(_png(right_half)) > 0.05 * foreground_count(right_half)
+    page.screenshot(path=artifacts_dir / "run-page-ground-truth.png", full_page=True)
+
+
+def test_the_camera_paths_draw_in_3d_with_a_frame_slider(site, page, artifacts_dir):
+    canvas = open_viewer(site, page)
+    with_paths = canvas.screenshot()
+    page.uncheck(f"{VIEWER} [data-control=paths]")
+    settle(page)
+    without = canvas.screenshot()
+    assert reddish(with_paths) > 200 and reddish(without) < reddish(with_paths) / 10
+    info = page.locator(f"{VIEWER} [data-frame-info]")
+    assert info.inner_text() == "frame 0 · position error 1.00 cm"
+    page.check(f"{VIEWER} [data-control=paths]")
+    page.locator(f"{VIEWER} [data-control=frame]").fill("7")
+    settle(page)
+    assert info.inner_text() == "frame 7 · position error 1.00 cm"
+    assert page.get_attribute(VIEWER, "data-frame") == "7"
+    assert canvas.screenshot() != with_paths  # the marker moved
+    page.screenshot(path=artifacts_dir / "run-page-trajectory-3d.png", full_page=True)
+
+
+def foreground_count(rgb: np.ndarray) -> int:
+    return int((np.abs(rgb - MESH_BACKGROUND).max(axis=-1) > 12).sum())
+
+
+def _png(rgb: np.ndarray) -> bytes:
+    out = io.BytesIO()
+    Image.fromarray(rgb.astype(np.uint8)).save(out, format="PNG")
+    return out.getvalue()
 
 
 def test_a_failed_sequence_shows_its_error_and_where_its_owner_gets_the_log(site, page):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from engine.mesh.distance_map import DistanceMap, read_distance_map
 from engine.results import Mesh
 from server.mesh_preview import mesh_for_display, ply_face_count, preview_path
 
@@ -62,3 +63,16 @@ def test_a_file_that_is_not_ply_is_refused(tmp_path):
     (tmp_path / "mesh.ply").write_text("solid cube\nendsolid\n")
     with pytest.raises(ValueError, match="not a PLY file"):
         mesh_for_display(tmp_path / "mesh.ply")
+
+
+def test_a_large_distance_map_is_decimated_keeping_each_vertexs_distance(tmp_path):
+    sphere = trimesh.creation.icosphere(subdivisions=4)
+    # the distance is a known function of position: 5 cm times the height above the sphere's bottom
+    DistanceMap(sphere.vertices, sphere.faces, 0.05 * (sphere.vertices[:, 2] + 1)).write_ply(tmp_path / "map.ply")
+    shown = mesh_for_display(tmp_path / "map.ply", max_triangles=500)
+    assert shown == preview_path(tmp_path / "map.ply")
+    preview = read_distance_map(shown)
+    assert 0 < len(preview.faces) <= 500
+    assert np.allclose(np.linalg.norm(preview.vertices, axis=1), 1.0, atol=0.05)
+    # each decimated vertex keeps about the distance of its position (a lost or shuffled one is off by up to 10 cm)
+    assert np.abs(preview.distances - 0.05 * (preview.vertices[:, 2] + 1)).max() < 0.005

@@ -122,7 +122,8 @@ def test_pages_and_assets_name_no_other_host(site):
         "/static/js/run-page.js",
         "/static/js/mesh-viewer.js",
         "/static/js/plots.js",
-        "/static/js/ply.js",
+        "/static/js/compare-page.js",
+        "/static/vendor/importmap.json",
         "/static/js/pages.js",
         "/static/css/site.css",
     ]

@@ -6,6 +6,8 @@ string, so each one is linkable and works without JavaScript.
 
 from __future__ import annotations
 
+import base64
+import hashlib
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -32,6 +34,10 @@ EXTERNAL = SubmissionKind.EXTERNAL.value  # what the G and F cells of external r
 ACTIVE_FILTER = "active"  # the runs filter for queued and running runs together
 
 templates = Jinja2Templates(directory=str(WEB_DIR / "templates"))
+# the pages' import map (three.js, web/static/vendor/three/README.md): browsers read import maps only inline,
+# so base.html inlines this file and the CSP allows exactly its hash (server/app.py), not inline script
+IMPORT_MAP = (WEB_DIR / "static" / "vendor" / "importmap.json").read_text().strip()
+IMPORT_MAP_SHA256 = base64.b64encode(hashlib.sha256(IMPORT_MAP.encode()).digest()).decode()
 
 
 def format_metric(value: float | None, precision: int) -> str:
@@ -52,6 +58,7 @@ templates.env.globals["static"] = lambda path: f"/static/{path}"
 # the status vocabulary for web/static/js/pages.js, from server/lifecycle.py
 templates.env.globals["terminal_statuses"] = sorted(TERMINAL)
 templates.env.globals["external"] = SubmissionKind.EXTERNAL
+templates.env.globals["import_map"] = IMPORT_MAP
 
 
 def render(request: Request, template: str, status_code: int = 200, **context: Any) -> HTMLResponse:

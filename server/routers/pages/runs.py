@@ -47,6 +47,10 @@ NOT_ALIGNED = (
     "trajectories were recorded (rerun it to see them)"
 )
 
+# the artifacts the run page's viewer shows (engine.pipeline ARTIFACTS): the reconstruction, and the two
+# distance maps of its evaluation (engine.mesh.distance_map) for the error and completion heat maps
+VIEWER_MESHES = ("mesh", "accuracy_map", "completion_map")
+
 router = APIRouter(include_in_schema=False)
 
 
@@ -157,7 +161,7 @@ def run_page(request: Request, svc: ServicesDep, run_id: RunId) -> HTMLResponse:
             {
                 "slug": seq.sequence,
                 "plots_url": f"/runs/{run_id}/sequences/{seq.sequence}/plots.json",
-                "mesh_url": f"/runs/{run_id}/sequences/{seq.sequence}/mesh.ply" if "mesh" in kinds else None,
+                "meshes": {k: f"/runs/{run_id}/sequences/{seq.sequence}/{k}.ply" for k in VIEWER_MESHES if k in kinds},
                 "downloads": [
                     {
                         "kind": k,
@@ -216,13 +220,15 @@ def _sequence_files(svc: Services, session: Session, run_id: int, sequence: str)
     return {a.kind: svc.store.path(a.relpath) for a in artifacts}
 
 
-@router.get("/runs/{run_id}/sequences/{sequence}/mesh.ply")
-def mesh_preview(request: Request, svc: ServicesDep, run_id: RunId, sequence: str) -> Response:
-    """The sequence's mesh for the viewer: decimated (and cached) when large."""
+@router.get("/runs/{run_id}/sequences/{sequence}/{kind}.ply")
+def mesh_preview(request: Request, svc: ServicesDep, run_id: RunId, sequence: str, kind: str) -> Response:
+    """A mesh of the sequence for the viewer (one of VIEWER_MESHES): decimated (and cached) when large."""
+    if kind not in VIEWER_MESHES:
+        raise NotFound(f"the viewer shows {', '.join(f'{k}.ply' for k in VIEWER_MESHES)}; there is no {kind}.ply")
     with session_scope(svc.factory) as session:
-        path = _sequence_files(svc, session, run_id, sequence).get("mesh")
+        path = _sequence_files(svc, session, run_id, sequence).get(kind)
     if path is None or not path.is_file():
-        raise NotFound(f"run {run_id} has no mesh for sequence {sequence!r}")
+        raise NotFound(f"run {run_id} has no {kind} for sequence {sequence!r}")
     return FileResponse(mesh_for_display(path), media_type="application/octet-stream")
 
 
@@ -262,6 +268,13 @@ def trajectory_plot(stored: dict[str, Any]) -> dict[str, Any]:
         "estimate": [_floats(estimate[:, a]), _floats(estimate[:, b])],
         "error_cm": None if error is None else _floats(error),
         "ate_rmse_cm": stored.get("ate_cm"),
+        # the viewer's 3D paths, in the meshes' world frame; keyframes and camera only where the engine wrote them
+        "path_3d": {
+            "estimate": [_floats(row) for row in estimate],
+            "gt": None if ground_truth is None else [_floats(row) for row in ground_truth],
+            "keyframes": stored.get("keyframes", []),
+            "camera": stored.get("camera"),
+        },
     }
 
 
@@ -279,6 +292,7 @@ def estimate_plot(trajectory_path: Path) -> dict[str, Any]:
         "estimate": [_floats(xyz[:, a]), _floats(xyz[:, b])],
         "error_cm": None,
         "ate_rmse_cm": None,
+        "path_3d": {"estimate": [_floats(row) for row in xyz], "gt": None, "keyframes": [], "camera": None},
     }
 
 

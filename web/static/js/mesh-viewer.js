@@ -1,132 +1,161 @@
-// A small WebGL mesh viewer: vertex colours, a headlight, orbit by drag, zoom by wheel, reset by double-click.
-import { parsePLY } from "./ply.js";
+// The 3D viewer of the run and compare pages (three.js, web/static/vendor/three): a reconstruction shaded by
+// its colours, its normals or its error (the Acc distance of each vertex, engine.mesh.distance_map) with a
+// colour bar in cm; the ground truth off, overlaid or side by side (one camera, so the two views stay in
+// step), coloured by its Comp distance in the error view; the camera paths, keyframe frusta and a frame
+// slider. Drag rotates, right-drag or two fingers pan, wheel or pinch zooms; "Reset view" and double-click
+// go back to the first view. The container's data-state is loading | ready | error | empty.
+import * as THREE from "three";
+import { OrbitControls } from "three/addons/controls/OrbitControls.js";
+import { PLYLoader } from "three/addons/loaders/PLYLoader.js";
 
-const VERTEX_SHADER = `
-attribute vec3 position;
-attribute vec3 normal;
-attribute vec3 color;
-uniform mat4 viewProjection;
-varying vec3 vColor;
-varying vec3 vNormal;
-void main() {
-  vColor = color;
-  vNormal = normal;
-  gl_Position = viewProjection * vec4(position, 1.0);
-}`;
+const BACKGROUND = 0xf5f5f7;
+const UNCOLOURED = 0xb8bcc7;
+const GROUND_TRUTH = 0x7fa7d9;
+const GT_PATH = 0x1d2330;
+const ESTIMATE_PATH = 0xc0392b;
+const DEFAULT_CLIP_CM = 5;
+// viridis at 0, 1/4, ..., 1: perceptually even and readable in grey; dark is near, yellow is at the clip
+const COLOUR_MAP = [[0.267, 0.005, 0.329], [0.230, 0.322, 0.546], [0.128, 0.567, 0.551], [0.369, 0.789, 0.383], [0.993, 0.906, 0.144]];
 
-// Two-sided headlight: reconstructed meshes are open surfaces seen from both sides.
-const FRAGMENT_SHADER = `
-precision mediump float;
-uniform vec3 lightDirection;
-varying vec3 vColor;
-varying vec3 vNormal;
-void main() {
-  float diffuse = abs(dot(normalize(vNormal), lightDirection));
-  gl_FragColor = vec4(vColor * (0.35 + 0.65 * diffuse), 1.0);
-}`;
-
-const BACKGROUND = [0.96, 0.96, 0.97];
-const UNCOLOURED = [0.72, 0.74, 0.78];
-
-const sub = (a, b) => [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
-const cross = (a, b) => [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
-const dot = (a, b) => a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-const normalize = (a) => { const n = Math.hypot(...a) || 1; return [a[0] / n, a[1] / n, a[2] / n]; };
-
-// Column-major 4x4 matrices, as WebGL expects.
-function perspective(fovY, aspect, near, far) {
-  const f = 1 / Math.tan(fovY / 2), nf = 1 / (near - far);
-  return [f / aspect, 0, 0, 0, 0, f, 0, 0, 0, 0, (far + near) * nf, -1, 0, 0, 2 * far * near * nf, 0];
+/** The colour map at t in [0, 1], linear RGB in [0, 1]. */
+export function colourAt(t) {
+  const x = Math.min(Math.max(t, 0), 1) * (COLOUR_MAP.length - 1);
+  const i = Math.min(Math.floor(x), COLOUR_MAP.length - 2), f = x - i;
+  return COLOUR_MAP[i].map((c, k) => c + f * (COLOUR_MAP[i + 1][k] - c));
 }
 
-function lookAt(eye, target, up) {
-  const z = normalize(sub(eye, target));
-  const x = normalize(cross(up, z));
-  const y = cross(z, x);
-  return [x[0], y[0], z[0], 0, x[1], y[1], z[1], 0, x[2], y[2], z[2], 0, -dot(x, eye), -dot(y, eye), -dot(z, eye), 1];
+async function loadPLY(url) {
+  const response = await fetch(url);
+  if (!response.ok) throw new Error(`mesh download failed: HTTP ${response.status}`);
+  const loader = new PLYLoader();
+  loader.setCustomPropertyNameMapping({ distance: ["distance_m"] });
+  const geometry = loader.parse(await response.arrayBuffer());
+  if (!geometry.index && geometry.attributes.position.count < 3) throw new Error("the PLY holds no triangles");
+  geometry.userData.hasColours = "color" in geometry.attributes; // before any heat map writes its own
+  geometry.computeVertexNormals(); // the engine's meshes carry none
+  geometry.computeBoundingSphere();
+  return geometry;
 }
 
-function multiply(a, b) {
-  const out = new Array(16).fill(0);
-  for (let col = 0; col < 4; col++)
-    for (let row = 0; row < 4; row++)
-      for (let k = 0; k < 4; k++) out[col * 4 + row] += a[k * 4 + row] * b[col * 4 + k];
-  return out;
-}
-
-/** Area-weighted vertex normals (the engine's meshes carry none). */
-export function vertexNormals(positions, indices) {
-  const normals = new Float32Array(positions.length);
-  for (let t = 0; t < indices.length; t += 3) {
-    const [a, b, c] = [indices[t] * 3, indices[t + 1] * 3, indices[t + 2] * 3];
-    const pa = [positions[a], positions[a + 1], positions[a + 2]];
-    const n = cross(sub([positions[b], positions[b + 1], positions[b + 2]], pa), sub([positions[c], positions[c + 1], positions[c + 2]], pa));
-    for (const v of [a, b, c]) for (let k = 0; k < 3; k++) normals[v + k] += n[k];
+/** Per-vertex colours of a distance attribute (metres) clipped at clipCm. */
+function distanceColours(geometry, clipCm) {
+  const distance = geometry.attributes.distance.array;
+  const colours = new Float32Array(distance.length * 3), colour = new THREE.Color();
+  for (let i = 0; i < distance.length; i++) {
+    colour.setRGB(...colourAt((100 * distance[i]) / clipCm), THREE.SRGBColorSpace); // stored linear, as three.js wants
+    colours.set([colour.r, colour.g, colour.b], 3 * i);
   }
-  for (let v = 0; v < normals.length; v += 3) {
-    const n = normalize([normals[v], normals[v + 1], normals[v + 2]]);
-    normals.set(n, v);
+  return new THREE.BufferAttribute(colours, 3);
+}
+
+/** The colour bar (0 .. clip cm) into a 2D context at (x, y), width w, height h. */
+function drawColourBar(ctx, x, y, w, h, clipCm, label) {
+  const gradient = ctx.createLinearGradient(x, 0, x + w, 0);
+  for (let k = 0; k <= 16; k++) gradient.addColorStop(k / 16, `rgb(${colourAt(k / 16).map((c) => Math.round(255 * c)).join(",")})`);
+  ctx.fillStyle = gradient;
+  ctx.fillRect(x, y, w, h);
+  ctx.strokeStyle = "#444";
+  ctx.strokeRect(x + 0.5, y + 0.5, w - 1, h - 1);
+  ctx.fillStyle = "#1d2330";
+  ctx.font = "12px sans-serif";
+  ctx.textBaseline = "top";
+  const ticks = 5;
+  for (let k = 0; k <= ticks; k++) {
+    const value = (clipCm * k) / ticks;
+    ctx.textAlign = k === 0 ? "left" : k === ticks ? "right" : "center";
+    ctx.fillText(`${+value.toFixed(2)}${k === ticks ? "+" : ""}`, x + (w * k) / ticks, y + h + 3);
   }
-  return normals;
+  ctx.textAlign = "left";
+  ctx.textBaseline = "bottom";
+  ctx.fillText(label, x, y - 3);
 }
 
-function bounds(positions) {
-  const lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
-  for (let i = 0; i < positions.length; i += 3)
-    for (let k = 0; k < 3; k++) { lo[k] = Math.min(lo[k], positions[i + k]); hi[k] = Math.max(hi[k], positions[i + k]); }
-  return { lo, hi };
+/** The world axis a room is flattest along: its vertical, the orbit's "up". */
+function upAxis(box) {
+  const size = box.getSize(new THREE.Vector3()).toArray();
+  const up = new THREE.Vector3();
+  up.setComponent(size.indexOf(Math.min(...size)), 1);
+  return up;
 }
 
-function compile(gl, type, source) {
-  const shader = gl.createShader(type);
-  gl.shaderSource(shader, source);
-  gl.compileShader(shader);
-  if (!gl.getShaderParameter(shader, gl.COMPILE_STATUS)) throw new Error(gl.getShaderInfoLog(shader));
-  return shader;
+/** Line segments of a small camera frustum per keyframe (OpenGL camera: looking down -z, y up). */
+function frusta(keyframes, camera, size) {
+  const halfW = (camera.width / (2 * camera.fx)) * size, halfH = (camera.height / (2 * camera.fy)) * size;
+  const corners = [[-halfW, -halfH], [halfW, -halfH], [halfW, halfH], [-halfW, halfH]].map(([x, y]) => new THREE.Vector3(x, y, -size));
+  const points = [];
+  for (const { c2w } of keyframes) {
+    const pose = new THREE.Matrix4().set(...c2w.flat());
+    const apex = new THREE.Vector3().applyMatrix4(pose);
+    const at = corners.map((c) => c.clone().applyMatrix4(pose));
+    for (let k = 0; k < 4; k++) points.push(apex, at[k], at[k], at[(k + 1) % 4]);
+  }
+  return new THREE.LineSegments(new THREE.BufferGeometry().setFromPoints(points), new THREE.LineBasicMaterial({ color: ESTIMATE_PATH }));
 }
 
-function program(gl) {
-  const prog = gl.createProgram();
-  gl.attachShader(prog, compile(gl, gl.VERTEX_SHADER, VERTEX_SHADER));
-  gl.attachShader(prog, compile(gl, gl.FRAGMENT_SHADER, FRAGMENT_SHADER));
-  gl.linkProgram(prog);
-  if (!gl.getProgramParameter(prog, gl.LINK_STATUS)) throw new Error(gl.getProgramInfoLog(prog));
-  return prog;
+function pathLine(rows, colour) {
+  const points = rows.filter((p) => p && p.every((v) => v !== null)).map((p) => new THREE.Vector3(...p));
+  return points.length > 1 ? new THREE.Line(new THREE.BufferGeometry().setFromPoints(points), new THREE.LineBasicMaterial({ color: colour })) : null;
 }
 
-function attribute(gl, prog, name, data) {
-  const location = gl.getAttribLocation(prog, name);
-  gl.bindBuffer(gl.ARRAY_BUFFER, gl.createBuffer());
-  gl.bufferData(gl.ARRAY_BUFFER, data, gl.STATIC_DRAW);
-  gl.enableVertexAttribArray(location);
-  gl.vertexAttribPointer(location, 3, gl.FLOAT, false, 0, 0);
-}
-
-/** One viewer per canvas; show(url) replaces the mesh. The canvas's data-state is loading | ready | error. */
 export class MeshViewer {
-  constructor(canvas, statusElement) {
-    this.canvas = canvas;
-    this.status = statusElement;
-    this.gl = canvas.getContext("webgl", { antialias: true });
-    if (!this.gl) throw new Error("this browser has no WebGL; download the PLY to view it");
-    this.indexType = this.gl.getExtension("OES_element_index_uint") ? this.gl.UNSIGNED_INT : null;
-    this.program = program(this.gl);
-    this.mesh = null;
+  /** container: an element holding canvas.mesh-viewer, [data-status], [data-colour-bar] and the [data-control] inputs. */
+  constructor(container, { name = "mesh" } = {}) {
+    this.container = container;
+    this.name = name;
+    this.canvas = container.querySelector("canvas.mesh-viewer");
+    this.status = container.querySelector("[data-status]");
+    this.controlsOf = Object.fromEntries([...container.querySelectorAll("[data-control]")].map((el) => [el.dataset.control, el]));
+    this.renderer = new THREE.WebGLRenderer({ canvas: this.canvas, antialias: true });
+    this.renderer.setPixelRatio(window.devicePixelRatio || 1);
+    this.renderer.setClearColor(BACKGROUND);
+    this.scene = new THREE.Scene();
+    this.camera = new THREE.PerspectiveCamera(45, 1, 0.01, 100);
+    // a headlight: reconstructed meshes are open surfaces seen from both sides
+    this.camera.add(new THREE.DirectionalLight(0xffffff, 2.2));
+    this.scene.add(this.camera, new THREE.AmbientLight(0xffffff, 0.9));
+    this.controls = new OrbitControls(this.camera, this.canvas);
+    this.controls.addEventListener("change", () => this.draw());
+    this.meshes = {}; // kind -> THREE.Mesh: mesh, accuracy_map, completion_map
+    this.paths = new THREE.Group();
+    this.marker = null;
+    this.linked = [];
     this.bindControls();
+    new ResizeObserver(() => this.draw()).observe(this.canvas);
+    this.setState("empty", "");
   }
 
   setState(state, message) {
-    this.canvas.dataset.state = state;
+    this.container.dataset.state = state;
     if (this.status) this.status.textContent = message;
   }
 
-  async show(url) {
+  get shading() { return this.controlsOf.shading?.value ?? "colour"; }
+  get groundTruth() { return this.controlsOf.gt?.value ?? "off"; }
+  get clipCm() {
+    const value = Number(this.controlsOf.clip?.value);
+    return Number.isFinite(value) && value > 0 ? value : DEFAULT_CLIP_CM;
+  }
+
+  /** Show one sequence: urls {mesh, accuracy_map, completion_map} (any may be missing), path from plots.json. */
+  async show(urls, path = null) {
+    this.clear();
     this.setState("loading", "Loading mesh…");
     try {
-      const response = await fetch(url);
-      if (!response.ok) throw new Error(`mesh download failed: HTTP ${response.status}`);
-      this.upload(parsePLY(await response.arrayBuffer()));
-      this.setState("ready", `${this.mesh.vertexCount.toLocaleString()} vertices, ${(this.mesh.count / 3).toLocaleString()} triangles · drag to rotate, wheel to zoom, double-click to reset`);
+      const kinds = Object.keys(urls);
+      const geometries = await Promise.all(kinds.map((kind) => loadPLY(urls[kind])));
+      kinds.forEach((kind, i) => {
+        const material = new THREE.MeshLambertMaterial({ side: THREE.DoubleSide });
+        this.meshes[kind] = new THREE.Mesh(geometries[i], material);
+        this.scene.add(this.meshes[kind]);
+      });
+      const main = this.meshes.mesh ?? this.meshes.accuracy_map ?? this.meshes.completion_map;
+      if (!main) throw new Error("this sequence has no mesh");
+      this.setPath(path, main.geometry.boundingSphere.radius);
+      this.frame(new THREE.Box3().setFromObject(main).expandByObject(this.paths));
+      this.enableOptions();
+      this.applyShading();
+      const g = main.geometry, triangles = (g.index ? g.index.count : g.attributes.position.count) / 3;
+      this.setState("ready", `${g.attributes.position.count.toLocaleString()} vertices, ${triangles.toLocaleString()} triangles · drag to rotate, right-drag to pan, wheel or pinch to zoom`);
     } catch (error) {
       this.clear();
       this.setState("error", `Cannot show this mesh: ${error.message}`);
@@ -134,99 +163,212 @@ export class MeshViewer {
   }
 
   clear() {
-    this.mesh = null;
-    this.draw();
-    this.setState("empty", "");
-  }
-
-  upload({ positions, colors, indices }) {
-    const gl = this.gl;
-    const vertexCount = positions.length / 3;
-    if (vertexCount > 65535 && this.indexType === null) throw new Error("mesh too large for this browser's WebGL");
-    gl.useProgram(this.program);
-    attribute(gl, this.program, "position", positions);
-    attribute(gl, this.program, "normal", vertexNormals(positions, indices));
-    attribute(gl, this.program, "color", colors ?? new Float32Array(positions.length).map((_, i) => UNCOLOURED[i % 3]));
-    gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, gl.createBuffer());
-    const type = vertexCount > 65535 ? gl.UNSIGNED_INT : gl.UNSIGNED_SHORT;
-    gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, type === gl.UNSIGNED_INT ? indices : Uint16Array.from(indices), gl.STATIC_DRAW);
-    const { lo, hi } = bounds(positions);
-    const extent = sub(hi, lo);
-    // Rooms are flatter along their vertical axis than across it, so that axis is "up" for the orbit.
-    const up = extent.indexOf(Math.min(...extent));
-    this.mesh = {
-      count: indices.length, vertexCount, type,
-      center: [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2],
-      radius: Math.max(Math.hypot(...extent) / 2, 1e-6),
-      up, across: [(up + 1) % 3, (up + 2) % 3],
-    };
-    this.resetView();
-  }
-
-  resetView() {
-    this.azimuth = -Math.PI / 3;
-    this.elevation = Math.PI / 5;
-    this.distance = this.mesh ? 2.2 * this.mesh.radius : 1;
+    for (const object of [...Object.values(this.meshes), ...this.paths.children, this.marker]) {
+      if (!object) continue;
+      object.removeFromParent();
+      object.geometry.dispose();
+      object.material.dispose();
+    }
+    this.meshes = {};
+    this.paths.clear();
+    this.marker = null;
     this.draw();
   }
 
-  eye() {
-    const m = this.mesh, e = [0, 0, 0];
-    const flat = Math.cos(this.elevation) * this.distance;
-    e[m.across[0]] = flat * Math.cos(this.azimuth);
-    e[m.across[1]] = flat * Math.sin(this.azimuth);
-    e[m.up] = Math.sin(this.elevation) * this.distance;
-    return [m.center[0] + e[0], m.center[1] + e[1], m.center[2] + e[2]];
+  /** The first view: all of `box` (the mesh and the camera paths) from above and aside. */
+  frame(box) {
+    const centre = box.getCenter(new THREE.Vector3()), radius = Math.max(box.getSize(new THREE.Vector3()).length() / 2, 1e-6);
+    const up = upAxis(box);
+    this.camera.up.copy(up);
+    this.camera.near = radius / 100;
+    this.camera.far = radius * 40;
+    this.camera.updateProjectionMatrix();
+    const across = new THREE.Vector3(1, 1, 1).sub(up).normalize();
+    this.camera.position.copy(centre).addScaledVector(across, 1.9 * radius).addScaledVector(up, 1.3 * radius);
+    this.controls.target.copy(centre);
+    this.controls.update();
+    this.controls.saveState();
+    this.draw();
+  }
+
+  /** path: plots.json's trajectory (path_3d, frames, error_cm); draws the paths, frusta and the slider. */
+  setPath(trajectory, radius) {
+    const slider = this.controlsOf.frame;
+    const path = trajectory?.path_3d;
+    if (!path) {
+      if (slider) slider.closest("[data-frame-slider]").hidden = true;
+      this.trajectory = null;
+      return;
+    }
+    this.trajectory = trajectory;
+    for (const line of [pathLine(path.estimate, ESTIMATE_PATH), path.gt && pathLine(path.gt, GT_PATH)]) if (line) this.paths.add(line);
+    if (path.keyframes?.length && path.camera) this.paths.add(frusta(path.keyframes, path.camera, Math.min(0.1, radius / 15)));
+    this.scene.add(this.paths);
+    this.marker = new THREE.Mesh(new THREE.SphereGeometry(radius / 60, 16, 12), new THREE.MeshBasicMaterial({ color: ESTIMATE_PATH }));
+    this.paths.add(this.marker);
+    if (slider) {
+      slider.closest("[data-frame-slider]").hidden = false;
+      slider.min = 0;
+      slider.max = path.estimate.length - 1;
+      slider.value = 0;
+      this.moveMarker(0);
+    }
+  }
+
+  moveMarker(i) {
+    const path = this.trajectory.path_3d, position = path.estimate[i];
+    if (position && position.every((v) => v !== null)) this.marker.position.set(...position);
+    const info = this.container.querySelector("[data-frame-info]");
+    const frame = this.trajectory.frames[i], error = this.trajectory.error_cm?.[i];
+    if (info) info.textContent = `frame ${frame ?? i}` + (error == null ? "" : ` · position error ${error.toFixed(2)} cm`);
+    this.container.dataset.frame = String(frame ?? i);
+    this.draw();
+  }
+
+  enableOptions() {
+    const options = this.controlsOf.shading?.options ?? [];
+    for (const option of options) if (option.value === "error") option.disabled = !this.meshes.accuracy_map;
+    if (this.controlsOf.shading?.value === "error" && !this.meshes.accuracy_map) this.controlsOf.shading.value = "colour";
+    if (this.controlsOf.gt) this.controlsOf.gt.disabled = !this.meshes.completion_map;
+  }
+
+  /** Materials and visibility for the chosen shading, clip and ground-truth mode. */
+  applyShading() {
+    const { mesh, accuracy_map: accuracy, completion_map: completion } = this.meshes;
+    const error = this.shading === "error" && accuracy;
+    const shown = error ? accuracy : mesh ?? accuracy;
+    for (const m of [mesh, accuracy]) if (m) m.visible = m === shown;
+    this.recon = shown;
+    if (shown) this.shade(shown, error ? "distance" : this.shading === "normals" ? "normals" : "colour", UNCOLOURED);
+    if (completion) {
+      completion.visible = this.groundTruth !== "off";
+      this.shade(completion, error ? "distance" : this.shading === "normals" ? "normals" : "tint", GROUND_TRUTH);
+      // overlaid, the ground truth is see-through so the reconstruction shows where they coincide
+      const overlay = this.groundTruth === "overlay";
+      completion.material.transparent = overlay;
+      completion.material.opacity = overlay ? 0.45 : 1;
+      completion.material.depthWrite = !overlay;
+    }
+    const bar = this.container.querySelector("[data-colour-bar]");
+    if (bar) bar.hidden = !error;
+    if (error) this.paintColourBar(bar);
+    this.container.dataset.shading = error ? "error" : this.shading;
+    this.draw();
+  }
+
+  shade(object, how, tint) {
+    const geometry = object.geometry;
+    const old = object.material;
+    if (how === "normals") object.material = new THREE.MeshNormalMaterial({ side: THREE.DoubleSide });
+    else {
+      const withColours = how === "distance" || (how === "colour" && geometry.userData.hasColours);
+      if (how === "distance") geometry.setAttribute("color", distanceColours(geometry, this.clipCm));
+      object.material = new THREE.MeshLambertMaterial({ side: THREE.DoubleSide, vertexColors: Boolean(withColours), color: withColours ? 0xffffff : tint });
+    }
+    old.dispose();
+  }
+
+  paintColourBar(bar) {
+    const scale = window.devicePixelRatio || 1, w = bar.clientWidth || 320, h = 44;
+    bar.width = Math.round(w * scale);
+    bar.height = Math.round(h * scale);
+    const ctx = bar.getContext("2d");
+    ctx.setTransform(scale, 0, 0, scale, 0, 0);
+    ctx.clearRect(0, 0, w, h);
+    drawColourBar(ctx, 4, 14, w - 8, 12, this.clipCm, this.barLabel());
+  }
+
+  barLabel() {
+    return this.groundTruth === "off" ? "distance to the ground truth [cm]" : "distance to the other mesh [cm] (reconstruction: Acc, ground truth: Comp)";
   }
 
   draw() {
-    requestAnimationFrame(() => this.render());
+    if (this.pending) return;
+    this.pending = requestAnimationFrame(() => {
+      this.pending = null;
+      this.render();
+    });
   }
 
+  /** Render now: one view, or the reconstruction left and the ground truth right under the same camera. */
   render() {
-    const gl = this.gl, canvas = this.canvas;
-    const scale = window.devicePixelRatio || 1;
-    canvas.width = Math.round(canvas.clientWidth * scale);
-    canvas.height = Math.round(canvas.clientHeight * scale);
-    gl.viewport(0, 0, canvas.width, canvas.height);
-    gl.clearColor(...BACKGROUND, 1);
-    gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
-    if (!this.mesh) return;
-    const m = this.mesh, eye = this.eye(), up = [0, 0, 0];
-    up[m.up] = 1;
-    const near = this.distance / 100, far = this.distance + 2 * m.radius;
-    const viewProjection = multiply(perspective(Math.PI / 4, canvas.width / canvas.height, near, far), lookAt(eye, m.center, up));
-    gl.enable(gl.DEPTH_TEST);
-    gl.useProgram(this.program);
-    gl.uniformMatrix4fv(gl.getUniformLocation(this.program, "viewProjection"), false, viewProjection);
-    gl.uniform3fv(gl.getUniformLocation(this.program, "lightDirection"), normalize(sub(eye, m.center)));
-    gl.drawElements(gl.TRIANGLES, m.count, m.type, 0);
+    const canvas = this.canvas, width = canvas.clientWidth, height = canvas.clientHeight;
+    if (!width || !height) return;
+    this.renderer.setPixelRatio(window.devicePixelRatio || 1);
+    this.renderer.setSize(width, height, false);
+    const gt = this.meshes.completion_map, side = this.groundTruth === "side" && gt;
+    this.camera.aspect = (side ? width / 2 : width) / height;
+    this.camera.updateProjectionMatrix();
+    if (!side) {
+      this.renderer.setScissorTest(false);
+      this.renderer.setViewport(0, 0, width, height);
+      this.renderer.render(this.scene, this.camera);
+      return;
+    }
+    this.renderer.setScissorTest(true);
+    const half = Math.floor(width / 2);
+    for (const [x, w, showGroundTruth] of [[0, half, false], [half, width - half, true]]) {
+      if (this.recon) this.recon.visible = !showGroundTruth;
+      gt.visible = showGroundTruth;
+      this.renderer.setViewport(x, 0, w, height);
+      this.renderer.setScissor(x, 0, w, height);
+      this.renderer.render(this.scene, this.camera);
+    }
+    if (this.recon) this.recon.visible = true;
+  }
+
+  /** A PNG of the view as shown, with the colour bar under it in the error view. */
+  screenshot() {
+    this.render(); // read the drawing buffer in the same task as the draw
+    const scale = window.devicePixelRatio || 1, bar = this.shading === "error" && this.meshes.accuracy_map ? 60 * scale : 0;
+    const out = document.createElement("canvas");
+    out.width = this.canvas.width;
+    out.height = this.canvas.height + bar;
+    const ctx = out.getContext("2d");
+    ctx.fillStyle = "#f5f5f7";
+    ctx.fillRect(0, 0, out.width, out.height);
+    ctx.drawImage(this.canvas, 0, 0);
+    if (bar) {
+      ctx.scale(scale, scale);
+      drawColourBar(ctx, 12, this.canvas.height / scale + 20, Math.min(360, out.width / scale - 24), 12, this.clipCm, this.barLabel());
+    }
+    out.toBlob((blob) => {
+      const link = document.createElement("a");
+      link.href = URL.createObjectURL(blob);
+      link.download = `${this.name}-${this.container.dataset.shading}.png`;
+      link.click();
+      setTimeout(() => URL.revokeObjectURL(link.href), 1000);
+    }, "image/png");
   }
 
   bindControls() {
-    const canvas = this.canvas;
-    let drag = null;
-    canvas.addEventListener("pointerdown", (event) => {
-      drag = { x: event.clientX, y: event.clientY };
-      canvas.setPointerCapture(event.pointerId);
-    });
-    canvas.addEventListener("pointermove", (event) => {
-      if (!drag || !this.mesh) return;
-      this.azimuth -= (event.clientX - drag.x) * 0.01;
-      const limit = Math.PI / 2 - 0.01;
-      this.elevation = Math.max(-limit, Math.min(limit, this.elevation + (event.clientY - drag.y) * 0.01));
-      drag = { x: event.clientX, y: event.clientY };
-      this.draw();
-    });
-    canvas.addEventListener("pointerup", () => { drag = null; });
-    canvas.addEventListener("wheel", (event) => {
-      if (!this.mesh) return;
-      event.preventDefault();
-      const r = this.mesh.radius;
-      this.distance = Math.max(0.05 * r, Math.min(20 * r, this.distance * Math.exp(event.deltaY * 0.001)));
-      this.draw();
-    }, { passive: false });
-    canvas.addEventListener("dblclick", () => this.resetView());
-    new ResizeObserver(() => this.draw()).observe(canvas);
+    const c = this.controlsOf;
+    c.shading?.addEventListener("change", () => this.applyShading());
+    c.gt?.addEventListener("change", () => this.applyShading());
+    c.clip?.addEventListener("input", () => this.applyShading());
+    c.paths?.addEventListener("change", () => { this.paths.visible = c.paths.checked; this.draw(); });
+    c.frame?.addEventListener("input", () => this.moveMarker(Number(c.frame.value)));
+    c.reset?.addEventListener("click", () => this.controls.reset());
+    c.screenshot?.addEventListener("click", () => this.screenshot());
+    this.canvas.addEventListener("dblclick", () => this.controls.reset());
+  }
+
+  /** Move every viewer's camera with this one's (the compare page's side-by-side runs). */
+  static link(viewers) {
+    let syncing = false;
+    for (const source of viewers) {
+      source.controls.addEventListener("change", () => {
+        if (syncing) return;
+        syncing = true;
+        for (const other of viewers) {
+          if (other === source) continue;
+          other.camera.position.copy(source.camera.position);
+          other.camera.up.copy(source.camera.up);
+          other.controls.target.copy(source.controls.target);
+          other.controls.update();
+        }
+        syncing = false;
+      });
+    }
   }
 }

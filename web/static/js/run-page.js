@@ -8,15 +8,15 @@ const CURVE_COLOUR = "#2f5d9e";
 
 const sequences = JSON.parse(document.getElementById("detail-data").textContent);
 const picker = document.getElementById("sequence-picker");
-const canvas = document.getElementById("mesh-viewer");
-const meshStatus = document.getElementById("mesh-status");
+const viewerBox = document.getElementById("mesh-viewer");
+const runId = document.getElementById("run-page").dataset.runId;
 
 let viewer = null;
 try {
-  viewer = new MeshViewer(canvas, meshStatus);
-} catch (error) {
-  canvas.dataset.state = "error";
-  meshStatus.textContent = error.message;
+  viewer = new MeshViewer(viewerBox, { name: `run-${runId}` });
+} catch (error) {  // no WebGL
+  viewerBox.dataset.state = "error";
+  viewerBox.querySelector("[data-status]").textContent = `${error.message}; download the PLY to view it`;
 }
 
 function placeholder(id, text) {
@@ -74,17 +74,20 @@ async function show(slug) {
   const seq = sequences.find((s) => s.slug === slug);
   picker.value = slug;
   listDownloads(seq.downloads);
-  if (viewer && seq.mesh_url) viewer.show(seq.mesh_url);
-  else if (viewer) {
-    viewer.clear();
-    meshStatus.textContent = "No mesh for this sequence.";
-  }
   const response = await fetch(seq.plots_url);
-  if (!response.ok) {
+  const plots = response.ok ? await response.json() : null;
+  if (viewer) {
+    viewer.name = `run-${runId}-${slug}`;
+    if (Object.keys(seq.meshes).length) viewer.show(seq.meshes, plots?.trajectory);
+    else {
+      viewer.clear();
+      viewer.setState("empty", "No mesh for this sequence.");
+    }
+  }
+  if (!plots) {
     placeholder("plot-trajectory", `Cannot load the plot data: HTTP ${response.status}`);
     return;
   }
-  const plots = await response.json();
   document.getElementById("plot-problems").textContent = plots.problems.join(" · ");
   drawTrajectory(plots.trajectory);
   drawCurve("plot-psnr", plots.curves?.psnr, "PSNR [dB]");
