@@ -11,7 +11,8 @@ so every board number is known by hand):
 
 Run A has artifacts on room0: a coloured mesh, its trajectory (the ground truth moved by a rigid transform
 with +-1 cm alternating height errors, so ATE is exactly 1 cm), curves.json and the two distance maps of
-`scored_sphere` (the mesh against a ground truth 6 cm aside with a box under it). The ground truth itself is a
+`scored_sphere` (the mesh against a ground truth 6 cm aside with a box under it). Run B has a mesh on room0
+(`coloured_box`) for the compare page's side-by-side viewers. The ground truth itself is a
 tiny Replica-layout room0 (a circle of 20 poses) registered as the "replica" dataset.
 """
 
@@ -105,6 +106,12 @@ def coloured_mesh() -> Mesh:
     """An icosphere coloured by position: clearly not the viewer's background anywhere."""
     sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
     return Mesh(sphere.vertices, sphere.faces, 0.15 + 0.7 * (sphere.vertices + 0.5))
+
+
+def coloured_box() -> Mesh:
+    """Run B's mesh on room0 for the compare page: a 0.8 m cube coloured by position."""
+    box = trimesh.creation.box(extents=(0.8, 0.8, 0.8)).subdivide_to_size(0.1)
+    return Mesh(box.vertices, box.faces, 0.2 + 0.6 * (box.vertices + 0.4) / 0.8)
 
 
 GT_SHIFT_M = 0.06  # the seeded ground-truth sphere lies this far along x from the reconstruction

@@ -26,6 +26,7 @@ from tests.support.web_scene import (
     PRACTICAL_KEYS,
     PRACTICAL_RUNS,
     circle_poses,
+    coloured_box,
     coloured_mesh,
     estimated_poses,
     scored_sphere,
@@ -190,6 +191,7 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
         maps = scored_sphere()
         _attach(services, s, run_a, room0, "accuracy_map", lambda p: maps.accuracy_map().write_ply(p))
         _attach(services, s, run_a, room0, "completion_map", lambda p: maps.completion_map().write_ply(p))
+        _attach(services, s, s.get(models.Run, ids["B"]), room0, "mesh", lambda p: coloured_box().write_ply(p))
         curves = {
             "psnr": [18.0 + 10 * (1 - np.exp(-i / 8)) for i in range(40)],
             "depth_l1_cm": [6.0 * np.exp(-i / 10) + 1.0 for i in range(40)],

@@ -380,3 +380,26 @@ def test_compare_two_runs_picked_on_the_board(site, page):
     assert room0[1:] == [f"{1.37 - 0.35:.2f}", f"{1.31 - 0.35:.2f} (-0.06)"]
     differing = page.locator("#compare-config tbody code").all_inner_texts()
     assert "renderer.type" in differing and '"sdf_density"' in differing
+
+
+def test_compare_shows_the_runs_meshes_side_by_side_under_one_camera(site, page, artifacts_dir):
+    a, b = site.runs["A"], site.runs["B"]
+    page.goto(site.url(f"/compare?run={a}&run={b}"))
+    for run in (a, b):
+        page.wait_for_selector(f"#compare-viewer-{run}[data-state=ready]", timeout=30_000)
+    settle(page)
+    first, second = (page.locator(f"#compare-viewer-{run} canvas.mesh-viewer") for run in (a, b))
+    assert page.locator(f"#compare-viewer-{a} [data-status]").inner_text().startswith("642 vertices")
+    sphere, cube = first.screenshot(), second.screenshot()
+    assert len(foreground(sphere)) > 0 and len(foreground(cube)) > 0 and sphere != cube  # each run's own mesh
+    page.screenshot(path=artifacts_dir / "compare-meshes.png", full_page=True)
+    box = first.bounding_box()
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.mouse.down()
+    page.mouse.move(box["x"] + box["width"] / 2 + 160, box["y"] + box["height"] / 2, steps=5)
+    page.mouse.up()
+    settle(page)
+    assert first.screenshot() != sphere
+    assert second.screenshot() != cube  # dragging the first view turned the second with it
+    camera = "id => { const v = document.getElementById(id); return v.dataset.state; }"
+    assert page.evaluate(camera, f"compare-viewer-{b}") == "ready"

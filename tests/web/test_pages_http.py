@@ -71,6 +71,49 @@ def test_the_viewer_gets_a_small_mesh_as_stored(site):
     assert absent.status_code == 404 and "has no mesh for sequence 'room1'" in absent.json()["detail"]
 
 
+def test_the_viewer_gets_the_distance_maps_and_nothing_else(site):
+    from engine.mesh.distance_map import read_distance_map
+    from tests.support.web_scene import GT_SHIFT_M
+
+    response = get(site, f"/runs/{site.runs['A']}/sequences/room0/accuracy_map.ply")
+    assert response.status_code == 200
+    assert b"property float distance_m" in response.content[:1000]
+    other = get(site, f"/runs/{site.runs['A']}/sequences/room0/completion_map.ply")
+    assert other.status_code == 200 and other.content != response.content
+    unknown = get(site, f"/runs/{site.runs['A']}/sequences/room0/log.ply")
+    assert unknown.status_code == 404
+    assert unknown.json()["detail"] == (
+        "the viewer shows mesh.ply, accuracy_map.ply, completion_map.ply; there is no log.ply"
+    )
+    none = get(site, f"/runs/{site.runs['B']}/sequences/room0/accuracy_map.ply")
+    assert none.status_code == 404 and "has no accuracy_map for sequence 'room0'" in none.json()["detail"]
+    # the seeded maps: the reconstruction is at most GT_SHIFT_M from the ground-truth sphere
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as folder:
+        (Path(folder) / "map.ply").write_bytes(response.content)
+        distances = read_distance_map(Path(folder) / "map.ply").distances
+    assert 0 <= distances.min() < 0.005 and distances.max() == pytest.approx(GT_SHIFT_M, abs=0.005)
+
+
+def test_the_import_map_is_the_only_inline_script_and_the_csp_allows_just_it(site):
+    import base64
+    import hashlib
+    import re
+
+    response = get(site, f"/runs/{site.runs['A']}")
+    inline = re.findall(r"<script(?![^>]*\bsrc=)[^>]*>(.*?)</script>", response.text, re.S)
+    import_map = [body for body in inline if '"imports"' in body]
+    assert len(import_map) == 1
+    digest = base64.b64encode(hashlib.sha256(import_map[0].encode()).digest()).decode()
+    csp = response.headers["content-security-policy"]
+    assert f"script-src 'self' 'sha256-{digest}';" in csp and "unsafe-inline" not in csp
+    assert json.loads(import_map[0])["imports"]["three"] == "/static/vendor/three/three.module.min.js"
+    assert get(site, "/static/vendor/three/three.module.min.js").status_code == 200
+    assert "MIT License" in get(site, "/static/vendor/three/LICENSE").text
+
+
 def test_plot_data_of_a_sequence_with_ground_truth(site):
     body = get(site, f"/runs/{site.runs['A']}/sequences/room0/plots.json").json()
     assert body["problems"] == []
@@ -78,6 +121,11 @@ def test_plot_data_of_a_sequence_with_ground_truth(site):
     assert trajectory["axes"] == ["x", "y"] and trajectory["frames"] == list(range(GT_FRAMES))
     assert trajectory["ate_rmse_cm"] == pytest.approx(1.0, abs=1e-6)
     assert len(body["curves"]["psnr"]) == len(body["curves"]["depth_l1_cm"]) == 40
+    path = trajectory["path_3d"]  # the viewer's 3D paths: every frame's x, y, z (the circle at 1.2 m height)
+    assert len(path["estimate"]) == len(path["gt"]) == GT_FRAMES
+    assert [row[2] for row in path["gt"]] == pytest.approx([1.2] * GT_FRAMES)
+    assert [k["frame"] for k in path["keyframes"]] == [0, 5, 10, 15]
+    assert path["camera"] == {"width": 8, "height": 6, "fx": 6.0, "fy": 6.0}
     assert body["curves"]["psnr"][0] == pytest.approx(18.0)
 
 

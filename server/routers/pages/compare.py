@@ -15,7 +15,7 @@ from server.deps import ServicesDep
 from server.errors import BadRequest
 from server.leaderboard import column_out, describe_config, hardware_of, protocol_of, score
 from server.routers.pages.common import identity, render
-from server.routers.pages.runs import load_run
+from server.routers.pages.runs import VIEWER_MESHES, load_run
 from server.runs import run_out
 
 router = APIRouter(include_in_schema=False)
@@ -76,6 +76,14 @@ def compare(request: Request, svc: ServicesDep, run: Annotated[list[int], Query(
         outs = [run_out(r) for r in loaded]
         per_run = [{res.sequence.slug: res for res in r.results} for r in loaded]
         configs = [r.submission.config for r in loaded]
+        # what the side-by-side viewers show: per run, sequence -> {kind: the viewer's URL}
+        meshes: list[dict[str, dict[str, str]]] = []
+        for r in loaded:
+            shown: dict[str, dict[str, str]] = {}
+            for a in r.artifacts:
+                if a.kind in VIEWER_MESHES:
+                    shown.setdefault(a.sequence.slug, {})[a.kind] = f"/runs/{r.id}/sequences/{a.sequence.slug}/{a.kind}.ply"
+            meshes.append(shown)
         views = [
             {
                 "id": o.id,
@@ -120,9 +128,15 @@ def compare(request: Request, svc: ServicesDep, run: Annotated[list[int], Query(
                     ),
                 }
             )
+    viewer_sequences = [slug for slug in slugs if any(slug in m for m in meshes)]
+    viewers = [
+        {"id": v["id"], "label": f"#{v['id']} {v['method_name']}", "meshes": m} for v, m in zip(views, meshes)
+    ]
     return render(
         request,
         "compare.html",
+        viewer_sequences=viewer_sequences,
+        viewers=viewers,
         scenario=spec,
         runs=views,
         metric_rows=metric_rows,
