@@ -149,7 +149,9 @@ def open_viewer(site, page):
 
 
 def settle(page):
-    page.wait_for_timeout(250)  # the viewer draws on the next animation frame
+    """Wait for the viewer: the distance maps load on first use, and it draws on the next animation frame."""
+    page.wait_for_selector(f"{VIEWER}[data-state=ready]", timeout=30_000)
+    page.wait_for_timeout(250)
 
 
 def pixels(png: bytes) -> np.ndarray:
@@ -387,7 +389,7 @@ def test_compare_shows_the_runs_meshes_side_by_side_under_one_camera(site, page,
     page.goto(site.url(f"/compare?run={a}&run={b}"))
     for run in (a, b):
         page.wait_for_selector(f"#compare-viewer-{run}[data-state=ready]", timeout=30_000)
-    settle(page)
+    page.wait_for_timeout(250)
     first, second = (page.locator(f"#compare-viewer-{run} canvas.mesh-viewer") for run in (a, b))
     assert page.locator(f"#compare-viewer-{a} [data-status]").inner_text().startswith("642 vertices")
     sphere, cube = first.screenshot(), second.screenshot()
@@ -398,7 +400,7 @@ def test_compare_shows_the_runs_meshes_side_by_side_under_one_camera(site, page,
     page.mouse.down()
     page.mouse.move(box["x"] + box["width"] / 2 + 160, box["y"] + box["height"] / 2, steps=5)
     page.mouse.up()
-    settle(page)
+    page.wait_for_timeout(250)
     assert first.screenshot() != sphere
     assert second.screenshot() != cube  # dragging the first view turned the second with it
     camera = "id => { const v = document.getElementById(id); return v.dataset.state; }"

@@ -116,6 +116,8 @@ export class MeshViewer {
     this.controls = new OrbitControls(this.camera, this.canvas);
     this.controls.addEventListener("change", () => this.draw());
     this.meshes = {}; // kind -> THREE.Mesh: mesh, accuracy_map, completion_map
+    this.loading = {}; // kind -> the promise of its mesh, while it loads
+    this.urls = {};
     this.paths = new THREE.Group();
     this.marker = null;
     this.linked = [];
@@ -136,30 +138,47 @@ export class MeshViewer {
     return Number.isFinite(value) && value > 0 ? value : DEFAULT_CLIP_CM;
   }
 
-  /** Show one sequence: urls {mesh, accuracy_map, completion_map} (any may be missing), path from plots.json. */
-  async show(urls, path = null) {
+  /** Show one sequence: urls {mesh, accuracy_map, completion_map} (any may be missing); trajectory: plots.json's
+   * (or a promise of it) for the camera paths. The distance maps load when the error view or the ground truth
+   * first asks for them, so the page is interactive once the reconstruction is. */
+  async show(urls, trajectory = null) {
     this.clear();
+    const showing = (this.showing = {}); // a later show() wins over this one
+    this.urls = urls;
     this.setState("loading", "Loading mesh…");
     try {
-      const kinds = Object.keys(urls);
-      const geometries = await Promise.all(kinds.map((kind) => loadPLY(urls[kind])));
-      kinds.forEach((kind, i) => {
-        const material = new THREE.MeshLambertMaterial({ side: THREE.DoubleSide });
-        this.meshes[kind] = new THREE.Mesh(geometries[i], material);
-        this.scene.add(this.meshes[kind]);
-      });
-      const main = this.meshes.mesh ?? this.meshes.accuracy_map ?? this.meshes.completion_map;
-      if (!main) throw new Error("this sequence has no mesh");
-      this.setPath(path, main.geometry.boundingSphere.radius);
+      const first = ["mesh", "accuracy_map", "completion_map"].find((kind) => urls[kind]);
+      if (!first) throw new Error("this sequence has no mesh");
+      const [geometry, path] = await Promise.all([loadPLY(urls[first]), trajectory]);
+      if (showing !== this.showing) return;
+      const main = this.add(first, geometry);
+      this.setPath(path, geometry.boundingSphere.radius);
       this.frame(new THREE.Box3().setFromObject(main).expandByObject(this.paths));
       this.enableOptions();
-      this.applyShading();
-      const g = main.geometry, triangles = (g.index ? g.index.count : g.attributes.position.count) / 3;
-      this.setState("ready", `${g.attributes.position.count.toLocaleString()} vertices, ${triangles.toLocaleString()} triangles · drag to rotate, right-drag to pan, wheel or pinch to zoom`);
+      const triangles = (geometry.index ? geometry.index.count : geometry.attributes.position.count) / 3;
+      this.readyMessage = `${geometry.attributes.position.count.toLocaleString()} vertices, ${triangles.toLocaleString()} triangles · drag to rotate, right-drag to pan, wheel or pinch to zoom`;
+      await this.applyShading();
+      this.render();
+      performance.mark("mesh-viewer-ready"); // bench/viewer_load.py times the page by it
     } catch (error) {
+      if (showing !== this.showing) return;
       this.clear();
       this.setState("error", `Cannot show this mesh: ${error.message}`);
     }
+  }
+
+  add(kind, geometry) {
+    this.meshes[kind] = new THREE.Mesh(geometry, new THREE.MeshLambertMaterial({ side: THREE.DoubleSide }));
+    this.scene.add(this.meshes[kind]);
+    return this.meshes[kind];
+  }
+
+  /** The mesh of `kind`, loaded on first use; null where the sequence has none. */
+  async need(kind) {
+    if (this.meshes[kind] || !this.urls?.[kind]) return this.meshes[kind] ?? null;
+    const showing = this.showing;
+    this.loading[kind] ??= loadPLY(this.urls[kind]).then((geometry) => (showing === this.showing ? this.add(kind, geometry) : null));
+    return this.loading[kind];
   }
 
   clear() {
@@ -170,6 +189,7 @@ export class MeshViewer {
       object.material.dispose();
     }
     this.meshes = {};
+    this.loading = {};
     this.paths.clear();
     this.marker = null;
     this.draw();
@@ -227,13 +247,26 @@ export class MeshViewer {
 
   enableOptions() {
     const options = this.controlsOf.shading?.options ?? [];
-    for (const option of options) if (option.value === "error") option.disabled = !this.meshes.accuracy_map;
-    if (this.controlsOf.shading?.value === "error" && !this.meshes.accuracy_map) this.controlsOf.shading.value = "colour";
-    if (this.controlsOf.gt) this.controlsOf.gt.disabled = !this.meshes.completion_map;
+    for (const option of options) if (option.value === "error") option.disabled = !this.urls.accuracy_map;
+    if (this.controlsOf.shading?.value === "error" && !this.urls.accuracy_map) this.controlsOf.shading.value = "colour";
+    if (this.controlsOf.gt) this.controlsOf.gt.disabled = !this.urls.completion_map;
   }
 
-  /** Materials and visibility for the chosen shading, clip and ground-truth mode. */
-  applyShading() {
+  /** Materials and visibility for the chosen shading, clip and ground-truth mode (loading what they need). */
+  async applyShading() {
+    const missing = [];
+    if (this.shading === "error" && this.urls.accuracy_map && !this.meshes.accuracy_map) missing.push("accuracy_map");
+    if (this.groundTruth !== "off" && this.urls.completion_map && !this.meshes.completion_map) missing.push("completion_map");
+    if (missing.length) {
+      this.setState("loading", "Loading the distance maps…");
+      try {
+        await Promise.all(missing.map((kind) => this.need(kind)));
+      } catch (error) {
+        this.setState("error", `Cannot show the distance maps: ${error.message}`);
+        return;
+      }
+    }
+    if (Object.keys(this.meshes).length) this.setState("ready", this.readyMessage);
     const { mesh, accuracy_map: accuracy, completion_map: completion } = this.meshes;
     const error = this.shading === "error" && accuracy;
     const shown = error ? accuracy : mesh ?? accuracy;

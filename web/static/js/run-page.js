@@ -74,18 +74,19 @@ async function show(slug) {
   const seq = sequences.find((s) => s.slug === slug);
   picker.value = slug;
   listDownloads(seq.downloads);
-  const response = await fetch(seq.plots_url);
-  const plots = response.ok ? await response.json() : null;
+  // the plot data and the mesh load together; the viewer draws the camera paths from the plot data
+  const plotsLoaded = fetch(seq.plots_url).then((response) => (response.ok ? response.json() : { failed: response.status }));
   if (viewer) {
     viewer.name = `run-${runId}-${slug}`;
-    if (Object.keys(seq.meshes).length) viewer.show(seq.meshes, plots?.trajectory);
+    if (Object.keys(seq.meshes).length) viewer.show(seq.meshes, plotsLoaded.then((p) => p.trajectory ?? null, () => null));
     else {
       viewer.clear();
       viewer.setState("empty", "No mesh for this sequence.");
     }
   }
-  if (!plots) {
-    placeholder("plot-trajectory", `Cannot load the plot data: HTTP ${response.status}`);
+  const plots = await plotsLoaded;
+  if (plots.failed) {
+    placeholder("plot-trajectory", `Cannot load the plot data: HTTP ${plots.failed}`);
     return;
   }
   document.getElementById("plot-problems").textContent = plots.problems.join(" · ");
