@@ -1,14 +1,16 @@
 """Time until a run page's 3D viewer is interactive with a 200k-triangle mesh, in headless Chromium.
 
-    python bench/viewer_load.py [--triangles 200000] [--loads 5]
+    PYTHONPATH=. python bench/viewer_load.py [--triangles 200000] [--loads 5]
 
 Seeds one finished run whose first sequence has a coloured mesh and both distance maps of `--triangles`
 triangles each (a wavy height field; at the default the server's decimation limit, so nothing is decimated),
 serves the app on 127.0.0.1 and opens its run page `--loads` times, each in a fresh browser context (cold
 cache). Prints, per load, the milliseconds from navigation start until the viewer is interactive (the page's
 "mesh-viewer-ready" performance mark: the reconstruction fetched and parsed, normals computed, the first frame
-drawn; the distance maps load when the error view or the ground truth is first chosen) and the median. Uses a fresh embedded data
-directory (SQLite). The browser is the one the web tests use (tests/web/conftest.py).
+drawn; the distance maps load when the error view or the ground truth is first chosen) and the median, and
+the time of that first choice (the error view with the ground truth side by side: both maps fetched, parsed,
+coloured and drawn). Uses a fresh embedded data
+directory (SQLite). The browser and its flags are the web tests' (tests/web/conftest.py, hence PYTHONPATH=.).
 """
 
 from __future__ import annotations
@@ -25,12 +27,27 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from engine.mesh.distance_map import DistanceMap
+from engine.results import Mesh, SequenceStatus, SequenceSummary
+from server.storage import ARTIFACT_KINDS, file_digest
+from tests.web.conftest import CHROMIUM, CHROMIUM_ARGS
 
-from engine.mesh.distance_map import DistanceMap  # noqa: E402
-from engine.results import Mesh, SequenceStatus, SequenceSummary  # noqa: E402
-from server.storage import ARTIFACT_KINDS, file_digest  # noqa: E402
-from tests.web.conftest import CHROMIUM, CHROMIUM_ARGS  # noqa: E402
+
+# in the page: choose the error view and the ground truth side by side (both distance maps load), resolve with
+# the milliseconds until the viewer is ready again and has drawn
+SWITCH_TO_ERROR_VIEW = """() => new Promise((resolve) => {
+  const viewer = document.getElementById("mesh-viewer"), start = performance.now();
+  new MutationObserver((_, observer) => {
+    if (viewer.dataset.state !== "ready") return;
+    observer.disconnect();
+    requestAnimationFrame(() => requestAnimationFrame(() => resolve(performance.now() - start)));
+  }).observe(viewer, { attributes: true, attributeFilter: ["data-state"] });
+  for (const [control, value] of [["gt", "side"], ["shading", "error"]]) {
+    const select = viewer.querySelector(`[data-control=${control}]`);
+    select.value = value;
+    select.dispatchEvent(new Event("change"));
+  }
+})"""
 
 
 def height_field(triangles: int) -> tuple[np.ndarray, np.ndarray]:
@@ -124,7 +141,8 @@ def main() -> int:
         while not server.started:
             time.sleep(0.05)
         url = f"http://127.0.0.1:{sock.getsockname()[1]}/runs/{run_id}"
-        times = []
+        times: list[float] = []
+        switches: list[float] = []
         with sync_playwright() as playwright:
             browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
             for load in range(args.loads):
@@ -135,12 +153,21 @@ def main() -> int:
                 # the viewer marks the moment its first frame is drawn (web/static/js/mesh-viewer.js)
                 ready_ms = page.evaluate("performance.getEntriesByName('mesh-viewer-ready')[0].startTime")
                 status = page.locator("#mesh-viewer [data-status]").inner_text()
+                switch_ms = page.evaluate(SWITCH_TO_ERROR_VIEW)
                 times.append(ready_ms)
-                print(f"load {load + 1}: interactive after {ready_ms:.0f} ms ({status.split(' ·')[0]})", flush=True)
+                switches.append(switch_ms)
+                print(
+                    f"load {load + 1}: interactive after {ready_ms:.0f} ms ({status.split(' ·')[0]}); "
+                    f"first switch to the error view with the ground truth side by side {switch_ms:.0f} ms",
+                    flush=True,
+                )
                 context.close()
             browser.close()
         server.should_exit = True
-    print(f"median {statistics.median(times):.0f} ms, max {max(times):.0f} ms over {len(times)} cold loads")
+    print(
+        f"interactive: median {statistics.median(times):.0f} ms, max {max(times):.0f} ms over {len(times)} cold loads"
+    )
+    print(f"first error view + ground truth: median {statistics.median(switches):.0f} ms, max {max(switches):.0f} ms")
     return 0
 
 

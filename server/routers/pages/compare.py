@@ -82,7 +82,9 @@ def compare(request: Request, svc: ServicesDep, run: Annotated[list[int], Query(
             shown: dict[str, dict[str, str]] = {}
             for a in r.artifacts:
                 if a.kind in VIEWER_MESHES:
-                    shown.setdefault(a.sequence.slug, {})[a.kind] = f"/runs/{r.id}/sequences/{a.sequence.slug}/{a.kind}.ply"
+                    shown.setdefault(a.sequence.slug, {})[a.kind] = (
+                        f"/runs/{r.id}/sequences/{a.sequence.slug}/{a.kind}.ply"
+                    )
             meshes.append(shown)
         views = [
             {
@@ -129,9 +131,7 @@ def compare(request: Request, svc: ServicesDep, run: Annotated[list[int], Query(
                 }
             )
     viewer_sequences = [slug for slug in slugs if any(slug in m for m in meshes)]
-    viewers = [
-        {"id": v["id"], "label": f"#{v['id']} {v['method_name']}", "meshes": m} for v, m in zip(views, meshes)
-    ]
+    viewers = [{"id": v["id"], "label": f"#{v['id']} {v['method_name']}", "meshes": m} for v, m in zip(views, meshes)]
     return render(
         request,
         "compare.html",
