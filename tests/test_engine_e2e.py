@@ -119,9 +119,22 @@ def test_cli_run_writes_every_artifact_and_maps_from_a_trajectory_file(tiny_lab,
         "curves.json",
         "config.json",
         "mesh.ply",
+        "trajectory_plot.json",
+        "accuracy_map.ply",
+        "completion_map.ply",
     ):
         assert (out / name).is_file(), name
     metrics = json.loads((out / "metrics.json").read_text())
+    # the heat maps: every vertex of the reconstruction as scored has a distance, and their mean is of the
+    # order of Acc (exact distances at the vertices, Acc averages nearest samples over the area)
+    from engine.mesh.distance_map import read_distance_map
+
+    accuracy = read_distance_map(out / "accuracy_map.ply")
+    assert len(accuracy.distances) > 0 and np.isfinite(accuracy.distances).all()
+    assert 0.2 < 100 * accuracy.distances.mean() / metrics["acc_cm"] < 2.0
+    plot = json.loads((out / "trajectory_plot.json").read_text())
+    assert plot["keyframes"] and all(np.asarray(k["c2w"]).shape == (4, 4) for k in plot["keyframes"])
+    assert plot["keyframes"][0]["frame"] == 0  # the first frame is the first keyframe
     for key in (
         "ate_cm",
         "ate_raw_cm",

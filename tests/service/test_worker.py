@@ -11,6 +11,7 @@ from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 
 from engine.data import open_sequence
+from engine.mesh.distance_map import read_distance_map
 from engine.metrics.trajectory import write_tum_trajectory
 from engine.pipeline import Evaluated
 from engine.results import SequenceStatus
@@ -137,6 +138,11 @@ def test_external_results_are_scored_and_ranked(api: Api, tiny_root: Path, tmp_p
     assert results["plane-a"]["metrics"]["comp_ratio"] > 99.0
     mesh = api.client.get(f"/api/v1/runs/{run_id}/artifacts/plane-b/mesh")
     assert mesh.status_code == 200 and mesh.content == files["mesh:plane-b"][1]
+    # the heat map of the ground truth uploaded as the reconstruction: every vertex on the ground truth
+    heat = api.client.get(f"/api/v1/runs/{run_id}/artifacts/plane-a/accuracy_map")
+    assert heat.status_code == 200
+    (tmp_path / "accuracy_map.ply").write_bytes(heat.content)
+    assert read_distance_map(tmp_path / "accuracy_map.ply").distances.max() < 1e-4
     board = api.client.get("/api/v1/leaderboards/tiny").json()
     (row,) = board["rows"]
     assert row["kind"] == "external" and row["cells"]["ate_cm"]["value"] == pytest.approx(0.25, abs=0.03)
