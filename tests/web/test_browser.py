@@ -405,3 +405,27 @@ def test_compare_shows_the_runs_meshes_side_by_side_under_one_camera(site, page,
     assert second.screenshot() != cube  # dragging the first view turned the second with it
     camera = "id => { const v = document.getElementById(id); return v.dataset.state; }"
     assert page.evaluate(camera, f"compare-viewer-{b}") == "ready"
+
+
+def test_a_one_finger_drag_turns_the_mesh_on_a_touch_screen(site, browser):
+    context = browser.new_context(viewport={"width": 1000, "height": 900}, has_touch=True)
+    tab = context.new_page()
+    try:
+        tab.goto(site.url(f"/runs/{site.runs['A']}"))
+        tab.wait_for_selector(f"{VIEWER}[data-state=ready]", timeout=30_000)
+        settle(tab)
+        canvas = tab.locator(CANVAS)
+        canvas.scroll_into_view_if_needed()
+        before = canvas.screenshot()
+        box = canvas.bounding_box()
+        x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+        cdp = context.new_cdp_session(tab)
+        cdp.send("Input.dispatchTouchEvent", {"type": "touchStart", "touchPoints": [{"x": x, "y": y}]})
+        for step in range(1, 8):
+            cdp.send("Input.dispatchTouchEvent", {"type": "touchMove", "touchPoints": [{"x": x + 20 * step, "y": y}]})
+        cdp.send("Input.dispatchTouchEvent", {"type": "touchEnd", "touchPoints": []})
+        settle(tab)
+        changed = np.abs(pixels(canvas.screenshot()) - pixels(before)).max(axis=-1) > 40
+        assert changed.mean() > 0.005  # the sphere and the paths turned, not a few pixels of noise
+    finally:
+        context.close()
