@@ -190,6 +190,7 @@ export class MeshViewer {
     }
     this.meshes = {};
     this.loading = {};
+    this.urls = {};
     this.paths.clear();
     this.marker = null;
     this.draw();
