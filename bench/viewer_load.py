@@ -29,8 +29,7 @@ import numpy as np
 
 from engine.mesh.distance_map import DistanceMap
 from engine.results import Mesh, SequenceStatus, SequenceSummary
-from server.storage import ARTIFACT_KINDS, file_digest
-from tests.web.conftest import CHROMIUM, CHROMIUM_ARGS
+from tests.web.conftest import CHROMIUM, CHROMIUM_ARGS, attach_artifact
 
 
 # in the page: choose the error view and the ground truth side by side (both distance maps load), resolve with
@@ -98,20 +97,7 @@ def seed(services, triangles: int) -> int:
             "completion_map": lambda p: DistanceMap(vertices, faces, distance).write_ply(p),
         }
         for kind, write in writers.items():
-            relpath = f"{services.store.run_sequence_relpath(run.id, sequence.slug)}/{ARTIFACT_KINDS[kind].filename}"
-            path = services.store.path(relpath)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            write(path)
-            run.artifacts.append(
-                models.Artifact(
-                    sequence=sequence,
-                    kind=kind,
-                    relpath=relpath,
-                    bytes=path.stat().st_size,
-                    sha256=file_digest(path),
-                    content_type=ARTIFACT_KINDS[kind].content_type,
-                )
-            )
+            attach_artifact(services, s, run, sequence, kind, write)
         return run.id
 
 

@@ -167,9 +167,9 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
         ids["Q"], ids["R"] = queued.runs[0].id, running_run.id
 
         run_a = s.get(models.Run, ids["A"])
-        _attach(services, s, run_a, room0, "mesh", lambda p: coloured_mesh().write_ply(p))
+        attach_artifact(services, s, run_a, room0, "mesh", lambda p: coloured_mesh().write_ply(p))
         est = estimated_poses(circle_poses())
-        _attach(
+        attach_artifact(
             services,
             s,
             run_a,
@@ -187,20 +187,20 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
         plot = json.loads(scored.files["trajectory_plot"].read_text())
         # keyframes as an engine run names them (another system's trajectory has none): every 5th frame
         plot["keyframes"] = [{"frame": f, "c2w": circle_poses()[f].tolist()} for f in range(0, GT_FRAMES, 5)]
-        _attach(services, s, run_a, room0, "trajectory_plot", lambda p: p.write_text(json.dumps(plot)))
+        attach_artifact(services, s, run_a, room0, "trajectory_plot", lambda p: p.write_text(json.dumps(plot)))
         maps = scored_sphere()
-        _attach(services, s, run_a, room0, "accuracy_map", lambda p: maps.accuracy_map().write_ply(p))
-        _attach(services, s, run_a, room0, "completion_map", lambda p: maps.completion_map().write_ply(p))
-        _attach(services, s, s.get(models.Run, ids["B"]), room0, "mesh", lambda p: coloured_box().write_ply(p))
+        attach_artifact(services, s, run_a, room0, "accuracy_map", lambda p: maps.accuracy_map().write_ply(p))
+        attach_artifact(services, s, run_a, room0, "completion_map", lambda p: maps.completion_map().write_ply(p))
+        attach_artifact(services, s, s.get(models.Run, ids["B"]), room0, "mesh", lambda p: coloured_box().write_ply(p))
         curves = {
             "psnr": [18.0 + 10 * (1 - np.exp(-i / 8)) for i in range(40)],
             "depth_l1_cm": [6.0 * np.exp(-i / 10) + 1.0 for i in range(40)],
             "loss": [],
         }
-        _attach(services, s, run_a, room0, "curves", lambda p: p.write_text(json.dumps(curves)))
+        attach_artifact(services, s, run_a, room0, "curves", lambda p: p.write_text(json.dumps(curves)))
         # a practical run's trajectory stored before trajectory_plot.json existed: drawn without ground truth
         br = next(q for q in scenarios["practical"].sequences if q.slug == "br")
-        _attach(
+        attach_artifact(
             services,
             s,
             s.get(models.Run, ids["P1"]),
@@ -209,11 +209,11 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
             lambda p: write_tum_trajectory(p, est, np.arange(GT_FRAMES, dtype=float)),
         )
         office4 = next(q for q in scenarios["lab"].sequences if q.slug == FAILED_SEQUENCE)
-        _attach(services, s, failed, office4, "log", lambda p: p.write_text(FAILED_LOG + "\n"))
+        attach_artifact(services, s, failed, office4, "log", lambda p: p.write_text(FAILED_LOG + "\n"))
     return ids
 
 
-def _attach(services, session, run, sequence, kind: str, write) -> None:
+def attach_artifact(services, session, run, sequence, kind: str, write) -> None:
     """Write one artifact file where the store keeps it and add its row."""
     from server import models
     from server.storage import ARTIFACT_KINDS, file_digest
