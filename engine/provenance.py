@@ -34,8 +34,13 @@ class Provenance(BaseModel):
     host: str
 
     def hardware(self) -> str:
-        """One label for grouping timings: the device, or the CPU model and thread count."""
-        return self.device if self.device != "cpu" else f"{self.cpu_model} ({self.threads} threads)"
+        return hardware_label(self.device, self.cpu_model, self.threads)
+
+
+def hardware_label(device: str, cpu_model: str, threads: int) -> str:
+    """One label for grouping timings: the device, or the CPU model and thread count (the boards read it
+    from stored summaries without building a Provenance)."""
+    return device if device != "cpu" else f"{cpu_model} ({threads} threads)"
 
 
 def _version(package: str) -> str:

@@ -1,29 +1,41 @@
-"""Leaderboards: current runs that finished every sequence, ranked by server.ranking, rendered as JSON/CSV/LaTeX.
+"""Leaderboards: the current runs of a scenario or of one of its sequences, ranked by server.ranking, rendered
+as JSON/CSV/LaTeX.
 
-A board is built once per scenario (or sequence) with every metric of the catalog averaged (`build_board`);
+A board is built once per scenario (or sequence) by one query over the stored summaries (`build_board`:
+SQLAlchemy Core, no ORM or pydantic object per run), with every catalog metric per sequence and averaged;
 `view` picks its columns (the layout's, plus extra ones a user switches on) and its rows (all, or one
-hardware's) and ranks them. `BoardCache` is the one cache of built boards and of the default view's
-renderings; the API and the pages both read through it.
+hardware's) and ranks them; `board_out` turns a page of a view into the API's LeaderboardOut. `BoardCache` is
+the one cache of built boards, their views and renderings; the API and the pages both read through it.
+
+Robustness (docs/rest.md, "Leaderboards"): a run with a stored result on every sequence of the board is on
+it, complete when every one of them succeeded. A failed or diverged sequence gives no numbers to the board
+(its cells say fail; a diverged sequence's numbers stay on the run page); an incomplete run has no means,
+ranks or marks and comes after every complete run, fewest failed sequences first.
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import json
+import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any, Literal
+from dataclasses import dataclass, field
+from datetime import datetime
+from itertools import groupby
+from operator import itemgetter
+from typing import Any, Literal, NamedTuple
 
-from sqlalchemy import func, select
-from sqlalchemy.orm import Session, selectinload
+from sqlalchemy import JSON, Select, Text, cast, func, select, type_coerce
+from sqlalchemy.orm import Session
 
 from engine.labels import describe
 from engine.metrics.catalog import METRICS
-from engine.provenance import Provenance
+from engine.provenance import Provenance, hardware_label
 from engine.results import SequenceStatus
 from server import models, ranking
-from server.lifecycle import RANKED, WITH_NUMBERS
+from server.lifecycle import RANKED
 from server.errors import BadRequest
 from server.scenarios import Column, Metric, ScenarioSpec
 from server.schemas import LeaderboardCell, LeaderboardOut, LeaderboardRow, MetricOut, SubmissionKind
@@ -34,8 +46,10 @@ EXTRA_GROUP = "Extra"  # the group of the columns a user switches on; the paper'
 HARDWARE_DEPENDENT = frozenset({"tracking_ms", "mapping_ms", "total_s", "peak_memory_mb"})
 MIXED = "mixed"  # a run whose sequences disagree (on hardware or protocol)
 UNRECORDED = "unrecorded"  # results stored before provenance / protocols were recorded
+FAIL = "fail"  # what an export's cell says where a sequence failed or diverged
 # what `extra=trajectory` stands for: the issue's RPE and ATE rotation columns (docs/protocol.md, RPE)
 EXTRA_SETS = {"trajectory": ("rpe_trans_cm", "rpe_rot_deg", "ate_rot_deg")}
+PAGE_SIZE = 100  # the board JSON's default page (`limit`); the exports hold every row
 
 
 def column_out(col: Column) -> MetricOut:
@@ -75,15 +89,25 @@ def parse_extra(values: Sequence[str], spec: ScenarioSpec) -> tuple[str, ...]:
     return tuple(k for k in METRICS if k in asked and k not in shown)
 
 
-def hardware_of(summaries: Sequence[Provenance | None]) -> str:
-    """A run's hardware: its sequences' (Provenance.hardware) if they agree, else "mixed"."""
-    labels = {UNRECORDED if p is None else p.hardware() for p in summaries}
-    return labels.pop() if len(labels) == 1 else MIXED
+def hardware_of(labels: Sequence[str | None]) -> str:
+    """A run's hardware from its sequences' (Provenance.hardware, None where unrecorded): theirs if they agree,
+    else "mixed"."""
+    found = {UNRECORDED if label is None else label for label in labels} or {UNRECORDED}
+    return found.pop() if len(found) == 1 else MIXED
+
+
+def hardware_label_of(provenance: Provenance | Mapping[str, Any] | None) -> str | None:
+    """The hardware label of a sequence's provenance (a Provenance, or the dict a stored summary holds)."""
+    if provenance is None:
+        return None
+    if isinstance(provenance, Provenance):
+        return provenance.hardware()
+    return hardware_label(provenance["device"], provenance["cpu_model"], provenance["threads"])
 
 
 def protocol_of(protocols: Sequence[str | None]) -> str:
     """A run's evaluation protocol: its sequences' if they agree, else "mixed"."""
-    found = {UNRECORDED if p is None else p for p in protocols}
+    found = {UNRECORDED if p is None else p for p in protocols} or {UNRECORDED}
     return found.pop() if len(found) == 1 else MIXED
 
 
@@ -94,29 +118,28 @@ def describe_config(config: Mapping[str, Any] | None) -> dict[str, str]:
         return {}
     labels = describe(dict(config))
     out = {"renderer": labels.renderer, "representation": labels.field, "structure": labels.structure}
-    field = config.get("field", {})
+    field = config.get("field") or {}
     if "feature_dim" in field and "levels" in field:
         out["dims"] = f"{field['feature_dim']}x{field['levels']}"
     return out
 
 
-@dataclass(frozen=True)
-class Score:
-    """A run's numbers on a set of sequences: the mean of each metric, and what each sequence gave."""
-
-    means: dict[str, float | None]
-    per_sequence: dict[str, dict[str, float | None]]
-    diverged: list[str]  # sequences that diverged: their numbers count, and are marked
+def _finite(value: Any) -> float | None:
+    return float(value) if isinstance(value, int | float) and math.isfinite(value) else None
 
 
-def score(results: Mapping[str, models.SequenceResult], wanted: Sequence[str], keys: Sequence[str]) -> Score | None:
-    """The run's score over `wanted`, or None unless every one of them has numbers (succeeded or diverged)."""
-    finished = {slug: r for slug, r in results.items() if r.status in WITH_NUMBERS}
-    if not all(slug in finished for slug in wanted):
+def board_means(
+    per_sequence: Mapping[str, Mapping[str, Any] | None], wanted: Sequence[str], keys: Sequence[str]
+) -> dict[str, float | None] | None:
+    """A run's numbers on a board: the mean of each metric over `wanted` (server.ranking), or None unless each
+    of them succeeded (`per_sequence` holds a succeeded sequence's summary, None for a failed or diverged one)."""
+    if not all(per_sequence.get(slug) is not None for slug in wanted):
         return None
-    per_sequence = {slug: {k: getattr(finished[slug].metrics, k) for k in keys} for slug in wanted}
-    diverged = [slug for slug in wanted if finished[slug].status == SequenceStatus.DIVERGED]
-    return Score(ranking.mean_over_sequences(list(per_sequence.values()), keys), per_sequence, diverged)
+    values = [{k: _finite(per_sequence[slug].get(k)) for k in keys} for slug in wanted]  # type: ignore[union-attr]
+    return ranking.mean_over_sequences(values, keys)
+
+
+# ------------------------------------------------------------------------------------------------ building
 
 
 def board_version(session: Session, scenario_slug: str) -> tuple:
@@ -132,73 +155,161 @@ def board_version(session: Session, scenario_slug: str) -> tuple:
 
 @dataclass(frozen=True)
 class Entry:
-    """A ranked run of a built board: who it is and its numbers on every catalog metric."""
+    """A run on a built board: who it is, how each of the board's sequences ended, its numbers on each and
+    their means (every catalog metric)."""
 
-    row: LeaderboardRow  # cells empty: `view` ranks them
-    score: Score
+    run_id: int
+    submission_id: int
+    method_name: str
+    kind: str
+    labels: dict[str, str]
+    created_at: datetime
+    sequence_status: dict[str, str]  # slug -> engine.results.SequenceStatus
+    per_sequence: dict[str, dict[str, float | None]]  # slug -> metric -> value; all None where it did not succeed
+    means: dict[str, float | None]  # all None unless complete
     protocol: str
     hardware: str
+
+    @property
+    def failed(self) -> list[str]:
+        """The sequences that failed or diverged, in the board's order."""
+        return [slug for slug, status in self.sequence_status.items() if status != SequenceStatus.SUCCEEDED]
+
+    @property
+    def complete(self) -> bool:
+        return not self.failed
 
 
 @dataclass(frozen=True)
 class Board:
     spec: ScenarioSpec
     sequence: str | None
-    entries: list[Entry]
+    entries: list[Entry]  # by run id
 
 
-def build_board(session: Session, spec: ScenarioSpec, sequence_slug: str | None = None) -> Board:
-    """The runs of a scenario's board (means over all its sequences) or of one of its sequences."""
-    runs = session.scalars(
-        select(models.Run)
-        .join(models.Submission)
-        .join(models.Scenario)
-        .where(models.Scenario.slug == spec.slug, models.Run.is_current.is_(True), models.Run.status.in_(RANKED))
-        .options(
-            selectinload(models.Run.submission),
-            selectinload(models.Run.results).selectinload(models.SequenceResult.sequence),
+def board_sequences(spec: ScenarioSpec, sequence: str | None) -> list[str]:
+    return [sequence] if sequence else [s.slug for s in spec.sequences]
+
+
+def board_query(spec: ScenarioSpec, sequence: str | None) -> Select:
+    """One row per (current finished run, board sequence): who ran, the method's config labels as JSON and the
+    sequence's status and stored summary as text, parsed once per board (not per ORM object)."""
+    run, sub, scenario = models.Run.__table__, models.Submission.__table__, models.Scenario.__table__
+    result, seq = models.SequenceResult.__table__, models.Sequence.__table__
+    config = type_coerce(sub.c.config, JSON)
+    return (
+        select(
+            run.c.id,
+            run.c.submission_id,
+            sub.c.method_name,
+            sub.c.kind,
+            sub.c.created_at,
+            config["field"].label("field"),
+            config["renderer"].label("renderer"),
+            seq.c.slug,
+            result.c.status,
+            cast(result.c.metrics, Text).label("summary"),
         )
-        .order_by(models.Run.id)
-    ).all()
-    wanted = [sequence_slug] if sequence_slug else [s.slug for s in spec.sequences]
+        .select_from(
+            run.join(sub, sub.c.id == run.c.submission_id)
+            .join(scenario, scenario.c.id == sub.c.scenario_id)
+            .join(result, result.c.run_id == run.c.id)
+            .join(seq, seq.c.id == result.c.sequence_id)
+        )
+        .where(
+            scenario.c.slug == spec.slug,
+            run.c.is_current.is_(True),
+            run.c.status.in_(RANKED),
+            seq.c.slug.in_(board_sequences(spec, sequence)),
+        )
+        .order_by(run.c.id)
+    )
+
+
+def build_board(session: Session, spec: ScenarioSpec, sequence: str | None = None) -> Board:
+    """The runs of a scenario's board (means over all its sequences) or of one of its sequences."""
+    wanted = board_sequences(spec, sequence)
     keys = list(METRICS)
     entries = []
-    for run in runs:
-        results = {r.sequence.slug: r for r in run.results}
-        found = score(results, wanted, keys)
-        if found is None:
-            continue
-        summaries = [results[slug].metrics for slug in wanted]
-        row = LeaderboardRow(
-            run_id=run.id,
-            submission_id=run.submission_id,
-            method_name=run.submission.method_name,
-            kind=run.submission.kind,
-            labels=describe_config(run.submission.config),
-            top_mark=None,
-            cells={},
-            per_sequence={},
-            diverged=found.diverged,
-            created_at=run.submission.created_at,
-        )
+    for run_id, group in groupby(session.execute(board_query(spec, sequence)), key=itemgetter(0)):
+        rows = {row.slug: row for row in group}
+        if len(rows) < len(wanted):
+            continue  # a sequence of the board was not run (not selected, or cancelled)
+        first = next(iter(rows.values()))
+        summaries: dict[str, dict[str, Any] | None] = {}
+        for slug in wanted:
+            summaries[slug] = json.loads(rows[slug].summary) if rows[slug].status == SequenceStatus.SUCCEEDED else None
+        ran = [s for s in summaries.values() if s is not None]
+        means = board_means(summaries, wanted, keys)
         entries.append(
             Entry(
-                row, found, protocol_of([m.protocol for m in summaries]), hardware_of([m.provenance for m in summaries])
+                run_id=run_id,
+                submission_id=first.submission_id,
+                method_name=first.method_name,
+                kind=first.kind,
+                labels=describe_config({"field": first.field, "renderer": first.renderer} if first.field else None),
+                created_at=first.created_at,
+                sequence_status={slug: rows[slug].status for slug in wanted},
+                per_sequence={
+                    slug: {k: None if s is None else _finite(s.get(k)) for k in keys} for slug, s in summaries.items()
+                },
+                means=dict.fromkeys(keys) if means is None else means,
+                protocol=protocol_of([s.get("protocol") for s in ran]),
+                hardware=hardware_of([hardware_label_of(s.get("provenance")) for s in ran]),
             )
         )
-    return Board(spec, sequence_slug, entries)
+    return Board(spec, sequence, entries)
 
 
-def view(board: Board, extra: Sequence[str] = (), hardware: str | None = None) -> LeaderboardOut:
+# ------------------------------------------------------------------------------------------------- ranking
+
+
+class Cell(NamedTuple):
+    value: float | None
+    rank: int | None
+    mark: str | None
+
+
+@dataclass(frozen=True)
+class RankedRow:
+    entry: Entry
+    cells: dict[str, Cell]  # the view's columns
+    top_mark: int | None
+
+
+@dataclass(frozen=True)
+class View:
+    """A board with its columns chosen and its rows ranked, in the board's order."""
+
+    board: Board
+    columns: list[Column]
+    rows: list[RankedRow]
+    hardware: list[str]  # the distinct hardware of the rows
+
+    @property
+    def keys(self) -> list[str]:
+        return [c.metric.key for c in self.columns]
+
+
+def group_of(labels: Mapping[str, str], kind: str) -> str:
+    """The paper groups board rows by G; external results form their own group."""
+    return labels.get("renderer", SubmissionKind.EXTERNAL if kind == SubmissionKind.EXTERNAL else "unknown")
+
+
+def row_order(entry: Entry) -> tuple:
+    """Complete runs by G and submission time, then incomplete ones, fewest failed sequences first."""
+    return (len(entry.failed), group_of(entry.labels, entry.kind), entry.created_at, entry.run_id)
+
+
+def view(board: Board, extra: Sequence[str] = (), hardware: str | None = None) -> View:
     """The board with the layout's columns plus `extra` (catalog keys), over every run or one hardware's, ranked.
 
     Ranks and marks are among the rows shown (a hardware filter makes a board of that machine); the paper's
     top-5 marks count the layout's columns only, so switching extra columns on moves no superscript."""
-    spec = board.spec
-    columns = [*spec.columns, *(extra_column(k) for k in extra)]
+    columns = [*board.spec.columns, *(extra_column(k) for k in extra)]
     keys = [c.metric.key for c in columns]
     entries = [e for e in board.entries if hardware is None or e.hardware == hardware]
-    values = [{k: e.score.means[k] for k in keys} for e in entries]
+    values = [{k: e.means[k] for k in keys} for e in entries]  # an incomplete run's are None: never ranked
     rank_cols = [
         ranking.RankColumn(c.metric.key, c.metric.direction, c.metric.precision, c.marked_ranks) for c in columns
     ]
@@ -207,33 +318,47 @@ def view(board: Board, extra: Sequence[str] = (), hardware: str | None = None) -
     rows = []
     for entry, vals, ranks, top in zip(entries, values, table_ranks, tops):
         cell_marks = ranking.marks(ranks, rank_cols)
-        rows.append(
-            entry.row.model_copy(
-                update={
-                    "top_mark": top,
-                    "cells": {k: LeaderboardCell(value=vals[k], rank=ranks[k], mark=cell_marks[k]) for k in keys},
-                    "per_sequence": {slug: {k: seq[k] for k in keys} for slug, seq in entry.score.per_sequence.items()},
-                    "protocol": entry.protocol,
-                    "hardware": entry.hardware,
-                }
-            )
-        )
-    rows.sort(key=lambda r: (group_of(r), r.created_at, r.run_id))
-    present = sorted({r.hardware for r in rows if r.hardware is not None})
-    return LeaderboardOut(
-        scenario=spec.slug,
-        sequence=board.sequence,
-        protocol=spec.protocol,
-        columns=[column_out(c) for c in columns],
-        rows=rows,
-        hardware=present,
-        mixed_hardware=len(present) > 1 or MIXED in present,
+        rows.append(RankedRow(entry, {k: Cell(vals[k], ranks[k], cell_marks[k]) for k in keys}, top))
+    rows.sort(key=lambda r: row_order(r.entry))
+    return View(board, columns, rows, sorted({r.entry.hardware for r in rows}))
+
+
+def row_out(row: RankedRow, keys: Sequence[str]) -> LeaderboardRow:
+    e = row.entry
+    return LeaderboardRow(
+        run_id=e.run_id,
+        submission_id=e.submission_id,
+        method_name=e.method_name,
+        kind=SubmissionKind(e.kind),
+        labels=e.labels,
+        top_mark=row.top_mark,
+        cells={k: LeaderboardCell(value=c.value, rank=c.rank, mark=c.mark) for k, c in row.cells.items()},
+        per_sequence={slug: {k: values[k] for k in keys} for slug, values in e.per_sequence.items()},
+        sequence_status=e.sequence_status,
+        complete=e.complete,
+        diverged=[slug for slug, status in e.sequence_status.items() if status == SequenceStatus.DIVERGED],
+        created_at=e.created_at,
+        protocol=e.protocol,
+        hardware=e.hardware,
     )
 
 
-def group_of(row: LeaderboardRow) -> str:
-    """The paper groups board rows by G; external results form their own group."""
-    return row.labels.get("renderer", SubmissionKind.EXTERNAL if row.kind == SubmissionKind.EXTERNAL else "unknown")
+def board_out(board_view: View, offset: int = 0, limit: int | None = None) -> LeaderboardOut:
+    """The rows offset .. offset + limit of a view (all of them without a limit) as the API returns them."""
+    shown = board_view.rows[offset : None if limit is None else offset + limit]
+    keys = board_view.keys
+    return LeaderboardOut(
+        scenario=board_view.board.spec.slug,
+        sequence=board_view.board.sequence,
+        protocol=board_view.board.spec.protocol,
+        columns=[column_out(c) for c in board_view.columns],
+        rows=[row_out(r, keys) for r in shown],
+        total=len(board_view.rows),
+        offset=offset,
+        limit=limit,
+        hardware=board_view.hardware,
+        mixed_hardware=len(board_view.hardware) > 1 or MIXED in board_view.hardware,
+    )
 
 
 def _fmt(value: float | None, precision: int) -> str:
@@ -250,18 +375,28 @@ def csv_cell(value: object) -> str:
     return "'" + text if text.startswith(_FORMULA_START) else text
 
 
+def _failed(row: LeaderboardRow) -> list[str]:
+    return [slug for slug, status in row.sequence_status.items() if status != SequenceStatus.SUCCEEDED]
+
+
 def to_csv(board: LeaderboardOut) -> str:
-    """One line per row: identity, G/F labels, each metric at its display precision, the top-5 mark, and the
-    evaluation protocol and hardware the row's numbers came from (the scenario's protocol is the usual one)."""
+    """One line per row: identity, G/F labels, each metric at its display precision ("fail" for a run with a
+    failed or diverged sequence), the top-5 mark, the evaluation protocol and hardware the row's numbers came
+    from (the scenario's protocol is the usual one) and the sequences that failed or diverged."""
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
     keys = [c.key for c in board.columns]
     writer.writerow(
-        ["run_id", "method", "kind", "renderer", "representation", *keys, "top_mark", "protocol", "hardware"]
+        ["run_id", "method", "kind", "renderer", "representation", *keys, "top_mark", "protocol", "hardware", "failed"]
     )
     for row in board.rows:
         values = [
-            "" if row.cells[c.key].value is None else _fmt(row.cells[c.key].value, c.precision) for c in board.columns
+            FAIL
+            if not row.complete
+            else ""
+            if row.cells[c.key].value is None
+            else _fmt(row.cells[c.key].value, c.precision)
+            for c in board.columns
         ]
         # the numbers are formatted here (never user text); everything else goes through csv_cell
         writer.writerow(
@@ -275,6 +410,7 @@ def to_csv(board: LeaderboardOut) -> str:
                 row.top_mark or "",
                 csv_cell(row.protocol or ""),
                 csv_cell(row.hardware or ""),
+                ";".join(_failed(row)),
             ]
         )
     return out.getvalue()
@@ -314,7 +450,8 @@ def _latex_header(col: MetricOut) -> str:
 
 
 def to_latex(board: LeaderboardOut) -> str:
-    """The board as a tabular in the paper's style (booktabs; needs multirow, graphicx, xcolor)."""
+    """The board as a tabular in the paper's style (booktabs; needs multirow, graphicx, xcolor); runs with a
+    failed or diverged sequence follow in their own blocks, their cells saying fail."""
     groups: list[tuple[str, int]] = []
     for col in board.columns:
         if groups and groups[-1][0] == col.group:
@@ -334,16 +471,16 @@ def to_latex(board: LeaderboardOut) -> str:
         lines.append(f"\\cmidrule(lr){{{start}-{start + n - 1}}}")
         start += n
     lines.append(" & & " + " & ".join(_latex_header(c) for c in board.columns) + " \\\\")
-    by_group: dict[str, list[LeaderboardRow]] = {}
-    for row in board.rows:
-        by_group.setdefault(group_of(row), []).append(row)
-    for group, rows in by_group.items():
+    by_group: dict[tuple[bool, str], list[LeaderboardRow]] = {}
+    for row in board.rows:  # complete rows come first (server.leaderboard.row_order)
+        by_group.setdefault((row.complete, group_of(row.labels, row.kind)), []).append(row)
+    for (_, group), rows in by_group.items():
         lines.append("\\hline")
         lines.append(f"\\multirow{{{len(rows)}}}{{*}}{{\\rotatebox{{90}}{{{latex_escape(group)}}}}}")
         for row in rows:
             name = latex_escape(row.method_name) + (f"$^{{{row.top_mark}}}$" if row.top_mark else "")
             name += r"$^\dagger$" if _other_protocol(board, row) else ""
-            cells = [_latex_cell(row.cells[c.key], c.precision) for c in board.columns]
+            cells = [_latex_cell(row.cells[c.key], c.precision) if row.complete else FAIL for c in board.columns]
             lines.append(f" & {name} & " + " & ".join(cells) + " \\\\")
     lines += ["\\bottomrule", _latex_caption(board), "\\end{tabular}", ""]
     return "\n".join(lines)
@@ -354,7 +491,8 @@ def _other_protocol(board: LeaderboardOut, row: LeaderboardRow) -> bool:
 
 
 def _latex_caption(board: LeaderboardOut) -> str:
-    """A note under the table: the evaluation protocol of its numbers and, where rows mix, their hardware."""
+    """A note under the table: the evaluation protocol of its numbers, where rows mix their hardware, and
+    which sequences the incomplete rows failed."""
     width = 2 + len(board.columns)
     text = f"Evaluation protocol: {latex_escape(board.protocol)}."
     other = sorted({r.protocol for r in board.rows if r.protocol is not None and r.protocol != board.protocol})
@@ -362,6 +500,11 @@ def _latex_caption(board: LeaderboardOut) -> str:
         text += r" $^\dagger$: protocol " + ", ".join(latex_escape(p) for p in other) + "."
     if board.mixed_hardware and any(c.key in HARDWARE_DEPENDENT for c in board.columns):
         text += " Timings from mixed hardware: " + "; ".join(latex_escape(h) for h in board.hardware) + "."
+    failed = [
+        f"{latex_escape(r.method_name)} ({latex_escape(', '.join(_failed(r)))})" for r in board.rows if not r.complete
+    ]
+    if failed:
+        text += " fail: a sequence failed or diverged: " + "; ".join(failed) + "."
     return f"\\multicolumn{{{width}}}{{l}}{{\\footnotesize {text}}} \\\\"
 
 
@@ -372,38 +515,70 @@ FORMATS: dict[str, tuple[str, Callable[[LeaderboardOut], str]]] = {
     "latex": ("text/x-tex; charset=utf-8", to_latex),
 }
 
+ViewKey = tuple[tuple[str, ...], str | None]  # (extra columns, hardware)
+
+
+@dataclass
+class _Built:
+    """A built board while its scenario's `board_version` stays the same, with the views and bodies asked of it."""
+
+    version: tuple
+    board: Board
+    views: dict[ViewKey, View] = field(default_factory=dict)
+    bodies: dict[tuple, str] = field(default_factory=dict)  # (view key, format, offset, limit) -> body
+
 
 class BoardCache:
-    """Built boards, and the default view and its renderings, rebuilt when `board_version` of their scenario
-    changes. Other views (extra columns, a hardware) are ranked from the built board on each request."""
+    """Built boards, their views and the bodies rendered from them, rebuilt when `board_version` of their
+    scenario changes (a run finished, was rerun, or changed visibility). The views and bodies of one build are
+    bounded (KEPT each); a board is built by one request at a time, the others wait for it."""
+
+    KEPT = 64
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        # (scenario, sequence) -> (version, built board, default view, {format: body of the default view})
-        self._entries: dict[tuple[str, str | None], tuple[tuple, Board, LeaderboardOut, dict[str, str]]] = {}
+        self._entries: dict[tuple[str, str | None], _Built] = {}
+        self._building: dict[tuple[str, str | None], threading.Lock] = {}
 
-    def _entry(self, session: Session, spec: ScenarioSpec, sequence: str | None):
+    def _built(self, session: Session, spec: ScenarioSpec, sequence: str | None) -> _Built:
         version = board_version(session, spec.slug)
         key = (spec.slug, sequence)
         with self._lock:
             entry = self._entries.get(key)
-        if entry is None or entry[0] != version:
-            built = build_board(session, spec, sequence)
-            entry = (version, built, view(built), {})
+            building = self._building.setdefault(key, threading.Lock())
+        if entry is not None and entry.version == version:
+            return entry
+        with building:
             with self._lock:
-                self._entries[key] = entry
+                entry = self._entries.get(key)
+            if entry is None or entry.version != version:
+                entry = _Built(version, build_board(session, spec, sequence))
+                with self._lock:
+                    self._entries[key] = entry
         return entry
 
-    def board(
+    def _keep(self, store: dict, key: Any, make: Callable[[], Any]) -> Any:
+        """store[key], made (outside the lock) where missing; the oldest entry leaves a full store."""
+        with self._lock:
+            found = store.get(key)
+        if found is None:
+            found = make()
+            with self._lock:
+                if len(store) >= self.KEPT:
+                    store.pop(next(iter(store)))
+                store[key] = found
+        return found
+
+    def view(
         self,
         session: Session,
         spec: ScenarioSpec,
         sequence: str | None = None,
         extra: Sequence[str] = (),
         hardware: str | None = None,
-    ) -> LeaderboardOut:
-        _, built, default, _ = self._entry(session, spec, sequence)
-        return default if not extra and hardware is None else view(built, extra, hardware)
+    ) -> View:
+        built = self._built(session, spec, sequence)
+        return self._keep(built.views, (tuple(extra), hardware), lambda: view(built.board, extra, hardware))
 
     def rendered(
         self,
@@ -413,10 +588,16 @@ class BoardCache:
         fmt: BoardFormat,
         extra: Sequence[str] = (),
         hardware: str | None = None,
+        offset: int = 0,
+        limit: int = PAGE_SIZE,
     ) -> str:
-        _, built, default, bodies = self._entry(session, spec, sequence)
-        if extra or hardware is not None:
-            return FORMATS[fmt][1](view(built, extra, hardware))
-        if fmt not in bodies:
-            bodies[fmt] = FORMATS[fmt][1](default)
-        return bodies[fmt]
+        """A view as JSON (rows offset .. offset + limit) or as a CSV / LaTeX export (every row)."""
+        built = self._built(session, spec, sequence)
+        views_key = (tuple(extra), hardware)
+        page = (offset, limit) if fmt == "json" else (0, None)
+
+        def render() -> str:
+            ranked = self._keep(built.views, views_key, lambda: view(built.board, extra, hardware))
+            return FORMATS[fmt][1](board_out(ranked, *page))
+
+        return self._keep(built.bodies, (views_key, fmt, *page), render)

@@ -246,7 +246,15 @@ class LeaderboardRow(BaseModel):
     top_mark: int | None
     cells: dict[str, LeaderboardCell]
     per_sequence: dict[str, dict[str, float | None]]
-    diverged: list[str]  # sequences that diverged (their numbers are still reported)
+    diverged: list[str]  # sequences that diverged (their numbers stay on the run page, not on the board)
+    sequence_status: dict[str, SequenceStatus] = Field(
+        {}, description="how each of the board's sequences ended; where not succeeded, its per_sequence values are null"
+    )
+    complete: bool = Field(
+        True,
+        description="every sequence succeeded; an incomplete row has null cells (fail), no rank, and follows the "
+        "complete rows",
+    )
     created_at: datetime
     protocol: str | None = Field(
         None, description="evaluation protocol of its sequences' numbers: paper / symmetric, mixed, unrecorded"
@@ -262,6 +270,11 @@ class LeaderboardOut(BaseModel):
     protocol: str = Field("paper", description="the scenario's evaluation protocol (docs/protocol.md)")
     columns: list[MetricOut]
     rows: list[LeaderboardRow]
+    total: int = Field(
+        0, description="rows on the board (or the hardware's board); `rows` holds offset .. offset + limit"
+    )
+    offset: int = 0
+    limit: int | None = Field(None, description="the page size asked for; null in an export, which holds every row")
     hardware: list[str] = Field([], description="the distinct hardware of the rows")
     mixed_hardware: bool = Field(False, description="the rows' timings come from more than one machine")
 

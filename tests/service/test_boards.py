@@ -1,6 +1,7 @@
 """Boards that say how their numbers were made: the evaluation protocol, extra columns a user switches on,
-hardware (filter, group, the mixed-hardware note), trajectory-only scenarios, and CSV cells that a
-spreadsheet cannot run as formulas."""
+hardware (filter, group, the mixed-hardware note), trajectory-only scenarios, CSV cells that a spreadsheet
+cannot run as formulas, runs with a failed or diverged sequence (fail cells, ranked last), each sequence's own
+board, paging, and a cache that follows the runs."""
 
 from __future__ import annotations
 
@@ -34,9 +35,12 @@ def seed_run(
     values: dict[str, float],
     provenance: dict[str, Provenance | None] | None = None,
     protocol: str | None = "symmetric",
+    ended: dict[str, SequenceStatus] | None = None,
 ) -> int:
     """A finished engine-less run on every sequence of `scenario`, each sequence with `values` (+ its position
-    / 100, so means are known) and its provenance; returns the run id."""
+    / 100, so means are known) and its provenance; `ended` fails or diverges some sequences (a failed one has
+    no numbers, a diverged one keeps them, as the worker stores them); returns the run id."""
+    ended = ended or {}
     with session_scope(api.services.factory) as s:
         token = s.scalars(select(models.ApiToken)).first()
         sc = s.scalar(select(models.Scenario).where(models.Scenario.slug == scenario))
@@ -53,17 +57,23 @@ def seed_run(
             request_sha256=hashlib.sha256(name.encode()).hexdigest(),
         )
         s.add(sub)
-        run = models.Run(number=1, status="succeeded", started_at=utcnow(), finished_at=utcnow())
+        status = "partial" if ended else "succeeded"
+        run = models.Run(number=1, status=status, started_at=utcnow(), finished_at=utcnow())
         sub.runs.append(run)
         for position, seq in enumerate(sc.sequences):
+            ending = ended.get(seq.slug, SequenceStatus.SUCCEEDED)
+            numbers = {} if ending == SequenceStatus.FAILED else {k: v + position / 100 for k, v in values.items()}
             summary = SequenceSummary(
                 sequence=seq.slug,
-                status=SequenceStatus.SUCCEEDED,
+                status=ending,
+                error=None if ending == SequenceStatus.SUCCEEDED else f"{ending} at frame 3",
                 protocol=protocol,
                 provenance=(provenance or {}).get(seq.slug),
-                **{k: v + position / 100 for k, v in values.items()},
+                **numbers,
             )
-            run.results.append(models.SequenceResult(sequence=seq, status=summary.status, metrics=summary))
+            run.results.append(
+                models.SequenceResult(sequence=seq, status=summary.status, error=summary.error, metrics=summary)
+            )
         s.flush()
         return run.id
 
@@ -123,7 +133,7 @@ def test_extra_columns_are_switched_on_by_query_and_move_no_top_mark(api: Api):
     same = board(api, "tiny", "?extra=rpe_trans_cm,ate_rot_deg&extra=rpe_rot_deg&extra=ate_cm")
     assert [c["key"] for c in same["columns"]] == keys  # a layout key asked again is not doubled
     csv_head = api.client.get("/api/v1/leaderboards/tiny?format=csv&extra=rpe_rot_deg").text.splitlines()[0]
-    assert csv_head.endswith("mapping_ms,rpe_rot_deg,top_mark,protocol,hardware")
+    assert csv_head.endswith("mapping_ms,rpe_rot_deg,top_mark,protocol,hardware,failed")
     page = api.client.get("/scenarios/tiny?extra=rpe_trans_cm&sort=rpe_trans_cm").text
     assert '<th data-key="rpe_trans_cm"' in page and "extra=rpe_trans_cm&amp;format=csv" in page
 
@@ -206,3 +216,115 @@ def test_compare_names_each_runs_hardware_and_warns_when_they_differ(api: Api):
     assert "Laptop CPU (4 threads) · protocol symmetric" in same and 'id="hardware-note"' not in same
     differ = api.client.get(f"/compare?run={laptop}&run={gpu}").text
     assert 'id="hardware-note"' in differ and "NVIDIA H100 · protocol symmetric" in differ
+
+
+FAILED, DIVERGED = SequenceStatus.FAILED, SequenceStatus.DIVERGED
+
+
+def test_a_run_with_a_failed_or_diverged_sequence_stays_on_the_board_after_the_complete_runs(api: Api):
+    # the best numbers everywhere, but plane-a failed: no mean, no rank, last
+    broken = seed_run(api, "tiny", "broken", {"ate_cm": 0.1, "acc_cm": 0.1}, ended={"plane-a": FAILED})
+    lost = seed_run(api, "tiny", "lost", {"ate_cm": 0.2, "acc_cm": 0.2}, ended={"plane-a": DIVERGED, "plane-b": FAILED})
+    good = seed_run(api, "tiny", "good", {"ate_cm": 1.0, "acc_cm": 3.0})
+    fine = seed_run(api, "tiny", "fine", {"ate_cm": 2.0, "acc_cm": 2.0})
+    out = board(api, "tiny")
+    assert [r["run_id"] for r in out["rows"]] == [good, fine, broken, lost]  # fewest failed sequences first
+    assert out["total"] == 4
+    rows = {r["run_id"]: r for r in out["rows"]}
+    # the complete runs are ranked among themselves, as if the others were not there
+    assert rows[good]["cells"]["ate_cm"] == {"value": pytest.approx(1.005), "rank": 1, "mark": "best"}
+    assert rows[fine]["cells"]["acc_cm"] == {"value": pytest.approx(2.005), "rank": 1, "mark": "best"}
+    assert rows[good]["complete"] and rows[good]["sequence_status"] == {"plane-a": "succeeded", "plane-b": "succeeded"}
+    assert (rows[good]["top_mark"], rows[fine]["top_mark"]) == (1, 1)
+    # a clear null per cell and a status per sequence
+    assert not rows[broken]["complete"] and rows[broken]["top_mark"] is None
+    assert rows[broken]["sequence_status"] == {"plane-a": "failed", "plane-b": "succeeded"}
+    assert rows[broken]["cells"]["ate_cm"] == {"value": None, "rank": None, "mark": None}
+    assert rows[broken]["per_sequence"]["plane-a"]["ate_cm"] is None
+    assert rows[broken]["per_sequence"]["plane-b"]["ate_cm"] == pytest.approx(0.11)
+    # a diverged sequence's numbers stay on the run page, not on the board
+    assert rows[lost]["sequence_status"] == {"plane-a": "diverged", "plane-b": "failed"} and rows[lost]["diverged"] == [
+        "plane-a"
+    ]
+    assert rows[lost]["per_sequence"]["plane-a"]["ate_cm"] is None
+    results = api.client.get(f"/api/v1/runs/{lost}/results").json()
+    assert results[0]["metrics"]["ate_cm"] == pytest.approx(0.2)
+
+    table = list(csv.DictReader(io.StringIO(api.client.get("/api/v1/leaderboards/tiny?format=csv").text)))
+    assert [r["run_id"] for r in table] == [str(good), str(fine), str(broken), str(lost)]
+    assert (table[2]["ate_cm"], table[2]["acc_cm"], table[2]["failed"]) == ("fail", "fail", "plane-a")
+    assert (table[3]["failed"], table[0]["failed"], table[0]["ate_cm"]) == ("plane-a;plane-b", "", "1.00")
+    latex = api.client.get("/api/v1/leaderboards/tiny?format=latex").text
+    (line,) = [line for line in latex.splitlines() if " & broken" in line]
+    assert line.count("& fail") == len(out["columns"])
+    assert "fail: a sequence failed or diverged: broken (plane-a); lost (plane-a, plane-b)." in latex
+
+    page = api.client.get("/scenarios/tiny").text
+    assert page.index(f'data-run="{fine}"') < page.index('id="incomplete"') < page.index(f'data-run="{broken}"')
+    assert f'data-run="{broken}" data-kind="external" data-complete="false"' in page
+    assert page.count('class="fail" title="plane-a failed">fail</td>') == len(out["columns"])
+    assert 'data-failed="plane-a" title="failed on plane-a">failed plane-a</span>' in page
+    per_sequence = api.client.get("/scenarios/tiny?per_sequence=ate_cm").text
+    assert 'class="per-sequence fail" data-sequence="plane-a" title="failed">fail</td>' in per_sequence
+    assert '<td class="per-sequence" data-sequence="plane-b">0.11</td>' in per_sequence
+    assert "4 runs, 2 with a failed or diverged sequence" in page
+
+
+def test_each_sequence_has_its_own_board_where_only_its_own_failures_count(api: Api):
+    broken = seed_run(api, "tiny", "broken", {"ate_cm": 0.1}, ended={"plane-a": FAILED})
+    good = seed_run(api, "tiny", "good", {"ate_cm": 1.0})
+    on_a = board(api, "tiny", "/sequences/plane-a")
+    assert on_a["sequence"] == "plane-a" and [r["run_id"] for r in on_a["rows"]] == [good, broken]
+    assert on_a["rows"][1]["sequence_status"] == {"plane-a": "failed"} and not on_a["rows"][1]["complete"]
+    on_b = board(api, "tiny", "/sequences/plane-b")  # broken ran plane-b fine: it leads there
+    assert [r["run_id"] for r in on_b["rows"]] == [broken, good]
+    assert on_b["rows"][0]["cells"]["ate_cm"] == {"value": pytest.approx(0.11), "rank": 1, "mark": "best"}
+    assert on_b["rows"][0]["top_mark"] == 1 and on_b["rows"][0]["complete"]
+
+    scenario_page = api.client.get("/scenarios/tiny").text
+    assert 'href="/scenarios/tiny/sequences/plane-a" data-sequence-board="plane-a"' in scenario_page
+    page = api.client.get("/scenarios/tiny/sequences/plane-b").text
+    assert "<h1>Tiny analytic plane: plane-b</h1>" in page and '<a href="/scenarios/tiny">All sequences</a>' in page
+    assert page.index(f'data-run="{broken}"') < page.index(f'data-run="{good}"') and 'id="incomplete"' not in page
+    assert "/api/v1/leaderboards/tiny/sequences/plane-b?format=csv" in page
+    assert 'name="per_sequence"' not in page  # one sequence: nothing to split
+    sorted_a = api.client.get("/scenarios/tiny/sequences/plane-a?sort=ate_cm&order=desc").text
+    assert sorted_a.index(f'data-run="{good}"') < sorted_a.index(f'data-run="{broken}"')  # failures stay last
+    missing = api.client.get("/scenarios/tiny/sequences/plane-z")
+    assert missing.status_code == 404 and "Its sequences are: plane-a, plane-b." in missing.text
+
+
+def test_the_board_json_is_paged_and_the_exports_hold_every_row(api: Api):
+    ids = [seed_run(api, "tiny", f"m{i}", {"ate_cm": 1.0 + i, "acc_cm": 1.0}) for i in range(5)]
+    first = board(api, "tiny", "?limit=2")
+    assert (first["total"], first["offset"], first["limit"]) == (5, 0, 2)
+    assert [r["run_id"] for r in first["rows"]] == ids[:2]
+    last = board(api, "tiny", "?limit=2&offset=4")
+    assert [r["run_id"] for r in last["rows"]] == ids[4:]
+    assert last["rows"][0]["cells"]["ate_cm"]["rank"] == 5  # ranked on the whole board, not the page
+    assert len(board(api, "tiny")["rows"]) == 5 and board(api, "tiny")["limit"] == 100
+    body = api.client.get("/api/v1/leaderboards/tiny?format=csv&limit=1").text
+    assert len(body.splitlines()) == 6  # the header and every row
+    for query, field in (("limit=0", "query.limit"), ("limit=501", "query.limit"), ("offset=-1", "query.offset")):
+        resp = api.client.get(f"/api/v1/leaderboards/tiny?{query}")
+        assert resp.status_code == 422 and field in resp.text
+
+
+def test_a_board_is_built_with_one_query(api: Api):
+    from sqlalchemy import event
+
+    from server.leaderboard import build_board
+
+    seed_run(api, "tiny", "one", {"ate_cm": 1.0}, ended={"plane-b": DIVERGED})
+    seed_run(api, "tiny", "two", {"ate_cm": 2.0})
+    statements: list[str] = []
+    engine = api.services.factory.kw["bind"]
+    listen = lambda *args: statements.append(args[2])  # noqa: E731 (conn, cursor, statement, ...)
+    event.listen(engine, "before_cursor_execute", listen)
+    try:
+        with session_scope(api.services.factory) as s:
+            built = build_board(s, api.services.manifest.get("tiny"))
+    finally:
+        event.remove(engine, "before_cursor_execute", listen)
+    assert len(statements) == 1 and [e.method_name for e in built.entries] == ["one", "two"]
+    assert [e.complete for e in built.entries] == [False, True]

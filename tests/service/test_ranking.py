@@ -156,10 +156,10 @@ def _board() -> LeaderboardOut:
 
 def test_csv_of_known_rows():
     assert to_csv(_board()) == (
-        "run_id,method,kind,renderer,representation,ate_cm,comp_ratio,top_mark,protocol,hardware\n"
-        "1,Dense,engine,SDF(direct),Dense,1.23,83.90,1,,\n"
-        "2,Tri_plane & co,engine,SDF(direct),Tri_plane & co,2.00,,,,\n"
-        "3,MLP,engine,SDF(density),MLP,3.50,90.00,2,,\n"
+        "run_id,method,kind,renderer,representation,ate_cm,comp_ratio,top_mark,protocol,hardware,failed\n"
+        "1,Dense,engine,SDF(direct),Dense,1.23,83.90,1,,,\n"
+        "2,Tri_plane & co,engine,SDF(direct),Tri_plane & co,2.00,,,,,\n"
+        "3,MLP,engine,SDF(density),MLP,3.50,90.00,2,,,\n"
     )
 
 

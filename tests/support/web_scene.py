@@ -6,7 +6,8 @@ so every board number is known by hand):
 
   lab:  C MLP/SDF(direct)  A Dense/SDF(direct)  B Sparse/SDF(direct)  D Dense/SDF(density)  E Tri./SDF(density)
         X external results (worst in every column)
-        plus Q queued, R running (room0 at frame 10 of 20), J partial (office4 failed with an error and a log)
+        plus Q queued, R running (room0 at frame 10 of 20), J partial (B's numbers, office4 failed with an error and a log:
+        on the board after the complete runs, its cells saying fail)
   practical: P1..P4 on the Targets/Indicators layout (marks up to the third place)
 
 Run A has artifacts on room0: a coloured mesh, its trajectory (the ground truth moved by a rigid transform

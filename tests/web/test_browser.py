@@ -64,9 +64,10 @@ def foreground(png: bytes) -> np.ndarray:
 
 def test_lab_board_shows_the_rows_grouped_with_the_papers_marks(site, page, artifacts_dir):
     page.goto(site.url("/scenarios/lab"))
-    assert board_rows(site, page) == ["C", "A", "B", "D", "E", "X"]  # by G, then F in the paper's order
+    # by G, then F in the paper's order; J (office4 failed) after the complete runs
+    assert board_rows(site, page) == ["C", "A", "B", "D", "E", "X", "J"]
     groups = page.eval_on_selector_all("#leaderboard td.g", "cells => cells.map(c => [c.textContent, c.rowSpan])")
-    assert groups == [["SDF(direct)", 3], ["SDF(density)", 2], ["external", 1]]
+    assert groups == [["SDF(direct)", 3], ["SDF(density)", 2], ["external", 1], ["SDF(direct)", 1]]
     assert "external" in page.locator(f'#leaderboard tr[data-run="{site.runs["X"]}"] td.method').inner_text()
     assert cell(site, page, "A", "ate_cm").inner_text() == "1.37"
     assert cell(site, page, "B", "tracking_ms").inner_text() == "197"
@@ -102,16 +103,41 @@ def test_sorting_by_ate_reorders_the_rows(site, page):
     ate_head = page.locator('#leaderboard th[data-key="ate_cm"]')
     with page.expect_navigation():
         ate_head.locator("a").click()
-    assert board_rows(site, page) == ["D", "A", "B", "E", "C", "X"]  # 1.31 1.37 1.40 1.49 14.41 30
+    assert board_rows(site, page) == ["D", "A", "B", "E", "C", "X", "J"]  # 1.31 1.37 1.40 1.49 14.41 30, fail
     assert page.locator('#leaderboard th[data-key="ate_cm"]').get_attribute("aria-sort") == "ascending"
     assert page.locator("#leaderboard td.g").count() == 0  # a sorted board is not grouped by G
     with page.expect_navigation():
         page.locator('#leaderboard th[data-key="ate_cm"] a').click()
-    assert board_rows(site, page) == ["X", "C", "E", "B", "A", "D"]
+    assert board_rows(site, page) == ["X", "C", "E", "B", "A", "D", "J"]  # a run that failed stays last
     assert page.locator('#leaderboard th[data-key="ate_cm"]').get_attribute("aria-sort") == "descending"
     with page.expect_navigation():  # higher is better: the first click puts the best PSNR first
         page.locator('#leaderboard th[data-key="procedural_psnr"] a').click()
-    assert board_rows(site, page) == ["B", "A", "D", "E", "C", "X"]
+    assert board_rows(site, page) == ["B", "A", "D", "E", "C", "X", "J"]
+
+
+def test_a_failed_run_shows_fail_cells_on_the_board_and_on_its_sequence_board(site, page, artifacts_dir):
+    page.goto(site.url("/scenarios/lab?per_sequence=ate_cm"))
+    row = page.locator(f'#leaderboard tr[data-run="{site.runs["J"]}"]')
+    means = row.locator("td[data-key]").all_inner_texts()
+    assert means == ["fail"] * 8  # one per column of the lab layout
+    assert row.locator("td[data-key]").first.evaluate("c => getComputedStyle(c).color") == "rgb(179, 38, 30)"
+    per_sequence = row.locator("td.per-sequence").all_inner_texts()
+    offsets = sequence_offsets(8)
+    assert per_sequence == [f"{1.40 + o:.2f}" for o in offsets[:7]] + ["fail"]  # office4 is the 8th sequence
+    assert row.locator(f'[data-failed="{FAILED_SEQUENCE}"]').inner_text() == f"failed {FAILED_SEQUENCE}"
+    assert page.locator("#incomplete").inner_text().startswith("A sequence failed or diverged")
+    page.screenshot(path=artifacts_dir / "board-fail.png", full_page=True)
+    # its own board: every other run ranked on office4, J last with fail
+    with page.expect_navigation():
+        page.locator(f'#sequence-boards a[data-sequence-board="{FAILED_SEQUENCE}"]').click()
+    assert page.url.endswith(f"/scenarios/lab/sequences/{FAILED_SEQUENCE}")
+    assert board_rows(site, page)[-1] == "J" and len(board_rows(site, page)) == 7
+    assert cell(site, page, "J", "ate_cm").inner_text() == "fail"
+    assert cell(site, page, "D", "ate_cm").inner_text() == f"{1.31 + offsets[7]:.2f}"
+    # on room0, which J finished, it is ranked like any other run (its numbers are B's)
+    page.goto(site.url("/scenarios/lab/sequences/room0"))
+    assert cell(site, page, "J", "ate_cm").inner_text() == cell(site, page, "B", "ate_cm").inner_text()
+    assert page.locator("#incomplete").count() == 0
 
 
 def test_filters_and_per_sequence_columns(site, page):

@@ -107,7 +107,7 @@ def test_the_board_is_paged_and_each_page_keeps_its_g_groups(site, monkeypatch):
     rows = [name for name in ("C", "A", "B", "D", "E", "X") if f'data-run="{site.runs[name]}"' in second]
     assert rows == ["B", "D"]  # grouped order C A | B D | E X
     assert second.count('class="g"') == 2  # B opens its SDF(direct) part, D its SDF(density) part
-    assert "page 2 of 3 · 6 in all" in second
+    assert "page 2 of 4 · 7 in all" in second  # J, with a failed sequence, is the last page's row
 
 
 def test_pages_and_assets_name_no_other_host(site):

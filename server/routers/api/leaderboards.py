@@ -1,4 +1,5 @@
-"""Leaderboards of a scenario or of one of its sequences, as JSON, CSV or LaTeX (through the shared cache)."""
+"""Leaderboards of a scenario or of one of its sequences, as JSON (paged) or CSV / LaTeX (every row), through the
+shared cache."""
 
 from __future__ import annotations
 
@@ -8,9 +9,9 @@ from fastapi import APIRouter, Query
 from fastapi.responses import Response
 
 from server import runs
-from server.deps import ServicesDep, SessionDep
+from server.deps import Limit, Offset, ServicesDep, SessionDep
 from server.errors import NotFound
-from server.leaderboard import EXTRA_SETS, FORMATS, BoardFormat, parse_extra
+from server.leaderboard import EXTRA_SETS, FORMATS, PAGE_SIZE, BoardFormat, parse_extra
 from server.schemas import LeaderboardOut
 
 router = APIRouter(tags=["leaderboards"])
@@ -40,11 +41,13 @@ def _board(
     fmt: BoardFormat,
     extra: list[str],
     hardware: str | None,
+    offset: int,
+    limit: int,
 ) -> Response:
     spec = runs.scenario_spec(svc.manifest, scenario)
     if sequence is not None and spec.sequence(sequence) is None:
         raise NotFound(f"scenario {scenario!r} has no sequence {sequence!r}")
-    body = svc.boards.rendered(session, spec, sequence, fmt, parse_extra(extra, spec), hardware or None)
+    body = svc.boards.rendered(session, spec, sequence, fmt, parse_extra(extra, spec), hardware or None, offset, limit)
     return Response(body, media_type=FORMATS[fmt][0])
 
 
@@ -56,9 +59,13 @@ def scenario_leaderboard(
     format: BoardFormat = "json",
     extra: Extra = [],  # noqa: B006 (FastAPI copies query defaults)
     hardware: Hardware = None,
+    offset: Offset = 0,
+    limit: Limit = PAGE_SIZE,
 ) -> Response:
-    """Runs that finished every sequence of the scenario, metric means, ranks and the paper's marks."""
-    return _board(svc, session, scenario, None, format, extra, hardware)
+    """The current runs with a result on every sequence of the scenario: metric means, ranks and the paper's
+    marks; runs with a failed or diverged sequence follow the complete ones, their cells null (fail). JSON holds
+    the rows offset .. offset + limit of `total`; CSV and LaTeX hold every row."""
+    return _board(svc, session, scenario, None, format, extra, hardware, offset, limit)
 
 
 @router.get("/leaderboards/{scenario}/sequences/{sequence}", response_model=LeaderboardOut)
@@ -70,6 +77,8 @@ def sequence_leaderboard(
     format: BoardFormat = "json",
     extra: Extra = [],  # noqa: B006 (FastAPI copies query defaults)
     hardware: Hardware = None,
+    offset: Offset = 0,
+    limit: Limit = PAGE_SIZE,
 ) -> Response:
-    """Runs that finished this sequence, ranked on it alone."""
-    return _board(svc, session, scenario, sequence, format, extra, hardware)
+    """The current runs with a result on this sequence, ranked on it alone (those it failed or diverged on last)."""
+    return _board(svc, session, scenario, sequence, format, extra, hardware, offset, limit)

@@ -1,7 +1,9 @@
-"""A scenario's board in the layout of the paper's Table 3 (lab) or 4 (practical).
+"""A scenario's board in the layout of the paper's Table 3 (lab) or 4 (practical), and each of its sequences'
+own board.
 
 The board comes from the service's shared cache (`Services.boards`, server/leaderboard.py: ranking, marks,
-top-5 marks); this module only filters, orders and pages it for display.
+top-5 marks); this module only filters, orders and pages it for display, and turns only the shown page into
+rows. Runs with a failed or diverged sequence come after the complete ones, in a block of their own.
 """
 
 from __future__ import annotations
@@ -18,9 +20,9 @@ from engine.labels import FIELD_ORDER, RENDERER_ORDER, STRUCTURE_ORDER, position
 from server import models
 from server.db import session_scope
 from server.deps import PageNumber, ServicesDep
-from server.errors import BadRequest
+from server.errors import BadRequest, NotFound
 from engine.metrics.catalog import METRICS
-from server.leaderboard import HARDWARE_DEPENDENT, parse_extra
+from server.leaderboard import HARDWARE_DEPENDENT, RankedRow, board_out, parse_extra, row_out
 from server.routers.pages.common import (
     ACTIVE_FILTER,
     EXTERNAL,
@@ -34,6 +36,7 @@ from server.routers.pages.common import (
     runs_query,
     unknown_scenario,
 )
+from server.scenarios import ScenarioSpec
 from server.schemas import LeaderboardOut, LeaderboardRow, MetricOut, SubmissionKind
 
 BOARD_PAGE_SIZE = 100
@@ -45,10 +48,16 @@ router = APIRouter(include_in_schema=False)
 
 @dataclass
 class BoardItem:
-    row: LeaderboardRow
+    ranked: RankedRow
     identity: Identity
+    row: LeaderboardRow | None = None  # what the template shows: made for the shown page only
     group_span: int = 0  # > 0 on the first row of a G group in the grouped view: the rowspan of its G cell
     hardware_head: str | None = None  # on the first row of a hardware block (group=hardware): its label
+    incomplete_head: bool = False  # on the first row with a failed or diverged sequence
+
+    @property
+    def complete(self) -> bool:
+        return self.ranked.entry.complete
 
 
 def _grouped_order(item: BoardItem) -> tuple:
@@ -62,8 +71,8 @@ def _grouped_order(item: BoardItem) -> tuple:
         i.f_label,
         i.structure_label,
         i.dims,
-        item.row.created_at,
-        item.row.run_id,
+        item.ranked.entry.created_at,
+        item.ranked.entry.run_id,
     )
 
 
@@ -71,21 +80,26 @@ def _grouped_order(item: BoardItem) -> tuple:
 TEXT_SORTS: dict[str, Callable[[BoardItem], Any]] = {
     "g": _grouped_order,
     "f": lambda it: (position(FIELD_ORDER, it.identity.f_label), it.identity.f_label, _grouped_order(it)),
-    "method": lambda it: it.row.method_name.casefold(),
+    "method": lambda it: it.ranked.entry.method_name.casefold(),
 }
 
 
 def sort_board(items: list[BoardItem], key: str | None, order: str, by_hardware: bool = False) -> list[BoardItem]:
-    """Rows in the paper's grouped order (key None) or by one column; rows without a value stay last.
+    """Rows in the paper's grouped order (key None) or by one column; rows without a value stay last, and rows
+    with a failed or diverged sequence after them (fewest failures first, as server.leaderboard ranks them).
     `by_hardware`: the paper's order within one block per hardware."""
+    complete = [it for it in items if it.complete]
+    incomplete = sorted((it for it in items if not it.complete), key=lambda it: len(it.ranked.entry.failed))
     if key is None:
         if by_hardware:
-            return sorted(items, key=lambda it: (it.row.hardware or "", _grouped_order(it)))
-        return sorted(items, key=_grouped_order)
-    value: Callable[[BoardItem], Any] = TEXT_SORTS.get(key) or (lambda it: it.row.cells[key].value)
-    present = [it for it in items if value(it) is not None]
-    missing = [it for it in items if value(it) is None]
-    return sorted(present, key=value, reverse=order == "desc") + missing
+            return sorted(complete, key=lambda it: (it.ranked.entry.hardware, _grouped_order(it))) + incomplete
+        return sorted(complete, key=_grouped_order) + sorted(
+            incomplete, key=lambda it: (len(it.ranked.entry.failed), _grouped_order(it))
+        )
+    value: Callable[[BoardItem], Any] = TEXT_SORTS.get(key) or (lambda it: it.ranked.cells[key].value)
+    present = [it for it in complete if value(it) is not None]
+    missing = [it for it in complete if value(it) is None]
+    return sorted(present, key=value, reverse=order == "desc") + missing + incomplete
 
 
 @dataclass
@@ -120,7 +134,7 @@ def _filter_value(item: BoardItem, name: str) -> str:
         "g": item.identity.g_label,
         "f": item.identity.f_label,
         "structure": item.identity.structure_label,
-        "kind": item.row.kind,
+        "kind": item.ranked.entry.kind,
     }[name]
 
 
@@ -134,21 +148,26 @@ def _filter_options(items: list[BoardItem]) -> list[tuple[str, str, list[str]]]:
 
 
 def _mark_groups(items: list[BoardItem], by_hardware: bool = False) -> None:
-    """Set the rowspan of the G cell on the first row of each run of rows with the same G (and hardware), and
-    the label of each hardware block's first row."""
+    """Set the rowspan of the G cell on the first row of each run of rows with the same G (and hardware, and
+    completeness), the label of each hardware block's first row and the head of the incomplete block."""
+
+    def block(item: BoardItem) -> tuple:
+        return (item.complete, item.identity.g_label, item.ranked.entry.hardware if by_hardware else None)
+
     start = 0
     for i in range(1, len(items) + 1):
-        if (
-            i == len(items)
-            or items[i].identity.g_label != items[start].identity.g_label
-            or (by_hardware and items[i].row.hardware != items[start].row.hardware)
-        ):
+        if i == len(items) or block(items[i]) != block(items[start]):
             items[start].group_span = i - start
             start = i
-    if by_hardware:
-        for i, item in enumerate(items):
-            if i == 0 or item.row.hardware != items[i - 1].row.hardware:
-                item.hardware_head = item.row.hardware or "unrecorded"
+    for i, item in enumerate(items):
+        previous = items[i - 1] if i else None
+        if (
+            by_hardware
+            and item.complete
+            and (previous is None or item.ranked.entry.hardware != previous.ranked.entry.hardware)
+        ):
+            item.hardware_head = item.ranked.entry.hardware
+        item.incomplete_head = not item.complete and (previous is None or previous.complete)
 
 
 def hardware_note(board: LeaderboardOut) -> str | None:
@@ -172,6 +191,10 @@ def _column_groups(columns: Sequence[MetricOut]) -> list[tuple[str, int]]:
     return groups
 
 
+Extra = Annotated[list[str], Query(max_length=50)]
+HardwareLabel = Annotated[str, Query(max_length=300)]
+
+
 @router.get("/scenarios/{slug}", response_class=HTMLResponse)
 def scenario_board(
     request: Request,
@@ -184,8 +207,8 @@ def scenario_board(
     structure: str = "",
     kind: str = "",
     per_sequence: str = "",
-    extra: Annotated[list[str], Query(max_length=50)] = [],  # noqa: B006 (FastAPI copies query defaults)
-    hardware: Annotated[str, Query(max_length=300)] = "",
+    extra: Extra = [],  # noqa: B006 (FastAPI copies query defaults)
+    hardware: HardwareLabel = "",
     group: str = "g",
     page: PageNumber = 1,
 ) -> HTMLResponse:
@@ -195,18 +218,77 @@ def scenario_board(
     spec = svc.manifest.get(slug)
     if spec is None:
         raise unknown_scenario(svc, slug)
+    options = BoardOptions(sort, order, {"g": g, "f": f, "structure": structure, "kind": kind}, per_sequence, group)
+    return _board_page(request, svc, spec, None, options, extra, hardware, page)
+
+
+@router.get("/scenarios/{slug}/sequences/{sequence}", response_class=HTMLResponse)
+def sequence_board(
+    request: Request,
+    svc: ServicesDep,
+    slug: str,
+    sequence: str,
+    sort: str = "",
+    order: str = "asc",
+    g: str = "",
+    f: str = "",
+    structure: str = "",
+    kind: str = "",
+    extra: Extra = [],  # noqa: B006 (FastAPI copies query defaults)
+    hardware: HardwareLabel = "",
+    group: str = "g",
+    page: PageNumber = 1,
+) -> HTMLResponse:
+    """One sequence's own board: the runs that ran it, ranked on it alone (those it failed or diverged on last),
+    with the scenario board's columns, filters and exports."""
+    spec = svc.manifest.get(slug)
+    if spec is None:
+        raise unknown_scenario(svc, slug)
+    if spec.sequence(sequence) is None:
+        known = ", ".join(q.slug for q in spec.sequences)
+        raise NotFound(
+            f"Scenario {slug!r} has no sequence {sequence!r}. Its sequences are: {known}.", title="Unknown sequence"
+        )
+    options = BoardOptions(sort, order, {"g": g, "f": f, "structure": structure, "kind": kind}, "", group)
+    return _board_page(request, svc, spec, sequence, options, extra, hardware, page)
+
+
+@dataclass(frozen=True)
+class BoardOptions:
+    """How the page shows its board: sort column and order, filters, per-sequence columns, grouping."""
+
+    sort: str
+    order: str
+    chosen: dict[str, str]  # filter name -> value ("" for all)
+    per_sequence: str
+    group: str
+
+
+def _board_page(
+    request: Request,
+    svc: ServicesDep,
+    spec: ScenarioSpec,
+    sequence: str | None,
+    options: BoardOptions,
+    extra: list[str],
+    hardware: str,
+    page: int,
+) -> HTMLResponse:
     extra_keys = parse_extra(extra, spec)
-    if group not in GROUPINGS:
-        raise BadRequest(f"group={group!r}: use one of {', '.join(GROUPINGS)}", title="Unknown grouping")
+    if options.group not in GROUPINGS:
+        raise BadRequest(f"group={options.group!r}: use one of {', '.join(GROUPINGS)}", title="Unknown grouping")
+    slug = spec.slug
     with session_scope(svc.factory) as session:
-        every = svc.boards.board(session, spec)
-        board = svc.boards.board(session, spec, None, extra_keys, hardware or None)
+        every = svc.boards.view(session, spec, sequence)
+        ranked = svc.boards.view(session, spec, sequence, extra_keys, hardware or None)
         in_progress_query = runs_query(slug, ACTIVE_FILTER)
         in_progress_total = count(session, in_progress_query)
         in_progress = run_rows(session, in_progress_query.order_by(models.Run.id.desc()).limit(IN_PROGRESS_SHOWN))
+    board = board_out(ranked, 0, 0)  # the board without rows: columns, protocol, hardware
     columns = board.columns
     directions = {c.key: c.direction for c in columns}
     sortable = [*TEXT_SORTS, *directions]
+    sort, order, per_sequence = options.sort, options.order, options.per_sequence
     if sort and sort not in sortable:
         raise BadRequest(
             f"sort={sort!r} is not a column of this board; sort by one of: {', '.join(sortable)}",
@@ -219,9 +301,9 @@ def scenario_board(
             f"per_sequence={per_sequence!r} is not a metric of this board; use one of: {', '.join(directions)}",
             title="Unknown metric",
         )
-    items = [BoardItem(row, identity(row.labels, row.kind)) for row in board.rows]
-    chosen = {"g": g, "f": f, "structure": structure, "kind": kind}
-    by_hardware = group == "hardware"
+    items = [BoardItem(row, identity(row.entry.labels, row.entry.kind)) for row in ranked.rows]
+    chosen = options.chosen
+    by_hardware = options.group == "hardware"
     shown = sort_board(
         [it for it in items if all(not v or _filter_value(it, k) == v for k, v in chosen.items())],
         sort or None,
@@ -230,9 +312,12 @@ def scenario_board(
     )
     current = Page(page, BOARD_PAGE_SIZE, len(shown), lambda n: page_url(request, page=n))
     rows = shown[current.offset : current.offset + current.size]
+    keys = ranked.keys
+    for item in rows:
+        item.row = row_out(item.ranked, keys)
     if not sort:
         _mark_groups(rows, by_hardware)
-    api = f"/api/v1/leaderboards/{slug}"
+    api = f"/api/v1/leaderboards/{slug}" + (f"/sequences/{sequence}" if sequence else "")
     # the exports carry the same columns and hardware as the page
     query = urlencode([*(("extra", k) for k in extra_keys), *((("hardware", hardware),) if hardware else ())])
     export = f"{api}?{query}&" if query else f"{api}?"
@@ -240,6 +325,9 @@ def scenario_board(
         request,
         "board.html",
         scenario=spec,
+        sequence=sequence,
+        sequences=[q.slug for q in spec.sequences],
+        board_url=f"/scenarios/{slug}",
         columns=columns,
         column_groups=_column_groups(columns),
         rows=rows,
@@ -249,6 +337,7 @@ def scenario_board(
         chosen=chosen,
         filtered=any(chosen.values()),
         board_size=len(items),
+        incomplete=sum(not it.complete for it in shown),
         page=current,
         sort=BoardSort(sort or None, order, directions, request),
         per_sequence=next((c for c in columns if c.key == per_sequence), None),
@@ -259,7 +348,7 @@ def scenario_board(
         extra_keys=extra_keys,
         hardware_options=every.hardware,
         hardware=hardware,
-        group=group,
+        group=options.group,
         hardware_note=hardware_note(board),
         timing_keys=HARDWARE_DEPENDENT,
         in_progress=in_progress,

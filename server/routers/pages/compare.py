@@ -13,7 +13,7 @@ from engine.results import SequenceStatus
 from server.db import session_scope
 from server.deps import ServicesDep
 from server.errors import BadRequest
-from server.leaderboard import column_out, describe_config, hardware_of, protocol_of, score
+from server.leaderboard import board_means, hardware_label_of, column_out, describe_config, hardware_of, protocol_of
 from server.routers.pages.common import identity, render
 from server.routers.pages.runs import load_run
 from server.runs import run_out
@@ -84,7 +84,9 @@ def compare(request: Request, svc: ServicesDep, run: Annotated[list[int], Query(
                 "identity": identity(describe_config(c), o.kind),
                 # where its numbers came from (server.leaderboard: "mixed" when its sequences disagree)
                 "protocol": protocol_of([res.metrics.protocol for res in r.results]) if r.results else None,
-                "hardware": hardware_of([res.metrics.provenance for res in r.results]) if r.results else None,
+                "hardware": hardware_of([hardware_label_of(res.metrics.provenance) for res in r.results])
+                if r.results
+                else None,
             }
             for o, c, r in zip(outs, configs, loaded)
         ]
@@ -96,9 +98,12 @@ def compare(request: Request, svc: ServicesDep, run: Annotated[list[int], Query(
     slugs = [q.slug for q in spec.sequences]
     metric_rows = []
     for sequence in [None, *slugs]:
-        if sequence is None:  # the board's number (server.leaderboard.score): none unless every sequence has numbers
-            scores = [score(r, slugs, keys) for r in per_run]
-            values = [found.means if found is not None else {} for found in scores]
+        if sequence is None:  # the board's number (server.leaderboard): none unless every sequence succeeded
+            summaries = [
+                {slug: res.metrics.model_dump() for slug, res in r.items() if res.status == SequenceStatus.SUCCEEDED}
+                for r in per_run
+            ]
+            values = [board_means(found, slugs, keys) or {} for found in summaries]
             failed = [False] * len(loaded)
         elif any(sequence in r for r in per_run):
             values = [r[sequence].metrics.model_dump() if sequence in r else {} for r in per_run]
