@@ -1,10 +1,14 @@
 """Load on the REST API: a database seeded with N finished runs, C concurrent clients on 127.0.0.1.
 
     python bench/service_load.py [--runs 10000] [--clients 8] [--requests 400] [--max-seconds 120]
+                                 [--postgresql postgresql://root@127.0.0.1:5432/test]
 
-Prints p50/p95 latency of GET /leaderboards/demo-lab (JSON) and of POST /runs (a quick submission; no worker
-runs, so they stay queued), plus the time of one cold (uncached) leaderboard build over every seeded run.
-Uses a fresh embedded data directory (SQLite database and broker) unless NERFSLAM_DATABASE_URL is set.
+Prints the time of the cold (uncached) board: the first GET /leaderboards/demo-lab over every seeded run (one
+in twenty has a failed sequence); warm p50/p95 of that JSON (its first page) and of POST /runs (a quick
+submission; no worker runs, so they stay queued) with C clients at once, half of each; warm p50/p95 of the
+board page; and the rebuild after a run finishes and after a rerun (each must change the board's total).
+Uses a fresh embedded data directory (SQLite database and broker), or with --postgresql a scratch database
+created on that server and dropped afterwards (the broker stays the embedded one).
 """
 
 from __future__ import annotations
@@ -19,21 +23,29 @@ import sys
 import tempfile
 import threading
 import time
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
-from sqlalchemy import insert, select
+from sqlalchemy import create_engine, func, insert, select, text
 
 from engine.results import SequenceSummary
 from server import models
-from server.db import make_engine, session_scope, upgrade_database, utcnow
+from server.db import make_engine, normalize_url, session_scope, upgrade_database, utcnow
 from server.embedded import worker_env
 from server.scenarios import load_manifest
 from server.settings import Settings
 
 
+SUBMISSION = {"method_name": "load", "scenario": "demo-lab", "preset": "quick"}
+FAILED_EVERY = 20  # one seeded run in this many failed its last sequence (partial: on the board, after the rest)
+
+
 def seed(settings: Settings, runs: int) -> str:
-    """`runs` succeeded runs on demo-lab with results on both sequences; returns a token."""
+    """`runs` finished runs on demo-lab with results on both sequences (every FAILED_EVERY-th partial, its last
+    sequence failed); returns a token."""
     from server.services import build_services
     from server.security import create_token
 
@@ -44,6 +56,9 @@ def seed(settings: Settings, runs: int) -> str:
         assert scenario is not None, "build_services syncs the scenario manifest, which holds demo-lab"
         seq_ids = {q.id: q.slug for q in scenario.sequences}
         token_id = s.scalar(select(models.ApiToken.id))
+    # no connection of this process may stay open on an SQLite file while make_engine opens another: closing
+    # any descriptor of the file drops the process's locks on it (POSIX), and later reads see a stale WAL
+    services.factory.kw["bind"].dispose()
     demo = load_manifest(settings.scenarios_file).get("demo-lab")
     assert demo is not None
     lab_keys = [column.metric.key for column in demo.columns]  # the board's own columns
@@ -82,7 +97,7 @@ def seed(settings: Settings, runs: int) -> str:
                         submission_id=i,
                         number=1,
                         is_current=True,
-                        status="succeeded",
+                        status="partial" if i % FAILED_EVERY == 0 else "succeeded",
                         cancel_requested=False,
                         claim_count=1,
                         queued_at=now,
@@ -91,32 +106,85 @@ def seed(settings: Settings, runs: int) -> str:
                     for i in ids
                 ],
             )
+            last = max(seq_ids)
             conn.execute(
                 insert(models.SequenceResult),
                 [
-                    dict(
-                        run_id=i,
-                        sequence_id=q,
-                        status="succeeded",
-                        created_at=now,
-                        metrics=SequenceSummary.model_validate(
-                            {
-                                "sequence": seq_ids[q],
-                                "status": "succeeded",
-                                **{k: rng.uniform(1, 100) for k in lab_keys},
-                            }
-                        ),
-                    )
+                    result(i, q, seq_ids[q], lab_keys, rng, failed=i % FAILED_EVERY == 0 and q == last)
                     for i in ids
                     for q in seq_ids
                 ],
             )
+        if engine.dialect.name == "postgresql":  # the rows above name their ids: move the id sequences past them
+            for table in ("submission", "run", "sequence_result"):
+                conn.execute(
+                    text(f"SELECT setval(pg_get_serial_sequence('{table}', 'id'), (SELECT max(id) FROM {table}))")
+                )
     engine.dispose()
     return token
 
 
+def result(run_id: int, sequence_id: int, slug: str, keys: list[str], rng: random.Random, failed: bool = False) -> dict:
+    """A sequence_result row as the worker stores it: numbers on the board's metrics, or a failure."""
+    status = "failed" if failed else "succeeded"
+    numbers = {} if failed else {k: rng.uniform(1, 100) for k in keys}
+    return dict(
+        run_id=run_id,
+        sequence_id=sequence_id,
+        status=status,
+        error="RuntimeError: seeded failure" if failed else None,
+        created_at=utcnow(),
+        metrics=SequenceSummary.model_validate({"sequence": slug, "status": status, **numbers}),
+    )
+
+
+def finish_one(settings: Settings, token: str) -> None:
+    """One more run finishes, as a worker finishes it: its results, then its status (a new row on the board)."""
+    engine = make_engine(settings.resolved_database_url)
+    with engine.begin() as conn:
+        run_id = conn.scalar(select(func.max(models.Run.id)).where(models.Run.status == "queued"))
+        scenario = conn.execute(
+            select(models.Submission.scenario_id).join(models.Run).where(models.Run.id == run_id)
+        ).scalar_one()
+        sequences = conn.execute(
+            select(models.Sequence.id, models.Sequence.slug).where(models.Sequence.scenario_id == scenario)
+        ).all()
+        keys = [c.metric.key for c in load_manifest(settings.scenarios_file).get("demo-lab").columns]  # type: ignore[union-attr]
+        rng = random.Random(run_id)
+        conn.execute(insert(models.SequenceResult), [result(run_id, q, slug, keys, rng) for q, slug in sequences])
+        conn.execute(
+            models.Run.__table__.update()
+            .where(models.Run.id == run_id)
+            .values(status="succeeded", finished_at=utcnow())
+        )
+    engine.dispose()
+
+
+@contextmanager
+def scratch_postgresql(server_url: str) -> Iterator[str]:
+    """A fresh database on the PostgreSQL server of `server_url`, dropped afterwards."""
+    name = f"nerfslam_load_{uuid.uuid4().hex[:8]}"
+    admin = create_engine(normalize_url(server_url), isolation_level="AUTOCOMMIT")
+    with admin.connect() as conn:
+        conn.execute(text(f'CREATE DATABASE "{name}"'))
+    try:
+        yield server_url.rsplit("/", 1)[0] + f"/{name}"
+    finally:
+        with admin.connect() as conn:
+            conn.execute(text("SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = :n"), {"n": name})
+            conn.execute(text(f'DROP DATABASE IF EXISTS "{name}"'))
+        admin.dispose()
+
+
 def percentile(values: list[float], q: float) -> float:
     return statistics.quantiles(values, n=100)[int(q) - 1] if len(values) > 1 else values[0]
+
+
+def timed(get) -> tuple[float, httpx.Response]:
+    t = time.perf_counter()
+    resp = get()
+    resp.raise_for_status()
+    return (time.perf_counter() - t) * 1000, resp
 
 
 def main() -> int:
@@ -125,14 +193,23 @@ def main() -> int:
     parser.add_argument("--clients", type=int, default=8)
     parser.add_argument("--requests", type=int, default=400, help="total requests of each kind")
     parser.add_argument("--max-seconds", type=float, default=120)
+    parser.add_argument("--postgresql", metavar="URL", help="a database URL on the PostgreSQL server to load")
     args = parser.parse_args()
+    if args.postgresql:
+        with scratch_postgresql(args.postgresql) as url:
+            return load(args, url)
+    return load(args, "")
 
+
+def load(args: argparse.Namespace, database_url: str) -> int:
     data_dir = Path(tempfile.mkdtemp(prefix="nerfslam-load-"))
-    settings = Settings(data_dir=data_dir, token_secret="bench")
+    settings = Settings(data_dir=data_dir, token_secret="bench", database_url=database_url)
     upgrade_database(settings.resolved_database_url)
     t0 = time.perf_counter()
     token = seed(settings, args.runs)
-    print(f"seeded {args.runs} runs in {time.perf_counter() - t0:.1f} s ({settings.resolved_database_url})")
+    print(
+        f"seeded {args.runs} runs in {time.perf_counter() - t0:.1f} s ({settings.resolved_database_url.split(':')[0]})"
+    )
 
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -143,16 +220,19 @@ def main() -> int:
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    base = f"http://127.0.0.1:{port}/api/v1"
+    site = f"http://127.0.0.1:{port}"
+    base = f"{site}/api/v1"
+    board_url = f"{base}/leaderboards/demo-lab"
+    auth = {"Authorization": f"Bearer {token}"}
     try:
         from server.demo import wait_healthy
 
-        wait_healthy(base.removesuffix("/api/v1"), server)
-        t0 = time.perf_counter()
-        rows = len(httpx.get(f"{base}/leaderboards/demo-lab", timeout=300).json()["rows"])
-        print(f"cold leaderboard build over {rows} runs: {(time.perf_counter() - t0) * 1000:.0f} ms")
-        latencies: dict[str, list[float]] = {"leaderboard": [], "submit": []}
-        budget = {"leaderboard": args.requests, "submit": args.requests}
+        wait_healthy(site, server)
+        cold, resp = timed(lambda: httpx.get(board_url, timeout=300))
+        total = resp.json()["total"]
+        print(f"cold board build over {total} runs (first GET, JSON page 1): {cold:.0f} ms")
+        latencies: dict[str, list[float]] = {"board JSON": [], "submit": []}
+        budget = {kind: args.requests for kind in latencies}
         lock, deadline = threading.Lock(), time.monotonic() + args.max_seconds
 
         def client(kind: str) -> None:
@@ -162,18 +242,12 @@ def main() -> int:
                         if budget[kind] == 0:
                             return
                         budget[kind] -= 1
-                    t = time.perf_counter()
-                    if kind == "leaderboard":
-                        resp = http.get(f"{base}/leaderboards/demo-lab")
+                    if kind == "board JSON":
+                        ms, _ = timed(lambda: http.get(board_url))
                     else:
-                        resp = http.post(
-                            f"{base}/runs",
-                            headers={"Authorization": f"Bearer {token}"},
-                            json={"method_name": "load", "scenario": "demo-lab", "preset": "quick"},
-                        )
-                    resp.raise_for_status()
+                        ms, _ = timed(lambda: http.post(f"{base}/runs", headers=auth, json=SUBMISSION))
                     with lock:
-                        latencies[kind].append((time.perf_counter() - t) * 1000)
+                        latencies[kind].append(ms)
 
         threads = [
             threading.Thread(target=client, args=(kind,))
@@ -186,12 +260,23 @@ def main() -> int:
         for t in threads:
             t.join()
         wall = time.perf_counter() - t0
-        print(f"{args.clients} concurrent clients, {wall:.1f} s:")
+        print(f"{args.clients} concurrent clients, {wall:.1f} s (warm):")
+        with httpx.Client(timeout=60) as http:
+            latencies["board page"] = [timed(lambda: http.get(f"{site}/scenarios/demo-lab"))[0] for _ in range(40)]
         for kind, values in latencies.items():
             print(
                 f"  {kind:<12} n={len(values):<5} p50 {percentile(values, 50):8.1f} ms   "
-                f"p95 {percentile(values, 95):8.1f} ms"
+                f"p95 {percentile(values, 95):8.1f} ms" + ("   (one client)" if kind == "board page" else "")
             )
+        finish_one(settings, token)
+        ms, resp = timed(lambda: httpx.get(board_url, timeout=300))
+        assert resp.json()["total"] == total + 1, "a finished run must enter the board"
+        print(f"rebuild after a run finished: {ms:.0f} ms ({total + 1} runs)")
+        rerun = httpx.post(f"{base}/runs/1/rerun", headers=auth, timeout=60)
+        rerun.raise_for_status()
+        ms, resp = timed(lambda: httpx.get(board_url, timeout=300))
+        assert resp.json()["total"] == total, "a rerun's old run must leave the board"
+        print(f"rebuild after a rerun: {ms:.0f} ms ({total} runs)")
     finally:
         server.terminate()
         server.wait(30)

@@ -22,11 +22,11 @@ import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 from datetime import datetime
-from itertools import groupby
-from operator import itemgetter
 from typing import Any, Literal, NamedTuple
 
+import numpy as np
 from sqlalchemy import JSON, Select, Text, cast, func, select, type_coerce
 from sqlalchemy.orm import Session
 
@@ -133,31 +133,32 @@ def board_means(
 ) -> dict[str, float | None] | None:
     """A run's numbers on a board: the mean of each metric over `wanted` (server.ranking), or None unless each
     of them succeeded (`per_sequence` holds a succeeded sequence's summary, None for a failed or diverged one)."""
-    if not all(per_sequence.get(slug) is not None for slug in wanted):
+    summaries = [per_sequence.get(slug) for slug in wanted]
+    if any(summary is None for summary in summaries):
         return None
-    values = [{k: _finite(per_sequence[slug].get(k)) for k in keys} for slug in wanted]  # type: ignore[union-attr]
-    return ranking.mean_over_sequences(values, keys)
+    return ranking.mean_over_sequences([{k: _finite(s.get(k)) for k in keys} for s in summaries if s], keys)
 
 
 # ------------------------------------------------------------------------------------------------ building
 
 
-def board_version(session: Session, scenario_slug: str) -> tuple:
-    """A cheap fingerprint of everything a board of this scenario depends on (cache key)."""
-    q = (
-        select(func.count(models.Run.id), func.max(models.Run.finished_at), func.sum(models.Run.id))
-        .join(models.Submission)
-        .join(models.Scenario)
-        .where(models.Scenario.slug == scenario_slug, models.Run.is_current.is_(True), models.Run.status.in_(RANKED))
+def board_version(session: Session) -> tuple:
+    """A cheap fingerprint of everything the boards depend on (their cache key): the current ranked runs, by
+    count, sum of ids and latest finish, so a run that finishes, leaves for its rerun or comes back changes
+    it. One index scan (run.is_current, status), no join: a change anywhere rebuilds each board once."""
+    run = models.Run.__table__
+    q = select(func.count(run.c.id), func.sum(run.c.id), func.max(run.c.finished_at)).where(
+        run.c.is_current.is_(True), run.c.status.in_(RANKED)
     )
     return tuple(session.execute(q).one())
 
 
 @dataclass(frozen=True)
 class Entry:
-    """A run on a built board: who it is, how each of the board's sequences ended, its numbers on each and
-    their means (every catalog metric)."""
+    """A run on a built board: who it is and how each of the board's sequences ended; its numbers are row
+    `index` of the board's metric arrays."""
 
+    index: int
     run_id: int
     submission_id: int
     method_name: str
@@ -165,26 +166,55 @@ class Entry:
     labels: dict[str, str]
     created_at: datetime
     sequence_status: dict[str, str]  # slug -> engine.results.SequenceStatus
-    per_sequence: dict[str, dict[str, float | None]]  # slug -> metric -> value; all None where it did not succeed
-    means: dict[str, float | None]  # all None unless complete
+    failed: tuple[str, ...]  # the sequences that failed or diverged, in the board's order
     protocol: str
     hardware: str
-
-    @property
-    def failed(self) -> list[str]:
-        """The sequences that failed or diverged, in the board's order."""
-        return [slug for slug, status in self.sequence_status.items() if status != SequenceStatus.SUCCEEDED]
 
     @property
     def complete(self) -> bool:
         return not self.failed
 
 
-@dataclass(frozen=True)
+@dataclass
 class Board:
+    """A scenario's (or one sequence's) runs and their stored summaries; each metric's per-sequence values and
+    means are read out of the summaries when a view first asks for that metric, once per build."""
+
     spec: ScenarioSpec
     sequence: str | None
     entries: list[Entry]  # by run id
+    summaries: list[list[dict[str, Any]]]  # per entry, per board sequence; {} where it did not succeed
+    _values: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    _means: dict[str, list[float | None]] = field(default_factory=dict, repr=False)
+
+    @property
+    def sequences(self) -> list[str]:
+        return board_sequences(self.spec, self.sequence)
+
+    def values(self, key: str) -> np.ndarray:
+        """[runs, sequences] of one metric; NaN where a sequence has no finite value or did not succeed."""
+        found = self._values.get(key)
+        if found is None:
+            flat = [math.nan if (v := s.get(key)) is None else v for per_run in self.summaries for s in per_run]
+            found = np.array(flat, dtype=float).reshape(len(self.entries), len(self.sequences))
+            found[~np.isfinite(found)] = math.nan
+            self._values[key] = found
+        return found
+
+    def means(self, key: str) -> list[float | None]:
+        """Per entry, the metric's mean over the board's sequences (None for an incomplete run)."""
+        found = self._means.get(key)
+        if found is None:
+            found = ranking.means_over_sequences(self.values(key))  # incomplete runs have NaN: None
+            self._means[key] = found
+        return found
+
+    def per_sequence(self, entry: Entry, keys: Sequence[str]) -> dict[str, dict[str, float | None]]:
+        columns = {k: self.values(k)[entry.index].tolist() for k in keys}
+        return {
+            slug: {k: None if math.isnan(columns[k][j]) else columns[k][j] for k in keys}
+            for j, slug in enumerate(self.sequences)
+        }
 
 
 def board_sequences(spec: ScenarioSpec, sequence: str | None) -> list[str]:
@@ -192,11 +222,14 @@ def board_sequences(spec: ScenarioSpec, sequence: str | None) -> list[str]:
 
 
 def board_query(spec: ScenarioSpec, sequence: str | None) -> Select:
-    """One row per (current finished run, board sequence): who ran, the method's config labels as JSON and the
-    sequence's status and stored summary as text, parsed once per board (not per ORM object)."""
+    """One row per current finished run with a result on every board sequence: who ran, the config's labels
+    and, aggregated into one JSON object, each sequence's status and stored summary
+    ({"room0": ["succeeded", {...}], ...}; slugs are plain, server.scenarios.SLUG), parsed once per run."""
     run, sub, scenario = models.Run.__table__, models.Submission.__table__, models.Scenario.__table__
     result, seq = models.SequenceResult.__table__, models.Sequence.__table__
     config = type_coerce(sub.c.config, JSON)
+    wanted = board_sequences(spec, sequence)
+    pair = '"' + seq.c.slug + '":["' + result.c.status + '",' + cast(result.c.metrics, Text) + "]"
     return (
         select(
             run.c.id,
@@ -204,11 +237,8 @@ def board_query(spec: ScenarioSpec, sequence: str | None) -> Select:
             sub.c.method_name,
             sub.c.kind,
             sub.c.created_at,
-            config["field"].label("field"),
-            config["renderer"].label("renderer"),
-            seq.c.slug,
-            result.c.status,
-            cast(result.c.metrics, Text).label("summary"),
+            *(config[path].as_string() for path in LABEL_PATHS),
+            func.aggregate_strings(pair, ","),
         )
         .select_from(
             run.join(sub, sub.c.id == run.c.submission_id)
@@ -220,45 +250,60 @@ def board_query(spec: ScenarioSpec, sequence: str | None) -> Select:
             scenario.c.slug == spec.slug,
             run.c.is_current.is_(True),
             run.c.status.in_(RANKED),
-            seq.c.slug.in_(board_sequences(spec, sequence)),
+            seq.c.slug.in_(wanted),
         )
+        .group_by(run.c.id, sub.c.id)
+        .having(func.count() == len(wanted))  # a board sequence not run (not selected, or cancelled): not on it
         .order_by(run.c.id)
     )
 
 
+# the config keys the board's labels read (describe_config), each one JSON path into submission.config
+LABEL_PATHS = (
+    ("field", "type"),
+    ("field", "structure"),
+    ("field", "feature_dim"),
+    ("field", "levels"),
+    ("renderer", "type"),
+)
+
+
+@lru_cache(maxsize=4096)
+def _labels(field_type: Any, structure: Any, feature_dim: Any, levels: Any, renderer_type: Any) -> dict[str, str]:
+    """describe_config of the config keys the labels read (a board has few distinct methods)."""
+    if field_type is None and renderer_type is None:
+        return {}  # an external result: no config
+    field = {k: v for k, v in (("type", field_type), ("structure", structure)) if v is not None}
+    if feature_dim is not None and levels is not None:
+        field |= {"feature_dim": feature_dim, "levels": levels}
+    return describe_config({"field": field, "renderer": {} if renderer_type is None else {"type": renderer_type}})
+
+
 def build_board(session: Session, spec: ScenarioSpec, sequence: str | None = None) -> Board:
-    """The runs of a scenario's board (means over all its sequences) or of one of its sequences."""
+    """The runs of a scenario's board (means over all its sequences) or of one of its sequences: one query."""
     wanted = board_sequences(spec, sequence)
-    keys = list(METRICS)
-    entries = []
-    for run_id, group in groupby(session.execute(board_query(spec, sequence)), key=itemgetter(0)):
-        rows = {row.slug: row for row in group}
-        if len(rows) < len(wanted):
-            continue  # a sequence of the board was not run (not selected, or cancelled)
-        first = next(iter(rows.values()))
-        summaries: dict[str, dict[str, Any] | None] = {}
-        for slug in wanted:
-            summaries[slug] = json.loads(rows[slug].summary) if rows[slug].status == SequenceStatus.SUCCEEDED else None
-        ran = [s for s in summaries.values() if s is not None]
-        means = board_means(summaries, wanted, keys)
+    entries, summaries = [], []
+    for index, row in enumerate(session.execute(board_query(spec, sequence))):
+        run_id, submission_id, method_name, kind, created_at, *config, results = row
+        ended = json.loads("{" + results + "}")
+        ran = [ended[slug][1] for slug in wanted if ended[slug][0] == SequenceStatus.SUCCEEDED]
         entries.append(
             Entry(
+                index=index,
                 run_id=run_id,
-                submission_id=first.submission_id,
-                method_name=first.method_name,
-                kind=first.kind,
-                labels=describe_config({"field": first.field, "renderer": first.renderer} if first.field else None),
-                created_at=first.created_at,
-                sequence_status={slug: rows[slug].status for slug in wanted},
-                per_sequence={
-                    slug: {k: None if s is None else _finite(s.get(k)) for k in keys} for slug, s in summaries.items()
-                },
-                means=dict.fromkeys(keys) if means is None else means,
+                submission_id=submission_id,
+                method_name=method_name,
+                kind=kind,
+                labels=dict(_labels(*config)),
+                created_at=created_at,
+                sequence_status={slug: ended[slug][0] for slug in wanted},
+                failed=tuple(slug for slug in wanted if ended[slug][0] != SequenceStatus.SUCCEEDED),
                 protocol=protocol_of([s.get("protocol") for s in ran]),
                 hardware=hardware_of([hardware_label_of(s.get("provenance")) for s in ran]),
             )
         )
-    return Board(spec, sequence, entries)
+        summaries.append([ended[slug][1] if ended[slug][0] == SequenceStatus.SUCCEEDED else {} for slug in wanted])
+    return Board(spec, sequence, entries, summaries)
 
 
 # ------------------------------------------------------------------------------------------------- ranking
@@ -267,14 +312,19 @@ def build_board(session: Session, spec: ScenarioSpec, sequence: str | None = Non
 class Cell(NamedTuple):
     value: float | None
     rank: int | None
-    mark: str | None
+    mark: Literal["best", "second", "third"] | None
 
 
 @dataclass(frozen=True)
 class RankedRow:
     entry: Entry
-    cells: dict[str, Cell]  # the view's columns
+    values: dict[str, float | None]  # the view's columns: the entry's means
+    ranks: dict[str, int | None]
     top_mark: int | None
+
+    def cell(self, key: str, column: ranking.RankColumn) -> Cell:
+        rank = self.ranks[key]
+        return Cell(self.values[key], rank, ranking.marks({key: rank}, [column])[key])  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -285,10 +335,23 @@ class View:
     columns: list[Column]
     rows: list[RankedRow]
     hardware: list[str]  # the distinct hardware of the rows
+    derived: dict[Any, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    def remember(self, key: Any, make: Callable[[], Any]) -> Any:
+        """What a reader derives from this view (a page's sorted rows), made once while the view is cached."""
+        return keep(self.derived, key, make, KEPT_DERIVED)
 
     @property
     def keys(self) -> list[str]:
         return [c.metric.key for c in self.columns]
+
+    @property
+    def rank_columns(self) -> list[ranking.RankColumn]:
+        return rank_columns(self.columns)
+
+
+def rank_columns(columns: Sequence[Column]) -> list[ranking.RankColumn]:
+    return [ranking.RankColumn(c.metric.key, c.metric.direction, c.metric.precision, c.marked_ranks) for c in columns]
 
 
 def group_of(labels: Mapping[str, str], kind: str) -> str:
@@ -305,36 +368,35 @@ def view(board: Board, extra: Sequence[str] = (), hardware: str | None = None) -
     """The board with the layout's columns plus `extra` (catalog keys), over every run or one hardware's, ranked.
 
     Ranks and marks are among the rows shown (a hardware filter makes a board of that machine); the paper's
-    top-5 marks count the layout's columns only, so switching extra columns on moves no superscript."""
+    top-5 marks count the layout's columns only, so switching extra columns on moves no superscript. An
+    incomplete run's means are None, so it takes no rank, mark or top-5 place."""
     columns = [*board.spec.columns, *(extra_column(k) for k in extra)]
     keys = [c.metric.key for c in columns]
     entries = [e for e in board.entries if hardware is None or e.hardware == hardware]
-    values = [{k: e.means[k] for k in keys} for e in entries]  # an incomplete run's are None: never ranked
-    rank_cols = [
-        ranking.RankColumn(c.metric.key, c.metric.direction, c.metric.precision, c.marked_ranks) for c in columns
-    ]
+    means = {k: board.means(k) for k in keys}
+    values = [{k: means[k][e.index] for k in keys} for e in entries]
+    rank_cols = rank_columns(columns)
     table_ranks = ranking.rank_table(values, rank_cols)
     tops = ranking.top_marks(table_ranks, [c for c, col in zip(rank_cols, columns) if col.group != EXTRA_GROUP])
-    rows = []
-    for entry, vals, ranks, top in zip(entries, values, table_ranks, tops):
-        cell_marks = ranking.marks(ranks, rank_cols)
-        rows.append(RankedRow(entry, {k: Cell(vals[k], ranks[k], cell_marks[k]) for k in keys}, top))
+    rows = [RankedRow(*row) for row in zip(entries, values, table_ranks, tops)]
     rows.sort(key=lambda r: row_order(r.entry))
     return View(board, columns, rows, sorted({r.entry.hardware for r in rows}))
 
 
-def row_out(row: RankedRow, keys: Sequence[str]) -> LeaderboardRow:
+def row_out(board_view: View, row: RankedRow) -> LeaderboardRow:
     e = row.entry
-    return LeaderboardRow(
+    cells = {c.key: row.cell(c.key, c) for c in board_view.rank_columns}
+    # built from the board's own checked values: model_construct skips validating them again, row by row
+    return LeaderboardRow.model_construct(
         run_id=e.run_id,
         submission_id=e.submission_id,
         method_name=e.method_name,
         kind=SubmissionKind(e.kind),
         labels=e.labels,
         top_mark=row.top_mark,
-        cells={k: LeaderboardCell(value=c.value, rank=c.rank, mark=c.mark) for k, c in row.cells.items()},
-        per_sequence={slug: {k: values[k] for k in keys} for slug, values in e.per_sequence.items()},
-        sequence_status=e.sequence_status,
+        cells={k: LeaderboardCell.model_construct(value=c.value, rank=c.rank, mark=c.mark) for k, c in cells.items()},
+        per_sequence=board_view.board.per_sequence(e, board_view.keys),
+        sequence_status={slug: SequenceStatus(status) for slug, status in e.sequence_status.items()},
         complete=e.complete,
         diverged=[slug for slug, status in e.sequence_status.items() if status == SequenceStatus.DIVERGED],
         created_at=e.created_at,
@@ -346,13 +408,12 @@ def row_out(row: RankedRow, keys: Sequence[str]) -> LeaderboardRow:
 def board_out(board_view: View, offset: int = 0, limit: int | None = None) -> LeaderboardOut:
     """The rows offset .. offset + limit of a view (all of them without a limit) as the API returns them."""
     shown = board_view.rows[offset : None if limit is None else offset + limit]
-    keys = board_view.keys
     return LeaderboardOut(
         scenario=board_view.board.spec.slug,
         sequence=board_view.board.sequence,
         protocol=board_view.board.spec.protocol,
         columns=[column_out(c) for c in board_view.columns],
-        rows=[row_out(r, keys) for r in shown],
+        rows=[row_out(board_view, r) for r in shown],
         total=len(board_view.rows),
         offset=offset,
         limit=limit,
@@ -516,11 +577,29 @@ FORMATS: dict[str, tuple[str, Callable[[LeaderboardOut], str]]] = {
 }
 
 ViewKey = tuple[tuple[str, ...], str | None]  # (extra columns, hardware)
+# how many views and bodies a build keeps, and derived things a view keeps (each of those may hold a list
+# of every row: a few hundred kB at 10,000 runs)
+KEPT = 32
+KEPT_DERIVED = 16
+_keeping = threading.Lock()
+
+
+def keep(store: dict, key: Any, make: Callable[[], Any], kept: int = KEPT) -> Any:
+    """store[key], made (outside the lock) where missing; the oldest entry leaves a full store."""
+    with _keeping:
+        found = store.get(key)
+    if found is None:
+        found = make()
+        with _keeping:
+            if len(store) >= kept:
+                store.pop(next(iter(store)))
+            store[key] = found
+    return found
 
 
 @dataclass
 class _Built:
-    """A built board while its scenario's `board_version` stays the same, with the views and bodies asked of it."""
+    """A built board while `board_version` stays the same, with the views and bodies asked of it."""
 
     version: tuple
     board: Board
@@ -529,11 +608,9 @@ class _Built:
 
 
 class BoardCache:
-    """Built boards, their views and the bodies rendered from them, rebuilt when `board_version` of their
-    scenario changes (a run finished, was rerun, or changed visibility). The views and bodies of one build are
+    """Built boards, their views and the bodies rendered from them, rebuilt when `board_version` changes (a run
+    finished, was rerun, or changed visibility). The views and bodies of one build are
     bounded (KEPT each); a board is built by one request at a time, the others wait for it."""
-
-    KEPT = 64
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
@@ -541,7 +618,7 @@ class BoardCache:
         self._building: dict[tuple[str, str | None], threading.Lock] = {}
 
     def _built(self, session: Session, spec: ScenarioSpec, sequence: str | None) -> _Built:
-        version = board_version(session, spec.slug)
+        version = board_version(session)
         key = (spec.slug, sequence)
         with self._lock:
             entry = self._entries.get(key)
@@ -557,18 +634,6 @@ class BoardCache:
                     self._entries[key] = entry
         return entry
 
-    def _keep(self, store: dict, key: Any, make: Callable[[], Any]) -> Any:
-        """store[key], made (outside the lock) where missing; the oldest entry leaves a full store."""
-        with self._lock:
-            found = store.get(key)
-        if found is None:
-            found = make()
-            with self._lock:
-                if len(store) >= self.KEPT:
-                    store.pop(next(iter(store)))
-                store[key] = found
-        return found
-
     def view(
         self,
         session: Session,
@@ -578,7 +643,7 @@ class BoardCache:
         hardware: str | None = None,
     ) -> View:
         built = self._built(session, spec, sequence)
-        return self._keep(built.views, (tuple(extra), hardware), lambda: view(built.board, extra, hardware))
+        return keep(built.views, (tuple(extra), hardware), lambda: view(built.board, extra, hardware))
 
     def rendered(
         self,
@@ -597,7 +662,7 @@ class BoardCache:
         page = (offset, limit) if fmt == "json" else (0, None)
 
         def render() -> str:
-            ranked = self._keep(built.views, views_key, lambda: view(built.board, extra, hardware))
+            ranked = keep(built.views, views_key, lambda: view(built.board, extra, hardware))
             return FORMATS[fmt][1](board_out(ranked, *page))
 
-        return self._keep(built.bodies, (views_key, fmt, *page), render)
+        return keep(built.bodies, (views_key, fmt, *page), render)

@@ -19,6 +19,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
+
 Direction = Literal["lower", "higher"]
 MARK_NAMES = {1: "best", 2: "second", 3: "third"}
 
@@ -31,16 +33,28 @@ class RankColumn:
     marked_ranks: int = 2
 
 
+def means_over_sequences(values: np.ndarray) -> list[float | None]:
+    """Per row of a [runs, sequences] array (NaN where a sequence has no value): the mean over its sequences,
+    None where any of them lacks a finite value (or there are none). A whole board at once."""
+    runs, sequences = values.shape
+    if sequences == 0:
+        return [None] * runs
+    finite = np.isfinite(values)
+    means = np.where(finite, values, 0.0).mean(axis=1)
+    return [float(m) if ok else None for m, ok in zip(means.tolist(), finite.all(axis=1).tolist())]
+
+
+def _or_nan(value: float | None) -> float:
+    return math.nan if value is None else float(value)
+
+
 def mean_over_sequences(
     per_sequence: Sequence[Mapping[str, float | None]], keys: Sequence[str]
 ) -> dict[str, float | None]:
-    """Mean of each key over the sequences; None where any sequence lacks a finite value (or none given)."""
-    out: dict[str, float | None] = {}
-    for key in keys:
-        values = [seq.get(key) for seq in per_sequence]
-        finite = [float(v) for v in values if v is not None and math.isfinite(float(v))]
-        out[key] = sum(finite) / len(finite) if finite and len(finite) == len(values) else None
-    return out
+    """Mean of each key over the sequences of one run (means_over_sequences)."""
+    rows = [[_or_nan(seq.get(key)) for seq in per_sequence] for key in keys]
+    values = np.array(rows, dtype=np.float64).reshape(len(keys), len(per_sequence))
+    return dict(zip(keys, means_over_sequences(values)))
 
 
 def rank_values(values: Sequence[float | None], direction: Direction, precision: int) -> list[int | None]:

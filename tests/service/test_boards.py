@@ -19,7 +19,7 @@ from engine.results import SequenceStatus, SequenceSummary
 from server import models
 from server.db import session_scope, utcnow
 from server.leaderboard import csv_cell
-from tests.support.service import Api
+from tests.support.service import Api, make_settings
 
 CPU = dict(engine_version="0.1.0", git_commit="abc", python="3.11", torch="2.13.0", open3d="0.20", numpy="2.4")
 LAPTOP = Provenance(**CPU, device="cpu", cpu_model="Laptop CPU", threads=4, host="a")
@@ -36,10 +36,12 @@ def seed_run(
     provenance: dict[str, Provenance | None] | None = None,
     protocol: str | None = "symmetric",
     ended: dict[str, SequenceStatus] | None = None,
+    running: bool = False,
 ) -> int:
     """A finished engine-less run on every sequence of `scenario`, each sequence with `values` (+ its position
     / 100, so means are known) and its provenance; `ended` fails or diverges some sequences (a failed one has
-    no numbers, a diverged one keeps them, as the worker stores them); returns the run id."""
+    no numbers, a diverged one keeps them, as the worker stores them); `running`: its results are stored but it
+    is still running under a claim (token "claim"), for lifecycle.finish to end it; returns the run id."""
     ended = ended or {}
     with session_scope(api.services.factory) as s:
         token = s.scalars(select(models.ApiToken)).first()
@@ -57,8 +59,14 @@ def seed_run(
             request_sha256=hashlib.sha256(name.encode()).hexdigest(),
         )
         s.add(sub)
-        status = "partial" if ended else "succeeded"
-        run = models.Run(number=1, status=status, started_at=utcnow(), finished_at=utcnow())
+        status = "running" if running else "partial" if ended else "succeeded"
+        run = models.Run(
+            number=1,
+            status=status,
+            started_at=utcnow(),
+            finished_at=None if running else utcnow(),
+            claim_token="claim" if running else None,
+        )
         sub.runs.append(run)
         for position, seq in enumerate(sc.sequences):
             ending = ended.get(seq.slug, SequenceStatus.SUCCEEDED)
@@ -221,7 +229,20 @@ def test_compare_names_each_runs_hardware_and_warns_when_they_differ(api: Api):
 FAILED, DIVERGED = SequenceStatus.FAILED, SequenceStatus.DIVERGED
 
 
-def test_a_run_with_a_failed_or_diverged_sequence_stays_on_the_board_after_the_complete_runs(api: Api):
+@pytest.fixture(params=["sqlite", "postgresql"])
+def db_api(request, settings, tmp_path) -> Api:
+    """The app on the embedded SQLite database and on a fresh PostgreSQL one (the board's query is SQL of each)."""
+    if request.param == "sqlite":
+        return Api(settings)
+    from server.db import upgrade_database
+
+    pg = make_settings(tmp_path / "pg-data", database_url=request.getfixturevalue("pg_url"))
+    upgrade_database(pg.resolved_database_url)
+    return Api(pg)
+
+
+def test_a_run_with_a_failed_or_diverged_sequence_stays_on_the_board_after_the_complete_runs(db_api: Api):
+    api = db_api
     # the best numbers everywhere, but plane-a failed: no mean, no rank, last
     broken = seed_run(api, "tiny", "broken", {"ate_cm": 0.1, "acc_cm": 0.1}, ended={"plane-a": FAILED})
     lost = seed_run(api, "tiny", "lost", {"ate_cm": 0.2, "acc_cm": 0.2}, ended={"plane-a": DIVERGED, "plane-b": FAILED})
@@ -270,7 +291,8 @@ def test_a_run_with_a_failed_or_diverged_sequence_stays_on_the_board_after_the_c
     assert "4 runs, 2 with a failed or diverged sequence" in page
 
 
-def test_each_sequence_has_its_own_board_where_only_its_own_failures_count(api: Api):
+def test_each_sequence_has_its_own_board_where_only_its_own_failures_count(db_api: Api):
+    api = db_api
     broken = seed_run(api, "tiny", "broken", {"ate_cm": 0.1}, ended={"plane-a": FAILED})
     good = seed_run(api, "tiny", "good", {"ate_cm": 1.0})
     on_a = board(api, "tiny", "/sequences/plane-a")
@@ -294,7 +316,8 @@ def test_each_sequence_has_its_own_board_where_only_its_own_failures_count(api: 
     assert missing.status_code == 404 and "Its sequences are: plane-a, plane-b." in missing.text
 
 
-def test_the_board_json_is_paged_and_the_exports_hold_every_row(api: Api):
+def test_the_board_json_is_paged_and_the_exports_hold_every_row(db_api: Api):
+    api = db_api
     ids = [seed_run(api, "tiny", f"m{i}", {"ate_cm": 1.0 + i, "acc_cm": 1.0}) for i in range(5)]
     first = board(api, "tiny", "?limit=2")
     assert (first["total"], first["offset"], first["limit"]) == (5, 0, 2)
@@ -310,7 +333,8 @@ def test_the_board_json_is_paged_and_the_exports_hold_every_row(api: Api):
         assert resp.status_code == 422 and field in resp.text
 
 
-def test_a_board_is_built_with_one_query(api: Api):
+def test_a_board_is_built_with_one_query(db_api: Api):
+    api = db_api
     from sqlalchemy import event
 
     from server.leaderboard import build_board
@@ -328,3 +352,29 @@ def test_a_board_is_built_with_one_query(api: Api):
         event.remove(engine, "before_cursor_execute", listen)
     assert len(statements) == 1 and [e.method_name for e in built.entries] == ["one", "two"]
     assert [e.complete for e in built.entries] == [False, True]
+
+
+def test_the_board_cache_follows_finishes_reruns_and_cancels(db_api: Api):
+    from server import lifecycle
+
+    api = db_api
+    first = seed_run(api, "tiny", "first", {"ate_cm": 2.0})
+    assert [r["run_id"] for r in board(api, "tiny")["rows"]] == [first]  # built and cached
+    # a run that was running finishes (as the worker ends it): the cached board takes it in, ranked first
+    late = seed_run(api, "tiny", "late", {"ate_cm": 1.0}, running=True)
+    assert [r["run_id"] for r in board(api, "tiny")["rows"]] == [first]
+    claim = lifecycle.Claim(late, "claim", "worker")
+    assert lifecycle.finish(api.services.factory, claim) == lifecycle.RunStatus.SUCCEEDED
+    rows = board(api, "tiny")["rows"]
+    assert [r["run_id"] for r in rows] == [first, late] and rows[1]["cells"]["ate_cm"]["rank"] == 1
+    assert "late" in api.client.get("/scenarios/tiny").text
+    # a rerun: the old run leaves every view and export at once; cancelling the rerun brings nothing back
+    resp = api.client.post(f"/api/v1/runs/{late}/rerun", headers=api.auth)
+    assert resp.status_code == 202, resp.text
+    assert [r["run_id"] for r in board(api, "tiny")["rows"]] == [first]
+    exported = csv.DictReader(io.StringIO(api.client.get("/api/v1/leaderboards/tiny?format=csv").text))
+    assert [r["run_id"] for r in exported] == [str(first)]
+    assert 'data-run="' + str(late) + '"' not in api.client.get("/scenarios/tiny").text
+    assert api.client.post(f"/api/v1/runs/{resp.json()['id']}/cancel", headers=api.auth).status_code == 202
+    assert [r["run_id"] for r in board(api, "tiny")["rows"]] == [first]
+    assert [r["run_id"] for r in board(api, "tiny", "/sequences/plane-a")["rows"]] == [first]

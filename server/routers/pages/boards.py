@@ -9,7 +9,7 @@ rows. Runs with a failed or diverged sequence come after the complete ones, in a
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Annotated, Any
 from urllib.parse import urlencode
 
@@ -96,7 +96,7 @@ def sort_board(items: list[BoardItem], key: str | None, order: str, by_hardware:
         return sorted(complete, key=_grouped_order) + sorted(
             incomplete, key=lambda it: (len(it.ranked.entry.failed), _grouped_order(it))
         )
-    value: Callable[[BoardItem], Any] = TEXT_SORTS.get(key) or (lambda it: it.ranked.cells[key].value)
+    value: Callable[[BoardItem], Any] = TEXT_SORTS.get(key) or (lambda it: it.ranked.values[key])
     present = [it for it in complete if value(it) is not None]
     missing = [it for it in complete if value(it) is None]
     return sorted(present, key=value, reverse=order == "desc") + missing + incomplete
@@ -301,20 +301,23 @@ def _board_page(
             f"per_sequence={per_sequence!r} is not a metric of this board; use one of: {', '.join(directions)}",
             title="Unknown metric",
         )
-    items = [BoardItem(row, identity(row.entry.labels, row.entry.kind)) for row in ranked.rows]
     chosen = options.chosen
     by_hardware = options.group == "hardware"
-    shown = sort_board(
-        [it for it in items if all(not v or _filter_value(it, k) == v for k, v in chosen.items())],
-        sort or None,
-        order,
-        by_hardware,
+    # the view's rows as the page sorts and filters them, made once per cached view (a board of 10,000 runs)
+    items: list[BoardItem] = ranked.remember(
+        "items", lambda: [BoardItem(row, identity(row.entry.labels, row.entry.kind)) for row in ranked.rows]
+    )
+    shown: list[BoardItem] = ranked.remember(
+        ("shown", sort, order, by_hardware, tuple(chosen.items())),
+        lambda: sort_board(
+            [it for it in items if all(not v or _filter_value(it, k) == v for k, v in chosen.items())],
+            sort or None,
+            order,
+            by_hardware,
+        ),
     )
     current = Page(page, BOARD_PAGE_SIZE, len(shown), lambda n: page_url(request, page=n))
-    rows = shown[current.offset : current.offset + current.size]
-    keys = ranked.keys
-    for item in rows:
-        item.row = row_out(item.ranked, keys)
+    rows = [replace(it, row=row_out(ranked, it.ranked)) for it in shown[current.offset : current.offset + current.size]]
     if not sort:
         _mark_groups(rows, by_hardware)
     api = f"/api/v1/leaderboards/{slug}" + (f"/sequences/{sequence}" if sequence else "")
@@ -333,11 +336,11 @@ def _board_page(
         rows=rows,
         grouped=not sort,
         by_hardware=by_hardware and not sort,
-        filters=_filter_options(items),
+        filters=ranked.remember("filters", lambda: _filter_options(items)),
         chosen=chosen,
         filtered=any(chosen.values()),
         board_size=len(items),
-        incomplete=sum(not it.complete for it in shown),
+        incomplete=ranked.remember(("incomplete", tuple(chosen.items())), lambda: sum(not it.complete for it in shown)),
         page=current,
         sort=BoardSort(sort or None, order, directions, request),
         per_sequence=next((c for c in columns if c.key == per_sequence), None),
