@@ -35,11 +35,13 @@ from server.settings import Settings
 def seed(settings: Settings, runs: int) -> str:
     """`runs` succeeded runs on demo-lab with results on both sequences; returns a token."""
     from server.services import build_services
-    from server.security import create_token
+    from server.security import create_token, create_user
 
     services = build_services(settings)
     with session_scope(services.factory) as s:
-        _, token = create_token(s, services.secret_key, "bench")
+        # the bench's clients submit far past the default per-user limits, which are not what it measures
+        bench = create_user(s, "bench", max_active_runs=0, max_runs_per_day=0, max_writes_per_minute=0)
+        _, token = create_token(s, services.secret_key, bench)
         scenario = s.scalar(select(models.Scenario).where(models.Scenario.slug == "demo-lab"))
         assert scenario is not None, "build_services syncs the scenario manifest, which holds demo-lab"
         seq_ids = {q.id: q.slug for q in scenario.sequences}

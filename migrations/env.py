@@ -28,6 +28,11 @@ def run_migrations_online() -> None:
     engine = make_engine(url)
     try:
         with engine.connect() as connection:
+            if url.startswith("sqlite"):
+                # batch mode rebuilds a table by copy-and-move, which SQLite's foreign keys would refuse for a table
+                # others refer to; the pragma only changes outside a transaction (sqlite.org/lang_altertable.html)
+                connection.exec_driver_sql("PRAGMA foreign_keys=OFF")
+                connection.commit()
             # batch mode lets SQLite alter tables by copy-and-move, as later migrations will need
             context.configure(
                 connection=connection,

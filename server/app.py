@@ -74,8 +74,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         openapi_url="/api/v1/openapi.json",
         docs_url="/api/v1/docs",
         redoc_url=None,
-        description="Evaluation service for neural implicit RGB-D SLAM. Reads are public; writes need "
-        "`Authorization: Bearer <token>` (`nerfslam tokens create`).",
+        description="Evaluation service for neural implicit RGB-D SLAM. Reads are public (a token also shows its "
+        "user's private runs); writes need `Authorization: Bearer <token>` (`nerfslam tokens create`).",
     )
     app.state.services = services
     app.add_middleware(BodyLimit, settings=services.settings, services=services)
@@ -103,7 +103,8 @@ class BodyTooLarge(HTTPException):
 
 
 class BodyLimit:
-    """ASGI middleware: a write under /api is authenticated before any of its body is read, and its body is
+    """ASGI middleware: a write under /api is authenticated and counted against its user's write rate before
+    any of its body is read, and its body is
     capped on the bytes actually received (chunked or under-declared bodies included), so nothing over the
     limit is ever held in memory or stored. Every response gets the security headers (CSP, nosniff, no
     framing, no referrer).
@@ -140,7 +141,7 @@ class BodyLimit:
             return await refusal(scope, receive, secured_send)
         needs_token = method in WRITE_METHODS and path.startswith("/api/") and path not in PUBLIC_WRITES
         if self.services is not None and needs_token:
-            refused = await _refuse_token(self.services, headers.get(b"authorization", b""))
+            refused = await _refuse_write(self.services, headers.get(b"authorization", b""))
             if refused is not None:
                 return await refused(scope, receive, secured_send)
         is_upload = path in UPLOAD_PATHS and headers.get(b"content-type", b"").startswith(b"multipart/")
@@ -185,23 +186,24 @@ def _security_headers(path: str) -> list[tuple[bytes, bytes]]:
     return headers
 
 
-async def _refuse_token(services: Services, header: bytes) -> JSONResponse | None:
-    """The 401 for a write without a live token (as server.deps.require_token words it), else None."""
+async def _refuse_write(services: Services, header: bytes) -> JSONResponse | None:
+    """The 401 for a write without a live token, or the 429 of a user past their write rate
+    (server/quotas.py), else None: the write is counted and goes on."""
+    from server import quotas
     from server.db import session_scope
-    from server.deps import NEEDS_TOKEN
-    from server.security import verify_token
+    from server.deps import authenticate_header
+    from server.errors import ServiceError
 
-    scheme, _, token = header.decode("latin-1").partition(" ")
-    if scheme.lower() != "bearer" or not token.strip():
-        return JSONResponse({"detail": NEEDS_TOKEN}, status_code=401, headers={"WWW-Authenticate": "Bearer"})
-
-    def check() -> bool:
+    def check() -> None:
+        token = authenticate_header(services, header.decode("latin-1") or None)
         with session_scope(services.factory) as s:
-            return verify_token(s, services.secret_key, token.strip()) is not None
+            quotas.admit_write(s, services.settings, token.user_id)
 
-    if await asyncio.to_thread(check):
-        return None
-    return JSONResponse({"detail": "unknown or revoked token"}, status_code=401, headers={"WWW-Authenticate": "Bearer"})
+    try:
+        await asyncio.to_thread(check)
+    except ServiceError as exc:
+        return JSONResponse({"detail": exc.message}, status_code=exc.status_code, headers=exc.headers)
+    return None
 
 
 def _too_large(limit: int) -> JSONResponse:

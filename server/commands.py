@@ -1,4 +1,4 @@
-"""Service subcommands of `nerfslam`: serve, db, tokens, datasets register, demo (see engine/cli.py)."""
+"""Service subcommands of `nerfslam`: serve, db, users, tokens, datasets register, demo (see engine/cli.py)."""
 
 from __future__ import annotations
 
@@ -31,12 +31,38 @@ def register(sub) -> None:
     down.add_argument("revision", nargs="?", default="base")
     down.set_defaults(func=lambda args: _migrate("downgrade", args.revision))
 
-    tokens = sub.add_parser("tokens", help="API tokens for the service's write endpoints")
+    users = sub.add_parser("users", help="the service's users: who owns tokens and runs")
+    user_commands = users.add_subparsers(dest="users_command", required=True, metavar="SUBCOMMAND")
+    create_user = user_commands.add_parser("create", help="create a user (then: nerfslam tokens create --user NAME)")
+    create_user.add_argument("name", help="1..100 letters, digits, '.', '_', '@' or '-'")
+    create_user.add_argument("--email")
+    create_user.add_argument("--admin", action="store_true", help="may act on any run, user and token")
+    _limit_flags(create_user)
+    create_user.set_defaults(func=run_users_create)
+    list_users = user_commands.add_parser("list", help="every user, their limits and live tokens")
+    list_users.set_defaults(func=run_users_list)
+    limits = user_commands.add_parser("limits", help="set a user's own limits (-1: back to the server's setting)")
+    limits.add_argument("name")
+    _limit_flags(limits)
+    limits.set_defaults(func=run_users_limits)
+
+    tokens = sub.add_parser("tokens", help="API tokens of the service's users")
     token_commands = tokens.add_subparsers(dest="tokens_command", required=True, metavar="SUBCOMMAND")
     create = token_commands.add_parser("create", help="create a token and print it (shown only this once)")
-    create.add_argument("--name", required=True, help="who or what uses it")
-    create.add_argument("--admin", action="store_true", help="may also register datasets")
+    create.add_argument("--user", required=True, help="the user it belongs to (nerfslam users create NAME)")
+    create.add_argument("--name", help="what it is for (default: the user's name)")
+    create.add_argument(
+        "--scope",
+        dest="scopes",
+        action="append",
+        choices=["submit", "admin"],
+        help="repeatable; default submit. admin (an admin user only): any run, user, token, dataset",
+    )
+    create.add_argument("--expires-days", type=float, help="it stops working after this many days")
     create.set_defaults(func=run_tokens_create)
+    list_tokens = token_commands.add_parser("list", help="tokens (never their secrets), oldest first")
+    list_tokens.add_argument("--user", help="one user's only")
+    list_tokens.set_defaults(func=run_tokens_list)
     revoke = token_commands.add_parser("revoke", help="revoke a token by id")
     revoke.add_argument("id", type=int)
     revoke.set_defaults(func=run_tokens_revoke)
@@ -103,32 +129,125 @@ def run_serve(args) -> int:
     return 0
 
 
-def run_tokens_create(args) -> int:
+LIMITS = ("max_active_runs", "max_runs_per_day", "max_writes_per_minute")
+
+
+def _limit_flags(parser) -> None:
+    for key in LIMITS:
+        parser.add_argument(
+            "--" + key.replace("_", "-"), type=int, help=f"this user's {key} (0: none; default: NERFSLAM_{key.upper()})"
+        )
+
+
+def run_users_create(args) -> int:
     from server.db import session_scope
-    from server.security import create_token
+    from server.security import create_user
+
+    services = open_services(_settings())
+    limits = {key: getattr(args, key) for key in LIMITS if getattr(args, key) is not None}
+    try:
+        with session_scope(services.factory) as s:
+            user = create_user(s, args.name, email=args.email, is_admin=args.admin, **limits)
+            user_id = user.id
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    print(f"user {user_id} {args.name!r}{' (admin)' if args.admin else ''}; give it a token with")
+    print(f"  nerfslam tokens create --user {args.name}" + (" --scope submit --scope admin" if args.admin else ""))
+    return 0
+
+
+def run_users_list(args) -> int:
+    from sqlalchemy import select
+
+    from server import models
+    from server.db import session_scope, utcnow
+    from server.quotas import limits_of
+
+    services = open_services(_settings())
+    with session_scope(services.factory) as s:
+        now = utcnow()
+        print("id  name  admin  active/day/minute limits  live tokens  email")
+        for user in s.scalars(select(models.User).order_by(models.User.id)):
+            limits = limits_of(services.settings, user)
+            live = [t for t in user.tokens if t.revoked_at is None and (t.expires_at is None or t.expires_at > now)]
+            print(
+                f"{user.id}  {user.name}  {'yes' if user.is_admin else 'no'}  "
+                f"{limits.max_active_runs}/{limits.max_runs_per_day}/{limits.max_writes_per_minute}  "
+                f"{len(live)}  {user.email or '-'}"
+            )
+    return 0
+
+
+def run_users_limits(args) -> int:
+    from server.db import session_scope
+    from server.security import find_user
 
     services = open_services(_settings())
     try:
         with session_scope(services.factory) as s:
-            row, token = create_token(s, services.secret_key, args.name, is_admin=args.admin)
-            token_id = row.id
+            user = find_user(s, args.name)
+            for key in LIMITS:
+                value = getattr(args, key)
+                if value is not None:
+                    setattr(user, key, None if value < 0 else value)
+            shown = ", ".join(
+                f"{key}={getattr(user, key) if getattr(user, key) is not None else 'default'}" for key in LIMITS
+            )
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    print(f"token {token_id} ({'admin' if args.admin else 'submit'}) for {args.name!r}; it is shown only now:")
+    print(f"user {args.name!r}: {shown}")
+    return 0
+
+
+def run_tokens_create(args) -> int:
+    from datetime import timedelta
+
+    from server.db import session_scope, utcnow
+    from server.security import create_token, find_user
+
+    services = open_services(_settings())
+    scopes = args.scopes or ["submit"]
+    expires = None if args.expires_days is None else utcnow() + timedelta(days=args.expires_days)
+    try:
+        with session_scope(services.factory) as s:
+            row, token = create_token(s, services.secret_key, find_user(s, args.user), args.name, scopes, expires)
+            token_id, label = row.id, row.name
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    until = "" if expires is None else f", until {expires:%Y-%m-%d %H:%M} UTC"
+    print(f"token {token_id} {label!r} of user {args.user!r} ({', '.join(scopes)}{until}); it is shown only now:")
     print(token)
     return 0
 
 
-def run_tokens_revoke(args) -> int:
-    from server import models
-    from server.db import session_scope, utcnow
+def run_tokens_list(args) -> int:
+    from server.db import session_scope
+    from server.security import listed_tokens
+
+    def when(moment) -> str:
+        return "-" if moment is None else f"{moment:%Y-%m-%d %H:%M}"
 
     services = open_services(_settings())
     with session_scope(services.factory) as s:
-        row = s.get(models.ApiToken, args.id)
-        if row is None:
-            raise UserError(f"no token with id {args.id}")
-        row.revoked_at = utcnow()
+        print("id  user  name  prefix  scopes  created  expires  last used  revoked  (UTC)")
+        for t in listed_tokens(s, user=args.user):
+            print(
+                f"{t.id}  {t.user.name}  {t.name}  {t.prefix}...  {','.join(t.scopes)}  {when(t.created_at)}  "
+                f"{when(t.expires_at)}  {when(t.last_used_at)}  {when(t.revoked_at)}"
+            )
+    return 0
+
+
+def run_tokens_revoke(args) -> int:
+    from server.db import session_scope
+    from server.security import revoke_token
+
+    services = open_services(_settings())
+    try:
+        with session_scope(services.factory) as s:
+            revoke_token(s, args.id)
+    except LookupError as exc:
+        raise UserError(str(exc)) from None
     print(f"token {args.id} revoked")
     return 0
 

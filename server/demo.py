@@ -58,14 +58,14 @@ def format_board(board: dict) -> str:
 def run_demo(workdir: Path, port: int, scenario: str, overrides: list[str], exit_after: bool) -> int:
     from server.db import session_scope
     from server.embedded import exit_on_sigterm, open_services
-    from server.security import create_token
+    from server.security import create_token, ensure_user
 
     exit_on_sigterm()
     workdir = workdir.resolve()
     settings = Settings(data_dir=workdir, public_url=f"http://127.0.0.1:{port}")
     services = open_services(settings)  # migrates the database before the server starts
     with session_scope(services.factory) as s:
-        _, token = create_token(s, services.secret_key, "demo")
+        _, token = create_token(s, services.secret_key, ensure_user(s, "demo"))
     base = settings.public_url
     print(f"starting the service on {base} (data under {workdir})", flush=True)
     # no access log: the demo polls the run every 2 s, and a line per request would bury its progress lines

@@ -8,12 +8,13 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Annotated
 
-from fastapi import Depends, Header, HTTPException, Path, Query, Request
+from fastapi import Depends, Header, Path, Query, Request
 from sqlalchemy.orm import Session
 
 from server import models
 from server.db import session_scope
-from server.security import verify_token
+from server.errors import Forbidden, Unauthorized
+from server.security import NEW_TOKEN_HINT, Scope, authenticate
 from server.services import Services
 
 
@@ -33,31 +34,47 @@ def read_session(svc: ServicesDep) -> Iterator[Session]:
 SessionDep = Annotated[Session, Depends(read_session)]
 
 
-NEEDS_TOKEN = (
-    "this endpoint needs `Authorization: Bearer <token>`; create one with `nerfslam tokens create --name NAME`"
-)
+NEEDS_TOKEN = "this endpoint needs `Authorization: Bearer <token>`; " + NEW_TOKEN_HINT
+
+
+def authenticate_header(svc: Services, authorization: str | None) -> models.ApiToken:
+    """The live token of an `Authorization: Bearer` header, else Unauthorized saying why."""
+    scheme, _, token = (authorization or "").partition(" ")
+    if scheme.lower() != "bearer" or not token.strip():
+        raise Unauthorized(NEEDS_TOKEN)
+    with session_scope(svc.factory) as s:
+        return authenticate(s, svc.secret_key, token.strip())
 
 
 def require_token(svc: ServicesDep, authorization: Annotated[str | None, Header()] = None) -> models.ApiToken:
     """The caller's live token, else 401."""
-    scheme, _, token = (authorization or "").partition(" ")
-    if scheme.lower() != "bearer" or not token:
-        raise HTTPException(401, NEEDS_TOKEN, headers={"WWW-Authenticate": "Bearer"})
-    with session_scope(svc.factory) as s:
-        row = verify_token(s, svc.secret_key, token.strip())
-    if row is None:
-        raise HTTPException(401, "unknown or revoked token", headers={"WWW-Authenticate": "Bearer"})
-    return row
+    return authenticate_header(svc, authorization)
+
+
+def optional_token(svc: ServicesDep, authorization: Annotated[str | None, Header()] = None) -> models.ApiToken | None:
+    """A reader's token where one is sent (it shows them their private runs), else None; a bad one is a 401."""
+    return None if authorization is None else authenticate_header(svc, authorization)
+
+
+def require_submit(token: Annotated[models.ApiToken, Depends(require_token)]) -> models.ApiToken:
+    if Scope.SUBMIT not in token.scopes and not token.is_admin:
+        raise Forbidden(f"token {token.id} lacks the `submit` scope; create one with `--scope submit`")
+    return token
 
 
 def require_admin(token: Annotated[models.ApiToken, Depends(require_token)]) -> models.ApiToken:
     if not token.is_admin:
-        raise HTTPException(403, "this endpoint needs an admin token (`nerfslam tokens create --admin`)")
+        raise Forbidden(
+            "this endpoint needs an admin token: the `admin` scope on a token of an admin user "
+            "(`nerfslam users create NAME --admin`, `nerfslam tokens create --user NAME --scope admin`)"
+        )
     return token
 
 
 TokenDep = Annotated[models.ApiToken, Depends(require_token)]
+SubmitDep = Annotated[models.ApiToken, Depends(require_submit)]
 AdminDep = Annotated[models.ApiToken, Depends(require_admin)]
+ViewerDep = Annotated[models.ApiToken | None, Depends(optional_token)]
 IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", max_length=200)]
 
 # ids are 32-bit INTEGER columns on PostgreSQL; bounding them (and offsets) here turns 2^63 into a 422, not a 500

@@ -19,9 +19,25 @@ class ServiceError(Exception):
         if title is not None:
             self.title = title
 
+    @property
+    def headers(self) -> dict[str, str]:
+        """Response headers the refusal needs (a challenge, a retry time)."""
+        return {}
+
 
 class BadRequest(ServiceError):
     """A query parameter or form value the service does not understand (HTTP 400)."""
+
+
+class Unauthorized(ServiceError):
+    """No token, or one that is unknown, revoked or expired (HTTP 401)."""
+
+    status_code = 401
+    title = "Token needed"
+
+    @property
+    def headers(self) -> dict[str, str]:
+        return {"WWW-Authenticate": "Bearer"}
 
 
 class Forbidden(ServiceError):
@@ -50,3 +66,18 @@ class PayloadTooLarge(ServiceError):
 
     status_code = 413
     title = "Too large"
+
+
+class TooManyRequests(ServiceError):
+    """A user's quota or rate limit is reached (HTTP 429); `retry_after_s` says when to try again."""
+
+    status_code = 429
+    title = "Limit reached"
+
+    def __init__(self, message: str, retry_after_s: int) -> None:
+        super().__init__(message)
+        self.retry_after_s = max(1, retry_after_s)
+
+    @property
+    def headers(self) -> dict[str, str]:
+        return {"Retry-After": str(self.retry_after_s)}

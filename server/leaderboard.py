@@ -15,7 +15,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from sqlalchemy import func, select
+from sqlalchemy import ColumnElement, case, func, select
 from sqlalchemy.orm import Session, selectinload
 
 from engine.labels import describe
@@ -23,9 +23,10 @@ from engine.metrics.catalog import METRICS
 from engine.provenance import Provenance
 from engine.results import SequenceStatus
 from server import models, ranking
-from server.lifecycle import RANKED, WITH_NUMBERS
+from server.lifecycle import ON_BOARDS, RANKED, WITH_NUMBERS, Visibility
 from server.errors import BadRequest
 from server.scenarios import Column, Metric, ScenarioSpec
+from server.runs import method_info
 from server.schemas import LeaderboardCell, LeaderboardOut, LeaderboardRow, MetricOut, SubmissionKind
 
 BoardFormat = Literal["json", "csv", "latex"]
@@ -119,13 +120,26 @@ def score(results: Mapping[str, models.SequenceResult], wanted: Sequence[str], k
     return Score(ranking.mean_over_sequences(list(per_sequence.values()), keys), per_sequence, diverged)
 
 
+def on_board(scenario_slug: str) -> tuple[ColumnElement[bool], ...]:
+    """Which runs (joined to their submission and scenario) a board holds: the current finished runs of the
+    scenario whose submission is public or anonymous (a private one enters when published)."""
+    return (
+        models.Scenario.slug == scenario_slug,
+        models.Run.is_current.is_(True),
+        models.Run.status.in_(RANKED),
+        models.Submission.visibility.in_(ON_BOARDS),
+    )
+
+
 def board_version(session: Session, scenario_slug: str) -> tuple:
-    """A cheap fingerprint of everything a board of this scenario depends on (cache key)."""
+    """A cheap fingerprint of everything a board of this scenario depends on (cache key). Publishing only
+    makes runs more public, so the count of runs and of anonymous ones changes with every publish."""
+    anonymous = func.count(case((models.Submission.visibility == Visibility.ANONYMOUS, 1)))
     q = (
-        select(func.count(models.Run.id), func.max(models.Run.finished_at), func.sum(models.Run.id))
+        select(func.count(models.Run.id), func.max(models.Run.finished_at), func.sum(models.Run.id), anonymous)
         .join(models.Submission)
         .join(models.Scenario)
-        .where(models.Scenario.slug == scenario_slug, models.Run.is_current.is_(True), models.Run.status.in_(RANKED))
+        .where(*on_board(scenario_slug))
     )
     return tuple(session.execute(q).one())
 
@@ -153,9 +167,9 @@ def build_board(session: Session, spec: ScenarioSpec, sequence_slug: str | None 
         select(models.Run)
         .join(models.Submission)
         .join(models.Scenario)
-        .where(models.Scenario.slug == spec.slug, models.Run.is_current.is_(True), models.Run.status.in_(RANKED))
+        .where(*on_board(spec.slug))
         .options(
-            selectinload(models.Run.submission),
+            selectinload(models.Run.submission).selectinload(models.Submission.token),
             selectinload(models.Run.results).selectinload(models.SequenceResult.sequence),
         )
         .order_by(models.Run.id)
@@ -169,11 +183,14 @@ def build_board(session: Session, spec: ScenarioSpec, sequence_slug: str | None 
         if found is None:
             continue
         summaries = [results[slug].metrics for slug in wanted]
+        submitter, method = method_info(run.submission)  # as a visitor sees it: anonymous rows name nobody
         row = LeaderboardRow(
             run_id=run.id,
             submission_id=run.submission_id,
             method_name=run.submission.method_name,
             kind=run.submission.kind,
+            submitter=submitter,
+            method=method,
             labels=describe_config(run.submission.config),
             top_mark=None,
             cells={},
@@ -250,6 +267,14 @@ def csv_cell(value: object) -> str:
     return "'" + text if text.startswith(_FORMULA_START) else text
 
 
+# who made a row's method and where to read about it (an anonymous row names no submitter and no authors)
+METHOD_COLUMNS = ("submitter", "authors", "paper_url", "code_url")
+
+
+def method_cells(row: LeaderboardRow) -> list[str]:
+    return [row.submitter or "", row.method.authors, row.method.paper_url or "", row.method.code_url or ""]
+
+
 def to_csv(board: LeaderboardOut) -> str:
     """One line per row: identity, G/F labels, each metric at its display precision, the top-5 mark, and the
     evaluation protocol and hardware the row's numbers came from (the scenario's protocol is the usual one)."""
@@ -257,7 +282,18 @@ def to_csv(board: LeaderboardOut) -> str:
     writer = csv.writer(out, lineterminator="\n")
     keys = [c.key for c in board.columns]
     writer.writerow(
-        ["run_id", "method", "kind", "renderer", "representation", *keys, "top_mark", "protocol", "hardware"]
+        [
+            "run_id",
+            "method",
+            "kind",
+            "renderer",
+            "representation",
+            *keys,
+            "top_mark",
+            "protocol",
+            "hardware",
+            *METHOD_COLUMNS,
+        ]
     )
     for row in board.rows:
         values = [
@@ -275,6 +311,7 @@ def to_csv(board: LeaderboardOut) -> str:
                 row.top_mark or "",
                 csv_cell(row.protocol or ""),
                 csv_cell(row.hardware or ""),
+                *(csv_cell(value) for value in method_cells(row)),
             ]
         )
     return out.getvalue()
@@ -345,8 +382,19 @@ def to_latex(board: LeaderboardOut) -> str:
             name += r"$^\dagger$" if _other_protocol(board, row) else ""
             cells = [_latex_cell(row.cells[c.key], c.precision) for c in board.columns]
             lines.append(f" & {name} & " + " & ".join(cells) + " \\\\")
-    lines += ["\\bottomrule", _latex_caption(board), "\\end{tabular}", ""]
+    lines += ["\\bottomrule", _latex_caption(board), "\\end{tabular}", *_latex_methods(board), ""]
     return "\n".join(lines)
+
+
+def _latex_methods(board: LeaderboardOut) -> list[str]:
+    """After the table, one comment line per row that names its method's submitter, authors and links (they
+    would crowd the paper's columns); every such field is one line, so the comment cannot end early."""
+    lines = []
+    for row in board.rows:
+        named = [f"{key}: {value}" for key, value in zip(METHOD_COLUMNS, method_cells(row)) if value]
+        if named:
+            lines.append(f"% run {row.run_id} ({row.method_name}): " + "; ".join(named))
+    return lines
 
 
 def _other_protocol(board: LeaderboardOut, row: LeaderboardRow) -> bool:

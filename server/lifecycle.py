@@ -137,30 +137,70 @@ def rerun(session: Session, run: models.Run) -> models.Run:
     return new
 
 
+class Visibility(StrEnum):
+    """Who sees a submission's runs: its owner and admins only, everyone, or everyone without the submitter's
+    name (double-blind review). Publishing only ever moves it towards public."""
+
+    PRIVATE = "private"
+    ANONYMOUS = "anonymous"
+    PUBLIC = "public"
+
+
+ON_BOARDS = (Visibility.PUBLIC, Visibility.ANONYMOUS)  # private runs stay off the boards until published
+_OPENNESS = {Visibility.PRIVATE: 0, Visibility.ANONYMOUS: 1, Visibility.PUBLIC: 2}
+
+
 class Action(StrEnum):
-    """What a token may ask of a run it owns (an admin token: of any run); each ask is a run_action row."""
+    """What a user may ask of a run they own (an admin: of any run); each ask is a run_action row."""
 
     CANCEL = "cancel"
     RERUN = "rerun"
+    PUBLISH = "publish"
 
 
-def act(session: Session, run_id: int, actor: models.ApiToken, action: Action) -> models.Run:
-    """Check that `actor` may cancel or rerun the run, do it and record who did it; returns the run acted on
-    (the new run for a rerun). NotFound without the run, Forbidden for another token's run (unless admin)."""
+def owns(run: models.Run, actor: models.ApiToken) -> bool:
+    """Whether the run belongs to the actor's user (the user of the token that submitted it)."""
+    return run.submission.token.user_id == actor.user_id
+
+
+def act(
+    session: Session, run_id: int, actor: models.ApiToken, action: Action, visibility: Visibility | None = None
+) -> models.Run:
+    """Check that `actor` may cancel, rerun or publish (to `visibility`) the run, do it and record who did it;
+    returns the run acted on (the new run for a rerun). NotFound without the run, Forbidden for another user's
+    run (unless admin), Conflict for a publish that would not make the run more public."""
     run = session.get(models.Run, run_id)
     if run is None:
         raise NotFound(f"no run {run_id}")
-    owner = run.submission.token_id == actor.id
+    owner = owns(run, actor)
     if not owner and not actor.is_admin:
-        raise Forbidden(
-            f"run {run_id} was submitted with another token; only its owner or an admin token may {action} it"
-        )
-    result = run
+        raise Forbidden(f"run {run_id} belongs to another user; only its owner or an admin token may {action} it")
+    result, detail = run, None
     if action is Action.CANCEL:
         cancel(session, run_id)
-    else:
+    elif action is Action.RERUN:
         result = rerun(session, run)
-    session.add(models.RunAction(run_id=run_id, token_id=actor.id, action=action, as_admin=not owner, at=utcnow()))
+    else:
+        target = visibility or Visibility.PUBLIC
+        current = Visibility(run.submission.visibility)
+        if _OPENNESS[target] <= _OPENNESS[current]:
+            raise Conflict(
+                f"run {run_id} is {current}; publishing moves it to a more public visibility only "
+                f"(private -> anonymous -> public)"
+            )
+        run.submission.visibility = target
+        detail = f"{current} -> {target}"
+    session.add(
+        models.RunAction(
+            run_id=run_id,
+            user_id=actor.user_id,
+            token_id=actor.id,
+            action=action,
+            detail=detail,
+            as_admin=not owner,
+            at=utcnow(),
+        )
+    )
     return result
 
 

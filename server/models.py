@@ -84,22 +84,49 @@ class Sequence(Base):
     scenario: Mapped[Scenario] = relationship(back_populates="sequences")
 
 
+class User(Base):
+    """Who owns tokens and, through them, submissions. Limits left empty take the settings' defaults
+    (server/settings.py; 0 there or here means no limit)."""
+
+    __tablename__ = "user_account"  # "user" is reserved in PostgreSQL
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(100), unique=True)
+    email: Mapped[str | None] = mapped_column(String(254))
+    is_admin: Mapped[bool] = mapped_column(Boolean, default=False)
+    created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    max_active_runs: Mapped[int | None] = mapped_column(Integer)
+    max_runs_per_day: Mapped[int | None] = mapped_column(Integer)
+    max_writes_per_minute: Mapped[int | None] = mapped_column(Integer)
+    tokens: Mapped[list[ApiToken]] = relationship(back_populates="user", order_by="ApiToken.id")
+
+
 class ApiToken(Base):
-    """A bearer token; only its HMAC-SHA256 is stored, the secret is shown once at creation."""
+    """A user's bearer token; only its HMAC-SHA256 is stored, the secret is shown once at creation.
+
+    `scopes` (server.security.Scope): `submit` writes the user's own runs; `admin` acts for an admin user
+    (users, datasets, any run, any token)."""
 
     __tablename__ = "api_token"
     id: Mapped[int] = mapped_column(primary_key=True)
+    user_id: Mapped[int] = mapped_column(ForeignKey("user_account.id"), index=True)
     name: Mapped[str] = mapped_column(String(100))
     prefix: Mapped[str] = mapped_column(String(16))  # shown in listings so a token can be recognised
     token_hash: Mapped[str] = mapped_column(String(64), unique=True)
-    is_admin: Mapped[bool] = mapped_column(Boolean, default=False)
+    scopes: Mapped[list[str]] = mapped_column(JSON, default=list)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    expires_at: Mapped[datetime | None] = mapped_column(DateTime)
     last_used_at: Mapped[datetime | None] = mapped_column(DateTime)
     revoked_at: Mapped[datetime | None] = mapped_column(DateTime)
+    user: Mapped[User] = relationship(back_populates="tokens", lazy="joined")
+
+    @property
+    def is_admin(self) -> bool:
+        """Admin rights need both: an admin user and a token with the `admin` scope."""
+        return "admin" in self.scopes and self.user.is_admin
 
 
 class Submission(Base):
-    """What a user asked for: immutable after creation."""
+    """What a user asked for: immutable after creation, but for its visibility (published later)."""
 
     __tablename__ = "submission"
     __table_args__ = (UniqueConstraint("token_id", "idempotency_key"),)
@@ -116,8 +143,14 @@ class Submission(Base):
     sequence_slugs: Mapped[list[str]] = mapped_column(JSON)  # the selected sequences, in scenario order
     idempotency_key: Mapped[str | None] = mapped_column(String(200))
     request_sha256: Mapped[str] = mapped_column(String(64))  # a replayed key must carry the same request
+    # who may see it (server.schemas.Visibility) and what the method's authors publish about it
+    visibility: Mapped[str] = mapped_column(String(16), default="public")
+    authors: Mapped[str] = mapped_column(String(500), default="")
+    paper_url: Mapped[str | None] = mapped_column(String(500))
+    code_url: Mapped[str | None] = mapped_column(String(500))
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
     scenario: Mapped[Scenario] = relationship()
+    token: Mapped[ApiToken] = relationship()  # its owner is the token's user
     runs: Mapped[list[Run]] = relationship(back_populates="submission", order_by="Run.number")
     files: Mapped[list[SubmissionFile]] = relationship(back_populates="submission")
 
@@ -170,17 +203,31 @@ class Run(Base):
 
 
 class RunAction(Base):
-    """A cancel or rerun someone asked for: who (the token), when, and whether it was an admin acting on
-    another token's run (the owner check lives in server/routers/api/runs.py)."""
+    """A cancel, rerun or publish someone asked for: who (the user and the token), when, and whether it was an
+    admin acting on another user's run (the owner check lives in server/lifecycle.py)."""
 
     __tablename__ = "run_action"
     id: Mapped[int] = mapped_column(primary_key=True)
     run_id: Mapped[int] = mapped_column(ForeignKey("run.id", ondelete="CASCADE"), index=True)
+    user_id: Mapped[int] = mapped_column(ForeignKey("user_account.id"))
     token_id: Mapped[int] = mapped_column(ForeignKey("api_token.id"))
-    action: Mapped[str] = mapped_column(String(16))  # "cancel" | "rerun"
+    action: Mapped[str] = mapped_column(String(16))  # server.lifecycle.Action
+    detail: Mapped[str | None] = mapped_column(String(100))  # e.g. "private -> public"
     as_admin: Mapped[bool] = mapped_column(Boolean, default=False)
     at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
     run: Mapped[Run] = relationship(back_populates="actions")
+    user: Mapped[User] = relationship()
+
+
+class WriteRequest(Base):
+    """One write a user sent under /api in the last minute: the per-minute limit counts these rows, so it holds
+    across API processes (server/quotas.py deletes rows older than the window)."""
+
+    __tablename__ = "write_request"
+    __table_args__ = (Index("ix_write_request_user_at", "user_id", "at"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    user_id: Mapped[int] = mapped_column(ForeignKey("user_account.id", ondelete="CASCADE"))
+    at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
 
 
 class SequenceResult(Base):

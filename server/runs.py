@@ -11,16 +11,16 @@ import hashlib
 import json
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import ColumnElement, or_, select, true
 from sqlalchemy.orm import Session
 
-from server import datasets, lifecycle, models
+from server import datasets, lifecycle, models, quotas
 from server.configs import check_budget, config_digest, resolve_config
 from server.errors import Conflict, NotFound
-from server.lifecycle import RunStatus, SequenceActivity
+from server.lifecycle import RunStatus, SequenceActivity, Visibility
 from server.redact import relative
 from server.scenarios import Manifest, ScenarioSpec
-from server.schemas import RunActionOut, RunCreate, RunOut, SequenceProgressOut, SubmissionKind
+from server.schemas import MethodInfo, RunActionOut, RunCreate, RunOut, SequenceProgressOut, SubmissionKind
 from server.settings import Settings
 
 
@@ -99,15 +99,23 @@ def replayed_run(
 
 def _new_submission(
     session: Session,
+    settings: Settings,
     spec: ScenarioSpec,
     token: models.ApiToken,
     key: str | None,
     payload: dict[str, Any],
+    visibility: Visibility | None,
     **fields: Any,
 ) -> models.Submission:
+    quotas.check_new_run(session, settings, token.user_id)
     scenario = session.scalar(select(models.Scenario).where(models.Scenario.slug == spec.slug))
     submission = models.Submission(
-        scenario=scenario, token_id=token.id, idempotency_key=key, request_sha256=_request_digest(payload), **fields
+        scenario=scenario,
+        token_id=token.id,
+        idempotency_key=key,
+        request_sha256=_request_digest(payload),
+        visibility=visibility or settings.default_visibility,
+        **fields,
     )
     submission.runs.append(lifecycle.new_run(1))
     session.add(submission)
@@ -128,13 +136,18 @@ def create_engine_run(
     config = resolve_checked(settings, spec, sequences, body)
     submission = _new_submission(
         session,
+        settings,
         spec,
         token,
         key,
         payload,
+        body.visibility,
         kind=SubmissionKind.ENGINE,
         method_name=body.method_name,
         description=body.description,
+        authors=body.authors,
+        paper_url=body.paper_url,
+        code_url=body.code_url,
         preset=body.preset,
         overrides=body.overrides,
         config=config,
@@ -146,26 +159,63 @@ def create_engine_run(
 
 def create_external_run(
     session: Session,
+    settings: Settings,
     spec: ScenarioSpec,
     token: models.ApiToken,
-    method_name: str,
-    description: str,
+    fields: dict[str, str],
     sequences: list[str],
     key: str | None,
     payload: dict[str, Any],
 ) -> models.Submission:
-    """Store an external submission (its files are attached by the caller) with its first run."""
+    """Store an external submission from its checked form fields (its files are attached by the caller) with its
+    first run."""
+    visibility = fields.get("visibility", "").strip()
     return _new_submission(
         session,
+        settings,
         spec,
         token,
         key,
         payload,
+        Visibility(visibility) if visibility else None,
         kind=SubmissionKind.EXTERNAL,
-        method_name=method_name,
-        description=description,
+        method_name=fields["method_name"].strip(),
+        description=fields.get("description", ""),
+        authors=fields.get("authors", "").strip(),
+        paper_url=fields.get("paper_url", "").strip() or None,
+        code_url=fields.get("code_url", "").strip() or None,
         sequence_slugs=sequences,
     )
+
+
+def visible_to(viewer: models.ApiToken | None) -> ColumnElement[bool]:
+    """The WHERE clause of the runs (joined to their submission) a viewer may see: every run but private ones,
+    plus their own user's private runs; an admin sees all. Lists, pages and reads use this one rule."""
+    if viewer is not None and viewer.is_admin:
+        return true()
+    shown = models.Submission.visibility != Visibility.PRIVATE
+    if viewer is None:
+        return shown
+    own = select(models.ApiToken.id).where(models.ApiToken.user_id == viewer.user_id)
+    return or_(shown, models.Submission.token_id.in_(own))
+
+
+def sees_all_of(submission: models.Submission, viewer: models.ApiToken | None) -> bool:
+    """Whether the viewer is the submission's owner or an admin (who see it whatever its visibility)."""
+    return viewer is not None and (viewer.is_admin or submission.token.user_id == viewer.user_id)
+
+
+def can_see(run: models.Run, viewer: models.ApiToken | None) -> bool:
+    """`visible_to` for one loaded run."""
+    return run.submission.visibility != Visibility.PRIVATE or sees_all_of(run.submission, viewer)
+
+
+def visible_run(session: Session, run_id: int, viewer: models.ApiToken | None) -> models.Run:
+    """The run, or NotFound, as for a run that does not exist, when it is private to someone else."""
+    run = get_run(session, run_id)
+    if not can_see(run, viewer):
+        raise NotFound(f"no run {run_id}")
+    return run
 
 
 def get_run(session: Session, run_id: int) -> models.Run:
@@ -175,11 +225,26 @@ def get_run(session: Session, run_id: int) -> models.Run:
     return run
 
 
-def run_out(run: models.Run, names: list[tuple[str, str]] | None = None) -> RunOut:
-    """The API view of a run with the status and progress of each of its sequences; `names`
-    (server.redact.path_names) make the server's paths in its errors relative."""
+def method_info(submission: models.Submission, viewer: models.ApiToken | None = None) -> tuple[str | None, MethodInfo]:
+    """The submitter's name and the method's authors and links as `viewer` may see them: an anonymous run names
+    neither its submitter nor its authors but to its owner and admins (its links are the submitter's choice)."""
+    hidden = submission.visibility == Visibility.ANONYMOUS and not sees_all_of(submission, viewer)
+    info = MethodInfo(
+        authors="" if hidden else submission.authors,
+        paper_url=submission.paper_url,
+        code_url=submission.code_url,
+    )
+    return (None if hidden else submission.token.user.name), info
+
+
+def run_out(
+    run: models.Run, names: list[tuple[str, str]] | None = None, viewer: models.ApiToken | None = None
+) -> RunOut:
+    """The API view of a run, as `viewer` may see it, with the status and progress of each of its sequences;
+    `names` (server.redact.path_names) make the server's paths in its errors relative."""
     names = names or []
     submission = run.submission
+    submitter, method = method_info(submission, viewer)
     results = {r.sequence.slug: r for r in run.results}
     progress = {p.sequence.slug: p for p in run.progress}
     sequences = []
@@ -217,10 +282,18 @@ def run_out(run: models.Run, names: list[tuple[str, str]] | None = None) -> RunO
         description=submission.description,
         preset=submission.preset,
         overrides=submission.overrides,
+        visibility=submission.visibility,
+        submitter=submitter,
+        method=method,
         queued_at=run.queued_at,
         started_at=run.started_at,
         finished_at=run.finished_at,
         sequences=sequences,
-        actions=[RunActionOut(action=a.action, at=a.at, by_admin=a.as_admin) for a in run.actions],
+        actions=[
+            RunActionOut(
+                action=a.action, at=a.at, by_admin=a.as_admin, by=a.user.name if a.as_admin else None, detail=a.detail
+            )
+            for a in run.actions
+        ],
         url=f"/api/v1/runs/{run.id}",
     )

@@ -10,7 +10,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from engine.results import SequenceStatus, SequenceSummary, Stage
-from server.lifecycle import RunStatus, SequenceActivity
+from server.lifecycle import RunStatus, SequenceActivity, Visibility
 from server.scenarios import SLUG
 
 
@@ -48,6 +48,27 @@ def check_description(value: str) -> str:
     """Free text, several lines allowed; still no NUL or bidirectional overrides."""
     if _UNPRINTABLE.search(value.replace("\n", "").replace("\r", "").replace("\t", "")):
         raise ValueError("a description may hold no control or bidirectional-override characters")
+    return value
+
+
+AUTHORS_MAX = 500
+URL_MAX = 500
+_URL = re.compile(r"^https?://[^\s/?#@]+(?:[/?#]\S*)?$", re.IGNORECASE)
+
+
+def check_authors(value: str) -> str:
+    """A method's authors as boards show them: one printable line (may be empty)."""
+    value = value.strip()
+    if _UNPRINTABLE.search(value):
+        raise ValueError("authors may hold no control or bidirectional-override characters")
+    return value
+
+
+def check_url(value: str) -> str:
+    """A link the pages show: an absolute http or https URL with a host, no spaces or control characters."""
+    value = value.strip()
+    if not _URL.match(value) or _UNPRINTABLE.search(value):
+        raise ValueError("an absolute http:// or https:// URL with a host, e.g. https://arxiv.org/abs/2403.19473")
     return value
 
 
@@ -91,6 +112,12 @@ class RunCreate(_Request):
     overrides: list[Annotated[str, Field(max_length=OVERRIDE_MAX)]] = Field(
         [], max_length=100, examples=[["mapping.iters=5"]]
     )
+    visibility: Visibility | None = Field(
+        None, description="private (owner and admins), public, anonymous (no submitter's name); default: the server's"
+    )
+    authors: str = Field("", max_length=AUTHORS_MAX, examples=["A. Author, B. Author"])
+    paper_url: str | None = Field(None, max_length=URL_MAX, examples=["https://arxiv.org/abs/2403.19473"])
+    code_url: str | None = Field(None, max_length=URL_MAX, examples=["https://github.com/owner/repo"])
 
     # before other validation: pydantic and YAML recurse over what they read, so depth is checked first
     @field_validator("config", mode="before")
@@ -116,6 +143,16 @@ class RunCreate(_Request):
     @classmethod
     def _description(cls, value: str) -> str:
         return check_description(value)
+
+    @field_validator("authors")
+    @classmethod
+    def _authors(cls, value: str) -> str:
+        return check_authors(value)
+
+    @field_validator("paper_url", "code_url")
+    @classmethod
+    def _url(cls, value: str | None) -> str | None:
+        return None if value is None or not value.strip() else check_url(value)
 
     @model_validator(mode="after")
     def _one_config_source(self) -> RunCreate:
@@ -177,7 +214,17 @@ class SequenceProgressOut(BaseModel):
 class RunActionOut(BaseModel):
     action: str  # server.lifecycle.Action
     at: datetime
-    by_admin: bool  # an admin token acted on another token's run
+    by_admin: bool  # an admin acted on another user's run
+    by: str | None = Field(None, description="the admin's user name; null when the run's owner acted")
+    detail: str | None = Field(None, description="what changed, e.g. `private -> public` for a publish")
+
+
+class MethodInfo(BaseModel):
+    """Who made a method and where to read about it, as the submitter gave it (hidden for anonymous runs)."""
+
+    authors: str = ""
+    paper_url: str | None = None
+    code_url: str | None = None
 
 
 class RunOut(BaseModel):
@@ -195,11 +242,14 @@ class RunOut(BaseModel):
     description: str
     preset: str | None
     overrides: list[str]
+    visibility: Visibility = Visibility.PUBLIC
+    submitter: str | None = Field(None, description="the owner's user name; null for others on anonymous runs")
+    method: MethodInfo = MethodInfo()
     queued_at: datetime
     started_at: datetime | None
     finished_at: datetime | None
     sequences: list[SequenceProgressOut]
-    actions: list[RunActionOut] = Field([], description="cancels and reruns asked of this run, oldest first")
+    actions: list[RunActionOut] = Field([], description="cancels, reruns and publishes of this run, oldest first")
     url: str
 
 
@@ -242,6 +292,8 @@ class LeaderboardRow(BaseModel):
     submission_id: int
     method_name: str
     kind: SubmissionKind
+    submitter: str | None = Field(None, description="the owner's user name; null for anonymous runs")
+    method: MethodInfo = MethodInfo()
     labels: dict[str, str]  # what the config says the method is: renderer, representation, structure
     top_mark: int | None
     cells: dict[str, LeaderboardCell]
@@ -266,9 +318,50 @@ class LeaderboardOut(BaseModel):
     mixed_hardware: bool = Field(False, description="the rows' timings come from more than one machine")
 
 
-class TokenOut(BaseModel):
+class PublishIn(_Request):
+    visibility: Literal[Visibility.PUBLIC, Visibility.ANONYMOUS] = Visibility.PUBLIC
+
+
+class UserLimits(_Request):
+    """A user's own limits; null takes the server's setting, 0 means none (docs/rest.md)."""
+
+    max_active_runs: int | None = Field(None, ge=0, le=1_000_000)
+    max_runs_per_day: int | None = Field(None, ge=0, le=1_000_000)
+    max_writes_per_minute: int | None = Field(None, ge=0, le=1_000_000)
+
+
+class UserCreate(UserLimits):
+    name: str = Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9][A-Za-z0-9._@-]*$", examples=["alice"])
+    email: str | None = Field(None, max_length=254, pattern=r"^[^@\s]+@[^@\s]+$")
+    is_admin: bool = False
+
+
+class UserOut(BaseModel):
     id: int
     name: str
-    prefix: str
+    email: str | None
     is_admin: bool
-    token: str | None = None  # only in the response that creates it
+    created_at: datetime
+    max_active_runs: int | None
+    max_runs_per_day: int | None
+    max_writes_per_minute: int | None
+
+
+class TokenCreate(_Request):
+    user: str | None = Field(None, max_length=100, description="an admin names the user; default: the caller's")
+    name: str | None = Field(None, min_length=1, max_length=100, description="what the token is for")
+    scopes: list[Literal["submit", "admin"]] = Field(["submit"], min_length=1, max_length=2)
+    expires_in_days: float | None = Field(None, gt=0, le=3650)
+
+
+class TokenOut(BaseModel):
+    id: int
+    user: str
+    name: str
+    prefix: str
+    scopes: list[str]
+    created_at: datetime
+    expires_at: datetime | None
+    last_used_at: datetime | None
+    revoked_at: datetime | None
+    token: str | None = Field(None, description="the secret: only in the response that creates it")

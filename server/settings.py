@@ -38,6 +38,13 @@ class Settings(BaseSettings):
     sweep_interval_s: float = Field(15.0, gt=0, description="how often the API process runs the sweeper")
     requeue_after_s: float = Field(300.0, gt=0, description="re-send a queued run's message after this long")
     eval_samples: int = Field(200_000, ge=1000, description="surface samples per mesh for Acc/Comp (protocol: 200k)")
+    # per-user limits (docs/rest.md, "Quotas and rate limits"); a user's own value overrides each; 0 = no limit
+    max_active_runs: int = Field(10, ge=0, description="queued + running runs one user may have at once")
+    max_runs_per_day: int = Field(100, ge=0, description="runs (submissions and reruns) one user may start in 24 h")
+    max_writes_per_minute: int = Field(60, ge=0, description="write requests under /api one user may send a minute")
+    default_visibility: Literal["public", "private", "anonymous"] = Field(
+        "public", description="a submission's visibility when it names none"
+    )
     public_url: str = Field("http://127.0.0.1:8000", description="base URL printed in messages and the demo")
 
     # hardware-aware queues (docs/deploy.md): a worker of kind K takes runs from the queue evaluation.K; without a

@@ -25,6 +25,7 @@ TITLES = {
     405: "Method not allowed",
     413: "Too large",
     422: "Invalid request",
+    429: "Limit reached",
 }
 
 
@@ -59,8 +60,10 @@ def _field_errors(exc: RequestValidationError) -> list[dict]:
 async def _service_error(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, ServiceError)
     if wants_json(request):
-        return JSONResponse({"detail": exc.message}, status_code=exc.status_code)
-    return render_error(request, exc.status_code, exc.title, exc.message)
+        return JSONResponse({"detail": exc.message}, status_code=exc.status_code, headers=exc.headers)
+    page = render_error(request, exc.status_code, exc.title, exc.message)
+    page.headers.update(exc.headers)
+    return page
 
 
 async def _http_error(request: Request, exc: Exception) -> Response:

@@ -162,7 +162,7 @@ def test_writes_check_the_token_before_reading_the_body(live: Live):
         "POST",
         "/api/v1/external-runs",
         401,
-        "unknown or revoked token",
+        "unknown token",
         files={"mesh:plane-a": ("m.ply", io.BytesIO(b"x" * (1 << 20)))},
         headers={"Authorization": "Bearer nsb_x"},
     )
@@ -497,7 +497,7 @@ def test_a_log_is_for_its_owner_and_admins_with_paths_relative_to_the_data_direc
     run_id, data_dir = _failed_with_log(live)
     url = f"/api/v1/runs/{run_id}/artifacts/plane-a/log"
     refused(live, "GET", url, 401, "Authorization: Bearer")
-    refused(live, "GET", url, 403, "the token that submitted it", headers=live.other)
+    refused(live, "GET", url, 403, "the user who submitted it", headers=live.other)
     for headers in (live.auth, live.admin):
         resp = live.http.get(url, headers=headers)
         assert resp.status_code == 200 and "FileNotFoundError: artifacts/runs/" in resp.text
@@ -548,7 +548,7 @@ def test_dataset_roots_are_for_admin_tokens_only(live: Live, tiny_root: Path):
     assert [d["name"] for d in public] == ["tiny"] and public[0]["root"] is None
     assert str(tiny_root) not in live.http.get("/api/v1/datasets", headers=live.auth).text
     assert live.http.get("/api/v1/datasets", headers=live.admin).json()[0]["root"] == str(tiny_root)
-    refused(live, "GET", "/api/v1/datasets", 401, "unknown or revoked token", headers={"Authorization": "Bearer nsb_x"})
+    refused(live, "GET", "/api/v1/datasets", 401, "unknown token", headers={"Authorization": "Bearer nsb_x"})
 
 
 def test_the_embedded_database_and_broker_are_private(live: Live):

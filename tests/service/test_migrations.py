@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
@@ -22,6 +24,8 @@ TABLES = {
     "sequence_result",
     "submission",
     "submission_file",
+    "user_account",
+    "write_request",
 }
 
 
@@ -103,5 +107,76 @@ def test_0002_renames_the_progress_count_and_completes_failed_summaries(tmp_path
         downgrade_database(url, "0001")
         with engine.connect() as conn:
             assert conn.execute(text("SELECT frame FROM progress")).scalar_one() == 60
+    finally:
+        engine.dispose()
+
+
+@pytest.mark.parametrize("backend", ["sqlite", pytest.param("postgresql", marks=pytest.mark.services)])
+def test_0004_gives_every_token_a_user_so_every_run_keeps_its_owner(backend, tmp_path, request):
+    """Tokens stored under 0003 (two with one name, one admin) each get a user; admin scope for the admin token;
+    a recorded act gets its token's user; downgrading gives the admin flag back."""
+    from sqlalchemy import text
+
+    url = f"sqlite:///{tmp_path / 'm.sqlite'}" if backend == "sqlite" else request.getfixturevalue("pg_url")
+    engine = make_engine(url)
+    try:
+        upgrade_database(url, "0003")
+        with engine.begin() as conn:
+            conn.execute(text("INSERT INTO scenario (id, slug, title) VALUES (1, 'tiny', 'Tiny')"))
+            for token_id, name, admin in ((1, "alice", False), (2, "alice", False), (3, "ops", True)):
+                conn.execute(
+                    text(
+                        "INSERT INTO api_token (id, name, prefix, token_hash, is_admin, created_at) "
+                        "VALUES (:id, :name, 'nsb_', :hash, :admin, '2026-01-01')"
+                    ),
+                    {"id": token_id, "name": name, "hash": f"h{token_id}", "admin": admin},
+                )
+            conn.execute(
+                text(
+                    "INSERT INTO submission (id, scenario_id, token_id, kind, method_name, description, "
+                    "overrides, sequence_slugs, request_sha256, created_at) VALUES (1, 1, 2, 'engine', 'm', "
+                    "'', '[]', '[\"plane-a\"]', 'x', '2026-01-01')"
+                )
+            )
+            conn.execute(
+                text(
+                    "INSERT INTO run (id, submission_id, number, is_current, status, cancel_requested, "
+                    "claim_count, queued_at) VALUES (1, 1, 1, true, 'cancelled', false, 0, '2026-01-01')"
+                )
+            )
+            conn.execute(
+                text(
+                    "INSERT INTO run_action (id, run_id, token_id, action, as_admin, at) "
+                    "VALUES (1, 1, 3, 'cancel', true, '2026-01-01')"
+                )
+            )
+        upgrade_database(url)
+        with engine.connect() as conn:
+            users = conn.execute(text("SELECT id, name, is_admin FROM user_account ORDER BY id")).all()
+            assert [(name, bool(admin)) for _, name, admin in users] == [
+                ("alice", False),
+                ("alice-2", False),
+                ("ops", True),
+            ]
+            ids = {name: uid for uid, name, _ in users}
+            owner = conn.execute(
+                text(
+                    "SELECT u.name FROM submission s JOIN api_token t ON t.id = s.token_id "
+                    "JOIN user_account u ON u.id = t.user_id WHERE s.id = 1"
+                )
+            ).scalar_one()
+            assert owner == "alice-2"
+            scopes = dict(conn.execute(text("SELECT id, scopes FROM api_token")).all())
+            assert {k: v if isinstance(v, list) else json.loads(v) for k, v in scopes.items()} == {
+                1: ["submit"],
+                2: ["submit"],
+                3: ["submit", "admin"],
+            }
+            assert conn.execute(text("SELECT user_id FROM run_action")).scalar_one() == ids["ops"]
+            assert conn.execute(text("SELECT visibility FROM submission")).scalar_one() == "public"
+        downgrade_database(url, "0003")
+        with engine.connect() as conn:
+            flags = dict(conn.execute(text("SELECT id, is_admin FROM api_token")).all())
+            assert {k: bool(v) for k, v in flags.items()} == {1: False, 2: False, 3: True}
     finally:
         engine.dispose()

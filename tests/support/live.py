@@ -1,5 +1,6 @@
 """The app served by uvicorn on a random loopback port, for tests that must go through real HTTP handling
-(chunked bodies, declared lengths, the middleware): an Api (tokens, row counts) plus a second user's token."""
+(chunked bodies, declared lengths, the middleware): an Api (tokens, row counts) plus a second user's token
+(user "other")."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from pathlib import Path
 import httpx
 
 from server.db import session_scope
-from server.security import create_token
+from server.security import create_token, create_user
 from server.settings import Settings
 from tests.support.service import Api
 
@@ -25,7 +26,7 @@ class Live:
         self.api, self.base = api, base_url
         self.http = httpx.Client(base_url=base_url, timeout=30)
         with session_scope(api.services.factory) as s:
-            self.other_token = create_token(s, api.services.secret_key, "other")[1]
+            self.other_token = create_token(s, api.services.secret_key, create_user(s, "other"))[1]
         self.auth, self.admin = api.auth, api.admin
         self.other = {"Authorization": f"Bearer {self.other_token}"}
 

@@ -85,6 +85,10 @@ def make_settings(data_dir: Path, **overrides) -> Settings:
         data_dir=data_dir,
         token_secret="test-secret",
         scenarios_file=tiny_manifest(data_dir / "extra.json"),
+        # no per-user limits unless a test sets them (tests/service/test_users.py)
+        max_active_runs=0,
+        max_runs_per_day=0,
+        max_writes_per_minute=0,
         heartbeat_s=0.5,
         lease_s=3.0,
         sweep_interval_s=0.5,
@@ -94,21 +98,23 @@ def make_settings(data_dir: Path, **overrides) -> Settings:
 
 
 class Api:
-    """A TestClient on the app plus tokens and direct database access for row-count checks."""
+    """A TestClient on the app plus tokens (users "tester" and, admin, "admin") and direct database access for
+    row-count checks."""
 
     def __init__(self, settings: Settings) -> None:
         from fastapi.testclient import TestClient
 
         from server.app import create_app
         from server.db import session_scope
-        from server.security import create_token
+        from server.security import create_token, create_user
 
         self.app = create_app(settings)
         self.services = self.app.state.services
         self.client = TestClient(self.app)
         with session_scope(self.services.factory) as s:
-            self.token = create_token(s, self.services.secret_key, "tester")[1]
-            self.admin_token = create_token(s, self.services.secret_key, "admin", is_admin=True)[1]
+            self.token = create_token(s, self.services.secret_key, create_user(s, "tester"))[1]
+            admin = create_user(s, "admin", is_admin=True)
+            self.admin_token = create_token(s, self.services.secret_key, admin, scopes=["submit", "admin"])[1]
         self.auth = {"Authorization": f"Bearer {self.token}"}
         self.admin = {"Authorization": f"Bearer {self.admin_token}"}
 

@@ -76,12 +76,12 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
 
     from server import models
     from server.db import session_scope, utcnow
-    from server.security import create_token
+    from server.security import create_token, create_user
 
     now = utcnow()
     ids: dict[str, int] = {}
     with session_scope(services.factory) as s:
-        token, _ = create_token(s, services.secret_key, "web-tests")
+        token, _ = create_token(s, services.secret_key, create_user(s, "web-tests"))
         s.add(models.Dataset(name="replica", root=str(dataset_root), sequences_found=["room0"]))
         scenarios = {sc.slug: sc for sc in s.scalars(select(models.Scenario))}
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from server.routers.api import artifacts, datasets, external, leaderboards, runs, scenarios
+from server.routers.api import artifacts, datasets, external, leaderboards, runs, scenarios, users
 
 router = APIRouter(prefix="/api/v1")
-for module in (scenarios, datasets, runs, external, artifacts, leaderboards):
+for module in (scenarios, datasets, runs, external, artifacts, leaderboards, users):
     router.include_router(module.router)

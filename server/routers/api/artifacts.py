@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Annotated
-
-from fastapi import APIRouter, Header
+from fastapi import APIRouter
 from fastapi.responses import FileResponse, Response
 from sqlalchemy import select
 
-from server import models
-from server.deps import RunId, ServicesDep, SessionDep, require_token
-from server.errors import Forbidden, NotFound
+from server import models, runs
+from server.deps import RunId, ServicesDep, SessionDep, ViewerDep
+from server.errors import Forbidden, NotFound, Unauthorized
 from server.redact import path_names, relative
 from server.storage import ARTIFACT_KINDS, SLUG_RE
 
@@ -30,11 +28,13 @@ def download_artifact(
     kind: str,
     svc: ServicesDep,
     session: SessionDep,
-    authorization: Annotated[str | None, Header()] = None,
+    viewer: ViewerDep,
 ) -> Response:
     """A stored file; kinds: mesh, trajectory_tum, trajectory_plot, metrics, log, ... (server/storage.py).
 
-    The log needs the run's own token or an admin token and comes with the server's paths made relative."""
+    The log needs a token of the run's owner or an admin token and comes with the server's paths made relative;
+    a private run's files are for them alone (404 for others)."""
+    run = runs.visible_run(session, run_id, viewer)
     if not SLUG_RE.match(sequence) or kind not in ARTIFACT_KINDS:
         raise NotFound(f"no artifact {sequence!r}/{kind!r}; kinds: {', '.join(ARTIFACT_KINDS)}")
     art = session.scalar(
@@ -52,9 +52,12 @@ def download_artifact(
         raise NotFound(f"the {kind} file of run {run_id} / {sequence} is missing from the artifact store")
     filename = f"run{run_id}-{sequence}-{ARTIFACT_KINDS[kind].filename}"
     if kind in PRIVATE_KINDS:
-        token = require_token(svc, authorization)
-        if token.id != art.run.submission.token_id and not token.is_admin:
-            raise Forbidden(f"the log of run {run_id} is for the token that submitted it and admin tokens")
+        if viewer is None:
+            raise Unauthorized(
+                f"the log of run {run_id} needs `Authorization: Bearer <token>` of its owner or an admin"
+            )
+        if not runs.sees_all_of(run.submission, viewer):
+            raise Forbidden(f"the log of run {run_id} is for the user who submitted it and admin tokens")
         text = relative(path.read_text(errors="replace"), path_names(svc.settings, session))
         return Response(
             text,

@@ -15,11 +15,22 @@ from fastapi.responses import JSONResponse
 from server import datasets, models, runs
 from server.configs import ConfigInvalid
 from server.db import session_scope
-from server.deps import IdempotencyKey, ServicesDep, TokenDep
+from server.deps import IdempotencyKey, ServicesDep, SubmitDep
 from server.errors import PayloadTooLarge
 from server.routers.api.runs import run_response
 from server.scenarios import SLUG
-from server.schemas import DESCRIPTION_MAX, METHOD_NAME_MAX, RunOut, check_description, check_method_name
+from server.lifecycle import Visibility
+from server.schemas import (
+    AUTHORS_MAX,
+    DESCRIPTION_MAX,
+    METHOD_NAME_MAX,
+    URL_MAX,
+    RunOut,
+    check_authors,
+    check_description,
+    check_method_name,
+    check_url,
+)
 from server.services import Services
 from server.storage import StoredFile, TooLarge, file_digest
 from server.uploads import UploadInvalid, check_mesh, check_trajectory, sniff_mesh
@@ -33,6 +44,18 @@ TEXT_LIMITS = {
     "description": DESCRIPTION_MAX,
     "scenario": 64,
     "sequences": 65 * 256,
+    "visibility": 16,
+    "authors": AUTHORS_MAX,
+    "paper_url": URL_MAX,
+    "code_url": URL_MAX,
+}
+# the form's checked text fields and their checks (server/schemas.py, as for JSON submissions)
+TEXT_CHECKS = {
+    "method_name": check_method_name,
+    "description": check_description,
+    "authors": check_authors,
+    "paper_url": check_url,
+    "code_url": check_url,
 }
 TEXT_PART_MAX = 64 * 1024  # bytes of one text part as the multipart parser reads it (the limits above are less)
 
@@ -57,6 +80,10 @@ def _problem(name: str, msg: str, kind: str) -> dict:
                             "description": {"type": "string"},
                             "scenario": {"type": "string"},
                             "sequences": {"type": "string", "description": "comma-separated subset; default all"},
+                            "visibility": {"type": "string", "enum": [v.value for v in Visibility]},
+                            "authors": {"type": "string"},
+                            "paper_url": {"type": "string", "format": "uri"},
+                            "code_url": {"type": "string", "format": "uri"},
                             "mesh:<sequence>": {"type": "string", "format": "binary"},
                             "trajectory:<sequence>": {
                                 "type": "string",
@@ -71,7 +98,7 @@ def _problem(name: str, msg: str, kind: str) -> dict:
     },
 )
 async def submit_external(
-    request: Request, svc: ServicesDep, token: TokenDep, idempotency_key: IdempotencyKey = None
+    request: Request, svc: ServicesDep, token: SubmitDep, idempotency_key: IdempotencyKey = None
 ) -> JSONResponse:
     """Results of another SLAM system: a mesh (PLY or OBJ; optional where the scenario has no ground-truth mesh)
     and a trajectory (TUM or traj.txt) per sequence, checked at upload and scored like engine runs."""
@@ -114,16 +141,9 @@ async def submit_external(
             replay = runs.replayed_run(s, token, idempotency_key, payload)
             if replay is not None:
                 svc.store.remove(batch)
-                return run_response(svc, replay.id, 200)
+                return run_response(svc, replay.id, 200, token)
             submission = runs.create_external_run(
-                s,
-                spec,
-                token,
-                fields["method_name"].strip(),
-                fields.get("description", ""),
-                sequences,
-                idempotency_key,
-                payload,
+                s, svc.settings, spec, token, fields, sequences, idempotency_key, payload
             )
             seq_ids = {q.slug: q.id for q in submission.scenario.sequences}
             for (kind, slug), f in stored.items():
@@ -143,7 +163,7 @@ async def submit_external(
         svc.store.remove(batch)
         raise
     svc.try_enqueue(run_id)
-    return run_response(svc, run_id, 202)
+    return run_response(svc, run_id, 202, token)
 
 
 def _text_problems(fields: dict[str, str]) -> list[dict]:
@@ -161,12 +181,15 @@ def _text_problems(fields: dict[str, str]) -> list[dict]:
             )
         elif len(value) > limit:
             problems.append(_problem(name, f"at most {limit} characters (got {len(value)})", "string_too_long"))
-    for name, check in (("method_name", check_method_name), ("description", check_description)):
+    for name, check in TEXT_CHECKS.items():
         if name in fields and fields[name].strip() and len(fields[name]) <= TEXT_LIMITS[name]:
             try:
                 check(fields[name])
             except ValueError as exc:
                 problems.append(_problem(name, str(exc), "value_error"))
+    visibility = fields.get("visibility", "").strip()
+    if visibility and visibility not in set(Visibility):
+        problems.append(_problem("visibility", f"one of {', '.join(Visibility)}", "value_error"))
     if fields.get("scenario", "").strip() and not re.match(SLUG, fields["scenario"]):
         problems.append(_problem("scenario", "a scenario slug (lower-case letters, digits, '-', '_')", "value_error"))
     return problems

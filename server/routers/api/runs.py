@@ -1,4 +1,6 @@
-"""Runs: list, read, results; validate and submit engine configs; cancel; rerun."""
+"""Runs: list, read, results; validate and submit engine configs; cancel; rerun; publish.
+
+Reads hide other users' private runs (a 404, as for a run that does not exist: server.runs.visible_to)."""
 
 from __future__ import annotations
 
@@ -7,13 +9,13 @@ from fastapi.responses import JSONResponse
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 
-from server import lifecycle, models, runs
+from server import lifecycle, models, quotas, runs
 from server.configs import config_digest
 from server.db import session_scope
-from server.deps import IdempotencyKey, Limit, Offset, RunId, ServicesDep, SessionDep, TokenDep
+from server.deps import IdempotencyKey, Limit, Offset, RunId, ServicesDep, SessionDep, SubmitDep, ViewerDep
 from server.lifecycle import RunStatus
 from server.redact import path_names, relative
-from server.schemas import ArtifactOut, RunCreate, RunList, RunOut, SequenceResultOut, ValidateOut
+from server.schemas import ArtifactOut, PublishIn, RunCreate, RunList, RunOut, SequenceResultOut, ValidateOut
 from server.services import Services
 
 router = APIRouter(tags=["runs"])
@@ -23,13 +25,14 @@ router = APIRouter(tags=["runs"])
 def list_runs(
     session: SessionDep,
     svc: ServicesDep,
+    viewer: ViewerDep,
     scenario: str | None = None,
     status: RunStatus | None = None,
     limit: Limit = 50,
     offset: Offset = 0,
 ) -> RunList:
-    """Runs, newest first; filter by scenario slug and status."""
-    q = select(models.Run).join(models.Submission).join(models.Scenario)
+    """Runs, newest first; filter by scenario slug and status. Private runs only for their owner and admins."""
+    q = select(models.Run).join(models.Submission).join(models.Scenario).where(runs.visible_to(viewer))
     if scenario is not None:
         q = q.where(models.Scenario.slug == scenario)
     if status is not None:
@@ -37,12 +40,12 @@ def list_runs(
     total = session.scalar(select(func.count()).select_from(q.subquery())) or 0
     page = session.scalars(q.order_by(models.Run.id.desc()).limit(limit).offset(offset)).all()
     names = path_names(svc.settings, session)
-    return RunList(total=total, items=[runs.run_out(r, names) for r in page])
+    return RunList(total=total, items=[runs.run_out(r, names, viewer) for r in page])
 
 
 @router.get("/runs/{run_id}")
-def get_run(run_id: RunId, svc: ServicesDep, session: SessionDep) -> RunOut:
-    return runs.run_out(runs.get_run(session, run_id), path_names(svc.settings, session))
+def get_run(run_id: RunId, svc: ServicesDep, session: SessionDep, viewer: ViewerDep) -> RunOut:
+    return runs.run_out(runs.visible_run(session, run_id, viewer), path_names(svc.settings, session), viewer)
 
 
 def artifact_out(run_id: int, a: models.Artifact) -> ArtifactOut:
@@ -56,9 +59,9 @@ def artifact_out(run_id: int, a: models.Artifact) -> ArtifactOut:
 
 
 @router.get("/runs/{run_id}/results")
-def get_results(run_id: RunId, svc: ServicesDep, session: SessionDep) -> list[SequenceResultOut]:
+def get_results(run_id: RunId, svc: ServicesDep, session: SessionDep, viewer: ViewerDep) -> list[SequenceResultOut]:
     """Per-sequence results of a run (with error messages of failed or diverged sequences) and artifact links."""
-    run = runs.get_run(session, run_id)
+    run = runs.visible_run(session, run_id, viewer)
     names = path_names(svc.settings, session)  # errors name files where they lie: made relative
     order = {slug: i for i, slug in enumerate(run.submission.sequence_slugs)}
     out = []
@@ -89,9 +92,10 @@ def validate_run(body: RunCreate, svc: ServicesDep, session: SessionDep) -> Vali
     "/runs", status_code=202, response_model=RunOut, responses={200: {"description": "replay of an Idempotency-Key"}}
 )
 def submit_run(
-    body: RunCreate, svc: ServicesDep, token: TokenDep, idempotency_key: IdempotencyKey = None
+    body: RunCreate, svc: ServicesDep, token: SubmitDep, idempotency_key: IdempotencyKey = None
 ) -> JSONResponse:
-    """Submit an engine config (preset or complete config, plus overrides) on a scenario or some of its sequences."""
+    """Submit an engine config (preset or complete config, plus overrides) on a scenario or some of its sequences;
+    429 past the user's run quotas (server/quotas.py)."""
     try:
         with session_scope(svc.factory) as s:
             run, created = runs.create_engine_run(s, svc.settings, svc.manifest, token, body, idempotency_key)
@@ -102,30 +106,44 @@ def submit_run(
             run_id = run.id
     if created:
         svc.try_enqueue(run_id)
-    return run_response(svc, run_id, 202 if created else 200)
+    return run_response(svc, run_id, 202 if created else 200, token)
 
 
-def run_response(svc: Services, run_id: int, status: int) -> JSONResponse:
-    """A run's view with the given status code and its URL as Location."""
+def run_response(svc: Services, run_id: int, status: int, viewer: models.ApiToken) -> JSONResponse:
+    """A run's view for `viewer` with the given status code and its URL as Location."""
     with session_scope(svc.factory) as s:
-        out = runs.run_out(runs.get_run(s, run_id), path_names(svc.settings, s))
+        out = runs.run_out(runs.get_run(s, run_id), path_names(svc.settings, s), viewer)
     return JSONResponse(out.model_dump(mode="json"), status_code=status, headers={"Location": out.url})
 
 
 @router.post("/runs/{run_id}/cancel", status_code=202, response_model=RunOut)
-def cancel_run(run_id: RunId, svc: ServicesDep, token: TokenDep) -> JSONResponse:
+def cancel_run(run_id: RunId, svc: ServicesDep, token: SubmitDep) -> JSONResponse:
     """Cancel a queued run now, or a running one between frames; 409 if it already finished, 403 for a run of
-    another token (an admin token may cancel any run)."""
+    another user (an admin token may cancel any run; the act is recorded on the run)."""
     with session_scope(svc.factory) as s:
+        runs.visible_run(s, run_id, token)
         lifecycle.act(s, run_id, token, lifecycle.Action.CANCEL)
-    return run_response(svc, run_id, 202)
+    return run_response(svc, run_id, 202, token)
 
 
 @router.post("/runs/{run_id}/rerun", status_code=202, response_model=RunOut)
-def rerun_run(run_id: RunId, svc: ServicesDep, token: TokenDep) -> JSONResponse:
+def rerun_run(run_id: RunId, svc: ServicesDep, token: SubmitDep) -> JSONResponse:
     """A new run of the same submission (the old one is kept and leaves the leaderboard); 403 for a run of
-    another token (an admin token may rerun any run)."""
+    another user (an admin token may rerun any run); 429 past the owner's run quotas when the owner asks."""
     with session_scope(svc.factory) as s:
+        run = runs.visible_run(s, run_id, token)
+        if lifecycle.owns(run, token):  # an admin's rerun of another user's run is recorded, not counted
+            quotas.check_new_run(s, svc.settings, token.user_id)
         new_id = lifecycle.act(s, run_id, token, lifecycle.Action.RERUN).id
     svc.try_enqueue(new_id)
-    return run_response(svc, new_id, 202)
+    return run_response(svc, new_id, 202, token)
+
+
+@router.post("/runs/{run_id}/publish", response_model=RunOut)
+def publish_run(run_id: RunId, svc: ServicesDep, token: SubmitDep, body: PublishIn | None = None) -> JSONResponse:
+    """Make a private (or anonymous) run's submission more public: `public` (default) or `anonymous`; its
+    finished runs then enter the boards. 409 when it is that public already; 403 for another user's run."""
+    with session_scope(svc.factory) as s:
+        runs.visible_run(s, run_id, token)
+        lifecycle.act(s, run_id, token, lifecycle.Action.PUBLISH, (body or PublishIn()).visibility)
+    return run_response(svc, run_id, 200, token)

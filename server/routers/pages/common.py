@@ -23,6 +23,7 @@ from sqlalchemy.orm import Session
 from server import models
 from server.errors import NotFound
 from server.lifecycle import ACTIVE, TERMINAL, RunStatus
+from server.runs import visible_to
 from server.schemas import SubmissionKind
 from server.deps import get_services
 from server.services import Services
@@ -155,9 +156,10 @@ def run_rows(session: Session, query: Select) -> list[RunRow]:
     ]
 
 
-def runs_query(scenario: str | None = None, status: str | None = None) -> Select:
-    """Runs joined to their submission and scenario; `status` is a RunStatus or ACTIVE_FILTER."""
-    query = select(models.Run).join(models.Submission).join(models.Scenario)
+def runs_query(scenario: str | None = None, status: str | None = None, viewer: models.ApiToken | None = None) -> Select:
+    """Runs joined to their submission and scenario, as `viewer` may see them (server.runs.visible_to: no private
+    run of another user); `status` is a RunStatus or ACTIVE_FILTER."""
+    query = select(models.Run).join(models.Submission).join(models.Scenario).where(visible_to(viewer))
     if scenario:
         query = query.where(models.Scenario.slug == scenario)
     if status == ACTIVE_FILTER:

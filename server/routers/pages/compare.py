@@ -11,7 +11,7 @@ from fastapi.responses import HTMLResponse
 
 from engine.results import SequenceStatus
 from server.db import session_scope
-from server.deps import ServicesDep
+from server.deps import ServicesDep, ViewerDep
 from server.errors import BadRequest
 from server.leaderboard import column_out, describe_config, hardware_of, protocol_of, score
 from server.routers.pages.common import identity, render
@@ -57,7 +57,12 @@ def compare_cells(values: Sequence[float | None], failed: Sequence[bool], direct
 
 
 @router.get("/compare", response_class=HTMLResponse)
-def compare(request: Request, svc: ServicesDep, run: Annotated[list[int], Query()] = []) -> HTMLResponse:  # noqa: B006 (FastAPI copies it)
+def compare(
+    request: Request,
+    svc: ServicesDep,
+    viewer: ViewerDep,
+    run: Annotated[list[int], Query()] = [],  # noqa: B006 (FastAPI copies it)
+) -> HTMLResponse:
     """Two or more runs of one scenario side by side, metric by metric, against the first one."""
     if len(set(run)) < 2:
         raise BadRequest(
@@ -65,7 +70,7 @@ def compare(request: Request, svc: ServicesDep, run: Annotated[list[int], Query(
             title="Pick two runs",
         )
     with session_scope(svc.factory) as session:
-        loaded = [load_run(session, run_id) for run_id in dict.fromkeys(run)]
+        loaded = [load_run(session, run_id, viewer) for run_id in dict.fromkeys(run)]
         scenarios = {r.submission.scenario.slug for r in loaded}
         if len(scenarios) > 1:
             raise BadRequest(

@@ -19,7 +19,7 @@ from engine.provenance import Provenance
 from engine.results import SequenceStatus
 from server import models
 from server.db import session_scope
-from server.deps import PageNumber, RunId, ServicesDep
+from server.deps import PageNumber, RunId, ServicesDep, ViewerDep
 from server.errors import BadRequest, NotFound
 from server.leaderboard import EXTRA_SETS, column_out, describe_config, extra_column
 from server.lifecycle import TERMINAL, RunStatus
@@ -36,7 +36,7 @@ from server.routers.pages.common import (
     runs_query,
     unknown_scenario,
 )
-from server.runs import run_out
+from server.runs import can_see, run_out, visible_run
 from server.services import Services
 
 RUNS_PAGE_SIZE = 50
@@ -52,7 +52,7 @@ router = APIRouter(include_in_schema=False)
 
 @router.get("/runs", response_class=HTMLResponse)
 def runs_list(
-    request: Request, svc: ServicesDep, scenario: str = "", status: str = "", page: PageNumber = 1
+    request: Request, svc: ServicesDep, viewer: ViewerDep, scenario: str = "", status: str = "", page: PageNumber = 1
 ) -> HTMLResponse:
     """Every run, newest first, paged on the server; filters by scenario and status."""
     statuses = [ACTIVE_FILTER, *RunStatus]
@@ -64,7 +64,7 @@ def runs_list(
     if scenario and svc.manifest.get(scenario) is None:
         raise unknown_scenario(svc, scenario)
     with session_scope(svc.factory) as session:
-        query = runs_query(scenario or None, status or None)
+        query = runs_query(scenario or None, status or None, viewer)
         current = Page(page, RUNS_PAGE_SIZE, count(session, query), lambda n: page_url(request, page=n))
         rows = run_rows(session, query.order_by(models.Run.id.desc()).offset(current.offset).limit(current.size))
     return render(
@@ -101,7 +101,8 @@ def provenance_rows(provenance: Provenance | None) -> dict[str, str] | None:
     return {key: str(values[key]) for key, _ in PROVENANCE_FIELDS}
 
 
-def load_run(session: Session, run_id: int) -> models.Run:
+def load_run(session: Session, run_id: int, viewer: models.ApiToken | None) -> models.Run:
+    """The run with what its page shows, or NotFound (also when it is private to another user)."""
     run = session.scalar(
         select(models.Run)
         .where(models.Run.id == run_id)
@@ -112,17 +113,17 @@ def load_run(session: Session, run_id: int) -> models.Run:
             selectinload(models.Run.artifacts).selectinload(models.Artifact.sequence),
         )
     )
-    if run is None:
+    if run is None or not can_see(run, viewer):
         raise NotFound(f"There is no run {run_id}. The runs are listed at /runs.", title="Unknown run")
     return run
 
 
 @router.get("/runs/{run_id}", response_class=HTMLResponse)
-def run_page(request: Request, svc: ServicesDep, run_id: RunId) -> HTMLResponse:
+def run_page(request: Request, svc: ServicesDep, viewer: ViewerDep, run_id: RunId) -> HTMLResponse:
     """Config, timeline with live progress, per-sequence metrics and errors, plots, mesh viewer, downloads."""
     with session_scope(svc.factory) as session:
-        run = load_run(session, run_id)
-        out = run_out(run)
+        run = load_run(session, run_id, viewer)
+        out = run_out(run, viewer=viewer)
         config = run.submission.config
         results = {r.sequence.slug: r for r in run.results}
         artifacts = {(a.sequence.slug, a.kind): a for a in run.artifacts}
@@ -193,10 +194,10 @@ def run_page(request: Request, svc: ServicesDep, run_id: RunId) -> HTMLResponse:
 
 
 @router.get("/runs/{run_id}/config.json")
-def run_config(request: Request, svc: ServicesDep, run_id: RunId) -> Response:
+def run_config(request: Request, svc: ServicesDep, viewer: ViewerDep, run_id: RunId) -> Response:
     """The submission's complete engine config as a download."""
     with session_scope(svc.factory) as session:
-        config = load_run(session, run_id).submission.config
+        config = load_run(session, run_id, viewer).submission.config
     if not config:
         raise NotFound(f"run {run_id} is an external submission: it has no engine config")
     return Response(
@@ -206,8 +207,11 @@ def run_config(request: Request, svc: ServicesDep, run_id: RunId) -> Response:
     )
 
 
-def _sequence_files(svc: Services, session: Session, run_id: int, sequence: str) -> dict[str, Path]:
-    """kind -> stored file of one sequence of a run."""
+def _sequence_files(
+    svc: Services, session: Session, run_id: int, sequence: str, viewer: models.ApiToken | None
+) -> dict[str, Path]:
+    """kind -> stored file of one sequence of a run (NotFound for a run private to another user)."""
+    visible_run(session, run_id, viewer)
     artifacts = session.scalars(
         select(models.Artifact)
         .join(models.Sequence)
@@ -217,10 +221,10 @@ def _sequence_files(svc: Services, session: Session, run_id: int, sequence: str)
 
 
 @router.get("/runs/{run_id}/sequences/{sequence}/mesh.ply")
-def mesh_preview(request: Request, svc: ServicesDep, run_id: RunId, sequence: str) -> Response:
+def mesh_preview(request: Request, svc: ServicesDep, viewer: ViewerDep, run_id: RunId, sequence: str) -> Response:
     """The sequence's mesh for the viewer: decimated (and cached) when large."""
     with session_scope(svc.factory) as session:
-        path = _sequence_files(svc, session, run_id, sequence).get("mesh")
+        path = _sequence_files(svc, session, run_id, sequence, viewer).get("mesh")
     if path is None or not path.is_file():
         raise NotFound(f"run {run_id} has no mesh for sequence {sequence!r}")
     return FileResponse(mesh_for_display(path), media_type="application/octet-stream")
@@ -283,11 +287,11 @@ def estimate_plot(trajectory_path: Path) -> dict[str, Any]:
 
 
 @router.get("/runs/{run_id}/sequences/{sequence}/plots.json")
-def plot_data(request: Request, svc: ServicesDep, run_id: RunId, sequence: str) -> JSONResponse:
+def plot_data(request: Request, svc: ServicesDep, viewer: ViewerDep, run_id: RunId, sequence: str) -> JSONResponse:
     """What the run page plots for one sequence, all read from its stored artifacts: the trajectory (aligned
     by the engine, see `trajectory_plot`) and the curves. `problems` says why something is missing."""
     with session_scope(svc.factory) as session:
-        files = _sequence_files(svc, session, run_id, sequence)
+        files = _sequence_files(svc, session, run_id, sequence, viewer)
     body: dict[str, Any] = {"trajectory": None, "curves": None, "problems": []}
     try:
         if "trajectory_plot" in files:
