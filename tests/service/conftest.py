@@ -4,6 +4,7 @@ settings on a migrated database, fresh PostgreSQL and Redis databases, an app cl
 from __future__ import annotations
 
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -11,6 +12,7 @@ from sqlalchemy import create_engine, text
 
 from server.db import normalize_url
 from server.settings import Settings
+from tests.support.live import Live, served
 from tests.support.service import PG_ADMIN_URL, REDIS_URL, Api, make_settings, write_tiny_dataset
 
 
@@ -63,3 +65,19 @@ def redis_url():
 @pytest.fixture
 def api(settings) -> Api:
     return Api(settings)
+
+
+@pytest.fixture
+def pg_settings(pg_url, tmp_path) -> Settings:
+    """Settings on a fresh migrated PostgreSQL database, where column types and integer ranges are enforced."""
+    from server.db import upgrade_database
+
+    s = make_settings(tmp_path / "pg-data", database_url=pg_url)
+    upgrade_database(s.resolved_database_url)
+    return s
+
+
+@pytest.fixture
+def live_pg(pg_settings, tiny_root: Path) -> Iterator[Live]:
+    """The app on PostgreSQL served over real HTTP (tests/support/live.py), the tiny dataset registered."""
+    yield from served(pg_settings, tiny_root)

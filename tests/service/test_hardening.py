@@ -31,14 +31,6 @@ def live(settings, tiny_root: Path) -> Iterator[Live]:
     yield from served(settings, tiny_root)
 
 
-@pytest.fixture
-def live_pg(pg_url, tmp_path: Path, tiny_root: Path) -> Iterator[Live]:
-    """The same on PostgreSQL, where column types and integer ranges are enforced."""
-    settings = make_settings(tmp_path / "pg-data", database_url=pg_url)
-    upgrade_database(settings.resolved_database_url)
-    yield from served(settings, tiny_root)
-
-
 @pytest.fixture(autouse=True)
 def no_traceback(caplog):
     """Every test here: nothing logged a traceback (or an error) while it ran."""

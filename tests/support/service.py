@@ -148,3 +148,20 @@ class Api:
         )
         assert resp.status_code == 202, resp.text
         return resp.json()["id"]
+
+
+def finish_with_results(api: Api, run_id: int, values: dict[str, float]) -> None:
+    """Store what a worker would for a run: a succeeded result with `values` on each of its sequences (board
+    tests need finished runs, not the engine's numbers), then the run's status succeeded."""
+    from engine.results import SequenceStatus, SequenceSummary
+    from server import models
+    from server.db import session_scope, utcnow
+
+    with session_scope(api.services.factory) as s:
+        run = s.get(models.Run, run_id)
+        assert run is not None
+        by_slug = {q.slug: q for q in run.submission.scenario.sequences}
+        for slug in run.submission.sequence_slugs:
+            summary = SequenceSummary(sequence=slug, status=SequenceStatus.SUCCEEDED, protocol="symmetric", **values)
+            run.results.append(models.SequenceResult(sequence=by_slug[slug], status=summary.status, metrics=summary))
+        run.status, run.started_at, run.finished_at = "succeeded", utcnow(), utcnow()

@@ -1,0 +1,267 @@
+"""Issue 23: users own their runs, tokens have scopes and expiry, quotas and write rates hold per user across
+API processes, private runs stay hidden and anonymous ones name nobody. PostgreSQL, over real HTTP (uvicorn on
+loopback); a refused request changes no row and no file (tests/service/test_hardening.py's `refused`)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+from types import SimpleNamespace
+
+import pytest
+from sqlalchemy import select
+
+from server import models
+from server.app import create_app
+from server.db import session_scope
+from tests.service.test_hardening import RUN, refused
+from tests.support.live import Live, serve
+from tests.support.service import finish_with_results
+
+pytestmark = pytest.mark.services
+
+
+def _submit(live: Live, headers: dict, **body) -> dict:
+    resp = live.http.post("/api/v1/runs", json={**RUN, **body}, headers=headers)
+    assert resp.status_code == 202, resp.text
+    return resp.json()
+
+
+def _user_id(live: Live, name: str) -> int:
+    users = live.http.get("/api/v1/users", headers=live.admin).json()
+    return next(u["id"] for u in users if u["name"] == name)
+
+
+def _run_row(live: Live, run_id: int) -> tuple:
+    with session_scope(live.api.services.factory) as s:
+        run = s.get(models.Run, run_id)
+        return run.status, run.submission.visibility, len(run.submission.runs), len(run.actions)
+
+
+def test_another_user_cannot_see_cancel_rerun_or_publish_a_private_run(live_pg: Live):
+    live = live_pg
+    private = _submit(live, live.auth, visibility="private")
+    public = _submit(live, live.auth, method_name="public one")
+    assert private["visibility"] == "private" and private["submitter"] == "tester"
+    before = _run_row(live, private["id"])
+
+    # another user: the private run does not exist for them, reads and writes alike
+    for method, path in [
+        ("GET", f"/api/v1/runs/{private['id']}"),
+        ("GET", f"/api/v1/runs/{private['id']}/results"),
+        ("POST", f"/api/v1/runs/{private['id']}/cancel"),
+        ("POST", f"/api/v1/runs/{private['id']}/rerun"),
+        ("POST", f"/api/v1/runs/{private['id']}/publish"),
+    ]:
+        refused(live, method, path, 404, f"no run {private['id']}", headers=live.other)
+    assert live.http.get(f"/runs/{private['id']}", headers=live.other).status_code == 404  # the page too
+    assert live.http.get(f"/runs/{private['id']}").status_code == 404  # and a visitor
+    listed = live.http.get("/api/v1/runs", headers=live.other).json()
+    assert [r["id"] for r in listed["items"]] == [public["id"]] and listed["total"] == 1
+    assert private["id"] not in [r["id"] for r in live.http.get("/api/v1/runs").json()["items"]]
+    assert f"/runs/{private['id']}" not in live.http.get("/runs").text
+
+    # a public run of another user: visible, but writes are 403
+    for action in ("cancel", "rerun", "publish"):
+        refused(
+            live, "POST", f"/api/v1/runs/{public['id']}/{action}", 403, "belongs to another user", headers=live.other
+        )
+    assert _run_row(live, private["id"]) == before
+    assert _run_row(live, public["id"]) == ("queued", "public", 1, 0)
+
+    # the owner and an admin see it
+    assert live.http.get(f"/api/v1/runs/{private['id']}", headers=live.auth).status_code == 200
+    mine = live.http.get("/api/v1/runs", headers=live.admin).json()
+    assert {r["id"] for r in mine["items"]} == {private["id"], public["id"]}
+
+
+def test_an_admin_act_on_another_users_run_is_recorded_and_shown(live_pg: Live):
+    live = live_pg
+    run = _submit(live, live.auth, visibility="private")
+    published = live.http.post(
+        f"/api/v1/runs/{run['id']}/publish", json={"visibility": "anonymous"}, headers=live.admin
+    )
+    assert published.status_code == 200, published.text
+    assert published.json()["visibility"] == "anonymous"
+    cancelled = live.http.post(f"/api/v1/runs/{run['id']}/cancel", headers=live.auth)  # the owner
+    assert cancelled.status_code == 202
+    refused(
+        live,
+        "POST",
+        f"/api/v1/runs/{run['id']}/publish",
+        409,
+        "more public visibility only",
+        json={"visibility": "anonymous"},
+        headers=live.auth,
+    )
+
+    shown = live.http.get(f"/api/v1/runs/{run['id']}").json()
+    assert [(a["action"], a["by_admin"], a["by"], a["detail"]) for a in shown["actions"]] == [
+        ("publish", True, "admin", "private -> anonymous"),
+        ("cancel", False, None, None),  # an owner's act does not name the anonymous submitter
+    ]
+    with session_scope(live.api.services.factory) as s:
+        acts = s.scalars(select(models.RunAction).order_by(models.RunAction.id)).all()
+        assert [(a.user.name, a.action, a.as_admin) for a in acts] == [
+            ("admin", "publish", True),
+            ("tester", "cancel", False),
+        ]
+        assert all(a.at is not None and a.token_id is not None for a in acts)
+    page = live.http.get(f"/runs/{run['id']}").text
+    assert "publish (private -&gt; anonymous)" in page and "by admin admin" in page and "by its submitter" in page
+    assert "tester" not in page  # anonymous: the page names no submitter
+
+
+def test_a_write_burst_over_the_limit_gets_429_with_retry_after_across_processes(live_pg: Live, pg_settings):
+    live = live_pg
+    tester = _user_id(live, "tester")
+    resp = live.http.patch(f"/api/v1/users/{tester}", json={"max_writes_per_minute": 4}, headers=live.admin)
+    assert resp.status_code == 200 and resp.json()["max_writes_per_minute"] == 4
+    # a second API process on the same database: the limit is counted in the database, not in either process
+    other_process = SimpleNamespace(app=create_app(pg_settings))
+    with serve(other_process) as second_base:
+        import httpx
+
+        with httpx.Client(base_url=second_base, timeout=30) as second:
+            for client in (live.http, second, live.http, second):
+                assert client.post("/api/v1/runs", json=RUN, headers=live.auth).status_code == 202
+            for client in (live.http, second):
+                before = live.state()
+                over = client.post("/api/v1/runs", json=RUN, headers=live.auth)
+                assert over.status_code == 429, over.text
+                assert "max_writes_per_minute" in over.json()["detail"] and "4 write requests a minute" in over.text
+                assert 1 <= int(over.headers["Retry-After"]) <= 60
+                assert live.state() == before
+    # another user is not limited by tester's burst
+    assert live.http.post("/api/v1/runs", json=RUN, headers=live.other).status_code == 202
+
+
+def test_run_quotas_refuse_with_429_naming_the_quota_and_store_nothing(live_pg: Live):
+    live = live_pg
+    tester = _user_id(live, "tester")
+    live.http.patch(f"/api/v1/users/{tester}", json={"max_active_runs": 1, "max_runs_per_day": 2}, headers=live.admin)
+    first = _submit(live, live.auth)
+    over = refused(live, "POST", "/api/v1/runs", 429, "max_active_runs", json=RUN, headers=live.auth)
+    assert int(over.headers["Retry-After"]) == 60
+    assert live.http.post(f"/api/v1/runs/{first['id']}/cancel", headers=live.auth).status_code == 202
+    rerun = live.http.post(f"/api/v1/runs/{first['id']}/rerun", headers=live.auth)  # run 2 of the day
+    assert rerun.status_code == 202
+    live.http.post(f"/api/v1/runs/{rerun.json()['id']}/cancel", headers=live.auth)
+    over = refused(
+        live,
+        "POST",
+        "/api/v1/runs",
+        429,
+        "may start 2 runs in 24 hours (max_runs_per_day)",
+        json=RUN,
+        headers=live.auth,
+    )
+    assert 86_000 < int(over.headers["Retry-After"]) <= 86_400
+    refused(live, "POST", f"/api/v1/runs/{rerun.json()['id']}/rerun", 429, "max_runs_per_day", headers=live.auth)
+    # an admin's rerun of the user's run is recorded, not counted against the user
+    assert live.http.post(f"/api/v1/runs/{rerun.json()['id']}/rerun", headers=live.admin).status_code == 202
+
+
+def test_expired_and_revoked_tokens_get_401_saying_why(live_pg: Live):
+    live = live_pg
+    made = live.http.post("/api/v1/tokens", json={"name": "ci", "expires_in_days": 2 / 86400}, headers=live.auth)
+    assert made.status_code == 201, made.text
+    expiring = made.json()
+    assert expiring["user"] == "tester" and expiring["scopes"] == ["submit"] and expiring["token"].startswith("nsb_")
+    short = {"Authorization": f"Bearer {expiring['token']}"}
+    assert live.http.get("/api/v1/users/me", headers=short).json()["name"] == "tester"
+    time.sleep(2.5)
+    refused(live, "POST", "/api/v1/runs", 401, f"token {expiring['id']} ", json=RUN, headers=short)
+    resp = live.http.get("/api/v1/runs", headers=short)
+    assert resp.status_code == 401 and "expired at" in resp.json()["detail"]
+    assert resp.headers["WWW-Authenticate"] == "Bearer"
+
+    second = live.http.post("/api/v1/tokens", json={"name": "laptop"}, headers=live.auth).json()
+    laptop = {"Authorization": f"Bearer {second['token']}"}
+    assert live.http.get("/api/v1/users/me", headers=laptop).status_code == 200
+    refused(live, "DELETE", f"/api/v1/tokens/{second['id']}", 404, "of yours", headers=live.other)
+    assert live.http.delete(f"/api/v1/tokens/{second['id']}", headers=live.auth).json()["revoked_at"] is not None
+    revoked = live.http.post("/api/v1/runs", json=RUN, headers=laptop)
+    assert revoked.status_code == 401 and "was revoked at" in revoked.json()["detail"]
+
+    own = live.http.get("/api/v1/tokens", headers=live.auth).json()
+    assert {t["user"] for t in own} == {"tester"} and "token" not in str([t["token"] for t in own if t["token"]])
+    assert all(t["token"] is None for t in own)
+    assert next(t for t in own if t["name"] == "tester")["last_used_at"] is not None
+    everyone = live.http.get("/api/v1/tokens", headers=live.admin).json()
+    assert {t["user"] for t in everyone} == {"tester", "admin", "other"}
+    refused(live, "POST", "/api/v1/tokens", 403, "admin", json={"scopes": ["admin"]}, headers=live.auth)
+    refused(live, "POST", "/api/v1/users", 403, "admin token", json={"name": "mallory"}, headers=live.auth)
+
+
+def test_an_anonymous_runs_board_row_names_no_user_and_a_private_run_joins_when_published(live_pg: Live):
+    live = live_pg
+    meta = {
+        "authors": "Ann Author, Bo Writer",
+        "paper_url": "https://arxiv.org/abs/2403.19473",
+        "code_url": "https://example.org/code",
+    }
+    anonymous = _submit(live, live.auth, method_name="blind method", visibility="anonymous", **meta)
+    public = _submit(live, live.auth, method_name="open method", **meta)
+    private = _submit(live, live.auth, method_name="held method", visibility="private")
+    for run, ate in ((anonymous, 1.0), (public, 2.0), (private, 3.0)):
+        finish_with_results(live.api, run["id"], {"ate_cm": ate, "acc_cm": 1.5})
+
+    rows = {r["method_name"]: r for r in live.http.get("/api/v1/leaderboards/tiny").json()["rows"]}
+    assert set(rows) == {"blind method", "open method"}
+    assert rows["blind method"]["submitter"] is None and rows["blind method"]["method"]["authors"] == ""
+    assert rows["open method"]["submitter"] == "tester"
+    assert rows["open method"]["method"] == meta
+
+    table = list(csv.DictReader(io.StringIO(live.http.get("/api/v1/leaderboards/tiny?format=csv").text)))
+    by_method = {r["method"]: r for r in table}
+    assert by_method["blind method"]["submitter"] == "" and by_method["blind method"]["authors"] == ""
+    assert "tester" not in ",".join(by_method["blind method"].values())
+    assert (by_method["open method"]["submitter"], by_method["open method"]["paper_url"]) == (
+        "tester",
+        meta["paper_url"],
+    )
+    latex = live.http.get("/api/v1/leaderboards/tiny?format=latex").text
+    assert f"% run {public['id']} (open method): submitter: tester; authors: Ann Author" in latex
+    assert f"% run {anonymous['id']} (blind method): paper_url:" in latex and latex.count("tester") == 1
+
+    page = live.http.get("/scenarios/tiny").text
+    blind_row = page[page.index(f'data-run="{anonymous["id"]}"') :]
+    blind_row = blind_row[: blind_row.index("</tr>")]
+    assert "blind method" in blind_row and "tester" not in blind_row and "Ann Author" not in blind_row
+    open_row = page[page.index(f'data-run="{public["id"]}"') :]
+    assert "submitted by tester" in open_row[: open_row.index("</tr>")]
+    assert "held method" not in page
+    # the run itself: anonymous to others, named to its owner
+    assert live.http.get(f"/api/v1/runs/{anonymous['id']}", headers=live.other).json()["submitter"] is None
+    assert live.http.get(f"/api/v1/runs/{anonymous['id']}", headers=live.auth).json()["submitter"] == "tester"
+
+    assert live.http.post(f"/api/v1/runs/{private['id']}/publish", headers=live.auth).status_code == 200
+    assert live.http.post(f"/api/v1/runs/{anonymous['id']}/publish", headers=live.auth).status_code == 200
+    rows = {r["method_name"]: r for r in live.http.get("/api/v1/leaderboards/tiny").json()["rows"]}
+    assert set(rows) == {"blind method", "open method", "held method"}
+    assert rows["blind method"]["submitter"] == "tester"  # accepted: the name is out
+
+
+def test_method_metadata_is_checked_and_a_bad_field_stores_nothing(live_pg: Live):
+    live = live_pg
+    for field, value, says in [
+        ("paper_url", "javascript:alert(1)", "http://"),
+        ("code_url", "ftp://example.org/x", "http://"),
+        ("paper_url", "https://" + "a" * 600, "at most 500"),
+        ("authors", "A" * 501, "at most 500"),
+        ("authors", "Eve\u202eevil", "control"),
+        ("visibility", "secret", "private"),
+    ]:
+        resp = refused(live, "POST", "/api/v1/runs", 422, says, json={**RUN, field: value}, headers=live.auth)
+        assert resp.json()["detail"][0]["field"] == field
+    refused(
+        live,
+        "POST",
+        "/api/v1/external-runs",
+        422,
+        "paper_url",
+        data={"method_name": "x", "scenario": "tiny", "paper_url": "data:text/html,hi"},
+        headers=live.auth,
+    )
