@@ -123,7 +123,7 @@ def test_extra_columns_are_switched_on_by_query_and_move_no_top_mark(api: Api):
     same = board(api, "tiny", "?extra=rpe_trans_cm,ate_rot_deg&extra=rpe_rot_deg&extra=ate_cm")
     assert [c["key"] for c in same["columns"]] == keys  # a layout key asked again is not doubled
     csv_head = api.client.get("/api/v1/leaderboards/tiny?format=csv&extra=rpe_rot_deg").text.splitlines()[0]
-    assert csv_head.endswith("mapping_ms,rpe_rot_deg,top_mark,protocol,hardware")
+    assert csv_head.endswith("mapping_ms,rpe_rot_deg,top_mark,protocol,hardware,submitter,authors,paper_url,code_url")
     page = api.client.get("/scenarios/tiny?extra=rpe_trans_cm&sort=rpe_trans_cm").text
     assert '<th data-key="rpe_trans_cm"' in page and "extra=rpe_trans_cm&amp;format=csv" in page
 

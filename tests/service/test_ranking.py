@@ -7,7 +7,7 @@ from datetime import datetime
 from server import ranking
 from server.leaderboard import describe_config, to_csv, to_latex
 from server.ranking import RankColumn
-from server.schemas import LeaderboardCell, LeaderboardOut, LeaderboardRow, MetricOut
+from server.schemas import LeaderboardCell, LeaderboardOut, LeaderboardRow, MethodInfo, MetricOut
 
 
 def test_mean_over_sequences_needs_every_sequence():
@@ -151,15 +151,19 @@ def _board() -> LeaderboardOut:
         row(2, "Tri_plane & co", "SDF(direct)", 2.0, None, ("third", None), None),
         row(3, "MLP", "SDF(density)", 3.5, 90.0, (None, "best"), 2),
     ]
+    # who made row 1, as a public row names them (an anonymous row has no submitter and no authors)
+    method = MethodInfo(authors="A. One, B. Two", paper_url="https://arxiv.org/abs/2403.19473")
+    rows[0] = rows[0].model_copy(update={"submitter": "ann", "method": method})
     return LeaderboardOut(scenario="demo", sequence=None, columns=cols, rows=rows)
 
 
 def test_csv_of_known_rows():
     assert to_csv(_board()) == (
-        "run_id,method,kind,renderer,representation,ate_cm,comp_ratio,top_mark,protocol,hardware\n"
-        "1,Dense,engine,SDF(direct),Dense,1.23,83.90,1,,\n"
-        "2,Tri_plane & co,engine,SDF(direct),Tri_plane & co,2.00,,,,\n"
-        "3,MLP,engine,SDF(density),MLP,3.50,90.00,2,,\n"
+        "run_id,method,kind,renderer,representation,ate_cm,comp_ratio,top_mark,protocol,hardware,"
+        "submitter,authors,paper_url,code_url\n"
+        '1,Dense,engine,SDF(direct),Dense,1.23,83.90,1,,,ann,"A. One, B. Two",https://arxiv.org/abs/2403.19473,\n'
+        "2,Tri_plane & co,engine,SDF(direct),Tri_plane & co,2.00,,,,,,,,\n"
+        "3,MLP,engine,SDF(density),MLP,3.50,90.00,2,,,,,,\n"
     )
 
 
@@ -184,6 +188,7 @@ def test_latex_of_known_rows_in_the_papers_style():
             r"\bottomrule",
             r"\multicolumn{4}{l}{\footnotesize Evaluation protocol: paper.} \\",
             r"\end{tabular}",
+            "% run 1 (Dense): submitter: ann; authors: A. One, B. Two; paper_url: https://arxiv.org/abs/2403.19473",
             "",
         ]
     )

@@ -265,3 +265,46 @@ def test_method_metadata_is_checked_and_a_bad_field_stores_nothing(live_pg: Live
         data={"method_name": "x", "scenario": "tiny", "paper_url": "data:text/html,hi"},
         headers=live.auth,
     )
+
+
+def test_the_users_and_tokens_commands(pg_url, tmp_path, monkeypatch, capsys):
+    """`nerfslam users create|list|limits` and `tokens create|list|revoke` on the service's database; the token
+    they print works over HTTP until it is revoked."""
+    import httpx
+
+    from engine.cli import main
+    from tests.support.service import make_settings
+
+    settings = make_settings(tmp_path / "cli-data", database_url=pg_url)
+    for key, value in {"DATA_DIR": settings.data_dir, "DATABASE_URL": pg_url, "TOKEN_SECRET": "test-secret"}.items():
+        monkeypatch.setenv(f"NERFSLAM_{key}", str(value))
+
+    def run(*argv: str) -> tuple[int, str]:
+        code = main(list(argv))
+        out = capsys.readouterr()
+        return code, out.out + out.err
+
+    assert run("users", "create", "alice", "--email", "alice@lab.org", "--max-active-runs", "3")[0] == 0
+    code, text = run("users", "create", "alice")
+    assert code == 2 and "exists already" in text
+    code, text = run("tokens", "create", "--user", "alice", "--scope", "admin")
+    assert code == 2 and "not an admin" in text
+    code, text = run("tokens", "create", "--user", "alice", "--name", "laptop", "--expires-days", "30")
+    assert code == 0 and "(submit, until" in text
+    secret = text.strip().splitlines()[-1]
+    assert secret.startswith("nsb_")
+    assert run("users", "limits", "alice", "--max-active-runs", "-1", "--max-runs-per-day", "5")[1].strip() == (
+        "user 'alice': max_active_runs=default, max_runs_per_day=5, max_writes_per_minute=default"
+    )
+    code, text = run("users", "list")
+    assert code == 0 and "alice  no  10/5/60  1  alice@lab.org" in text  # the settings' defaults fill the gaps
+    code, text = run("tokens", "list")
+    assert "1  alice  laptop  nsb_" in text and "submit" in text
+
+    with serve(SimpleNamespace(app=create_app(settings))) as base, httpx.Client(base_url=base) as http:
+        me = http.get("/api/v1/users/me", headers={"Authorization": f"Bearer {secret}"})
+        assert me.status_code == 200 and me.json()["max_runs_per_day"] == 5
+        assert run("tokens", "revoke", "1") == (0, "token 1 revoked\n")
+        gone = http.get("/api/v1/users/me", headers={"Authorization": f"Bearer {secret}"})
+        assert gone.status_code == 401 and "token 1 (nsb_" in gone.json()["detail"] and "revoked" in gone.text
+    assert run("tokens", "revoke", "7")[0] == 2
