@@ -35,8 +35,9 @@ from engine.metrics.catalog import METRICS
 from engine.provenance import Provenance, hardware_label
 from engine.results import SequenceStatus
 from server import models, ranking
-from server.lifecycle import RANKED
+from server.lifecycle import ON_BOARDS, RANKED
 from server.errors import BadRequest
+from server.runs import method_view
 from server.scenarios import Column, Metric, ScenarioSpec
 from server.schemas import LeaderboardCell, LeaderboardOut, LeaderboardRow, MetricOut, SubmissionKind
 
@@ -144,12 +145,17 @@ def board_means(
 
 def board_version(session: Session) -> tuple:
     """A cheap fingerprint of everything the boards depend on (their cache key): the current ranked runs, by
-    count, sum of ids and latest finish, so a run that finishes, leaves for its rerun or comes back changes
-    it. One index scan (run.is_current, status), no join: a change anywhere rebuilds each board once."""
-    run = models.Run.__table__
-    q = select(func.count(run.c.id), func.sum(run.c.id), func.max(run.c.finished_at)).where(
-        run.c.is_current.is_(True), run.c.status.in_(RANKED)
-    )
+    count, sum of ids and latest finish, so a run that finishes or leaves for its rerun changes it; and the
+    latest run action, so does a publish (server.lifecycle.act records each one; a visibility changes no
+    other way). One index scan (run.is_current, status) and a primary-key maximum, no join: a change anywhere
+    rebuilds each board once."""
+    run, action = models.Run.__table__, models.RunAction.__table__
+    q = select(
+        func.count(run.c.id),
+        func.sum(run.c.id),
+        func.max(run.c.finished_at),
+        select(func.max(action.c.id)).scalar_subquery(),
+    ).where(run.c.is_current.is_(True), run.c.status.in_(RANKED))
     return tuple(session.execute(q).one())
 
 
@@ -169,6 +175,12 @@ class Entry:
     failed: tuple[str, ...]  # the sequences that failed or diverged, in the board's order
     protocol: str
     hardware: str
+    # who made the method, as stored: row_out shows it as server.runs.method_view lets visitors see it
+    visibility: str
+    submitter: str
+    authors: str
+    paper_url: str | None
+    code_url: str | None
 
     @property
     def complete(self) -> bool:
@@ -227,6 +239,7 @@ def board_query(spec: ScenarioSpec, sequence: str | None) -> Select:
     ({"room0": ["succeeded", {...}], ...}; slugs are plain, server.scenarios.SLUG), parsed once per run."""
     run, sub, scenario = models.Run.__table__, models.Submission.__table__, models.Scenario.__table__
     result, seq = models.SequenceResult.__table__, models.Sequence.__table__
+    token, user = models.ApiToken.__table__, models.User.__table__
     config = type_coerce(sub.c.config, JSON)
     wanted = board_sequences(spec, sequence)
     pair = '"' + seq.c.slug + '":["' + result.c.status + '",' + cast(result.c.metrics, Text) + "]"
@@ -237,12 +250,19 @@ def board_query(spec: ScenarioSpec, sequence: str | None) -> Select:
             sub.c.method_name,
             sub.c.kind,
             sub.c.created_at,
+            sub.c.visibility,
+            user.c.name,
+            sub.c.authors,
+            sub.c.paper_url,
+            sub.c.code_url,
             *(config[path].as_string() for path in LABEL_PATHS),
             func.aggregate_strings(pair, ","),
         )
         .select_from(
             run.join(sub, sub.c.id == run.c.submission_id)
             .join(scenario, scenario.c.id == sub.c.scenario_id)
+            .join(token, token.c.id == sub.c.token_id)
+            .join(user, user.c.id == token.c.user_id)
             .join(result, result.c.run_id == run.c.id)
             .join(seq, seq.c.id == result.c.sequence_id)
         )
@@ -250,9 +270,10 @@ def board_query(spec: ScenarioSpec, sequence: str | None) -> Select:
             scenario.c.slug == spec.slug,
             run.c.is_current.is_(True),
             run.c.status.in_(RANKED),
+            sub.c.visibility.in_(ON_BOARDS),  # a private run enters when it is published
             seq.c.slug.in_(wanted),
         )
-        .group_by(run.c.id, sub.c.id)
+        .group_by(run.c.id, sub.c.id, user.c.id)
         .having(func.count() == len(wanted))  # a board sequence not run (not selected, or cancelled): not on it
         .order_by(run.c.id)
     )
@@ -284,7 +305,8 @@ def build_board(session: Session, spec: ScenarioSpec, sequence: str | None = Non
     wanted = board_sequences(spec, sequence)
     entries, summaries = [], []
     for index, row in enumerate(session.execute(board_query(spec, sequence))):
-        run_id, submission_id, method_name, kind, created_at, *config, results = row
+        run_id, submission_id, method_name, kind, created_at, visibility, submitter, authors, paper, code = row[:10]
+        *config, results = row[10:]
         ended = json.loads("{" + results + "}")
         ran = [ended[slug][1] for slug in wanted if ended[slug][0] == SequenceStatus.SUCCEEDED]
         entries.append(
@@ -300,6 +322,11 @@ def build_board(session: Session, spec: ScenarioSpec, sequence: str | None = Non
                 failed=tuple(slug for slug in wanted if ended[slug][0] != SequenceStatus.SUCCEEDED),
                 protocol=protocol_of([s.get("protocol") for s in ran]),
                 hardware=hardware_of([hardware_label_of(s.get("provenance")) for s in ran]),
+                visibility=visibility,
+                submitter=submitter,
+                authors=authors,
+                paper_url=paper,
+                code_url=code,
             )
         )
         summaries.append([ended[slug][1] if ended[slug][0] == SequenceStatus.SUCCEEDED else {} for slug in wanted])
@@ -386,12 +413,15 @@ def view(board: Board, extra: Sequence[str] = (), hardware: str | None = None) -
 def row_out(board_view: View, row: RankedRow) -> LeaderboardRow:
     e = row.entry
     cells = {c.key: row.cell(c.key, c) for c in board_view.rank_columns}
+    submitter, method = method_view(e.visibility, e.submitter, e.authors, e.paper_url, e.code_url, sees_all=False)
     # built from the board's own checked values: model_construct skips validating them again, row by row
     return LeaderboardRow.model_construct(
         run_id=e.run_id,
         submission_id=e.submission_id,
         method_name=e.method_name,
         kind=SubmissionKind(e.kind),
+        submitter=submitter,
+        method=method,
         labels=e.labels,
         top_mark=row.top_mark,
         cells={k: LeaderboardCell.model_construct(value=c.value, rank=c.rank, mark=c.mark) for k, c in cells.items()},
@@ -436,6 +466,14 @@ def csv_cell(value: object) -> str:
     return "'" + text if text.startswith(_FORMULA_START) else text
 
 
+# who made a row's method and where to read about it (an anonymous row names no submitter and no authors)
+METHOD_COLUMNS = ("submitter", "authors", "paper_url", "code_url")
+
+
+def method_cells(row: LeaderboardRow) -> list[str]:
+    return [row.submitter or "", row.method.authors, row.method.paper_url or "", row.method.code_url or ""]
+
+
 def _failed(row: LeaderboardRow) -> list[str]:
     return [slug for slug, status in row.sequence_status.items() if status != SequenceStatus.SUCCEEDED]
 
@@ -443,12 +481,25 @@ def _failed(row: LeaderboardRow) -> list[str]:
 def to_csv(board: LeaderboardOut) -> str:
     """One line per row: identity, G/F labels, each metric at its display precision ("fail" for a run with a
     failed or diverged sequence), the top-5 mark, the evaluation protocol and hardware the row's numbers came
-    from (the scenario's protocol is the usual one) and the sequences that failed or diverged."""
+    from (the scenario's protocol is the usual one), the sequences that failed or diverged, and who made the
+    method (METHOD_COLUMNS)."""
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
     keys = [c.key for c in board.columns]
     writer.writerow(
-        ["run_id", "method", "kind", "renderer", "representation", *keys, "top_mark", "protocol", "hardware", "failed"]
+        [
+            "run_id",
+            "method",
+            "kind",
+            "renderer",
+            "representation",
+            *keys,
+            "top_mark",
+            "protocol",
+            "hardware",
+            "failed",
+            *METHOD_COLUMNS,
+        ]
     )
     for row in board.rows:
         values = [
@@ -472,6 +523,7 @@ def to_csv(board: LeaderboardOut) -> str:
                 csv_cell(row.protocol or ""),
                 csv_cell(row.hardware or ""),
                 ";".join(_failed(row)),
+                *(csv_cell(value) for value in method_cells(row)),
             ]
         )
     return out.getvalue()
@@ -543,8 +595,19 @@ def to_latex(board: LeaderboardOut) -> str:
             name += r"$^\dagger$" if _other_protocol(board, row) else ""
             cells = [_latex_cell(row.cells[c.key], c.precision) if row.complete else FAIL for c in board.columns]
             lines.append(f" & {name} & " + " & ".join(cells) + " \\\\")
-    lines += ["\\bottomrule", _latex_caption(board), "\\end{tabular}", ""]
+    lines += ["\\bottomrule", _latex_caption(board), "\\end{tabular}", *_latex_methods(board), ""]
     return "\n".join(lines)
+
+
+def _latex_methods(board: LeaderboardOut) -> list[str]:
+    """After the table, one comment line per row that names its method's submitter, authors and links (they
+    would crowd the paper's columns); every such field is one line, so the comment cannot end early."""
+    lines = []
+    for row in board.rows:
+        named = [f"{key}: {value}" for key, value in zip(METHOD_COLUMNS, method_cells(row)) if value]
+        if named:
+            lines.append(f"% run {row.run_id} ({row.method_name}): " + "; ".join(named))
+    return lines
 
 
 def _other_protocol(board: LeaderboardOut, row: LeaderboardRow) -> bool:
