@@ -6,7 +6,8 @@
 Prints the time of the cold (uncached) board: the first GET /leaderboards/demo-lab over every seeded run (one
 in twenty has a failed sequence); warm p50/p95 of that JSON (its first page) and of POST /runs (a quick
 submission; no worker runs, so they stay queued) with C clients at once, half of each; warm p50/p95 of the
-board page; and the rebuild after a run finishes and after a rerun (each must change the board's total).
+JSON and of the board page with one client alone; and the rebuild after a run finishes and after a rerun
+(each must change the board's total).
 Uses a fresh embedded data directory (SQLite database and broker), or with --postgresql a scratch database
 created on that server and dropped afterwards (the broker stays the embedded one).
 """
@@ -262,13 +263,20 @@ def load(args: argparse.Namespace, database_url: str) -> int:
         for t in threads:
             t.join()
         wall = time.perf_counter() - t0
-        print(f"{args.clients} concurrent clients, {wall:.1f} s (warm):")
+        print(
+            f"warm, {args.clients} concurrent clients (half board JSON, half submissions) for {wall:.1f} s, then alone:"
+        )
+        alone = {}  # one client at a time, nothing else asked of the server: the boards' own cost
         with httpx.Client(timeout=60) as http:
-            latencies["board page"] = [timed(lambda: http.get(f"{site}/scenarios/demo-lab"))[0] for _ in range(40)]
-        for kind, values in latencies.items():
+            alone["board JSON"] = [timed(lambda: http.get(board_url))[0] for _ in range(100)]
+            alone["board page"] = [timed(lambda: http.get(f"{site}/scenarios/demo-lab"))[0] for _ in range(40)]
+        for title, kind, values in [
+            *((f"{args.clients} clients", k, v) for k, v in latencies.items()),
+            *(("one client", k, v) for k, v in alone.items()),
+        ]:
             print(
-                f"  {kind:<12} n={len(values):<5} p50 {percentile(values, 50):8.1f} ms   "
-                f"p95 {percentile(values, 95):8.1f} ms" + ("   (one client)" if kind == "board page" else "")
+                f"  {title:<11} {kind:<11} n={len(values):<5} p50 {percentile(values, 50):8.1f} ms   "
+                f"p95 {percentile(values, 95):8.1f} ms"
             )
         finish_one(settings, token)
         ms, resp = timed(lambda: httpx.get(board_url, timeout=300))

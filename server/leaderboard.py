@@ -159,7 +159,7 @@ def board_version(session: Session) -> tuple:
     return tuple(session.execute(q).one())
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # 10,000 per board: a frozen dataclass sets each field the slow way
 class Entry:
     """A run on a built board: who it is and how each of the board's sequences ended; its numbers are row
     `index` of the board's metric arrays."""
@@ -316,7 +316,7 @@ def build_board(session: Session, spec: ScenarioSpec, sequence: str | None = Non
                 submission_id=submission_id,
                 method_name=method_name,
                 kind=kind,
-                labels=dict(_labels(*config)),
+                labels=_labels(*config),  # shared by the runs of one method: read, never changed
                 created_at=created_at,
                 sequence_status={slug: ended[slug][0] for slug in wanted},
                 failed=tuple(slug for slug in wanted if ended[slug][0] != SequenceStatus.SUCCEEDED),
@@ -342,7 +342,7 @@ class Cell(NamedTuple):
     mark: Literal["best", "second", "third"] | None
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # 10,000 per board: a frozen dataclass sets each field the slow way
 class RankedRow:
     entry: Entry
     values: dict[str, float | None]  # the view's columns: the entry's means
@@ -400,10 +400,12 @@ def view(board: Board, extra: Sequence[str] = (), hardware: str | None = None) -
     columns = [*board.spec.columns, *(extra_column(k) for k in extra)]
     keys = [c.metric.key for c in columns]
     entries = [e for e in board.entries if hardware is None or e.hardware == hardware]
-    means = {k: board.means(k) for k in keys}
-    values = [{k: means[k][e.index] for k in keys} for e in entries]
     rank_cols = rank_columns(columns)
-    table_ranks = ranking.rank_table(values, rank_cols)
+    # column by column: each metric's means over the rows shown, then their ranks
+    column_means = [[means[e.index] for e in entries] for means in (board.means(k) for k in keys)]
+    column_ranks = [ranking.rank_values(m, c.direction, c.precision) for m, c in zip(column_means, rank_cols)]
+    values = [dict(zip(keys, row)) for row in zip(*column_means)] if keys else [{} for _ in entries]
+    table_ranks = [dict(zip(keys, row)) for row in zip(*column_ranks)] if keys else [{} for _ in entries]
     tops = ranking.top_marks(table_ranks, [c for c, col in zip(rank_cols, columns) if col.group != EXTRA_GROUP])
     rows = [RankedRow(*row) for row in zip(entries, values, table_ranks, tops)]
     rows.sort(key=lambda r: row_order(r.entry))
