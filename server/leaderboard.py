@@ -144,16 +144,15 @@ def board_means(
 
 
 def board_version(session: Session) -> tuple:
-    """A cheap fingerprint of everything the boards depend on (their cache key): the current ranked runs, by
-    count, sum of ids and latest finish, so a run that finishes or leaves for its rerun changes it; and the
-    latest run action, so does a publish (server.lifecycle.act records each one; a visibility changes no
-    other way). One index scan (run.is_current, status) and a primary-key maximum, no join: a change anywhere
-    rebuilds each board once."""
+    """A cheap fingerprint of everything the boards depend on (their cache key): the count and id sum of the
+    current finished runs, and the latest run action. A run that finishes joins the finished runs (a count
+    that only grows between actions); a cancel, rerun or publish records a run action (server.lifecycle.act,
+    the only way to do them). One covering scan of the index (run.is_current, status) and a primary-key
+    maximum, no join: a change anywhere rebuilds each board once, on its next request."""
     run, action = models.Run.__table__, models.RunAction.__table__
     q = select(
         func.count(run.c.id),
         func.sum(run.c.id),
-        func.max(run.c.finished_at),
         select(func.max(action.c.id)).scalar_subquery(),
     ).where(run.c.is_current.is_(True), run.c.status.in_(RANKED))
     return tuple(session.execute(q).one())
