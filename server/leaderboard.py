@@ -1,13 +1,14 @@
 """Leaderboards: the current runs of a scenario or of one of its sequences, ranked by server.ranking, rendered
 as JSON/CSV/LaTeX.
 
-A board is built once per scenario (or sequence) by one query over the stored summaries (`build_board`:
-SQLAlchemy Core, no ORM or pydantic object per run), with every catalog metric per sequence and averaged;
+A board is built once per scenario (or sequence) by one aggregate query over the stored summaries
+(`build_board`: SQLAlchemy Core, no ORM or pydantic object per run); each catalog metric is read per sequence
+and averaged when a view first asks for it;
 `view` picks its columns (the layout's, plus extra ones a user switches on) and its rows (all, or one
 hardware's) and ranks them; `board_out` turns a page of a view into the API's LeaderboardOut. `BoardCache` is
 the one cache of built boards, their views and renderings; the API and the pages both read through it.
 
-Robustness (docs/rest.md, "Leaderboards"): a run with a stored result on every sequence of the board is on
+Robustness (docs/rest.md, "Leaderboards and downloads"): a run with a stored result on every sequence of the board is on
 it, complete when every one of them succeeded. A failed or diverged sequence gives no numbers to the board
 (its cells say fail; a diverged sequence's numbers stay on the run page); an incomplete run has no means,
 ranks or marks and comes after every complete run, fewest failed sequences first.
