@@ -25,7 +25,7 @@ from sqlalchemy.orm import Session
 from server.db import session_scope
 from server.deps import ServicesDep
 from server.errors import BadRequest, NotFound
-from server.leaderboard import parse_extra
+from server.leaderboard import board_out, parse_extra
 from engine.labels import FIELD_ORDER, RENDERER_ORDER, position
 from engine.metrics.catalog import METRICS
 from server.routers.pages.common import EXTERNAL, identity, unknown_scenario
@@ -47,7 +47,8 @@ def figure_board(
     svc: Services, session: Session, spec: ScenarioSpec, hardware: str | None, metric: str = DEFAULT_METRIC
 ) -> LeaderboardOut:
     """The board the figures read: the scenario's, with the metrics they draw switched on."""
-    return svc.boards.board(session, spec, None, parse_extra([",".join((*NEEDED, metric))], spec), hardware or None)
+    extra = parse_extra([",".join((*NEEDED, metric))], spec)
+    return board_out(svc.boards.view(session, spec, None, extra, hardware or None))
 
 
 def _column(board: LeaderboardOut, key: str) -> MetricOut:
