@@ -28,6 +28,13 @@ def run_migrations_online() -> None:
     engine = make_engine(url)
     try:
         with engine.connect() as connection:
+            sqlite = url.startswith("sqlite")
+            if sqlite:
+                # batch mode alters a SQLite table by copy, drop and rename; with foreign keys enforced, the drop
+                # would cascade to every row that refers to the table (results, progress, artifacts). SQLite
+                # ignores this pragma inside a transaction, so it is set before the migrations' one.
+                connection.exec_driver_sql("PRAGMA foreign_keys=OFF")
+                connection.commit()
             # batch mode lets SQLite alter tables by copy-and-move, as later migrations will need
             context.configure(
                 connection=connection,
@@ -37,6 +44,12 @@ def run_migrations_online() -> None:
             )
             with context.begin_transaction():
                 context.run_migrations()
+                if sqlite:
+                    broken = connection.exec_driver_sql("PRAGMA foreign_key_check").all()
+                    if broken:
+                        raise RuntimeError(f"the migration left rows whose foreign keys point nowhere: {broken[:5]}")
+            if sqlite:
+                connection.exec_driver_sql("PRAGMA foreign_keys=ON")
     finally:
         engine.dispose()  # no connections left behind by a migration
 

@@ -46,8 +46,9 @@ def worker_env(settings: Settings) -> dict[str, str]:
     return env
 
 
-def start_worker(settings: Settings, log_file: Path | None = None) -> subprocess.Popen:
-    """One Celery worker (prefork, concurrency 1) in its own process group; output to `log_file` if given."""
+def start_worker(settings: Settings, log_file: Path | None = None, name: str | None = None) -> subprocess.Popen:
+    """One Celery worker (prefork, concurrency 1) in its own process group; output to `log_file` if given.
+    `name` is its Celery node name (default embedded-<this pid>); sequence tasks record it as their worker."""
     command = [
         sys.executable,
         "-m",
@@ -62,7 +63,7 @@ def start_worker(settings: Settings, log_file: Path | None = None) -> subprocess
         "--loglevel",
         "INFO",
         "-n",
-        f"embedded-{os.getpid()}@%h",
+        f"{name or f'embedded-{os.getpid()}'}@%h",
     ]
     if log_file is None:
         return subprocess.Popen(command, env=worker_env(settings), start_new_session=True)

@@ -1,16 +1,26 @@
 """The one owner of a run's lifecycle: its status values and every transition between them.
 
-    queued  --claim-->   running --finish--> succeeded | partial | failed | cancelled
-    queued  --cancel-->  cancelled           (a running run gets the flag; its worker finishes it)
-    running --requeue--> queued | failed | cancelled   (its lease expired: the worker is gone)
+    queued  --first sequence claimed-->  running  --last sequence settled-->  succeeded | partial | failed | cancelled
+    queued  --cancel-->  cancelled           (a running run gets the flag; its workers stop between frames)
     any finished run --rerun--> a new queued run of the same submission
 
+A run fans out into one task per selected sequence (models.SequenceTask, one broker message each), so N
+workers share one run. Each task moves
+
+    queued --claim--> running --release--> done (its result stored) | cancelled
+    running --requeue--> queued | done (a failed result, at the claim cap) | cancelled   (its lease expired)
+
+and the transaction that settles a run's last open task also finishes the run (`settle`): succeeded,
+partial or failed from the stored results, or cancelled when that was asked.
+
 The API (server/routers), the worker (worker/pipeline.py) and the sweeper (worker/sweeper.py) change a
-run's status only through the functions here. Each is one compare-and-set: an UPDATE whose WHERE clause
-names the state it expects (status, claim token, lease), so of two racing callers exactly one wins and the
-other sees a row count of 0 and backs off. A worker's right to write is its claim token; the lease it
-extends while it runs is what the sweeper checks. Results are stored once per (run, sequence) by the table's
-unique key (server/models.py), after `hold` has locked the run row and checked the claim.
+run's or a task's status only through the functions here. Each is a compare-and-set: an UPDATE whose WHERE
+clause names the state it expects (status, claim token, lease), so of two racing callers exactly one wins
+and the other sees a row count of 0 and backs off. A transaction that changes a run's tasks locks the run
+row first (`_lock_run`), so the settling of its last two sequences is serialised on PostgreSQL (SQLite
+serialises every write). A worker's right to write is its task's claim token; the lease it extends while it
+runs is what the sweeper checks. Results are stored once per (run, sequence) by the table's unique key
+(server/models.py), in the transaction whose compare-and-set marks the task done.
 """
 
 from __future__ import annotations
@@ -21,12 +31,11 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from enum import StrEnum
-from typing import Any
 
 from sqlalchemy import func, or_, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from engine.results import SequenceStatus
+from engine.results import SequenceStatus, SequenceSummary
 from server import models
 from server.db import changed, session_scope, utcnow
 from server.errors import Conflict, Forbidden, NotFound
@@ -52,6 +61,18 @@ STORED_SEQUENCE = (SequenceStatus.SUCCEEDED, SequenceStatus.DIVERGED, SequenceSt
 WITH_NUMBERS = frozenset({SequenceStatus.SUCCEEDED, SequenceStatus.DIVERGED})  # a diverged one keeps its numbers
 
 
+class TaskStatus(StrEnum):
+    """The status column of a sequence task: one sequence of a run as a unit of work."""
+
+    QUEUED = "queued"
+    RUNNING = "running"
+    DONE = "done"  # its result row is stored
+    CANCELLED = "cancelled"  # its run was cancelled before it stored a result
+
+
+OPEN_TASK = (TaskStatus.QUEUED, TaskStatus.RUNNING)
+
+
 class SequenceActivity(StrEnum):
     """Where a sequence of a run stands before it has a stored result."""
 
@@ -60,43 +81,119 @@ class SequenceActivity(StrEnum):
 
 
 class ClaimLost(Exception):
-    """Another worker holds the run now (the sweeper requeued it); this one must stop writing."""
+    """Another worker holds the sequence now (the sweeper requeued it); this one must stop writing."""
 
 
 @dataclass
 class Claim:
-    """A worker's right to process a run: valid while the row's claim token is `token`."""
+    """A worker's right to process one sequence of a run: valid while its task's claim token is `token`."""
 
     run_id: int
+    sequence: str  # the sequence's slug
+    sequence_id: int
+    task_id: int
     token: str
     worker: str
     lost: threading.Event = field(default_factory=threading.Event)
 
 
+def _lock_run(session: Session, run_id: int) -> models.Run | None:
+    """The run row, locked for this transaction on PostgreSQL: every change to a run's tasks takes this lock
+    first, so two of them (the settling of its last two sequences, a claim and a cancel) are serialised."""
+    return session.scalar(select(models.Run).where(models.Run.id == run_id).with_for_update())
+
+
+def settle(session: Session, run: models.Run) -> RunStatus | None:
+    """Finish a running run whose tasks are all closed (call with the run locked, after the task's change);
+    its final status, or None while a sequence is still queued or running."""
+    open_tasks = session.scalar(
+        select(func.count())
+        .select_from(models.SequenceTask)
+        .where(models.SequenceTask.run_id == run.id, models.SequenceTask.status.in_(OPEN_TASK))
+    )
+    if open_tasks or run.status != RunStatus.RUNNING:
+        return None
+    reason: str | None = "cancelled by request"
+    if run.cancel_requested:
+        status = RunStatus.CANCELLED
+    else:
+        results = session.scalars(select(models.SequenceResult).where(models.SequenceResult.run_id == run.id)).all()
+        status, reason = final_status(run.submission.sequence_slugs, {r.sequence.slug: r for r in results})
+    run.status, run.failure_reason, run.finished_at = status, reason, utcnow()
+    return status
+
+
+def final_status(wanted: Sequence[str], results: Mapping[str, models.SequenceResult]) -> tuple[RunStatus, str | None]:
+    """succeeded: every sequence succeeded; partial: some have numbers; failed: none has."""
+    bad = [
+        f"{slug}: {results[slug].status}" + (f" ({results[slug].error})" if results[slug].error else "")
+        for slug in wanted
+        if results[slug].status != SequenceStatus.SUCCEEDED
+    ]
+    if not bad:
+        return RunStatus.SUCCEEDED, None
+    with_numbers = [slug for slug in wanted if results[slug].status in WITH_NUMBERS]
+    return (RunStatus.PARTIAL if with_numbers else RunStatus.FAILED), "; ".join(bad)
+
+
 # ------------------------------------------------------------------------------------------- the API side
 
 
-def new_run(number: int) -> models.Run:
-    """A run row as it starts: queued and current (its submission's runs list takes it)."""
-    return models.Run(number=number, status=RunStatus.QUEUED, is_current=True)
+def new_run(number: int, sequences: Sequence[models.Sequence]) -> models.Run:
+    """A run row as it starts: queued and current (its submission's runs list takes it), with one queued task
+    per selected sequence."""
+    run = models.Run(number=number, status=RunStatus.QUEUED, is_current=True)
+    run.tasks = [models.SequenceTask(sequence=seq, status=TaskStatus.QUEUED) for seq in sequences]
+    return run
 
 
-def mark_sent(factory: sessionmaker[Session], run_id: int) -> None:
-    """Note that the run's message went to the broker (the sweeper re-sends runs that were never sent)."""
+def selected_sequences(submission: models.Submission) -> list[models.Sequence]:
+    """The Sequence rows of a submission's selected sequences, in scenario order."""
+    wanted = set(submission.sequence_slugs)
+    return [seq for seq in submission.scenario.sequences if seq.slug in wanted]
+
+
+def queued_tasks(factory: sessionmaker[Session], run_id: int) -> list[str]:
+    """The slugs of a run's queued sequences (the ones its messages are for), in scenario order."""
     with session_scope(factory) as s:
-        s.execute(update(models.Run).where(models.Run.id == run_id).values(enqueued_at=utcnow()))
+        return list(
+            s.scalars(
+                select(models.Sequence.slug)
+                .join(models.SequenceTask.sequence)
+                .where(models.SequenceTask.run_id == run_id, models.SequenceTask.status == TaskStatus.QUEUED)
+                .order_by(models.Sequence.position)
+            ).all()
+        )
+
+
+def mark_sent(factory: sessionmaker[Session], run_id: int, sequence: str) -> None:
+    """Note that a sequence task's message went to the broker (the sweeper re-sends tasks never sent)."""
+    with session_scope(factory) as s:
+        sequence_id = (
+            select(models.Sequence.id)
+            .join(models.SequenceTask.sequence)
+            .where(models.SequenceTask.run_id == run_id, models.Sequence.slug == sequence)
+        )
+        s.execute(
+            update(models.SequenceTask)
+            .where(models.SequenceTask.run_id == run_id, models.SequenceTask.sequence_id.in_(sequence_id))
+            .values(enqueued_at=utcnow())
+        )
 
 
 def cancel(session: Session, run_id: int) -> None:
-    """A queued run is cancelled at once; a running one gets the flag its worker reads between frames.
+    """A queued run is cancelled at once; a running one gets the flag its workers read between frames, its
+    queued sequences are cancelled, and it finishes as cancelled once no sequence is running.
 
-    Conflict when the run already finished; the two updates cover a claim that lands between them.
+    Conflict when the run already finished; the two updates cover a claim that lands between them (SQLite).
     """
+    run = _lock_run(session, run_id)
+    if run is None:
+        raise NotFound(f"no run {run_id}")
     now = utcnow()
-    run = models.Run
     cancelled_now = (
-        update(run)
-        .where(run.id == run_id, run.status == RunStatus.QUEUED)
+        update(models.Run)
+        .where(models.Run.id == run_id, models.Run.status == RunStatus.QUEUED)
         .values(
             status=RunStatus.CANCELLED,
             cancel_requested=True,
@@ -104,15 +201,21 @@ def cancel(session: Session, run_id: int) -> None:
             failure_reason="cancelled before it started",
         )
     )
-    if changed(session, cancelled_now) == 1:
-        return
-    flagged = update(run).where(run.id == run_id, run.status == RunStatus.RUNNING).values(cancel_requested=True)
-    if changed(session, flagged) == 1:
-        return
-    status = session.scalar(select(run.status).where(run.id == run_id))
-    if status is None:
-        raise NotFound(f"no run {run_id}")
-    raise Conflict(f"run {run_id} is already {status}")
+    flagged = (
+        update(models.Run)
+        .where(models.Run.id == run_id, models.Run.status == RunStatus.RUNNING)
+        .values(cancel_requested=True)
+    )
+    if changed(session, cancelled_now) == 0 and changed(session, flagged) == 0:
+        session.refresh(run)
+        raise Conflict(f"run {run_id} is already {run.status}")
+    session.execute(
+        update(models.SequenceTask)
+        .where(models.SequenceTask.run_id == run_id, models.SequenceTask.status == TaskStatus.QUEUED)
+        .values(status=TaskStatus.CANCELLED, finished_at=now)
+    )
+    session.refresh(run)
+    settle(session, run)
 
 
 def rerun(session: Session, run: models.Run) -> models.Run:
@@ -131,7 +234,7 @@ def rerun(session: Session, run: models.Run) -> models.Run:
     if left != 1:
         raise Conflict(f"run {current.id} of submission {submission.id} is still {current.status}; cancel it first")
     session.flush()  # the old row leaves "current" before the new one joins
-    new = new_run(max(r.number for r in submission.runs) + 1)
+    new = new_run(max(r.number for r in submission.runs) + 1, selected_sequences(submission))
     submission.runs.append(new)
     session.flush()
     return new
@@ -167,26 +270,54 @@ def act(session: Session, run_id: int, actor: models.ApiToken, action: Action) -
 # ---------------------------------------------------------------------------------------- the worker side
 
 
-def claim(factory: sessionmaker[Session], run_id: int, worker: str, lease_s: float) -> Claim | None:
-    """queued -> running under a new claim token; None if the run is not claimable (held, finished, cancelled)."""
+def _task_of(session: Session, run_id: int, sequence: str) -> models.SequenceTask | None:
+    return session.scalar(
+        select(models.SequenceTask)
+        .join(models.SequenceTask.sequence)
+        .where(models.SequenceTask.run_id == run_id, models.Sequence.slug == sequence)
+    )
+
+
+def claim(factory: sessionmaker[Session], run_id: int, sequence: str, worker: str, lease_s: float) -> Claim | None:
+    """A queued sequence task -> running under a new claim token (and its run -> running); None if it is not
+    claimable (held elsewhere, done, cancelled, or its run finished or asked to cancel)."""
     token, now = uuid.uuid4().hex, utcnow()
     with session_scope(factory) as s:
+        run = _lock_run(s, run_id)
+        task = _task_of(s, run_id, sequence)
+        if run is None or task is None or run.status not in ACTIVE or run.cancel_requested:
+            return None
         claimed = changed(
             s,
-            update(models.Run)
-            .where(
-                models.Run.id == run_id, models.Run.status == RunStatus.QUEUED, models.Run.cancel_requested.is_(False)
-            )
+            update(models.SequenceTask)
+            .where(models.SequenceTask.id == task.id, models.SequenceTask.status == TaskStatus.QUEUED)
             .values(
-                status=RunStatus.RUNNING,
+                status=TaskStatus.RUNNING,
                 claim_token=token,
                 worker=worker,
-                claim_count=models.Run.claim_count + 1,
+                claim_count=models.SequenceTask.claim_count + 1,
                 lease_expires_at=now + timedelta(seconds=lease_s),
-                started_at=func.coalesce(models.Run.started_at, now),
+                started_at=func.coalesce(models.SequenceTask.started_at, now),
             ),
         )
-    return Claim(run_id, token, worker) if claimed == 1 else None
+        if claimed != 1:
+            return None
+        s.execute(
+            update(models.Run)
+            .where(models.Run.id == run_id, models.Run.status.in_(ACTIVE))
+            .values(
+                status=RunStatus.RUNNING,
+                claim_count=models.Run.claim_count + 1,
+                started_at=func.coalesce(models.Run.started_at, now),
+            )
+        )
+        return Claim(run_id, sequence, task.sequence_id, task.id, token, worker)
+
+
+def _held(claim: Claim):
+    """The WHERE clause of a task still held by `claim`."""
+    task = models.SequenceTask
+    return (task.id == claim.task_id, task.claim_token == claim.token, task.status == TaskStatus.RUNNING)
 
 
 def extend_lease(factory: sessionmaker[Session], claim: Claim, lease_s: float) -> bool:
@@ -194,12 +325,8 @@ def extend_lease(factory: sessionmaker[Session], claim: Claim, lease_s: float) -
     with session_scope(factory) as s:
         held = changed(
             s,
-            update(models.Run)
-            .where(
-                models.Run.id == claim.run_id,
-                models.Run.claim_token == claim.token,
-                models.Run.status == RunStatus.RUNNING,
-            )
+            update(models.SequenceTask)
+            .where(*_held(claim))
             .values(lease_expires_at=utcnow() + timedelta(seconds=lease_s)),
         )
     if held != 1:
@@ -208,124 +335,133 @@ def extend_lease(factory: sessionmaker[Session], claim: Claim, lease_s: float) -
 
 
 def poll(factory: sessionmaker[Session], claim: Claim) -> bool:
-    """Whether a cancel was requested; sets claim.lost when the claim token changed hands."""
+    """Whether a cancel of the run was requested; sets claim.lost when the task's claim token changed hands."""
     with session_scope(factory) as s:
-        row = s.execute(
-            select(models.Run.cancel_requested, models.Run.claim_token).where(models.Run.id == claim.run_id)
-        ).one()
-    if row.claim_token != claim.token:
+        cancel_requested = s.scalar(select(models.Run.cancel_requested).where(models.Run.id == claim.run_id))
+        token = s.scalar(select(models.SequenceTask.claim_token).where(models.SequenceTask.id == claim.task_id))
+    if token != claim.token:
         claim.lost.set()
-    return bool(row.cancel_requested)
+    return bool(cancel_requested)
 
 
-def hold(session: Session, claim: Claim) -> models.Run:
-    """The run row, locked for this transaction, if the claim still holds; else ClaimLost (and claim.lost)."""
-    run = session.scalar(select(models.Run).where(models.Run.id == claim.run_id).with_for_update())
-    if run is None or run.claim_token != claim.token or run.status != RunStatus.RUNNING:
+def release(session: Session, claim: Claim, status: TaskStatus) -> models.Run:
+    """Close the claimed task as done (the caller stores its result in this transaction) or cancelled; the run
+    row, locked. ClaimLost (and claim.lost) if another worker holds the task now."""
+    run = _lock_run(session, claim.run_id)
+    released = changed(
+        session,
+        update(models.SequenceTask)
+        .where(*_held(claim))
+        .values(status=status, claim_token=None, lease_expires_at=None, finished_at=utcnow()),
+    )
+    if run is None or released != 1:
         claim.lost.set()
-        raise ClaimLost(f"run {claim.run_id} was given to another worker")
+        raise ClaimLost(f"run {claim.run_id}, sequence {claim.sequence} was given to another worker")
     return run
 
 
-def finish(
-    factory: sessionmaker[Session], claim: Claim, status: RunStatus | None = None, reason: str | None = None
-) -> RunStatus | None:
-    """running -> the final status (given, or from the results) if the claim holds; returns it (None if lost)."""
-    with session_scope(factory) as s:
-        try:
-            run = hold(s, claim)
-        except ClaimLost:
-            return None
-        if status is None:
-            status, reason = final_status(run.submission.sequence_slugs, {r.sequence.slug: r for r in run.results})
-        run.status, run.failure_reason, run.finished_at, run.lease_expires_at = status, reason, utcnow(), None
-        return status
-
-
-def final_status(wanted: Sequence[str], results: Mapping[str, models.SequenceResult]) -> tuple[RunStatus, str | None]:
-    """succeeded: every sequence succeeded; partial: some have numbers; failed: none has."""
-    bad = [
-        f"{slug}: {results[slug].status}" + (f" ({results[slug].error})" if results[slug].error else "")
-        for slug in wanted
-        if results[slug].status != SequenceStatus.SUCCEEDED
-    ]
-    if not bad:
-        return RunStatus.SUCCEEDED, None
-    with_numbers = [slug for slug in wanted if results[slug].status in WITH_NUMBERS]
-    return (RunStatus.PARTIAL if with_numbers else RunStatus.FAILED), "; ".join(bad)
+def failed_summary(sequence: str, error: str) -> SequenceSummary:
+    """The stored summary of a sequence that ended without numbers: its status and error only."""
+    return SequenceSummary(sequence=sequence, status=SequenceStatus.FAILED, error=error)
 
 
 # --------------------------------------------------------------------------------------- the sweeper side
 
 
 @dataclass(frozen=True)
-class StaleRun:
-    """A running run whose lease expired: its worker died or lost the database."""
+class StaleTask:
+    """A running sequence task whose lease expired: its worker died or lost the database."""
 
+    task_id: int
     run_id: int
+    sequence: str
+    sequence_id: int
     claims: int
-    cancel_requested: bool
     worker: str | None
     lease_expires_at: datetime | None
 
 
-def stale_runs(factory: sessionmaker[Session], now: datetime) -> list[StaleRun]:
+def stale_tasks(factory: sessionmaker[Session], now: datetime) -> list[StaleTask]:
+    task = models.SequenceTask
     with session_scope(factory) as s:
         rows = s.execute(
             select(
-                models.Run.id,
-                models.Run.claim_count,
-                models.Run.cancel_requested,
-                models.Run.worker,
-                models.Run.lease_expires_at,
-            ).where(models.Run.status == RunStatus.RUNNING, models.Run.lease_expires_at < now)
+                task.id,
+                task.run_id,
+                models.Sequence.slug,
+                task.sequence_id,
+                task.claim_count,
+                task.worker,
+                task.lease_expires_at,
+            )
+            .join(task.sequence)
+            .where(task.status == TaskStatus.RUNNING, task.lease_expires_at < now)
+            .order_by(task.id)
         ).all()
-    return [StaleRun(*row) for row in rows]
+    return [StaleTask(*row) for row in rows]
 
 
-def requeue(factory: sessionmaker[Session], stale: StaleRun, max_claims: int, now: datetime) -> RunStatus | None:
-    """A stale run -> queued while its claims are under the cap, else failed; cancelled if that was asked.
+def requeue(factory: sessionmaker[Session], stale: StaleTask, max_claims: int, now: datetime) -> TaskStatus | None:
+    """A stale task -> queued while its claims are under the cap; at the cap -> done with a failed result;
+    cancelled if its run's cancel was asked. Settles the run where that closed its last task.
 
     Compare-and-set on the status and the very lease that expired, so a worker that came back (and extended
     it) or another sweeper that got there first leaves it alone: None then.
     """
-    if stale.cancel_requested:
-        status, reason = RunStatus.CANCELLED, f"cancelled; its worker {stale.worker} stopped answering"
-    elif stale.claims >= max_claims:
-        status = RunStatus.FAILED
-        reason = (
-            f"worker lost {stale.claims} times (last: {stale.worker}); giving up after NERFSLAM_MAX_CLAIMS={max_claims}"
-        )
-    else:
-        status, reason = RunStatus.QUEUED, None
-    values: dict[str, Any] = {"status": status, "claim_token": None, "lease_expires_at": None, "failure_reason": reason}
-    if status in TERMINAL:
-        values["finished_at"] = now
     with session_scope(factory) as s:
+        run = _lock_run(s, stale.run_id)
+        if run is None:
+            return None
+        if run.cancel_requested:
+            status = TaskStatus.CANCELLED
+        elif stale.claims >= max_claims:
+            status = TaskStatus.DONE
+        else:
+            status = TaskStatus.QUEUED
         won = changed(
             s,
-            update(models.Run)
+            update(models.SequenceTask)
             .where(
-                models.Run.id == stale.run_id,
-                models.Run.status == RunStatus.RUNNING,
-                models.Run.lease_expires_at == stale.lease_expires_at,
+                models.SequenceTask.id == stale.task_id,
+                models.SequenceTask.status == TaskStatus.RUNNING,
+                models.SequenceTask.lease_expires_at == stale.lease_expires_at,
             )
-            .values(**values),
+            .values(
+                status=status,
+                claim_token=None,
+                lease_expires_at=None,
+                finished_at=None if status == TaskStatus.QUEUED else now,
+            ),
         )
-    return status if won == 1 else None
-
-
-def unsent_runs(factory: sessionmaker[Session], now: datetime, resend_after_s: float) -> list[int]:
-    """Queued runs whose message was never sent, or sent longer than `resend_after_s` ago."""
-    with session_scope(factory) as s:
-        return list(
-            s.scalars(
-                select(models.Run.id).where(
-                    models.Run.status == RunStatus.QUEUED,
-                    or_(
-                        models.Run.enqueued_at.is_(None),
-                        models.Run.enqueued_at < now - timedelta(seconds=resend_after_s),
-                    ),
+        if won != 1:
+            return None
+        if status == TaskStatus.DONE:
+            reason = f"worker lost {stale.claims} times (last: {stale.worker}); giving up after NERFSLAM_MAX_CLAIMS={max_claims}"
+            s.add(
+                models.SequenceResult(
+                    run_id=stale.run_id,
+                    sequence_id=stale.sequence_id,
+                    status=SequenceStatus.FAILED,
+                    error=reason,
+                    metrics=failed_summary(stale.sequence, reason),
                 )
-            ).all()
-        )
+            )
+            s.flush()
+        settle(s, run)
+        return status
+
+
+def unsent_tasks(factory: sessionmaker[Session], now: datetime, resend_after_s: float) -> list[tuple[int, str]]:
+    """(run, sequence) of queued tasks whose message was never sent, or sent longer than `resend_after_s` ago."""
+    task = models.SequenceTask
+    with session_scope(factory) as s:
+        rows = s.execute(
+            select(task.run_id, models.Sequence.slug)
+            .join(task.sequence)
+            .where(
+                task.status == TaskStatus.QUEUED,
+                or_(task.enqueued_at.is_(None), task.enqueued_at < now - timedelta(seconds=resend_after_s)),
+            )
+            .order_by(task.run_id, models.Sequence.position)
+        ).all()
+    return [(run_id, slug) for run_id, slug in rows]

@@ -1,8 +1,9 @@
 """SQLAlchemy 2 models. A submission is immutable; its runs are attempts (rerun = a new run row).
 
 A run's status and its transitions belong to server/lifecycle.py (the status columns hold its enums'
-values); per-sequence results, progress and artifacts are keyed (run, sequence[, kind]) so a redelivered
-task can neither duplicate nor half-write them.
+values). A run fans out into one task per sequence (sequence_task: its claim, lease and claims); results,
+progress and artifacts are keyed (run, sequence[, kind]) so a redelivered task can neither duplicate nor
+half-write them.
 """
 
 from __future__ import annotations
@@ -114,6 +115,7 @@ class Submission(Base):
     config: Mapped[dict[str, Any] | None] = mapped_column(JSON)  # the complete resolved engine config
     config_sha256: Mapped[str | None] = mapped_column(String(64))
     sequence_slugs: Mapped[list[str]] = mapped_column(JSON)  # the selected sequences, in scenario order
+    hardware: Mapped[str | None] = mapped_column(String(8))  # server.settings.Hardware its runs go to; None: kindless
     idempotency_key: Mapped[str | None] = mapped_column(String(200))
     request_sha256: Mapped[str] = mapped_column(String(64))  # a replayed key must carry the same request
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
@@ -144,7 +146,6 @@ class Run(Base):
     __tablename__ = "run"
     __table_args__ = (
         UniqueConstraint("submission_id", "number"),
-        Index("ix_run_status_lease", "status", "lease_expires_at"),
         Index("ix_run_current_status", "is_current", "status"),  # the leaderboard's filter
     )
     id: Mapped[int] = mapped_column(primary_key=True)
@@ -154,19 +155,40 @@ class Run(Base):
     status: Mapped[str] = mapped_column(String(16))  # server.lifecycle.RunStatus
     failure_reason: Mapped[str | None] = mapped_column(Text)
     cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
-    claim_count: Mapped[int] = mapped_column(Integer, default=0)  # how often a worker has claimed it
-    claim_token: Mapped[str | None] = mapped_column(String(64))  # the holder of the current claim
-    worker: Mapped[str | None] = mapped_column(String(200))
-    lease_expires_at: Mapped[datetime | None] = mapped_column(DateTime)
+    claim_count: Mapped[int] = mapped_column(Integer, default=0)  # claims of its sequences, all together
     queued_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
-    enqueued_at: Mapped[datetime | None] = mapped_column(DateTime)  # last time a message was sent
     started_at: Mapped[datetime | None] = mapped_column(DateTime)
     finished_at: Mapped[datetime | None] = mapped_column(DateTime)
     submission: Mapped[Submission] = relationship(back_populates="runs")
+    tasks: Mapped[list[SequenceTask]] = relationship(back_populates="run", order_by="SequenceTask.id")
     results: Mapped[list[SequenceResult]] = relationship(back_populates="run")
     progress: Mapped[list[Progress]] = relationship(back_populates="run")
     artifacts: Mapped[list[Artifact]] = relationship(back_populates="run")
     actions: Mapped[list[RunAction]] = relationship(back_populates="run", order_by="RunAction.id")
+
+
+class SequenceTask(Base):
+    """One sequence of a run as a unit of work (one broker message): who holds it (claim token, worker), until
+    when (lease), how often it was claimed and when its message was last sent. server.lifecycle.TaskStatus."""
+
+    __tablename__ = "sequence_task"
+    __table_args__ = (
+        UniqueConstraint("run_id", "sequence_id"),
+        Index("ix_sequence_task_status_lease", "status", "lease_expires_at"),
+    )
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("run.id", ondelete="CASCADE"))
+    sequence_id: Mapped[int] = mapped_column(ForeignKey("sequence.id"))
+    status: Mapped[str] = mapped_column(String(16))  # server.lifecycle.TaskStatus
+    claim_count: Mapped[int] = mapped_column(Integer, default=0)
+    claim_token: Mapped[str | None] = mapped_column(String(64))  # the holder of the current claim
+    worker: Mapped[str | None] = mapped_column(String(200))  # the last worker that claimed it
+    lease_expires_at: Mapped[datetime | None] = mapped_column(DateTime)
+    enqueued_at: Mapped[datetime | None] = mapped_column(DateTime)  # last time its message was sent
+    started_at: Mapped[datetime | None] = mapped_column(DateTime)
+    finished_at: Mapped[datetime | None] = mapped_column(DateTime)
+    run: Mapped[Run] = relationship(back_populates="tasks")
+    sequence: Mapped[Sequence] = relationship()
 
 
 class RunAction(Base):

@@ -17,11 +17,11 @@ from sqlalchemy.orm import Session
 from server import datasets, lifecycle, models
 from server.configs import check_budget, config_digest, resolve_config
 from server.errors import Conflict, NotFound
-from server.lifecycle import RunStatus, SequenceActivity
+from server.lifecycle import SequenceActivity, TaskStatus
 from server.redact import relative
 from server.scenarios import Manifest, ScenarioSpec
 from server.schemas import RunActionOut, RunCreate, RunOut, SequenceProgressOut, SubmissionKind
-from server.settings import Settings
+from server.settings import Hardware, Settings
 
 
 def scenario_spec(manifest: Manifest, slug: str) -> ScenarioSpec:
@@ -72,6 +72,12 @@ def resolve_checked(settings: Settings, spec: ScenarioSpec, sequences: list[str]
     return config
 
 
+def resolve_hardware(settings: Settings, spec: ScenarioSpec, asked: Hardware | None = None) -> Hardware | None:
+    """The worker kind a submission's runs go to: what it asks, else its scenario's, else the deployment's
+    NERFSLAM_DEFAULT_HARDWARE; None: the kindless queue (docs/deploy.md)."""
+    return asked or spec.hardware or settings.default_hardware
+
+
 def _request_digest(payload: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()
 
@@ -109,8 +115,8 @@ def _new_submission(
     submission = models.Submission(
         scenario=scenario, token_id=token.id, idempotency_key=key, request_sha256=_request_digest(payload), **fields
     )
-    submission.runs.append(lifecycle.new_run(1))
     session.add(submission)
+    submission.runs.append(lifecycle.new_run(1, lifecycle.selected_sequences(submission)))
     session.flush()
     return submission
 
@@ -137,6 +143,7 @@ def create_engine_run(
         description=body.description,
         preset=body.preset,
         overrides=body.overrides,
+        hardware=resolve_hardware(settings, spec, body.hardware),
         config=config,
         config_sha256=config_digest(config),
         sequence_slugs=sequences,
@@ -153,8 +160,10 @@ def create_external_run(
     sequences: list[str],
     key: str | None,
     payload: dict[str, Any],
+    hardware: Hardware | None,
 ) -> models.Submission:
-    """Store an external submission (its files are attached by the caller) with its first run."""
+    """Store an external submission (its files are attached by the caller) with its first run, scored on
+    `hardware` (resolve_hardware: external runs ask for no kind of their own)."""
     return _new_submission(
         session,
         spec,
@@ -165,6 +174,7 @@ def create_external_run(
         method_name=method_name,
         description=description,
         sequence_slugs=sequences,
+        hardware=hardware,
     )
 
 
@@ -182,12 +192,13 @@ def run_out(run: models.Run, names: list[tuple[str, str]] | None = None) -> RunO
     submission = run.submission
     results = {r.sequence.slug: r for r in run.results}
     progress = {p.sequence.slug: p for p in run.progress}
+    running = {t.sequence.slug for t in run.tasks if t.status == TaskStatus.RUNNING}
     sequences = []
     for slug in submission.sequence_slugs:
         if slug in results:
             error = relative(results[slug].error, names)
             sequences.append(SequenceProgressOut(sequence=slug, status=results[slug].status, error=error))
-        elif slug in progress and run.status == RunStatus.RUNNING:
+        elif slug in progress and slug in running:
             p = progress[slug]
             sequences.append(
                 SequenceProgressOut(
@@ -217,6 +228,7 @@ def run_out(run: models.Run, names: list[tuple[str, str]] | None = None) -> RunO
         description=submission.description,
         preset=submission.preset,
         overrides=submission.overrides,
+        hardware=submission.hardware,
         queued_at=run.queued_at,
         started_at=run.started_at,
         finished_at=run.finished_at,

@@ -19,6 +19,7 @@ from sqlalchemy.orm import Session
 
 from engine.metrics.catalog import METRICS
 from server import models
+from server.settings import Hardware
 
 SHIPPED_MANIFEST = Path(__file__).with_name("scenarios.json")
 SLUG = r"^[a-z0-9][a-z0-9_-]{0,63}$"
@@ -80,6 +81,9 @@ class ScenarioSpec(_Strict):
     # false where the dataset ships no ground-truth mesh (TUM, ScanNet): only trajectories are scored, so an
     # external submission's mesh is optional there
     ground_truth_mesh: bool = True
+    # the worker kind its runs go to where a submission asks for none (docs/deploy.md); none: the deployment's
+    # NERFSLAM_DEFAULT_HARDWARE
+    hardware: Hardware | None = None
     sequences: list[SequenceSpec] = Field(min_length=1)
     columns: list[Column] = []  # resolved from the layout by Manifest
 

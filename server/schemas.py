@@ -12,6 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from engine.results import SequenceStatus, SequenceSummary, Stage
 from server.lifecycle import RunStatus, SequenceActivity
 from server.scenarios import SLUG
+from server.settings import Hardware
 
 
 class SubmissionKind(StrEnum):
@@ -90,6 +91,12 @@ class RunCreate(_Request):
     config: dict[str, Any] | None = Field(None, description="a complete engine config (see engine/config.py)")
     overrides: list[Annotated[str, Field(max_length=OVERRIDE_MAX)]] = Field(
         [], max_length=100, examples=[["mapping.iters=5"]]
+    )
+    hardware: Hardware | None = Field(
+        None,
+        description="the worker kind to run on: cpu or cuda; default the scenario's, else the server's"
+        " NERFSLAM_DEFAULT_HARDWARE, else any worker of the kindless queue",
+        examples=["cuda"],
     )
 
     # before other validation: pydantic and YAML recurse over what they read, so depth is checked first
@@ -195,6 +202,7 @@ class RunOut(BaseModel):
     description: str
     preset: str | None
     overrides: list[str]
+    hardware: Hardware | None = Field(description="the worker kind its sequences are sent to; null: the kindless queue")
     queued_at: datetime
     started_at: datetime | None
     finished_at: datetime | None

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 from sqlalchemy.orm import Session, sessionmaker
 
-from server import lifecycle
+from server import lifecycle, models
 from server.db import make_engine, make_session_factory, session_scope
 from server.leaderboard import BoardCache
 from server.scenarios import Manifest, load_manifest, sync_scenarios
@@ -28,19 +28,25 @@ class Services:
     secret_key: bytes
     boards: BoardCache = field(default_factory=BoardCache)
 
-    def enqueue(self, run_id: int) -> None:
-        """Send a run's message to the broker (after its row committed) and note when."""
-        from worker.celery_app import RUN_TASK, make_celery, queue_for
+    def enqueue(self, run_id: int, sequences: list[str] | None = None) -> None:
+        """Send one message per queued sequence of a run (or the given ones) to the broker, after the run's rows
+        committed, and note when each went."""
+        from worker.celery_app import SEQUENCE_TASK, make_celery, queue_for
 
         celery = self.__dict__.setdefault("_celery", make_celery(self.settings))
-        # the queue of the kind of worker runs go to (NERFSLAM_DEFAULT_HARDWARE; docs/deploy.md)
-        celery.send_task(RUN_TASK, args=[run_id], queue=queue_for(self.settings.default_hardware))
-        lifecycle.mark_sent(self.factory, run_id)
+        with session_scope(self.factory) as s:
+            hardware = s.get_one(models.Run, run_id).submission.hardware
+        # the queue of the worker kind the submission resolved (server.runs.resolve_hardware; rows stored before
+        # submissions had one: the deployment's default)
+        queue = queue_for(hardware or self.settings.default_hardware)
+        for sequence in lifecycle.queued_tasks(self.factory, run_id) if sequences is None else sequences:
+            celery.send_task(SEQUENCE_TASK, args=[run_id, sequence], queue=queue)
+            lifecycle.mark_sent(self.factory, run_id, sequence)
 
-    def try_enqueue(self, run_id: int) -> None:
-        """enqueue, where a broker outage is logged, not raised: the sweeper re-sends unsent runs."""
+    def try_enqueue(self, run_id: int, sequences: list[str] | None = None) -> None:
+        """enqueue, where a broker outage is logged, not raised: the sweeper re-sends unsent sequences."""
         try:
-            self.enqueue(run_id)
+            self.enqueue(run_id, sequences)
         except Exception:
             log.exception("run %s: could not reach the broker; the sweeper will send it", run_id)
 

@@ -15,6 +15,10 @@ from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
+# the worker kinds (docs/deploy.md): what a worker is, what a scenario or a submission may ask its runs to run on
+Hardware = Literal["cpu", "cuda"]
+
+
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="NERFSLAM_", extra="ignore")
 
@@ -31,25 +35,26 @@ class Settings(BaseSettings):
     max_model_gb: float = Field(
         8.0, gt=0, description="largest field (with gradients and Adam moments) or mesh grid a submitted config may ask"
     )
-    run_time_limit_s: int = Field(6 * 3600, gt=0, description="hard Celery time limit of one run")
+    run_time_limit_s: int = Field(6 * 3600, gt=0, description="hard Celery time limit of one sequence of a run")
     heartbeat_s: float = Field(10.0, gt=0, description="how often a running worker extends its lease")
-    lease_s: float = Field(60.0, gt=0, description="a running run whose lease is older than this is swept")
-    max_claims: int = Field(3, ge=1, description="claims of one run before the sweeper fails it")
+    lease_s: float = Field(60.0, gt=0, description="a running sequence whose lease is older than this is swept")
+    max_claims: int = Field(3, ge=1, description="claims of one sequence before the sweeper fails it")
     sweep_interval_s: float = Field(15.0, gt=0, description="how often the API process runs the sweeper")
-    requeue_after_s: float = Field(300.0, gt=0, description="re-send a queued run's message after this long")
+    requeue_after_s: float = Field(300.0, gt=0, description="re-send a queued sequence's message after this long")
     eval_samples: int = Field(200_000, ge=1000, description="surface samples per mesh for Acc/Comp (protocol: 200k)")
     public_url: str = Field("http://127.0.0.1:8000", description="base URL printed in messages and the demo")
 
     # hardware-aware queues (docs/deploy.md): a worker of kind K takes runs from the queue evaluation.K; without a
     # kind it takes the kindless queue `evaluation`, which is where the embedded mode sends and consumes runs
-    worker_kind: Literal["cpu", "cuda"] | None = Field(
+    worker_kind: Hardware | None = Field(
         None, description="this worker's hardware; it consumes evaluation.<kind>; empty: the queue `evaluation`"
     )
     worker_threads: int | None = Field(
         None, ge=1, le=1024, description="torch CPU threads of a worker's runs; empty: the cores it is given"
     )
-    default_hardware: Literal["cpu", "cuda"] | None = Field(
-        None, description="the worker kind the API sends runs to; empty: the kindless queue `evaluation`"
+    default_hardware: Hardware | None = Field(
+        None,
+        description="the worker kind of runs whose submission and scenario ask for none; empty: the kindless queue",
     )
 
     @field_validator("worker_kind", "worker_threads", "default_hardware", mode="before")

@@ -16,17 +16,17 @@ from __future__ import annotations
 
 import os
 import sys
-from typing import Any
+from typing import Any, get_args
 
 from celery import Celery
 from celery.signals import celeryd_init
 from kombu import Queue
 
-from server.settings import Settings
+from server.settings import Hardware, Settings
 
 EVALUATION_QUEUE = "evaluation"
-WORKER_KINDS = ("cpu", "cuda")
-RUN_TASK = "worker.tasks.run_evaluation"
+WORKER_KINDS: tuple[str, ...] = get_args(Hardware)
+SEQUENCE_TASK = "worker.tasks.evaluate_sequence"  # one sequence of a run: args [run_id, sequence slug]
 
 
 def queue_for(kind: str | None) -> str:

@@ -1,15 +1,18 @@
-"""The worker's one job: claim a run -> run (or evaluate) each sequence -> persist -> finish.
+"""The worker's one job: claim one sequence of a run -> run (or evaluate) it -> persist -> settle the run.
 
+A run is one Celery task per sequence (server/lifecycle.py's sequence tasks), so several workers share it.
 Running and scoring a sequence is engine.pipeline's (`run_and_evaluate`, `evaluate_external`: the same
 code as `nerfslam run`); every status change is server/lifecycle.py's. Safety against redelivery and dead
 workers:
-- claim: `lifecycle.claim`, a compare-and-set `queued -> running` with a fresh claim token; a task whose
-  claim fails (the run is running elsewhere, or finished) returns without touching anything;
-- heartbeat: a thread extends the lease while the claim token still matches; if it no longer does (the
-  sweeper gave the run to another worker) the engine is told to stop and nothing more is written;
-- results: each sequence's files go to a folder unique to the claim, and its result and artifact rows are
-  committed in one transaction keyed (run, sequence), under `lifecycle.hold`, so a sequence is stored
-  exactly once; a resumed run skips the sequences already stored;
+- claim: `lifecycle.claim`, a compare-and-set of the sequence's task `queued -> running` with a fresh claim
+  token; a message whose claim fails (the sequence is running elsewhere, done, or its run finished) returns
+  without touching anything;
+- heartbeat: a thread extends the task's lease while its claim token still matches; if it no longer does (the
+  sweeper gave the sequence to another worker) the engine is told to stop and nothing more is written;
+- results: the sequence's files go to a folder unique to the claim, and its result and artifact rows are
+  committed in the transaction whose compare-and-set closes the task (`lifecycle.release`), keyed (run,
+  sequence), so a sequence is stored exactly once; that transaction also finishes the run when it held its
+  last open sequence (`lifecycle.settle`);
 - cancel: `should_stop` reads the run's cancel flag (and the claim) between frames.
 """
 
@@ -37,7 +40,7 @@ from engine.pipeline import Evaluated
 from engine.results import Progress, SequenceStatus, SequenceSummary
 from server import datasets, lifecycle, models
 from server.db import changed, session_scope, utcnow
-from server.lifecycle import Claim, ClaimLost, RunStatus
+from server.lifecycle import Claim, ClaimLost, RunStatus, TaskStatus
 from server.scenarios import Manifest, ScenarioSpec
 from server.schemas import SubmissionKind
 from server.settings import Settings
@@ -56,7 +59,7 @@ class Heartbeat(threading.Thread):
     """Extends the claim's lease every `period` seconds until stopped or the claim is lost."""
 
     def __init__(self, factory: sessionmaker[Session], claim: Claim, settings: Settings) -> None:
-        super().__init__(daemon=True, name=f"heartbeat-run-{claim.run_id}")
+        super().__init__(daemon=True, name=f"heartbeat-run-{claim.run_id}-{claim.sequence}")
         self.factory, self.claim, self.settings = factory, claim, settings
         self.stopped = threading.Event()
 
@@ -64,7 +67,7 @@ class Heartbeat(threading.Thread):
         while not self.stopped.wait(self.settings.heartbeat_s):
             try:
                 if not lifecycle.extend_lease(self.factory, self.claim, self.settings.lease_s):
-                    log.warning("run %s: claim lost; stopping", self.claim.run_id)
+                    log.warning("run %s, sequence %s: claim lost; stopping", self.claim.run_id, self.claim.sequence)
                     return
             except Exception:  # a database hiccup: try again next period; the lease has slack for that
                 log.exception("run %s: heartbeat failed", self.claim.run_id)
@@ -165,7 +168,7 @@ def ensure_synthetic(settings: Settings, spec: ScenarioSpec, sequence_slug: str)
 
 def failed_result(slug: str, error: str, files: dict[str, Path]) -> Evaluated:
     """A sequence that raised: stored like any other result, its summary holding only the status and error."""
-    summary = SequenceSummary(sequence=slug, status=SequenceStatus.FAILED, error=error).model_dump(mode="json")
+    summary = lifecycle.failed_summary(slug, error).model_dump(mode="json")
     return Evaluated(SequenceStatus.FAILED, error, summary, files)
 
 
@@ -174,15 +177,16 @@ def failed_result(slug: str, error: str, files: dict[str, Path]) -> Evaluated:
 
 
 def store_sequence_result(
-    factory: sessionmaker[Session], store: ArtifactStore, claim: Claim, sequence_id: int, evaluated: Evaluated
-) -> None:
-    """Commit one sequence's result and artifact rows if the claim still holds; exactly once per (run, sequence)."""
+    factory: sessionmaker[Session], store: ArtifactStore, claim: Claim, evaluated: Evaluated
+) -> RunStatus | None:
+    """Commit one sequence's result and artifact rows if the claim still holds (exactly once per (run,
+    sequence)); the run's final status where this was its last open sequence, else None."""
     with session_scope(factory) as s:
-        lifecycle.hold(s, claim)
+        run = lifecycle.release(s, claim, TaskStatus.DONE)
         s.add(
             models.SequenceResult(
                 run_id=claim.run_id,
-                sequence_id=sequence_id,
+                sequence_id=claim.sequence_id,
                 status=evaluated.status,
                 error=evaluated.error,
                 metrics=SequenceSummary.model_validate(evaluated.summary),
@@ -193,7 +197,7 @@ def store_sequence_result(
                 s.add(
                     models.Artifact(
                         run_id=claim.run_id,
-                        sequence_id=sequence_id,
+                        sequence_id=claim.sequence_id,
                         kind=kind,
                         relpath=str(path.relative_to(store.root)),
                         bytes=path.stat().st_size,
@@ -201,63 +205,78 @@ def store_sequence_result(
                         content_type=ARTIFACT_KINDS[kind].content_type,
                     )
                 )
+        s.flush()
+        return lifecycle.settle(s, run)
+
+
+def release_cancelled(factory: sessionmaker[Session], claim: Claim) -> RunStatus | None:
+    """Close a sequence its worker stopped on a cancel request (nothing stored); the run's final status where
+    no other sequence is still running."""
+    with session_scope(factory) as s:
+        return lifecycle.settle(s, lifecycle.release(s, claim, TaskStatus.CANCELLED))
 
 
 # ---------------------------------------------------------------------------------------------------------
 # the task body
 
 
-def execute_run(
-    settings: Settings, factory: sessionmaker[Session], manifest: Manifest, run_id: int, worker: str | None = None
+def execute_sequence(
+    settings: Settings,
+    factory: sessionmaker[Session],
+    manifest: Manifest,
+    run_id: int,
+    sequence: str,
+    worker: str | None = None,
 ) -> str:
-    """Claim and process run `run_id`; returns its final status, or NOT_CLAIMED / CLAIM_LOST."""
-    claim = lifecycle.claim(factory, run_id, worker or worker_name(), settings.lease_s)
+    """Claim and process one sequence of run `run_id`; returns the run's status after it (final where this
+    was its last sequence), or NOT_CLAIMED / CLAIM_LOST."""
+    claim = lifecycle.claim(factory, run_id, sequence, worker or worker_name(), settings.lease_s)
     if claim is None:
-        log.info("run %s: not claimable (running elsewhere, finished or cancelled); skipping", run_id)
+        log.info("run %s, sequence %s: not claimable (held elsewhere, done or cancelled); skipping", run_id, sequence)
         return NOT_CLAIMED
     heartbeat = Heartbeat(factory, claim, settings)
     heartbeat.start()
     try:
-        return _process(settings, factory, manifest, claim)
+        final = _process(settings, factory, manifest, claim)
     except ClaimLost:
         return CLAIM_LOST
-    except SoftTimeLimitExceeded:
-        reason = f"time limit of {settings.run_time_limit_s} s exceeded"
-        return lifecycle.finish(factory, claim, RunStatus.FAILED, reason) or CLAIM_LOST
     finally:
         heartbeat.stopped.set()
+    return final or RunStatus.RUNNING
 
 
-def _process(settings: Settings, factory: sessionmaker[Session], manifest: Manifest, claim: Claim) -> str:
-    store = ArtifactStore(settings.artifact_root)
+def execute_run(settings: Settings, factory: sessionmaker[Session], manifest: Manifest, run_id: int) -> str:
+    """Every queued sequence of a run, one after another in this process (what N workers share through the
+    broker); the run's status at the end. The tests and bench/ call it to run a run without a worker."""
+    for sequence in lifecycle.queued_tasks(factory, run_id):
+        execute_sequence(settings, factory, manifest, run_id, sequence)
     with session_scope(factory) as s:
-        run = s.get_one(models.Run, claim.run_id)
-        submission = run.submission
+        return s.get_one(models.Run, run_id).status
+
+
+def _process(settings: Settings, factory: sessionmaker[Session], manifest: Manifest, claim: Claim) -> RunStatus | None:
+    store = ArtifactStore(settings.artifact_root)
+    slug = claim.sequence
+    with session_scope(factory) as s:
+        submission = s.get_one(models.Run, claim.run_id).submission
         spec = manifest.get(submission.scenario.slug)
-        done = {r.sequence.slug for r in run.results}
-        seq_ids = {seq.slug: seq.id for seq in submission.scenario.sequences}
         uploads = {(f.sequence.slug, f.kind): store.path(f.relpath) for f in submission.files}
         kind, config = submission.kind, submission.config
-        if spec is None:
-            reason = f"scenario {submission.scenario.slug!r} left the manifest"
-            return lifecycle.finish(factory, claim, RunStatus.FAILED, reason) or CLAIM_LOST
-        dirs = {slug: datasets.sequence_dir(s, settings, spec, slug) for slug in submission.sequence_slugs}
-    for slug in submission.sequence_slugs:
-        if slug in done:
-            continue  # stored by an earlier claim of this run
-        monitor = RunMonitor(factory, claim, seq_ids[slug])
-        if monitor.should_stop():
-            break
-        out_dir = store.path(f"{store.run_sequence_relpath(claim.run_id, slug)}/{claim.token[:12]}")
-        evaluated = _run_one(settings, spec, slug, dirs[slug], kind, config, uploads, out_dir, monitor)
-        if evaluated.status == SequenceStatus.CANCELLED:
-            break
-        store_sequence_result(factory, store, claim, seq_ids[slug], evaluated)
+        sequence_dir = None if spec is None else datasets.sequence_dir(s, settings, spec, slug)
+    if spec is None:
+        evaluated = failed_result(slug, f"scenario {submission.scenario.slug!r} left the manifest", {})
+        return store_sequence_result(factory, store, claim, evaluated)
+    monitor = RunMonitor(factory, claim, claim.sequence_id)
+    out_dir = store.path(f"{store.run_sequence_relpath(claim.run_id, slug)}/{claim.token[:12]}")
+    try:
+        evaluated = _run_one(settings, spec, slug, sequence_dir, kind, config, uploads, out_dir, monitor)
+    except SoftTimeLimitExceeded:
+        evaluated = failed_result(slug, f"time limit of {settings.run_time_limit_s} s exceeded", {})
     if claim.lost.is_set():
-        return CLAIM_LOST
-    if lifecycle.poll(factory, claim):
-        return lifecycle.finish(factory, claim, RunStatus.CANCELLED, "cancelled by request") or CLAIM_LOST
-    return lifecycle.finish(factory, claim) or CLAIM_LOST
+        raise ClaimLost(f"run {claim.run_id}, sequence {slug} was given to another worker")
+    if evaluated.status == SequenceStatus.CANCELLED:
+        return release_cancelled(factory, claim)
+    return store_sequence_result(factory, store, claim, evaluated)
 
 
 def run_config(config: dict[str, Any], settings: Settings) -> ExperimentConfig:

@@ -1,10 +1,11 @@
-"""Recovery of runs whose worker died, and of queued runs whose broker message was lost.
+"""Recovery of sequences whose worker died, and of queued sequences whose broker message was lost.
 
-- running with an expired lease: back to queued (and re-sent) while its claims are below the cap; at the
-  cap it fails with the reason; a run whose cancel was requested becomes cancelled instead.
-- queued and not sent for `requeue_after_s` (the API died between commit and send, or a broker lost the
+- a running sequence task with an expired lease: back to queued (and re-sent) while its claims are below the
+  cap; at the cap it is done with a failed result naming the reason; where its run's cancel was requested it
+  is cancelled instead. Either of the last two settles the run when it was its last open sequence.
+- a queued task not sent for `requeue_after_s` (the API died between commit and send, or a broker lost the
   message): sent again. A duplicate message is harmless: only one claim can win.
-Every change is server.lifecycle.requeue, a compare-and-set on the row's status and lease, so concurrent
+Every change is server.lifecycle.requeue, a compare-and-set on the task's status and lease, so concurrent
 sweepers cannot clash.
 """
 
@@ -19,38 +20,53 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from server import lifecycle
 from server.db import utcnow
-from server.lifecycle import RunStatus
+from server.lifecycle import TaskStatus
 from server.settings import Settings
 
 log = logging.getLogger(__name__)
 
+RunSequence = tuple[int, str]  # (run id, sequence slug): one sequence task
+
 
 @dataclass
 class SweepReport:
-    requeued: list[int] = field(default_factory=list)  # stale running runs put back in the queue
-    failed: list[int] = field(default_factory=list)  # stale runs at the claim cap
-    cancelled: list[int] = field(default_factory=list)  # stale runs whose cancel was requested
-    resent: list[int] = field(default_factory=list)  # every run whose message was (re)sent
+    requeued: list[RunSequence] = field(default_factory=list)  # stale running sequences put back in the queue
+    failed: list[RunSequence] = field(default_factory=list)  # stale sequences at the claim cap
+    cancelled: list[RunSequence] = field(default_factory=list)  # stale sequences whose run's cancel was requested
+    resent: list[RunSequence] = field(default_factory=list)  # every sequence whose message was (re)sent
 
 
 def sweep(
-    factory: sessionmaker[Session], settings: Settings, send: Callable[[int], None], now: datetime | None = None
+    factory: sessionmaker[Session],
+    settings: Settings,
+    send: Callable[[int, list[str]], None],
+    now: datetime | None = None,
 ) -> SweepReport:
-    """One sweep; `send(run_id)` publishes a run's message (called after the state change commits)."""
+    """One sweep; `send(run_id, sequences)` publishes the messages of a run's sequences (called after the state
+    change commits)."""
     now = now or utcnow()
     report = SweepReport()
     buckets = {
-        RunStatus.QUEUED: report.requeued,
-        RunStatus.FAILED: report.failed,
-        RunStatus.CANCELLED: report.cancelled,
+        TaskStatus.QUEUED: report.requeued,
+        TaskStatus.DONE: report.failed,
+        TaskStatus.CANCELLED: report.cancelled,
     }
-    for stale in lifecycle.stale_runs(factory, now):
+    for stale in lifecycle.stale_tasks(factory, now):
         status = lifecycle.requeue(factory, stale, settings.max_claims, now)
         if status is not None:
-            buckets[status].append(stale.run_id)
-            log.warning("run %s: lease expired (worker %s) -> %s", stale.run_id, stale.worker, status)
-    unsent = lifecycle.unsent_runs(factory, now, settings.requeue_after_s)
-    for run_id in sorted(set(unsent) | set(report.requeued)):
-        send(run_id)
-        report.resent.append(run_id)
+            buckets[status].append((stale.run_id, stale.sequence))
+            log.warning(
+                "run %s, sequence %s: lease expired (worker %s) -> %s",
+                stale.run_id,
+                stale.sequence,
+                stale.worker,
+                status,
+            )
+    unsent = lifecycle.unsent_tasks(factory, now, settings.requeue_after_s)
+    by_run: dict[int, list[str]] = {}
+    for run_id, sequence in sorted(set(unsent) | set(report.requeued)):
+        by_run.setdefault(run_id, []).append(sequence)
+    for run_id, sequences in by_run.items():
+        send(run_id, sequences)
+        report.resent += [(run_id, sequence) for sequence in sequences]
     return report

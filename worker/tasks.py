@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from functools import lru_cache
 
-from worker.celery_app import RUN_TASK, app
+from worker.celery_app import SEQUENCE_TASK, app
 
 
 @lru_cache(maxsize=1)
@@ -25,10 +26,12 @@ def _context():
     return settings, factory, load_manifest(settings.scenarios_file)
 
 
-@app.task(name=RUN_TASK, acks_late=True, reject_on_worker_lost=True)
-def run_evaluation(run_id: int) -> str:
-    """Claim and process one run; a run that is not claimable is acknowledged and left alone."""
-    from worker.pipeline import execute_run
+@app.task(name=SEQUENCE_TASK, bind=True, acks_late=True, reject_on_worker_lost=True)
+def evaluate_sequence(self, run_id: int, sequence: str) -> str:
+    """Claim and process one sequence of a run; one that is not claimable is acknowledged and left alone."""
+    from worker.pipeline import execute_sequence
 
     settings, factory, manifest = _context()
-    return execute_run(settings, factory, manifest, run_id)
+    # the worker's node name (celery -n) and the pool process: which worker of a host ran which sequence
+    worker = f"{self.request.hostname}:{os.getpid()}"
+    return execute_sequence(settings, factory, manifest, run_id, sequence, worker)

@@ -20,7 +20,7 @@ from server.settings import Settings
 from tests.deploy.dockerfile import ROOT, instructions
 from tests.support.service import REDIS_URL
 from worker import celery_app
-from worker.celery_app import RUN_TASK, WORKER_KINDS, make_celery, prepare_worker, queue_for
+from worker.celery_app import SEQUENCE_TASK, WORKER_KINDS, make_celery, prepare_worker, queue_for
 
 KIND_ENV = ("CUDA_VISIBLE_DEVICES", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "PYTORCH_NVML_BASED_CUDA_CHECK")
 
@@ -159,19 +159,19 @@ def _messages(conn: Connection, queue) -> int:
 def test_the_api_sends_runs_to_the_queue_of_the_default_hardware(tmp_path: Path, monkeypatch, broker_url, hardware):
     settings = _settings(tmp_path, default_hardware=hardware, broker_url=broker_url)
     settings.ensure_dirs()
-    monkeypatch.setattr("server.lifecycle.mark_sent", lambda factory, run_id: None)
+    monkeypatch.setattr("server.lifecycle.mark_sent", lambda factory, run_id, sequence: None)
     services = Services(settings=settings, factory=None, manifest=None, store=None, secret_key=b"")  # type: ignore[arg-type]
     queues = make_celery(settings).amqp.queues
     with Connection(settings.resolved_broker_url) as conn:
         for queue in queues.values():  # bound as each kind's workers bind them, so a copy to the wrong one shows
             queue(conn.default_channel).declare()
-    services.enqueue(41)
+    services.enqueue(41, ["plane-a"])
     with Connection(settings.resolved_broker_url) as conn:
         counts = {name: _messages(conn, q) for name, q in queues.items()}
         assert counts == {name: int(name == queue_for(hardware)) for name in queues}
         with conn.SimpleQueue(queues[queue_for(hardware)]) as simple:
             message = simple.get(timeout=10)
-            assert message.headers["task"] == RUN_TASK and message.headers["argsrepr"] == "[41]"
+            assert message.headers["task"] == SEQUENCE_TASK and message.headers["argsrepr"] == "[41, 'plane-a']"
             message.ack()
 
 
@@ -219,3 +219,73 @@ def test_compose_pins_each_gpu_worker_to_its_own_device():
     # `--profile gpu` starts exactly one GPU worker; GPU workers never start without a profile
     assert [name for name, s in gpus.items() if "gpu" in s["profiles"]] == ["worker-gpu0"]
     assert "profiles" not in services["worker"]
+
+
+@pytest.fixture
+def kind_api(tmp_path: Path):
+    """An app on the embedded defaults whose tiny scenario asks for no kind, and a factory of ones that do."""
+    import json
+
+    from server.db import upgrade_database
+    from tests.support.service import Api, make_settings, write_tiny_dataset
+
+    root = write_tiny_dataset(tmp_path / "tiny")
+
+    def make(scenario_hardware: str | None = None, **settings_values) -> Api:
+        settings = make_settings(tmp_path / "data", **settings_values)
+        manifest = json.loads(settings.scenarios_file.read_text())
+        manifest["scenarios"][0]["hardware"] = scenario_hardware
+        settings.scenarios_file.write_text(json.dumps(manifest))
+        upgrade_database(settings.resolved_database_url)
+        api = Api(settings)
+        api.register_tiny(root)
+        return api
+
+    return make, root
+
+
+@pytest.mark.parametrize(
+    ("asked", "scenario", "default", "expected"),
+    [
+        ("cuda", "cpu", "cpu", "cuda"),  # the submission's own kind wins
+        (None, "cuda", "cpu", "cuda"),  # else the scenario's
+        (None, None, "cpu", "cpu"),  # else the deployment's NERFSLAM_DEFAULT_HARDWARE
+        (None, None, None, None),  # else the kindless queue
+    ],
+)
+def test_a_submission_runs_on_the_hardware_it_asks_for(kind_api, asked, scenario, default, expected):
+    make, root = kind_api
+    api = make(scenario, default_hardware=default)
+    queues = make_celery(api.services.settings).amqp.queues
+    broker = api.services.settings.resolved_broker_url
+    with Connection(broker) as conn:
+        for queue in queues.values():
+            queue(conn.default_channel).declare()
+    body = {"hardware": asked} if asked else {}
+    run_id = api.queue_tiny_run(root, **body)
+    run = api.client.get(f"/api/v1/runs/{run_id}").json()
+    assert run["hardware"] == expected
+    with Connection(broker) as conn:  # one message per sequence, all on the queue of that kind
+        assert {name: _messages(conn, q) for name, q in queues.items()} == {
+            name: 2 * int(name == queue_for(expected)) for name in queues
+        }
+    page = api.client.get(f"/runs/{run_id}").text
+    assert (f"{expected} workers" if expected else "any worker") in page
+    assert api.client.post(f"/api/v1/runs/{run_id}/cancel", headers=api.auth).status_code == 202
+    rerun = api.client.post(f"/api/v1/runs/{run_id}/rerun", headers=api.auth).json()
+    assert rerun["hardware"] == expected  # the submission's kind, as every other field of it
+
+
+def test_an_unknown_hardware_is_a_422_naming_the_field(kind_api):
+    make, root = kind_api
+    api = make()
+    before = api.counts()
+    resp = api.client.post(
+        "/api/v1/runs",
+        json={"method_name": "m", "scenario": "tiny", "preset": "quick", "hardware": "tpu"},
+        headers=api.auth,
+    )
+    assert resp.status_code == 422
+    (error,) = resp.json()["detail"]
+    assert error["field"] == "hardware" and "'cpu' or 'cuda'" in error["msg"]
+    assert api.counts() == before

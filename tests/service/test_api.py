@@ -100,7 +100,8 @@ def test_submit_validate_idempotency(api: Api, tiny_root: Path):
     assert api.counts()["submission"] == 1 and api.counts()["run"] == 1
     with session_scope(api.services.factory) as s:
         stored = s.get(models.Run, run["id"])
-        assert stored.enqueued_at is not None  # the message went to the (SQLite) broker after the commit
+        # one message per sequence went to the (SQLite) broker after the commit
+        assert [(t.sequence.slug, t.enqueued_at is not None) for t in stored.tasks] == [("plane-b", True)]
         assert stored.submission.config["tracking"]["iters"] == preset_config("quick").tracking.iters  # resolved
 
 

@@ -1,7 +1,8 @@
-"""End to end with real worker processes: a submission runs the SLAM engine on the tiny scenario, its worker is
-SIGKILLed mid-run, a new worker takes over after the sweeper requeues it, and the run ends succeeded with
-exactly one result per sequence and its metrics on the leaderboard. Once on PostgreSQL + Redis, once on the
-embedded default (SQLite database + SQLite broker).
+"""End to end with real worker processes: a four-sequence run fans out over two workers (one Celery task per
+sequence), one worker is SIGKILLed in the middle of its second sequence, the other takes that sequence over
+after its lease expires and the sweeper requeues it, and the run ends succeeded with exactly one result per
+sequence, both workers' results among them, and its metrics on the leaderboard. Once on PostgreSQL + Redis,
+once on the embedded default (SQLite database + SQLite broker, as `nerfslam serve` runs them).
 """
 
 from __future__ import annotations
@@ -20,13 +21,12 @@ from server.embedded import start_worker, stop_worker
 from server.db import session_scope, upgrade_database
 from tests.support.service import Api, make_settings, write_tiny_dataset
 
-# the quick preset cut down to seconds per sequence of 40 frames at 64x48 on a shared CPU. 30 tracking steps
-# keep a run going for about 8 s after its first frames show (one step: about 1 s on an idle machine, which
-# the test's polling missed once, so the worker finished before it could be killed mid-run)
+# the quick preset cut down to seconds per sequence of 24 frames at 64x48 on a shared CPU; the test kills a worker
+# once its sequence shows 2 frames, which leaves it a window of about 20 frames
 TINY_ENGINE = [
     "mapping.first_iters=5",
     "mapping.iters=1",
-    "tracking.iters=30",
+    "tracking.iters=10",
     "heldout_frames=1",
     "tracking.pixels=64",
     "tracking.edge_px=2",
@@ -38,52 +38,83 @@ TINY_ENGINE = [
     "field.fine_cell_m=0.2",
     "device=cpu",
 ]
+FOUR = ("plane-a", "plane-b", "plane-c", "plane-d")
 
 
 @pytest.fixture(scope="module")
-def long_tiny_root(tmp_path_factory) -> Path:
-    """The tiny dataset with 40 frames per sequence: a window of seconds in which to kill the worker mid-run
-    (8 frames finish before the test's polling can see them running on a fast machine)."""
-    return write_tiny_dataset(tmp_path_factory.mktemp("long-tiny-dataset"), frames=40)
+def four_tiny_root(tmp_path_factory) -> Path:
+    """The tiny dataset with four sequences of 24 frames: a window in which to kill a worker mid-sequence (8
+    frames finish before the test's polling can see them running on a fast machine)."""
+    return write_tiny_dataset(tmp_path_factory.mktemp("four-tiny-dataset"), frames=24, scenes=FOUR)
 
 
-def _wait(predicate, timeout_s: float, what: str, worker=None):
+def _wait(predicate, timeout_s: float, what: str, workers=()):
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         value = predicate()
         if value:
             return value
-        if worker is not None and worker.poll() is not None:
-            pytest.fail(f"the worker exited with {worker.returncode} while waiting for {what}")
+        for worker in workers:
+            if worker.poll() is not None:
+                pytest.fail(f"a worker exited with {worker.returncode} while waiting for {what}")
         time.sleep(0.3)
     pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def _e2e_settings(data_dir: Path, **overrides):
-    """A lease with slack for a loaded CI machine (the engine can hold the GIL for seconds) and fewer eval samples."""
-    return make_settings(data_dir, heartbeat_s=2.0, lease_s=20.0, eval_samples=20_000, **overrides)
+    """A short lease (so the killed worker's sequence is swept within seconds) with slack for a loaded CI machine
+    (the engine can hold the GIL for a while), and fewer eval samples."""
+    return make_settings(data_dir, FOUR, heartbeat_s=1.5, lease_s=10.0, eval_samples=20_000, **overrides)
 
 
-def _kill_then_recover(settings, tiny_root: Path, tmp_path: Path) -> None:
+def _tasks(api: Api, run_id: int) -> dict[str, tuple[str, str | None, int]]:
+    """sequence -> (task status, the node name of its last worker, claims)."""
+    with session_scope(api.services.factory) as s:
+        rows = s.execute(
+            select(
+                models.Sequence.slug,
+                models.SequenceTask.status,
+                models.SequenceTask.worker,
+                models.SequenceTask.claim_count,
+            )
+            .join(models.SequenceTask.sequence)
+            .where(models.SequenceTask.run_id == run_id)
+        ).all()
+    return {slug: (status, worker and worker.split("@")[0], claims) for slug, status, worker, claims in rows}
+
+
+def _fan_out_and_recover(settings, tiny_root: Path, tmp_path: Path) -> None:
     upgrade_database(settings.resolved_database_url)
     api = Api(settings)
     with TestClient(api.app):  # runs the lifespan: the sweeper every 0.5 s
         api.register_tiny(tiny_root)
         body = {"method_name": "dense tiny", "scenario": "tiny", "preset": "quick", "overrides": TINY_ENGINE}
         run = api.client.post("/api/v1/runs", json=body, headers=api.auth).json()
-        first = start_worker(settings, log_file=tmp_path / "worker1.log")
+        workers = {name: start_worker(settings, log_file=tmp_path / f"{name}.log", name=name) for name in ("a", "b")}
+        busy = set()  # the largest set of sequences seen running at once, by their progress rows
+
+        def second_sequence_running():
+            """(worker, sequence) once a worker that stored a sequence runs frames of another one."""
+            view = api.client.get(f"/api/v1/runs/{run['id']}").json()["sequences"]
+            frames = {q["sequence"]: q["frames_done"] or 0 for q in view if q["status"] == "running"}
+            if len(frames) > len(busy):
+                busy.clear()
+                busy.update(frames)
+            tasks = _tasks(api, run["id"])
+            stored = {worker for status, worker, _ in tasks.values() if status == "done"}
+            for slug, (status, worker, _) in tasks.items():
+                if status == "running" and worker in stored and frames.get(slug, 0) >= 2:
+                    return worker, slug
+            return None
+
         try:
-
-            def running_frame():
-                seqs = api.client.get(f"/api/v1/runs/{run['id']}").json()["sequences"]
-                return any(q["status"] == "running" and q["frames_done"] >= 2 for q in seqs)
-
-            _wait(running_frame, 120, "the first worker to run frames", first)
+            # beside three other test runs and a benchmark on two cores, one sequence took minutes
+            victim, killed = _wait(second_sequence_running, 900, "a worker's second sequence", workers.values())
         finally:
-            os.killpg(first.pid, signal.SIGKILL)  # the whole worker: main process and its pool child
-            first.wait()
-        assert api.client.get(f"/api/v1/runs/{run['id']}").json()["status"] == "running"  # nobody told the DB
-        second = start_worker(settings, log_file=tmp_path / "worker2.log")
+            os.killpg(workers[victim].pid, signal.SIGKILL)  # the whole worker: main process and its pool child
+            workers[victim].wait()
+        (survivor,) = set(workers) - {victim}
+        assert _tasks(api, run["id"])[killed][0] == "running"  # nobody told the database
         try:
             done = _wait(
                 lambda: (
@@ -91,39 +122,44 @@ def _kill_then_recover(settings, tiny_root: Path, tmp_path: Path) -> None:
                     in ("succeeded", "partial", "failed", "cancelled")
                     and r
                 ),
-                # 80 frames at 30 tracking steps take minutes; beside a benchmark on the same cores, 5 min ran out
-                900,
+                # the survivor's second sequence and the killed one, one after the other
+                1200,
                 "the run to finish",
-                second,
+                [workers[survivor]],
             )
         finally:
-            stop_worker(second)
-        log = (tmp_path / "worker2.log").read_text()
+            stop_worker(workers[survivor])
+        log = (tmp_path / f"{survivor}.log").read_text()
         assert done["status"] == "succeeded", f"{done}\n{log[-3000:]}"
-        assert done["claim_count"] == 2  # claimed by the killed worker, swept, claimed by the new one
+        assert len(busy) == 2, f"the two workers never ran sequences at the same time: {busy}"
+        tasks = _tasks(api, run["id"])
+        assert {slug: status for slug, (status, _, _) in tasks.items()} == dict.fromkeys(FOUR, "done")
+        assert {worker for _, worker, _ in tasks.values()} == {"a", "b"}  # both stored sequences
+        assert tasks[killed][1:] == (survivor, 2)  # claimed by the killed worker, swept, claimed by the other
+        assert done["claim_count"] == sum(claims for _, _, claims in tasks.values()) >= 5
         with session_scope(api.services.factory) as s:
             per_sequence = s.execute(
                 select(models.Sequence.slug, func.count())
                 .join(models.SequenceResult.sequence)
                 .group_by(models.Sequence.slug)
             ).all()
-        assert sorted(per_sequence) == [("plane-a", 1), ("plane-b", 1)]
+        assert sorted(per_sequence) == [(slug, 1) for slug in FOUR]
         board = api.client.get("/api/v1/leaderboards/tiny").json()
         (row,) = board["rows"]
         assert row["run_id"] == run["id"] and row["labels"]["renderer"] == "SDF(direct)"
         results = api.client.get(f"/api/v1/runs/{run['id']}/results").json()
         ate = [r["metrics"]["ate_cm"] for r in results]
-        assert row["cells"]["ate_cm"]["value"] == pytest.approx(sum(ate) / 2)
+        assert len(ate) == 4 and row["cells"]["ate_cm"]["value"] == pytest.approx(sum(ate) / 4)
         assert row["cells"]["tracking_ms"]["value"] > 0 and row["cells"]["procedural_psnr"]["value"] > 0
-        mesh = api.client.get(f"/api/v1/runs/{run['id']}/artifacts/plane-a/mesh")
+        mesh = api.client.get(f"/api/v1/runs/{run['id']}/artifacts/{killed}/mesh")
         assert mesh.status_code == 200 and mesh.content.startswith(b"ply")
 
 
 @pytest.mark.services
-def test_kill_and_recover_on_postgresql_and_redis(pg_url, redis_url, long_tiny_root, tmp_path):
+def test_fan_out_kill_and_recover_on_postgresql_and_redis(pg_url, redis_url, four_tiny_root, tmp_path):
     settings = _e2e_settings(tmp_path / "data", database_url=pg_url, broker_url=redis_url)
-    _kill_then_recover(settings, long_tiny_root, tmp_path)
+    _fan_out_and_recover(settings, four_tiny_root, tmp_path)
 
 
-def test_kill_and_recover_on_the_embedded_default(long_tiny_root, tmp_path):
-    _kill_then_recover(_e2e_settings(tmp_path / "data"), long_tiny_root, tmp_path)
+def test_fan_out_kill_and_recover_on_the_embedded_default(four_tiny_root, tmp_path):
+    _fan_out_and_recover(_e2e_settings(tmp_path / "data"), four_tiny_root, tmp_path)

@@ -34,12 +34,13 @@ def _status(api: Api, run_id: int) -> str:
 def test_cancel_of_a_claimed_run_only_flags_it_and_a_cancelled_run_cannot_be_claimed(api: Api, tiny_root: Path):
     factory = api.services.factory
     running = _submit(api, tiny_root)
-    claim = lifecycle.claim(factory, running, "w1", lease_s=30)
+    claim = lifecycle.claim(factory, running, "plane-a", "w1", lease_s=30)
     with session_scope(factory) as s:
         lifecycle.cancel(s, running)
     assert _status(api, running) == RunStatus.RUNNING  # the worker stops between frames and finishes it
     assert lifecycle.poll(factory, claim) is True and not claim.lost.is_set()
-    assert lifecycle.finish(factory, claim, RunStatus.CANCELLED, "cancelled by request") == RunStatus.CANCELLED
+    assert lifecycle.claim(factory, running, "plane-b", "w2", lease_s=30) is None  # no new sequence starts
+    assert pipeline.release_cancelled(factory, claim) == RunStatus.CANCELLED
     with pytest.raises(Conflict, match="already cancelled"), session_scope(factory) as s:
         lifecycle.cancel(s, running)
     with pytest.raises(NotFound), session_scope(factory) as s:
@@ -48,7 +49,7 @@ def test_cancel_of_a_claimed_run_only_flags_it_and_a_cancelled_run_cannot_be_cla
     with session_scope(factory) as s:
         lifecycle.cancel(s, queued)
     assert _status(api, queued) == RunStatus.CANCELLED
-    assert lifecycle.claim(factory, queued, "w1", lease_s=30) is None
+    assert lifecycle.claim(factory, queued, "plane-a", "w1", lease_s=30) is None
 
 
 def test_rerun_needs_a_finished_current_run(api: Api, tiny_root: Path):
@@ -63,10 +64,8 @@ def test_rerun_needs_a_finished_current_run(api: Api, tiny_root: Path):
 
 def test_progress_counts_frames_done_and_never_passes_the_total(api: Api, tiny_root: Path):
     run_id = _submit(api, tiny_root)
-    claim = lifecycle.claim(api.services.factory, run_id, "w1", lease_s=30)
-    with session_scope(api.services.factory) as s:
-        seq_id = s.get(models.Run, run_id).submission.scenario.sequences[0].id
-    monitor = pipeline.RunMonitor(api.services.factory, claim, seq_id)
+    claim = lifecycle.claim(api.services.factory, run_id, "plane-a", "w1", lease_s=30)
+    monitor = pipeline.RunMonitor(api.services.factory, claim, claim.sequence_id)
     monitor.on_progress(Progress(frames_done=8, total=8, loss=0.1, ate_cm=None, stage=Stage.EVALUATING))
     (first, second) = api.client.get(f"/api/v1/runs/{run_id}").json()["sequences"]
     assert (first["status"], first["frames_done"], first["total"], first["stage"]) == ("running", 8, 8, "evaluating")
@@ -76,16 +75,12 @@ def test_progress_counts_frames_done_and_never_passes_the_total(api: Api, tiny_r
 def test_a_failed_sequence_is_stored_as_a_complete_summary(api: Api, tiny_root: Path):
     factory, store = api.services.factory, api.services.store
     run_id = _submit(api, tiny_root, sequences=["plane-a"])
-    claim = lifecycle.claim(factory, run_id, "w1", lease_s=30)
-    with session_scope(factory) as s:
-        seq_id = s.get(models.Run, run_id).submission.scenario.sequences[0].id
+    claim = lifecycle.claim(factory, run_id, "plane-a", "w1", lease_s=30)
     log = store.path(f"runs/{run_id}/plane-a/{claim.token[:12]}/{ARTIFACTS['log'].filename}")
     log.parent.mkdir(parents=True)
     log.write_text("Traceback ...\n")
-    pipeline.store_sequence_result(
-        factory, store, claim, seq_id, pipeline.failed_result("plane-a", "OSError: disk", {"log": log})
-    )
-    assert lifecycle.finish(factory, claim) == RunStatus.FAILED
+    failed = pipeline.failed_result("plane-a", "OSError: disk", {"log": log})
+    assert pipeline.store_sequence_result(factory, store, claim, failed) == RunStatus.FAILED  # its only sequence
     (result,) = api.client.get(f"/api/v1/runs/{run_id}/results").json()
     assert result["status"] == SequenceStatus.FAILED and result["error"] == "OSError: disk"
     metrics = result["metrics"]

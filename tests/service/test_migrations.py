@@ -20,6 +20,7 @@ TABLES = {
     "scenario",
     "sequence",
     "sequence_result",
+    "sequence_task",
     "submission",
     "submission_file",
 }

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sqlalchemy import func, select
+from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
 
 from engine.data import open_sequence
@@ -27,76 +27,105 @@ def _run(api: Api, run_id: int) -> models.Run:
         return s.get(models.Run, run_id)
 
 
-def test_only_one_claim_wins_and_cancelled_runs_are_not_claimed(api: Api, tiny_root: Path):
+def _task(api: Api, run_id: int, sequence: str) -> models.SequenceTask:
+    with session_scope(api.services.factory) as s:
+        return s.scalar(
+            select(models.SequenceTask)
+            .join(models.SequenceTask.sequence)
+            .where(models.SequenceTask.run_id == run_id, models.Sequence.slug == sequence)
+        )
+
+
+def test_only_one_claim_per_sequence_wins_and_cancelled_runs_are_not_claimed(api: Api, tiny_root: Path):
+    factory = api.services.factory
     run_id = api.queue_tiny_run(tiny_root)
-    first = lifecycle.claim(api.services.factory, run_id, "w1", lease_s=30)
-    second = lifecycle.claim(api.services.factory, run_id, "w2", lease_s=30)
-    assert first is not None and second is None
+    first = lifecycle.claim(factory, run_id, "plane-a", "w1", lease_s=30)
+    second = lifecycle.claim(factory, run_id, "plane-a", "w2", lease_s=30)
+    other_sequence = lifecycle.claim(factory, run_id, "plane-b", "w2", lease_s=30)  # the fan-out: a second worker
+    assert first is not None and second is None and other_sequence is not None
+    task = _task(api, run_id, "plane-a")
+    assert (task.status, task.worker, task.claim_count, task.claim_token) == ("running", "w1", 1, first.token)
+    assert _task(api, run_id, "plane-b").worker == "w2"
     run = _run(api, run_id)
-    assert (run.status, run.worker, run.claim_count, run.claim_token) == ("running", "w1", 1, first.token)
+    assert (run.status, run.claim_count) == ("running", 2)
     other = api.queue_tiny_run(tiny_root, method_name="other")
     api.client.post(f"/api/v1/runs/{other}/cancel", headers=api.auth)
-    assert lifecycle.claim(api.services.factory, other, "w1", lease_s=30) is None
+    assert lifecycle.claim(factory, other, "plane-a", "w1", lease_s=30) is None
+    assert lifecycle.claim(factory, run_id, "plane-c", "w1", lease_s=30) is None  # no such sequence in the run
 
 
-def test_sweeper_requeues_stale_runs_then_fails_them_at_the_cap(api: Api, tiny_root: Path):
+def test_sweeper_requeues_stale_sequences_then_fails_them_at_the_cap(api: Api, tiny_root: Path):
     factory, settings = api.services.factory, api.services.settings  # max_claims = 3
-    run_id = api.queue_tiny_run(tiny_root)
-    sent: list[int] = []
+    run_id = api.queue_tiny_run(tiny_root, sequences=["plane-a"])
+    sent: list[tuple[int, list[str]]] = []
+    send = lambda run, sequences: sent.append((run, sequences))  # noqa: E731
     for attempt in range(1, settings.max_claims + 1):
-        claim = lifecycle.claim(factory, run_id, f"w{attempt}", lease_s=30)
+        claim = lifecycle.claim(factory, run_id, "plane-a", f"w{attempt}", lease_s=30)
         assert claim is not None
-        assert sweep(factory, settings, sent.append).requeued == []  # lease still valid: left alone
-        report = sweep(factory, settings, sent.append, now=utcnow() + timedelta(seconds=31))
+        assert sweep(factory, settings, send).requeued == []  # lease still valid: left alone
+        report = sweep(factory, settings, send, now=utcnow() + timedelta(seconds=31))
         # the dead worker's claim is void: its heartbeat fails and it must stop
         assert not lifecycle.extend_lease(factory, claim, 30) and claim.lost.is_set()
         if attempt < settings.max_claims:
-            assert report.requeued == [run_id] and report.resent == [run_id]
-            assert _run(api, run_id).status == "queued"
-    assert report.failed == [run_id]
-    run = _run(api, run_id)
-    assert run.status == "failed" and "worker lost 3 times (last: w3)" in run.failure_reason
-    assert sent == [run_id, run_id]
+            assert report.requeued == [(run_id, "plane-a")] and report.resent == [(run_id, "plane-a")]
+            assert _task(api, run_id, "plane-a").status == "queued" and _run(api, run_id).status == "running"
+    assert report.failed == [(run_id, "plane-a")]
+    run = _run(api, run_id)  # its only sequence failed at the cap: the run is settled
+    assert run.status == "failed" and "plane-a: failed (worker lost 3 times (last: w3)" in run.failure_reason
+    (result,) = api.client.get(f"/api/v1/runs/{run_id}/results").json()
+    assert result["status"] == "failed" and result["metrics"]["error"].startswith("worker lost 3 times")
+    assert sent == [(run_id, ["plane-a"]), (run_id, ["plane-a"])] and run.claim_count == 3
 
 
-def test_sweeper_cancels_stale_cancel_requests_and_resends_unsent_runs(api: Api, tiny_root: Path):
+def test_sweeper_cancels_stale_cancel_requests_and_resends_unsent_sequences(api: Api, tiny_root: Path):
     factory, settings = api.services.factory, api.services.settings
     running = api.queue_tiny_run(tiny_root)
-    lifecycle.claim(factory, running, "w1", lease_s=30)
+    lifecycle.claim(factory, running, "plane-a", "w1", lease_s=30)
     api.client.post(f"/api/v1/runs/{running}/cancel", headers=api.auth)
-    assert _run(api, running).status == "running"  # a running run stops between frames
+    assert _run(api, running).status == "running"  # its running sequence stops between frames
+    assert _task(api, running, "plane-b").status == "cancelled"  # its queued one is cancelled at once
     unsent = api.queue_tiny_run(tiny_root, method_name="lost message")
     with session_scope(factory) as s:
-        s.get(models.Run, unsent).enqueued_at = utcnow() - timedelta(seconds=settings.requeue_after_s + 1)
-    sent: list[int] = []
-    report = sweep(factory, settings, sent.append, now=utcnow() + timedelta(seconds=31))
-    assert report.cancelled == [running] and sent == [unsent]
+        s.execute(
+            update(models.SequenceTask)
+            .where(models.SequenceTask.run_id == unsent)
+            .values(enqueued_at=utcnow() - timedelta(seconds=settings.requeue_after_s + 1))
+        )
+    sent: list[tuple[int, list[str]]] = []
+    report = sweep(factory, settings, lambda r, q: sent.append((r, q)), now=utcnow() + timedelta(seconds=31))
+    assert report.cancelled == [(running, "plane-a")] and sent == [(unsent, ["plane-a", "plane-b"])]
     assert _run(api, running).status == "cancelled"
 
 
 def test_a_sequence_result_is_stored_once_and_never_by_a_lost_claim(api: Api, tiny_root: Path):
     factory, store = api.services.factory, api.services.store
     run_id = api.queue_tiny_run(tiny_root)
-    claim = lifecycle.claim(factory, run_id, "w1", lease_s=30)
-    with session_scope(factory) as s:
-        seq_id = s.get(models.Run, run_id).submission.scenario.sequences[0].id
+    claim = lifecycle.claim(factory, run_id, "plane-a", "w1", lease_s=30)
     log = store.path(f"runs/{run_id}/plane-a/{claim.token[:12]}/log.txt")
     log.parent.mkdir(parents=True)
     log.write_text("ok\n")
     summary = {"sequence": "plane-a", "status": "succeeded", "ate_cm": 1.0}
     outcome = Evaluated(SequenceStatus.SUCCEEDED, None, summary, {"log": log})
-    pipeline.store_sequence_result(factory, store, claim, seq_id, outcome)
-    with pytest.raises(IntegrityError):  # the (run, sequence) key refuses a duplicate
-        pipeline.store_sequence_result(factory, store, claim, seq_id, outcome)
-    sweep(factory, api.services.settings, lambda _: None, now=utcnow() + timedelta(seconds=31))
-    new_claim = lifecycle.claim(factory, run_id, "w2", lease_s=30)
+    assert pipeline.store_sequence_result(factory, store, claim, outcome) is None  # plane-b is still queued
+    with pytest.raises(ClaimLost):  # the task is done: the claim cannot store it again
+        pipeline.store_sequence_result(factory, store, claim, outcome)
+    late = lifecycle.claim(factory, run_id, "plane-b", "w1", lease_s=30)
+    sweep(factory, api.services.settings, lambda *_: None, now=utcnow() + timedelta(seconds=31))
+    new_claim = lifecycle.claim(factory, run_id, "plane-b", "w2", lease_s=30)
+    other = Evaluated(SequenceStatus.SUCCEEDED, None, {**summary, "sequence": "plane-b"}, {})
     with pytest.raises(ClaimLost):  # the first worker woke up after being swept
-        pipeline.store_sequence_result(factory, store, claim, seq_id + 1, outcome)
-    assert lifecycle.finish(factory, claim, RunStatus.SUCCEEDED) is None
+        pipeline.store_sequence_result(factory, store, late, other)
     with session_scope(factory) as s:
         assert s.scalar(select(func.count()).select_from(models.SequenceResult)) == 1
         assert s.scalar(select(func.count()).select_from(models.Artifact)) == 1
-    assert _run(api, run_id).claim_token == new_claim.token
+    duplicate = lifecycle.failed_summary("plane-a", "again")
+    # the (run, sequence) key refuses a duplicate however it is written
+    with pytest.raises(IntegrityError), session_scope(factory) as s:
+        s.add(models.SequenceResult(run_id=run_id, sequence_id=claim.sequence_id, status="failed", metrics=duplicate))
+    assert _task(api, run_id, "plane-b").claim_token == new_claim.token
+    # the new holder stores plane-b, the run's last sequence: that transaction finishes the run
+    assert pipeline.store_sequence_result(factory, store, new_claim, other) == RunStatus.SUCCEEDED
+    assert _run(api, run_id).status == "succeeded"
 
 
 def test_final_status_of_mixed_results():
@@ -142,10 +171,8 @@ def test_external_results_are_scored_and_ranked(api: Api, tiny_root: Path, tmp_p
     assert row["kind"] == "external" and row["cells"]["ate_cm"]["value"] == pytest.approx(0.25, abs=0.03)
     assert row["cells"]["ate_cm"]["mark"] == "best"
     # a rerun leaves the board until it finishes, then replaces the old run
-    assert (
-        pipeline.execute_run(api.services.settings, api.services.factory, api.services.manifest, run_id)
-        == "not-claimed"
-    )
+    svc = api.services  # a redelivered message of a finished run is acknowledged and changes nothing
+    assert pipeline.execute_sequence(svc.settings, svc.factory, svc.manifest, run_id, "plane-a") == "not-claimed"
     rerun = api.client.post(f"/api/v1/runs/{run_id}/rerun", headers=api.auth).json()
     assert api.client.get("/api/v1/leaderboards/tiny").json()["rows"] == []
     pipeline.execute_run(api.services.settings, api.services.factory, api.services.manifest, rerun["id"])

@@ -1,7 +1,8 @@
 """The service tests' helpers: a tiny analytic dataset and its scenario, settings, and an app client.
 
-The tiny dataset ("tiny": two Replica-layout sequences of 8 frames at 64x48) is a textured plane 1.5 m in
-front of a camera sliding along x, so depth, poses and the ground-truth mesh are exact by construction.
+The tiny dataset ("tiny": Replica-layout sequences of 8 frames at 64x48, two unless a test asks for more) is a
+textured plane 1.5 m in front of a camera sliding along x, so depth, poses and the ground-truth mesh are exact by
+construction.
 tests/service/conftest.py turns these into fixtures.
 """
 
@@ -23,6 +24,7 @@ REDIS_URL = os.environ.get("NERFSLAM_TEST_REDIS_URL", "redis://127.0.0.1:6379/15
 TINY = Intrinsics(width=64, height=48, fx=40.0, fy=40.0, cx=32.0, cy=24.0)
 PLANE_Z = -1.5
 FRAMES = 8
+TINY_SCENES = ("plane-a", "plane-b")  # the tiny scenario's sequences; the fan-out tests use four
 
 
 def tiny_poses(frames: int = FRAMES) -> np.ndarray:
@@ -41,9 +43,9 @@ def _render(c2w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rgb.astype(np.float32), depth
 
 
-def write_tiny_dataset(root: Path, frames: int = FRAMES) -> Path:
-    """Two sequences, plane-a and plane-b, with their exact ground-truth mesh (the plane stays in view for up
-    to 40 frames)."""
+def write_tiny_dataset(root: Path, frames: int = FRAMES, scenes: tuple[str, ...] = TINY_SCENES) -> Path:
+    """One sequence per scene (plane-a and plane-b by default), the same views of the plane, with their exact
+    ground-truth mesh (the plane stays in view for up to 40 frames)."""
     root.mkdir(parents=True, exist_ok=True)
     plane = trimesh.creation.box(extents=(4.0, 3.0, 0.01))
     plane.apply_translation((0.1, 0.0, PLANE_Z - 0.005))
@@ -52,12 +54,12 @@ def write_tiny_dataset(root: Path, frames: int = FRAMES) -> Path:
     plane.export(mesh_path)
     poses = tiny_poses(frames)
     images = [_render(c2w) for c2w in poses]
-    for scene in ("plane-a", "plane-b"):
+    for scene in scenes:
         write_replica(root, scene, [i[0] for i in images], [i[1] for i in images], poses, TINY, mesh_path=mesh_path)
     return root
 
 
-def tiny_manifest(path: Path) -> Path:
+def tiny_manifest(path: Path, scenes: tuple[str, ...] = TINY_SCENES) -> Path:
     """An extra scenario manifest: scenario "tiny" on dataset "tiny" with the lab layout; the cameras see part of
     the plane, so reconstructions are scored with the symmetric protocol (both meshes culled)."""
     path.write_text(
@@ -70,7 +72,7 @@ def tiny_manifest(path: Path) -> Path:
                         "layout": "lab",
                         "dataset": "tiny",
                         "protocol": "symmetric",
-                        "sequences": [{"slug": "plane-a", "path": "plane-a"}, {"slug": "plane-b", "path": "plane-b"}],
+                        "sequences": [{"slug": scene, "path": scene} for scene in scenes],
                     }
                 ]
             }
@@ -79,12 +81,12 @@ def tiny_manifest(path: Path) -> Path:
     return path
 
 
-def make_settings(data_dir: Path, **overrides) -> Settings:
+def make_settings(data_dir: Path, scenes: tuple[str, ...] = TINY_SCENES, **overrides) -> Settings:
     data_dir.mkdir(parents=True, exist_ok=True)
     values = dict(
         data_dir=data_dir,
         token_secret="test-secret",
-        scenarios_file=tiny_manifest(data_dir / "extra.json"),
+        scenarios_file=tiny_manifest(data_dir / "extra.json", scenes),
         heartbeat_s=0.5,
         lease_s=3.0,
         sweep_interval_s=0.5,

@@ -74,7 +74,7 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
     """Insert every seeded row through the service's models and write the artifacts; returns the run ids."""
     from sqlalchemy import select
 
-    from server import models
+    from server import lifecycle, models
     from server.db import session_scope, utcnow
     from server.security import create_token
 
@@ -146,18 +146,20 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
         failed = finished_run("J", "lab", LAB_RUNS["B"], LAB_KEYS, status="partial", failed=FAILED_SEQUENCE)
 
         queued = submission("Q", "lab", "hash", "decoupled", "sdf_surface")
-        queued.runs.append(models.Run(number=1, status="queued", enqueued_at=now))  # recent: the sweeper leaves it
+        queued_run = lifecycle.new_run(1, scenarios["lab"].sequences)
+        for task in queued_run.tasks:
+            task.enqueued_at = now  # recent: the sweeper leaves it
+        queued.runs.append(queued_run)
         running = submission("R", "lab", "factorisation", "decoupled", "sdf_direct")
-        running_run = models.Run(
-            number=1,
-            status="running",
-            started_at=now,
-            worker="test-worker",
-            lease_expires_at=now + timedelta(days=1),
-            claim_count=1,
-        )
-        running.runs.append(running_run)
+        running_run = lifecycle.new_run(1, scenarios["lab"].sequences)
+        running_run.status, running_run.started_at, running_run.claim_count = "running", now, 1
         room0 = next(q for q in scenarios["lab"].sequences if q.slug == "room0")
+        for task in running_run.tasks:
+            task.enqueued_at = now
+            if task.sequence is room0:  # held by a live worker: its lease runs for a day
+                task.status, task.worker, task.claim_count = "running", "test-worker", 1
+                task.claim_token, task.lease_expires_at = "t" * 32, now + timedelta(days=1)
+        running.runs.append(running_run)
         running_run.progress.append(
             models.Progress(sequence=room0, frames_done=10, total=20, stage="tracking", ate_cm=0.84)
         )

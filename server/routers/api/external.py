@@ -124,6 +124,7 @@ async def submit_external(
                 sequences,
                 idempotency_key,
                 payload,
+                runs.resolve_hardware(svc.settings, spec),
             )
             seq_ids = {q.slug: q.id for q in submission.scenario.sequences}
             for (kind, slug), f in stored.items():

@@ -109,6 +109,7 @@ def load_run(session: Session, run_id: int) -> models.Run:
             selectinload(models.Run.submission).selectinload(models.Submission.scenario),
             selectinload(models.Run.results).selectinload(models.SequenceResult.sequence),
             selectinload(models.Run.progress).selectinload(models.Progress.sequence),
+            selectinload(models.Run.tasks).selectinload(models.SequenceTask.sequence),
             selectinload(models.Run.artifacts).selectinload(models.Artifact.sequence),
         )
     )
