@@ -71,7 +71,7 @@ def _git_commit() -> str:
 
 
 @cache
-def _cpu_model() -> str:
+def cpu_model() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
@@ -91,7 +91,7 @@ def collect(device_name: str, threads: int) -> Provenance:
         open3d=_version("open3d"),
         numpy=_version("numpy"),
         device=device_name,
-        cpu_model=_cpu_model(),
+        cpu_model=cpu_model(),
         threads=threads,
         host=socket.gethostname(),
     )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from sqlalchemy import select
@@ -75,3 +76,24 @@ def sequence_dir(session: Session, settings: Settings, spec: ScenarioSpec, seque
     if row is None or seq.path not in row.sequences_found:
         return None
     return Path(row.root) / seq.path
+
+
+def readable(session: Session, settings: Settings, manifest: Manifest) -> list[str]:
+    """The manifest's datasets this process can serve: a registered one whose root is a folder it may read; a
+    synthetic one where it may write the generated scenes. A worker consumes only these datasets' queues."""
+    roots = {row.name: Path(row.root) for row in session.scalars(select(models.Dataset))}
+    found = set()
+    for spec in manifest.scenarios:
+        if spec.synthetic is not None:
+            target = settings.generated_root
+            try:
+                target.mkdir(parents=True, exist_ok=True)
+            except OSError:
+                continue
+            if os.access(target, os.W_OK | os.X_OK):
+                found.add(spec.dataset)
+        elif spec.dataset in roots:
+            root = roots[spec.dataset]
+            if root.is_dir() and os.access(root, os.R_OK | os.X_OK):
+                found.add(spec.dataset)
+    return sorted(found)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from sqlalchemy import CursorResult, Engine, Executable, create_engine, event
 from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.pool import NullPool
 
 
 def utcnow() -> datetime:
@@ -34,14 +35,16 @@ def private_file(path: Path) -> None:
     os.chmod(path, 0o600)
 
 
-def make_engine(url: str) -> Engine:
-    """An engine for `url`; SQLite gets WAL and a busy timeout so the API and the worker share it."""
+def make_engine(url: str, pooled: bool = True) -> Engine:
+    """An engine for `url`; SQLite gets WAL and a busy timeout so the API and the worker share it. `pooled=False`
+    keeps no connection open between uses (a worker's main process, whose pool children fork from it)."""
     url = normalize_url(url)
     if url.startswith("sqlite"):
         path = url.split("///", 1)[-1]
         if path and path != ":memory:":
             private_file(Path(path))
-        engine = create_engine(url, connect_args={"timeout": 30, "check_same_thread": False})
+        pool = {} if pooled else {"poolclass": NullPool}
+        engine = create_engine(url, connect_args={"timeout": 30, "check_same_thread": False}, **pool)
 
         @event.listens_for(engine, "connect")
         def _sqlite_pragmas(dbapi_conn, _record) -> None:
@@ -52,6 +55,8 @@ def make_engine(url: str) -> Engine:
             cur.close()
 
         return engine
+    if not pooled:
+        return create_engine(url, poolclass=NullPool)
     return create_engine(url, pool_pre_ping=True)
 
 

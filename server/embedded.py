@@ -56,8 +56,6 @@ def start_worker(settings: Settings, log_file: Path | None = None, name: str | N
         "-A",
         "worker.celery_app",
         "worker",
-        "-Q",
-        "evaluation",
         "-c",
         "1",
         "--loglevel",

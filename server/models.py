@@ -191,6 +191,21 @@ class SequenceTask(Base):
     sequence: Mapped[Sequence] = relationship()
 
 
+class WorkerHeartbeat(Base):
+    """A running worker as it last reported itself (worker/presence.py, every NERFSLAM_HEARTBEAT_S): its
+    Celery node name, kind, device and the datasets it can read, so the API can tell a run that no live worker
+    can serve (docs/deploy.md "Routing by dataset")."""
+
+    __tablename__ = "worker_heartbeat"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(200), unique=True)  # celery -n, e.g. worker@host
+    kind: Mapped[str | None] = mapped_column(String(8))  # server.settings.Hardware; None: a kindless worker
+    device: Mapped[str] = mapped_column(String(200))  # the CPU model or the GPU's name
+    datasets: Mapped[list[str]] = mapped_column(JSON, default=list)  # manifest dataset names it can read
+    started_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    last_seen: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+
+
 class RunAction(Base):
     """A cancel or rerun someone asked for: who (the token), when, and whether it was an admin acting on
     another token's run (the owner check lives in server/routers/api/runs.py)."""

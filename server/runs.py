@@ -11,11 +11,14 @@ import hashlib
 import json
 from typing import Any
 
+from datetime import timedelta
+
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server import datasets, lifecycle, models
 from server.configs import check_budget, config_digest, resolve_config
+from server.db import utcnow
 from server.errors import Conflict, NotFound
 from server.lifecycle import SequenceActivity, TaskStatus
 from server.redact import relative
@@ -185,9 +188,27 @@ def get_run(session: Session, run_id: int) -> models.Run:
     return run
 
 
-def run_out(run: models.Run, names: list[tuple[str, str]] | None = None) -> RunOut:
+def waiting_for(session: Session, settings: Settings, manifest: Manifest, run: models.Run) -> str | None:
+    """What a run with queued sequences waits for when no live worker (a heartbeat within NERFSLAM_LEASE_S;
+    worker/presence.py) of its kind can read its scenario's dataset; None when one can, or nothing is queued."""
+    spec = manifest.get(run.submission.scenario.slug)
+    if spec is None or not any(t.status == TaskStatus.QUEUED for t in run.tasks):
+        return None
+    kind = run.submission.hardware or settings.default_hardware
+    live = session.scalars(
+        select(models.WorkerHeartbeat).where(
+            models.WorkerHeartbeat.last_seen >= utcnow() - timedelta(seconds=settings.lease_s),
+            models.WorkerHeartbeat.kind.is_(None) if kind is None else models.WorkerHeartbeat.kind == kind,
+        )
+    ).all()
+    if any(spec.dataset in worker.datasets for worker in live):
+        return None
+    return f"waiting for a {kind + ' ' if kind else ''}worker that can read dataset {spec.dataset!r}"
+
+
+def run_out(run: models.Run, names: list[tuple[str, str]] | None = None, waiting: str | None = None) -> RunOut:
     """The API view of a run with the status and progress of each of its sequences; `names`
-    (server.redact.path_names) make the server's paths in its errors relative."""
+    (server.redact.path_names) make the server's paths in its errors relative; `waiting` is waiting_for's."""
     names = names or []
     submission = run.submission
     results = {r.sequence.slug: r for r in run.results}
@@ -229,6 +250,7 @@ def run_out(run: models.Run, names: list[tuple[str, str]] | None = None) -> RunO
         preset=submission.preset,
         overrides=submission.overrides,
         hardware=submission.hardware,
+        waiting_for=waiting,
         queued_at=run.queued_at,
         started_at=run.started_at,
         finished_at=run.finished_at,

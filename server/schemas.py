@@ -203,6 +203,11 @@ class RunOut(BaseModel):
     preset: str | None
     overrides: list[str]
     hardware: Hardware | None = Field(description="the worker kind its sequences are sent to; null: the kindless queue")
+    waiting_for: str | None = Field(
+        None,
+        description="why its queued sequences do not start: no live worker of its kind can read its dataset",
+        examples=["waiting for a cuda worker that can read dataset 'replica'"],
+    )
     queued_at: datetime
     started_at: datetime | None
     finished_at: datetime | None

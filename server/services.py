@@ -31,14 +31,16 @@ class Services:
     def enqueue(self, run_id: int, sequences: list[str] | None = None) -> None:
         """Send one message per queued sequence of a run (or the given ones) to the broker, after the run's rows
         committed, and note when each went."""
-        from worker.celery_app import SEQUENCE_TASK, make_celery, queue_for
+        from worker.celery_app import SEQUENCE_TASK, make_celery
+        from worker.queues import queue_for
 
         celery = self.__dict__.setdefault("_celery", make_celery(self.settings))
         with session_scope(self.factory) as s:
-            hardware = s.get_one(models.Run, run_id).submission.hardware
+            submission = s.get_one(models.Run, run_id).submission
+            hardware, spec = submission.hardware, self.manifest.get(submission.scenario.slug)
         # the queue of the worker kind the submission resolved (server.runs.resolve_hardware; rows stored before
-        # submissions had one: the deployment's default)
-        queue = queue_for(hardware or self.settings.default_hardware)
+        # submissions had one: the deployment's default) for its dataset: only workers that read it consume it
+        queue = queue_for(hardware or self.settings.default_hardware, spec.dataset if spec else None)
         for sequence in lifecycle.queued_tasks(self.factory, run_id) if sequences is None else sequences:
             celery.send_task(SEQUENCE_TASK, args=[run_id, sequence], queue=queue)
             lifecycle.mark_sent(self.factory, run_id, sequence)

@@ -1,10 +1,12 @@
 """The Celery app, configured from Settings. Start a worker with:
 
-    NERFSLAM_WORKER_KIND=cpu celery -A worker.celery_app worker -c 1      # takes runs from evaluation.cpu
+    NERFSLAM_WORKER_KIND=cpu celery -A worker.celery_app worker -c 1      # evaluation.cpu.<each readable dataset>
 
-Queues (docs/deploy.md): a worker of kind `cpu` or `cuda` (NERFSLAM_WORKER_KIND) consumes only
-`evaluation.<kind>`; a worker without a kind consumes the kindless `evaluation` (the embedded mode's worker, which
-names it with -Q). The API sends a run to the queue of NERFSLAM_DEFAULT_HARDWARE. A `-Q` on the command line wins.
+Queues (docs/deploy.md, worker/queues.py): a sequence goes to the queue of its run's kind and its dataset,
+`evaluation.<kind>.<dataset>` (kindless: `evaluation.<dataset>`). A worker of kind `cpu` or `cuda`
+(NERFSLAM_WORKER_KIND; none: the kindless queues, as the embedded mode's worker) consumes those of its kind for
+the datasets it can read, and follows them as datasets are registered (worker/presence.py). A `-Q` on the
+command line wins.
 
 Reliability settings (see docs/rest.md "Operations"): late acks with reject on worker loss (a killed worker's
 message goes back), prefetch 1 (one long run per worker slot), soft time limit 0.9x the hard one, Redis
@@ -16,26 +18,17 @@ from __future__ import annotations
 
 import os
 import sys
-from typing import Any, get_args
+from typing import Any
 
 from celery import Celery
 from celery.signals import celeryd_init
 from kombu import Queue
 
-from server.settings import Hardware, Settings
+from server.settings import Settings
+from worker.presence import PresenceStep, presence_factory, readable_datasets
+from worker.queues import EVALUATION_QUEUE, FOLLOWS_DATASETS, WORKER_KINDS, worker_queues
 
-EVALUATION_QUEUE = "evaluation"
-WORKER_KINDS: tuple[str, ...] = get_args(Hardware)
 SEQUENCE_TASK = "worker.tasks.evaluate_sequence"  # one sequence of a run: args [run_id, sequence slug]
-
-
-def queue_for(kind: str | None) -> str:
-    """The queue of a worker kind's runs: evaluation.cpu, evaluation.cuda; None: the kindless `evaluation`."""
-    if kind is None:
-        return EVALUATION_QUEUE
-    if kind not in WORKER_KINDS:
-        raise ValueError(f"unknown worker kind {kind!r}; expected one of {', '.join(WORKER_KINDS)}")
-    return f"{EVALUATION_QUEUE}.{kind}"
 
 
 def worker_threads(settings: Settings) -> int:
@@ -59,9 +52,10 @@ def _require_cuda() -> None:
         )
 
 
-def prepare_worker(settings: Settings, app: Celery, cli_queues: Any = None) -> str:
+def prepare_worker(settings: Settings, app: Celery, datasets: list[str], cli_queues: Any = None) -> str:
     """A worker's start, before its pool forks: check its kind, hide GPUs from a CPU worker, size the OpenMP
-    threads, and consume the queue of its kind unless -Q named queues. Returns the line it logs."""
+    threads, and consume the queues of its kind for the datasets it can read (`datasets`; worker/presence.py
+    follows them afterwards) unless -Q named queues. Returns the line it logs."""
     kind = settings.worker_kind
     if kind == "cuda":
         _require_cuda()
@@ -70,20 +64,36 @@ def prepare_worker(settings: Settings, app: Celery, cli_queues: Any = None) -> s
         os.environ["CUDA_VISIBLE_DEVICES"] = ""
     threads = worker_threads(settings)
     os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = str(threads)
+    app.conf[FOLLOWS_DATASETS] = not cli_queues
     if not cli_queues:
-        app.amqp.queues.select([queue_for(kind)])
+        for queue in worker_queues(kind, datasets):
+            app.amqp.queues.select_add(queue)  # declared if a dataset is new to this process's manifest
+        app.amqp.queues.select(worker_queues(kind, datasets))
     queues = ", ".join(sorted(app.amqp.queues.consume_from))
     return f"nerfslam worker: kind {kind or 'none'}, queues {queues}, {threads} torch threads"
 
 
 @celeryd_init.connect
 def _on_worker_start(sender: Any = None, instance: Any = None, options: Any = None, **_: Any) -> None:
+    settings = Settings()
     try:
-        line = prepare_worker(Settings(), instance.app, (options or {}).get("queues"))
+        readable = readable_datasets(settings, presence_factory(settings))
+    except Exception as exc:  # no database, or one not migrated: nothing could be claimed anyway
+        raise SystemExit(f"worker not started: cannot read the registered datasets: {exc}") from exc
+    try:
+        line = prepare_worker(settings, instance.app, readable, (options or {}).get("queues"))
     except (RuntimeError, ValueError) as exc:
         # Celery logs and swallows a signal handler's exceptions; SystemExit stops the worker instead
         raise SystemExit(f"worker not started: {exc}") from exc
     print(line, file=sys.stderr, flush=True)
+
+
+def all_queues(settings: Settings) -> list[str]:
+    """Every queue of every kind: the base ones and one per dataset of the manifest."""
+    from server.scenarios import load_manifest
+
+    names = sorted({spec.dataset for spec in load_manifest(settings.scenarios_file).scenarios})
+    return [queue for kind in (None, *WORKER_KINDS) for queue in worker_queues(kind, names)]
 
 
 def make_celery(settings: Settings) -> Celery:
@@ -103,9 +113,10 @@ def make_celery(settings: Settings) -> Celery:
         task_soft_time_limit=int(hard * 0.9),
         broker_transport_options={"visibility_timeout": int(hard * 1.1)} if redis_broker else {},
         task_ignore_result=True,
-        # every queue is declared, so the API can send to any kind; a worker consumes one (prepare_worker). Each
-        # binds on its own name (the default key is the default queue's), so a publish by key reaches one kind
-        task_queues=[Queue(queue_for(kind), routing_key=queue_for(kind)) for kind in (None, *WORKER_KINDS)],
+        # every queue is declared, so the API can send to any kind and dataset; a worker consumes those of its
+        # kind and readable datasets (prepare_worker). Each binds on its own name (the default key is the
+        # default queue's), so a publish by key reaches one queue
+        task_queues=[Queue(name, routing_key=name) for name in all_queues(settings)],
         task_default_queue=EVALUATION_QUEUE,
         task_create_missing_queues=False,
         broker_connection_retry_on_startup=True,
@@ -117,3 +128,4 @@ def make_celery(settings: Settings) -> Celery:
 
 
 app = make_celery(Settings())
+app.steps["consumer"].add(PresenceStep)  # the heartbeat row and the dataset queues (worker/presence.py)

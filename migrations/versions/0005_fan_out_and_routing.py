@@ -1,4 +1,4 @@
-"""Fan-out and routing (issue 22): sequence_task, submission.hardware.
+"""Fan-out and routing (issue 22): sequence_task, submission.hardware, worker_heartbeat.
 
 sequence_task: a run fans out into one task per sequence, each with its own claim, lease and message. The run
 row loses the claim columns (claim_token, worker, lease_expires_at, enqueued_at): they move to its
@@ -7,6 +7,8 @@ is still active (the sweeper sends them), cancelled otherwise.
 
 submission.hardware: the worker kind (cpu, cuda) its runs go to; null (every earlier submission): the
 deployment's NERFSLAM_DEFAULT_HARDWARE.
+
+worker_heartbeat: each running worker's name, kind, device, readable datasets and last report.
 
 Revision ID: 0005
 Revises: 0003
@@ -94,9 +96,22 @@ def upgrade() -> None:
             batch.drop_column(column)
     with op.batch_alter_table("submission") as batch:
         batch.add_column(sa.Column("hardware", sa.String(length=8), nullable=True))
+    op.create_table(
+        "worker_heartbeat",
+        sa.Column("id", sa.Integer(), nullable=False),
+        sa.Column("name", sa.String(length=200), nullable=False),
+        sa.Column("kind", sa.String(length=8), nullable=True),
+        sa.Column("device", sa.String(length=200), nullable=False),
+        sa.Column("datasets", sa.JSON(), nullable=False),
+        sa.Column("started_at", sa.DateTime(), nullable=False),
+        sa.Column("last_seen", sa.DateTime(), nullable=False),
+        sa.PrimaryKeyConstraint("id", name=op.f("pk_worker_heartbeat")),
+        sa.UniqueConstraint("name", name=op.f("uq_worker_heartbeat_name")),
+    )
 
 
 def downgrade() -> None:
+    op.drop_table("worker_heartbeat")
     with op.batch_alter_table("submission") as batch:
         batch.drop_column("hardware")
     with op.batch_alter_table("run") as batch:

@@ -15,12 +15,14 @@ from kombu import Connection
 from kombu.exceptions import ChannelError
 
 import engine.slam.scene as scene
-from server.services import Services
+from server.db import upgrade_database
+from server.scenarios import load_manifest
 from server.settings import Settings
 from tests.deploy.dockerfile import ROOT, instructions
 from tests.support.service import REDIS_URL
 from worker import celery_app
-from worker.celery_app import SEQUENCE_TASK, WORKER_KINDS, make_celery, prepare_worker, queue_for
+from worker.celery_app import SEQUENCE_TASK, make_celery, prepare_worker
+from worker.queues import WORKER_KINDS, queue_for
 
 KIND_ENV = ("CUDA_VISIBLE_DEVICES", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "PYTORCH_NVML_BASED_CUDA_CHECK")
 
@@ -50,13 +52,24 @@ def _default(value: str) -> str:
 
 def test_queue_names():
     assert [queue_for(kind) for kind in (None, "cpu", "cuda")] == ["evaluation", "evaluation.cpu", "evaluation.cuda"]
+    assert [queue_for(kind, "replica") for kind in (None, "cpu", "cuda")] == [
+        "evaluation.replica",
+        "evaluation.cpu.replica",
+        "evaluation.cuda.replica",
+    ]
     with pytest.raises(ValueError, match="unknown worker kind 'tpu'"):
         queue_for("tpu")
+    with pytest.raises(ValueError, match="may not be named 'cpu'"):
+        queue_for(None, "cpu")
 
 
 def test_the_app_declares_every_queue_so_the_api_can_send_to_any(tmp_path: Path):
     app = make_celery(_settings(tmp_path))
-    assert set(app.amqp.queues) == {"evaluation", "evaluation.cpu", "evaluation.cuda"}
+    datasets = {spec.dataset for spec in load_manifest().scenarios}
+    assert {"replica", "tum", "demo-lab"} <= datasets
+    assert set(app.amqp.queues) == {
+        queue_for(kind, dataset) for kind in (None, *WORKER_KINDS) for dataset in (None, *datasets)
+    }
     # each binds on its own name: a publish by exchange and key reaches one kind's queue, never all of them
     assert {name: q.routing_key for name, q in app.amqp.queues.items()} == {n: n for n in app.amqp.queues}
     assert app.conf.task_default_queue == "evaluation"
@@ -65,9 +78,9 @@ def test_the_app_declares_every_queue_so_the_api_can_send_to_any(tmp_path: Path)
 @pytest.mark.parametrize("kind", ["cpu", None])
 def test_a_worker_consumes_only_the_queue_of_its_kind(tmp_path: Path, worker_env, kind):
     app = make_celery(_settings(tmp_path))
-    line = prepare_worker(_settings(tmp_path, worker_kind=kind, worker_threads=3), app)
-    assert set(app.amqp.queues.consume_from) == {queue_for(kind)}
-    assert f"queues {queue_for(kind)}, 3 torch threads" in line
+    line = prepare_worker(_settings(tmp_path, worker_kind=kind, worker_threads=3), app, ["replica"])
+    assert set(app.amqp.queues.consume_from) == {queue_for(kind), queue_for(kind, "replica")}
+    assert f"queues {queue_for(kind)}, {queue_for(kind, 'replica')}, 3 torch threads" in line
     assert celery_app.os.environ["OMP_NUM_THREADS"] == "3"
     if kind == "cpu":
         assert celery_app.os.environ["CUDA_VISIBLE_DEVICES"] == ""  # the engine cannot pick a GPU
@@ -78,17 +91,18 @@ def test_a_worker_consumes_only_the_queue_of_its_kind(tmp_path: Path, worker_env
 def test_queues_named_with_q_win(tmp_path: Path, worker_env):
     # the embedded worker names `-Q evaluation`; Celery selects it after this hook, so the hook must not narrow
     app = make_celery(_settings(tmp_path))
-    prepare_worker(_settings(tmp_path, worker_kind="cpu"), app, cli_queues="evaluation")
+    prepare_worker(_settings(tmp_path, worker_kind="cpu"), app, ["replica"], cli_queues="evaluation")
     assert set(app.amqp.queues.consume_from) == set(app.amqp.queues)
 
 
 def test_a_cuda_worker_without_a_gpu_does_not_start(tmp_path: Path, worker_env):
     worker_env.setenv("NERFSLAM_WORKER_KIND", "cuda")
     worker_env.setenv("NERFSLAM_DATA_DIR", str(tmp_path))
+    upgrade_database(_settings(tmp_path).resolved_database_url)  # a worker reads the registered datasets first
     app = make_celery(_settings(tmp_path))
     if torch.cuda.is_available():
         celery_app._on_worker_start(instance=SimpleNamespace(app=app), options={})
-        assert set(app.amqp.queues.consume_from) == {"evaluation.cuda"}
+        assert "evaluation.cuda" in app.amqp.queues.consume_from
     else:
         with pytest.raises(SystemExit, match="worker not started: NERFSLAM_WORKER_KIND=cuda but torch"):
             celery_app._on_worker_start(instance=SimpleNamespace(app=app), options={})
@@ -128,14 +142,14 @@ def test_worker_threads_go_into_runs_that_name_none(tmp_path: Path):
 
 @pytest.fixture(params=["sqlite", pytest.param("redis", marks=pytest.mark.services)])
 def broker_url(request, tmp_path: Path):
-    """The embedded SQLite broker, and Redis (database 14, emptied before and after; fails without Redis),
-    where queue bindings live in the server as they do between compose's processes."""
+    """The embedded SQLite broker, and Redis (NERFSLAM_TEST_REDIS_URL's database, emptied before and after; fails
+    without Redis), where queue bindings live in the server as they do between compose's processes."""
     if request.param == "sqlite":
         yield ""
         return
     import redis
 
-    url = REDIS_URL.rsplit("/", 1)[0] + "/14"
+    url = REDIS_URL
     client = redis.Redis.from_url(url)
     client.flushdb()
     try:
@@ -153,26 +167,6 @@ def _messages(conn: Connection, queue) -> int:
         return 0
     finally:
         channel.close()
-
-
-@pytest.mark.parametrize("hardware", ["cpu", "cuda", None])
-def test_the_api_sends_runs_to_the_queue_of_the_default_hardware(tmp_path: Path, monkeypatch, broker_url, hardware):
-    settings = _settings(tmp_path, default_hardware=hardware, broker_url=broker_url)
-    settings.ensure_dirs()
-    monkeypatch.setattr("server.lifecycle.mark_sent", lambda factory, run_id, sequence: None)
-    services = Services(settings=settings, factory=None, manifest=None, store=None, secret_key=b"")  # type: ignore[arg-type]
-    queues = make_celery(settings).amqp.queues
-    with Connection(settings.resolved_broker_url) as conn:
-        for queue in queues.values():  # bound as each kind's workers bind them, so a copy to the wrong one shows
-            queue(conn.default_channel).declare()
-    services.enqueue(41, ["plane-a"])
-    with Connection(settings.resolved_broker_url) as conn:
-        counts = {name: _messages(conn, q) for name, q in queues.items()}
-        assert counts == {name: int(name == queue_for(hardware)) for name in queues}
-        with conn.SimpleQueue(queues[queue_for(hardware)]) as simple:
-            message = simple.get(timeout=10)
-            assert message.headers["task"] == SEQUENCE_TASK and message.headers["argsrepr"] == "[41, 'plane-a']"
-            message.ack()
 
 
 def test_the_worker_image_names_no_queue():
@@ -253,9 +247,9 @@ def kind_api(tmp_path: Path):
         (None, None, None, None),  # else the kindless queue
     ],
 )
-def test_a_submission_runs_on_the_hardware_it_asks_for(kind_api, asked, scenario, default, expected):
+def test_a_submission_runs_on_the_hardware_it_asks_for(kind_api, broker_url, asked, scenario, default, expected):
     make, root = kind_api
-    api = make(scenario, default_hardware=default)
+    api = make(scenario, default_hardware=default, broker_url=broker_url)
     queues = make_celery(api.services.settings).amqp.queues
     broker = api.services.settings.resolved_broker_url
     with Connection(broker) as conn:
@@ -265,10 +259,14 @@ def test_a_submission_runs_on_the_hardware_it_asks_for(kind_api, asked, scenario
     run_id = api.queue_tiny_run(root, **body)
     run = api.client.get(f"/api/v1/runs/{run_id}").json()
     assert run["hardware"] == expected
-    with Connection(broker) as conn:  # one message per sequence, all on the queue of that kind
+    with Connection(broker) as conn:  # one message per sequence, all on the queue of that kind and dataset
         assert {name: _messages(conn, q) for name, q in queues.items()} == {
-            name: 2 * int(name == queue_for(expected)) for name in queues
+            name: 2 * int(name == queue_for(expected, "tiny")) for name in queues
         }
+        with conn.SimpleQueue(queues[queue_for(expected, "tiny")]) as simple:
+            message = simple.get(timeout=10)
+            assert message.headers["task"] == SEQUENCE_TASK and message.headers["argsrepr"] == f"[{run_id}, 'plane-a']"
+            message.ack()
     page = api.client.get(f"/runs/{run_id}").text
     assert (f"{expected} workers" if expected else "any worker") in page
     assert api.client.post(f"/api/v1/runs/{run_id}/cancel", headers=api.auth).status_code == 202

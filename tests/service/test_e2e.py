@@ -19,25 +19,8 @@ from sqlalchemy import func, select
 from server import models
 from server.embedded import start_worker, stop_worker
 from server.db import session_scope, upgrade_database
-from tests.support.service import Api, make_settings, write_tiny_dataset
+from tests.support.service import TINY_ENGINE, Api, make_settings, write_tiny_dataset
 
-# the quick preset cut down to seconds per sequence of 24 frames at 64x48 on a shared CPU; the test kills a worker
-# once its sequence shows 2 frames, which leaves it a window of about 20 frames
-TINY_ENGINE = [
-    "mapping.first_iters=5",
-    "mapping.iters=1",
-    "tracking.iters=10",
-    "heldout_frames=1",
-    "tracking.pixels=64",
-    "tracking.edge_px=2",
-    "mapping.pixels=128",
-    "mapping.first_pixels=128",
-    "sampling.free_samples=8",
-    "sampling.surface_samples=4",
-    "mesh_voxel_m=0.1",
-    "field.fine_cell_m=0.2",
-    "device=cpu",
-]
 FOUR = ("plane-a", "plane-b", "plane-c", "plane-d")
 
 

@@ -21,6 +21,7 @@ TABLES = {
     "sequence",
     "sequence_result",
     "sequence_task",
+    "worker_heartbeat",
     "submission",
     "submission_file",
 }

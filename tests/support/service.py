@@ -27,6 +27,25 @@ FRAMES = 8
 TINY_SCENES = ("plane-a", "plane-b")  # the tiny scenario's sequences; the fan-out tests use four
 
 
+# the quick preset cut down to seconds per sequence of 24 frames at 64x48 on a shared CPU; tests/service/test_e2e.py
+# kills a worker once its sequence shows 2 frames, which leaves it a window of about 20 frames
+TINY_ENGINE = [
+    "mapping.first_iters=5",
+    "mapping.iters=1",
+    "tracking.iters=10",
+    "heldout_frames=1",
+    "tracking.pixels=64",
+    "tracking.edge_px=2",
+    "mapping.pixels=128",
+    "mapping.first_pixels=128",
+    "sampling.free_samples=8",
+    "sampling.surface_samples=4",
+    "mesh_voxel_m=0.1",
+    "field.fine_cell_m=0.2",
+    "device=cpu",
+]
+
+
 def tiny_poses(frames: int = FRAMES) -> np.ndarray:
     """OpenGL c2w: identity rotation (looking along -z), sliding 2 cm per frame along x."""
     poses = np.tile(np.eye(4), (frames, 1, 1))

@@ -42,7 +42,9 @@ def list_runs(
 
 @router.get("/runs/{run_id}")
 def get_run(run_id: RunId, svc: ServicesDep, session: SessionDep) -> RunOut:
-    return runs.run_out(runs.get_run(session, run_id), path_names(svc.settings, session))
+    run = runs.get_run(session, run_id)
+    waiting = runs.waiting_for(session, svc.settings, svc.manifest, run)
+    return runs.run_out(run, path_names(svc.settings, session), waiting)
 
 
 def artifact_out(run_id: int, a: models.Artifact) -> ArtifactOut:
@@ -108,7 +110,8 @@ def submit_run(
 def run_response(svc: Services, run_id: int, status: int) -> JSONResponse:
     """A run's view with the given status code and its URL as Location."""
     with session_scope(svc.factory) as s:
-        out = runs.run_out(runs.get_run(s, run_id), path_names(svc.settings, s))
+        run = runs.get_run(s, run_id)
+        out = runs.run_out(run, path_names(svc.settings, s), runs.waiting_for(s, svc.settings, svc.manifest, run))
     return JSONResponse(out.model_dump(mode="json"), status_code=status, headers={"Location": out.url})
 
 

@@ -36,7 +36,7 @@ from server.routers.pages.common import (
     runs_query,
     unknown_scenario,
 )
-from server.runs import run_out
+from server.runs import run_out, waiting_for
 from server.services import Services
 
 RUNS_PAGE_SIZE = 50
@@ -123,7 +123,7 @@ def run_page(request: Request, svc: ServicesDep, run_id: RunId) -> HTMLResponse:
     """Config, timeline with live progress, per-sequence metrics and errors, plots, mesh viewer, downloads."""
     with session_scope(svc.factory) as session:
         run = load_run(session, run_id)
-        out = run_out(run)
+        out = run_out(run, waiting=waiting_for(session, svc.settings, svc.manifest, run))
         config = run.submission.config
         results = {r.sequence.slug: r for r in run.results}
         artifacts = {(a.sequence.slug, a.kind): a for a in run.artifacts}
