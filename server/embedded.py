@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -39,7 +40,8 @@ def worker_env(settings: Settings) -> dict[str, str]:
     env = dict(os.environ)
     for name, value in settings.model_dump().items():
         if value is not None and value != "":
-            env[f"NERFSLAM_{name.upper()}"] = str(value)
+            # pydantic-settings reads a dict (or list) setting as JSON
+            env[f"NERFSLAM_{name.upper()}"] = json.dumps(value) if isinstance(value, dict | list) else str(value)
     env["NERFSLAM_DATA_DIR"] = str(settings.data_dir.resolve())
     env["NERFSLAM_DATABASE_URL"] = settings.resolved_database_url
     env["NERFSLAM_BROKER_URL"] = settings.resolved_broker_url

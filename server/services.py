@@ -63,6 +63,6 @@ def build_services(settings: Settings) -> Services:
         settings=settings,
         factory=factory,
         manifest=manifest,
-        store=ArtifactStore(settings.artifact_root),
+        store=ArtifactStore.from_settings(settings),
         secret_key=settings.secret_key(),
     )

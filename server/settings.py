@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import secrets
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -25,7 +25,21 @@ class Settings(BaseSettings):
     data_dir: Path = Field(Path("data"), description="root of the embedded database, broker, artifacts, datasets")
     database_url: str = Field("", description="SQLAlchemy URL; empty = SQLite file under data_dir")
     broker_url: str = Field("", description="Celery broker URL; empty = SQLite broker file under data_dir")
-    artifact_dir: Path | None = Field(None, description="artifact root; default data_dir/artifacts")
+    artifact_dir: Path | None = Field(
+        None, description="artifact root (with an artifact_store: the staging folder); default data_dir/artifacts"
+    )
+    artifact_store: str = Field(
+        "", description="an fsspec URL the artifacts are kept in (s3://bucket/prefix, gs://...); empty: artifact_dir"
+    )
+    artifact_store_options: dict[str, Any] = Field(
+        {}, description="keyword arguments of the store's fsspec filesystem (JSON), e.g. an S3 endpoint_url"
+    )
+    artifact_signed_url_s: int = Field(
+        0,
+        ge=0,
+        le=7 * 86400,
+        description="downloads redirect to a URL signed for this long where the store signs; 0: streamed",
+    )
     generated_dataset_dir: Path | None = Field(None, description="synthetic scenes; default data_dir/datasets")
     scenarios_file: Path | None = Field(None, description="an extra scenario manifest merged over the shipped one")
     token_secret: str = Field("", description="HMAC key for API tokens; empty = a random key kept in data_dir")

@@ -180,7 +180,11 @@ def store_sequence_result(
     factory: sessionmaker[Session], store: ArtifactStore, claim: Claim, evaluated: Evaluated
 ) -> RunStatus | None:
     """Commit one sequence's result and artifact rows if the claim still holds (exactly once per (run,
-    sequence)); the run's final status where this was its last open sequence, else None."""
+    sequence)); the run's final status where this was its last open sequence, else None. The files go to the
+    store first (a folder unique to the claim), so no committed row points at a file not there yet."""
+    files = {kind: path for kind, path in evaluated.files.items() if kind in ARTIFACT_KINDS and path.exists()}
+    for path in files.values():
+        store.publish(str(path.relative_to(store.root)))
     with session_scope(factory) as s:
         run = lifecycle.release(s, claim, TaskStatus.DONE)
         s.add(
@@ -192,19 +196,18 @@ def store_sequence_result(
                 metrics=SequenceSummary.model_validate(evaluated.summary),
             )
         )
-        for kind, path in evaluated.files.items():
-            if kind in ARTIFACT_KINDS and path.exists():
-                s.add(
-                    models.Artifact(
-                        run_id=claim.run_id,
-                        sequence_id=claim.sequence_id,
-                        kind=kind,
-                        relpath=str(path.relative_to(store.root)),
-                        bytes=path.stat().st_size,
-                        sha256=file_digest(path),
-                        content_type=ARTIFACT_KINDS[kind].content_type,
-                    )
+        for kind, path in files.items():
+            s.add(
+                models.Artifact(
+                    run_id=claim.run_id,
+                    sequence_id=claim.sequence_id,
+                    kind=kind,
+                    relpath=str(path.relative_to(store.root)),
+                    bytes=path.stat().st_size,
+                    sha256=file_digest(path),
+                    content_type=ARTIFACT_KINDS[kind].content_type,
                 )
+            )
         s.flush()
         return lifecycle.settle(s, run)
 
@@ -255,12 +258,12 @@ def execute_run(settings: Settings, factory: sessionmaker[Session], manifest: Ma
 
 
 def _process(settings: Settings, factory: sessionmaker[Session], manifest: Manifest, claim: Claim) -> RunStatus | None:
-    store = ArtifactStore(settings.artifact_root)
+    store = ArtifactStore.from_settings(settings)
     slug = claim.sequence
     with session_scope(factory) as s:
         submission = s.get_one(models.Run, claim.run_id).submission
         spec = manifest.get(submission.scenario.slug)
-        uploads = {(f.sequence.slug, f.kind): store.path(f.relpath) for f in submission.files}
+        uploads = {(f.sequence.slug, f.kind): store.local(f.relpath) for f in submission.files}
         kind, config = submission.kind, submission.config
         sequence_dir = None if spec is None else datasets.sequence_dir(s, settings, spec, slug)
     if spec is None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Header
-from fastapi.responses import FileResponse, Response
+from fastapi.responses import FileResponse, RedirectResponse, Response, StreamingResponse
 from sqlalchemy import select
 
 from server import models
@@ -44,23 +44,34 @@ def download_artifact(
     )
     if art is None:
         raise NotFound(f"run {run_id} has no {kind} artifact for sequence {sequence!r}")
+    missing = NotFound(f"the {kind} file of run {run_id} / {sequence} is missing from the artifact store")
     try:
-        path = svc.store.path(art.relpath)
+        if not svc.store.exists(art.relpath):
+            raise missing
     except ValueError:  # a link out of the artifact root
-        raise NotFound(f"the {kind} file of run {run_id} / {sequence} is missing from the artifact store") from None
-    if not path.is_file() or path.is_symlink():
-        raise NotFound(f"the {kind} file of run {run_id} / {sequence} is missing from the artifact store")
+        raise missing from None
     filename = f"run{run_id}-{sequence}-{ARTIFACT_KINDS[kind].filename}"
+    disposition = {"Content-Disposition": f'attachment; filename="{filename}"', "X-Content-Type-Options": "nosniff"}
     if kind in PRIVATE_KINDS:
         token = require_token(svc, authorization)
         if token.id != art.run.submission.token_id and not token.is_admin:
             raise Forbidden(f"the log of run {run_id} is for the token that submitted it and admin tokens")
-        text = relative(path.read_text(errors="replace"), path_names(svc.settings, session))
+        log_text = svc.store.local(art.relpath).read_text(errors="replace")
+        text = relative(log_text, path_names(svc.settings, session))
         return Response(
             text,
             media_type="text/plain; charset=utf-8",
-            headers={"Content-Disposition": f'attachment; filename="{filename}"', "X-Content-Type-Options": "nosniff"},
+            headers=disposition,
         )
+    if svc.store.remote:  # docs/deploy.md "Artifact store": signed URLs where asked and offered, else streamed
+        signed = svc.store.signed_url(art.relpath, svc.settings.artifact_signed_url_s)
+        if signed is not None:
+            return RedirectResponse(signed, status_code=307)
+        headers = {**disposition, "Content-Length": str(art.bytes)}
+        return StreamingResponse(svc.store.chunks(art.relpath), media_type=art.content_type, headers=headers)
     return FileResponse(
-        path, media_type=art.content_type, filename=filename, headers={"X-Content-Type-Options": "nosniff"}
+        svc.store.path(art.relpath),
+        media_type=art.content_type,
+        filename=filename,
+        headers={"X-Content-Type-Options": "nosniff"},
     )

@@ -214,7 +214,7 @@ def _sequence_files(svc: Services, session: Session, run_id: int, sequence: str)
         .join(models.Sequence)
         .where(models.Artifact.run_id == run_id, models.Sequence.slug == sequence)
     )
-    return {a.kind: svc.store.path(a.relpath) for a in artifacts}
+    return {a.kind: svc.store.local(a.relpath) for a in artifacts}
 
 
 @router.get("/runs/{run_id}/sequences/{sequence}/mesh.ply")
