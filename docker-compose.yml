@@ -2,14 +2,17 @@
 #   NERFSLAM_TOKEN_SECRET=$(openssl rand -hex 32) docker compose up -d --scale worker=4
 #   docker compose exec api nerfslam tokens create --name me
 #   docker compose exec api nerfslam datasets register replica /datasets/Replica
-# CPU workers consume evaluation.cpu, GPU workers evaluation.cuda; the API sends runs to the queue of
-# NERFSLAM_DEFAULT_HARDWARE (cpu unless set). One GPU worker per device, each pinned by device_ids:
+# CPU workers consume evaluation.cpu.<dataset>, GPU workers evaluation.cuda.<dataset>, for each dataset they can
+# read; a run goes to the kind its submission asks for, else NERFSLAM_DEFAULT_HARDWARE (cpu unless set), one
+# message per sequence. One GPU worker per device, each pinned by device_ids:
 #   NERFSLAM_DEFAULT_HARDWARE=cuda COMPOSE_PROFILES=gpu0,gpu1 docker compose up -d --scale worker=0
 x-service-env: &service-env
   NERFSLAM_DATABASE_URL: postgresql://nerfslam:${POSTGRES_PASSWORD:-nerfslam}@postgres:5432/nerfslam
   NERFSLAM_BROKER_URL: redis://redis:6379/0
   NERFSLAM_DATA_DIR: /data
   NERFSLAM_ARTIFACT_DIR: /artifacts
+  # an fsspec URL (s3://bucket/prefix) keeps the artifacts there, /artifacts staging them (docs/deploy.md)
+  NERFSLAM_ARTIFACT_STORE: ${NERFSLAM_ARTIFACT_STORE:-}
   NERFSLAM_TOKEN_SECRET: ${NERFSLAM_TOKEN_SECRET:?set NERFSLAM_TOKEN_SECRET (e.g. openssl rand -hex 32)}
   NERFSLAM_PUBLIC_URL: ${NERFSLAM_PUBLIC_URL:-http://127.0.0.1:8000}
 
@@ -75,7 +78,7 @@ services:
     build: {context: ., target: api}
     environment:
       <<: *service-env
-      # where runs go: evaluation.cpu or evaluation.cuda
+      # the kind of runs whose submission and scenario ask for none: cpu or cuda
       NERFSLAM_DEFAULT_HARDWARE: ${NERFSLAM_DEFAULT_HARDWARE:-cpu}
     ports:
       - "${NERFSLAM_PORT:-8000}:8000"
@@ -95,7 +98,7 @@ services:
       start_period: 30s
     restart: unless-stopped
 
-  # CPU workers: `--scale worker=N`; each takes runs from evaluation.cpu
+  # CPU workers: `--scale worker=N`; each takes sequences from evaluation.cpu.<dataset>
   worker:
     <<: *worker
     environment:
