@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -39,15 +40,17 @@ def worker_env(settings: Settings) -> dict[str, str]:
     env = dict(os.environ)
     for name, value in settings.model_dump().items():
         if value is not None and value != "":
-            env[f"NERFSLAM_{name.upper()}"] = str(value)
+            # pydantic-settings reads a dict (or list) setting as JSON
+            env[f"NERFSLAM_{name.upper()}"] = json.dumps(value) if isinstance(value, dict | list) else str(value)
     env["NERFSLAM_DATA_DIR"] = str(settings.data_dir.resolve())
     env["NERFSLAM_DATABASE_URL"] = settings.resolved_database_url
     env["NERFSLAM_BROKER_URL"] = settings.resolved_broker_url
     return env
 
 
-def start_worker(settings: Settings, log_file: Path | None = None) -> subprocess.Popen:
-    """One Celery worker (prefork, concurrency 1) in its own process group; output to `log_file` if given."""
+def start_worker(settings: Settings, log_file: Path | None = None, name: str | None = None) -> subprocess.Popen:
+    """One Celery worker (prefork, concurrency 1) in its own process group; output to `log_file` if given.
+    `name` is its Celery node name (default embedded-<this pid>); sequence tasks record it as their worker."""
     command = [
         sys.executable,
         "-m",
@@ -55,14 +58,12 @@ def start_worker(settings: Settings, log_file: Path | None = None) -> subprocess
         "-A",
         "worker.celery_app",
         "worker",
-        "-Q",
-        "evaluation",
         "-c",
         "1",
         "--loglevel",
         "INFO",
         "-n",
-        f"embedded-{os.getpid()}@%h",
+        f"{name or f'embedded-{os.getpid()}'}@%h",
     ]
     if log_file is None:
         return subprocess.Popen(command, env=worker_env(settings), start_new_session=True)

@@ -11,17 +11,20 @@ import hashlib
 import json
 from typing import Any
 
+from datetime import timedelta
+
 from sqlalchemy import ColumnElement, or_, select, true
 from sqlalchemy.orm import Session
 
 from server import datasets, lifecycle, models, quotas
 from server.configs import check_budget, config_digest, resolve_config
+from server.db import utcnow
 from server.errors import Conflict, NotFound
-from server.lifecycle import RunStatus, SequenceActivity, Visibility
+from server.lifecycle import SequenceActivity, TaskStatus, Visibility
 from server.redact import relative
 from server.scenarios import Manifest, ScenarioSpec
 from server.schemas import MethodInfo, RunActionOut, RunCreate, RunOut, SequenceProgressOut, SubmissionKind
-from server.settings import Settings
+from server.settings import Hardware, Settings
 
 
 def scenario_spec(manifest: Manifest, slug: str) -> ScenarioSpec:
@@ -78,6 +81,12 @@ def resolve_checked(settings: Settings, spec: ScenarioSpec, sequences: list[str]
     return config
 
 
+def resolve_hardware(settings: Settings, spec: ScenarioSpec, asked: Hardware | None = None) -> Hardware | None:
+    """The worker kind a submission's runs go to: what it asks, else its scenario's, else the deployment's
+    NERFSLAM_DEFAULT_HARDWARE; None: the kindless queue (docs/deploy.md)."""
+    return asked or spec.hardware or settings.default_hardware
+
+
 def _request_digest(payload: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()
 
@@ -123,8 +132,8 @@ def _new_submission(
         visibility=visibility or settings.default_visibility,
         **fields,
     )
-    submission.runs.append(lifecycle.new_run(1))
     session.add(submission)
+    submission.runs.append(lifecycle.new_run(1, lifecycle.selected_sequences(submission)))
     session.flush()
     return submission
 
@@ -156,6 +165,7 @@ def create_engine_run(
         code_url=body.code_url,
         preset=body.preset,
         overrides=body.overrides,
+        hardware=resolve_hardware(settings, spec, body.hardware),
         config=config,
         config_sha256=config_digest(config),
         sequence_slugs=sequences,
@@ -172,9 +182,10 @@ def create_external_run(
     sequences: list[str],
     key: str | None,
     payload: dict[str, Any],
+    hardware: Hardware | None,
 ) -> models.Submission:
     """Store an external submission from its checked form fields (its files are attached by the caller) with its
-    first run."""
+    first run, scored on `hardware` (resolve_hardware: external runs ask for no kind of their own)."""
     visibility = fields.get("visibility", "").strip()
     return _new_submission(
         session,
@@ -191,6 +202,7 @@ def create_external_run(
         paper_url=fields.get("paper_url", "").strip() or None,
         code_url=fields.get("code_url", "").strip() or None,
         sequence_slugs=sequences,
+        hardware=hardware,
     )
 
 
@@ -254,22 +266,45 @@ def method_view(
     )
 
 
+def waiting_for(session: Session, settings: Settings, manifest: Manifest, run: models.Run) -> str | None:
+    """What a run with queued sequences waits for when no live worker (a heartbeat within NERFSLAM_LEASE_S;
+    worker/presence.py) of its kind can read its scenario's dataset; None when one can, or nothing is queued."""
+    spec = manifest.get(run.submission.scenario.slug)
+    if spec is None or not any(t.status == TaskStatus.QUEUED for t in run.tasks):
+        return None
+    kind = run.submission.hardware or settings.default_hardware
+    live = session.scalars(
+        select(models.WorkerHeartbeat).where(
+            models.WorkerHeartbeat.last_seen >= utcnow() - timedelta(seconds=settings.lease_s),
+            models.WorkerHeartbeat.kind.is_(None) if kind is None else models.WorkerHeartbeat.kind == kind,
+        )
+    ).all()
+    if any(spec.dataset in worker.datasets for worker in live):
+        return None
+    return f"waiting for a {kind + ' ' if kind else ''}worker that can read dataset {spec.dataset!r}"
+
+
 def run_out(
-    run: models.Run, names: list[tuple[str, str]] | None = None, viewer: models.ApiToken | None = None
+    run: models.Run,
+    names: list[tuple[str, str]] | None = None,
+    viewer: models.ApiToken | None = None,
+    waiting: str | None = None,
 ) -> RunOut:
     """The API view of a run, as `viewer` may see it, with the status and progress of each of its sequences;
-    `names` (server.redact.path_names) make the server's paths in its errors relative."""
+    `names` (server.redact.path_names) make the server's paths in its errors relative; `waiting` is
+    waiting_for's."""
     names = names or []
     submission = run.submission
     submitter, method = method_info(submission, viewer)
     results = {r.sequence.slug: r for r in run.results}
     progress = {p.sequence.slug: p for p in run.progress}
+    running = {t.sequence.slug for t in run.tasks if t.status == TaskStatus.RUNNING}
     sequences = []
     for slug in submission.sequence_slugs:
         if slug in results:
             error = relative(results[slug].error, names)
             sequences.append(SequenceProgressOut(sequence=slug, status=results[slug].status, error=error))
-        elif slug in progress and run.status == RunStatus.RUNNING:
+        elif slug in progress and slug in running:
             p = progress[slug]
             sequences.append(
                 SequenceProgressOut(
@@ -302,6 +337,8 @@ def run_out(
         visibility=submission.visibility,
         submitter=submitter,
         method=method,
+        hardware=submission.hardware,
+        waiting_for=waiting,
         queued_at=run.queued_at,
         started_at=run.started_at,
         finished_at=run.finished_at,

@@ -12,6 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from engine.results import SequenceStatus, SequenceSummary, Stage
 from server.lifecycle import RunStatus, SequenceActivity, Visibility
 from server.scenarios import SLUG
+from server.settings import Hardware
 
 
 class SubmissionKind(StrEnum):
@@ -118,6 +119,12 @@ class RunCreate(_Request):
     authors: str = Field("", max_length=AUTHORS_MAX, examples=["A. Author, B. Author"])
     paper_url: str | None = Field(None, max_length=URL_MAX, examples=["https://arxiv.org/abs/2403.19473"])
     code_url: str | None = Field(None, max_length=URL_MAX, examples=["https://github.com/owner/repo"])
+    hardware: Hardware | None = Field(
+        None,
+        description="the worker kind to run on: cpu or cuda; default the scenario's, else the server's"
+        " NERFSLAM_DEFAULT_HARDWARE, else any worker of the kindless queue",
+        examples=["cuda"],
+    )
 
     # before other validation: pydantic and YAML recurse over what they read, so depth is checked first
     @field_validator("config", mode="before")
@@ -245,6 +252,12 @@ class RunOut(BaseModel):
     visibility: Visibility = Visibility.PUBLIC
     submitter: str | None = Field(None, description="the owner's user name; null for others on anonymous runs")
     method: MethodInfo = MethodInfo()
+    hardware: Hardware | None = Field(description="the worker kind its sequences are sent to; null: the kindless queue")
+    waiting_for: str | None = Field(
+        None,
+        description="why its queued sequences do not start: no live worker of its kind can read its dataset",
+        examples=["waiting for a cuda worker that can read dataset 'replica'"],
+    )
     queued_at: datetime
     started_at: datetime | None
     finished_at: datetime | None

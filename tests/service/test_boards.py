@@ -65,7 +65,6 @@ def seed_run(
             status=status,
             started_at=utcnow(),
             finished_at=None if running else utcnow(),
-            claim_token="claim" if running else None,
         )
         sub.runs.append(run)
         for position, seq in enumerate(sc.sequences):

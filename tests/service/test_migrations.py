@@ -22,6 +22,8 @@ TABLES = {
     "scenario",
     "sequence",
     "sequence_result",
+    "sequence_task",
+    "worker_heartbeat",
     "submission",
     "submission_file",
     "user_account",

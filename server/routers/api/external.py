@@ -165,7 +165,15 @@ async def _submit(form: FormData, svc: Services, token: models.ApiToken, idempot
                 svc.store.remove(batch)
                 return run_response(svc, replay.id, 200, token)
             submission = runs.create_external_run(
-                s, svc.settings, spec, token, fields, sequences, idempotency_key, payload
+                s,
+                svc.settings,
+                spec,
+                token,
+                fields,
+                sequences,
+                idempotency_key,
+                payload,
+                runs.resolve_hardware(svc.settings, spec),
             )
             seq_ids = {q.slug: q.id for q in submission.scenario.sequences}
             for (kind, slug), f in stored.items():

@@ -45,7 +45,9 @@ def list_runs(
 
 @router.get("/runs/{run_id}")
 def get_run(run_id: RunId, svc: ServicesDep, session: SessionDep, viewer: ViewerDep) -> RunOut:
-    return runs.run_out(runs.visible_run(session, run_id, viewer), path_names(svc.settings, session), viewer)
+    run = runs.visible_run(session, run_id, viewer)
+    waiting = runs.waiting_for(session, svc.settings, svc.manifest, run)
+    return runs.run_out(run, path_names(svc.settings, session), viewer, waiting)
 
 
 def artifact_out(run_id: int, a: models.Artifact) -> ArtifactOut:
@@ -112,7 +114,9 @@ def submit_run(
 def run_response(svc: Services, run_id: int, status: int, viewer: models.ApiToken) -> JSONResponse:
     """A run's view for `viewer` with the given status code and its URL as Location."""
     with session_scope(svc.factory) as s:
-        out = runs.run_out(runs.get_run(s, run_id), path_names(svc.settings, s), viewer)
+        run = runs.get_run(s, run_id)
+        waiting = runs.waiting_for(s, svc.settings, svc.manifest, run)
+        out = runs.run_out(run, path_names(svc.settings, s), viewer, waiting)
     return JSONResponse(out.model_dump(mode="json"), status_code=status, headers={"Location": out.url})
 
 

@@ -36,7 +36,7 @@ from server.routers.pages.common import (
     runs_query,
     unknown_scenario,
 )
-from server.runs import can_see, run_out, visible_run
+from server.runs import can_see, run_out, visible_run, waiting_for
 from server.services import Services
 
 RUNS_PAGE_SIZE = 50
@@ -114,6 +114,7 @@ def load_run(session: Session, run_id: int, viewer: models.ApiToken | None) -> m
             selectinload(models.Run.submission).selectinload(models.Submission.scenario),
             selectinload(models.Run.results).selectinload(models.SequenceResult.sequence),
             selectinload(models.Run.progress).selectinload(models.Progress.sequence),
+            selectinload(models.Run.tasks).selectinload(models.SequenceTask.sequence),
             selectinload(models.Run.artifacts).selectinload(models.Artifact.sequence),
         )
     )
@@ -127,7 +128,7 @@ def run_page(request: Request, svc: ServicesDep, viewer: ViewerDep, run_id: RunI
     """Config, timeline with live progress, per-sequence metrics and errors, plots, mesh viewer, downloads."""
     with session_scope(svc.factory) as session:
         run = load_run(session, run_id, viewer)
-        out = run_out(run, viewer=viewer)
+        out = run_out(run, viewer=viewer, waiting=waiting_for(session, svc.settings, svc.manifest, run))
         config = run.submission.config
         results = {r.sequence.slug: r for r in run.results}
         artifacts = {(a.sequence.slug, a.kind): a for a in run.artifacts}
@@ -221,7 +222,7 @@ def _sequence_files(
         .join(models.Sequence)
         .where(models.Artifact.run_id == run_id, models.Sequence.slug == sequence)
     )
-    return {a.kind: svc.store.path(a.relpath) for a in artifacts}
+    return {a.kind: svc.store.local(a.relpath) for a in artifacts}
 
 
 @router.get("/runs/{run_id}/sequences/{sequence}/{kind}.ply")
