@@ -1,6 +1,7 @@
 # nerfslam-bench at scale: PostgreSQL, Redis, a one-shot migration, the API and N workers (docs/deploy.md).
 #   NERFSLAM_TOKEN_SECRET=$(openssl rand -hex 32) docker compose up -d --scale worker=4
-#   docker compose exec api nerfslam tokens create --name me
+#   docker compose exec api nerfslam users create me --admin
+#   docker compose exec api nerfslam tokens create --user me --scope submit --scope admin
 #   docker compose exec api nerfslam datasets register replica /datasets/Replica
 # CPU workers consume evaluation.cpu.<dataset>, GPU workers evaluation.cuda.<dataset>, for each dataset they can
 # read; a run goes to the kind its submission asks for, else NERFSLAM_DEFAULT_HARDWARE (cpu unless set), one
