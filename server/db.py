@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from datetime import datetime, UTC
 from pathlib import Path
 
@@ -31,7 +31,10 @@ def private_file(path: Path) -> None:
     """Create `path` (and its folder) readable by this user only, or make it so: an embedded SQLite database
     or broker holds token hashes and every submission. SQLite gives its -wal and -shm files the same mode."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    os.close(os.open(path, os.O_CREAT | os.O_WRONLY, 0o600))
+    # Open the file only to create it: closing any descriptor of a file drops every POSIX lock this process
+    # holds on it, so reopening a database that another engine of this process uses would release its locks.
+    with suppress(FileExistsError):
+        os.close(os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600))
     os.chmod(path, 0o600)
 
 

@@ -151,9 +151,18 @@ class Api:
         self.app = create_app(settings)
         self.services = self.app.state.services
         self.client = TestClient(self.app)
+        from sqlalchemy import select
+
+        from server import models
+
+        def user(s, name: str, is_admin: bool = False) -> models.User:
+            # a second Api on the same database (another app's settings) gets new tokens of the same users
+            found = s.scalar(select(models.User).where(models.User.name == name))
+            return found if found is not None else create_user(s, name, is_admin=is_admin)
+
         with session_scope(self.services.factory) as s:
-            self.token = create_token(s, self.services.secret_key, create_user(s, "tester"))[1]
-            admin = create_user(s, "admin", is_admin=True)
+            self.token = create_token(s, self.services.secret_key, user(s, "tester"))[1]
+            admin = user(s, "admin", is_admin=True)
             self.admin_token = create_token(s, self.services.secret_key, admin, scopes=["submit", "admin"])[1]
         self.auth = {"Authorization": f"Bearer {self.token}"}
         self.admin = {"Authorization": f"Bearer {self.admin_token}"}
