@@ -364,8 +364,8 @@ def test_the_board_cache_follows_finishes_reruns_and_cancels(db_api: Api):
     # a run that was running finishes (as the worker ends it): the cached board takes it in, ranked first
     late = seed_run(api, "tiny", "late", {"ate_cm": 1.0}, running=True)
     assert [r["run_id"] for r in board(api, "tiny")["rows"]] == [first]
-    claim = lifecycle.Claim(late, "claim", "worker")
-    assert lifecycle.finish(api.services.factory, claim) == lifecycle.RunStatus.SUCCEEDED
+    with session_scope(api.services.factory) as s:  # its last sequence stored: the run settles as the worker's
+        assert lifecycle.settle(s, s.get(models.Run, late)) == lifecycle.RunStatus.SUCCEEDED
     rows = board(api, "tiny")["rows"]
     assert [r["run_id"] for r in rows] == [first, late] and rows[1]["cells"]["ate_cm"]["rank"] == 1
     assert "late" in api.client.get("/scenarios/tiny").text

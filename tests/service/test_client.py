@@ -6,14 +6,11 @@ a refused sweep submits nothing, and the downloads equal the API's files. The CL
 from __future__ import annotations
 
 import hashlib
-import http.server
-import json
 import os
 import re
 import socket
 import subprocess
 import sys
-import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -21,11 +18,11 @@ import httpx
 import pytest
 
 from engine.cli import main
-from server.client import EXIT_LIMITED, EXIT_SERVICE, EXIT_USAGE, RETRIES_429
+from server.client import EXIT_LIMITED, EXIT_SERVICE, EXIT_USAGE
 from server.db import session_scope
 from server.demo import wait_healthy
 from server.embedded import open_services
-from server.security import create_token
+from server.security import create_token, create_user
 from server.settings import Settings
 from tests.support.service import TINY_ENGINE, make_settings
 
@@ -51,6 +48,7 @@ class Served:
     base: str
     token: str
     other_token: str
+    limited_token: str  # of a user who may send one write a minute
     http: httpx.Client
 
     def runs(self) -> list[dict]:
@@ -59,7 +57,7 @@ class Served:
 
 @pytest.fixture(scope="module")
 def served(tmp_path_factory, tiny_root) -> Iterator[Served]:
-    """`nerfslam serve` in a child process, the tiny dataset registered, two submit tokens."""
+    """`nerfslam serve` in a child process, the tiny dataset registered, three submit tokens."""
     data_dir = tmp_path_factory.mktemp("client-service") / "data"
     settings: Settings = make_settings(data_dir, eval_samples=20_000)
     port = _free_port()
@@ -82,9 +80,11 @@ def served(tmp_path_factory, tiny_root) -> Iterator[Served]:
         wait_healthy(base, proc, timeout_s=120)
         services = open_services(settings)
         with session_scope(services.factory) as s:
-            token = create_token(s, services.secret_key, "client")[1]
-            other = create_token(s, services.secret_key, "other")[1]
-            admin = create_token(s, services.secret_key, "admin", is_admin=True)[1]
+            token = create_token(s, services.secret_key, create_user(s, "client"))[1]
+            other = create_token(s, services.secret_key, create_user(s, "other"))[1]
+            limited = create_token(s, services.secret_key, create_user(s, "limited", max_writes_per_minute=1))[1]
+            admin_user = create_user(s, "admin", is_admin=True)
+            admin = create_token(s, services.secret_key, admin_user, scopes=["submit", "admin"])[1]
         with httpx.Client(base_url=base, timeout=60) as http:
             resp = http.post(
                 "/api/v1/datasets",
@@ -92,7 +92,7 @@ def served(tmp_path_factory, tiny_root) -> Iterator[Served]:
                 headers={"Authorization": f"Bearer {admin}"},
             )
             assert resp.status_code == 201, resp.text
-            yield Served(base, token, other, http)
+            yield Served(base, token, other, limited, http)
     finally:
         proc.terminate()
         try:
@@ -250,50 +250,15 @@ def test_refusals_name_the_flag_and_the_fix(served, capsys, monkeypatch):
     assert "config.tracking.iters" in capsys.readouterr().err
 
 
-class _Limited(http.server.BaseHTTPRequestHandler):
-    """A service that is over its rate limit: every write gets 429 with a Retry-After (as issue 23's quotas
-    answer), the health check 200."""
-
-    retry_after = "0"
-    writes = 0
-
-    def _answer(self, status: int, body: dict, headers: dict[str, str] | None = None) -> None:
-        data = json.dumps(body).encode()
-        self.send_response(status)
-        self.send_header("Content-Type", "application/json")
-        self.send_header("Content-Length", str(len(data)))
-        for key, value in (headers or {}).items():
-            self.send_header(key, value)
-        self.end_headers()
-        self.wfile.write(data)
-
-    def do_GET(self) -> None:
-        self._answer(200, {"status": "ok"})
-
-    def do_POST(self) -> None:
-        type(self).writes += 1
-        self.rfile.read(int(self.headers.get("Content-Length", 0)))
-        detail = "over the limit of 10 writes per minute for this user"
-        self._answer(429, {"detail": detail}, {"Retry-After": type(self).retry_after})
-
-    def log_message(self, *args) -> None:
-        pass
-
-
-@pytest.mark.parametrize(("retry_after", "max_wait", "writes"), [("0", "1", RETRIES_429 + 1), ("30", "5", 1)])
-def test_429_waits_out_retry_after_then_exits_4(capsys, retry_after, max_wait, writes):
-    _Limited.retry_after, _Limited.writes = retry_after, 0
-    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _Limited)
-    thread = threading.Thread(target=server.serve_forever, daemon=True)
-    thread.start()
-    try:
-        url = f"http://127.0.0.1:{server.server_address[1]}"
-        argv = ["submit", "--url", url, "--token", "t", "--name", "m", "--scenario", "lab", "--max-wait", max_wait]
-        assert main(argv) == EXIT_LIMITED
-    finally:
-        server.shutdown()
-        server.server_close()
+def test_a_sweep_over_the_write_rate_exits_4_with_the_services_limit_and_stores_no_more(served, capsys):
+    """The limited user may send one write a minute: the sweep's first run is queued, the second gets the
+    service's 429, whose Retry-After (up to a minute) is beyond --max-wait, so the client stops there."""
+    grid = ["--grid", "field.type=dense,triplane"]
+    argv = submit(served, "--name", "limited", "--no-follow", "--max-wait", "1", *grid, token=served.limited_token)
+    assert main([*argv, *(f"--set={o}" for o in FAST)]) == EXIT_LIMITED
     err = capsys.readouterr().err
-    assert "over a limit of the service (429: over the limit of 10 writes per minute" in err
-    assert f"retry after {retry_after} s, or raise --max-wait" in err
-    assert _Limited.writes == writes
+    assert "over a limit of the service (429: rate limit: user 'limited' may send 1 write requests a minute" in err
+    assert "max_writes_per_minute" in err and "or raise --max-wait" in err
+    assert [r["method_name"] for r in served.runs() if r["method_name"].startswith("limited")] == [
+        "limited (field.type=dense)"
+    ]
