@@ -74,9 +74,13 @@ def start_worker(settings: Settings, log_file: Path | None = None, name: str | N
 
 
 def stop_worker(worker: subprocess.Popen, timeout: float = 20.0) -> None:
-    """Warm shutdown (the running task finishes its frame and is requeued by the sweeper if cut), then kill."""
+    """Warm shutdown (the running task finishes its frame and is requeued by the sweeper if cut), then kill.
+
+    SIGTERM goes to the worker's main process only: it stops its pool children itself. A SIGTERM to the whole
+    group killed a child that could hold the pool's queue lock, and the main process then waited on that lock
+    until the SIGKILL (billiard), without removing its heartbeat row."""
     if worker.poll() is None:
-        os.killpg(worker.pid, signal.SIGTERM)
+        os.kill(worker.pid, signal.SIGTERM)
         try:
             worker.wait(timeout)
         except subprocess.TimeoutExpired:

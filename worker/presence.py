@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import shutil
 import subprocess
+import threading
 from typing import Any
 
 from celery import bootsteps
@@ -85,6 +86,10 @@ class PresenceStep(bootsteps.StartStopStep):
         self.factory = presence_factory(self.settings)
         self.device = device_name(self.settings.worker_kind)
         self.timer_ref: Any = None
+        # beats run on the consumer's timer, which may be a thread of its own (the SQL broker's): a beat in
+        # flight at shutdown must not write the row back after shutdown removed it
+        self._beating = threading.Lock()
+        self._stopped = False
 
     def start(self, c: Any) -> None:
         self.beat(c)
@@ -97,6 +102,8 @@ class PresenceStep(bootsteps.StartStopStep):
 
     def shutdown(self, c: Any) -> None:
         self.stop(c)
+        with self._beating:
+            self._stopped = True
         try:
             forget(self.factory, c.hostname)
         except Exception:  # the database is gone too: the row ages out of the live window
@@ -105,8 +112,11 @@ class PresenceStep(bootsteps.StartStopStep):
     def beat(self, c: Any) -> None:
         kind = self.settings.worker_kind
         try:
-            readable = readable_datasets(self.settings, self.factory)
-            record(self.factory, c.hostname, kind, self.device, readable)
+            with self._beating:
+                if self._stopped:
+                    return
+                readable = readable_datasets(self.settings, self.factory)
+                record(self.factory, c.hostname, kind, self.device, readable)
         except Exception:  # a database hiccup: the next beat tries again; the live window has slack for it
             log.exception("worker heartbeat failed")
             return

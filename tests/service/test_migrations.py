@@ -125,6 +125,8 @@ def test_0004_gives_every_token_a_user_so_every_run_keeps_its_owner(backend, tmp
         upgrade_database(url, "0003")
         with engine.begin() as conn:
             conn.execute(text("INSERT INTO scenario (id, slug, title) VALUES (1, 'tiny', 'Tiny')"))
+            # the submission's sequence exists, as sync_scenarios makes it (0005 gives each run a task per sequence)
+            conn.execute(text("INSERT INTO sequence (id, scenario_id, slug, position) VALUES (1, 1, 'plane-a', 0)"))
             for token_id, name, admin in ((1, "alice", False), (2, "alice", False), (3, "ops", True)):
                 conn.execute(
                     text(

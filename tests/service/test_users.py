@@ -263,6 +263,7 @@ def test_method_metadata_is_checked_and_a_bad_field_stores_nothing(live_pg: Live
         422,
         "paper_url",
         data={"method_name": "x", "scenario": "tiny", "paper_url": "data:text/html,hi"},
+        files={"trajectory:plane-a": ("t.txt", b"0 0 0 0 0 0 0 1\n")},  # a multipart form, as the route takes
         headers=live.auth,
     )
 

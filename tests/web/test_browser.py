@@ -412,7 +412,10 @@ def test_compare_two_runs_picked_on_the_board(site, page):
 
 def test_the_tradeoff_plot_has_a_point_per_run_and_exports_a_png(site, page, artifacts_dir):
     page.goto(site.url("/scenarios/lab"))
-    rows = page.eval_on_selector_all("#leaderboard tbody tr[data-run]", "rows => rows.map(r => Number(r.dataset.run))")
+    # a point per complete run: a run with a failed sequence has no mean ATE to plot
+    rows = page.eval_on_selector_all(
+        "#leaderboard tbody tr[data-run][data-complete=true]", "rows => rows.map(r => Number(r.dataset.run))"
+    )
     figure = page.locator("#figure-tradeoff")
     points = figure.locator("circle.point")
     assert sorted(points.evaluate_all("cs => cs.map(c => Number(c.dataset.run))")) == sorted(rows)
