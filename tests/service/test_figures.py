@@ -89,3 +89,22 @@ def test_refusals_name_the_parameter(api, seeded, path, status, message):
     assert resp.status_code == status
     assert resp.headers["content-type"] == "application/json"
     assert message in str(resp.json()["detail"])
+
+
+def test_a_large_board_draws_its_best_runs_and_says_so(api, seeded, monkeypatch):
+    """Past MAX_POINTS / MAX_BARS runs the figures keep the best by ATE / Acc (a board of thousands stays a
+    readable figure and a small page), in the board's order, with a caption that says how many are shown."""
+    from server.routers.pages import figures
+
+    third = seed_run(api, "lab", "third", {**LAB, "ate_cm": 2.0, "acc_cm": 1.0})
+    monkeypatch.setattr(figures, "MAX_POINTS", 2)
+    monkeypatch.setattr(figures, "MAX_BARS", 1)
+    root = figure(api, "tradeoff")
+    # ATE 1.535 (slow), 2.035 (third), 3.035 (fast): the two best
+    assert sorted(int(p.get("data-run")) for p in root.findall(".//svg:circle[@class='point']", NS)) == sorted(
+        [seeded["slow"], third]
+    )
+    assert "The 2 best of 3 runs by ATE." in ET.tostring(root, encoding="unicode")
+    root = figure(api, "acc-comp")  # Acc 1.035 (third) beats 2.035: its bars alone, in both panels
+    assert {int(b.get("data-run")) for b in root.findall(".//svg:rect[@class='bar']", NS)} == {third}
+    assert "The 1 best of 3 runs by Acc." in ET.tostring(root, encoding="unicode")

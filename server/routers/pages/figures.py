@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import Annotated
 from urllib.parse import urlencode
 
@@ -25,7 +26,7 @@ from sqlalchemy.orm import Session
 from server.db import session_scope
 from server.deps import ServicesDep
 from server.errors import BadRequest, NotFound
-from server.leaderboard import board_out, parse_extra
+from server.leaderboard import View, board_out, parse_extra
 from engine.labels import FIELD_ORDER, RENDERER_ORDER, position
 from engine.metrics.catalog import METRICS
 from server.routers.pages.common import EXTERNAL, identity, unknown_scenario
@@ -39,16 +40,35 @@ NEEDED = ("ate_cm", "tracking_ms", "acc_cm", "comp_ratio")  # asked as extra col
 DEFAULT_METRIC = "ate_cm"
 PER_SEQUENCE_RUNS = 10
 MAX_CHOSEN_RUNS = 20
+# a figure stays readable (and the board page small) on a board of thousands: the best runs by ATE / Acc
+MAX_POINTS = 300
+MAX_BARS = 60
 
 router = APIRouter(include_in_schema=False)
 
 
-def figure_board(
+def figure_view(
     svc: Services, session: Session, spec: ScenarioSpec, hardware: str | None, metric: str = DEFAULT_METRIC
-) -> LeaderboardOut:
-    """The board the figures read: the scenario's, with the metrics they draw switched on."""
+) -> View:
+    """The cached board view the figures read: the scenario's, with the metrics they draw switched on."""
     extra = parse_extra([",".join((*NEEDED, metric))], spec)
-    return board_out(svc.boards.view(session, spec, None, extra, hardware or None))
+    return svc.boards.view(session, spec, None, extra, hardware or None)
+
+
+def figure_board(view: View) -> LeaderboardOut:
+    """The view as the JSON API returns it, made once per board build (every row: seconds at 10,000 runs)."""
+    return view.remember("figure-board", lambda: board_out(view))
+
+
+def best_rows(board: LeaderboardOut, key: str, n: int) -> list[LeaderboardRow]:
+    """The rows with a value of `key`, at most the n best of them by its direction, in the board's order."""
+    column = _column(board, key)
+    present = [row for row in board.rows if row.cells[key].value is not None]
+    if len(present) <= n:
+        return present
+    ranked = sorted(present, key=lambda row: row.cells[key].value, reverse=column.direction == "higher")  # type: ignore[arg-type,return-value]
+    kept = {row.run_id for row in ranked[:n]}
+    return [row for row in present if row.run_id in kept]
 
 
 def _column(board: LeaderboardOut, key: str) -> MetricOut:
@@ -66,23 +86,26 @@ def _hardware_caption(board: LeaderboardOut) -> str:
 def tradeoff(board: LeaderboardOut) -> str:
     """ATE against tracking time per frame, one point per run that has both; coloured by G."""
     ate, tracking = _column(board, "ate_cm"), _column(board, "tracking_ms")
+    both = [row for row in board.rows if row.cells["tracking_ms"].value is not None]
+    shown = best_rows(board.model_copy(update={"rows": both}), "ate_cm", MAX_POINTS)
     points = [
         Point(
-            row.cells["tracking_ms"].value,
-            row.cells["ate_cm"].value,
+            row.cells["tracking_ms"].value,  # type: ignore[arg-type]
+            row.cells["ate_cm"].value,  # type: ignore[arg-type]
             row.method_name,
             identity(row.labels, row.kind).g_label,
             row.run_id,
         )
-        for row in board.rows
-        if row.cells["tracking_ms"].value is not None and row.cells["ate_cm"].value is not None
+        for row in shown
     ]
     log = wants_log([p.x for p in points])
-    missing = len(board.rows) - len(points)
+    plotted = sum(row.cells["ate_cm"].value is not None for row in both)
+    missing = len(board.rows) - plotted
     caption = " ".join(
         filter(
             None,
             [
+                f"The {len(points)} best of {plotted} runs by ATE." if len(points) < plotted else "",
                 f"{missing} runs without ATE or tracking time are not shown." if missing else "",
                 _hardware_caption(board),
             ],
@@ -102,7 +125,8 @@ def acc_comp(board: LeaderboardOut) -> str:
     """Two panels, Acc and Comp%, with one group of bars per G and one bar per run, coloured by its F, in the
     paper's order (engine.labels: G, then F; external results last)."""
     groups: dict[str, list[tuple[LeaderboardRow, str]]] = {}
-    for row in board.rows:
+    shown = best_rows(board, "acc_cm", MAX_BARS)
+    for row in shown:
         who = identity(row.labels, row.kind)
         groups.setdefault(who.g_label, []).append((row, who.f_label))
     ordered = sorted(groups.items(), key=lambda kv: (kv[0] == EXTERNAL, position(RENDERER_ORDER, kv[0]), kv[0]))
@@ -126,7 +150,9 @@ def acc_comp(board: LeaderboardOut) -> str:
                 extra={"metric": key},
             )
         )
-    return bars(panels, title=f"{board.scenario}: Acc and Comp% per ℱ, grouped by 𝒢")
+    with_acc = sum(row.cells["acc_cm"].value is not None for row in board.rows)
+    caption = f"The {len(shown)} best of {with_acc} runs by Acc." if len(shown) < with_acc else ""
+    return bars(panels, title=f"{board.scenario}: Acc and Comp% per ℱ, grouped by 𝒢", caption=caption)
 
 
 def chosen_rows(board: LeaderboardOut, metric: str, runs: Sequence[int]) -> list[LeaderboardRow]:
@@ -194,8 +220,9 @@ def check_metric(metric: str) -> None:
 def board_figures(
     svc: Services, session: Session, spec: ScenarioSpec, hardware: str | None, metric: str = DEFAULT_METRIC
 ) -> list[Figure]:
-    """Every figure of the board page (the per-sequence one of `metric`), with its export URL."""
-    board = figure_board(svc, session, spec, hardware, metric)
+    """Every figure of the board page (the per-sequence one of `metric`), with its export URL; drawn once per
+    board build."""
+    view = figure_view(svc, session, spec, hardware, metric)
     out = []
     for name in FIGURES:
         query = [
@@ -203,7 +230,8 @@ def board_figures(
             *((("metric", metric),) if name == "per-sequence" else ()),
         ]
         url = f"/scenarios/{spec.slug}/figures/{name}.svg" + (f"?{urlencode(query)}" if query else "")
-        out.append(Figure(name, draw(name, board, spec, metric), url))
+        svg = view.remember(("figure", name, metric), partial(draw, name, figure_board(view), spec, metric))
+        out.append(Figure(name, svg, url))
     return out
 
 
@@ -225,9 +253,9 @@ def board_figure(
         raise NotFound(f"no figure {figure!r}; the figures are: {', '.join(FIGURES)}", title="Unknown figure")
     check_metric(metric)
     with session_scope(svc.factory) as session:
-        board = figure_board(svc, session, spec, hardware, metric)
+        view = figure_view(svc, session, spec, hardware, metric)
     return Response(
-        draw(figure, board, spec, metric, run),
+        draw(figure, figure_board(view), spec, metric, run),
         media_type="image/svg+xml",
         headers={"Content-Disposition": f'inline; filename="{slug}-{figure}.svg"'},
     )
