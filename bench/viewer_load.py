@@ -68,12 +68,12 @@ def seed(services, triangles: int) -> int:
 
     from server import models
     from server.db import session_scope, utcnow
-    from server.security import create_token
+    from server.security import create_token, create_user
 
     vertices, faces = height_field(triangles)
     distance = np.abs(vertices[:, 2])  # metres: 0 to 10 cm
     with session_scope(services.factory) as s:
-        token, _ = create_token(s, services.secret_key, "bench")
+        token, _ = create_token(s, services.secret_key, create_user(s, "bench"))
         scenario = s.scalars(select(models.Scenario)).first()
         sequence = scenario.sequences[0]
         submission = models.Submission(
