@@ -27,27 +27,9 @@ FRAMES = 8
 TINY_SCENES = ("plane-a", "plane-b")  # the tiny scenario's sequences; the fan-out tests use four
 
 
-# the quick preset cut down to seconds per sequence of 24 frames at 64x48 on a shared CPU; tests/service/test_e2e.py
-# kills a worker once its sequence shows 2 frames, which leaves it a window of about 20 frames
-TINY_ENGINE = [
-    "mapping.first_iters=5",
-    "mapping.iters=1",
-    "tracking.iters=10",
-    "heldout_frames=1",
-    "tracking.pixels=64",
-    "tracking.edge_px=2",
-    "mapping.pixels=128",
-    "mapping.first_pixels=128",
-    "sampling.free_samples=8",
-    "sampling.surface_samples=4",
-    "mesh_voxel_m=0.1",
-    "field.fine_cell_m=0.2",
-    "device=cpu",
-]
-
-# the quick preset cut down to seconds per sequence of 40 frames at 64x48 on a shared CPU (test_e2e.py). 30 tracking steps
-# keep a run going for about 8 s after its first frames show (one step: about 1 s on an idle machine, which
-# the test's polling missed once, so the worker finished before it could be killed mid-run)
+# the quick preset cut down to seconds per sequence of 24-40 frames at 64x48 on a shared CPU. test_e2e.py kills a
+# worker mid-sequence once its progress shows: 30 tracking steps keep a run going for about 8 s after its first
+# frames show (one step: about 1 s on an idle machine, which the test's polling missed once at 10 steps)
 TINY_ENGINE = [
     "mapping.first_iters=5",
     "mapping.iters=1",
