@@ -117,8 +117,8 @@ class ArtifactStore:
             return None
         try:
             return str(self.fs.sign(self._key(relpath), expiration=expires_s))
-        except NotImplementedError:
-            return None
+        except NotImplementedError:  # fsspec's default for stores that cannot sign (a mount, gcs without keys)
+            return None  # the caller streams the file through the API instead
 
     def run_sequence_relpath(self, run_id: int, sequence_slug: str) -> str:
         _check_slug(sequence_slug)
