@@ -76,7 +76,12 @@ def check_budget(config: dict[str, Any], bounds: list[tuple[str, Any]], max_mode
     from engine.config import validate_config
 
     experiment = validate_config(config)
+    checked: set[str] = set()
     for sequence, bound in bounds:
+        box = json.dumps(bound)  # sequences sharing a box (a synthetic scenario's, the config's own) fit alike
+        if box in checked:
+            continue
+        checked.add(box)
         issues = over_budget(experiment, bound, max_model_gb * 1e9)
         if issues:
             raise ConfigInvalid(

@@ -8,7 +8,7 @@ import hmac
 import re
 import secrets
 from collections.abc import Iterable
-from datetime import datetime
+from datetime import datetime, timedelta
 from enum import StrEnum
 
 from sqlalchemy import select
@@ -116,6 +116,10 @@ def create_token(
     return row, token
 
 
+# last_used_at is kept to the minute: a token sending many requests a minute writes its row once, not per request
+LAST_USED_RESOLUTION = timedelta(minutes=1)
+
+
 def authenticate(session: Session, secret_key: bytes, token: str) -> models.ApiToken:
     """The live token row matching `token` (its last use noted), else Unauthorized saying why: unknown, revoked
     or expired. Found by its keyed hash, then compared in constant time, so timing leaks nothing of the secret."""
@@ -132,7 +136,8 @@ def authenticate(session: Session, secret_key: bytes, token: str) -> models.ApiT
         raise Unauthorized(
             f"token {row.id} ({row.prefix}...) expired at {row.expires_at:%Y-%m-%d %H:%M} UTC; {NEW_TOKEN_HINT}"
         )
-    row.last_used_at = now
+    if row.last_used_at is None or now - row.last_used_at >= LAST_USED_RESOLUTION:
+        row.last_used_at = now
     return row
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from functools import cached_property
+from typing import TYPE_CHECKING
 
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -13,6 +15,9 @@ from server.leaderboard import BoardCache
 from server.scenarios import Manifest, load_manifest, sync_scenarios
 from server.settings import Settings
 from server.storage import ArtifactStore
+
+if TYPE_CHECKING:
+    from celery import Celery
 
 log = logging.getLogger(__name__)
 
@@ -28,13 +33,19 @@ class Services:
     secret_key: bytes
     boards: BoardCache = field(default_factory=BoardCache)
 
+    @cached_property
+    def celery(self) -> Celery:
+        """The Celery app that sends to the settings' broker, made on first use (one per process)."""
+        from worker.celery_app import make_celery
+
+        return make_celery(self.settings)
+
     def enqueue(self, run_id: int, sequences: list[str] | None = None) -> None:
         """Send one message per queued sequence of a run (or the given ones) to the broker, after the run's rows
         committed, and note when each went."""
-        from worker.celery_app import SEQUENCE_TASK, make_celery
+        from worker.celery_app import SEQUENCE_TASK
         from worker.queues import queue_for
 
-        celery = self.__dict__.setdefault("_celery", make_celery(self.settings))
         with session_scope(self.factory) as s:
             submission = s.get_one(models.Run, run_id).submission
             hardware, spec = submission.hardware, self.manifest.get(submission.scenario.slug)
@@ -42,7 +53,7 @@ class Services:
         # submissions had one: the deployment's default) for its dataset: only workers that read it consume it
         queue = queue_for(hardware or self.settings.default_hardware, spec.dataset if spec else None)
         for sequence in lifecycle.queued_tasks(self.factory, run_id) if sequences is None else sequences:
-            celery.send_task(SEQUENCE_TASK, args=[run_id, sequence], queue=queue)
+            self.celery.send_task(SEQUENCE_TASK, args=[run_id, sequence], queue=queue)
             lifecycle.mark_sent(self.factory, run_id, sequence)
 
     def try_enqueue(self, run_id: int, sequences: list[str] | None = None) -> None:
