@@ -1,7 +1,7 @@
 """Load on the REST API: a database seeded with N finished runs, C concurrent clients on 127.0.0.1.
 
     python bench/service_load.py [--runs 10000] [--clients 8] [--requests 400] [--max-seconds 120]
-                                 [--postgresql postgresql://root@127.0.0.1:5432/test]
+                                 [--postgresql postgresql://root@127.0.0.1:5432/test [--broker redis://127.0.0.1:6379/5]]
 
 Prints the time of the cold (uncached) board: the first GET /leaderboards/demo-lab over every seeded run (one
 in twenty has a failed sequence); warm p50/p95 of that JSON (its first page) and of POST /runs (a quick
@@ -9,7 +9,9 @@ submission; no worker runs, so they stay queued) with C clients at once, half of
 JSON and of the board page with one client alone; and the rebuild after a run finishes and after a rerun
 (each must change the board's total).
 Uses a fresh embedded data directory (SQLite database and broker), or with --postgresql a scratch database
-created on that server and dropped afterwards (the broker stays the embedded one).
+created on that server and dropped afterwards, with the embedded broker or the one --broker names (a deployment
+on PostgreSQL has Redis beside it: docs/deploy.md). After seeding, the database's planner statistics are
+gathered (ANALYZE), as a database that has been in use has them.
 """
 
 from __future__ import annotations
@@ -123,6 +125,10 @@ def seed(settings: Settings, runs: int) -> str:
                 conn.execute(
                     text(f"SELECT setval(pg_get_serial_sequence('{table}', 'id'), (SELECT max(id) FROM {table}))")
                 )
+    # a bulk load leaves the planner without statistics (autovacuum gathers them later on a server in use):
+    # without them PostgreSQL plans the board's joins for a handful of rows
+    with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
+        conn.execute(text("ANALYZE"))
     engine.dispose()
     return token
 
@@ -131,13 +137,15 @@ def result(run_id: int, sequence_id: int, slug: str, keys: list[str], rng: rando
     """A sequence_result row as the worker stores it: numbers on the board's metrics, or a failure."""
     status = "failed" if failed else "succeeded"
     numbers = {} if failed else {k: rng.uniform(1, 100) for k in keys}
+    summary = SequenceSummary.model_validate({"sequence": slug, "status": status, **numbers})
     return dict(
         run_id=run_id,
         sequence_id=sequence_id,
         status=status,
         error="RuntimeError: seeded failure" if failed else None,
         created_at=utcnow(),
-        metrics=SequenceSummary.model_validate({"sequence": slug, "status": status, **numbers}),
+        metrics=summary,
+        **models.result_scores(summary),  # what the ORM copies out of the summary on every write
     )
 
 
@@ -197,6 +205,7 @@ def main() -> int:
     parser.add_argument("--requests", type=int, default=400, help="total requests of each kind")
     parser.add_argument("--max-seconds", type=float, default=120)
     parser.add_argument("--postgresql", metavar="URL", help="a database URL on the PostgreSQL server to load")
+    parser.add_argument("--broker", metavar="URL", default="", help="the Celery broker (default: the embedded one)")
     args = parser.parse_args()
     if args.postgresql:
         with scratch_postgresql(args.postgresql) as url:
@@ -206,7 +215,7 @@ def main() -> int:
 
 def load(args: argparse.Namespace, database_url: str) -> int:
     data_dir = Path(tempfile.mkdtemp(prefix="nerfslam-load-"))
-    settings = Settings(data_dir=data_dir, token_secret="bench", database_url=database_url)
+    settings = Settings(data_dir=data_dir, token_secret="bench", database_url=database_url, broker_url=args.broker)
     upgrade_database(settings.resolved_database_url)
     t0 = time.perf_counter()
     token = seed(settings, args.runs)

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
@@ -28,7 +27,7 @@ from datetime import datetime
 from typing import Any, Literal, NamedTuple
 
 import numpy as np
-from sqlalchemy import JSON, Select, Text, cast, func, select, type_coerce
+from sqlalchemy import JSON, Select, select, type_coerce
 from sqlalchemy.orm import Session
 
 from engine.labels import describe
@@ -144,19 +143,11 @@ def board_means(
 # ------------------------------------------------------------------------------------------------ building
 
 
-def board_version(session: Session) -> tuple:
-    """A cheap fingerprint of everything the boards depend on (their cache key): the count and id sum of the
-    current finished runs, and the latest run action. A run that finishes joins the finished runs (a count
-    that only grows between actions); a cancel, rerun or publish records a run action (server.lifecycle.act,
-    the only way to do them). One covering scan of the index (run.is_current, status) and a primary-key
-    maximum, no join: a change anywhere rebuilds each board once, on its next request."""
-    run, action = models.Run.__table__, models.RunAction.__table__
-    q = select(
-        func.count(run.c.id),
-        func.sum(run.c.id),
-        select(func.max(action.c.id)).scalar_subquery(),
-    ).where(run.c.is_current.is_(True), run.c.status.in_(RANKED))
-    return tuple(session.execute(q).one())
+def board_version(session: Session) -> int:
+    """The boards' cache key: the board epoch, which the database advances in the transaction of every change
+    a board depends on (a run finishing, rerun, cancelled or published: models.BoardEpoch), so it is exact on
+    every backend and costs one primary-key read however many runs there are."""
+    return session.execute(select(models.BoardEpoch.n).where(models.BoardEpoch.id == 1)).scalar_one()
 
 
 @dataclass(slots=True)  # 10,000 per board: a frozen dataclass sets each field the slow way
@@ -189,35 +180,36 @@ class Entry:
 
 @dataclass
 class Board:
-    """A scenario's (or one sequence's) runs and their stored summaries; each metric's per-sequence values and
-    means are read out of the summaries when a view first asks for that metric, once per build."""
+    """A scenario's (or one sequence's) runs and, per catalog metric, a [runs, sequences] array of their values
+    (NaN where a sequence did not succeed or has no value). The layout's metrics are read when the board is
+    built; another metric (an extra column) is read by `load` when a view first asks for it, once per build."""
 
     spec: ScenarioSpec
     sequence: str | None
     entries: list[Entry]  # by run id
-    summaries: list[list[dict[str, Any]]]  # per entry, per board sequence; {} where it did not succeed
     _values: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
-    _means: dict[str, list[float | None]] = field(default_factory=dict, repr=False)
+    _means: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     @property
     def sequences(self) -> list[str]:
         return board_sequences(self.spec, self.sequence)
 
-    def values(self, key: str) -> np.ndarray:
-        """[runs, sequences] of one metric; NaN where a sequence has no finite value or did not succeed."""
-        found = self._values.get(key)
-        if found is None:
-            flat = [math.nan if (v := s.get(key)) is None else v for per_run in self.summaries for s in per_run]
-            found = np.array(flat, dtype=float).reshape(len(self.entries), len(self.sequences))
-            found[~np.isfinite(found)] = math.nan
-            self._values[key] = found
-        return found
+    def load(self, session: Session, keys: Sequence[str]) -> None:
+        """Read the metrics of `keys` not read yet (one query for all of them)."""
+        missing = [k for k in keys if k not in self._values]
+        if missing:
+            self._values.update(read_metrics(session, self.spec, self.sequence, missing, self.entries))
 
-    def means(self, key: str) -> list[float | None]:
-        """Per entry, the metric's mean over the board's sequences (None for an incomplete run)."""
+    def values(self, key: str) -> np.ndarray:
+        """[runs, sequences] of one loaded metric."""
+        return self._values[key]
+
+    def means(self, key: str) -> np.ndarray:
+        """Per entry, the metric's mean over the board's sequences; NaN for an incomplete run, or where any
+        sequence lacks a finite value."""
         found = self._means.get(key)
         if found is None:
-            found = ranking.means_over_sequences(self.values(key))  # incomplete runs have NaN: None
+            found = ranking.mean_array(self.values(key))
             self._means[key] = found
         return found
 
@@ -233,16 +225,25 @@ def board_sequences(spec: ScenarioSpec, sequence: str | None) -> list[str]:
     return [sequence] if sequence else [s.slug for s in spec.sequences]
 
 
-def board_query(spec: ScenarioSpec, sequence: str | None) -> Select:
-    """One row per current finished run with a result on every board sequence: who ran, the config's labels
-    and, aggregated into one JSON object, each sequence's status and stored summary
-    ({"room0": ["succeeded", {...}], ...}; slugs are plain, server.scenarios.SLUG), parsed once per run."""
-    run, sub, scenario = models.Run.__table__, models.Submission.__table__, models.Scenario.__table__
-    result, seq = models.SequenceResult.__table__, models.Sequence.__table__
+# The board reads two queries of SQLAlchemy Core, no ORM or pydantic object per run: the runs, and one row per
+# stored result with the columns the boards read (models.result_scores: protocol, hardware, one per metric).
+
+
+def _scenario_id(spec: ScenarioSpec):
+    scenario = models.Scenario.__table__
+    return select(scenario.c.id).where(scenario.c.slug == spec.slug).scalar_subquery()
+
+
+def _on_boards(run, sub) -> list:
+    """The runs a board may show: current, finished, public or anonymous (a private run enters when published)."""
+    return [run.c.is_current.is_(True), run.c.status.in_(RANKED), sub.c.visibility.in_(ON_BOARDS)]
+
+
+def runs_query(spec: ScenarioSpec) -> Select:
+    """The scenario's runs a board may show, by id: who ran and the config's labels."""
+    run, sub = models.Run.__table__, models.Submission.__table__
     token, user = models.ApiToken.__table__, models.User.__table__
     config = type_coerce(sub.c.config, JSON)
-    wanted = board_sequences(spec, sequence)
-    pair = '"' + seq.c.slug + '":["' + result.c.status + '",' + cast(result.c.metrics, Text) + "]"
     return (
         select(
             run.c.id,
@@ -256,26 +257,32 @@ def board_query(spec: ScenarioSpec, sequence: str | None) -> Select:
             sub.c.paper_url,
             sub.c.code_url,
             *(config[path].as_string() for path in LABEL_PATHS),
-            func.aggregate_strings(pair, ","),
         )
         .select_from(
             run.join(sub, sub.c.id == run.c.submission_id)
-            .join(scenario, scenario.c.id == sub.c.scenario_id)
             .join(token, token.c.id == sub.c.token_id)
             .join(user, user.c.id == token.c.user_id)
-            .join(result, result.c.run_id == run.c.id)
-            .join(seq, seq.c.id == result.c.sequence_id)
         )
-        .where(
-            scenario.c.slug == spec.slug,
-            run.c.is_current.is_(True),
-            run.c.status.in_(RANKED),
-            sub.c.visibility.in_(ON_BOARDS),  # a private run enters when it is published
-            seq.c.slug.in_(wanted),
-        )
-        .group_by(run.c.id, sub.c.id, user.c.id)
-        .having(func.count() == len(wanted))  # a board sequence not run (not selected, or cancelled): not on it
+        .where(sub.c.scenario_id == _scenario_id(spec), *_on_boards(run, sub))
         .order_by(run.c.id)
+    )
+
+
+def results_query(spec: ScenarioSpec, sequence: str | None, columns: Sequence[str]) -> Select:
+    """One row per stored result of those runs on the board's sequences: run id, sequence slug, status and the
+    sequence_result `columns`, by run id and then in the scenario's sequence order."""
+    run, sub = models.Run.__table__, models.Submission.__table__
+    result, seq = models.SequenceResult.__table__, models.Sequence.__table__
+    return (
+        select(result.c.run_id, seq.c.slug, result.c.status, *(result.c[name] for name in columns))
+        .select_from(
+            result.join(seq, seq.c.id == result.c.sequence_id)
+            .join(run, run.c.id == result.c.run_id)
+            .join(sub, sub.c.id == run.c.submission_id)
+        )
+        .where(seq.c.scenario_id == _scenario_id(spec), seq.c.slug.in_(board_sequences(spec, sequence)))
+        .where(*_on_boards(run, sub))
+        .order_by(result.c.run_id, seq.c.position)
     )
 
 
@@ -301,36 +308,76 @@ def _labels(field_type: Any, structure: Any, feature_dim: Any, levels: Any, rend
 
 
 def build_board(session: Session, spec: ScenarioSpec, sequence: str | None = None) -> Board:
-    """The runs of a scenario's board (means over all its sequences) or of one of its sequences: one query."""
+    """The runs of a scenario's board (means over all its sequences) or of one of its sequences, with the
+    layout's metrics read: a run is on it when it has a stored result on every board sequence."""
     wanted = board_sequences(spec, sequence)
-    entries, summaries = [], []
-    for index, row in enumerate(session.execute(board_query(spec, sequence))):
-        run_id, submission_id, method_name, kind, created_at, visibility, submitter, authors, paper, code = row[:10]
-        *config, results = row[10:]
-        ended = json.loads("{" + results + "}")
-        ran = [ended[slug][1] for slug in wanted if ended[slug][0] == SequenceStatus.SUCCEEDED]
+    keys = [c.metric.key for c in spec.columns]
+    results = session.execute(results_query(spec, sequence, ["protocol", "hardware", *keys])).all()
+    spans: dict[int, tuple[int, int]] = {}  # run id -> its rows [start, stop), in the board's sequence order
+    for i, row in enumerate(results):
+        spans[row[0]] = (spans.get(row[0], (i, i))[0], i + 1)
+
+    entries: list[Entry] = []
+    starts: list[int] = []  # per entry, its first result row
+    for row in session.execute(runs_query(spec)):
+        start, stop = spans.get(row[0], (0, 0))
+        if stop - start != len(wanted):  # a board sequence not run (not selected, or cancelled): not on it
+            continue
+        mine = results[start:stop]
+        statuses = [r[2] for r in mine]
+        ran = [r for r in mine if r[2] == SequenceStatus.SUCCEEDED]
+        starts.append(start)
         entries.append(
             Entry(
-                index=index,
-                run_id=run_id,
-                submission_id=submission_id,
-                method_name=method_name,
-                kind=kind,
-                labels=_labels(*config),  # shared by the runs of one method: read, never changed
-                created_at=created_at,
-                sequence_status={slug: ended[slug][0] for slug in wanted},
-                failed=tuple(slug for slug in wanted if ended[slug][0] != SequenceStatus.SUCCEEDED),
-                protocol=protocol_of([s.get("protocol") for s in ran]),
-                hardware=hardware_of([hardware_label_of(s.get("provenance")) for s in ran]),
-                visibility=visibility,
-                submitter=submitter,
-                authors=authors,
-                paper_url=paper,
-                code_url=code,
+                index=len(entries),
+                run_id=row[0],
+                submission_id=row[1],
+                method_name=row[2],
+                kind=row[3],
+                labels=_labels(*row[10:15]),  # shared by the runs of one method: read, never changed
+                created_at=row[4],
+                sequence_status=dict(zip(wanted, statuses)),
+                failed=()
+                if len(ran) == len(mine)
+                else tuple(slug for slug, status in zip(wanted, statuses) if status != SequenceStatus.SUCCEEDED),
+                protocol=protocol_of([r[3] for r in ran]),
+                hardware=hardware_of([r[4] for r in ran]),
+                visibility=row[5],
+                submitter=row[6],
+                authors=row[7],
+                paper_url=row[8],
+                code_url=row[9],
             )
         )
-        summaries.append([ended[slug][1] if ended[slug][0] == SequenceStatus.SUCCEEDED else {} for slug in wanted])
-    return Board(spec, sequence, entries, summaries)
+    board = Board(spec, sequence, entries)
+    board._values.update(_arrays(results, 5, keys, np.array(starts, dtype=np.int64), len(wanted)))
+    return board
+
+
+def _arrays(
+    results: Sequence[Sequence[Any]], first: int, keys: Sequence[str], starts: np.ndarray, sequences: int
+) -> dict[str, np.ndarray]:
+    """{key: [entries, sequences]} of the values in columns first.. of the result rows; entry e's sequences are
+    rows starts[e] .. starts[e] + sequences. NaN where a sequence did not succeed or has no value."""
+    values = np.array([r[first:] for r in results], dtype=np.float64).reshape(len(results), len(keys))  # None: NaN
+    succeeded = np.array([r[2] == SequenceStatus.SUCCEEDED for r in results], dtype=bool)
+    rows = starts[:, None] + np.arange(sequences)[None, :]  # [entries, sequences]
+    table = values[rows]  # [entries, sequences, keys]
+    table[~succeeded[rows][:, :, None] | ~np.isfinite(table)] = math.nan
+    return {key: np.ascontiguousarray(table[:, :, k]) for k, key in enumerate(keys)}
+
+
+def read_metrics(
+    session: Session, spec: ScenarioSpec, sequence: str | None, keys: Sequence[str], entries: Sequence[Entry]
+) -> dict[str, np.ndarray]:
+    """{key: [runs, sequences]} of more metrics for a built board's entries (NaN unless the sequence
+    succeeded)."""
+    results = session.execute(results_query(spec, sequence, keys)).all()
+    first_row: dict[int, int] = {}
+    for i, row in enumerate(results):
+        first_row.setdefault(row[0], i)
+    starts = np.array([first_row[e.run_id] for e in entries], dtype=np.int64)
+    return _arrays(results, 3, keys, starts, len(board_sequences(spec, sequence)))
 
 
 # ------------------------------------------------------------------------------------------------- ranking
@@ -400,14 +447,21 @@ def view(board: Board, extra: Sequence[str] = (), hardware: str | None = None) -
     columns = [*board.spec.columns, *(extra_column(k) for k in extra)]
     keys = [c.metric.key for c in columns]
     entries = [e for e in board.entries if hardware is None or e.hardware == hardware]
+    shown = np.array([e.index for e in entries], dtype=np.int64)
     rank_cols = rank_columns(columns)
-    # column by column: each metric's means over the rows shown, then their ranks
-    column_means = [[means[e.index] for e in entries] for means in (board.means(k) for k in keys)]
-    column_ranks = [ranking.rank_values(m, c.direction, c.precision) for m, c in zip(column_means, rank_cols)]
-    values = [dict(zip(keys, row)) for row in zip(*column_means)] if keys else [{} for _ in entries]
-    table_ranks = [dict(zip(keys, row)) for row in zip(*column_ranks)] if keys else [{} for _ in entries]
-    tops = ranking.top_marks(table_ranks, [c for c, col in zip(rank_cols, columns) if col.group != EXTRA_GROUP])
-    rows = [RankedRow(*row) for row in zip(entries, values, table_ranks, tops)]
+    # column by column, in numpy: each metric's means over the rows shown, then their ranks (0 = unranked)
+    column_means = [board.means(k)[shown] for k in keys]
+    column_ranks = [ranking.rank_array(m, c.direction, c.precision) for m, c in zip(column_means, rank_cols)]
+    layout = [i for i, col in enumerate(columns) if col.group != EXTRA_GROUP]
+    tops = ranking.top_marks_array(
+        np.array([column_ranks[i] for i in layout], dtype=np.int64).reshape(len(layout), len(entries)).T,
+        [rank_cols[i].marked_ranks for i in layout],
+    ).tolist()
+    mean_lists = [[None if math.isnan(v) else v for v in m.tolist()] for m in column_means]
+    rank_lists = [[None if r == 0 else r for r in r_col.tolist()] for r_col in column_ranks]
+    values = [dict(zip(keys, row)) for row in zip(*mean_lists)] if keys else [{} for _ in entries]
+    table_ranks = [dict(zip(keys, row)) for row in zip(*rank_lists)] if keys else [{} for _ in entries]
+    rows = [RankedRow(e, v, r, t or None) for e, v, r, t in zip(entries, values, table_ranks, tops)]
     rows.sort(key=lambda r: row_order(r.entry))
     return View(board, columns, rows, sorted({r.entry.hardware for r in rows}))
 
@@ -666,7 +720,7 @@ def keep(store: dict, key: Any, make: Callable[[], Any], kept: int = KEPT) -> An
 class _Built:
     """A built board while `board_version` stays the same, with the views and bodies asked of it."""
 
-    version: tuple
+    version: int
     board: Board
     views: dict[ViewKey, View] = field(default_factory=dict)
     bodies: dict[tuple, str] = field(default_factory=dict)  # (view key, format, offset, limit) -> body
@@ -708,6 +762,7 @@ class BoardCache:
         hardware: str | None = None,
     ) -> View:
         built = self._built(session, spec, sequence)
+        built.board.load(session, extra)
         return keep(built.views, (tuple(extra), hardware), lambda: view(built.board, extra, hardware))
 
     def rendered(
@@ -723,6 +778,7 @@ class BoardCache:
     ) -> str:
         """A view as JSON (rows offset .. offset + limit) or as a CSV / LaTeX export (every row)."""
         built = self._built(session, spec, sequence)
+        built.board.load(session, extra)
         views_key = (tuple(extra), hardware)
         page = (offset, limit) if fmt == "json" else (0, None)
 

@@ -8,15 +8,18 @@ half-write them.
 
 from __future__ import annotations
 
+import math
 from datetime import datetime
 from typing import Any
 
 from sqlalchemy import JSON, Boolean, DateTime, Float, ForeignKey, Index, Integer, MetaData, String, Text
-from sqlalchemy import UniqueConstraint
+from sqlalchemy import UniqueConstraint, event
+from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.engine import Dialect
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 from sqlalchemy.types import TypeDecorator
 
+from engine.metrics.catalog import METRICS
 from engine.results import SequenceSummary, Stage
 from server.db import utcnow
 
@@ -30,8 +33,14 @@ NAMING = {
 }
 
 
+# a JSON document the boards read keys of inside the database (server.leaderboard): JSONB on PostgreSQL,
+# whose json type would parse the whole text again for every key read
+QueryableJSON = JSON().with_variant(JSONB(), "postgresql")
+
+
 class SummaryJSON(TypeDecorator):
-    """A JSON column that holds an engine.results.SequenceSummary: validated on the way in and out."""
+    """A JSON column that holds an engine.results.SequenceSummary: validated on the way in and out; a metric that
+    is not finite is stored as null (JSON has no NaN: PostgreSQL refuses it, SQLite's JSON functions fail on it)."""
 
     impl = JSON
     cache_ok = True
@@ -43,7 +52,8 @@ class SummaryJSON(TypeDecorator):
             raise TypeError(
                 f"sequence_result.metrics takes an engine.results.SequenceSummary, not {type(value).__name__}"
             )
-        return value.model_dump(mode="json", exclude_unset=True)  # what metrics.json holds, key for key
+        stored = value.model_dump(mode="json", exclude_unset=True)  # what metrics.json holds, key for key
+        return {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in stored.items()}
 
     def process_result_value(self, value: Any, dialect: Dialect) -> SequenceSummary | None:
         return None if value is None else SequenceSummary.model_validate(value)
@@ -139,7 +149,7 @@ class Submission(Base):
     description: Mapped[str] = mapped_column(Text, default="")
     preset: Mapped[str | None] = mapped_column(String(64))
     overrides: Mapped[list[str]] = mapped_column(JSON, default=list)
-    config: Mapped[dict[str, Any] | None] = mapped_column(JSON)  # the complete resolved engine config
+    config: Mapped[dict[str, Any] | None] = mapped_column(QueryableJSON)  # the complete resolved engine config
     config_sha256: Mapped[str | None] = mapped_column(String(64))
     sequence_slugs: Mapped[list[str]] = mapped_column(JSON)  # the selected sequences, in scenario order
     hardware: Mapped[str | None] = mapped_column(String(8))  # server.settings.Hardware its runs go to; None: kindless
@@ -239,6 +249,16 @@ class WorkerHeartbeat(Base):
     last_seen: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
 
 
+class BoardEpoch(Base):
+    """One row whose counter the database itself advances (triggers of migration 0006) whenever a run enters or
+    leaves the set the boards read (current and finished: succeeded or partial) and whenever a run action
+    (cancel, rerun, publish) is recorded: the boards' cache key, read by primary key."""
+
+    __tablename__ = "board_epoch"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    n: Mapped[int] = mapped_column(Integer, default=0)  # no row but id 1
+
+
 class RunAction(Base):
     """A cancel, rerun or publish someone asked for: who (the user and the token), when, and whether it was an
     admin acting on another user's run (the owner check lives in server/lifecycle.py)."""
@@ -279,6 +299,33 @@ class SequenceResult(Base):
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
     run: Mapped[Run] = relationship(back_populates="results")
     sequence: Mapped[Sequence] = relationship()
+    # What the boards read, copied out of `metrics` whenever a result is written (result_scores): the evaluation
+    # protocol, the hardware label and every catalog metric as a column of its own (null where the summary has
+    # none), so a board of 10,000 runs is read as numbers, not parsed out of 20,000 JSON documents. Migration
+    # 0006 added them; a metric added to engine.metrics.catalog needs a migration adding its column.
+    protocol: Mapped[str | None] = mapped_column(String(32))
+    hardware: Mapped[str | None] = mapped_column(String(300))
+    locals().update({key: mapped_column(Float) for key in METRICS})
+
+
+def result_scores(summary: SequenceSummary | None) -> dict[str, Any]:
+    """The columns of a sequence_result the boards read, from its summary."""
+    stored = {} if summary is None else summary.model_dump()
+    scores: dict[str, Any] = {key: _finite_or_none(stored.get(key)) for key in METRICS}
+    scores["protocol"] = None if summary is None else summary.protocol
+    scores["hardware"] = None if summary is None or summary.provenance is None else summary.provenance.hardware()
+    return scores
+
+
+def _finite_or_none(value: Any) -> float | None:
+    return float(value) if isinstance(value, int | float) and math.isfinite(value) else None
+
+
+@event.listens_for(SequenceResult, "before_insert")
+@event.listens_for(SequenceResult, "before_update")
+def _copy_scores(_mapper, _connection, result: SequenceResult) -> None:
+    for key, value in result_scores(result.metrics).items():
+        setattr(result, key, value)
 
 
 class Progress(Base):

@@ -9,6 +9,7 @@ import csv
 import hashlib
 import html
 import io
+import json
 
 import pytest
 from sqlalchemy import select
@@ -334,14 +335,19 @@ def test_the_board_json_is_paged_and_the_exports_hold_every_row(db_api: Api):
         assert resp.status_code == 422 and field in resp.text
 
 
-def test_a_board_is_built_with_one_query(db_api: Api):
+def test_a_board_is_built_with_two_queries_and_reads_an_extra_metric_with_one_more(db_api: Api):
+    """The runs, then their results with the layout's metrics read by the database: two statements however many
+    runs there are; an extra column asked later is one more statement, and a failed sequence gives no number."""
     api = db_api
+    import math
+
     from sqlalchemy import event
 
     from server.leaderboard import build_board
 
-    seed_run(api, "tiny", "one", {"ate_cm": 1.0}, ended={"plane-b": DIVERGED})
-    seed_run(api, "tiny", "two", {"ate_cm": 2.0})
+    seed_run(api, "tiny", "one", {"ate_cm": 1.0, "rpe_trans_cm": 0.5}, ended={"plane-b": DIVERGED})
+    seed_run(api, "tiny", "two", {"ate_cm": 2.0, "rpe_trans_cm": 0.25})
+    seed_run(api, "tiny", "three", {"ate_cm": 3.0})
     statements: list[str] = []
     engine = api.services.factory.kw["bind"]
     listen = lambda *args: statements.append(args[2])  # noqa: E731 (conn, cursor, statement, ...)
@@ -349,10 +355,66 @@ def test_a_board_is_built_with_one_query(db_api: Api):
     try:
         with session_scope(api.services.factory) as s:
             built = build_board(s, api.services.manifest.get("tiny"))
+            assert len(statements) == 2
+            built.load(s, ["rpe_trans_cm", "ate_cm"])  # ate_cm is read already
+            assert len(statements) == 3
     finally:
         event.remove(engine, "before_cursor_execute", listen)
-    assert len(statements) == 1 and [e.method_name for e in built.entries] == ["one", "two"]
-    assert [e.complete for e in built.entries] == [False, True]
+    assert [e.method_name for e in built.entries] == ["one", "two", "three"]
+    assert [e.complete for e in built.entries] == [False, True, True]
+    ate, rpe = built.values("ate_cm"), built.values("rpe_trans_cm")
+    assert ate[0, 0] == 1.0 and math.isnan(ate[0, 1])  # plane-b diverged: no number on the board
+    assert ate[1].tolist() == [2.0, 2.01] and ate[2].tolist() == [3.0, 3.01]  # seed_run adds position / 100
+    assert rpe[1].tolist() == [0.25, 0.26] and math.isnan(rpe[2, 0])  # not stored: no value
+
+
+def test_the_board_epoch_advances_with_what_the_boards_read_and_nothing_else(db_api: Api):
+    """The database's triggers (migration 0006): a run finishing, a rerun and a publish each advance the epoch
+    in their own transaction; a queued run, its claim and its progress do not."""
+    from sqlalchemy import update
+
+    from server import lifecycle
+    from server.leaderboard import board_version
+
+    api = db_api
+
+    def epoch() -> int:
+        with session_scope(api.services.factory) as s:
+            return board_version(s)
+
+    start = epoch()
+    done = seed_run(api, "tiny", "done", {"ate_cm": 2.0})
+    assert epoch() == start + 1  # stored finished: on the boards
+    late = seed_run(api, "tiny", "late", {"ate_cm": 1.0}, running=True)
+    with session_scope(api.services.factory) as s:  # still running: a progress row and a lease renewal
+        s.execute(update(models.Run).where(models.Run.id == late).values(claim_count=2))
+    assert epoch() == start + 1
+    with session_scope(api.services.factory) as s:
+        lifecycle.settle(s, s.get(models.Run, late))
+    assert epoch() == start + 2
+    resp = api.client.post(f"/api/v1/runs/{done}/rerun", headers=api.auth)
+    assert resp.status_code == 202, resp.text
+    after_rerun = epoch()
+    assert after_rerun > start + 2  # the action and the old run leaving the boards (the new one is queued)
+    with session_scope(api.services.factory) as s:  # the rerun's claim: queued -> running, off the boards both
+        s.execute(update(models.Run).where(models.Run.id == resp.json()["id"]).values(status="running"))
+    assert epoch() == after_rerun
+
+
+def test_a_metric_that_is_not_finite_is_stored_as_null(db_api: Api):
+    """JSON has no NaN (PostgreSQL refuses it, SQLite's JSON functions fail on a document holding one): a
+    summary's NaN or infinite metric is stored null, and the board shows no value there."""
+    from sqlalchemy import text
+
+    api = db_api
+    run_id = seed_run(api, "tiny", "nan", {"ate_cm": float("nan"), "acc_cm": float("inf"), "comp_cm": 1.0})
+    with session_scope(api.services.factory) as s:
+        stored = s.execute(text(f"SELECT metrics FROM sequence_result WHERE run_id = {run_id}")).scalars().all()
+    for document in stored:
+        summary = document if isinstance(document, dict) else json.loads(document)  # JSONB / JSON text
+        assert summary["ate_cm"] is None and summary["acc_cm"] is None and summary["comp_cm"] in (1.0, 1.01)
+    (row,) = board(api, "tiny")["rows"]
+    assert row["cells"]["ate_cm"]["value"] is None and row["cells"]["comp_cm"]["value"] == 1.005
 
 
 def test_the_board_cache_follows_finishes_reruns_and_cancels(db_api: Api):

@@ -19,6 +19,7 @@ TABLES = {
     "progress",
     "run",
     "run_action",
+    "board_epoch",
     "scenario",
     "sequence",
     "sequence_result",
@@ -113,6 +114,38 @@ def test_0002_renames_the_progress_count_and_completes_failed_summaries(tmp_path
         engine.dispose()
 
 
+def seed_0003(conn, run_status: str) -> None:
+    """A scenario with one sequence, three tokens (two named alice, one admin), a submission of token 2 and
+    its run in `run_status`, as revision 0003 stores them."""
+    from sqlalchemy import text
+
+    conn.execute(text("INSERT INTO scenario (id, slug, title) VALUES (1, 'tiny', 'Tiny')"))
+    # the submission's sequence exists, as sync_scenarios makes it (0005 gives each run a task per sequence)
+    conn.execute(text("INSERT INTO sequence (id, scenario_id, slug, position) VALUES (1, 1, 'plane-a', 0)"))
+    for token_id, name, admin in ((1, "alice", False), (2, "alice", False), (3, "ops", True)):
+        conn.execute(
+            text(
+                "INSERT INTO api_token (id, name, prefix, token_hash, is_admin, created_at) "
+                "VALUES (:id, :name, 'nsb_', :hash, :admin, '2026-01-01')"
+            ),
+            {"id": token_id, "name": name, "hash": f"h{token_id}", "admin": admin},
+        )
+    conn.execute(
+        text(
+            "INSERT INTO submission (id, scenario_id, token_id, kind, method_name, description, "
+            "overrides, sequence_slugs, request_sha256, created_at) VALUES (1, 1, 2, 'engine', 'm', "
+            "'', '[]', '[\"plane-a\"]', 'x', '2026-01-01')"
+        )
+    )
+    conn.execute(
+        text(
+            "INSERT INTO run (id, submission_id, number, is_current, status, cancel_requested, "
+            "claim_count, queued_at) VALUES (1, 1, 1, true, :status, false, 0, '2026-01-01')"
+        ),
+        {"status": run_status},
+    )
+
+
 @pytest.mark.parametrize("backend", ["sqlite", pytest.param("postgresql", marks=pytest.mark.services)])
 def test_0004_gives_every_token_a_user_so_every_run_keeps_its_owner(backend, tmp_path, request):
     """Tokens stored under 0003 (two with one name, one admin) each get a user; admin scope for the admin token;
@@ -124,30 +157,7 @@ def test_0004_gives_every_token_a_user_so_every_run_keeps_its_owner(backend, tmp
     try:
         upgrade_database(url, "0003")
         with engine.begin() as conn:
-            conn.execute(text("INSERT INTO scenario (id, slug, title) VALUES (1, 'tiny', 'Tiny')"))
-            # the submission's sequence exists, as sync_scenarios makes it (0005 gives each run a task per sequence)
-            conn.execute(text("INSERT INTO sequence (id, scenario_id, slug, position) VALUES (1, 1, 'plane-a', 0)"))
-            for token_id, name, admin in ((1, "alice", False), (2, "alice", False), (3, "ops", True)):
-                conn.execute(
-                    text(
-                        "INSERT INTO api_token (id, name, prefix, token_hash, is_admin, created_at) "
-                        "VALUES (:id, :name, 'nsb_', :hash, :admin, '2026-01-01')"
-                    ),
-                    {"id": token_id, "name": name, "hash": f"h{token_id}", "admin": admin},
-                )
-            conn.execute(
-                text(
-                    "INSERT INTO submission (id, scenario_id, token_id, kind, method_name, description, "
-                    "overrides, sequence_slugs, request_sha256, created_at) VALUES (1, 1, 2, 'engine', 'm', "
-                    "'', '[]', '[\"plane-a\"]', 'x', '2026-01-01')"
-                )
-            )
-            conn.execute(
-                text(
-                    "INSERT INTO run (id, submission_id, number, is_current, status, cancel_requested, "
-                    "claim_count, queued_at) VALUES (1, 1, 1, true, 'cancelled', false, 0, '2026-01-01')"
-                )
-            )
+            seed_0003(conn, "cancelled")
             conn.execute(
                 text(
                     "INSERT INTO run_action (id, run_id, token_id, action, as_admin, at) "
@@ -182,5 +192,73 @@ def test_0004_gives_every_token_a_user_so_every_run_keeps_its_owner(backend, tmp
         with engine.connect() as conn:
             flags = dict(conn.execute(text("SELECT id, is_admin FROM api_token")).all())
             assert {k: bool(v) for k, v in flags.items()} == {1: False, 2: False, 3: True}
+    finally:
+        engine.dispose()
+
+
+def test_0006_names_the_statuses_the_boards_rank_and_the_catalog():
+    """The board epoch's triggers hold the ranked statuses as SQL, and the revision adds a column per metric it
+    knows: they must be server.lifecycle.RANKED and engine.metrics.catalog (a new metric needs a new revision)."""
+    import importlib.util
+
+    from engine.metrics.catalog import METRICS
+    from server.db import MIGRATIONS_DIR
+    from server.lifecycle import RANKED
+
+    spec = importlib.util.spec_from_file_location("m0006", MIGRATIONS_DIR / "versions" / "0006_queryable_summaries.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert set(module.RANKED) == {str(status) for status in RANKED}
+    assert list(module.METRICS) == list(METRICS)
+
+
+@pytest.mark.parametrize("backend", ["sqlite", pytest.param("postgresql", marks=pytest.mark.services)])
+def test_0006_fills_the_board_columns_from_the_stored_summaries_and_keeps_the_epoch(backend, tmp_path, request):
+    """A result stored before 0006 gets its protocol, hardware label and metric columns from its summary, as the
+    application writes them (server.models.result_scores); a NaN SQLite took in reads null; the epoch starts at
+    0 and advances when the run leaves the boards' set, not when an unrelated column changes."""
+    from sqlalchemy import text
+
+    from engine.results import SequenceSummary
+    from server.models import result_scores
+
+    url = f"sqlite:///{tmp_path / 'm.sqlite'}" if backend == "sqlite" else request.getfixturevalue("pg_url")
+    provenance = {
+        "engine_version": "0.1.0", "git_commit": "unknown", "python": "3.11.7", "torch": "2.13.0", "open3d": "0.19",
+        "numpy": "2.2", "device": "cpu", "cpu_model": "AMD EPYC", "threads": 2, "host": "box",
+    }  # fmt: skip
+    summary = {"sequence": "plane-a", "status": "succeeded", "ate_cm": 1.25, "acc_cm": 2.5, "protocol": "paper",
+               "provenance": provenance}  # fmt: skip
+    stored = json.dumps(summary)
+    if backend == "sqlite":
+        stored = stored.replace('"acc_cm": 2.5', '"acc_cm": NaN')  # as Python's json wrote a NaN before 0006
+    engine = make_engine(url)
+    try:
+        upgrade_database(url, "0003")
+        with engine.begin() as conn:
+            seed_0003(conn, "succeeded")
+        upgrade_database(url, "0005")
+        with engine.begin() as conn:
+            conn.execute(
+                text(
+                    "INSERT INTO sequence_result (id, run_id, sequence_id, status, metrics, created_at) "
+                    "VALUES (1, 1, 1, 'succeeded', :m, '2026-01-01')"
+                ),
+                {"m": stored},
+            )
+        upgrade_database(url)
+        expected = result_scores(SequenceSummary.model_validate(summary))
+        if backend == "sqlite":
+            expected["acc_cm"] = None
+        assert expected["hardware"] == "AMD EPYC (2 threads)" and expected["ate_cm"] == 1.25
+        columns = ", ".join(f'"{key}"' for key in expected)
+        with engine.begin() as conn:
+            row = conn.execute(text(f"SELECT {columns} FROM sequence_result")).one()
+            assert dict(zip(expected, row)) == expected
+            assert conn.execute(text("SELECT n FROM board_epoch")).scalar_one() == 0
+            conn.execute(text("UPDATE run SET claim_count = 2"))
+            assert conn.execute(text("SELECT n FROM board_epoch")).scalar_one() == 0
+            conn.execute(text("UPDATE run SET is_current = false"))
+            assert conn.execute(text("SELECT n FROM board_epoch")).scalar_one() == 1
     finally:
         engine.dispose()
