@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+from collections.abc import Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
 
@@ -117,12 +118,15 @@ class BodyLimit:
 
     def __init__(self, app, settings: Settings, services: Services | None = None) -> None:
         self.app, self.settings, self.services = app, settings, services
+        # Writes take turns (NERFSLAM_CONCURRENT_WRITES at once): a submission is CPU work under the GIL, and the
+        # reads of this process (boards, pages) wait for the GIL behind every write running at once, while the
+        # database serialises the writes anyway. Uploads stream their bodies for long and do not take a turn.
+        self.writes = asyncio.Semaphore(settings.concurrent_writes)
 
     async def __call__(self, scope, receive, send) -> None:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
         path, method = scope["path"], scope["method"]
-        headers = dict(scope["headers"])
         started = False
         extra = _security_headers(path)
 
@@ -141,16 +145,26 @@ class BodyLimit:
             message = "the URL holds a NUL byte (%00); remove it"
             refusal = errors.respond(Request(scope), 400, message, message)  # scope["app"] is set: pages render
             return await refusal(scope, receive, secured_send)
+        if method in WRITE_METHODS and path.startswith("/api/") and path not in UPLOAD_PATHS:
+            async with self.writes:
+                return await self._admitted(scope, receive, secured_send, lambda: started)
+        return await self._admitted(scope, receive, secured_send, lambda: started)
+
+    async def _admitted(self, scope, receive, send, started: Callable[[], bool]) -> None:
+        """A request past the NUL check: a write is authenticated and counted where it needs a token, then the
+        body is read under its limit (`started`: whether the response began, so a late 413 cannot follow it)."""
+        path, method = scope["path"], scope["method"]
+        headers = dict(scope["headers"])
         needs_token = method in WRITE_METHODS and path.startswith("/api/") and path not in PUBLIC_WRITES
         if self.services is not None and needs_token:
             refused = await _refuse_write(self.services, headers.get(b"authorization", b""))
             if refused is not None:
-                return await refused(scope, receive, secured_send)
+                return await refused(scope, receive, send)
         is_upload = path in UPLOAD_PATHS and headers.get(b"content-type", b"").startswith(b"multipart/")
         limit = int((self.settings.max_upload_mb * 1024 if is_upload else self.settings.max_json_kb) * 1024)
         declared = headers.get(b"content-length")
         if declared is not None and (not declared.isdigit() or int(declared) > limit):
-            return await _too_large(limit)(scope, receive, secured_send)
+            return await _too_large(limit)(scope, receive, send)
         size = 0
 
         async def capped():
@@ -163,10 +177,10 @@ class BodyLimit:
             return message
 
         try:
-            await self.app(scope, capped, secured_send)
+            await self.app(scope, capped, send)
         except BodyTooLarge:  # read outside FastAPI's body parsing (none today): answer here if still possible
-            if not started:
-                await _too_large(limit)(scope, receive, secured_send)
+            if not started():
+                await _too_large(limit)(scope, receive, send)
 
 
 # The pages load only their own scripts, styles and data (web/static): no inline script but the import map

@@ -18,7 +18,9 @@ from server.security import NEW_TOKEN_HINT, Scope, authenticate
 from server.services import Services
 
 
-def get_services(request: Request) -> Services:
+async def get_services(request: Request) -> Services:
+    """async so that FastAPI resolves it on the event loop: a sync dependency costs every request a trip to the
+    thread pool (and under load a wait for the GIL on the way there and back)."""
     return request.app.state.services
 
 

@@ -46,6 +46,9 @@ class Settings(BaseSettings):
 
     max_upload_mb: float = Field(200.0, gt=0, description="largest request body of an external submission")
     max_json_kb: float = Field(256.0, gt=0, description="largest JSON request body")
+    concurrent_writes: int = Field(
+        1, ge=1, description="writes under /api one API process handles at once (the rest wait their turn)"
+    )
     max_model_gb: float = Field(
         8.0, gt=0, description="largest field (with gradients and Adam moments) or mesh grid a submitted config may ask"
     )

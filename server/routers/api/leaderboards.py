@@ -1,5 +1,6 @@
 """Leaderboards of a scenario or of one of its sequences, as JSON (paged) or CSV / LaTeX (every row), through the
-shared cache."""
+shared cache. The hottest reads of the service: each one runs in a single trip to the thread pool (its session is
+opened inside the handler, not by a sync dependency of its own)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ from fastapi import APIRouter, Query
 from fastapi.responses import Response
 
 from server import runs
-from server.deps import Limit, Offset, ServicesDep, SessionDep
+from server.db import session_scope
+from server.deps import Limit, Offset, ServicesDep
 from server.errors import NotFound
 from server.leaderboard import EXTRA_SETS, FORMATS, PAGE_SIZE, BoardFormat, parse_extra
 from server.schemas import LeaderboardOut
@@ -35,7 +37,6 @@ Hardware = Annotated[
 
 def _board(
     svc: ServicesDep,
-    session: SessionDep,
     scenario: str,
     sequence: str | None,
     fmt: BoardFormat,
@@ -47,7 +48,10 @@ def _board(
     spec = runs.scenario_spec(svc.manifest, scenario)
     if sequence is not None and spec.sequence(sequence) is None:
         raise NotFound(f"scenario {scenario!r} has no sequence {sequence!r}")
-    body = svc.boards.rendered(session, spec, sequence, fmt, parse_extra(extra, spec), hardware or None, offset, limit)
+    with session_scope(svc.factory) as session:
+        body = svc.boards.rendered(
+            session, spec, sequence, fmt, parse_extra(extra, spec), hardware or None, offset, limit
+        )
     return Response(body, media_type=FORMATS[fmt][0])
 
 
@@ -55,7 +59,6 @@ def _board(
 def scenario_leaderboard(
     scenario: str,
     svc: ServicesDep,
-    session: SessionDep,
     format: BoardFormat = "json",
     extra: Extra = [],  # noqa: B006 (FastAPI copies query defaults)
     hardware: Hardware = None,
@@ -65,7 +68,7 @@ def scenario_leaderboard(
     """The current runs with a result on every sequence of the scenario: metric means, ranks and the paper's
     marks; runs with a failed or diverged sequence follow the complete ones, their cells null (fail). JSON holds
     the rows offset .. offset + limit of `total`; CSV and LaTeX hold every row."""
-    return _board(svc, session, scenario, None, format, extra, hardware, offset, limit)
+    return _board(svc, scenario, None, format, extra, hardware, offset, limit)
 
 
 @router.get("/leaderboards/{scenario}/sequences/{sequence}", response_model=LeaderboardOut)
@@ -73,7 +76,6 @@ def sequence_leaderboard(
     scenario: str,
     sequence: str,
     svc: ServicesDep,
-    session: SessionDep,
     format: BoardFormat = "json",
     extra: Extra = [],  # noqa: B006 (FastAPI copies query defaults)
     hardware: Hardware = None,
@@ -81,4 +83,4 @@ def sequence_leaderboard(
     limit: Limit = PAGE_SIZE,
 ) -> Response:
     """The current runs with a result on this sequence, ranked on it alone (those it failed or diverged on last)."""
-    return _board(svc, session, scenario, sequence, format, extra, hardware, offset, limit)
+    return _board(svc, scenario, sequence, format, extra, hardware, offset, limit)

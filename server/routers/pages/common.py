@@ -27,7 +27,6 @@ from server.errors import NotFound
 from server.lifecycle import ACTIVE, TERMINAL, RunStatus
 from server.runs import visible_to
 from server.schemas import SubmissionKind
-from server.deps import get_services
 from server.services import Services
 
 WEB_DIR = Path(__file__).resolve().parents[3] / "web"
@@ -63,7 +62,7 @@ templates.env.globals["import_map"] = IMPORT_MAP
 
 
 def render(request: Request, template: str, status_code: int = 200, **context: Any) -> HTMLResponse:
-    nav = get_services(request).manifest.scenarios
+    nav = request.app.state.services.manifest.scenarios
     return templates.TemplateResponse(request, template, {"nav_scenarios": nav, **context}, status_code=status_code)
 
 
