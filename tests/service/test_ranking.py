@@ -214,3 +214,17 @@ def test_configs_are_labelled_as_in_the_papers_tables():
         "structure": "-",
     }
     assert describe_config(None) == {}  # external results carry no engine config
+
+
+def test_ranks_compare_what_the_display_shows_even_next_to_a_half():
+    """numpy rounds by scaling, which moves a value stored just below a half (2.675 is 2.67499...) across it;
+    the ranking rounds as the display does, so values shown alike tie and values shown apart do not."""
+    import numpy as np
+
+    assert ranking.display_round(np.array([2.675, 0.125, 1.005, 2.665]), 2).tolist() == [2.67, 0.12, 1.0, 2.67]
+    assert ranking.rank_values([2.675, 2.67, 2.68], "lower", 2) == [1, 1, 3]  # 2.675 shows as 2.67
+    rng = np.random.default_rng(0)
+    values = np.round(rng.uniform(0, 100, 5000), 3)  # many exact thousandths: halves at precision 2
+    for precision in (0, 1, 2):
+        shown = [float(f"{v:.{precision}f}") for v in values.tolist()]
+        assert ranking.display_round(values, precision).tolist() == shown
