@@ -5,7 +5,7 @@
 
 Prints the time of the cold (uncached) board: the first GET /leaderboards/demo-lab over every seeded run (one
 in twenty has a failed sequence); warm p50/p95 of that JSON (its first page) and of POST /runs (a quick
-submission; no worker runs, so they stay queued) with C clients at once, half of each; warm p50/p95 of the
+submission; no worker runs, so they stay queued) with C clients at once, half of each, each client a process; warm p50/p95 of the
 JSON and of the board page with one client alone; and the rebuild after a run finishes and after a rerun
 (each must change the board's total).
 Uses a fresh embedded data directory (SQLite database and broker), or with --postgresql a scratch database
@@ -17,6 +17,7 @@ gathered (ANALYZE), as a database that has been in use has them.
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
 import random
 import socket
@@ -24,7 +25,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 import uuid
 from collections.abc import Iterator
@@ -198,6 +198,21 @@ def timed(get) -> tuple[float, httpx.Response]:
     return (time.perf_counter() - t) * 1000, resp
 
 
+def client(kind: str, requests: int, deadline: float, base: str, auth: dict[str, str]) -> list[float]:
+    """One client's latencies [ms]: `requests` board JSON pages or quick submissions, one after another."""
+    found = []
+    with httpx.Client(timeout=60) as http:
+        for _ in range(requests):
+            if time.monotonic() >= deadline:
+                break
+            if kind == "board JSON":
+                ms, _ = timed(lambda: http.get(f"{base}/leaderboards/demo-lab"))
+            else:
+                ms, _ = timed(lambda: http.post(f"{base}/runs", headers=auth, json=SUBMISSION))
+            found.append(ms)
+    return found
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=10_000)
@@ -243,35 +258,21 @@ def load(args: argparse.Namespace, database_url: str) -> int:
         cold, resp = timed(lambda: httpx.get(board_url, timeout=300))
         total = resp.json()["total"]
         print(f"cold board build over {total} runs (first GET, JSON page 1): {cold:.0f} ms")
-        latencies: dict[str, list[float]] = {"board JSON": [], "submit": []}
-        budget = {kind: args.requests for kind in latencies}
-        lock, deadline = threading.Lock(), time.monotonic() + args.max_seconds
-
-        def client(kind: str) -> None:
-            with httpx.Client(timeout=60) as http:
-                while time.monotonic() < deadline:
-                    with lock:
-                        if budget[kind] == 0:
-                            return
-                        budget[kind] -= 1
-                    if kind == "board JSON":
-                        ms, _ = timed(lambda: http.get(board_url))
-                    else:
-                        ms, _ = timed(lambda: http.post(f"{base}/runs", headers=auth, json=SUBMISSION))
-                    with lock:
-                        latencies[kind].append(ms)
-
-        threads = [
-            threading.Thread(target=client, args=(kind,))
-            for kind in latencies
-            for _ in range(max(1, args.clients // 2))
+        # each client is a process of its own, as the users of a service are: threads of one Python process
+        # would also measure how long each waits for that process's GIL behind the others
+        kinds = ("board JSON", "submit")
+        per_kind = max(1, args.clients // 2)
+        deadline = time.monotonic() + args.max_seconds  # CLOCK_MONOTONIC: one clock for every process
+        jobs = [
+            (kind, args.requests // per_kind + (i < args.requests % per_kind), deadline, base, auth)
+            for kind in kinds
+            for i in range(per_kind)
         ]
         t0 = time.perf_counter()
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
+        with multiprocessing.get_context("fork").Pool(len(jobs)) as pool:
+            done = pool.starmap(client, jobs)
         wall = time.perf_counter() - t0
+        latencies = {kind: [ms for (k, *_), found in zip(jobs, done) if k == kind for ms in found] for kind in kinds}
         print(
             f"warm, {args.clients} concurrent clients (half board JSON, half submissions) for {wall:.1f} s, then alone:"
         )
