@@ -118,10 +118,17 @@ class BodyLimit:
 
     def __init__(self, app, settings: Settings, services: Services | None = None) -> None:
         self.app, self.settings, self.services = app, settings, services
-        # Writes take turns (NERFSLAM_CONCURRENT_WRITES at once): a submission is CPU work under the GIL, and the
-        # reads of this process (boards, pages) wait for the GIL behind every write running at once, while the
-        # database serialises the writes anyway. Uploads stream their bodies for long and do not take a turn.
-        self.writes = asyncio.Semaphore(settings.concurrent_writes)
+        self._turns: tuple[asyncio.AbstractEventLoop, asyncio.Semaphore] | None = None
+
+    def turns(self) -> asyncio.Semaphore:
+        """Writes take turns (NERFSLAM_CONCURRENT_WRITES at once): a submission is CPU work under the GIL, and the
+        reads of this process (boards, pages) wait for the GIL behind every write running at once, while the
+        database serialises the writes anyway. Uploads stream their bodies for long and do not take a turn. One
+        semaphore per event loop (a semaphore belongs to the loop it first waited on; tests start several)."""
+        loop = asyncio.get_running_loop()
+        if self._turns is None or self._turns[0] is not loop:
+            self._turns = (loop, asyncio.Semaphore(self.settings.concurrent_writes))
+        return self._turns[1]
 
     async def __call__(self, scope, receive, send) -> None:
         if scope["type"] != "http":
@@ -146,7 +153,7 @@ class BodyLimit:
             refusal = errors.respond(Request(scope), 400, message, message)  # scope["app"] is set: pages render
             return await refusal(scope, receive, secured_send)
         if method in WRITE_METHODS and path.startswith("/api/") and path not in UPLOAD_PATHS:
-            async with self.writes:
+            async with self.turns():
                 return await self._admitted(scope, receive, secured_send, lambda: started)
         return await self._admitted(scope, receive, secured_send, lambda: started)
 
