@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Sequence
 from typing import Any
 
 from datetime import timedelta
 
 from sqlalchemy import ColumnElement, or_, select, true
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, joinedload, selectinload
 
 from server import datasets, lifecycle, models, quotas
 from server.configs import check_budget, config_digest, resolve_config
@@ -236,8 +237,21 @@ def visible_run(session: Session, run_id: int, viewer: models.ApiToken | None) -
     return run
 
 
-def get_run(session: Session, run_id: int) -> models.Run:
-    run = session.get(models.Run, run_id)
+# everything run_out reads, loaded with the run in five statements (the lazy loads were about twenty)
+RUN_VIEW = (
+    joinedload(models.Run.submission).options(
+        joinedload(models.Submission.scenario), joinedload(models.Submission.token)
+    ),
+    selectinload(models.Run.tasks).joinedload(models.SequenceTask.sequence),
+    selectinload(models.Run.results).joinedload(models.SequenceResult.sequence),
+    selectinload(models.Run.progress).joinedload(models.Progress.sequence),
+    selectinload(models.Run.actions).joinedload(models.RunAction.user),
+)
+
+
+def get_run(session: Session, run_id: int, options: Sequence[Any] = ()) -> models.Run:
+    """The run (NotFound where there is none), with its relationships loaded as `options` say (RUN_VIEW)."""
+    run = session.get(models.Run, run_id, options=options)
     if run is None:
         raise NotFound(f"no run {run_id}")
     return run

@@ -114,7 +114,7 @@ def submit_run(
 def run_response(svc: Services, run_id: int, status: int, viewer: models.ApiToken) -> JSONResponse:
     """A run's view for `viewer` with the given status code and its URL as Location."""
     with session_scope(svc.factory) as s:
-        run = runs.get_run(s, run_id)
+        run = runs.get_run(s, run_id, runs.RUN_VIEW)
         waiting = runs.waiting_for(s, svc.settings, svc.manifest, run)
         out = runs.run_out(run, path_names(svc.settings, s), viewer, waiting)
     return JSONResponse(out.model_dump(mode="json"), status_code=status, headers={"Location": out.url})
