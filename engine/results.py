@@ -105,12 +105,12 @@ class SequenceResult:
                 "error": self.error,
                 "frames": int(len(self.frame_indices)),
                 "keyframes": len(self.keyframes),
-                **{k: _finite_or_none(v) for k, v in self.metrics.items()},
-                "procedural_psnr": _finite_or_none(self.procedural.get("psnr")),
-                "procedural_depth_l1_cm": _finite_or_none(self.procedural.get("depth_l1_cm")),
-                "heldout_psnr": _finite_or_none(self.heldout.get("psnr")),
-                "heldout_depth_l1_cm": _finite_or_none(self.heldout.get("depth_l1_cm")),
-                **{k: _finite_or_none(v) for k, v in self.timing_summary().items()},
+                **{k: finite_or_none(v) for k, v in self.metrics.items()},
+                "procedural_psnr": finite_or_none(self.procedural.get("psnr")),
+                "procedural_depth_l1_cm": finite_or_none(self.procedural.get("depth_l1_cm")),
+                "heldout_psnr": finite_or_none(self.heldout.get("psnr")),
+                "heldout_depth_l1_cm": finite_or_none(self.heldout.get("depth_l1_cm")),
+                **{k: finite_or_none(v) for k, v in self.timing_summary().items()},
                 "bound": self.bound.tolist(),
                 "protocol": self.protocol,
                 "provenance": None if self.provenance is None else self.provenance.model_dump(),
@@ -146,7 +146,7 @@ class SequenceResult:
         return paths
 
 
-def _finite_or_none(value):
+def finite_or_none(value):
     if value is None:
         return None
     value = float(value)

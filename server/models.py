@@ -20,7 +20,7 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 from sqlalchemy.types import TypeDecorator
 
 from engine.metrics.catalog import METRICS
-from engine.results import SequenceSummary, Stage
+from engine.results import SequenceSummary, Stage, finite_or_none
 from server.db import utcnow
 
 # stable constraint names so Alembic diffs are the same on SQLite and PostgreSQL
@@ -311,14 +311,10 @@ class SequenceResult(Base):
 def result_scores(summary: SequenceSummary | None) -> dict[str, Any]:
     """The columns of a sequence_result the boards read, from its summary."""
     stored = {} if summary is None else summary.model_dump()
-    scores: dict[str, Any] = {key: _finite_or_none(stored.get(key)) for key in METRICS}
+    scores: dict[str, Any] = {key: finite_or_none(stored.get(key)) for key in METRICS}
     scores["protocol"] = None if summary is None else summary.protocol
     scores["hardware"] = None if summary is None or summary.provenance is None else summary.provenance.hardware()
     return scores
-
-
-def _finite_or_none(value: Any) -> float | None:
-    return float(value) if isinstance(value, int | float) and math.isfinite(value) else None
 
 
 @event.listens_for(SequenceResult, "before_insert")
