@@ -1,9 +1,9 @@
 """Leaderboards: the current runs of a scenario or of one of its sequences, ranked by server.ranking, rendered
 as JSON/CSV/LaTeX.
 
-A board is built once per scenario (or sequence) by one aggregate query over the stored summaries
-(`build_board`: SQLAlchemy Core, no ORM or pydantic object per run); each catalog metric is read per sequence
-and averaged when a view first asks for it;
+A board is built once per scenario (or sequence) from two queries (`build_board`: SQLAlchemy Core, no ORM or
+pydantic object per run): its runs, and its results' board columns (protocol, hardware, one per metric); the
+layout's metrics are read then, any other one (`Board.load`) when a view first asks for it;
 `view` picks its columns (the layout's, plus extra ones a user switches on) and its rows (all, or one
 hardware's) and ranks them; `board_out` turns a page of a view into the API's LeaderboardOut. `BoardCache` is
 the one cache of built boards, their views and renderings; the API and the pages both read through it.
