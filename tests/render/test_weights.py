@@ -39,11 +39,9 @@ def test_weights_peak_at_the_plane_and_depth_within_a_millimetre(cfg, progress):
     assert ((w * z).sum(1) - PLANES).abs().max() < 0.001
 
 
-@pytest.mark.parametrize("depth", [1.0, 2.0, 3.0])
-def test_neus_on_a_truncated_sdf_puts_no_weight_in_free_space(depth):
-    """A perfectly fitted truncated SDF is flat (s = 1) in free space; a fitted field's gradient there is
-    tiny noise, not zero. NeuS's unnormalised directional derivative keeps that space transparent; a
-    normalised gradient would turn the noise into unit cosines and make empty space opaque."""
+def truncated_plane_rays(depth: float):
+    """A perfectly fitted truncated SDF of a plane at `depth`, sampled as the engine samples a ray: flat
+    (s = 1) in free space, where a fitted field's gradient is tiny noise, not zero."""
     from engine.render.config import SamplingConfig
     from engine.render.sampling import sample_depths
 
@@ -57,11 +55,37 @@ def test_neus_on_a_truncated_sdf_puts_no_weight_in_free_space(depth):
     band = (depth - z).abs() < T
     grad = 1e-3 / T * torch.randn(rays, z.shape[1], 3)  # the fitted field's noise in the flat parts
     grad[band] = torch.tensor([0.0, 0.0, 1.0 / T])  # the plane's gradient inside the band
-    w = SdfSurface().weights(sdf, z, truncation=T, dirs=dirs, grad=grad, progress=1.0)
-    free = (w * (z < depth - T)).sum(1) / w.sum(1)
-    assert free.mean() < 0.01
+    return sdf, z, dirs, grad
+
+
+def free_space_share(w: torch.Tensor, z: torch.Tensor, depth: float) -> torch.Tensor:
+    return ((w * (z < depth - T)).sum(1) / w.sum(1)).mean()
+
+
+@pytest.mark.parametrize("progress", [0.0, 0.05, 1.0])
+@pytest.mark.parametrize("depth", [1.0, 2.0, 3.0])
+def test_neus_on_a_truncated_sdf_puts_no_weight_in_free_space(depth, progress):
+    """NeuS's unnormalised directional derivative keeps flat free space transparent at every point of the
+    sequence; a normalised gradient would turn the noise into unit cosines and make empty space opaque."""
+    sdf, z, dirs, grad = truncated_plane_rays(depth)
+    w = build_renderer(SdfSurfaceConfig()).weights(sdf, z, truncation=T, dirs=dirs, grad=grad, progress=progress)
+    assert free_space_share(w, z, depth) < 0.01
     composited = (w * z).sum(1) / w.sum(1)
     assert (composited - depth).abs().max() < 0.01
+
+
+@pytest.mark.parametrize("depth", [1.0, 2.0, 3.0])
+def test_the_half_cosine_anneal_makes_flat_free_space_opaque(depth):
+    """Why the default has no annealing: NeuS's half-cosine is -1/2 where the SDF is flat (cos = 0), a drop
+    of half a step per interval in free space. At the start of an annealed sequence a fitted plane renders
+    short by tens of centimetres; once the anneal ends it renders in place."""
+    sdf, z, dirs, grad = truncated_plane_rays(depth)
+    annealed = SdfSurface(anneal_fraction=0.1)
+    start = annealed.weights(sdf, z, truncation=T, dirs=dirs, grad=grad, progress=0.0)
+    assert free_space_share(start, z, depth) > 0.2
+    assert ((start * z).sum(1) / start.sum(1)).mean() < depth - 0.1
+    done = annealed.weights(sdf, z, truncation=T, dirs=dirs, grad=grad, progress=0.1)
+    assert free_space_share(done, z, depth) < 0.01
 
 
 def test_neus_uses_the_ray_direction_on_oblique_rays():
