@@ -43,11 +43,8 @@ class SdfSurfaceConfig(StrictModel):
         1.4, ge=-10.0, le=10.0, description="log of the initial sharpness k on the normalised SDF"
     )
     learnable: bool = Field(True, description="optimise the sharpness with the map")
-    # No annealing by default: on a truncated SDF the half-cosine gives flat free space an SDF drop of half a
-    # step per interval, so while it lasts (in the reference the first 10 % of the sequence, the whole first
-    # frame among it) free space takes much of the weight (docs/protocol.md, "SDF(surface)").
     anneal_fraction: float = Field(
-        0.0, ge=0.0, le=1.0, description="fraction of the sequence over which NeuS's cos annealing ends (0: none)"
+        0.1, ge=0.0, le=1.0, description="fraction of the sequence over which the cos annealing ends (0: none)"
     )
 
 

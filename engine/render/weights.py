@@ -78,16 +78,16 @@ class SdfSurface(Renderer):
     cos is NeuS's unnormalised directional derivative of the SDF: in our units T * <unit ray direction,
     grad s> (s in truncation units, so |grad s| = 1/T on a true SDF and cos is the cosine there), clamped to
     [-1, 1]. The gradient is never normalised: a truncated SDF is flat in free space, where a normalised
-    gradient would still have length 1 and give empty space opacity. With `anneal_fraction` > 0, cos is
-    annealed from NeuS's half-cosine to the true one over that fraction of the sequence; the default is
-    none, as the half-cosine is -1/2 where the truncated SDF is flat and so also makes free space opaque. The SDF change over a
+    gradient would still have length 1 and give empty space opacity. cos is annealed from NeuS's
+    half-cosine to the true one over the first `anneal_fraction` of the sequence; the half-cosine is -1/2
+    where the truncated SDF is flat, so while it lasts free space takes weight (docs/protocol.md). The SDF change over a
     sample's interval is cos * (metric interval length) / T; alpha is the logistic CDF drop across it with
     learnable sharpness k = exp(log_sharpness). The last interval repeats the one before it.
     """
 
     needs_gradient = True
 
-    def __init__(self, init_log_sharpness: float = 1.4, learnable: bool = True, anneal_fraction: float = 0.0):
+    def __init__(self, init_log_sharpness: float = 1.4, learnable: bool = True, anneal_fraction: float = 0.1):
         super().__init__()
         value = torch.tensor(float(init_log_sharpness))
         if learnable:

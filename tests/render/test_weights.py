@@ -62,11 +62,11 @@ def free_space_share(w: torch.Tensor, z: torch.Tensor, depth: float) -> torch.Te
     return ((w * (z < depth - T)).sum(1) / w.sum(1)).mean()
 
 
-@pytest.mark.parametrize("progress", [0.0, 0.05, 1.0])
+@pytest.mark.parametrize("progress", [0.1, 1.0])
 @pytest.mark.parametrize("depth", [1.0, 2.0, 3.0])
 def test_neus_on_a_truncated_sdf_puts_no_weight_in_free_space(depth, progress):
-    """NeuS's unnormalised directional derivative keeps flat free space transparent at every point of the
-    sequence; a normalised gradient would turn the noise into unit cosines and make empty space opaque."""
+    """Once the cos annealing has ended, NeuS's unnormalised directional derivative keeps flat free space
+    transparent; a normalised gradient would turn the noise into unit cosines and make empty space opaque."""
     sdf, z, dirs, grad = truncated_plane_rays(depth)
     w = build_renderer(SdfSurfaceConfig()).weights(sdf, z, truncation=T, dirs=dirs, grad=grad, progress=progress)
     assert free_space_share(w, z, depth) < 0.01
@@ -75,17 +75,16 @@ def test_neus_on_a_truncated_sdf_puts_no_weight_in_free_space(depth, progress):
 
 
 @pytest.mark.parametrize("depth", [1.0, 2.0, 3.0])
-def test_the_half_cosine_anneal_makes_flat_free_space_opaque(depth):
-    """Why the default has no annealing: NeuS's half-cosine is -1/2 where the SDF is flat (cos = 0), a drop
-    of half a step per interval in free space. At the start of an annealed sequence a fitted plane renders
-    short by tens of centimetres; once the anneal ends it renders in place."""
+def test_the_half_cosine_anneal_makes_flat_free_space_opaque_until_it_ends(depth):
+    """NeuS's half-cosine is -1/2 where the SDF is flat (cos = 0), a drop of half a step per interval in free
+    space: at the start of an annealed sequence a fitted plane renders short by tens of centimetres (the
+    reason `anneal_fraction: 0` exists, docs/protocol.md); without the anneal it renders in place."""
     sdf, z, dirs, grad = truncated_plane_rays(depth)
-    annealed = SdfSurface(anneal_fraction=0.1)
-    start = annealed.weights(sdf, z, truncation=T, dirs=dirs, grad=grad, progress=0.0)
+    start = SdfSurface(anneal_fraction=0.1).weights(sdf, z, truncation=T, dirs=dirs, grad=grad, progress=0.0)
     assert free_space_share(start, z, depth) > 0.2
     assert ((start * z).sum(1) / start.sum(1)).mean() < depth - 0.1
-    done = annealed.weights(sdf, z, truncation=T, dirs=dirs, grad=grad, progress=0.1)
-    assert free_space_share(done, z, depth) < 0.01
+    unannealed = SdfSurface(anneal_fraction=0.0).weights(sdf, z, truncation=T, dirs=dirs, grad=grad, progress=0.0)
+    assert free_space_share(unannealed, z, depth) < 0.01
 
 
 def test_neus_uses_the_ray_direction_on_oblique_rays():
