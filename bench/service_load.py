@@ -5,9 +5,9 @@
 
 Prints the time of the cold (uncached) board: the first GET /leaderboards/demo-lab over every seeded run (one
 in twenty has a failed sequence); warm p50/p95 of that JSON (its first page) and of POST /runs (a quick
-submission; no worker runs, so they stay queued) with C clients at once, half of each, each client a process; warm p50/p95 of the
-JSON and of the board page with one client alone; and the rebuild after a run finishes and after a rerun
-(each must change the board's total).
+submission; no worker runs, so they stay queued) with C clients at once, half of each, each client a process;
+warm p50/p95 of the JSON and of the board page with one client alone; and the rebuild after a run finishes and
+after a rerun (each must change the board's total).
 Uses a fresh embedded data directory (SQLite database and broker), or with --postgresql a scratch database
 created on that server and dropped afterwards, with the embedded broker or the one --broker names (a deployment
 on PostgreSQL has Redis beside it: docs/deploy.md). After seeding, the database's planner statistics are

@@ -80,9 +80,9 @@ class SdfSurface(Renderer):
     [-1, 1]. The gradient is never normalised: a truncated SDF is flat in free space, where a normalised
     gradient would still have length 1 and give empty space opacity. cos is annealed from NeuS's
     half-cosine to the true one over the first `anneal_fraction` of the sequence; the half-cosine is -1/2
-    where the truncated SDF is flat, so while it lasts free space takes weight (docs/protocol.md). The SDF change over a
-    sample's interval is cos * (metric interval length) / T; alpha is the logistic CDF drop across it with
-    learnable sharpness k = exp(log_sharpness). The last interval repeats the one before it.
+    where the truncated SDF is flat, so while it lasts free space takes weight (docs/protocol.md). The SDF
+    change over a sample's interval is cos * (metric interval length) / T; alpha is the logistic CDF drop
+    across it with learnable sharpness k = exp(log_sharpness). The last interval repeats the one before it.
     """
 
     needs_gradient = True
