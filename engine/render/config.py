@@ -11,6 +11,7 @@ sampling band, SDF(direct) and the losses all share it, so it lives once in the 
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
@@ -39,8 +40,10 @@ class SdfSurfaceConfig(StrictModel):
     docs/protocol.md, "SDF(surface)")."""
 
     type: Literal["sdf_surface"] = "sdf_surface"
+    # ln 10: k = 10 on the normalised SDF, the kernel scale of SDF(direct) (1/T) and SDF(density) (beta),
+    # so the three G start equally sharp (docs/protocol.md, "SDF(surface)"); the reference used 1.4.
     init_log_sharpness: float = Field(
-        1.4, ge=-10.0, le=10.0, description="log of the initial sharpness k on the normalised SDF"
+        math.log(10.0), ge=-10.0, le=10.0, description="log of the initial sharpness k on the normalised SDF"
     )
     learnable: bool = Field(True, description="optimise the sharpness with the map")
     anneal_fraction: float = Field(

@@ -9,6 +9,7 @@ sharpness (the mapper optimises those at the decoder learning rate).
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 
 import torch
@@ -87,7 +88,7 @@ class SdfSurface(Renderer):
 
     needs_gradient = True
 
-    def __init__(self, init_log_sharpness: float = 1.4, learnable: bool = True, anneal_fraction: float = 0.1):
+    def __init__(self, init_log_sharpness: float = math.log(10.0), learnable: bool = True, anneal_fraction: float = 0.1):
         super().__init__()
         value = torch.tensor(float(init_log_sharpness))
         if learnable:

@@ -75,16 +75,34 @@ def test_neus_on_a_truncated_sdf_puts_no_weight_in_free_space(depth, progress):
 
 
 @pytest.mark.parametrize("depth", [1.0, 2.0, 3.0])
-def test_the_half_cosine_anneal_makes_flat_free_space_opaque_until_it_ends(depth):
+def test_the_half_cosine_anneal_leaks_into_free_space_unless_the_kernel_saturates_at_the_truncation(depth):
     """NeuS's half-cosine is -1/2 where the SDF is flat (cos = 0), a drop of half a step per interval in free
-    space: at the start of an annealed sequence a fitted plane renders short by tens of centimetres (the
-    reason `anneal_fraction: 0` exists, docs/protocol.md); without the anneal it renders in place."""
+    space, where the truncated SDF is 1. With the reference implementation's sharpness (k = e^1.4 = 4) the
+    logistic CDF is still 0.98 at s = 1, so each of those drops takes weight: at the start of an annealed
+    sequence a fitted plane renders short by tens of centimetres. With the default k = 10 (docs/protocol.md)
+    the CDF is 0.99995 at s = 1 and free space stays transparent through the anneal."""
     sdf, z, dirs, grad = truncated_plane_rays(depth)
-    start = SdfSurface(anneal_fraction=0.1).weights(sdf, z, truncation=T, dirs=dirs, grad=grad, progress=0.0)
+    reference = SdfSurface(init_log_sharpness=1.4, anneal_fraction=0.1)
+    start = reference.weights(sdf, z, truncation=T, dirs=dirs, grad=grad, progress=0.0)
     assert free_space_share(start, z, depth) > 0.2
     assert ((start * z).sum(1) / start.sum(1)).mean() < depth - 0.1
-    unannealed = SdfSurface(anneal_fraction=0.0).weights(sdf, z, truncation=T, dirs=dirs, grad=grad, progress=0.0)
-    assert free_space_share(unannealed, z, depth) < 0.01
+    default = SdfSurface(anneal_fraction=0.1)
+    assert torch.exp(default.log_sharpness).item() == pytest.approx(10.0)
+    start = default.weights(sdf, z, truncation=T, dirs=dirs, grad=grad, progress=0.0)
+    assert free_space_share(start, z, depth) < 0.02
+    assert (((start * z).sum(1) / start.sum(1)) - depth).abs().max() < 0.04
+    unannealed = SdfSurface(init_log_sharpness=1.4, anneal_fraction=0.0)
+    w = unannealed.weights(sdf, z, truncation=T, dirs=dirs, grad=grad, progress=0.0)
+    assert free_space_share(w, z, depth) < 0.01
+
+
+def test_the_default_sharpness_makes_the_surface_opaque_within_the_truncation_band():
+    """At k = 4 the CDF is still 0.018 at s = -1, so 1.8 % of a ray passes through a fitted plane; at k = 10
+    less than 0.01 % does."""
+    sdf, z, dirs, grad = truncated_plane_rays(2.0)
+    for log_k, opacity in [(1.4, (0.97, 0.99)), (math.log(10.0), (0.9999, 1.0001))]:
+        w = SdfSurface(init_log_sharpness=log_k).weights(sdf, z, truncation=T, dirs=dirs, grad=grad, progress=1.0)
+        assert opacity[0] < w.sum(1).mean().item() < opacity[1]
 
 
 def test_neus_uses_the_ray_direction_on_oblique_rays():
