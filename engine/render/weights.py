@@ -81,14 +81,18 @@ class SdfSurface(Renderer):
     [-1, 1]. The gradient is never normalised: a truncated SDF is flat in free space, where a normalised
     gradient would still have length 1 and give empty space opacity. cos is annealed from NeuS's
     half-cosine to the true one over the first `anneal_fraction` of the sequence; the half-cosine is -1/2
-    where the truncated SDF is flat, so while it lasts free space takes weight (docs/protocol.md). The SDF
+    where the truncated SDF is flat, and the starting k keeps that drop transparent (docs/protocol.md). The SDF
     change over a sample's interval is cos * (metric interval length) / T; alpha is the logistic CDF drop
-    across it with learnable sharpness k = exp(log_sharpness). The last interval repeats the one before it.
+    across it with learnable sharpness k = exp(log_sharpness), 10 at the start: the CDF must saturate inside the
+    truncation band (s = +-1), or flat free space and the far side of a surface keep some opacity. The last
+    interval repeats the one before it.
     """
 
     needs_gradient = True
 
-    def __init__(self, init_log_sharpness: float = math.log(10.0), learnable: bool = True, anneal_fraction: float = 0.1):
+    def __init__(
+        self, init_log_sharpness: float = math.log(10.0), learnable: bool = True, anneal_fraction: float = 0.1
+    ):
         super().__init__()
         value = torch.tensor(float(init_log_sharpness))
         if learnable:
