@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 from typing import Any
 
 from celery import Celery
 from celery.signals import celeryd_init
 from kombu import Queue
+from sqlalchemy.exc import IntegrityError
 
 from server.settings import Settings
 from worker.presence import PresenceStep, presence_factory, readable_datasets
@@ -73,6 +75,27 @@ def prepare_worker(settings: Settings, app: Celery, datasets: list[str], cli_que
     return f"nerfslam worker: kind {kind or 'none'}, queues {queues}, {threads} torch threads"
 
 
+def declare_queues(app: Celery, attempts: int = 5) -> None:
+    """Declare every queue of the app on the broker, before the consumer does.
+
+    kombu's SQLAlchemy transport (the embedded broker) creates a queue's row by a look-up and then an insert,
+    so of two workers started together both can miss the row, and the second insert's unique-constraint
+    error kills that worker at start. Here the loser retries and finds the row. Other brokers declare
+    idempotently; a broker that cannot be reached is left to the consumer's own retrying connect.
+    """
+    for attempt in range(attempts):
+        try:
+            with app.connection_for_write() as connection:
+                channel = connection.default_channel
+                for queue in app.amqp.queues.values():
+                    queue.bind(channel).declare()
+            return
+        except IntegrityError:  # another process created the same queue row between our look-up and insert
+            if attempt == attempts - 1:
+                raise
+            time.sleep(0.1 * (attempt + 1))
+
+
 @celeryd_init.connect
 def _on_worker_start(sender: Any = None, instance: Any = None, options: Any = None, **_: Any) -> None:
     settings = Settings()
@@ -85,6 +108,7 @@ def _on_worker_start(sender: Any = None, instance: Any = None, options: Any = No
     except (RuntimeError, ValueError) as exc:
         # Celery logs and swallows a signal handler's exceptions; SystemExit stops the worker instead
         raise SystemExit(f"worker not started: {exc}") from exc
+    declare_queues(instance.app)
     print(line, file=sys.stderr, flush=True)
 
 

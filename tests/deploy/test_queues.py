@@ -287,3 +287,50 @@ def test_an_unknown_hardware_is_a_422_naming_the_field(kind_api):
     (error,) = resp.json()["detail"]
     assert error["field"] == "hardware" and "'cpu' or 'cuda'" in error["msg"]
     assert api.counts() == before
+
+
+def test_a_worker_that_loses_the_race_for_a_queue_row_still_starts(tmp_path: Path):
+    """kombu's SQL transport (the embedded broker) looks a queue's row up and then inserts it, so a worker
+    starting beside another can miss the other's row and fail the insert on the unique name: the worker died
+    at start. Here the other worker's insert is made to land between the look-up and the insert."""
+    import sqlite3
+
+    from sqlalchemy import event
+    from sqlalchemy.engine import Engine
+    from sqlalchemy.exc import IntegrityError
+
+    from worker.celery_app import declare_queues
+
+    app = make_celery(_settings(tmp_path))
+    declare_queues(app)  # the tables and every queue's row
+    broker = tmp_path / "broker.sqlite"
+    with sqlite3.connect(broker) as db:
+        queues = {name for (name,) in db.execute("SELECT name FROM kombu_queue")}
+        assert queues == set(app.amqp.queues)
+        db.execute("DELETE FROM kombu_queue WHERE name = 'evaluation'")
+    raced = []
+
+    def the_other_worker_inserts_first(conn, cursor, statement, parameters, context, executemany):
+        if statement.startswith("INSERT INTO kombu_queue") and "evaluation" in parameters and not raced:
+            raced.append(True)
+            with sqlite3.connect(broker) as other:
+                other.execute("INSERT INTO kombu_queue (name) VALUES ('evaluation')")
+
+    event.listen(Engine, "before_cursor_execute", the_other_worker_inserts_first)
+    try:
+        # what the consumer's own declaration does
+        with (
+            pytest.raises(IntegrityError, match="UNIQUE constraint failed: kombu_queue.name"),
+            app.connection_for_write() as connection,
+        ):
+            app.amqp.queues["evaluation"].bind(connection.default_channel).declare()
+        assert raced
+        with sqlite3.connect(broker) as db:
+            db.execute("DELETE FROM kombu_queue WHERE name = 'evaluation'")
+        raced.clear()
+        declare_queues(app)
+        assert raced  # the race happened again, and the retry found the other worker's row
+    finally:
+        event.remove(Engine, "before_cursor_execute", the_other_worker_inserts_first)
+    with sqlite3.connect(broker) as db:
+        assert sorted(name for (name,) in db.execute("SELECT name FROM kombu_queue")) == sorted(app.amqp.queues)
