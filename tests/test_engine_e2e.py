@@ -12,10 +12,11 @@ from engine.data.synthetic.generate import generate_scene
 from engine.metrics.trajectory import ate
 
 # 20 frames of a 100-frame loop (2.4 cm and 3.6 degrees per frame) at 64x48; a protocol cut down so the
-# whole loop runs in well under a minute on a laptop CPU
+# whole loop runs in well under a minute on a laptop CPU. 384 tracking rays, not 256: with 256 the tracked ATE sat
+# on the 3x margin below and fell either side of it with the CPU's rounding
 TINY = [
     "max_frames=20", "mapping.first_iters=80", "mapping.first_pixels=384", "mapping.iters=10", "mapping.pixels=384",
-    "sampling.free_samples=16", "sampling.surface_samples=8", "tracking.iters=10", "tracking.pixels=256",
+    "sampling.free_samples=16", "sampling.surface_samples=8", "tracking.iters=10", "tracking.pixels=384",
     "tracking.edge_px=4", "tracking.lr_rot=0.003", "tracking.lr_trans=0.003", "heldout_frames=2", "mesh_voxel_m=0.08",
     "mapping.every=5",
 ]  # fmt: skip
