@@ -41,7 +41,7 @@ class SdfSurfaceConfig(StrictModel):
 
     type: Literal["sdf_surface"] = "sdf_surface"
     # ln 10: k = 10 on the normalised SDF, the kernel scale of SDF(direct) (1/T) and SDF(density) (beta),
-    # so the three G start equally sharp (docs/protocol.md, "SDF(surface)"); the reference used 1.4.
+    # so the three G start equally sharp (docs/protocol.md, "SDF(surface)"); the reference implementation used 1.4.
     init_log_sharpness: float = Field(
         math.log(10.0), ge=-10.0, le=10.0, description="log of the initial sharpness k on the normalised SDF"
     )
