@@ -93,9 +93,12 @@ def _fan_out_and_recover(settings, tiny_root: Path, tmp_path: Path) -> None:
         try:
             # beside three other test runs and a benchmark on two cores, one sequence took minutes
             victim, killed = _wait(second_sequence_running, 900, "a worker's second sequence", workers.values())
-        finally:
-            os.killpg(workers[victim].pid, signal.SIGKILL)  # the whole worker: main process and its pool child
-            workers[victim].wait()
+        except BaseException:  # no victim chosen: stop both, or they outlive the test
+            for worker in workers.values():
+                stop_worker(worker)
+            raise
+        os.killpg(workers[victim].pid, signal.SIGKILL)  # the whole worker: main process and its pool child
+        workers[victim].wait()
         (survivor,) = set(workers) - {victim}
         assert _tasks(api, run["id"])[killed][0] == "running"  # nobody told the database
         try:
