@@ -70,7 +70,10 @@ def child(args: argparse.Namespace) -> None:
         *(f"field.{k}={v}" for k, v in field.items()),
         *args.set,
     ]
-    if "threads" in ExperimentConfig.model_fields:  # engines before the key set threads via torch only
+    # engines before the `threads` key set threads via torch only; today's config is a union of the systems'
+    # models (implicit, explicit), each with the key
+    models = getattr(ExperimentConfig, "__args__", (ExperimentConfig,))
+    if all("threads" in model.model_fields for model in models):
         overrides.append(f"threads={args.threads}")
     config = load_config("paper", overrides=overrides)
     sequence = open_sequence(Path(args.sequence))
