@@ -32,6 +32,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import typing
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -72,7 +73,7 @@ def child(args: argparse.Namespace) -> None:
     ]
     # engines before the `threads` key set threads via torch only; today's config is a union of the systems'
     # models (implicit, explicit), each with the key
-    models = getattr(ExperimentConfig, "__args__", (ExperimentConfig,))
+    models = typing.get_args(ExperimentConfig) or (ExperimentConfig,)
     if all("threads" in model.model_fields for model in models):
         overrides.append(f"threads={args.threads}")
     config = load_config("paper", overrides=overrides)

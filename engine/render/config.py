@@ -35,15 +35,18 @@ class SdfDensityConfig(StrictModel):
     learnable: bool = Field(False, description="optimise beta with the map (the published numbers kept it fixed at 10)")
 
 
+# ln 10: k = 10 on the normalised SDF, the kernel scale of SDF(direct) (1/T) and SDF(density) (beta), so the
+# three G start equally sharp (docs/protocol.md, "SDF(surface)"); the reference implementation used 1.4.
+NEUS_START_LOG_SHARPNESS = math.log(10.0)
+
+
 class SdfSurfaceConfig(StrictModel):
     """SDF(surface), NeuS: alpha from the logistic CDF of the SDF at the interval ends (paper Table 1;
     docs/protocol.md, "SDF(surface)")."""
 
     type: Literal["sdf_surface"] = "sdf_surface"
-    # ln 10: k = 10 on the normalised SDF, the kernel scale of SDF(direct) (1/T) and SDF(density) (beta),
-    # so the three G start equally sharp (docs/protocol.md, "SDF(surface)"); the reference implementation used 1.4.
     init_log_sharpness: float = Field(
-        math.log(10.0), ge=-10.0, le=10.0, description="log of the initial sharpness k on the normalised SDF"
+        NEUS_START_LOG_SHARPNESS, ge=-10.0, le=10.0, description="log of the initial sharpness k on the normalised SDF"
     )
     learnable: bool = Field(True, description="optimise the sharpness with the map")
     anneal_fraction: float = Field(

@@ -9,11 +9,12 @@ sharpness (the mapper optimises those at the decoder learning rate).
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 
 import torch
 from torch import nn
+
+from engine.render.config import NEUS_START_LOG_SHARPNESS
 
 
 def _transmittance_weights(alpha: torch.Tensor, eps: float) -> torch.Tensor:
@@ -91,7 +92,7 @@ class SdfSurface(Renderer):
     needs_gradient = True
 
     def __init__(
-        self, init_log_sharpness: float = math.log(10.0), learnable: bool = True, anneal_fraction: float = 0.1
+        self, init_log_sharpness: float = NEUS_START_LOG_SHARPNESS, learnable: bool = True, anneal_fraction: float = 0.1
     ):
         super().__init__()
         value = torch.tensor(float(init_log_sharpness))
