@@ -7,20 +7,26 @@ from pathlib import Path
 
 from engine.errors import UserError
 from engine.data.commands import datasets_subcommands
-from server.embedded import exit_on_sigterm, open_services, start_worker, stop_worker
+from server.embedded import exit_on_sigterm, open_services, start_workers, stop_worker
 from server import client
 from server.settings import Settings
 
 
 def register(sub) -> None:
     """Add the service's subcommands to the `nerfslam` parser."""
-    serve = sub.add_parser("serve", help="run the evaluation service: REST API + one worker (embedded by default)")
+    serve = sub.add_parser("serve", help="run the evaluation service: REST API + embedded workers (one by default)")
     serve.add_argument(
         "--data-dir", type=Path, help="database, broker and artifacts (default $NERFSLAM_DATA_DIR or ./data)"
     )
     serve.add_argument("--host", default="127.0.0.1")
     serve.add_argument("--port", type=int, default=8000)
     serve.add_argument("--no-worker", action="store_true", help="API only (workers run elsewhere)")
+    serve.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=1,
+        help="embedded workers, one run's sequence each at a time; the cores are split between them (default 1)",
+    )
     serve.add_argument("--no-access-log", action="store_true", help="do not log every HTTP request")
     serve.set_defaults(func=run_serve)
 
@@ -86,6 +92,11 @@ def register(sub) -> None:
         metavar="KEY=VALUE",
         help="override of the quick preset (repeatable)",
     )
+    demo.add_argument(
+        "--workers",
+        type=_positive_int,
+        help="embedded workers (default: one per core, at most one per demo sequence: they run side by side)",
+    )
     demo.add_argument("--exit", action="store_true", help="stop the service after printing the leaderboard")
     demo.set_defaults(func=run_demo)
 
@@ -111,8 +122,20 @@ def _redacted(url: str) -> str:
     return make_url(url).render_as_string(hide_password=True)
 
 
+def _positive_int(text: str) -> int:
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number of at least 1, got '{text}'")
+    return value
+
+
 def run_serve(args) -> int:
-    """API in this process (uvicorn), one Celery worker as a child process, sharing the settings."""
+    """API in this process (uvicorn), `--workers` Celery workers as child processes, sharing the settings."""
     import uvicorn
 
     from server.app import create_app
@@ -122,13 +145,13 @@ def run_serve(args) -> int:
     settings.ensure_dirs()
     upgrade_database(settings.resolved_database_url)
     exit_on_sigterm()
-    worker = None if args.no_worker else start_worker(settings)
+    workers = [] if args.no_worker else start_workers(settings, args.workers)
     try:
         uvicorn.run(
             create_app(settings), host=args.host, port=args.port, log_level="info", access_log=not args.no_access_log
         )
     finally:
-        if worker is not None:
+        for worker in workers:
             stop_worker(worker)
     return 0
 
@@ -273,4 +296,4 @@ def run_datasets_register(args) -> int:
 def run_demo(args) -> int:
     from server.demo import run_demo as demo
 
-    return demo(args.workdir, args.port, args.scenario, args.overrides, exit_after=args.exit)
+    return demo(args.workdir, args.port, args.scenario, args.overrides, exit_after=args.exit, workers=args.workers)

@@ -1,7 +1,7 @@
 """`nerfslam demo`: the embedded service end to end, driven through its own REST API.
 
-Starts `nerfslam serve` on 127.0.0.1 (SQLite database and broker under the work dir, one worker), creates a
-token, submits a `quick` run on the demo scenario, shows its progress, waits for it, prints the leaderboard
+Starts `nerfslam serve` on 127.0.0.1 (SQLite database and broker under the work dir; one worker per core, at
+most one per sequence of the scenario, so its sequences run side by side), creates a token, submits a `quick` run on the demo scenario, shows its progress, waits for it, prints the leaderboard
 and the page URL, then keeps serving until Ctrl-C (or stops at once with --exit).
 """
 
@@ -55,7 +55,18 @@ def format_board(board: dict) -> str:
     )
 
 
-def run_demo(workdir: Path, port: int, scenario: str, overrides: list[str], exit_after: bool) -> int:
+def demo_workers(settings: Settings, scenario: str) -> int:
+    """One embedded worker per core, but no more than the scenario has sequences (at least one)."""
+    from engine.slam.scene import default_threads
+    from server.scenarios import load_manifest
+
+    spec = load_manifest(settings.scenarios_file).get(scenario)
+    return max(1, min(default_threads(), len(spec.sequences) if spec is not None else 1))
+
+
+def run_demo(
+    workdir: Path, port: int, scenario: str, overrides: list[str], exit_after: bool, workers: int | None = None
+) -> int:
     from server.db import session_scope
     from server.embedded import exit_on_sigterm, open_services
     from server.security import create_token, ensure_user
@@ -82,6 +93,8 @@ def run_demo(workdir: Path, port: int, scenario: str, overrides: list[str], exit
             "--port",
             str(port),
             "--no-access-log",
+            "--workers",
+            str(workers or demo_workers(settings, scenario)),
         ]
     )
     try:

@@ -1,4 +1,4 @@
-"""The embedded mode's process helpers: a migrated database, one Celery worker beside the API, clean exits.
+"""The embedded mode's process helpers: a migrated database, Celery workers beside the API, clean exits.
 
 `nerfslam serve` (server/commands.py) and `nerfslam demo` (server/demo.py) both use these.
 """
@@ -71,6 +71,26 @@ def start_worker(settings: Settings, log_file: Path | None = None, name: str | N
         return subprocess.Popen(
             command, env=worker_env(settings), start_new_session=True, stdout=out, stderr=subprocess.STDOUT
         )
+
+
+def start_workers(settings: Settings, count: int) -> list[subprocess.Popen]:
+    """`count` embedded workers of one slot each. Without a worker_threads setting the cores are split
+    between them: on a 2-core CPU one run with two torch threads is barely faster than with one
+    (docs/benchmarks.md, "make demo"), so two one-thread workers finish two sequences in about half the time."""
+    from engine.slam.scene import default_threads
+
+    threads = settings.worker_threads or max(1, default_threads() // count)
+    shared = settings.model_copy(update={"worker_threads": threads})
+    base = f"embedded-{os.getpid()}"
+    workers: list[subprocess.Popen] = []
+    try:
+        for i in range(count):
+            workers.append(start_worker(shared, name=base if count == 1 else f"{base}-{i + 1}"))
+    except BaseException:
+        for worker in workers:
+            stop_worker(worker)
+        raise
+    return workers
 
 
 def stop_worker(worker: subprocess.Popen, timeout: float = 20.0) -> None:

@@ -1,5 +1,7 @@
-"""`nerfslam serve` stopped with SIGTERM (what `kill`, the demo and container runtimes send) stops its worker."""
+"""`nerfslam serve` starts `--workers` embedded workers, and stopped with SIGTERM (what `kill`, the demo and container
+runtimes send) stops them."""
 
+import os
 import signal
 import socket
 import subprocess
@@ -7,6 +9,9 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
+from engine.slam.scene import default_threads
 from server.demo import wait_healthy
 
 
@@ -37,7 +42,13 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
-def test_sigterm_stops_the_embedded_worker(tmp_path):
+def _environ(pid: int) -> dict[str, str]:
+    raw = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+    return dict(item.decode().split("=", 1) for item in raw if b"=" in item)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_sigterm_stops_the_embedded_workers(tmp_path, workers):
     port = _free_port()
     serve = subprocess.Popen(
         [
@@ -50,21 +61,44 @@ def test_sigterm_stops_the_embedded_worker(tmp_path):
             "--port",
             str(port),
             "--no-access-log",
-        ]
+            "--workers",
+            str(workers),
+        ],
+        env={k: v for k, v in os.environ.items() if k != "NERFSLAM_WORKER_THREADS"},
     )
+    children: list[int] = []
     try:
         wait_healthy(f"http://127.0.0.1:{port}", serve, timeout_s=120)
-        workers = _children(serve.pid)
-        assert len(workers) == 1, f"expected the one embedded worker as serve's child, found {workers}"
-        worker = workers[0]
-        assert "celery" in Path(f"/proc/{worker}/cmdline").read_text()
+        children = _children(serve.pid)
+        assert len(children) == workers, f"expected {workers} embedded workers as serve's children, found {children}"
+        names, threads = set(), set()
+        for child in children:
+            cmdline = Path(f"/proc/{child}/cmdline").read_text().split("\0")
+            assert "celery" in " ".join(cmdline)
+            names.add(cmdline[cmdline.index("-n") + 1])
+            threads.add(_environ(child)["NERFSLAM_WORKER_THREADS"])
+        assert len(names) == workers, f"the workers share a node name: {names}"
+        # the cores are split between the workers
+        assert threads == {str(max(1, default_threads() // workers))}
         serve.send_signal(signal.SIGTERM)
         assert serve.wait(60) == 128 + signal.SIGTERM
         deadline = time.monotonic() + 10
-        while _alive(worker) and time.monotonic() < deadline:
+        while any(_alive(child) for child in children) and time.monotonic() < deadline:
             time.sleep(0.2)
-        assert not _alive(worker), "the worker outlived the server it belongs to"
+        assert not any(_alive(child) for child in children), "a worker outlived the server it belongs to"
     finally:
         if serve.poll() is None:
             serve.kill()
             serve.wait()
+        for child in children:
+            if _alive(child):
+                os.kill(child, signal.SIGKILL)
+
+
+def test_workers_must_be_positive(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "engine.cli", "serve", "--data-dir", str(tmp_path), "--workers", "0"],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2 and "--workers: expected a whole number of at least 1, got '0'" in proc.stderr
