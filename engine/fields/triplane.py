@@ -19,12 +19,13 @@ from engine.fields.encoding import Encoding, axis_cells
 
 # (first, second) p_hat axes of each plane; the first indexes the plane's last (width) tensor axis.
 PLANE_AXES = ((0, 1), (0, 2), (1, 2))
-_PLANE_COLUMNS = [axis for pair in PLANE_AXES for axis in pair]
 
 
 def sample_plane_cn(plane: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
-    """Bilinear features [C, N] (grid_sample's own layout, no copy) of plane [1, C, H, W] at uv [N, 2]."""
-    out = F.grid_sample(plane, uv.view(1, 1, -1, 2), mode="bilinear", padding_mode="border", align_corners=True)
+    """Bilinear features [C, N] (grid_sample's own layout, no copy) of plane [1, C, H, W] at uv [N, 2], which
+    may be a strided view (plane_coordinates)."""
+    grid = uv[None, None]
+    out = F.grid_sample(plane, grid, mode="bilinear", padding_mode="border", align_corners=True)
     return out[0, :, 0]
 
 
@@ -33,10 +34,14 @@ def sample_plane(plane: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     return sample_plane_cn(plane, uv).t()
 
 
-def plane_coordinates(p_hat: torch.Tensor) -> torch.Tensor:
-    """uv [3, N, 2] in [-1, 1] of every point on the xy, xz and yz planes (one gather for all planes)."""
+def plane_coordinates(p_hat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """uv [N, 2] in [-1, 1] of every point on the xy, xz and yz planes: strided views of one [N, 3] tensor.
+
+    Views, not a gather: grid_sample reads strided coordinates, and the backward of a gather (index_put with
+    accumulation) cost a tri-plane tracking step more than all its plane samples' backward (docs/benchmarks.md).
+    """
     g = p_hat.clamp(0.0, 1.0) * 2.0 - 1.0
-    return g[:, _PLANE_COLUMNS].view(-1, 3, 2).transpose(0, 1).contiguous()
+    return g[:, 0:2], g[:, 0::2], g[:, 1:3]
 
 
 def sample_line(line: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
@@ -69,8 +74,8 @@ class TriPlane(Encoding):
     def forward(self, p_hat: torch.Tensor) -> torch.Tensor:
         return self.features_cn(plane_coordinates(p_hat)).t()
 
-    def features_cn(self, uv: torch.Tensor) -> torch.Tensor:
-        """Features [L*C, N] (levels stacked) at the plane coordinates uv [3, N, 2] of plane_coordinates;
+    def features_cn(self, uv: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        """Features [L*C, N] (levels stacked) at the plane coordinates (xy, xz, yz) of plane_coordinates;
         summed and stacked in grid_sample's channel-major layout, transposed once by the caller."""
         planes = list(self.planes)
         levels = []

@@ -1,11 +1,14 @@
-"""The fused grid interpolation and the shape-aware Linear against plain autograd of the same formulas."""
+"""The fused grid interpolation, the plane samplers and the shape-aware Linear against plain autograd of the same
+formulas or finite differences."""
 
 import pytest
 import torch
 
 from engine.fields.decoders import Linear, mlp
 from engine.fields.dense import DenseGrid
+from engine.fields.factorisation import Factorisation
 from engine.fields.hash import HashGrid
+from engine.fields.triplane import TriPlane
 
 EXTENT = torch.tensor([1.0, 0.5, 0.3], dtype=torch.float64)
 
@@ -66,6 +69,19 @@ def test_grid_gradcheck_in_double():
     grid.tables[0].data.normal_()
     p = (torch.rand(20, 3, dtype=torch.float64) * 0.9 + 0.05).requires_grad_(True)
     assert torch.autograd.gradcheck(lambda x, t: grid(x), (p, grid.tables[0]), eps=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("encoding_class", [TriPlane, Factorisation])
+def test_plane_encodings_gradcheck_in_double(encoding_class):
+    """The planes (and lines) sampled at strided coordinate views: values and gradients by finite differences,
+    for the points and for every plane."""
+    torch.manual_seed(2)
+    encoding = encoding_class(EXTENT, [0.24, 0.1], 2).double()
+    params = list(encoding.parameters())
+    for param in params:
+        param.data.normal_()
+    p = (torch.rand(15, 3, dtype=torch.float64) * 0.9 + 0.05).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda x, *planes: encoding(x), (p, *params), eps=1e-6, atol=1e-6)
 
 
 @pytest.mark.parametrize("shape", [(7, 32), (32, 1), (32, 3), (11, 32), (40, 16)])
