@@ -7,7 +7,7 @@ from pathlib import Path
 
 from engine.errors import UserError
 from engine.data.commands import datasets_subcommands
-from server.embedded import exit_on_sigterm, open_services, start_workers, stop_worker
+from server.embedded import exit_on_sigterm, open_services, start_workers, stop_workers
 from server import client
 from server.settings import Settings
 
@@ -151,8 +151,7 @@ def run_serve(args) -> int:
             create_app(settings), host=args.host, port=args.port, log_level="info", access_log=not args.no_access_log
         )
     finally:
-        for worker in workers:
-            stop_worker(worker)
+        stop_workers(workers)
     return 0
 
 

@@ -1,8 +1,9 @@
 """`nerfslam demo`: the embedded service end to end, driven through its own REST API.
 
 Starts `nerfslam serve` on 127.0.0.1 (SQLite database and broker under the work dir; one worker per core, at
-most one per sequence of the scenario, so its sequences run side by side), creates a token, submits a `quick` run on the demo scenario, shows its progress, waits for it, prints the leaderboard
-and the page URL, then keeps serving until Ctrl-C (or stops at once with --exit).
+most one per sequence of the scenario, so its sequences run side by side), creates a token, submits a `quick`
+run on the demo scenario, shows its progress, waits for it, prints the leaderboard and the page URL, then
+keeps serving until Ctrl-C (or stops at once with --exit).
 """
 
 from __future__ import annotations

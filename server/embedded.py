@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -87,22 +88,25 @@ def start_workers(settings: Settings, count: int) -> list[subprocess.Popen]:
         for i in range(count):
             workers.append(start_worker(shared, name=base if count == 1 else f"{base}-{i + 1}"))
     except BaseException:
-        for worker in workers:
-            stop_worker(worker)
+        stop_workers(workers)
         raise
     return workers
 
 
-def stop_worker(worker: subprocess.Popen, timeout: float = 20.0) -> None:
-    """Warm shutdown (the running task finishes its frame and is requeued by the sweeper if cut), then kill.
+def stop_workers(workers: list[subprocess.Popen], timeout: float = 20.0) -> None:
+    """Warm shutdown of every worker at once (a running task finishes its frame and is requeued by the sweeper
+    if cut), then kill those still running after `timeout` seconds.
 
-    SIGTERM goes to the worker's main process only: it stops its pool children itself. A SIGTERM to the whole
+    SIGTERM goes to each worker's main process only: it stops its pool children itself. A SIGTERM to the whole
     group killed a child that could hold the pool's queue lock, and the main process then waited on that lock
     until the SIGKILL (billiard), without removing its heartbeat row."""
-    if worker.poll() is None:
-        os.kill(worker.pid, signal.SIGTERM)
+    for worker in workers:
+        if worker.poll() is None:
+            os.kill(worker.pid, signal.SIGTERM)
+    deadline = time.monotonic() + timeout
+    for worker in workers:
         try:
-            worker.wait(timeout)
+            worker.wait(max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
             os.killpg(worker.pid, signal.SIGKILL)
             worker.wait()

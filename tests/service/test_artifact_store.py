@@ -15,7 +15,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from server.db import upgrade_database
-from server.embedded import start_worker, stop_worker
+from server.embedded import start_worker, stop_workers
 from tests.support.service import TINY_ENGINE, Api, make_settings
 
 BUCKET = "nsb-artifacts"
@@ -68,7 +68,7 @@ def test_a_run_stored_on_s3_downloads_with_the_same_bytes(s3_endpoint, tiny_root
                 assert time.monotonic() < deadline and worker.poll() is None, (tmp_path / "worker.log").read_text()
                 time.sleep(0.5)
         finally:
-            stop_worker(worker)
+            stop_workers([worker])
     assert run["status"] == "succeeded", (tmp_path / "worker.log").read_text()[-3000:]
     (result,) = api.client.get(f"/api/v1/runs/{run_id}/results").json()
     artifacts = {a["kind"]: a for a in result["artifacts"]}

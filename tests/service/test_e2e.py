@@ -17,7 +17,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
 from server import models
-from server.embedded import start_worker, stop_worker
+from server.embedded import start_worker, stop_workers
 from server.db import session_scope, upgrade_database
 from tests.support.service import TINY_ENGINE, Api, make_settings, write_tiny_dataset
 
@@ -94,8 +94,7 @@ def _fan_out_and_recover(settings, tiny_root: Path, tmp_path: Path) -> None:
             # beside three other test runs and a benchmark on two cores, one sequence took minutes
             victim, killed = _wait(second_sequence_running, 900, "a worker's second sequence", workers.values())
         except BaseException:  # no victim chosen: stop both, or they outlive the test
-            for worker in workers.values():
-                stop_worker(worker)
+            stop_workers(list(workers.values()))
             raise
         os.killpg(workers[victim].pid, signal.SIGKILL)  # the whole worker: main process and its pool child
         workers[victim].wait()
@@ -114,7 +113,7 @@ def _fan_out_and_recover(settings, tiny_root: Path, tmp_path: Path) -> None:
                 [workers[survivor]],
             )
         finally:
-            stop_worker(workers[survivor])
+            stop_workers([workers[survivor]])
         log = (tmp_path / f"{survivor}.log").read_text()
         assert done["status"] == "succeeded", f"{done}\n{log[-3000:]}"
         assert len(busy) == 2, f"the two workers never ran sequences at the same time: {busy}"

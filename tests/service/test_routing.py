@@ -14,7 +14,7 @@ from sqlalchemy import select
 
 from server import datasets, models
 from server.db import session_scope, upgrade_database, utcnow
-from server.embedded import start_worker, stop_worker
+from server.embedded import start_worker, stop_workers
 from tests.support.service import TINY_ENGINE, Api, make_settings, write_tiny_dataset
 from worker.presence import forget, record
 
@@ -103,7 +103,7 @@ def test_a_worker_takes_a_dataset_once_it_can_read_it(tmp_path: Path):
                 worker,
             )
         finally:
-            stop_worker(worker)
+            stop_workers([worker])
         log = (tmp_path / "worker.log").read_text()
         assert done["status"] == "succeeded", f"{done}\n{log[-3000:]}"
         assert done["waiting_for"] is None
