@@ -20,6 +20,17 @@ SERVICE_HINT = (
 )
 
 
+def positive_int(text: str) -> int:
+    """argparse type of every subcommand's counts (frames, steps, workers): a whole number of at least 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number of at least 1, got '{text}'")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="nerfslam", description="Neural implicit RGB-D SLAM benchmark")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")

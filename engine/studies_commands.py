@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
+
+from engine.cli import positive_int
 
 
 def register(sub) -> None:
@@ -30,7 +31,7 @@ def register(sub) -> None:
 
     init = kinds.add_parser("init", help="Table 2: every F x structure fitted to one posed frame")
     common(init)
-    init.add_argument("--iters", type=_positive_int, default=500, help="optimisation steps (default 500)")
+    init.add_argument("--iters", type=positive_int, default=500, help="optimisation steps (default 500)")
     init.add_argument("--frame", type=int, default=0, help="the posed frame to fit (default 0)")
     init.set_defaults(func=run_init)
 
@@ -44,12 +45,6 @@ def register(sub) -> None:
         help=f"a hybrid to run, e.g. hash+tri:16x2 (repeatable; default: {', '.join(TRADEOFF_VARIANTS)})",
     )
     tradeoff.set_defaults(func=run_tradeoff)
-
-
-def _positive_int(text: str) -> int:
-    if not text.isdigit() or int(text) < 1:
-        raise argparse.ArgumentTypeError(f"must be a whole number of steps >= 1, got {text!r}")
-    return int(text)
 
 
 def run_init(args) -> int:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from engine.cli import positive_int
 from engine.errors import UserError
 from engine.data.commands import datasets_subcommands
 from server.embedded import exit_on_sigterm, open_services, start_workers, stop_workers
@@ -23,7 +24,7 @@ def register(sub) -> None:
     serve.add_argument("--no-worker", action="store_true", help="API only (workers run elsewhere)")
     serve.add_argument(
         "--workers",
-        type=_positive_int,
+        type=positive_int,
         default=1,
         help="embedded workers, one run's sequence each at a time; the cores are split between them (default 1)",
     )
@@ -94,7 +95,7 @@ def register(sub) -> None:
     )
     demo.add_argument(
         "--workers",
-        type=_positive_int,
+        type=positive_int,
         help="embedded workers (default: one per core, at most one per demo sequence: they run side by side)",
     )
     demo.add_argument("--exit", action="store_true", help="stop the service after printing the leaderboard")
@@ -120,18 +121,6 @@ def _redacted(url: str) -> str:
     from sqlalchemy.engine import make_url
 
     return make_url(url).render_as_string(hide_password=True)
-
-
-def _positive_int(text: str) -> int:
-    import argparse
-
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number of at least 1, got '{text}'")
-    return value
 
 
 def run_serve(args) -> int:

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from engine.cli import positive_int
 from engine.errors import UserError
 from engine.data.sequence import DatasetError, Sequence
 
@@ -48,18 +49,11 @@ def register(sub) -> None:
     synth = commands.add_parser("synth", help="generate a synthetic indoor scene in a real format")
     synth.add_argument("out", type=Path)
     synth.add_argument("--kind", choices=("lab", "practical"), default="lab")
-    synth.add_argument("--frames", type=_positive_int, default=100)
+    synth.add_argument("--frames", type=positive_int, default=100)
     synth.add_argument("--size", type=_image_size, default=(320, 240), metavar="WxH")
     synth.add_argument("--seed", type=int, default=0)
     synth.add_argument("--format", choices=("replica", "neuralrgbd"), default="replica")
     synth.set_defaults(func=run_synth)
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
 
 
 def _image_size(text: str) -> tuple[int, int]:

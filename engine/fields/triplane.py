@@ -29,11 +29,6 @@ def sample_plane_cn(plane: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     return out[0, :, 0]
 
 
-def sample_plane(plane: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
-    """Bilinear features [N, C] of plane [1, C, H, W] at uv [N, 2] in [-1, 1] (u along W)."""
-    return sample_plane_cn(plane, uv).t()
-
-
 def plane_coordinates(p_hat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """uv [N, 2] in [-1, 1] of every point on the xy, xz and yz planes: strided views of one [N, 3] tensor.
 
@@ -42,11 +37,6 @@ def plane_coordinates(p_hat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, 
     """
     g = p_hat.clamp(0.0, 1.0) * 2.0 - 1.0
     return g[:, 0:2], g[:, 0::2], g[:, 1:3]
-
-
-def sample_line(line: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    """Linear features [N, C] of line [1, C, L, 1] at t [N] in [-1, 1]."""
-    return sample_plane(line, torch.stack([torch.zeros_like(t), t], -1))
 
 
 def _normal_parameter(*shape: int) -> nn.Parameter:
