@@ -16,6 +16,8 @@ class _LinearFunction(torch.autograd.Function):
     The decoders see ~10^5 samples per step through layers as narrow as 7 inputs; for a layer with fewer
     inputs than outputs, the CPU BLAS computes grad_x = g W and grad_W = g^T x several times slower than
     the same products written as (W^T g^T)^T and (x^T g)^T (docs/benchmarks.md), so those are used there.
+    W^T is copied to a contiguous [in, out] first (a few hundred floats): with both operands transposed
+    views, MKL on an AVX-512 Xeon takes a path about 8x slower than either layout (docs/benchmarks.md).
     The values are the same products; only the summation order inside the BLAS may differ.
     """
 
@@ -31,7 +33,7 @@ class _LinearFunction(torch.autograd.Function):
         narrow = weight.shape[1] < weight.shape[0]  # fewer inputs than outputs
         grad_x = grad_w = grad_b = None
         if ctx.needs_input_grad[0]:
-            grad_x = (weight.t() @ grad.t()).t() if narrow else grad @ weight
+            grad_x = (weight.t().contiguous() @ grad.t()).t() if narrow else grad @ weight
         if ctx.needs_input_grad[1]:
             grad_w = (x.t() @ grad).t().contiguous() if narrow else grad.t() @ x
         if ctx.has_bias and ctx.needs_input_grad[2]:
