@@ -25,6 +25,21 @@ def _axis_weights(frac: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch
     return torch.stack([1.0 - fx, fx]), torch.stack([1.0 - fy, fy]), torch.stack([1.0 - fz, fz])
 
 
+def _channel_dot(corners: torch.Tensor, grad_out: torch.Tensor) -> torch.Tensor:
+    """sum_c corners[k, n, c] * grad_out[n, c]: [8, N] from corners [8, N, C] and grad_out [N, C].
+
+    For a few channels (the paper's 2) one multiply-add per channel along N is several times faster than
+    a reduction over the innermost axis of length C, which the CPU cannot vectorise (docs/benchmarks.md).
+    """
+    channels = grad_out.shape[1]
+    if channels > 4:
+        return (corners * grad_out[None]).sum(-1)
+    g = corners[..., 0] * grad_out[:, 0]
+    for c in range(1, channels):
+        g.addcmul_(corners[..., c], grad_out[:, c])
+    return g
+
+
 class RowScratch:
     """Per-table buffers that turn gathered rows into their sorted unique set without sorting:
     a touched mask and each row's position in the unique list (only read where the mask was set)."""
@@ -86,7 +101,7 @@ class _Trilinear(torch.autograd.Function):
                 )
         if ctx.needs_input_grad[0]:
             # d out / d frac_a: the corner differences along axis a, weighted by the other two axes
-            g = (corners * grad_out[None]).sum(-1).view(2, 2, 2, -1)  # [z, y, x, N]
+            g = _channel_dot(corners, grad_out).view(2, 2, 2, -1)  # [z, y, x, N]
             wx, wy, wz = _axis_weights(frac)
             gx = ((g[:, :, 1] - g[:, :, 0]) * (wz[:, None] * wy[None, :])).sum((0, 1))
             gy = ((g[:, 1] - g[:, 0]) * (wz[:, None] * wx[None, :])).sum((0, 1))
@@ -113,10 +128,19 @@ class DenseGrid(Encoding):
         self._scratch = [RowScratch() for _ in cells_m]
         # the same cell counts as a device tensor, so the forward pass needs no host-to-device copy
         self.register_buffer("cells_tensor", torch.tensor(self.cells, dtype=torch.int64), persistent=False)
+        self.register_buffer("corner_offsets", self._corner_offsets(), persistent=False)
         self.tables = nn.ParameterList(
             nn.Parameter(torch.empty(self.table_size(level), feature_dim).uniform_(-1e-4, 1e-4))
             for level in range(len(cells_m))
         )
+
+    def _corner_offsets(self) -> torch.Tensor:
+        """[levels, 8] row offsets of a cell's corners from its origin, corner index 4 kz + 2 ky + kx."""
+        offsets = []
+        for level in range(len(self.cells)):
+            rx, ry, _ = self.vertices(level)
+            offsets.append([kx + ky * rx + kz * rx * ry for kz in (0, 1) for ky in (0, 1) for kx in (0, 1)])
+        return torch.tensor(offsets, dtype=torch.int64)
 
     def vertices(self, level: int) -> tuple[int, int, int]:
         """Vertices per axis of a level (cells + 1)."""
@@ -136,10 +160,12 @@ class DenseGrid(Encoding):
         return {"grid": list(self.tables)}
 
     def corner_rows(self, level: int, i0: torch.Tensor) -> torch.Tensor:
-        """Table rows [8, N] of the corners of the cells with origin i0 [N, 3], corner-major [z, y, x]."""
-        ix, iy, iz = (torch.stack([origin, origin + 1]) for origin in i0.t())  # [2, N] each
-        rows = self.index(level, ix[None, None], iy[None, :, None], iz[:, None, None])
-        return rows.reshape(8, -1)
+        """Table rows [8, N] of the corners of the cells with origin i0 [N, 3], corner-major [z, y, x].
+
+        The row index is linear in the vertex coordinates, so each corner's row is the origin's plus a
+        fixed offset: one [N] index and one broadcast add instead of index arithmetic over [8, N].
+        """
+        return self.index(level, *i0.t())[None] + self.corner_offsets[level][:, None]
 
     def forward(self, p_hat: torch.Tensor) -> torch.Tensor:
         p_hat = p_hat.clamp(0.0, 1.0)

@@ -44,3 +44,10 @@ class HashGrid(DenseGrid):
         if self.hashed(level):
             return spatial_hash(x, y, z, self.max_rows)
         return super().index(level, x, y, z)
+
+    def corner_rows(self, level: int, i0: torch.Tensor) -> torch.Tensor:
+        if not self.hashed(level):
+            return super().corner_rows(level, i0)
+        # the hash is not linear in the coordinates: every corner is hashed from its own coordinates
+        ix, iy, iz = (torch.stack([origin, origin + 1]) for origin in i0.t())  # [2, N] each
+        return self.index(level, ix[None, None], iy[None, :, None], iz[:, None, None]).reshape(8, -1)

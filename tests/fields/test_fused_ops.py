@@ -35,10 +35,11 @@ def reference_grid(grid: DenseGrid, p_hat: torch.Tensor) -> torch.Tensor:
 
 
 @pytest.mark.parametrize("grid_class", [DenseGrid, HashGrid])
-def test_grid_values_and_both_gradients_match_plain_autograd(grid_class):
+@pytest.mark.parametrize("channels", [3, 6])  # the position gradient's two ways to sum over channels
+def test_grid_values_and_both_gradients_match_plain_autograd(grid_class, channels):
     torch.manual_seed(0)
     kwargs = {"log2_table_size": 6} if grid_class is HashGrid else {}
-    grid = grid_class(EXTENT, [0.24, 0.05], 3, **kwargs).double()
+    grid = grid_class(EXTENT, [0.24, 0.05], channels, **kwargs).double()
     for table in grid.tables:
         table.data.normal_()
     # points inside, on the faces and outside the box (clamped there)
