@@ -85,6 +85,9 @@ class _Trilinear(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_out):
         frac, rows, w, corners = ctx.saved_tensors
+        # grad_out is a column slice of the decoder's input gradient, often transposed (decoders.Linear):
+        # one [N, C] copy here, or every [8, N, C] product below inherits the strided layout and is copied
+        grad_out = grad_out.contiguous()
         grad_frac = grad_table = None
         if ctx.needs_input_grad[1]:
             values = (w * grad_out[None]).reshape(-1, grad_out.shape[1])

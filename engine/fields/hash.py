@@ -1,7 +1,8 @@
 """Multi-level hash grid (paper Table 1, Phi_hash): the dense grid's interpolation with instant-ngp indexing.
 
 A level whose vertices fit the table is indexed densely (as tiny-cuda-nn does); a larger level uses the
-spatial hash (x * 1) xor (y * 2654435761) xor (z * 805459861) in uint32 arithmetic, modulo the table size.
+spatial hash (x * 1) xor (y * 2654435761) xor (z * 805459861) in uint32 arithmetic, modulo the table size
+(a power of two).
 tiny-cuda-nn is deliberately not used even where installed: its grid is isotropic in p_hat, which would
 contradict the per-axis cells in metres (docs/protocol.md, "grid cells") and make results
 machine-dependent.
@@ -14,17 +15,18 @@ import torch
 from engine.fields.dense import DenseGrid
 
 HASH_PRIMES = (1, 2654435761, 805459861)
-_UINT32 = 0xFFFFFFFF
 
 
 def spatial_hash(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor, table_size: int) -> torch.Tensor:
-    """instant-ngp hash of integer vertex coordinates (int64 >= 0, broadcastable) into [0, table_size)."""
-    # Each product stays below 2^63 for coordinates < 2^31, so int64 holds it exactly; masking to the low
-    # 32 bits reproduces the uint32 wrap-around, and xor commutes with that mask.
-    h = (x * HASH_PRIMES[0]) & _UINT32
-    h = h ^ ((y * HASH_PRIMES[1]) & _UINT32)
-    h = h ^ ((z * HASH_PRIMES[2]) & _UINT32)
-    return h % table_size
+    """instant-ngp hash of integer vertex coordinates (int64 >= 0, broadcastable) into [0, table_size), a
+    power of two of at most 2^32 rows (the grid's 2 ** log2_table_size)."""
+    if table_size & (table_size - 1) or not 0 < table_size <= 2**32:
+        raise ValueError(f"spatial_hash: table_size must be a power of two up to 2^32, got {table_size}")
+    # Each product stays below 2^63 for coordinates < 2^31, so int64 holds it exactly. The uint32
+    # wrap-around and the modulo are both a mask of the low bits, and xor commutes with a mask, so one mask
+    # of the low log2(table_size) bits after the xors gives the same rows.
+    h = (x * HASH_PRIMES[0]) ^ (y * HASH_PRIMES[1]) ^ (z * HASH_PRIMES[2])
+    return h & (table_size - 1)
 
 
 class HashGrid(DenseGrid):

@@ -68,6 +68,8 @@ def test_hash_indices_follow_instant_ngp_hash():
     # (x*1 ^ y*2654435761 ^ z*805459861) mod 2^32 mod 2^19, computed by hand with Python integers;
     # e.g. (0, 1, 0): 2654435761 = 0x9E3779B1, low 19 bits 0x779B1 = 489905.
     assert spatial_hash(ijk[:, 0], ijk[:, 1], ijk[:, 2], 2**19).tolist() == [128476, 339040, 489905, 243182]
+    with pytest.raises(ValueError, match="power of two"):  # the low-bit mask is the modulo only for 2^k rows
+        spatial_hash(ijk[:, 0], ijk[:, 1], ijk[:, 2], 1000)
 
 
 def test_hash_grid_dense_levels_then_hashed_levels():
