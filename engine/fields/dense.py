@@ -121,6 +121,7 @@ class DenseGrid(Encoding):
     """
 
     cells_tensor: torch.Tensor  # buffer [levels, 3] int64
+    corner_offsets: torch.Tensor  # buffer [levels, 8] int64
 
     def __init__(self, extent: torch.Tensor, cells_m: list[float], feature_dim: int):
         super().__init__()
