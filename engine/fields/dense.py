@@ -79,12 +79,14 @@ class _Trilinear(torch.autograd.Function):
         out = (corners * w).sum(0)
         ctx.table_shape = table.shape
         ctx.scratch = scratch  # None: a dense table gradient
-        ctx.save_for_backward(frac, rows, w, corners if ctx.needs_input_grad[0] else None)
+        # the position gradient reuses the per-axis weights and the corners instead of recomputing them
+        position = (wx, wy, wz, corners) if ctx.needs_input_grad[0] else ()
+        ctx.save_for_backward(rows, w, *position)
         return out
 
     @staticmethod
     def backward(ctx, grad_out):
-        frac, rows, w, corners = ctx.saved_tensors
+        rows, w, *position = ctx.saved_tensors
         # grad_out is a column slice of the decoder's input gradient, often transposed (decoders.Linear):
         # one [N, C] copy here, or every [8, N, C] product below inherits the strided layout and is copied
         grad_out = grad_out.contiguous()
@@ -104,8 +106,8 @@ class _Trilinear(torch.autograd.Function):
                 )
         if ctx.needs_input_grad[0]:
             # d out / d frac_a: the corner differences along axis a, weighted by the other two axes
+            wx, wy, wz, corners = position
             g = _channel_dot(corners, grad_out).view(2, 2, 2, -1)  # [z, y, x, N]
-            wx, wy, wz = _axis_weights(frac)
             gx = ((g[:, :, 1] - g[:, :, 0]) * (wz[:, None] * wy[None, :])).sum((0, 1))
             gy = ((g[:, 1] - g[:, 0]) * (wz[:, None] * wx[None, :])).sum((0, 1))
             gz = ((g[1] - g[0]) * (wy[:, None] * wx[None, :])).sum((0, 1))
