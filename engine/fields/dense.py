@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from engine.fields.encoding import Encoding, axis_cells
+from engine.fields.rows import gather_rows
 
 
 def _axis_weights(frac: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -75,7 +76,7 @@ class _Trilinear(torch.autograd.Function):
         n, channels = len(frac), table.shape[1]
         wx, wy, wz = _axis_weights(frac)
         w = (wz[:, None, None] * wy[None, :, None] * wx[None, None, :]).view(8, n, 1)
-        corners = table.index_select(0, rows.view(-1)).view(8, n, channels)
+        corners = gather_rows(table, rows.view(-1)).view(8, n, channels)
         out = (corners * w).sum(0)
         ctx.table_shape = table.shape
         ctx.scratch = scratch  # None: a dense table gradient

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import torch
 
+from engine.fields.rows import gather_rows, write_rows_
+
 
 class SparseAdam(torch.optim.Optimizer):
     """Adam (no weight decay, no amsgrad) with lazy per-row updates for sparse gradients."""
@@ -78,17 +80,17 @@ class SparseAdam(torch.optim.Optimizer):
         steps = state["row_steps"].index_select(0, rows) + 1
         state["row_steps"].index_copy_(0, rows, steps)
         trailing = (-1,) + (1,) * (p.dim() - 1)  # broadcast one value per row
-        exp_avg = state["exp_avg"].index_select(0, rows).lerp_(values, 1 - beta1)
-        exp_avg_sq = state["exp_avg_sq"].index_select(0, rows).mul_(beta2).addcmul_(values, values, value=1 - beta2)
-        state["exp_avg"].index_copy_(0, rows, exp_avg)
-        state["exp_avg_sq"].index_copy_(0, rows, exp_avg_sq)
+        exp_avg = gather_rows(state["exp_avg"], rows).lerp_(values, 1 - beta1)
+        exp_avg_sq = gather_rows(state["exp_avg_sq"], rows).mul_(beta2).addcmul_(values, values, value=1 - beta2)
+        write_rows_(state["exp_avg"], rows, exp_avg)
+        write_rows_(state["exp_avg_sq"], rows, exp_avg_sq)
         # No row has more steps than this parameter has had sparse steps.
         state["max_row_step"] = state.get("max_row_step", 0) + 1
         table = _corrections(state, state["max_row_step"], lr, beta1, beta2, p)
         step_size, bc2_sqrt = (t.view(trailing) for t in table.index_select(1, steps - 1))
         denom = (exp_avg_sq.sqrt() / bc2_sqrt).add_(eps)
         # addcdiv(p, m, d, value=-s) computes p + (-s * m) / d
-        p.index_copy_(0, rows, p.index_select(0, rows) + (-step_size * exp_avg) / denom)
+        write_rows_(p, rows, gather_rows(p, rows) + (-step_size * exp_avg) / denom)
 
 
 def _corrections(state: dict, steps: int, lr: float, beta1: float, beta2: float, p: torch.Tensor) -> torch.Tensor:

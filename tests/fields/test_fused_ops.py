@@ -35,7 +35,9 @@ def reference_grid(grid: DenseGrid, p_hat: torch.Tensor) -> torch.Tensor:
 
 
 @pytest.mark.parametrize("grid_class", [DenseGrid, HashGrid])
-@pytest.mark.parametrize("channels", [3, 6])  # the position gradient's two ways to sum over channels
+# the position gradient's two ways to sum over channels; 1 double channel is one 8-byte word per row, which
+# engine/fields/rows.py gathers as a 1-D tensor
+@pytest.mark.parametrize("channels", [1, 3, 6])
 def test_grid_values_and_both_gradients_match_plain_autograd(grid_class, channels):
     torch.manual_seed(0)
     kwargs = {"log2_table_size": 6} if grid_class is HashGrid else {}
