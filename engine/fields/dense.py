@@ -41,6 +41,20 @@ def _channel_dot(corners: torch.Tensor, grad_out: torch.Tensor) -> torch.Tensor:
     return g
 
 
+def _row_sums(index: torch.Tensor, w: torch.Tensor, grad_out: torch.Tensor, rows: int) -> torch.Tensor:
+    """[rows, C]: the sum of w[k, n] * grad_out[n, c] over the corners k and samples n into row index[k n].
+
+    One 1-D index_add_ per channel: on a [8 N, C] source index_add_ takes a scatter path about twice as slow
+    for C = 2 (docs/benchmarks.md).
+    """
+    channels = grad_out.shape[1]
+    sums = torch.zeros(channels, rows, dtype=grad_out.dtype, device=grad_out.device)
+    flat_w = w.view(-1, grad_out.shape[0])
+    for c in range(channels):
+        sums[c].index_add_(0, index, (flat_w * grad_out[:, c]).view(-1))
+    return sums.t().contiguous()
+
+
 class RowScratch:
     """Per-table buffers that turn gathered rows into their sorted unique set without sorting:
     a touched mask and each row's position in the unique list (only read where the mask was set)."""
@@ -93,17 +107,17 @@ class _Trilinear(torch.autograd.Function):
         grad_out = grad_out.contiguous()
         grad_frac = grad_table = None
         if ctx.needs_input_grad[1]:
-            values = (w * grad_out[None]).reshape(-1, grad_out.shape[1])
             flat_rows = rows.view(-1)
             if ctx.scratch is None:
-                grad_table = torch.zeros(ctx.table_shape, dtype=values.dtype, device=values.device)
-                grad_table.index_add_(0, flat_rows, values)
+                grad_table = _row_sums(flat_rows, w, grad_out, ctx.table_shape[0])
             else:
                 unique, inverse = ctx.scratch.unique(flat_rows, ctx.table_shape[0])
-                summed = torch.zeros(len(unique), values.shape[1], dtype=values.dtype, device=values.device)
-                summed.index_add_(0, inverse, values)
                 grad_table = torch.sparse_coo_tensor(
-                    unique[None], summed, ctx.table_shape, is_coalesced=True, check_invariants=False
+                    unique[None],
+                    _row_sums(inverse, w, grad_out, len(unique)),
+                    ctx.table_shape,
+                    is_coalesced=True,
+                    check_invariants=False,
                 )
         if ctx.needs_input_grad[0]:
             # d out / d frac_a: the corner differences along axis a, weighted by the other two axes
