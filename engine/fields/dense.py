@@ -42,7 +42,7 @@ def _channel_dot(corners: torch.Tensor, grad_out: torch.Tensor) -> torch.Tensor:
 
 
 def _row_sums(index: torch.Tensor, w: torch.Tensor, grad_out: torch.Tensor, rows: int) -> torch.Tensor:
-    """[rows, C]: the sum of w[k, n] * grad_out[n, c] over the corners k and samples n into row index[k n].
+    """[rows, C]: the sum of w[k, n] * grad_out[n, c] over the corners k and samples n into row index[k * N + n].
 
     One 1-D index_add_ per channel: on a [8 N, C] source index_add_ takes a scatter path about twice as slow
     for C = 2 (docs/benchmarks.md).
