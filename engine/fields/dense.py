@@ -31,10 +31,12 @@ def _channel_dot(corners: torch.Tensor, grad_out: torch.Tensor) -> torch.Tensor:
 
     For a few channels (the paper's 2) one multiply-add per channel along N is several times faster than
     a reduction over the innermost axis of length C, which the CPU cannot vectorise (docs/benchmarks.md).
+    grad_out is a column slice of the decoder's input gradient, often a transposed view (decoders.Linear),
+    whose channel columns are then contiguous along N.
     """
     channels = grad_out.shape[1]
-    if channels > 4:
-        return (corners * grad_out[None]).sum(-1)
+    if channels > 4:  # grad_out may be a transposed slice: contiguous, or the [8, N, C] product inherits it
+        return (corners * grad_out.contiguous()[None]).sum(-1)
     g = corners[..., 0] * grad_out[:, 0]
     for c in range(1, channels):
         g.addcmul_(corners[..., c], grad_out[:, c])
@@ -102,9 +104,6 @@ class _Trilinear(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_out):
         rows, w, *position = ctx.saved_tensors
-        # grad_out is a column slice of the decoder's input gradient, often transposed (decoders.Linear):
-        # one [N, C] copy here, or every [8, N, C] product below inherits the strided layout and is copied
-        grad_out = grad_out.contiguous()
         grad_frac = grad_table = None
         if ctx.needs_input_grad[1]:
             flat_rows = rows.view(-1)
