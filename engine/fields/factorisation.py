@@ -33,13 +33,15 @@ class Factorisation(Encoding):
     def _line_sum_cn(self, p_hat: torch.Tensor) -> torch.Tensor:
         """line_sum in the channel-major layout [C*L, N]."""
         g = p_hat.clamp(0.0, 1.0) * 2.0 - 1.0
-        # a line [1, C, R, 1] is sampled as a plane of width 1 at (0, t): uv[:, axis] [N, 2] (strided views)
-        uv = torch.stack([torch.zeros_like(g), g], -1)
+        # a line [1, C, R, 1] is sampled as a plane of width 1 at (0, t): uv[axis] [N, 2] (strided views).
+        # One unbind shared by the levels rather than an index per line: each index's backward would
+        # allocate and add a zero [N, 3, 2] tensor, the unbind's backward stacks the three gradients once.
+        uv = torch.stack([torch.zeros_like(g), g], -1).unbind(1)
         lines = list(self.lines)
         sums = [
-            sample_plane_cn(lines[3 * level], uv[:, 0])
-            + sample_plane_cn(lines[3 * level + 1], uv[:, 1])
-            + sample_plane_cn(lines[3 * level + 2], uv[:, 2])
+            sample_plane_cn(lines[3 * level], uv[0])
+            + sample_plane_cn(lines[3 * level + 1], uv[1])
+            + sample_plane_cn(lines[3 * level + 2], uv[2])
             for level in range(len(self.planes.cells))
         ]
         return sums[0] if len(sums) == 1 else torch.cat(sums, 0)

@@ -23,10 +23,14 @@ PLANE_AXES = ((0, 1), (0, 2), (1, 2))
 
 def sample_plane_cn(plane: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     """Bilinear features [C, N] (grid_sample's own layout, no copy) of plane [1, C, H, W] at uv [N, 2], which
-    may be a strided view (plane_coordinates)."""
+    may be a strided view (plane_coordinates).
+
+    The [1, C, 1, N] output is reshaped, not indexed: the backward of an index (select) allocates a zero
+    tensor of the input's shape and copies the gradient into it, a reshape's backward is a view.
+    """
     grid = uv[None, None]
     out = F.grid_sample(plane, grid, mode="bilinear", padding_mode="border", align_corners=True)
-    return out[0, :, 0]
+    return out.view(plane.shape[1], len(uv))
 
 
 def plane_coordinates(p_hat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

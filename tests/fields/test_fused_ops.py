@@ -87,6 +87,49 @@ def test_plane_encodings_gradcheck_in_double(encoding_class):
     assert torch.autograd.gradcheck(lambda x, *planes: encoding(x), (p, *params), eps=1e-6, atol=1e-6)
 
 
+def reference_planes(encoding: TriPlane | Factorisation, p_hat: torch.Tensor) -> torch.Tensor:
+    """Both plane encodings with an index into each grid_sample output and into one stacked line coordinate
+    tensor per line (the engine reshapes and unbinds instead): the same products and sums in the same order."""
+    planes = encoding if isinstance(encoding, TriPlane) else encoding.planes
+
+    def sample(plane, uv):
+        return torch.nn.functional.grid_sample(
+            plane, uv[None, None], mode="bilinear", padding_mode="border", align_corners=True
+        )[0, :, 0]
+
+    g = p_hat.clamp(0.0, 1.0) * 2.0 - 1.0
+    uv = (g[:, 0:2], g[:, 0::2], g[:, 1:3])
+    features = torch.cat([sum(map(sample, planes.level_planes(level), uv)) for level in range(len(planes.cells))], 0)
+    if isinstance(encoding, TriPlane):
+        return features.t()
+    g = p_hat.clamp(0.0, 1.0) * 2.0 - 1.0
+    uv = torch.stack([torch.zeros_like(g), g], -1)
+    lines = list(encoding.lines)
+    line_sums = [sum(sample(lines[3 * level + a], uv[:, a]) for a in range(3)) for level in range(len(planes.cells))]
+    return (features * torch.cat(line_sums, 0)).t()
+
+
+@pytest.mark.parametrize("encoding_class", [TriPlane, Factorisation])
+def test_plane_encodings_equal_the_indexed_form_bit_for_bit(encoding_class):
+    """Reshaping grid_sample's output and unbinding the line coordinates, instead of indexing them, change no
+    value: the features, the point gradient and every plane's gradient equal the indexed form exactly (float32)."""
+    torch.manual_seed(3)
+    encoding = encoding_class(EXTENT.float(), [0.24, 0.1], 2)
+    for param in encoding.parameters():
+        param.data.normal_()
+    p = torch.cat([torch.rand(500, 3), torch.tensor([[0.0, 1.0, 0.5], [1.2, -0.1, 0.3]])])
+    weights = torch.randn(len(p), encoding.out_dim)
+    results = []
+    for fn in (encoding, lambda x: reference_planes(encoding, x)):
+        encoding.zero_grad(set_to_none=True)
+        x = p.clone().requires_grad_(True)
+        out = fn(x)
+        (out * weights).sum().backward()
+        results.append([out.detach(), x.grad, *(param.grad.clone() for param in encoding.parameters())])
+    for a, b in zip(*results):
+        assert torch.equal(a, b)
+
+
 @pytest.mark.parametrize("shape", [(7, 32), (32, 1), (32, 3), (11, 32), (40, 16)])
 @pytest.mark.parametrize("bias", [False, True])
 def test_linear_backward_matches_nn_linear(shape, bias):
