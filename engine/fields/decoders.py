@@ -10,6 +10,41 @@ import torch
 from torch import nn
 
 
+def _find_onednn_linear():
+    """oneDNN's inner product on dense CPU tensors (the operator torch's compiler emits for CPU linears), or
+    None where this torch build has no oneDNN."""
+    if not torch.backends.mkldnn.is_available():
+        return None
+    try:
+        return torch.ops.mkldnn._linear_pointwise
+    except (AttributeError, RuntimeError):
+        return None
+
+
+_ONEDNN_LINEAR = _find_onednn_linear()
+
+
+def _onednn_fits(x: torch.Tensor, weight: torch.Tensor) -> bool:
+    """Whether x W^T runs as oneDNN's inner product: float32 on the CPU, a layer of at most 128 inputs and
+    2 to 64 outputs. Where measured (docs/benchmarks.md), MKL is as fast or faster for one output and for the
+    pure MLP's 256-wide layers."""
+    out_dim, in_dim = weight.shape
+    return (
+        _ONEDNN_LINEAR is not None
+        and x.device.type == "cpu"
+        and x.dtype == torch.float32
+        and in_dim <= 128
+        and 2 <= out_dim <= 64
+    )
+
+
+def _linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+    """x W^T + b, by oneDNN where `_onednn_fits`, else by torch's linear (MKL's gemm on the CPU)."""
+    if _onednn_fits(x, weight):
+        return _ONEDNN_LINEAR(x, weight, bias, "none", [], "")
+    return nn.functional.linear(x, weight, bias)
+
+
 class _LinearFunction(torch.autograd.Function):
     """y = x W^T + b with a backward that picks its matrix-product layout by the layer's shape.
 
@@ -19,13 +54,16 @@ class _LinearFunction(torch.autograd.Function):
     W^T is copied to a contiguous [in, out] first (a few hundred floats): with both operands transposed
     views, MKL on an AVX-512 Xeon takes a path about 8x slower than either layout (docs/benchmarks.md).
     The values are the same products; only the summation order inside the BLAS may differ.
+
+    On the CPU, the forward and grad_x of the decoders' small layers run as oneDNN inner products instead of
+    MKL's gemm (`_onednn_fits`): 1.2-2x faster for these shapes on the AMD EPYC of docs/benchmarks.md.
     """
 
     @staticmethod
     def forward(ctx, x, weight, bias):
         ctx.save_for_backward(x, weight)
         ctx.has_bias = bias is not None
-        return nn.functional.linear(x, weight, bias)
+        return _linear(x, weight, bias)
 
     @staticmethod
     def backward(ctx, grad):
@@ -33,7 +71,10 @@ class _LinearFunction(torch.autograd.Function):
         narrow = weight.shape[1] < weight.shape[0]  # fewer inputs than outputs
         grad_x = grad_w = grad_b = None
         if ctx.needs_input_grad[0]:
-            grad_x = (weight.t().contiguous() @ grad.t()).t() if narrow else grad @ weight
+            if _onednn_fits(grad, weight):
+                grad_x = _ONEDNN_LINEAR(grad, weight.t().contiguous(), None, "none", [], "")
+            else:
+                grad_x = (weight.t().contiguous() @ grad.t()).t() if narrow else grad @ weight
         if ctx.needs_input_grad[1]:
             grad_w = (x.t() @ grad).t().contiguous() if narrow else grad.t() @ x
         if ctx.has_bias and ctx.needs_input_grad[2]:

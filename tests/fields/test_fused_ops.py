@@ -4,7 +4,7 @@ formulas or finite differences."""
 import pytest
 import torch
 
-from engine.fields.decoders import Linear, mlp
+from engine.fields.decoders import _ONEDNN_LINEAR, Linear, _linear, _onednn_fits, mlp
 from engine.fields.dense import DenseGrid
 from engine.fields.factorisation import Factorisation
 from engine.fields.hash import HashGrid
@@ -147,6 +147,24 @@ def test_linear_backward_matches_nn_linear(shape, bias):
         grads.append([out.detach(), xi.grad, *(p.grad for p in layer.parameters())])
     for a, b in zip(*grads):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-4)  # sums of 300 products ~ 17: fp32 rounding
+
+
+@pytest.mark.skipif(_ONEDNN_LINEAR is None, reason="this torch build has no oneDNN")
+def test_small_layers_run_on_onednn_and_match_mkl():
+    """The decoders' small layers take oneDNN's inner product, one-output and 256-wide layers MKL's gemm, and
+    both give torch's linear to float32 rounding (the summation order inside each library differs)."""
+    torch.manual_seed(4)
+    for (in_dim, out_dim), onednn in {
+        (7, 32): True,
+        (32, 32): True,
+        (32, 3): True,
+        (32, 1): False,
+        (256, 256): False,
+    }.items():
+        x, weight, bias = torch.randn(1000, in_dim), torch.randn(out_dim, in_dim), torch.randn(out_dim)
+        assert _onednn_fits(x, weight) is onednn
+        torch.testing.assert_close(_linear(x, weight, bias), torch.nn.functional.linear(x, weight, bias))
+    assert not _onednn_fits(torch.randn(10, 7, dtype=torch.float64), torch.randn(32, 7, dtype=torch.float64))
 
 
 def test_mlp_keeps_the_state_dict_layout_of_plain_linear_relu_layers():
