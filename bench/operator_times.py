@@ -27,6 +27,7 @@ from pathlib import Path
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
+# bench/ is not a package; the F labels and their field keys are engine_speed's
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from engine_speed import FIELDS
 
