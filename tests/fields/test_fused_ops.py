@@ -34,6 +34,15 @@ def reference_grid(grid: DenseGrid, p_hat: torch.Tensor) -> torch.Tensor:
     return torch.cat(features, -1)
 
 
+def outputs_and_gradients(fn, module: torch.nn.Module, p: torch.Tensor, weights: torch.Tensor) -> list[torch.Tensor]:
+    """[fn(p), the gradient of sum(fn(p) * weights) at p, then that of each of module's parameters]."""
+    module.zero_grad(set_to_none=True)
+    x = p.clone().requires_grad_(True)
+    out = fn(x)
+    (out * weights).sum().backward()
+    return [out.detach(), x.grad, *(param.grad.clone() for param in module.parameters())]
+
+
 @pytest.mark.parametrize("grid_class", [DenseGrid, HashGrid])
 # the position gradient's two ways to sum over channels; 1 double channel is one 8-byte word per row, which
 # engine/fields/rows.py gathers as a 1-D tensor
@@ -52,14 +61,8 @@ def test_grid_values_and_both_gradients_match_plain_autograd(grid_class, channel
         ]
     )
     weights = torch.randn(len(p), grid.out_dim, dtype=torch.float64)
-    results = []
-    for fn in (grid, lambda x: reference_grid(grid, x)):
-        grid.zero_grad(set_to_none=True)
-        x = p.clone().requires_grad_(True)
-        out = fn(x)
-        (out * weights).sum().backward()
-        results.append((out.detach(), x.grad, [t.grad.clone() for t in grid.tables]))
-    (out, gx, gt), (ref, ref_gx, ref_gt) = results
+    out, gx, *gt = outputs_and_gradients(grid, grid, p, weights)
+    ref, ref_gx, *ref_gt = outputs_and_gradients(lambda x: reference_grid(grid, x), grid, p, weights)
     torch.testing.assert_close(out, ref, rtol=1e-12, atol=1e-12)
     torch.testing.assert_close(gx, ref_gx, rtol=1e-10, atol=1e-10)
     for a, b in zip(gt, ref_gt):
@@ -119,14 +122,9 @@ def test_plane_encodings_equal_the_indexed_form_bit_for_bit(encoding_class):
         param.data.normal_()
     p = torch.cat([torch.rand(500, 3), torch.tensor([[0.0, 1.0, 0.5], [1.2, -0.1, 0.3]])])
     weights = torch.randn(len(p), encoding.out_dim)
-    results = []
-    for fn in (encoding, lambda x: reference_planes(encoding, x)):
-        encoding.zero_grad(set_to_none=True)
-        x = p.clone().requires_grad_(True)
-        out = fn(x)
-        (out * weights).sum().backward()
-        results.append([out.detach(), x.grad, *(param.grad.clone() for param in encoding.parameters())])
-    for a, b in zip(*results):
+    engine = outputs_and_gradients(encoding, encoding, p, weights)
+    indexed = outputs_and_gradients(lambda x: reference_planes(encoding, x), encoding, p, weights)
+    for a, b in zip(engine, indexed):
         assert torch.equal(a, b)
 
 
