@@ -12,13 +12,18 @@ from torch import nn
 
 def _find_onednn_linear():
     """oneDNN's inner product on dense CPU tensors (the operator torch's compiler emits for CPU linears), or
-    None where this torch build has no oneDNN."""
+    None where this torch build has no oneDNN or the operator fails a 2 x 3 product (a private operator,
+    so it is tried once rather than trusted)."""
     if not torch.backends.mkldnn.is_available():
         return None
     try:
-        return torch.ops.mkldnn._linear_pointwise
+        linear = torch.ops.mkldnn._linear_pointwise
+        x, weight = torch.arange(6.0).view(2, 3), torch.ones(4, 3)
+        if torch.equal(linear(x, weight, torch.ones(4), "none", [], ""), torch.tensor([[4.0] * 4, [13.0] * 4])):
+            return linear
     except (AttributeError, RuntimeError):
-        return None
+        pass
+    return None
 
 
 _ONEDNN_LINEAR = _find_onednn_linear()
