@@ -1,7 +1,7 @@
 """Per-operator wall times inside the engine's tracking or mapping, measured without torch.profiler.
 
 On the AMD EPYC VM of docs/benchmarks.md ("Operator times without the profiler"), torch.profiler gave
-large operators self times of up to 15x what they take, inside a step or alone. This script wraps
+large operators self times several times what they take, inside a step or alone. This script wraps
 every operator dispatched inside one stage in a TorchDispatchMode that reads `perf_counter` around it.
 That adds a few microseconds per call and nothing per element, so the operator times add up to the
 stage's wall time, less Python and autograd bookkeeping.

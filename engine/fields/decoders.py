@@ -61,7 +61,7 @@ class _LinearFunction(torch.autograd.Function):
     The values are the same products; only the summation order inside the BLAS may differ.
 
     On the CPU, the forward and grad_x of the decoders' small layers run as oneDNN inner products instead of
-    MKL's gemm (`_onednn_fits`): 1.2-2x faster for these shapes on the AMD EPYC of docs/benchmarks.md.
+    MKL's gemm (`_onednn_fits`), which is faster for these shapes (docs/benchmarks.md).
     """
 
     @staticmethod
