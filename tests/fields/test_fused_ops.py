@@ -35,12 +35,12 @@ def reference_grid(grid: DenseGrid, p_hat: torch.Tensor) -> torch.Tensor:
 
 
 def outputs_and_gradients(fn, module: torch.nn.Module, p: torch.Tensor, weights: torch.Tensor) -> list[torch.Tensor]:
-    """[fn(p), the gradient of sum(fn(p) * weights) at p, then that of each of module's parameters]."""
+    """[fn(p), the gradient of sum(fn(p) * weights) at p, then that of each of module's trained parameters]."""
     module.zero_grad(set_to_none=True)
     x = p.clone().requires_grad_(True)
     out = fn(x)
     (out * weights).sum().backward()
-    return [out.detach(), x.grad, *(param.grad.clone() for param in module.parameters())]
+    return [out.detach(), x.grad, *(param.grad.clone() for param in module.parameters() if param.requires_grad)]
 
 
 @pytest.mark.parametrize("grid_class", [DenseGrid, HashGrid])
@@ -91,8 +91,9 @@ def test_plane_encodings_gradcheck_in_double(encoding_class):
 
 
 def reference_planes(encoding: TriPlane | Factorisation, p_hat: torch.Tensor) -> torch.Tensor:
-    """Both plane encodings with an index into each grid_sample output and into one stacked line coordinate
-    tensor per line (the engine reshapes and unbinds instead): the same products and sums in the same order."""
+    """Both plane encodings with an index into each grid_sample output (the engine reshapes instead): the same
+    products and sums in the same order. The factorisation's lines are sampled as grid_sample images of width 1,
+    at a stacked line coordinate tensor (the engine interpolates them itself)."""
     planes = encoding if isinstance(encoding, TriPlane) else encoding.planes
 
     def sample(plane, uv):
@@ -112,12 +113,11 @@ def reference_planes(encoding: TriPlane | Factorisation, p_hat: torch.Tensor) ->
     return (features * torch.cat(line_sums, 0)).t()
 
 
-@pytest.mark.parametrize("encoding_class", [TriPlane, Factorisation])
-def test_plane_encodings_equal_the_indexed_form_bit_for_bit(encoding_class):
-    """Reshaping grid_sample's output and unbinding the line coordinates, instead of indexing them, change no
-    value: the features, the point gradient and every plane's gradient equal the indexed form exactly (float32)."""
+def test_triplane_equals_the_indexed_form_bit_for_bit():
+    """Reshaping grid_sample's output, instead of indexing it, changes no value: the features, the point gradient
+    and every plane's gradient equal the indexed form exactly (float32)."""
     torch.manual_seed(3)
-    encoding = encoding_class(EXTENT.float(), [0.24, 0.1], 2)
+    encoding = TriPlane(EXTENT.float(), [0.24, 0.1], 2)
     for param in encoding.parameters():
         param.data.normal_()
     p = torch.cat([torch.rand(500, 3), torch.tensor([[0.0, 1.0, 0.5], [1.2, -0.1, 0.3]])])
@@ -126,6 +126,31 @@ def test_plane_encodings_equal_the_indexed_form_bit_for_bit(encoding_class):
     indexed = outputs_and_gradients(lambda x: reference_planes(encoding, x), encoding, p, weights)
     for a, b in zip(engine, indexed):
         assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("trained", [False, True])
+def test_factorisation_lines_match_grid_sample(trained):
+    """The lines interpolated by the engine's own node give what grid_sample gives them as images of width 1:
+    features, point gradient and (when trained) every plane's and line's gradient, in double. Points outside the
+    box are clamped onto it (zero gradient along the clamped axis both ways); on a face itself the two differ by design (the
+    engine's one-sided slope against grid_sample's 0), so the faces are left out of the gradient check."""
+    torch.manual_seed(5)
+    encoding = Factorisation(EXTENT, [0.24, 0.1], 3).double()
+    for param in encoding.parameters():
+        param.data.normal_()
+        param.requires_grad_(trained)
+    inside = torch.rand(400, 3, dtype=torch.float64)
+    outside = torch.tensor([[1.2, 0.4, 0.3], [0.5, -0.1, 0.7], [0.2, 0.6, 1.5]], dtype=torch.float64)
+    p = torch.cat([inside, outside])
+    weights = torch.randn(len(p), encoding.out_dim, dtype=torch.float64)
+    engine = outputs_and_gradients(encoding, encoding, p, weights)
+    sampled = outputs_and_gradients(lambda x: reference_planes(encoding, x), encoding, p, weights)
+    assert len(engine) == len(sampled) == (2 + len(list(encoding.parameters())) if trained else 2)
+    for a, b in zip(engine, sampled):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-10)
+    assert torch.equal(engine[1][len(inside) :].diagonal(), torch.zeros(3, dtype=torch.float64))  # the clamped axes
+    face = torch.tensor([[0.0, 1.0, 0.5]], dtype=torch.float64)
+    torch.testing.assert_close(encoding(face), reference_planes(encoding, face), rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize("shape", [(7, 32), (32, 1), (32, 3), (11, 32), (40, 16)])
