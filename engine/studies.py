@@ -187,10 +187,11 @@ def format_table(headers: list[str], rows: list[list[str]]) -> str:
 
 
 def init_table(rows: list[InitRow]) -> str:
-    """Table 2's layout: F, structure, PSNR, Depth L1, time."""
+    """Table 2's layout: F, structure, PSNR, Depth L1, time (to the millisecond: a short fit of a small
+    grid takes a few)."""
     return format_table(
         ["F", "Structure", "PSNR[dB]", "Depth L1[cm]", "Time[s]"],
-        [[r.field, r.structure, f"{r.psnr:.2f}", f"{r.depth_l1_cm:.2f}", f"{r.time_s:.2f}"] for r in rows],
+        [[r.field, r.structure, f"{r.psnr:.2f}", f"{r.depth_l1_cm:.2f}", f"{r.time_s:.3f}"] for r in rows],
     )
 
 
