@@ -111,13 +111,9 @@ class Factorisation(Encoding):
     def parameter_kinds(self) -> dict[str, list[nn.Parameter]]:
         return {"plane": list(self.planes.planes) + list(self.lines)}
 
-    def line_sum(self, p_hat: torch.Tensor) -> torch.Tensor:
-        """Per-level sums of the three line features, levels concatenated [N, C*L]."""
-        return self._line_sum_cn(p_hat).t()
-
-    def _line_sum_cn(self, p_hat: torch.Tensor) -> torch.Tensor:
-        """line_sum in the channel-major layout [C*L, N]."""
-        return _LineSums.apply(p_hat.clamp(0.0, 1.0), tuple(self.planes.cells), *self.lines)
-
     def forward(self, p_hat: torch.Tensor) -> torch.Tensor:
-        return (self.planes.features_cn(plane_coordinates(p_hat)) * self._line_sum_cn(p_hat)).t()
+        planes = self.planes.features_cn(plane_coordinates(p_hat))
+        # p_hat is clamped a second time, not shared with plane_coordinates' clamp: one shared clamp would
+        # change the order in which autograd sums p_hat's gradient, and so the boards' trajectories
+        lines = _LineSums.apply(p_hat.clamp(0.0, 1.0), tuple(self.planes.cells), *self.lines)
+        return (planes * lines).t()

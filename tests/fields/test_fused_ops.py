@@ -106,7 +106,6 @@ def reference_planes(encoding: TriPlane | Factorisation, p_hat: torch.Tensor) ->
     features = torch.cat([sum(map(sample, planes.level_planes(level), uv)) for level in range(len(planes.cells))], 0)
     if isinstance(encoding, TriPlane):
         return features.t()
-    g = p_hat.clamp(0.0, 1.0) * 2.0 - 1.0
     uv = torch.stack([torch.zeros_like(g), g], -1)
     lines = list(encoding.lines)
     line_sums = [sum(sample(lines[3 * level + a], uv[:, a]) for a in range(3)) for level in range(len(planes.cells))]
@@ -131,9 +130,10 @@ def test_triplane_equals_the_indexed_form_bit_for_bit():
 @pytest.mark.parametrize("trained", [False, True])
 def test_factorisation_lines_match_grid_sample(trained):
     """The lines interpolated by the engine's own node give what grid_sample gives them as images of width 1:
-    features, point gradient and (when trained) every plane's and line's gradient, in double. Points outside the
-    box are clamped onto it (zero gradient along the clamped axis both ways); on a face itself the two differ by design (the
-    engine's one-sided slope against grid_sample's 0), so the faces are left out of the gradient check."""
+    features, point gradient and (when trained) every plane's and line's gradient, in double. Points outside
+    the box are clamped onto it (zero gradient along the clamped axis both ways); on a face itself the two
+    differ by design (the engine's one-sided slope against grid_sample's 0), so the faces are left out of the
+    gradient check."""
     torch.manual_seed(5)
     encoding = Factorisation(EXTENT, [0.24, 0.1], 3).double()
     for param in encoding.parameters():
