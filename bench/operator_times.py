@@ -9,7 +9,10 @@ stage's wall time, less Python and autograd bookkeeping.
 It runs one F (the labels of bench/engine_speed.py) at the `paper` preset on a generated lab loop for
 `--frames` frames. The stage is tracking (every tracked frame) or mapping (every bundle adjustment). It
 prints the stage's wall time, the sum of its operator times and count, and the operators with the most
-total time, grouped by name, or by name and input shapes with --shapes.
+total time, grouped by name, or by name and input shapes with --shapes. Its last line splits the wall per
+call into the matrix products, the ReLUs (forward and backward) and the rest: the products and ReLUs are
+the decoders' work, whose cost no change to the encodings or the loop removes (docs/benchmarks.md,
+"Why the 3x is out of reach on this CPU").
 
     .venv/bin/python bench/operator_times.py --field Tri. --stage mapping [--frames 6] [--first-iters 20]
         [--shapes] [--top 25] [--threads 1] [--set key=value]
@@ -37,6 +40,10 @@ from engine.config import load_config
 from engine.data import open_sequence
 from engine.data.synthetic.generate import generate_scene
 from engine.slam.loop import run_sequence
+
+# operator names (str(func) minus the overload) whose time is the decoders' dense layers
+PRODUCTS = ("aten.mm", "aten.addmm", "aten.bmm", "aten.linear", "mkldnn._linear_pointwise")
+RELUS = ("aten.relu", "aten.relu_", "aten.threshold_backward")
 
 
 class OperatorTimer(TorchDispatchMode):
@@ -126,6 +133,16 @@ def main() -> None:
     ranked = sorted(timer.totals.items(), key=lambda item: -item[1][1])
     for (name, shapes), (n, seconds) in ranked[: args.top]:
         print(f"{n:>7} {seconds * 1e3:>10.1f} {seconds / n * 1e3:>9.3f}  {name} {list(shapes) if shapes else ''}")
+
+    def per_call_ms(names: tuple[str, ...]) -> float:
+        seconds = sum(s for (name, _), (_, s) in timer.totals.items() if name.rsplit(".", 1)[0] in names)
+        return seconds / len(walls) * 1e3
+
+    wall_ms, products_ms, relus_ms = sum(walls) / len(walls) * 1e3, per_call_ms(PRODUCTS), per_call_ms(RELUS)
+    print(
+        f"per {args.stage} call: {wall_ms:.0f} ms wall = matrix products {products_ms:.0f} + ReLU forward and "
+        f"backward {relus_ms:.0f} + the rest {wall_ms - products_ms - relus_ms:.0f}"
+    )
 
 
 if __name__ == "__main__":
