@@ -21,8 +21,8 @@ from engine.fields.rows import gather_rows
 
 
 def _axis_weights(frac: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Per axis the weights [2, N] of the lower and upper corner, from frac [N, 3]."""
-    fx, fy, fz = frac.t().contiguous()
+    """Per axis the weights [2, N] of the lower and upper corner, from frac [3, N]."""
+    fx, fy, fz = frac
     return torch.stack([1.0 - fx, fx]), torch.stack([1.0 - fy, fy]), torch.stack([1.0 - fz, fz])
 
 
@@ -80,7 +80,7 @@ class RowScratch:
 
 class _Trilinear(torch.autograd.Function):
     """features [N, C] = sum over the 8 corners of w_corner * table[rows[corner]], w the product of the
-    per-axis weights of frac [N, 3]; rows [8, N] are corner-major, corner index 4 kz + 2 ky + kx.
+    per-axis weights of frac [3, N]; rows [8, N] are corner-major, corner index 4 kz + 2 ky + kx.
 
     Corner-major [8, N] (rather than [N, 8]) keeps the long axis innermost in every elementwise product
     and reduction, which the CPU vectorises; with only C = 2 channels per row an [N, 8, C] layout leaves
@@ -89,7 +89,7 @@ class _Trilinear(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, frac, table, rows, scratch):
-        n, channels = len(frac), table.shape[1]
+        n, channels = frac.shape[1], table.shape[1]
         wx, wy, wz = _axis_weights(frac)
         w = (wz[:, None, None] * wy[None, :, None] * wx[None, None, :]).view(8, n, 1)
         corners = gather_rows(table, rows.view(-1)).view(8, n, channels)
@@ -125,7 +125,7 @@ class _Trilinear(torch.autograd.Function):
             gx = ((g[:, :, 1] - g[:, :, 0]) * (wz[:, None] * wy[None, :])).sum((0, 1))
             gy = ((g[:, 1] - g[:, 0]) * (wz[:, None] * wx[None, :])).sum((0, 1))
             gz = ((g[1] - g[0]) * (wy[:, None] * wx[None, :])).sum((0, 1))
-            grad_frac = torch.stack([gx, gy, gz], -1)
+            grad_frac = torch.stack([gx, gy, gz])
         return grad_frac, grad_table, None, None
 
 
@@ -180,19 +180,21 @@ class DenseGrid(Encoding):
         return {"grid": list(self.tables)}
 
     def corner_rows(self, level: int, i0: torch.Tensor) -> torch.Tensor:
-        """Table rows [8, N] of the corners of the cells with origin i0 [N, 3], corner-major [z, y, x].
+        """Table rows [8, N] of the corners of the cells with origin i0 [3, N], corner-major [z, y, x].
 
         The row index is linear in the vertex coordinates, so each corner's row is the origin's plus a
         fixed offset: one [N] index and one broadcast add instead of index arithmetic over [8, N].
         """
-        return self.index(level, *i0.t())[None] + self.corner_offsets[level][:, None]
+        return self.index(level, *i0)[None] + self.corner_offsets[level][:, None]
 
     def forward(self, p_hat: torch.Tensor) -> torch.Tensor:
-        p_hat = p_hat.clamp(0.0, 1.0)
+        # Axis-major [3, N]: the per-axis arithmetic below then runs along the samples, which the CPU
+        # vectorises; on [N, 3] each op broadcasts over rows of 3 (docs/benchmarks.md).
+        p_axes = p_hat.clamp(0.0, 1.0).t().contiguous()
         features = []
         for level, table in enumerate(self.tables):
-            cells = self.cells_tensor[level]
-            q = p_hat * cells
+            cells = self.cells_tensor[level][:, None]
+            q = p_axes * cells
             # Clamping the cell origin puts p_hat = 1 in the last cell (at weight 1), not past the grid.
             i0 = torch.minimum(q.floor().long(), cells - 1)
             frac = q - i0

@@ -51,5 +51,5 @@ class HashGrid(DenseGrid):
         if not self.hashed(level):
             return super().corner_rows(level, i0)
         # the hash is not linear in the coordinates: every corner is hashed from its own coordinates
-        ix, iy, iz = (torch.stack([origin, origin + 1]) for origin in i0.t())  # [2, N] each
+        ix, iy, iz = (torch.stack([origin, origin + 1]) for origin in i0)  # [2, N] each
         return self.index(level, ix[None, None], iy[None, :, None], iz[:, None, None]).reshape(8, -1)
