@@ -190,7 +190,7 @@ class DenseGrid(Encoding):
     def forward(self, p_hat: torch.Tensor) -> torch.Tensor:
         # Axis-major [3, N]: the per-axis arithmetic below then runs along the samples, which the CPU
         # vectorises; on [N, 3] each op broadcasts over rows of 3 (docs/benchmarks.md).
-        p_axes = p_hat.clamp(0.0, 1.0).t().contiguous()
+        p_axes = p_hat.t().contiguous().clamp(0.0, 1.0)
         features = []
         for level, table in enumerate(self.tables):
             cells = self.cells_tensor[level][:, None]
