@@ -12,7 +12,7 @@ prints the stage's wall time, the sum of its operator times and count, and the o
 total time, grouped by name, or by name and input shapes with --shapes. Its last line splits the wall per
 call into the matrix products, the ReLUs (forward and backward) and the rest: the products and ReLUs are
 the decoders' work, whose cost no change to the encodings or the loop removes (docs/benchmarks.md,
-"Why the 3x is out of reach on this CPU").
+"An idle table, and why the 3x cannot be met on this CPU").
 
     .venv/bin/python bench/operator_times.py --field Tri. --stage mapping [--frames 6] [--first-iters 20]
         [--shapes] [--top 25] [--threads 1] [--set key=value]
