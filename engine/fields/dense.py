@@ -26,21 +26,26 @@ def _axis_weights(frac: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch
     return torch.stack([1.0 - fx, fx]), torch.stack([1.0 - fy, fy]), torch.stack([1.0 - fz, fz])
 
 
-def _channel_dot(corners: torch.Tensor, grad_out: torch.Tensor) -> torch.Tensor:
-    """sum_c corners[k, n, c] * grad_out[n, c]: [8, N] from corners [8, N, C] and grad_out [N, C].
+def channel_dot(a: torch.Tensor | tuple[torch.Tensor, ...], b: torch.Tensor) -> torch.Tensor:
+    """sum_c a[c] * b[c] over the channels c of two sequences of per-channel tensors (a [C, ...] tensor, or
+    a tuple such as an unbind), one multiply-add per channel along the samples.
 
-    For a few channels (the paper's 2) one multiply-add per channel along N is several times faster than
-    a reduction over the innermost axis of length C, which the CPU cannot vectorise (docs/benchmarks.md).
-    grad_out is a column slice of the decoder's input gradient, often a transposed view (decoders.Linear),
-    whose channel columns are then contiguous along N.
+    For a few channels (the paper's 2) that is several times faster than a reduction over an innermost axis
+    of length C, which the CPU cannot vectorise (docs/benchmarks.md). The channels of b are often rows of a
+    transposed view (the decoder's input gradient, decoders.Linear): a product with the whole tensor would
+    inherit that layout, each channel's row on its own is contiguous along the samples.
     """
-    channels = grad_out.shape[1]
-    if channels > 4:  # grad_out may be a transposed slice: contiguous, or the [8, N, C] product inherits it
+    total = a[0] * b[0]
+    for c in range(1, len(a)):
+        total.addcmul_(a[c], b[c])
+    return total
+
+
+def _corner_dot(corners: torch.Tensor, grad_out: torch.Tensor) -> torch.Tensor:
+    """sum_c corners[k, n, c] * grad_out[n, c]: [8, N] from corners [8, N, C] and grad_out [N, C]."""
+    if grad_out.shape[1] > 4:  # grad_out may be a transposed slice: contiguous, or the [8, N, C] product inherits it
         return (corners * grad_out.contiguous()[None]).sum(-1)
-    g = corners[..., 0] * grad_out[:, 0]
-    for c in range(1, channels):
-        g.addcmul_(corners[..., c], grad_out[:, c])
-    return g
+    return channel_dot(corners.unbind(-1), grad_out.t())
 
 
 def _row_sums(index: torch.Tensor, w: torch.Tensor, grad_out: torch.Tensor, rows: int) -> torch.Tensor:
@@ -121,7 +126,7 @@ class _Trilinear(torch.autograd.Function):
         if ctx.needs_input_grad[0]:
             # d out / d frac_a: the corner differences along axis a, weighted by the other two axes
             wx, wy, wz, corners = position
-            g = _channel_dot(corners, grad_out).view(2, 2, 2, -1)  # [z, y, x, N]
+            g = _corner_dot(corners, grad_out).view(2, 2, 2, -1)  # [z, y, x, N]
             gx = ((g[:, :, 1] - g[:, :, 0]) * (wz[:, None] * wy[None, :])).sum((0, 1))
             gy = ((g[:, 1] - g[:, 0]) * (wz[:, None] * wx[None, :])).sum((0, 1))
             gz = ((g[1] - g[0]) * (wy[:, None] * wx[None, :])).sum((0, 1))

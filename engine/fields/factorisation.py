@@ -11,24 +11,13 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from engine.fields.dense import channel_dot
 from engine.fields.encoding import Encoding
 from engine.fields.triplane import TriPlane, _normal_parameter, plane_coordinates
 
 
 # copies of a line that its gradient is summed into (_LineSums.backward)
 SPREAD = 4
-
-
-def _channel_dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """sum_c a[c] * b[c] for [C, N] tensors, one multiply-add per channel along N.
-
-    a is often a transposed view (the decoder's input gradient): a product with it would inherit its layout,
-    and a sum over the channels would then run along an innermost axis of length C, which does not vectorise.
-    """
-    total = a[0] * b[0]
-    for c in range(1, len(a)):
-        total.addcmul_(a[c], b[c])
-    return total
 
 
 class _LineSums(torch.autograd.Function):
@@ -80,7 +69,7 @@ class _LineSums(torch.autograd.Function):
                 line = 3 * level + axis
                 lower, frac, step = saved[3 * line : 3 * line + 3]
                 if grad_p is not None:  # d value / d p = step * n, summed over the channels
-                    grad_p[axis].add_(_channel_dot(g, step), alpha=n)
+                    grad_p[axis].add_(channel_dot(g, step), alpha=n)
                 if not ctx.needs_input_grad[2 + line]:
                     grad_lines.append(None)
                     continue
