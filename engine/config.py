@@ -32,6 +32,7 @@ from engine.errors import ConfigError
 from engine.fields.config import DenseField, FieldConfig
 from engine.fields.explicit import ExplicitFieldConfig, ExplicitLossWeights, ExplicitMappingConfig
 from engine.render.config import DEFAULT_TRUNCATION_M, RendererConfig, SamplingConfig, SdfDirectConfig
+from engine.roles import ENVIRONMENT, METHOD, PROTOCOL
 from engine.strict import StrictModel
 
 
@@ -115,23 +116,49 @@ class DivergenceConfig(StrictModel):
 class _ExperimentBase(StrictModel):
     """The keys every system has: G, the truncation, the poses, the box, meshing, held-out frames, device."""
 
-    renderer: RendererConfig = Field(default_factory=SdfDirectConfig, description="geometric rendering G")
-    truncation_m: float = Field(DEFAULT_TRUNCATION_M, gt=0, le=10.0, description="SDF truncation T (m)")
-    poses: PosesConfig = Field(default_factory=PosesConfig)
+    renderer: RendererConfig = Field(
+        default_factory=SdfDirectConfig, description="geometric rendering G", json_schema_extra=METHOD
+    )
+    truncation_m: float = Field(
+        DEFAULT_TRUNCATION_M, gt=0, le=10.0, description="SDF truncation T (m)", json_schema_extra=PROTOCOL
+    )
+    poses: PosesConfig = Field(default_factory=PosesConfig, json_schema_extra=PROTOCOL)
     bound: list[list[float]] | None = Field(
-        None, description="[[xmin,xmax],[ymin,ymax],[zmin,zmax]] (m); default: published or estimated"
+        None,
+        description="[[xmin,xmax],[ymin,ymax],[zmin,zmax]] (m); default: published or estimated",
+        json_schema_extra=PROTOCOL,
     )
-    mesh_voxel_m: float = Field(0.02, gt=0, le=10.0, description="marching-cubes voxel size (m)")
+    mesh_voxel_m: float = Field(
+        0.02, gt=0, le=10.0, description="marching-cubes voxel size (m)", json_schema_extra=PROTOCOL
+    )
     heldout_frames: int = Field(
-        5, ge=0, le=10_000, description="non-keyframes rendered in full at the end for PSNR / Depth L1"
+        5,
+        ge=0,
+        le=10_000,
+        description="non-keyframes rendered in full at the end for PSNR / Depth L1",
+        json_schema_extra=PROTOCOL,
     )
-    max_frames: int | None = Field(None, ge=1, description="process only the first n frames")
-    seed: int = Field(919, ge=0, le=2**32 - 1, description="python, numpy and torch seeds (the reference uses 919)")
-    device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto: CUDA when present")
+    max_frames: int | None = Field(
+        None, ge=1, description="process only the first n frames", json_schema_extra=PROTOCOL
+    )
+    seed: int = Field(
+        919,
+        ge=0,
+        le=2**32 - 1,
+        description="python, numpy and torch seeds (the reference uses 919)",
+        json_schema_extra=METHOD,
+    )
+    device: Literal["auto", "cpu", "cuda"] = Field(
+        "auto", description="auto: CUDA when present", json_schema_extra=ENVIRONMENT
+    )
     threads: int | None = Field(
-        None, ge=1, le=1024, description="torch CPU threads of the run; default: the cores this process may use"
+        None,
+        ge=1,
+        le=1024,
+        description="torch CPU threads of the run; default: the cores this process may use",
+        json_schema_extra=ENVIRONMENT,
     )
-    divergence: DivergenceConfig = Field(default_factory=DivergenceConfig)
+    divergence: DivergenceConfig = Field(default_factory=DivergenceConfig, json_schema_extra=PROTOCOL)
 
     @field_validator("bound")
     @classmethod
@@ -150,20 +177,26 @@ class ImplicitExperiment(_ExperimentBase):
     """The unified SLAM loop (the paper's section 3): F (field), G, sampling, losses, tracking and mapping."""
 
     system: ClassVar[str] = "implicit"
-    field: FieldConfig = Field(default_factory=DenseField, description="scene representation F")
-    sampling: SamplingConfig = Field(default_factory=SamplingConfig)
-    loss: LossWeights = Field(default_factory=LossWeights)
-    tracking: TrackingConfig = Field(default_factory=TrackingConfig)
-    mapping: MappingConfig = Field(default_factory=MappingConfig)
+    field: FieldConfig = Field(
+        default_factory=DenseField, description="scene representation F", json_schema_extra=METHOD
+    )
+    sampling: SamplingConfig = Field(default_factory=SamplingConfig, json_schema_extra=PROTOCOL)
+    loss: LossWeights = Field(default_factory=LossWeights, json_schema_extra=PROTOCOL)
+    tracking: TrackingConfig = Field(default_factory=TrackingConfig, json_schema_extra=PROTOCOL)
+    mapping: MappingConfig = Field(default_factory=MappingConfig, json_schema_extra=PROTOCOL)
 
 
 class ExplicitExperiment(_ExperimentBase):
     """The explicit hybrid encoding (the paper's section 4.2): mapping with given poses, its own protocol."""
 
     system: ClassVar[str] = "explicit"
-    field: ExplicitFieldConfig = Field(description="the explicit hybrid encoding (field.type: explicit)")
-    mapping: ExplicitMappingConfig = Field(default_factory=ExplicitMappingConfig)
-    loss: ExplicitLossWeights = Field(default_factory=ExplicitLossWeights)
+    field: ExplicitFieldConfig = Field(
+        description="the explicit hybrid encoding (field.type: explicit)", json_schema_extra=METHOD
+    )
+    mapping: ExplicitMappingConfig = Field(default_factory=ExplicitMappingConfig, json_schema_extra=PROTOCOL)
+    loss: ExplicitLossWeights = Field(default_factory=ExplicitLossWeights, json_schema_extra=PROTOCOL)
+    # mapping with given poses is what this system is (section 4.2): its poses are part of the method
+    poses: PosesConfig = Field(default_factory=PosesConfig, json_schema_extra=METHOD)
 
     @model_validator(mode="after")
     def _what_it_can_run(self):
