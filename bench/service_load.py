@@ -85,6 +85,8 @@ def seed(settings: Settings, runs: int) -> str:
                         method_name=f"method {i}",
                         description="",
                         preset="quick",
+                        track="quick",
+                        protocol_changes=[],
                         overrides=[],
                         config={"field": {"type": "dense"}, "renderer": {"type": "sdf_direct"}},
                         sequence_slugs=[q.slug for q in scenario.sequences],

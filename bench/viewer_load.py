@@ -82,6 +82,7 @@ def seed(services, triangles: int) -> int:
             kind="external",
             method_name="200k-triangle mesh",
             overrides=[],
+            track="paper",
             sequence_slugs=[sequence.slug],
             request_sha256=hashlib.sha256(b"viewer-load").hexdigest(),
         )

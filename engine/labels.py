@@ -37,11 +37,25 @@ STRUCTURE_ORDER: list[str] = list(STRUCTURE_LABELS.values())
 
 @dataclass(frozen=True)
 class Labels:
-    """What a board shows of one config: F, G and the structure, as the paper names them."""
+    """What a board shows of one config: F, G and the structure, as the paper names them, and the grid's
+    features per level x levels ("-" where F has none)."""
 
     field: str
     renderer: str
     structure: str
+    dims: str = "-"
+
+    def paper_order(self) -> tuple:
+        """Where a row of this method stands in the paper's tables: by G, then F, then structure and dims."""
+        return (
+            position(RENDERER_ORDER, self.renderer),
+            self.renderer,
+            position(FIELD_ORDER, self.field),
+            self.field,
+            position(STRUCTURE_ORDER, self.structure),
+            self.structure,
+            self.dims,
+        )
 
 
 def describe(config: dict[str, Any] | None) -> Labels:
@@ -52,10 +66,12 @@ def describe(config: dict[str, Any] | None) -> Labels:
     field_type = str(field.get("type", "?"))
     renderer_type = str(renderer.get("type", "?"))
     structure = field.get("structure")
+    dims = f"{field['feature_dim']}x{field['levels']}" if "feature_dim" in field and "levels" in field else "-"
     return Labels(
         field=FIELD_LABELS.get(field_type, field_type),
         renderer=RENDERER_LABELS.get(renderer_type, renderer_type),
         structure="-" if structure is None else STRUCTURE_LABELS.get(str(structure), str(structure)),
+        dims=dims,
     )
 
 

@@ -196,6 +196,7 @@ def evaluate_external(
         sequence=sequence.name,
         status=SequenceStatus.SUCCEEDED,
         frames=len(frames),
+        frames_total=len(sequence),
         protocol=protocol,
         provenance=provenance.model_dump(),
         **scores.metrics,

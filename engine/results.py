@@ -84,6 +84,7 @@ class SequenceResult:
     provenance: Provenance | None = None  # code, libraries and machine of the run
     metrics: dict[str, float] = field(default_factory=dict)  # filled by evaluation (ate_cm, acc_cm, ...)
     protocol: str | None = None  # the evaluation protocol of the reconstruction metrics, once scored
+    frames_total: int | None = None  # the sequence's frames (frame_indices may stop short: max_frames, a stop)
     log: list[str] = field(default_factory=list)
 
     def timing_summary(self) -> dict[str, float]:
@@ -104,6 +105,7 @@ class SequenceResult:
                 "status": self.status,
                 "error": self.error,
                 "frames": int(len(self.frame_indices)),
+                "frames_total": self.frames_total,
                 "keyframes": len(self.keyframes),
                 **{k: finite_or_none(v) for k, v in self.metrics.items()},
                 "procedural_psnr": finite_or_none(self.procedural.get("psnr")),
@@ -159,7 +161,8 @@ class _SummaryBase(BaseModel):
     sequence: str
     status: SequenceStatus
     error: str | None = None
-    frames: int | None = None
+    frames: int | None = None  # the frames the result covers: processed, or the poses a trajectory file gives
+    frames_total: int | None = None  # the sequence's frames
     keyframes: int | None = None
     bound: list[list[float]] | None = None
     protocol: str | None = None  # the evaluation protocol of the reconstruction metrics (docs/protocol.md)

@@ -8,15 +8,15 @@ nothing of the project, so the config models and the board can both read it.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 Role = Literal["method", "protocol", "environment"]
 ROLE_KEY = "x-role"
 # - method: what a submission competes on (F, G and their keys, the seed): any value is still ranked
-METHOD = {ROLE_KEY: "method"}
+METHOD: dict[str, Any] = {ROLE_KEY: "method"}
 # - protocol: what every ranked run of a track shares (frames, iterations, rays, keyframes, sampling, losses,
 #   truncation, meshing, poses): changing one makes a run unofficial
-PROTOCOL = {ROLE_KEY: "protocol"}
+PROTOCOL: dict[str, Any] = {ROLE_KEY: "protocol"}
 # - environment: where it ran (device, threads); boards tell machines apart by their hardware label instead
-ENVIRONMENT = {ROLE_KEY: "environment"}
+ENVIRONMENT: dict[str, Any] = {ROLE_KEY: "environment"}
 DEFAULT_ROLE: Role = "protocol"  # a key that declares nothing (there should be none) is protocol

@@ -97,5 +97,14 @@ def check_budget(config: dict[str, Any], bounds: list[tuple[str, Any]], max_mode
             )
 
 
+def track_changes(config: dict[str, Any], track: str) -> list[str]:
+    """The protocol keys a resolved config changes against its track (engine.protocol): empty for an official
+    run."""
+    from engine.config import validate_config
+    from engine.protocol import protocol_changes
+
+    return protocol_changes(validate_config(config), track)
+
+
 def config_digest(config: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()

@@ -97,3 +97,14 @@ def readable(session: Session, settings: Settings, manifest: Manifest) -> list[s
             if root.is_dir() and os.access(root, os.R_OK | os.X_OK):
                 found.add(spec.dataset)
     return sorted(found)
+
+
+def missing(session: Session, spec: ScenarioSpec) -> list[str]:
+    """The datasets to register before the scenario's sequences can run here: [] when every sequence is
+    available (a synthetic scenario always is: it is generated on first use), else its dataset's name."""
+    if spec.synthetic is not None:
+        return []
+    row = session.scalar(select(models.Dataset).where(models.Dataset.name == spec.dataset))
+    if row is None or any(seq.path not in row.sequences_found for seq in spec.sequences):
+        return [spec.dataset]
+    return []

@@ -151,6 +151,10 @@ class Submission(Base):
     overrides: Mapped[list[str]] = mapped_column(JSON, default=list)
     config: Mapped[dict[str, Any] | None] = mapped_column(QueryableJSON)  # the complete resolved engine config
     config_sha256: Mapped[str | None] = mapped_column(String(64))
+    # the ranking it competes in (a preset: docs/protocol.md) and the protocol keys its config changes against
+    # that track's; any change makes it unofficial (shown, never ranked)
+    track: Mapped[str] = mapped_column(String(16))
+    protocol_changes: Mapped[list[str] | None] = mapped_column(JSON, default=list)
     sequence_slugs: Mapped[list[str]] = mapped_column(JSON)  # the selected sequences, in scenario order
     hardware: Mapped[str | None] = mapped_column(String(8))  # server.settings.Hardware its runs go to; None: kindless
     idempotency_key: Mapped[str | None] = mapped_column(String(200))
@@ -305,6 +309,9 @@ class SequenceResult(Base):
     # 0006 added them; a metric added to engine.metrics.catalog needs a migration adding its column.
     protocol: Mapped[str | None] = mapped_column(String(32))
     hardware: Mapped[str | None] = mapped_column(String(300))
+    # the frames the result covers and the sequence's frames (migration 0007): fewer makes the run unofficial
+    frames: Mapped[int | None] = mapped_column(Integer)
+    frames_total: Mapped[int | None] = mapped_column(Integer)
     locals().update({key: mapped_column(Float) for key in METRICS})
 
 
@@ -314,6 +321,8 @@ def result_scores(summary: SequenceSummary | None) -> dict[str, Any]:
     scores: dict[str, Any] = {key: finite_or_none(stored.get(key)) for key in METRICS}
     scores["protocol"] = None if summary is None else summary.protocol
     scores["hardware"] = None if summary is None or summary.provenance is None else summary.provenance.hardware()
+    scores["frames"] = None if summary is None else summary.frames
+    scores["frames_total"] = None if summary is None else summary.frames_total
     return scores
 
 

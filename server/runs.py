@@ -18,7 +18,7 @@ from sqlalchemy import ColumnElement, or_, select, true
 from sqlalchemy.orm import Session, joinedload, selectinload
 
 from server import datasets, lifecycle, models, quotas
-from server.configs import check_budget, config_digest, resolve_config
+from server.configs import ConfigInvalid, check_budget, config_digest, resolve_config, track_changes
 from server.db import utcnow
 from server.errors import Conflict, NotFound
 from server.lifecycle import SequenceActivity, TaskStatus, Visibility
@@ -80,6 +80,28 @@ def resolve_checked(settings: Settings, spec: ScenarioSpec, sequences: list[str]
     config = resolve_config(body.preset, body.config, body.overrides)
     check_budget(config, sequence_bounds(spec, sequences, config), settings.max_model_gb)
     return config
+
+
+def _track_problem(message: str) -> ConfigInvalid:
+    return ConfigInvalid([{"loc": ["body", "track"], "field": "track", "msg": message, "type": "value_error"}])
+
+
+def choose_track(spec: ScenarioSpec, preset: str | None, asked: str | None) -> str:
+    """The track a submission competes in (docs/protocol.md, "Tracks"): the one asked for, else its preset,
+    else the scenario's default. ConfigInvalid (422, field `track`) for a track the scenario does not have, or
+    one that disagrees with the preset."""
+    track = asked or preset or spec.default_track
+    if track not in spec.tracks:
+        raise _track_problem(
+            f"{track!r} is not a track of scenario {spec.slug!r}; its tracks: {', '.join(spec.tracks)}"
+            + ("" if asked else " (the track defaults to the preset; set track to one of them)")
+        )
+    if asked and preset and asked != preset:
+        raise _track_problem(
+            f"a run competes on its preset's track: track {asked!r} differs from preset {preset!r}; "
+            "drop track, or set the preset you mean"
+        )
+    return track
 
 
 def resolve_hardware(settings: Settings, spec: ScenarioSpec, asked: Hardware | None = None) -> Hardware | None:
@@ -148,6 +170,7 @@ def create_engine_run(
     if replay is not None:
         return replay, False
     spec = scenario_spec(manifest, body.scenario)
+    track = choose_track(spec, body.preset, body.track)
     sequences = select_sequences(session, settings, spec, body.sequences)
     config = resolve_checked(settings, spec, sequences, body)
     submission = _new_submission(
@@ -166,6 +189,8 @@ def create_engine_run(
         code_url=body.code_url,
         preset=body.preset,
         overrides=body.overrides,
+        track=track,
+        protocol_changes=track_changes(config, track),
         hardware=resolve_hardware(settings, spec, body.hardware),
         config=config,
         config_sha256=config_digest(config),
@@ -184,9 +209,11 @@ def create_external_run(
     key: str | None,
     payload: dict[str, Any],
     hardware: Hardware | None,
+    track: str,
 ) -> models.Submission:
     """Store an external submission from its checked form fields (its files are attached by the caller) with its
-    first run, scored on `hardware` (resolve_hardware: external runs ask for no kind of their own)."""
+    first run, scored on `hardware` (resolve_hardware: external runs ask for no kind of their own) and ranked on
+    `track` (choose_track)."""
     visibility = fields.get("visibility", "").strip()
     return _new_submission(
         session,
@@ -204,6 +231,8 @@ def create_external_run(
         code_url=fields.get("code_url", "").strip() or None,
         sequence_slugs=sequences,
         hardware=hardware,
+        track=track,
+        protocol_changes=[],
     )
 
 
@@ -348,6 +377,9 @@ def run_out(
         description=submission.description,
         preset=submission.preset,
         overrides=submission.overrides,
+        track=submission.track,
+        official=not submission.protocol_changes,
+        protocol_changes=submission.protocol_changes or [],
         visibility=submission.visibility,
         submitter=submitter,
         method=method,

@@ -17,6 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from engine import presets
 from engine.metrics.catalog import METRICS
 from server import models
 from server.settings import Hardware
@@ -85,7 +86,20 @@ class ScenarioSpec(_Strict):
     # NERFSLAM_DEFAULT_HARDWARE
     hardware: Hardware | None = None
     sequences: list[SequenceSpec] = Field(min_length=1)
+    # the rankings of its board, one per protocol (a preset: docs/protocol.md, "Tracks"), and the one a board
+    # shows and a submission without a preset competes in
+    tracks: list[str] = Field(default_factory=presets.names, min_length=1)
+    default_track: str = "paper"
     columns: list[Column] = []  # resolved from the layout by Manifest
+
+    @model_validator(mode="after")
+    def _tracks_are_presets(self) -> ScenarioSpec:
+        unknown = [t for t in self.tracks if t not in presets.names()]
+        if unknown:
+            raise ValueError(f"tracks {unknown} are not presets; tracks are presets: {', '.join(presets.names())}")
+        if self.default_track not in self.tracks:
+            raise ValueError(f"default_track {self.default_track!r} is not one of its tracks {self.tracks}")
+        return self
 
     def sequence(self, slug: str) -> SequenceSpec | None:
         return next((s for s in self.sequences if s.slug == slug), None)

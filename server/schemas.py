@@ -109,6 +109,13 @@ class RunCreate(_Request):
         examples=[["room0"]],
     )
     preset: str | None = Field(None, max_length=64, examples=["quick"])
+    track: str | None = Field(
+        None,
+        max_length=16,
+        description="the ranking it competes in (docs/protocol.md, Tracks); default its preset, else the scenario's"
+        " default track. A config that changes a protocol key of its track is stored as unofficial",
+        examples=["quick"],
+    )
     config: dict[str, Any] | None = Field(None, description="a complete engine config (see engine/config.py)")
     overrides: list[Annotated[str, Field(max_length=OVERRIDE_MAX)]] = Field(
         [], max_length=100, examples=[["mapping.iters=5"]]
@@ -203,6 +210,8 @@ class ScenarioOut(BaseModel):
     dataset: str
     synthetic: bool
     protocol: str = Field(description="how its reconstructions are scored (docs/protocol.md)")
+    tracks: list[str] = Field([], description="its boards' rankings, one per protocol (docs/protocol.md, Tracks)")
+    default_track: str = "paper"
     columns: list[MetricOut]
     sequences: list[SequenceOut]
 
@@ -249,6 +258,9 @@ class RunOut(BaseModel):
     description: str
     preset: str | None
     overrides: list[str]
+    track: str = Field("paper", description="the ranking it competes in (docs/protocol.md, Tracks)")
+    official: bool = Field(True, description="ranked on its track's boards: its config changes no protocol key")
+    protocol_changes: list[str] = Field([], description="the protocol keys its config changes against its track")
     visibility: Visibility = Visibility.PUBLIC
     submitter: str | None = Field(None, description="the owner's user name; null for others on anonymous runs")
     method: MethodInfo = MethodInfo()
@@ -298,16 +310,44 @@ class LeaderboardCell(BaseModel):
     value: float | None
     rank: int | None
     mark: Literal["best", "second", "third"] | None
+    spread: float | None = Field(
+        None, description="the sample standard deviation of the value over the row's runs (n >= 2), else null"
+    )
+    published: float | None = Field(
+        None, description="the paper's value for the same F x G on this track (its Tables 3 and 4), where printed"
+    )
+    vs_published: float | None = Field(None, description="value - published")
+
+
+class MethodLabels(BaseModel):
+    """What a config says the method is, in the paper's words (engine.labels)."""
+
+    renderer: str = Field(description="G, e.g. SDF(direct)")
+    representation: str = Field(description="F, e.g. Dense")
+    structure: str = Field(description="Coupled(base), Coupled, Decoupled, or - where F has none")
+    dims: str = Field("-", description="features per level x levels, or - where F has none")
 
 
 class LeaderboardRow(BaseModel):
-    run_id: int
+    source: Literal["measured"] = "measured"
+    run_id: int = Field(description="the row's latest run; `run_ids` lists every repeat")
+    run_ids: list[int] = Field([], description="the runs of this row: one config on one track and hardware")
+    n: int = Field(1, description="how many runs the row's numbers are the mean of")
     submission_id: int
     method_name: str
     kind: SubmissionKind
     submitter: str | None = Field(None, description="the owner's user name; null for anonymous runs")
     method: MethodInfo = MethodInfo()
-    labels: dict[str, str]  # what the config says the method is: renderer, representation, structure
+    labels: MethodLabels | None = Field(description="null for an external result (no engine config)")
+    track: str = Field("paper", description="the protocol it ran under (a preset; docs/protocol.md)")
+    official: bool = Field(True, description="ranked: it changes no protocol key and covers every frame")
+    unofficial_reasons: list[str] = Field(
+        [], description="why it is not ranked, e.g. `changes max_frames` or `trajectory has 12 of 120 frames on room-b`"
+    )
+    protocol_changes: list[str] = Field([], description="the protocol keys its config changes against its track")
+    published_row: str | None = Field(
+        None, description="the paper's row of the same F x G that `cells.*.published` come from (table / row)"
+    )
     top_mark: int | None
     cells: dict[str, LeaderboardCell]
     per_sequence: dict[str, dict[str, float | None]]
@@ -329,17 +369,47 @@ class LeaderboardRow(BaseModel):
     )
 
 
+class PublishedCell(BaseModel):
+    value: float | None
+    mark: Literal["best", "second", "third"] | None = None
+
+
+class PublishedRowOut(BaseModel):
+    """A row as the paper printed it (engine/paper/published.json): never ranked against measured runs."""
+
+    source: Literal["paper"] = "paper"
+    table: str = Field(description="the paper's table, e.g. `Table 3`")
+    row: str = Field(description="the row as the table names it, e.g. `SDF(direct) / Dense`")
+    labels: MethodLabels | None = Field(description="F x G of this engine; null for another system's row")
+    method: str | None = Field(None, description="another system's name (NICE-SLAM, Co-SLAM) and its citation")
+    cite: str | None = None
+    top_mark: int | None = None
+    cells: dict[str, PublishedCell] = Field(description="the board's columns the table prints")
+
+
 class LeaderboardOut(BaseModel):
     scenario: str
     sequence: str | None
+    track: str = Field("paper", description="the protocol this board ranks (a preset: docs/protocol.md)")
+    tracks: list[str] = Field([], description="the scenario's tracks (`track=` chooses one)")
     protocol: str = Field("paper", description="the scenario's evaluation protocol (docs/protocol.md)")
+    available: bool = Field(True, description="every sequence's data is on this server (its dataset registered)")
+    missing_datasets: list[str] = Field([], description="the datasets to register before runs can be submitted")
     columns: list[MetricOut]
-    rows: list[LeaderboardRow]
+    rows: list[LeaderboardRow] = Field(description="the ranked (official) rows, complete ones first")
     total: int = Field(
         0, description="rows on the board (or the hardware's board); `rows` holds offset .. offset + limit"
     )
     offset: int = 0
     limit: int | None = Field(None, description="the page size asked for; null in an export, which holds every row")
+    unofficial: list[LeaderboardRow] = Field(
+        [], description="with `unofficial=true`: the runs that change the protocol or miss frames, never ranked"
+    )
+    unofficial_total: int = Field(0, description="how many unofficial rows the board holds")
+    published: list[PublishedRowOut] = Field(
+        [],
+        description="the paper's printed rows for this board (lab and practical, paper track; `published=false` hides them)",
+    )
     hardware: list[str] = Field([], description="the distinct hardware of the rows")
     mixed_hardware: bool = Field(False, description="the rows' timings come from more than one machine")
 

@@ -11,7 +11,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from server import lifecycle, models
 from server.db import make_engine, make_session_factory, session_scope
-from server.leaderboard import BoardCache
+from server.boards.cache import BoardCache
 from server.scenarios import Manifest, load_manifest, sync_scenarios
 from server.settings import Settings
 from server.storage import ArtifactStore

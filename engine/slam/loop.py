@@ -153,6 +153,7 @@ def run_sequence(
         bound=bound,
         config=config.model_dump(mode="json"),
         provenance=collect(device_name(device), torch.get_num_threads()),
+        frames_total=len(sequence),
         log=log,
     )
 

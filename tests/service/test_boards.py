@@ -19,7 +19,7 @@ from engine.provenance import Provenance
 from engine.results import SequenceStatus, SequenceSummary
 from server import models
 from server.db import session_scope, utcnow
-from server.leaderboard import csv_cell
+from server.boards.exports import csv_cell
 from tests.support.service import Api, make_settings
 
 CPU = dict(engine_version="0.1.0", git_commit="abc", python="3.11", torch="2.13.0", open3d="0.20", numpy="2.4")
@@ -38,6 +38,9 @@ def seed_run(
     protocol: str | None = "symmetric",
     ended: dict[str, SequenceStatus] | None = None,
     running: bool = False,
+    track: str = "paper",
+    protocol_changes: list[str] | None = None,
+    config: dict | None = None,
 ) -> int:
     """A finished engine-less run on every sequence of `scenario`, each sequence with `values` (+ its position
     / 100, so means are known) and its provenance; `ended` fails or diverges some sequences (a failed one has
@@ -50,12 +53,14 @@ def seed_run(
         sub = models.Submission(
             scenario=sc,
             token_id=token.id,
-            kind="external",
+            kind="external" if config is None else "engine",
             method_name=name,
             preset=None,
             overrides=[],
-            config=None,
-            config_sha256=None,
+            config=config,
+            config_sha256=None if config is None else hashlib.sha256(repr(sorted(config.items())).encode()).hexdigest(),
+            track=track,
+            protocol_changes=protocol_changes or [],
             sequence_slugs=[q.slug for q in sc.sequences],
             request_sha256=hashlib.sha256(name.encode()).hexdigest(),
         )
@@ -84,6 +89,11 @@ def seed_run(
             )
         s.flush()
         return run.id
+
+
+def ranked(cell: dict) -> dict:
+    """A board cell's value, rank and mark (its spread and the paper's value are other tests' subject)."""
+    return {k: cell[k] for k in ("value", "rank", "mark")}
 
 
 def board(api: Api, scenario: str, query: str = "") -> dict:
@@ -133,7 +143,7 @@ def test_extra_columns_are_switched_on_by_query_and_move_no_top_mark(api: Api):
     assert keys[-3:] == ["ate_rot_deg", "rpe_trans_cm", "rpe_rot_deg"]  # catalog order, after the layout's
     assert {c["group"] for c in extra["columns"][-3:]} == {"Extra"}
     rows = {r["method_name"]: r for r in extra["rows"]}
-    assert rows["second"]["cells"]["rpe_trans_cm"] == {"value": pytest.approx(1.005), "rank": 1, "mark": "best"}
+    assert ranked(rows["second"]["cells"]["rpe_trans_cm"]) == {"value": pytest.approx(1.005), "rank": 1, "mark": "best"}
     assert rows["first"]["per_sequence"]["plane-b"]["rpe_trans_cm"] == pytest.approx(5.01)
     # the extra columns' bests leave the paper's superscripts as they are
     assert [r["top_mark"] for r in extra["rows"]] == [r["top_mark"] for r in default["rows"]]
@@ -141,8 +151,9 @@ def test_extra_columns_are_switched_on_by_query_and_move_no_top_mark(api: Api):
     same = board(api, "tiny", "?extra=rpe_trans_cm,ate_rot_deg&extra=rpe_rot_deg&extra=ate_cm")
     assert [c["key"] for c in same["columns"]] == keys  # a layout key asked again is not doubled
     csv_head = api.client.get("/api/v1/leaderboards/tiny?format=csv&extra=rpe_rot_deg").text.splitlines()[0]
-    assert csv_head.endswith(
-        "mapping_ms,rpe_rot_deg,top_mark,protocol,hardware,failed,submitter,authors,paper_url,code_url"
+    assert "mapping_ms,rpe_rot_deg,acc_cm_sd" in csv_head and csv_head.endswith(
+        "mapping_ms_sd,rpe_rot_deg_sd,top_mark,track,official,unofficial_reasons,published_row,protocol,hardware,"
+        "failed,submitter,authors,paper_url,code_url"
     )
     page = api.client.get("/scenarios/tiny?extra=rpe_trans_cm&sort=rpe_trans_cm").text
     assert '<th data-key="rpe_trans_cm"' in page and "extra=rpe_trans_cm&amp;format=csv" in page
@@ -210,7 +221,7 @@ def test_trajectory_only_scenarios_rank_without_reconstruction_columns(api: Api)
     out = board(api, "tum")
     assert [c["key"] for c in out["columns"]] == ["ate_cm", "procedural_psnr", "procedural_depth_l1_cm"]
     rows = {r["run_id"]: r for r in out["rows"]}
-    assert rows[better]["cells"]["ate_cm"] == {"value": pytest.approx(2.01), "rank": 1, "mark": "best"}
+    assert ranked(rows[better]["cells"]["ate_cm"]) == {"value": pytest.approx(2.01), "rank": 1, "mark": "best"}
     assert rows[worse]["cells"]["procedural_psnr"]["rank"] == 1  # higher is better
     assert rows[better]["top_mark"] == 1 and rows[worse]["top_mark"] == 2
     page = api.client.get("/scenarios/tum").text
@@ -255,14 +266,14 @@ def test_a_run_with_a_failed_or_diverged_sequence_stays_on_the_board_after_the_c
     assert out["total"] == 4
     rows = {r["run_id"]: r for r in out["rows"]}
     # the complete runs are ranked among themselves, as if the others were not there
-    assert rows[good]["cells"]["ate_cm"] == {"value": pytest.approx(1.005), "rank": 1, "mark": "best"}
-    assert rows[fine]["cells"]["acc_cm"] == {"value": pytest.approx(2.005), "rank": 1, "mark": "best"}
+    assert ranked(rows[good]["cells"]["ate_cm"]) == {"value": pytest.approx(1.005), "rank": 1, "mark": "best"}
+    assert ranked(rows[fine]["cells"]["acc_cm"]) == {"value": pytest.approx(2.005), "rank": 1, "mark": "best"}
     assert rows[good]["complete"] and rows[good]["sequence_status"] == {"plane-a": "succeeded", "plane-b": "succeeded"}
     assert (rows[good]["top_mark"], rows[fine]["top_mark"]) == (1, 1)
     # a clear null per cell and a status per sequence
     assert not rows[broken]["complete"] and rows[broken]["top_mark"] is None
     assert rows[broken]["sequence_status"] == {"plane-a": "failed", "plane-b": "succeeded"}
-    assert rows[broken]["cells"]["ate_cm"] == {"value": None, "rank": None, "mark": None}
+    assert ranked(rows[broken]["cells"]["ate_cm"]) == {"value": None, "rank": None, "mark": None}
     assert rows[broken]["per_sequence"]["plane-a"]["ate_cm"] is None
     assert rows[broken]["per_sequence"]["plane-b"]["ate_cm"] == pytest.approx(0.11)
     # a diverged sequence's numbers stay on the run page, not on the board
@@ -290,7 +301,7 @@ def test_a_run_with_a_failed_or_diverged_sequence_stays_on_the_board_after_the_c
     per_sequence = api.client.get("/scenarios/tiny?per_sequence=ate_cm").text
     assert 'class="per-sequence fail" data-sequence="plane-a" title="failed">fail</td>' in per_sequence
     assert '<td class="per-sequence" data-sequence="plane-b">0.11</td>' in per_sequence
-    assert "4 runs, 2 with a failed or diverged sequence" in page
+    assert "4 rows, 2 with a failed or diverged sequence" in page
 
 
 def test_each_sequence_has_its_own_board_where_only_its_own_failures_count(db_api: Api):
@@ -302,7 +313,7 @@ def test_each_sequence_has_its_own_board_where_only_its_own_failures_count(db_ap
     assert on_a["rows"][1]["sequence_status"] == {"plane-a": "failed"} and not on_a["rows"][1]["complete"]
     on_b = board(api, "tiny", "/sequences/plane-b")  # broken ran plane-b fine: it leads there
     assert [r["run_id"] for r in on_b["rows"]] == [broken, good]
-    assert on_b["rows"][0]["cells"]["ate_cm"] == {"value": pytest.approx(0.11), "rank": 1, "mark": "best"}
+    assert ranked(on_b["rows"][0]["cells"]["ate_cm"]) == {"value": pytest.approx(0.11), "rank": 1, "mark": "best"}
     assert on_b["rows"][0]["top_mark"] == 1 and on_b["rows"][0]["complete"]
 
     scenario_page = api.client.get("/scenarios/tiny").text
@@ -343,7 +354,7 @@ def test_a_board_is_built_with_two_queries_and_reads_an_extra_metric_with_one_mo
 
     from sqlalchemy import event
 
-    from server.leaderboard import build_board
+    from server.boards.build import build_board
 
     seed_run(api, "tiny", "one", {"ate_cm": 1.0, "rpe_trans_cm": 0.5}, ended={"plane-b": DIVERGED})
     seed_run(api, "tiny", "two", {"ate_cm": 2.0, "rpe_trans_cm": 0.25})
@@ -354,7 +365,7 @@ def test_a_board_is_built_with_two_queries_and_reads_an_extra_metric_with_one_mo
     event.listen(engine, "before_cursor_execute", listen)
     try:
         with session_scope(api.services.factory) as s:
-            built = build_board(s, api.services.manifest.get("tiny"))
+            built = build_board(s, api.services.manifest.get("tiny"), None, "paper")
             assert len(statements) == 2
             built.load(s, ["rpe_trans_cm", "ate_cm"])  # ate_cm is read already
             assert len(statements) == 3
@@ -374,7 +385,7 @@ def test_the_board_epoch_advances_with_what_the_boards_read_and_nothing_else(db_
     from sqlalchemy import update
 
     from server import lifecycle
-    from server.leaderboard import board_version
+    from server.boards.build import board_version
 
     api = db_api
 

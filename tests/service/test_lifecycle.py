@@ -9,7 +9,8 @@ import pytest
 
 from engine.pipeline import ARTIFACTS
 from engine.results import Progress, SequenceStatus, Stage
-from server import leaderboard, lifecycle, models
+from server import lifecycle, models
+from server.boards import cache as board_cache
 from server.db import session_scope
 from server.errors import Conflict, NotFound
 from server.lifecycle import RunStatus
@@ -90,8 +91,8 @@ def test_a_failed_sequence_is_stored_as_a_complete_summary(api: Api, tiny_root: 
 
 def test_the_api_and_the_pages_share_one_board_cache(api: Api, tiny_root: Path, monkeypatch):
     builds = []
-    real = leaderboard.build_board
-    monkeypatch.setattr(leaderboard, "build_board", lambda *a, **k: builds.append(a[1].slug) or real(*a, **k))
+    real = board_cache.build_board
+    monkeypatch.setattr(board_cache, "build_board", lambda *a, **k: builds.append(a[1].slug) or real(*a, **k))
     assert api.client.get("/scenarios/tiny").status_code == 200
     assert api.client.get("/api/v1/leaderboards/tiny").status_code == 200
     assert api.client.get("/api/v1/leaderboards/tiny?format=csv").status_code == 200

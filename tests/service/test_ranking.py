@@ -5,9 +5,20 @@ from __future__ import annotations
 from datetime import datetime
 
 from server import ranking
-from server.leaderboard import describe_config, to_csv, to_latex
+from engine.labels import Labels
+from server.boards.build import labels_of
+from server.boards.exports import to_csv, to_latex
 from server.ranking import RankColumn
-from server.schemas import LeaderboardCell, LeaderboardOut, LeaderboardRow, MethodInfo, MetricOut
+from server.schemas import (
+    LeaderboardCell,
+    LeaderboardOut,
+    LeaderboardRow,
+    MethodInfo,
+    MethodLabels,
+    MetricOut,
+    PublishedCell,
+    PublishedRowOut,
+)
 
 
 def test_mean_over_sequences_needs_every_sequence():
@@ -135,10 +146,11 @@ def _board() -> LeaderboardOut:
         }
         return LeaderboardRow(
             run_id=run_id,
+            run_ids=[run_id],
             submission_id=run_id,
             method_name=name,
             kind="engine",
-            labels={"renderer": renderer, "representation": name},
+            labels=MethodLabels(renderer=renderer, representation=name, structure="-"),
             top_mark=top,
             cells=cells,
             per_sequence={},
@@ -154,16 +166,28 @@ def _board() -> LeaderboardOut:
     # who made row 1, as a public row names them (an anonymous row has no submitter and no authors)
     method = MethodInfo(authors="A. One, B. Two", paper_url="https://arxiv.org/abs/2403.19473")
     rows[0] = rows[0].model_copy(update={"submitter": "ann", "method": method})
-    return LeaderboardOut(scenario="demo", sequence=None, columns=cols, rows=rows)
+    # row 1 is two runs of one config: the mean and its spread
+    rows[0].run_ids, rows[0].n = [1, 4], 2
+    rows[0].cells["ate_cm"].spread = 0.021
+    printed = PublishedRowOut(
+        table="Table 4",
+        row="SDF(direct) / Dense",
+        labels=MethodLabels(renderer="SDF(direct)", representation="Dense", structure="Coupled(base)", dims="2x2"),
+        cells={"ate_cm": PublishedCell(value=1.96)},
+    )
+    return LeaderboardOut(scenario="demo", sequence=None, columns=cols, rows=rows, published=[printed])
 
 
 def test_csv_of_known_rows():
     assert to_csv(_board()) == (
-        "run_id,method,kind,renderer,representation,ate_cm,comp_ratio,top_mark,protocol,hardware,failed,"
+        "source,run_id,run_ids,n,method,kind,renderer,representation,structure,dims,ate_cm,comp_ratio,ate_cm_sd,"
+        "comp_ratio_sd,top_mark,track,official,unofficial_reasons,published_row,protocol,hardware,failed,"
         "submitter,authors,paper_url,code_url\n"
-        '1,Dense,engine,SDF(direct),Dense,1.23,83.90,1,,,,ann,"A. One, B. Two",https://arxiv.org/abs/2403.19473,\n'
-        "2,Tri_plane & co,engine,SDF(direct),Tri_plane & co,2.00,,,,,,,,,\n"
-        "3,MLP,engine,SDF(density),MLP,3.50,90.00,2,,,,,,,\n"
+        'measured,1,1;4,2,Dense,engine,SDF(direct),Dense,-,-,1.23,83.90,0.02,,1,paper,yes,,,,,,ann,"A. One, B. Two",'
+        "https://arxiv.org/abs/2403.19473,\n"
+        "measured,2,2,1,Tri_plane & co,engine,SDF(direct),Tri_plane & co,-,-,2.00,,,,,paper,yes,,,,,,,,,\n"
+        "measured,3,3,1,MLP,engine,SDF(density),MLP,-,-,3.50,90.00,,,2,paper,yes,,,,,,,,,\n"
+        "paper,,,,Table 4: SDF(direct) / Dense,paper,SDF(direct),Dense,Coupled(base),2x2,1.96,,,,,paper,,,,,,,,,,\n"
     )
 
 
@@ -180,40 +204,45 @@ def test_latex_of_known_rows_in_the_papers_style():
             r" & & ATE{[}cm{]}$\downarrow$ & Comp.{[}$\%${]}$\uparrow$ \\",
             r"\hline",
             r"\multirow{2}{*}{\rotatebox{90}{SDF(direct)}}",
-            r" & Dense$^{1}$ & \textbf{1.23} & \textcolor{blue}{\textbf{83.90}} \\",
+            r" & Dense$^{1}$ ($n=2$) & \textbf{1.23{\scriptsize$\pm$0.02}} & \textcolor{blue}{\textbf{83.90}} \\",
             r" & Tri\_plane \& co & \underline{2.00} & - \\",
             r"\hline",
             r"\multirow{1}{*}{\rotatebox{90}{SDF(density)}}",
             r" & MLP$^{2}$ & 3.50 & \textbf{90.00} \\",
+            r"\hline",
+            r"\multirow{1}{*}{\rotatebox{90}{paper}}",
+            r" & SDF(direct) / Dense & 1.96 & - \\",
             r"\bottomrule",
-            r"\multicolumn{4}{l}{\footnotesize Evaluation protocol: paper.} \\",
+            r"\multicolumn{4}{l}{\footnotesize Track: paper. Evaluation protocol: paper. $\pm$: sample standard "
+            r"deviation over the row's $n$ runs. paper: the values the paper prints, with its marks.} \\",
             r"\end{tabular}",
-            "% run 1 (Dense): submitter: ann; authors: A. One, B. Two; paper_url: https://arxiv.org/abs/2403.19473",
+            "% run 1 (Dense): submitter: ann; authors: A. One, B. Two; paper_url: https://arxiv.org/abs/2403.19473; "
+            "runs: 1, 4",
             "",
         ]
     )
 
 
 def test_configs_are_labelled_as_in_the_papers_tables():
-    def labels(field_type: str, renderer_type: str, **field) -> dict:
-        return describe_config({"field": {"type": field_type, **field}, "renderer": {"type": renderer_type}})
+    def labels(field_type: str, renderer_type: str, **field) -> Labels | None:
+        return labels_of({"field": {"type": field_type, **field}, "renderer": {"type": renderer_type}})
 
-    assert labels("hash", "sdf_density", structure="decoupled", feature_dim=2, levels=2) == {
-        "renderer": "SDF(density)",
-        "representation": "Sparse",
-        "structure": "Decoupled",
-        "dims": "2x2",
-    }
-    assert labels("hash+tri", "sdf_direct")["representation"] == "Hash+Tri"
-    assert labels("dense+tri", "sdf_direct")["representation"] == "Dense+Tri"
-    assert labels("explicit", "sdf_direct")["representation"] == "Explicit"
+    assert labels("hash", "sdf_density", structure="decoupled", feature_dim=2, levels=2) == Labels(
+        field="Sparse", renderer="SDF(density)", structure="Decoupled", dims="2x2"
+    )
+    assert labels("hash+tri", "sdf_direct").field == "Hash+Tri"  # type: ignore[union-attr]
+    assert labels("dense+tri", "sdf_direct").field == "Dense+Tri"  # type: ignore[union-attr]
+    assert labels("explicit", "sdf_direct").field == "Explicit"  # type: ignore[union-attr]
     # the pure MLP and Fact. name no structure: the paper's vocabulary (engine.labels) shows "-"
-    assert labels("factorisation", "sdf_surface") == {
-        "renderer": "SDF(surface)",
-        "representation": "Fact.",
-        "structure": "-",
-    }
-    assert describe_config(None) == {}  # external results carry no engine config
+    assert labels("factorisation", "sdf_surface") == Labels(field="Fact.", renderer="SDF(surface)", structure="-")
+    assert labels_of(None) is None  # external results carry no engine config
+    # one order for every table: by G, then F, in the paper's order
+    shuffled = [labels("mlp", "sdf_density"), labels("dense", "sdf_direct"), labels("mlp", "sdf_direct")]
+    assert sorted(shuffled, key=lambda la: la.paper_order()) == [  # type: ignore[union-attr]
+        labels("mlp", "sdf_direct"),
+        labels("dense", "sdf_direct"),
+        labels("mlp", "sdf_density"),
+    ]
 
 
 def test_ranks_compare_what_the_display_shows_even_next_to_a_half():

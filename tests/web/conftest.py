@@ -88,12 +88,13 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
         scenarios = {sc.slug: sc for sc in s.scalars(select(models.Scenario))}
 
         def submission(name: str, scenario: str, field_type: str | None, structure: str, renderer: str):
-            """An engine submission on the quick preset, or (field_type None) an external one without config."""
+            """An engine submission on the paper preset (the lab board's default track), or (field_type None) an
+            external one without config."""
             config = (
                 None
                 if field_type is None
                 else load_config(
-                    preset="quick",
+                    preset="paper",
                     overrides=[
                         f"field.type={field_type}",
                         f"field.structure={structure}",
@@ -107,8 +108,9 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
                 token_id=token.id,
                 kind="external" if config is None else "engine",
                 method_name=f"run {name}",
-                preset=None if config is None else "quick",
+                preset=None if config is None else "paper",
                 overrides=[],
+                track="paper",
                 config=config,
                 config_sha256=None if config is None else hashlib.sha256(json.dumps(config).encode()).hexdigest(),
                 sequence_slugs=[q.slug for q in sc.sequences],

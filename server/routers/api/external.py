@@ -47,6 +47,7 @@ TEXT_LIMITS = {
     "scenario": 64,
     "sequences": 65 * 256,
     "visibility": 16,
+    "track": 16,
     "authors": AUTHORS_MAX,
     "paper_url": URL_MAX,
     "code_url": URL_MAX,
@@ -83,6 +84,10 @@ def _problem(name: str, msg: str, kind: str) -> dict:
                             "scenario": {"type": "string"},
                             "sequences": {"type": "string", "description": "comma-separated subset; default all"},
                             "visibility": {"type": "string", "enum": [v.value for v in Visibility]},
+                            "track": {
+                                "type": "string",
+                                "description": "the ranking it competes in; default the scenario's default track",
+                            },
                             "authors": {"type": "string"},
                             "paper_url": {"type": "string", "format": "uri"},
                             "code_url": {"type": "string", "format": "uri"},
@@ -137,6 +142,7 @@ async def _submit(form: FormData, svc: Services, token: models.ApiToken, idempot
         raise ConfigInvalid(problems)
     uploads = {name: UPLOAD_FIELD.match(name).groups() for name in files}  # type: ignore[union-attr]
     spec = runs.scenario_spec(svc.manifest, fields["scenario"])
+    track = runs.choose_track(spec, None, fields.get("track", "").strip() or None)
     wanted = [x.strip() for x in fields["sequences"].split(",")] if fields.get("sequences", "").strip() else None
     with session_scope(svc.factory) as s:
         sequences = runs.select_sequences(s, svc.settings, spec, wanted)
@@ -174,6 +180,7 @@ async def _submit(form: FormData, svc: Services, token: models.ApiToken, idempot
                 idempotency_key,
                 payload,
                 runs.resolve_hardware(svc.settings, spec),
+                track,
             )
             seq_ids = {q.slug: q.id for q in submission.scenario.sequences}
             for (kind, slug), f in stored.items():

@@ -9,11 +9,15 @@ from typing import Annotated
 from fastapi import APIRouter, Query
 from fastapi.responses import Response
 
-from server import runs
+from server import datasets, runs
+from server.boards.cache import BoardFormat
+from server.boards.exports import FORMATS
+from server.boards.view import EXTRA_SETS, PAGE_SIZE, parse_extra
+from server.configs import ConfigInvalid
 from server.db import session_scope
 from server.deps import Limit, Offset, ServicesDep
 from server.errors import NotFound
-from server.leaderboard import EXTRA_SETS, FORMATS, PAGE_SIZE, BoardFormat, parse_extra
+from server.scenarios import ScenarioSpec
 from server.schemas import LeaderboardOut
 
 router = APIRouter(tags=["leaderboards"])
@@ -26,6 +30,14 @@ Extra = Annotated[
         f"separated or repeated, or {', '.join(EXTRA_SETS)} (RPE translation and rotation, ATE rotation)",
     ),
 ]
+Track = Annotated[
+    str | None,
+    Query(max_length=16, description="the protocol to rank (a preset: docs/protocol.md); default the scenario's"),
+]
+Unofficial = Annotated[
+    bool, Query(description="also list the unofficial runs (protocol changed, frames missing), never ranked")
+]
+Published = Annotated[bool, Query(description="list the paper's printed rows (lab and practical, paper track)")]
 Hardware = Annotated[
     str | None,
     Query(
@@ -33,6 +45,23 @@ Hardware = Annotated[
         description="only the runs of this hardware (a row's `hardware`), ranked among themselves",
     ),
 ]
+
+
+def board_track(spec: ScenarioSpec, track: str | None) -> str:
+    """The track a board request asks for (default: the scenario's); 422 naming `track` and the valid ones."""
+    chosen = track or spec.default_track
+    if chosen not in spec.tracks:
+        raise ConfigInvalid(
+            [
+                {
+                    "loc": ["query", "track"],
+                    "field": "track",
+                    "msg": f"{chosen!r} is not a track of scenario {spec.slug!r}; its tracks: {', '.join(spec.tracks)}",
+                    "type": "value_error",
+                }
+            ]
+        )
+    return chosen
 
 
 def _board(
@@ -44,13 +73,28 @@ def _board(
     hardware: str | None,
     offset: int,
     limit: int,
+    track: str | None,
+    unofficial: bool,
+    published: bool,
 ) -> Response:
     spec = runs.scenario_spec(svc.manifest, scenario)
     if sequence is not None and spec.sequence(sequence) is None:
         raise NotFound(f"scenario {scenario!r} has no sequence {sequence!r}")
+    chosen = board_track(spec, track)
     with session_scope(svc.factory) as session:
         body = svc.boards.rendered(
-            session, spec, sequence, fmt, parse_extra(extra, spec), hardware or None, offset, limit
+            session,
+            spec,
+            sequence,
+            chosen,
+            fmt,
+            parse_extra(extra, spec),
+            hardware or None,
+            offset,
+            limit,
+            unofficial=unofficial,
+            published=published,
+            missing_datasets=datasets.missing(session, spec),
         )
     return Response(body, media_type=FORMATS[fmt][0])
 
@@ -64,11 +108,16 @@ def scenario_leaderboard(
     hardware: Hardware = None,
     offset: Offset = 0,
     limit: Limit = PAGE_SIZE,
+    track: Track = None,
+    unofficial: Unofficial = False,
+    published: Published = True,
 ) -> Response:
-    """The current runs with a result on every sequence of the scenario: metric means, ranks and the paper's
-    marks; runs with a failed or diverged sequence follow the complete ones, their cells null (fail). JSON holds
-    the rows offset .. offset + limit of `total`; CSV and LaTeX hold every row."""
-    return _board(svc, scenario, None, format, extra, hardware, offset, limit)
+    """The current runs of one track with a result on every sequence of the scenario: metric means (repeats of
+    one config as one row, with n and the spread), ranks and the paper's marks among the official rows; runs
+    with a failed or diverged sequence follow the complete ones, their cells null (fail). JSON holds the rows
+    offset .. offset + limit of `total`; CSV and LaTeX hold every row. Unofficial rows and the paper's printed
+    rows come in lists of their own."""
+    return _board(svc, scenario, None, format, extra, hardware, offset, limit, track, unofficial, published)
 
 
 @router.get("/leaderboards/{scenario}/sequences/{sequence}", response_model=LeaderboardOut)
@@ -81,6 +130,9 @@ def sequence_leaderboard(
     hardware: Hardware = None,
     offset: Offset = 0,
     limit: Limit = PAGE_SIZE,
+    track: Track = None,
+    unofficial: Unofficial = False,
 ) -> Response:
-    """The current runs with a result on this sequence, ranked on it alone (those it failed or diverged on last)."""
-    return _board(svc, scenario, sequence, format, extra, hardware, offset, limit)
+    """The current runs of one track with a result on this sequence, ranked on it alone (those it failed or
+    diverged on last)."""
+    return _board(svc, scenario, sequence, format, extra, hardware, offset, limit, track, unofficial, False)

@@ -8,7 +8,7 @@ from sqlalchemy.orm import Session
 
 from server import datasets, runs
 from server.deps import ServicesDep, SessionDep
-from server.leaderboard import column_out
+from server.boards.view import column_out
 from server.scenarios import ScenarioSpec
 from server.schemas import ScenarioOut, SequenceOut
 from server.services import Services
@@ -28,6 +28,8 @@ def _scenario_out(svc: Services, session: Session, spec: ScenarioSpec) -> Scenar
         title=spec.title,
         dataset=spec.dataset,
         protocol=spec.protocol,
+        tracks=list(spec.tracks),
+        default_track=spec.default_track,
         synthetic=spec.synthetic is not None,
         columns=[column_out(c) for c in spec.columns],
         sequences=[

@@ -1,9 +1,11 @@
 """A scenario's board in the layout of the paper's Table 3 (lab) or 4 (practical), and each of its sequences'
-own board.
+own board, one track at a time.
 
-The board comes from the service's shared cache (`Services.boards`, server/leaderboard.py: ranking, marks,
-top-5 marks); this module only filters, orders and pages it for display, and turns only the shown page into
-rows. Runs with a failed or diverged sequence come after the complete ones, in a block of their own.
+The board comes from the service's shared cache (`Services.boards`, server/boards: grouping of repeats,
+ranking, marks, top-5 marks, the paper's printed rows); this module only filters, orders and pages it for
+display, and turns only the shown page into rows. Runs with a failed or diverged sequence come after the
+complete ones, in a block of their own; unofficial runs (a protocol key changed, frames missing) and the
+paper's printed rows each have a block of their own too.
 """
 
 from __future__ import annotations
@@ -17,31 +19,33 @@ from fastapi import APIRouter, Query, Request
 from fastapi.responses import HTMLResponse
 
 from engine.labels import FIELD_ORDER, RENDERER_ORDER, STRUCTURE_ORDER, position
-from server import models
+from engine.metrics.catalog import METRICS
+from server import datasets, models
+from server.boards import published as paper
+from server.boards.view import HARDWARE_DEPENDENT, RankedRow, board_out, parse_extra, row_out
 from server.db import session_scope
 from server.deps import PageNumber, ServicesDep
 from server.errors import BadRequest, NotFound
-from engine.metrics.catalog import METRICS
-from server.leaderboard import HARDWARE_DEPENDENT, RankedRow, board_out, parse_extra, row_out
-from server.routers.pages.figures import DEFAULT_METRIC, board_figures
 from server.routers.pages.common import (
     ACTIVE_FILTER,
-    EXTERNAL,
     Identity,
     Page,
     count,
     identity,
+    page_track,
     page_url,
     render,
     run_rows,
     runs_query,
     unknown_scenario,
 )
+from server.routers.pages.figures import DEFAULT_METRIC, FigureBoard, board_figures
 from server.scenarios import ScenarioSpec
 from server.schemas import LeaderboardOut, LeaderboardRow, MetricOut, SubmissionKind
 
 BOARD_PAGE_SIZE = 100
 IN_PROGRESS_SHOWN = 20
+UNOFFICIAL_SHOWN = 100
 GROUPINGS = ("g", "hardware")  # the paper's G groups (default), or one block of rows per hardware
 
 router = APIRouter(include_in_schema=False)
@@ -51,6 +55,7 @@ router = APIRouter(include_in_schema=False)
 class BoardItem:
     ranked: RankedRow
     identity: Identity
+    order: int  # its place in the board's one order (server.boards.view.row_order)
     row: LeaderboardRow | None = None  # what the template shows: made for the shown page only
     group_span: int = 0  # > 0 on the first row of a G group in the grouped view: the rowspan of its G cell
     hardware_head: str | None = None  # on the first row of a hardware block (group=hardware): its label
@@ -61,42 +66,29 @@ class BoardItem:
         return self.ranked.entry.complete
 
 
-def _grouped_order(item: BoardItem) -> tuple:
-    """The paper's row order: by G, then F (external results last), then structure, dims, submission time."""
-    i = item.identity
-    return (
-        i.g_label == EXTERNAL,
-        position(RENDERER_ORDER, i.g_label),
-        i.g_label,
-        position(FIELD_ORDER, i.f_label),
-        i.f_label,
-        i.structure_label,
-        i.dims,
-        item.ranked.entry.created_at,
-        item.ranked.entry.run_id,
-    )
+def _f_first(item: BoardItem) -> tuple:
+    """By F in the paper's order, then in the board's order."""
+    return (position(FIELD_ORDER, item.identity.f_label), item.identity.f_label, item.order)
 
 
 # the columns a board sorts by besides its metrics
 TEXT_SORTS: dict[str, Callable[[BoardItem], Any]] = {
-    "g": _grouped_order,
-    "f": lambda it: (position(FIELD_ORDER, it.identity.f_label), it.identity.f_label, _grouped_order(it)),
+    "g": lambda it: it.order,
+    "f": _f_first,
     "method": lambda it: it.ranked.entry.method_name.casefold(),
 }
 
 
 def sort_board(items: list[BoardItem], key: str | None, order: str, by_hardware: bool = False) -> list[BoardItem]:
-    """Rows in the paper's grouped order (key None) or by one column; rows without a value stay last, and rows
-    with a failed or diverged sequence after them (fewest failures first, as server.leaderboard ranks them).
-    `by_hardware`: the paper's order within one block per hardware."""
+    """Rows in the board's one order (key None: the paper's, as the API and the exports list them) or by one
+    column; rows without a value stay last, and rows with a failed or diverged sequence after them (fewest
+    failures first). `by_hardware`: the board's order within one block per hardware."""
     complete = [it for it in items if it.complete]
-    incomplete = sorted((it for it in items if not it.complete), key=lambda it: len(it.ranked.entry.failed))
+    incomplete = [it for it in items if not it.complete]
     if key is None:
         if by_hardware:
-            return sorted(complete, key=lambda it: (it.ranked.entry.hardware, _grouped_order(it))) + incomplete
-        return sorted(complete, key=_grouped_order) + sorted(
-            incomplete, key=lambda it: (len(it.ranked.entry.failed), _grouped_order(it))
-        )
+            complete = sorted(complete, key=lambda it: (it.ranked.entry.hardware, it.order))
+        return complete + incomplete
     value: Callable[[BoardItem], Any] = TEXT_SORTS.get(key) or (lambda it: it.ranked.values[key])
     present = [it for it in complete if value(it) is not None]
     missing = [it for it in complete if value(it) is None]
@@ -194,6 +186,30 @@ def _column_groups(columns: Sequence[MetricOut]) -> list[tuple[str, int]]:
 
 Extra = Annotated[list[str], Query(max_length=50)]
 HardwareLabel = Annotated[str, Query(max_length=300)]
+TrackName = Annotated[str, Query(max_length=16)]
+
+
+@dataclass(frozen=True)
+class BoardOptions:
+    """How the page shows its board: track, sort column and order, filters, per-sequence columns, grouping, and
+    whether the unofficial rows and the paper's printed rows show."""
+
+    track: str
+    sort: str
+    order: str
+    chosen: dict[str, str]  # filter name -> value ("" for all)
+    per_sequence: str
+    group: str
+    unofficial: bool
+    published: bool
+
+
+def _flag(value: str, name: str, default: bool) -> bool:
+    if value == "":
+        return default
+    if value not in ("0", "1"):
+        raise BadRequest(f"{name}={value!r}: use 1 (show) or 0 (hide)", title="Unknown option")
+    return value == "1"
 
 
 @router.get("/scenarios/{slug}", response_class=HTMLResponse)
@@ -201,6 +217,7 @@ def scenario_board(
     request: Request,
     svc: ServicesDep,
     slug: str,
+    track: TrackName = "",
     sort: str = "",
     order: str = "asc",
     g: str = "",
@@ -211,15 +228,27 @@ def scenario_board(
     extra: Extra = [],  # noqa: B006 (FastAPI copies query defaults)
     hardware: HardwareLabel = "",
     group: str = "g",
+    unofficial: str = "",
+    paper: str = "",
     page: PageNumber = 1,
 ) -> HTMLResponse:
-    """A scenario's leaderboard in the layout of the paper's Table 3 (lab) or 4 (practical); `extra` switches
-    more catalog columns on, `hardware` keeps one machine's runs (ranked among themselves), `group=hardware`
-    shows one block of rows per machine."""
+    """A scenario's leaderboard on one track in the layout of the paper's Table 3 (lab) or 4 (practical); `extra`
+    switches more catalog columns on, `hardware` keeps one machine's runs (ranked among themselves),
+    `group=hardware` shows one block of rows per machine, `unofficial=1` the unofficial runs, `paper=0` hides
+    the paper's printed rows."""
     spec = svc.manifest.get(slug)
     if spec is None:
         raise unknown_scenario(svc, slug)
-    options = BoardOptions(sort, order, {"g": g, "f": f, "structure": structure, "kind": kind}, per_sequence, group)
+    options = BoardOptions(
+        page_track(spec, track),
+        sort,
+        order,
+        {"g": g, "f": f, "structure": structure, "kind": kind},
+        per_sequence,
+        group,
+        _flag(unofficial, "unofficial", False),
+        _flag(paper, "paper", True),
+    )
     return _board_page(request, svc, spec, None, options, extra, hardware, page)
 
 
@@ -229,6 +258,7 @@ def sequence_board(
     svc: ServicesDep,
     slug: str,
     sequence: str,
+    track: TrackName = "",
     sort: str = "",
     order: str = "asc",
     g: str = "",
@@ -238,10 +268,11 @@ def sequence_board(
     extra: Extra = [],  # noqa: B006 (FastAPI copies query defaults)
     hardware: HardwareLabel = "",
     group: str = "g",
+    unofficial: str = "",
     page: PageNumber = 1,
 ) -> HTMLResponse:
-    """One sequence's own board: the runs that ran it, ranked on it alone (those it failed or diverged on last),
-    with the scenario board's columns, filters and exports."""
+    """One sequence's own board: the runs of one track that ran it, ranked on it alone (those it failed or
+    diverged on last), with the scenario board's columns, filters and exports."""
     spec = svc.manifest.get(slug)
     if spec is None:
         raise unknown_scenario(svc, slug)
@@ -250,19 +281,21 @@ def sequence_board(
         raise NotFound(
             f"Scenario {slug!r} has no sequence {sequence!r}. Its sequences are: {known}.", title="Unknown sequence"
         )
-    options = BoardOptions(sort, order, {"g": g, "f": f, "structure": structure, "kind": kind}, "", group)
+    options = BoardOptions(
+        page_track(spec, track),
+        sort,
+        order,
+        {"g": g, "f": f, "structure": structure, "kind": kind},
+        "",
+        group,
+        _flag(unofficial, "unofficial", False),
+        False,
+    )
     return _board_page(request, svc, spec, sequence, options, extra, hardware, page)
 
 
-@dataclass(frozen=True)
-class BoardOptions:
-    """How the page shows its board: sort column and order, filters, per-sequence columns, grouping."""
-
-    sort: str
-    order: str
-    chosen: dict[str, str]  # filter name -> value ("" for all)
-    per_sequence: str
-    group: str
+def register_command(spec: ScenarioSpec, dataset: str) -> str:
+    return f"nerfslam datasets register {dataset} /path/to/{dataset}"
 
 
 def _board_page(
@@ -278,16 +311,18 @@ def _board_page(
     extra_keys = parse_extra(extra, spec)
     if options.group not in GROUPINGS:
         raise BadRequest(f"group={options.group!r}: use one of {', '.join(GROUPINGS)}", title="Unknown grouping")
-    slug = spec.slug
+    slug, track = spec.slug, options.track
     with session_scope(svc.factory) as session:
-        every = svc.boards.view(session, spec, sequence)
-        ranked = svc.boards.view(session, spec, sequence, extra_keys, hardware or None)
+        every = svc.boards.view(session, spec, sequence, track)
+        ranked = svc.boards.view(session, spec, sequence, track, extra_keys, hardware or None)
         in_progress_query = runs_query(slug, ACTIVE_FILTER)
         in_progress_total = count(session, in_progress_query)
         in_progress = run_rows(session, in_progress_query.order_by(models.Run.id.desc()).limit(IN_PROGRESS_SHOWN))
         # the per-sequence figure draws the metric of the per-sequence columns
         per_sequence_metric = options.per_sequence if options.per_sequence in METRICS else DEFAULT_METRIC
-        figures = board_figures(svc, session, spec, hardware or None, per_sequence_metric)
+        where = FigureBoard(spec, sequence, track, hardware or None)
+        figures = board_figures(svc, session, where, per_sequence_metric)
+        missing = datasets.missing(session, spec)
     board = board_out(ranked, 0, 0)  # the board without rows: columns, protocol, hardware
     columns = board.columns
     directions = {c.key: c.direction for c in columns}
@@ -309,7 +344,7 @@ def _board_page(
     by_hardware = options.group == "hardware"
     # the view's rows as the page sorts and filters them, made once per cached view (a board of 10,000 runs)
     items: list[BoardItem] = ranked.remember(
-        "items", lambda: [BoardItem(row, identity(row.entry.labels, row.entry.kind)) for row in ranked.rows]
+        "items", lambda: [BoardItem(row, identity(row.entry.labels), i) for i, row in enumerate(ranked.rows)]
     )
     shown: list[BoardItem] = ranked.remember(
         ("shown", sort, order, by_hardware, tuple(chosen.items())),
@@ -324,10 +359,30 @@ def _board_page(
     rows = [replace(it, row=row_out(ranked, it.ranked)) for it in shown[current.offset : current.offset + current.size]]
     if not sort:
         _mark_groups(rows, by_hardware)
+    unofficial = (
+        [
+            replace(BoardItem(r, identity(r.entry.labels), i), row=row_out(ranked, r))
+            for i, r in enumerate(ranked.unofficial[:UNOFFICIAL_SHOWN])
+        ]
+        if options.unofficial
+        else []
+    )
+    printed = (
+        [paper.row_out(r, ranked.keys) for r in ranked.published] if options.published and ranked.published else []
+    )
     api = f"/api/v1/leaderboards/{slug}" + (f"/sequences/{sequence}" if sequence else "")
-    # the exports carry the same columns and hardware as the page
-    query = urlencode([*(("extra", k) for k in extra_keys), *((("hardware", hardware),) if hardware else ())])
+    # the exports carry the same track, columns, hardware and blocks as the page
+    query = urlencode(
+        [
+            *((("track", track),) if track != spec.default_track else ()),
+            *(("extra", k) for k in extra_keys),
+            *((("hardware", hardware),) if hardware else ()),
+            *((("unofficial", "true"),) if options.unofficial else ()),
+            *((("published", "false"),) if sequence is None and not options.published else ()),
+        ]
+    )
     export = f"{api}?{query}&" if query else f"{api}?"
+    has_rows = bool(items or unofficial or printed)
     return render(
         request,
         "board.html",
@@ -335,6 +390,8 @@ def _board_page(
         sequence=sequence,
         sequences=[q.slug for q in spec.sequences],
         board_url=f"/scenarios/{slug}",
+        track=track,
+        tracks=[(t, page_url(request, track=None if t == spec.default_track else t, page=None)) for t in spec.tracks],
         columns=columns,
         column_groups=_column_groups(columns),
         rows=rows,
@@ -349,7 +406,9 @@ def _board_page(
         sort=BoardSort(sort or None, order, directions, request),
         per_sequence=next((c for c in columns if c.key == per_sequence), None),
         marks_third=any(c.marked_ranks >= 3 for c in columns),
-        exports={"csv": f"{export}format=csv", "latex": f"{export}format=latex", "json": f"{export}format=json"},
+        exports={"csv": f"{export}format=csv", "latex": f"{export}format=latex", "json": f"{export}format=json"}
+        if has_rows
+        else None,
         protocol=board.protocol,
         extra_choices=[(k, METRICS[k]) for k in METRICS if k not in {c.metric.key for c in spec.columns}],
         extra_keys=extra_keys,
@@ -361,4 +420,14 @@ def _board_page(
         in_progress=in_progress,
         in_progress_more=max(0, in_progress_total - len(in_progress)),
         figures=figures,
+        unofficial=unofficial,
+        unofficial_total=len(ranked.unofficial),
+        show_unofficial=options.unofficial,
+        unofficial_url=page_url(request, unofficial=None if options.unofficial else "1", page=None),
+        published=printed,
+        published_total=len(ranked.published),
+        show_published=options.published,
+        published_url=page_url(request, paper="0" if options.published else None, page=None),
+        published_tables=sorted({r.table for r in printed if r.labels is not None}),
+        missing=[(name, register_command(spec, name)) for name in missing],
     )

@@ -9,7 +9,7 @@ from __future__ import annotations
 import base64
 import hashlib
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -23,10 +23,12 @@ from sqlalchemy import Select, func, select
 from sqlalchemy.orm import Session
 
 from server import models
-from server.errors import NotFound
+from server.errors import BadRequest, NotFound
 from server.lifecycle import ACTIVE, TERMINAL, RunStatus
 from server.runs import visible_to
-from server.schemas import SubmissionKind
+from server.scenarios import ScenarioSpec
+from engine.labels import Labels
+from server.schemas import MethodLabels, SubmissionKind
 from server.services import Services
 
 WEB_DIR = Path(__file__).resolve().parents[3] / "web"
@@ -100,6 +102,17 @@ def unknown_scenario(svc: Services, slug: str) -> NotFound:
     return NotFound(f"There is no scenario {slug!r}. The scenarios are: {known}.", title="Unknown scenario")
 
 
+def page_track(spec: ScenarioSpec, track: str) -> str:
+    """A page's `track` (default: the scenario's); BadRequest naming the valid tracks."""
+    chosen = track or spec.default_track
+    if chosen not in spec.tracks:
+        raise BadRequest(
+            f"track={chosen!r} is not a track of this scenario; use one of: {', '.join(spec.tracks)}",
+            title="Unknown track",
+        )
+    return chosen
+
+
 @dataclass(frozen=True)
 class Identity:
     """What a method is, in the words of the paper's tables."""
@@ -110,16 +123,16 @@ class Identity:
     dims: str
 
 
-def identity(labels: Mapping[str, str], kind: str) -> Identity:
-    """Display form of `server.leaderboard.describe_config` labels; external results have no engine config."""
-    if kind == EXTERNAL:
+def identity(labels: Labels | MethodLabels | None) -> Identity:
+    """Display form of a method's labels (engine.labels.describe, or a board row's MethodLabels); None: an
+    external result, which has no engine config."""
+    if labels is None:
         return Identity(EXTERNAL, EXTERNAL, "–", "–")
-    structure = labels.get("structure", "-")
     return Identity(
-        labels.get("renderer", "?"),
-        labels.get("representation", "?"),
-        "–" if structure == "-" else structure,
-        labels.get("dims", "–").replace("x", "×"),
+        labels.renderer,
+        labels.field if isinstance(labels, Labels) else labels.representation,
+        "–" if labels.structure == "-" else labels.structure,
+        "–" if labels.dims == "-" else labels.dims.replace("x", "×"),
     )
 
 

@@ -13,7 +13,8 @@ from engine.results import SequenceStatus
 from server.db import session_scope
 from server.deps import ServicesDep, ViewerDep
 from server.errors import BadRequest
-from server.leaderboard import board_means, hardware_label_of, column_out, describe_config, hardware_of, protocol_of
+from server.boards.build import hardware_label_of, hardware_of, labels_of, protocol_of
+from server.boards.view import board_means, column_out
 from server.routers.pages.common import identity, render
 from server.routers.pages.runs import VIEWER_MESHES, load_run
 from server.runs import run_out
@@ -96,7 +97,7 @@ def compare(
                 "id": o.id,
                 "method_name": o.method_name,
                 "status": o.status,
-                "identity": identity(describe_config(c), o.kind),
+                "identity": identity(labels_of(c)),
                 # where its numbers came from (server.leaderboard: "mixed" when its sequences disagree)
                 "protocol": protocol_of([res.metrics.protocol for res in r.results]) if r.results else None,
                 "hardware": hardware_of([hardware_label_of(res.metrics.provenance) for res in r.results])

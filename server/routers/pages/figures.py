@@ -26,10 +26,10 @@ from sqlalchemy.orm import Session
 from server.db import session_scope
 from server.deps import ServicesDep
 from server.errors import BadRequest, NotFound
-from server.leaderboard import View, board_out, parse_extra
+from server.boards.view import View, board_out, parse_extra
 from engine.labels import FIELD_ORDER, RENDERER_ORDER, position
 from engine.metrics.catalog import METRICS
-from server.routers.pages.common import EXTERNAL, identity, unknown_scenario
+from server.routers.pages.common import EXTERNAL, identity, page_track, unknown_scenario
 from server.scenarios import ScenarioSpec
 from server.schemas import LeaderboardOut, LeaderboardRow, MetricOut
 from server.services import Services
@@ -47,12 +47,34 @@ MAX_BARS = 60
 router = APIRouter(include_in_schema=False)
 
 
-def figure_view(
-    svc: Services, session: Session, spec: ScenarioSpec, hardware: str | None, metric: str = DEFAULT_METRIC
-) -> View:
-    """The cached board view the figures read: the scenario's, with the metrics they draw switched on."""
-    extra = parse_extra([",".join((*NEEDED, metric))], spec)
-    return svc.boards.view(session, spec, None, extra, hardware or None)
+@dataclass(frozen=True)
+class FigureBoard:
+    """Which board the figures draw: a scenario's or one sequence's, on one track and hardware."""
+
+    spec: ScenarioSpec
+    sequence: str | None
+    track: str
+    hardware: str | None
+
+    @property
+    def sequences(self) -> list[str]:
+        return [self.sequence] if self.sequence else [q.slug for q in self.spec.sequences]
+
+    def query(self, metric: str | None) -> list[tuple[str, str]]:
+        """The figure route's query for this board (and the per-sequence figure's metric)."""
+        return [
+            *((("sequence", self.sequence),) if self.sequence else ()),
+            *((("track", self.track),) if self.track != self.spec.default_track else ()),
+            *((("hardware", self.hardware),) if self.hardware else ()),
+            *((("metric", metric),) if metric else ()),
+        ]
+
+
+def figure_view(svc: Services, session: Session, where: FigureBoard, metric: str = DEFAULT_METRIC) -> View:
+    """The cached board view the figures read, with the metrics they draw switched on: a sequence's board draws
+    that sequence's numbers."""
+    extra = parse_extra([",".join((*NEEDED, metric))], where.spec)
+    return svc.boards.view(session, where.spec, where.sequence, where.track, extra, where.hardware or None)
 
 
 def figure_board(view: View) -> LeaderboardOut:
@@ -93,7 +115,7 @@ def tradeoff(board: LeaderboardOut) -> str:
             row.cells["tracking_ms"].value,  # type: ignore[arg-type]
             row.cells["ate_cm"].value,  # type: ignore[arg-type]
             row.method_name,
-            identity(row.labels, row.kind).g_label,
+            identity(row.labels).g_label,
             row.run_id,
         )
         for row in shown
@@ -127,7 +149,7 @@ def acc_comp(board: LeaderboardOut) -> str:
     groups: dict[str, list[tuple[LeaderboardRow, str]]] = {}
     shown = best_rows(board, "acc_cm", MAX_BARS)
     for row in shown:
-        who = identity(row.labels, row.kind)
+        who = identity(row.labels)
         groups.setdefault(who.g_label, []).append((row, who.f_label))
     ordered = sorted(groups.items(), key=lambda kv: (kv[0] == EXTERNAL, position(RENDERER_ORDER, kv[0]), kv[0]))
     panels = []
@@ -203,13 +225,13 @@ class Figure:
 
 
 def draw(
-    name: str, board: LeaderboardOut, spec: ScenarioSpec, metric: str = DEFAULT_METRIC, runs: Sequence[int] = ()
+    name: str, board: LeaderboardOut, sequences: Sequence[str], metric: str = DEFAULT_METRIC, runs: Sequence[int] = ()
 ) -> str:
     if name == "tradeoff":
         return tradeoff(board)
     if name == "acc-comp":
         return acc_comp(board)
-    return per_sequence(board, [q.slug for q in spec.sequences], metric, runs)
+    return per_sequence(board, sequences, metric, runs)
 
 
 def check_metric(metric: str) -> None:
@@ -217,20 +239,17 @@ def check_metric(metric: str) -> None:
         raise BadRequest(f"metric={metric!r} is not a metric; use one of: {', '.join(METRICS)}", title="Unknown metric")
 
 
-def board_figures(
-    svc: Services, session: Session, spec: ScenarioSpec, hardware: str | None, metric: str = DEFAULT_METRIC
-) -> list[Figure]:
+def board_figures(svc: Services, session: Session, where: FigureBoard, metric: str = DEFAULT_METRIC) -> list[Figure]:
     """Every figure of the board page (the per-sequence one of `metric`), with its export URL; drawn once per
-    board build."""
-    view = figure_view(svc, session, spec, hardware, metric)
+    board build. None where the board has no ranked row (no empty figure is drawn)."""
+    view = figure_view(svc, session, where, metric)
+    if not view.rows:
+        return []
     out = []
     for name in FIGURES:
-        query = [
-            *((("hardware", hardware),) if hardware else ()),
-            *((("metric", metric),) if name == "per-sequence" else ()),
-        ]
-        url = f"/scenarios/{spec.slug}/figures/{name}.svg" + (f"?{urlencode(query)}" if query else "")
-        svg = view.remember(("figure", name, metric), partial(draw, name, figure_board(view), spec, metric))
+        query = where.query(metric if name == "per-sequence" else None)
+        url = f"/scenarios/{where.spec.slug}/figures/{name}.svg" + (f"?{urlencode(query)}" if query else "")
+        svg = view.remember(("figure", name, metric), partial(draw, name, figure_board(view), where.sequences, metric))
         out.append(Figure(name, svg, url))
     return out
 
@@ -243,19 +262,24 @@ def board_figure(
     metric: Annotated[str, Query(max_length=64)] = DEFAULT_METRIC,
     run: Annotated[list[int], Query(max_length=MAX_CHOSEN_RUNS)] = [],  # noqa: B006 (FastAPI copies query defaults)
     hardware: Annotated[str, Query(max_length=300)] = "",
+    sequence: Annotated[str, Query(max_length=64)] = "",
+    track: Annotated[str, Query(max_length=16)] = "",
 ) -> Response:
-    """One figure of a scenario's board as image/svg+xml; `metric` and `run` choose the per-sequence bars,
-    `hardware` keeps one machine's runs as on the board."""
+    """One figure of a scenario's board (or, with `sequence`, of that sequence's board) as image/svg+xml;
+    `metric` and `run` choose the per-sequence bars, `hardware` and `track` the runs as on the board."""
     spec = svc.manifest.get(slug)
     if spec is None:
         raise unknown_scenario(svc, slug)
     if figure not in FIGURES:
         raise NotFound(f"no figure {figure!r}; the figures are: {', '.join(FIGURES)}", title="Unknown figure")
+    if sequence and spec.sequence(sequence) is None:
+        raise NotFound(f"scenario {slug!r} has no sequence {sequence!r}", title="Unknown sequence")
     check_metric(metric)
+    where = FigureBoard(spec, sequence or None, page_track(spec, track), hardware or None)
     with session_scope(svc.factory) as session:
-        view = figure_view(svc, session, spec, hardware, metric)
+        view = figure_view(svc, session, where, metric)
     return Response(
-        draw(figure, figure_board(view), spec, metric, run),
+        draw(figure, figure_board(view), where.sequences, metric, run),
         media_type="image/svg+xml",
         headers={"Content-Disposition": f'inline; filename="{slug}-{figure}.svg"'},
     )

@@ -21,7 +21,8 @@ from server import models
 from server.db import session_scope
 from server.deps import PageNumber, RunId, ServicesDep, ViewerDep
 from server.errors import BadRequest, NotFound
-from server.leaderboard import EXTRA_SETS, column_out, describe_config, extra_column
+from server.boards.build import labels_of
+from server.boards.view import EXTRA_SETS, column_out, extra_column
 from server.lifecycle import TERMINAL, RunStatus
 from server.mesh_preview import mesh_for_display
 from server.redact import path_names, relative
@@ -185,7 +186,7 @@ def run_page(request: Request, svc: ServicesDep, viewer: ViewerDep, run_id: RunI
         "run.html",
         run=out,
         terminal=terminal,
-        identity=identity(describe_config(config), out.kind),
+        identity=identity(labels_of(config)),
         columns=columns,
         protocol=spec.protocol if spec else None,
         sequences=sequences,
