@@ -1,7 +1,8 @@
 """Boards that say how their numbers were made: the evaluation protocol, extra columns a user switches on,
 hardware (filter, group, the mixed-hardware note), trajectory-only scenarios, CSV cells that a spreadsheet
 cannot run as formulas, runs with a failed or diverged sequence (fail cells, ranked last), each sequence's own
-board, paging, and a cache that follows the runs."""
+board, paging, a cache that follows the runs, and what a board ranks: one track at a time, only official runs,
+repeats as one row, the paper's printed rows beside ours."""
 
 from __future__ import annotations
 
@@ -41,6 +42,7 @@ def seed_run(
     track: str = "paper",
     protocol_changes: list[str] | None = None,
     config: dict | None = None,
+    frames: tuple[int, int] | None = None,
 ) -> int:
     """A finished engine-less run on every sequence of `scenario`, each sequence with `values` (+ its position
     / 100, so means are known) and its provenance; `ended` fails or diverges some sequences (a failed one has
@@ -82,6 +84,8 @@ def seed_run(
                 error=None if ending == SequenceStatus.SUCCEEDED else f"{ending} at frame 3",
                 protocol=protocol,
                 provenance=(provenance or {}).get(seq.slug),
+                frames=None if frames is None else frames[0],
+                frames_total=None if frames is None else frames[1],
                 **numbers,
             )
             run.results.append(
@@ -452,3 +456,153 @@ def test_the_board_cache_follows_finishes_reruns_and_cancels(db_api: Api):
     assert api.client.post(f"/api/v1/runs/{resp.json()['id']}/cancel", headers=api.auth).status_code == 202
     assert [r["run_id"] for r in board(api, "tiny")["rows"]] == [first]
     assert [r["run_id"] for r in board(api, "tiny", "/sequences/plane-a")["rows"]] == [first]
+
+
+# ------------------------------------------------------------------ what a board ranks (docs/protocol.md)
+
+DENSE_DIRECT = {"field": {"type": "dense", "structure": "coupled_base"}, "renderer": {"type": "sdf_direct"}}
+
+
+def test_runs_of_another_track_never_share_a_ranking(api: Api):
+    paper = seed_run(api, "tiny", "paper run", {"ate_cm": 2.0}, track="paper")
+    quick = seed_run(api, "tiny", "quick run", {"ate_cm": 1.0}, track="quick")
+    default = board(api, "tiny")
+    assert default["track"] == "paper" and default["tracks"] == ["paper", "quick"]
+    assert [r["run_id"] for r in default["rows"]] == [paper]
+    assert ranked(default["rows"][0]["cells"]["ate_cm"]) == {"value": pytest.approx(2.005), "rank": 1, "mark": "best"}
+    on_quick = board(api, "tiny", "?track=quick")
+    assert [r["run_id"] for r in on_quick["rows"]] == [quick] and on_quick["rows"][0]["track"] == "quick"
+    assert on_quick["rows"][0]["cells"]["ate_cm"]["rank"] == 1  # first on its own track only
+    csv_rows = list(
+        csv.DictReader(io.StringIO(api.client.get("/api/v1/leaderboards/tiny?format=csv&track=quick").text))
+    )
+    assert [(r["run_id"], r["track"]) for r in csv_rows] == [(str(quick), "quick")]
+    assert "Track: quick." in api.client.get("/api/v1/leaderboards/tiny?format=latex&track=quick").text
+    page = api.client.get("/scenarios/tiny?track=quick").text
+    assert f'data-run="{quick}"' in page and f'data-run="{paper}"' not in page
+    assert '<strong data-track="quick" aria-current="page">quick</strong>' in page
+
+
+def test_an_unknown_track_is_a_422_naming_the_valid_ones_and_stores_nothing(api: Api, tiny_root):
+    api.register_tiny(tiny_root)
+    resp = api.client.get("/api/v1/leaderboards/tiny?track=fast")
+    assert resp.status_code == 422 and resp.json()["detail"][0]["field"] == "track"
+    assert "'fast' is not a track of scenario 'tiny'; its tracks: paper, quick" in resp.text
+    before = api.counts()
+    run = {"method_name": "m", "scenario": "tiny", "preset": "quick"}
+    for body, says in [
+        ({**run, "track": "fast"}, "'fast' is not a track of scenario 'tiny'; its tracks: paper, quick"),
+        ({**run, "track": "paper"}, "track 'paper' differs from preset 'quick'"),
+    ]:
+        resp = api.client.post("/api/v1/runs", json=body, headers=api.auth)
+        assert resp.status_code == 422, resp.text
+        assert resp.json()["detail"][0]["field"] == "track" and says in resp.text
+    assert api.counts() == before
+    assert api.client.get("/scenarios/tiny?track=fast").status_code == 400
+
+
+def test_a_submission_that_changes_a_protocol_key_is_stored_as_unofficial(api: Api, tiny_root):
+    api.register_tiny(tiny_root)
+    body = {"method_name": "12 frames", "scenario": "tiny", "preset": "quick", "overrides": ["max_frames=12"]}
+    resp = api.client.post("/api/v1/runs", json=body, headers=api.auth)
+    assert resp.status_code == 202, resp.text
+    out = resp.json()
+    assert (out["track"], out["official"], out["protocol_changes"]) == ("quick", False, ["max_frames"])
+    method_only = {**body, "method_name": "hash", "overrides": ["field.type=hash", "seed=3", "device=cpu"]}
+    out = api.client.post("/api/v1/runs", json=method_only, headers=api.auth).json()
+    assert (out["track"], out["official"], out["protocol_changes"]) == ("quick", True, [])
+    with session_scope(api.services.factory) as s:
+        stored = {sub.method_name: sub.protocol_changes for sub in s.scalars(select(models.Submission))}
+    assert stored == {"12 frames": ["max_frames"], "hash": []}
+
+
+def test_unofficial_runs_are_never_ranked_or_marked_and_name_their_reasons(api: Api):
+    fair = seed_run(api, "tiny", "fair", {"ate_cm": 2.0, "acc_cm": 2.0})
+    short = seed_run(api, "tiny", "12 frames", {"ate_cm": 0.1, "acc_cm": 0.1}, protocol_changes=["max_frames"])
+    partial = seed_run(api, "tiny", "partial trajectory", {"ate_cm": 0.2, "acc_cm": 0.2}, frames=(12, 120))
+    out = board(api, "tiny")
+    assert [r["run_id"] for r in out["rows"]] == [fair] and out["unofficial"] == [] and out["unofficial_total"] == 2
+    assert out["rows"][0]["cells"]["ate_cm"]["mark"] == "best" and out["rows"][0]["top_mark"] == 1
+    shown = board(api, "tiny", "?unofficial=true")
+    assert [r["run_id"] for r in shown["rows"]] == [fair]
+    unofficial = {r["run_id"]: r for r in shown["unofficial"]}
+    assert unofficial[short]["unofficial_reasons"] == ["changes max_frames"]
+    assert unofficial[partial]["unofficial_reasons"] == [
+        "trajectory has 12 of 120 frames on plane-a",
+        "trajectory has 12 of 120 frames on plane-b",
+    ]
+    for row in unofficial.values():
+        assert not row["official"] and row["top_mark"] is None
+        assert all(cell["rank"] is None and cell["mark"] is None for cell in row["cells"].values())
+    assert unofficial[short]["cells"]["ate_cm"]["value"] == pytest.approx(0.105)  # shown, not ranked
+    # the exports: without the flag only the ranked row; with it the unofficial ones too, saying so
+    plain = list(csv.DictReader(io.StringIO(api.client.get("/api/v1/leaderboards/tiny?format=csv").text)))
+    assert [r["run_id"] for r in plain] == [str(fair)]
+    flagged = list(
+        csv.DictReader(io.StringIO(api.client.get("/api/v1/leaderboards/tiny?format=csv&unofficial=true").text))
+    )
+    by_id = {r["run_id"]: r for r in flagged}
+    assert by_id[str(short)]["official"] == "no" and by_id[str(short)]["unofficial_reasons"] == "changes max_frames"
+    assert by_id[str(short)]["top_mark"] == "" and by_id[str(fair)]["top_mark"] == "1"
+    latex = api.client.get("/api/v1/leaderboards/tiny?format=latex&unofficial=true").text
+    assert r"\rotatebox{90}{unofficial}" in latex and "unofficial: changes max_frames" in latex
+    page = api.client.get("/scenarios/tiny").text
+    assert f'data-run="{short}"' not in page and "Show unofficial runs (2)" in page
+    page = api.client.get("/scenarios/tiny?unofficial=1").text
+    unofficial_block = page[page.index('id="unofficial"') :]
+    assert f'data-run="{short}" data-official="false"' in unofficial_block
+    assert '<span class="badge unofficial" data-reason>changes max_frames</span>' in unofficial_block
+
+
+def test_repeats_of_one_config_are_one_row_with_n_and_the_spread(api: Api):
+    first = seed_run(api, "tiny", "dense", {"ate_cm": 1.0}, config=DENSE_DIRECT)
+    second = seed_run(api, "tiny", "dense again", {"ate_cm": 1.2}, config=DENSE_DIRECT)
+    other = seed_run(api, "tiny", "hash", {"ate_cm": 1.5}, config={**DENSE_DIRECT, "field": {"type": "hash"}})
+    rows = board(api, "tiny")["rows"]
+    assert [(r["run_ids"], r["n"]) for r in rows] == [([first, second], 2), ([other], 1)]
+    ate = rows[0]["cells"]["ate_cm"]
+    # the runs' means are 1.005 and 1.205: their mean and sample standard deviation
+    assert ate["value"] == pytest.approx(1.105) and ate["spread"] == pytest.approx(0.2 / 2**0.5)
+    assert rows[0]["run_id"] == second and rows[0]["per_sequence"]["plane-b"]["ate_cm"] == pytest.approx(1.11)
+    assert rows[1]["cells"]["ate_cm"]["spread"] is None
+    page = api.client.get("/scenarios/tiny").text
+    assert (
+        '<span class="badge repeats" data-n="2">n = 2</span>' in page and '<span class="spread"> ± 0.14</span>' in page
+    )
+
+
+def test_a_fresh_lab_board_shows_the_papers_rows_and_says_what_is_missing(api: Api):
+    from engine.paper import published
+
+    out = board(api, "lab")
+    assert (out["available"], out["missing_datasets"], out["rows"]) == (False, ["replica"], [])
+    table3 = published.table("table3")
+    printed = {r["row"]: r for r in out["published"]}
+    assert len(printed) == 16 and all(r["source"] == "paper" for r in out["published"])  # 15 F x G + NICE-SLAM
+    for row in table3.rows:  # every printed value of Table 3 on the board, with its marks
+        for key, value in row.values.items():
+            assert printed[row.row]["cells"][key] == {"value": value, "mark": row.marks.get(key)}
+    assert printed["SDF(direct) / Dense"]["top_mark"] == 1 and printed["Lab / NICE-SLAM"]["method"] == "NICE-SLAM"
+    practical = board(api, "practical")
+    assert len(practical["published"]) == 13 and practical["missing_datasets"] == ["neuralrgbd"]
+    hybrid = next(r for r in practical["published"] if r["row"] == "SDF(direct) / Hybrid")
+    assert hybrid["cells"]["ate_cm"] == {"value": 1.86, "mark": "best"}
+    assert board(api, "lab", "?track=quick")["published"] == []  # the paper's numbers are of its protocol
+    assert board(api, "lab", "?published=false")["published"] == []
+    page = api.client.get("/scenarios/lab").text
+    assert 'data-missing-dataset="replica"' in page and "nerfslam datasets register replica" in page
+    assert 'id="figures"' not in page  # no empty figure
+    assert page.count('data-source="paper"') == 16
+    dense_density = page[page.index('data-row="SDF(density) / Dense"') :]
+    assert '<td data-key="ate_cm" class="best">1.31</td>' in dense_density[: dense_density.index("</tr>")]
+    assert 'data-source="paper"' not in api.client.get("/scenarios/lab?paper=0").text
+
+
+def test_a_measured_row_shows_its_difference_to_the_papers_row(api: Api):
+    run = seed_run(api, "lab", "dense direct", {"ate_cm": 1.0}, config=DENSE_DIRECT)
+    row = board(api, "lab")["rows"][0]
+    assert row["run_id"] == run and row["published_row"] == "Table 3, SDF(direct) / Dense"
+    ate = row["cells"]["ate_cm"]  # the mean over room0..office4 is 1.0 + 0.035
+    assert ate["published"] == 1.37 and ate["vs_published"] == pytest.approx(1.035 - 1.37)
+    assert row["cells"]["acc_cm"]["published"] == 1.65 and row["cells"]["acc_cm"]["vs_published"] is None
+    assert "-0.34 vs paper" in api.client.get("/scenarios/lab").text
