@@ -170,9 +170,9 @@ def create_engine_run(
     if replay is not None:
         return replay, False
     spec = scenario_spec(manifest, body.scenario)
-    track = choose_track(spec, body.preset, body.track)
     sequences = select_sequences(session, settings, spec, body.sequences)
     config = resolve_checked(settings, spec, sequences, body)
+    track = choose_track(spec, body.preset, body.track)
     submission = _new_submission(
         session,
         settings,

@@ -304,6 +304,10 @@ class ValidateOut(BaseModel):
     sequences: list[str]
     config: dict[str, Any]
     config_sha256: str
+    track: str = Field(description="the ranking it would compete in (docs/protocol.md, Tracks)")
+    protocol_changes: list[str] = Field(
+        [], description="the protocol keys it changes against that track: any makes the run unofficial (never ranked)"
+    )
 
 
 class LeaderboardCell(BaseModel):

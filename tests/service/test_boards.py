@@ -606,3 +606,11 @@ def test_a_measured_row_shows_its_difference_to_the_papers_row(api: Api):
     assert ate["published"] == 1.37 and ate["vs_published"] == pytest.approx(1.035 - 1.37)
     assert row["cells"]["acc_cm"]["published"] == 1.65 and row["cells"]["acc_cm"]["vs_published"] is None
     assert "-0.34 vs paper" in api.client.get("/scenarios/lab").text
+    run_page = api.client.get(f"/runs/{run}").text
+    beside = run_page[run_page.index('id="vs-paper"') :]
+    assert "Table 3, SDF(direct) / Dense" in beside
+    difference = beside[beside.index('data-source="difference"') :]
+    assert '<td data-key="ate_cm">-0.34</td>' in difference[: difference.index("</tr>")]
+    unofficial = seed_run(api, "lab", "short", {"ate_cm": 1.0}, config=DENSE_DIRECT, protocol_changes=["max_frames"])
+    short_page = api.client.get(f"/runs/{unofficial}").text
+    assert 'id="vs-paper"' not in short_page and "<code data-protocol-change>max_frames</code>" in short_page

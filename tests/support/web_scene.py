@@ -6,6 +6,7 @@ so every board number is known by hand):
 
   lab:  C MLP/SDF(direct)  A Dense/SDF(direct)  B Sparse/SDF(direct)  D Dense/SDF(density)  E Tri./SDF(density)
         X external results (worst in every column)
+        U Dense/SDF(direct) on 12 frames (unofficial: the best numbers, never ranked), K Dense on the quick track
         plus Q queued, R running (room0 at frame 10 of 20), J partial (B's numbers, office4 failed with an error and a log:
         on the board after the complete runs, its cells saying fail)
   practical: P1..P4 on the Targets/Indicators layout (marks up to the third place)
@@ -59,6 +60,10 @@ PRACTICAL_RUNS = {  # Table 4, SDF(direct)
     "P3": ("triplane", "decoupled", "sdf_direct", [2.29, 4.42, 84.01, 1.89, 24.67, 1.85]),
     "P4": ("factorisation", "decoupled", "sdf_direct", [2.62, 4.47, 83.54, 1.94, 24.69, 1.87]),
 }
+# U: better than every lab run in every column, on 12 frames per sequence (max_frames, a protocol key): shown
+# in the unofficial block, never ranked or marked. K: the quick preset's Dense, ranked on the quick track only.
+UNOFFICIAL_RUN = ("dense", "coupled_base", "sdf_direct", [0.5, 1.0, 99.0, 0.15, 40.0, 0.5, 10, 10])
+QUICK_RUN = ("dense", "coupled_base", "sdf_direct", [2.5, 6.0, 80.0, 2.04, 25.0, 2.0, 150, 200])
 FAILED_SEQUENCE = "office4"
 FAILED_ERROR = "diverged: tracking loss became NaN at frame 12 (divergence.max_loss); lower tracking.lr_trans"
 FAILED_LOG = "frame 11 loss 0.412\nframe 12 loss nan\nstopping: divergence"

@@ -25,6 +25,8 @@ from tests.support.web_scene import (
     LAB_RUNS,
     PRACTICAL_KEYS,
     PRACTICAL_RUNS,
+    QUICK_RUN,
+    UNOFFICIAL_RUN,
     circle_poses,
     coloured_box,
     coloured_mesh,
@@ -39,6 +41,7 @@ from engine.data import open_sequence
 from engine.metrics.trajectory import write_tum_trajectory
 from engine.pipeline import evaluate_external
 from engine.results import SequenceStatus, SequenceSummary
+from server.configs import track_changes
 
 ARTIFACTS_DIR = Path(__file__).resolve().parents[2] / "test-artifacts"
 CHROMIUM = "/usr/bin/chromium"
@@ -87,18 +90,27 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
         s.add(models.Dataset(name="replica", root=str(dataset_root), sequences_found=["room0"]))
         scenarios = {sc.slug: sc for sc in s.scalars(select(models.Scenario))}
 
-        def submission(name: str, scenario: str, field_type: str | None, structure: str, renderer: str):
-            """An engine submission on the paper preset (the lab board's default track), or (field_type None) an
-            external one without config."""
+        def submission(
+            name: str,
+            scenario: str,
+            field_type: str | None,
+            structure: str,
+            renderer: str,
+            overrides: tuple[str, ...] = (),
+            track: str = "paper",
+        ):
+            """An engine submission on a preset (the paper's, the lab board's default track), `overrides` on top,
+            or (field_type None) an external one without config; its protocol changes as the service finds them."""
             config = (
                 None
                 if field_type is None
                 else load_config(
-                    preset="paper",
+                    preset=track,
                     overrides=[
                         f"field.type={field_type}",
                         f"field.structure={structure}",
                         f"renderer.type={renderer}",
+                        *overrides,
                     ],
                 ).model_dump(mode="json")
             )
@@ -108,9 +120,10 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
                 token_id=token.id,
                 kind="external" if config is None else "engine",
                 method_name=f"run {name}",
-                preset=None if config is None else "paper",
-                overrides=[],
-                track="paper",
+                preset=None if config is None else track,
+                overrides=list(overrides),
+                track=track,
+                protocol_changes=[] if config is None else track_changes(config, track),
                 config=config,
                 config_sha256=None if config is None else hashlib.sha256(json.dumps(config).encode()).hexdigest(),
                 sequence_slugs=[q.slug for q in sc.sequences],
@@ -119,9 +132,11 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
             s.add(sub)
             return sub
 
-        def finished_run(name, scenario, spec, keys, status="succeeded", failed: str | None = None):
+        def finished_run(
+            name, scenario, spec, keys, status="succeeded", failed: str | None = None, overrides=(), track="paper"
+        ):
             field_type, structure, renderer, values = spec
-            sub = submission(name, scenario, field_type, structure, renderer)
+            sub = submission(name, scenario, field_type, structure, renderer, overrides, track)
             run = models.Run(number=1, status=status, started_at=now - timedelta(minutes=30), finished_at=now)
             sub.runs.append(run)
             sequences = scenarios[scenario].sequences
@@ -148,6 +163,10 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
         for name, spec in PRACTICAL_RUNS.items():
             finished_run(name, "practical", spec, PRACTICAL_KEYS)
         failed = finished_run("J", "lab", LAB_RUNS["B"], LAB_KEYS, status="partial", failed=FAILED_SEQUENCE)
+        # the best numbers of all, on 12 frames of each sequence: unofficial, never ranked (UNOFFICIAL_RUN)
+        finished_run("U", "lab", UNOFFICIAL_RUN, LAB_KEYS, overrides=("max_frames=12",))
+        # a run of the quick preset: ranked on the quick track only (QUICK_RUN)
+        finished_run("K", "lab", QUICK_RUN, LAB_KEYS, track="quick")
 
         queued = submission("Q", "lab", "hash", "decoupled", "sdf_surface")
         queued_run = lifecycle.new_run(1, scenarios["lab"].sequences)

@@ -91,6 +91,36 @@ def test_lab_board_shows_the_rows_grouped_with_the_papers_marks(site, page, arti
     page.screenshot(path=artifacts_dir / "board-lab.png", full_page=True)
 
 
+def test_an_unofficial_run_is_never_ranked_and_shows_apart_with_its_changed_keys(site, page, artifacts_dir):
+    """U has the best numbers of every column, on 12 frames a sequence: not on the ranked board, not marked; its
+    block (asked for) names max_frames. The paper's rows sit in a block of their own beside the measured ones."""
+    page.goto(site.url("/scenarios/lab"))
+    unofficial = site.runs["U"]
+    assert page.locator(f'#leaderboard tr[data-run="{unofficial}"]').count() == 0
+    assert cell(site, page, "D", "ate_cm").get_attribute("class") == "best"  # 1.31: U's 0.15 takes no mark
+    assert page.locator("#unofficial").count() == 0
+    page.click("#toggle-unofficial")
+    page.wait_for_selector("#unofficial")
+    row = page.locator(f'#unofficial-runs tr[data-run="{unofficial}"]')
+    assert row.locator("[data-reason]").all_inner_texts() == ["changes max_frames"]
+    assert row.locator('td[data-key="ate_cm"]').inner_text() == "0.15"
+    assert row.locator("td.best, td.second, td.third, sup").count() == 0
+    assert page.locator(f'#leaderboard tr[data-run="{unofficial}"]').count() == 0
+    # the paper's own Table 3 below, never ranked: Dense x SDF(density)'s printed ATE with its printed mark
+    printed = page.locator('#published-rows tr[data-row="SDF(density) / Dense"] td[data-key="ate_cm"]')
+    assert printed.inner_text() == "1.31" and printed.get_attribute("class") == "best"
+    page.locator("#unofficial").screenshot(path=artifacts_dir / "board-unofficial.png")
+
+
+def test_the_quick_track_ranks_its_own_runs(site, page):
+    page.goto(site.url("/scenarios/lab"))
+    assert page.locator(f'#leaderboard tr[data-run="{site.runs["K"]}"]').count() == 0
+    page.click('#tracks a[data-track="quick"]')
+    page.wait_for_selector('#tracks strong[data-track="quick"]')
+    assert board_rows(site, page) == ["K"]
+    assert page.locator("#published").count() == 0  # the paper's numbers are of the paper protocol
+
+
 def test_practical_board_underlines_third_places_in_its_target_columns(site, page):
     page.goto(site.url("/scenarios/practical"))
     assert marked(site, page, "third") == {key: [run] for key, run in PRACTICAL_THIRDS.items()}

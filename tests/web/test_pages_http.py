@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 
 import httpx
@@ -203,3 +205,27 @@ def test_the_home_pages_curl_example_validates_as_it_is_printed(site):
     response = httpx.post(words[4], json=body, timeout=30)
     assert response.status_code == 200, response.text
     assert response.json()["config"]["field"]["type"] == "dense"
+
+
+def test_an_unofficial_run_is_in_no_ranking_or_export_over_http(site):
+    """Over real HTTP (uvicorn on 127.0.0.1): U (12 frames) is in no ranked row, mark or export; asked for, it
+    comes apart with its changed key, and its run says so."""
+    unofficial = site.runs["U"]
+    board = get(site, "/api/v1/leaderboards/lab").json()
+    assert unofficial not in [r["run_id"] for r in board["rows"]] and board["unofficial_total"] == 1
+    shown = get(site, "/api/v1/leaderboards/lab?unofficial=true").json()
+    (row,) = shown["unofficial"]
+    assert row["run_id"] == unofficial and row["unofficial_reasons"] == ["changes max_frames"]
+    assert row["top_mark"] is None and {c["mark"] for c in row["cells"].values()} == {None}
+    best_ate = next(r for r in shown["rows"] if r["cells"]["ate_cm"]["mark"] == "best")
+    assert best_ate["run_id"] == site.runs["D"]
+    exported = list(csv.DictReader(io.StringIO(get(site, "/api/v1/leaderboards/lab?format=csv").text)))
+    assert str(unofficial) not in [r["run_id"] for r in exported] and "run U" not in [r["method"] for r in exported]
+    assert "run U" not in get(site, "/api/v1/leaderboards/lab?format=latex").text
+    flagged = list(csv.DictReader(io.StringIO(get(site, "/api/v1/leaderboards/lab?format=csv&unofficial=true").text)))
+    (u,) = [r for r in flagged if r["run_id"] == str(unofficial)]
+    assert (u["official"], u["unofficial_reasons"], u["top_mark"]) == ("no", "changes max_frames", "")
+    run = get(site, f"/api/v1/runs/{unofficial}").json()
+    assert (run["official"], run["protocol_changes"], run["track"]) == (False, ["max_frames"], "paper")
+    quick = get(site, "/api/v1/leaderboards/lab?track=quick").json()
+    assert [r["run_id"] for r in quick["rows"]] == [site.runs["K"]] and quick["published"] == []

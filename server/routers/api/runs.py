@@ -10,7 +10,7 @@ from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 
 from server import lifecycle, models, quotas, runs
-from server.configs import config_digest
+from server.configs import config_digest, track_changes
 from server.db import session_scope
 from server.deps import IdempotencyKey, Limit, Offset, RunId, ServicesDep, SessionDep, SubmitDep, ViewerDep
 from server.lifecycle import RunStatus
@@ -87,7 +87,15 @@ def validate_run(body: RunCreate, svc: ServicesDep, session: SessionDep) -> Vali
     spec = runs.scenario_spec(svc.manifest, body.scenario)
     sequences = runs.select_sequences(session, svc.settings, spec, body.sequences)
     config = runs.resolve_checked(svc.settings, spec, sequences, body)
-    return ValidateOut(scenario=spec.slug, sequences=sequences, config=config, config_sha256=config_digest(config))
+    track = runs.choose_track(spec, body.preset, body.track)
+    return ValidateOut(
+        scenario=spec.slug,
+        sequences=sequences,
+        config=config,
+        config_sha256=config_digest(config),
+        track=track,
+        protocol_changes=track_changes(config, track),
+    )
 
 
 @router.post(

@@ -21,8 +21,10 @@ from server import models
 from server.db import session_scope
 from server.deps import PageNumber, RunId, ServicesDep, ViewerDep
 from server.errors import BadRequest, NotFound
+from engine.labels import Labels
+from server.boards import published as paper
 from server.boards.build import labels_of
-from server.boards.view import EXTRA_SETS, column_out, extra_column
+from server.boards.view import EXTRA_SETS, board_means, column_out, extra_column
 from server.lifecycle import TERMINAL, RunStatus
 from server.mesh_preview import mesh_for_display
 from server.redact import path_names, relative
@@ -38,6 +40,8 @@ from server.routers.pages.common import (
     unknown_scenario,
 )
 from server.runs import can_see, run_out, visible_run, waiting_for
+from server.scenarios import ScenarioSpec
+from server.schemas import MetricOut
 from server.services import Services
 
 RUNS_PAGE_SIZE = 50
@@ -175,6 +179,7 @@ def run_page(request: Request, svc: ServicesDep, viewer: ViewerDep, run_id: RunI
                 ],
             }
         )
+    labels = labels_of(config)
     terminal = out.status in TERMINAL
     timeline = [
         (RunStatus.QUEUED.value, out.queued_at),
@@ -186,7 +191,8 @@ def run_page(request: Request, svc: ServicesDep, viewer: ViewerDep, run_id: RunI
         "run.html",
         run=out,
         terminal=terminal,
-        identity=identity(labels_of(config)),
+        identity=identity(labels),
+        vs_paper=_vs_paper(spec, out.track, labels, sequences, columns) if spec and out.official else None,
         columns=columns,
         protocol=spec.protocol if spec else None,
         sequences=sequences,
@@ -328,3 +334,26 @@ def plot_data(request: Request, svc: ServicesDep, viewer: ViewerDep, run_id: Run
         except (OSError, ValueError) as exc:
             body["problems"].append(f"curves.json: {exc}")
     return JSONResponse(body)
+
+
+def _vs_paper(
+    spec: ScenarioSpec, track: str, labels: Labels | None, sequences: list[dict], columns: list[MetricOut]
+) -> dict | None:
+    """The run's means over every sequence of its scenario beside the paper's printed row of the same F x G
+    (server.boards.published), as its board row shows them; None where the board shows no such row or the run
+    has no mean (a sequence not run, failed or diverged)."""
+    match = paper.matching(paper.rows_for(spec.slug, None, track), labels)
+    if match is None:
+        return None
+    per = {
+        seq["slug"]: seq["metric_values"] if seq["status"] == SequenceStatus.SUCCEEDED else None for seq in sequences
+    }
+    shown = [c for c in columns if c.key in match.values and match.values[c.key] is not None]
+    means = board_means(per, [q.slug for q in spec.sequences], [c.key for c in shown])
+    if means is None:
+        return None
+    cells = []
+    for column in shown:
+        ours, printed = means[column.key], match.values[column.key]
+        cells.append((column, ours, printed, None if ours is None or printed is None else ours - printed))
+    return {"row": f"{paper.table_name(match)}, {match.row}", "cells": cells}
