@@ -614,3 +614,16 @@ def test_a_measured_row_shows_its_difference_to_the_papers_row(api: Api):
     unofficial = seed_run(api, "lab", "short", {"ate_cm": 1.0}, config=DENSE_DIRECT, protocol_changes=["max_frames"])
     short_page = api.client.get(f"/runs/{unofficial}").text
     assert 'id="vs-paper"' not in short_page and "<code data-protocol-change>max_frames</code>" in short_page
+
+
+def test_a_sequence_boards_figures_draw_that_sequences_numbers(api: Api):
+    seed_run(api, "tiny", "dense", {"ate_cm": 1.0, "tracking_ms": 100.0, "acc_cm": 2.0, "comp_ratio": 90.0})
+    page = api.client.get("/scenarios/tiny/sequences/plane-b").text
+    assert "/scenarios/tiny/figures/acc-comp.svg?sequence=plane-b" in page
+    acc = api.client.get("/scenarios/tiny/figures/acc-comp.svg?sequence=plane-b").text
+    assert 'data-value="2.01"' in acc  # plane-b's Acc (2.01), where the scenario's figure draws the mean
+    bars = api.client.get("/scenarios/tiny/figures/per-sequence.svg?sequence=plane-b").text
+    assert "plane-b" in bars and "plane-a" not in bars
+    whole = api.client.get("/scenarios/tiny/figures/acc-comp.svg").text
+    assert 'data-value="2.00"' in whole and 'data-value="2.01"' not in whole  # the mean, 2.005
+    assert api.client.get("/scenarios/tiny/figures/acc-comp.svg?sequence=plane-z").status_code == 404
