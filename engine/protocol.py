@@ -1,13 +1,15 @@
 """Which protocol keys a config changes against a track (docs/protocol.md, "Method and protocol keys").
 
-A track is a preset (`paper`, `quick`): the protocol every ranked run on it shares. A config is compared
-with the track's own config for the same method (the track's preset with the config's method keys laid
-over it, so a preset's per-type keys such as quick's MLP width apply alike); every protocol key whose
-value differs is a change, and a run with changes is unofficial: stored and shown, never ranked.
+A track is a protocol every ranked run on it shares: a preset (`paper`, `quick`), possibly with overrides of
+its protocol keys. A config is compared with the track's own config for the same method (the track's preset
+with the config's method keys laid over it, so a preset's per-type keys such as quick's MLP width apply
+alike, then the track's overrides); every protocol key whose value differs is a change, and a run with
+changes is unofficial: stored and shown, never ranked.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 from pydantic import BaseModel
@@ -54,16 +56,18 @@ def method_layer(config: ExperimentConfig) -> dict[str, Any]:
     return layer
 
 
-def track_reference(config: ExperimentConfig, track: str) -> ExperimentConfig:
-    """The config a run of the same method has on `track` (ConfigError for a track that is no preset)."""
-    if track not in presets.names():
-        raise ConfigError(f"unknown track {track!r}; tracks are presets: {', '.join(presets.names())}", source="track")
-    return load_config(preset=track, layers=[method_layer(config)])
+def track_reference(config: ExperimentConfig, preset: str, overrides: Sequence[str] = ()) -> ExperimentConfig:
+    """The config a run of the same method has on the track of `preset` and `overrides` (ConfigError for a
+    preset that does not exist)."""
+    if preset not in presets.names():
+        raise ConfigError(f"unknown track {preset!r}; tracks are presets: {', '.join(presets.names())}", source="track")
+    return load_config(preset=preset, layers=[method_layer(config)], overrides=overrides)
 
 
-def protocol_changes(config: ExperimentConfig, track: str) -> list[str]:
-    """The protocol keys (dotted, sorted) whose value differs from the track's; empty for an official run."""
-    reference = track_reference(config, track)
+def protocol_changes(config: ExperimentConfig, preset: str, overrides: Sequence[str] = ()) -> list[str]:
+    """The protocol keys (dotted, sorted) whose value differs from the track's (its preset and overrides);
+    empty for an official run."""
+    reference = track_reference(config, preset, overrides)
     roles = key_roles(config)
     mine, theirs = _leaves(config.model_dump(mode="json")), _leaves(reference.model_dump(mode="json"))
     return sorted(

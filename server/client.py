@@ -361,21 +361,31 @@ def follow(service: Service, runs: list[dict[str, Any]], poll_s: float) -> list[
             bar.close()
 
 
+def _rows_of(board: dict[str, Any], run_id: int) -> list[dict[str, Any]]:
+    """The board rows (ranked or unofficial) that hold a run: its own, or the row of its repeats."""
+    return [
+        row for row in [*board["rows"], *board.get("unofficial", [])] if run_id in row.get("run_ids", [row["run_id"]])
+    ]
+
+
 def board_rows(service: Service, runs: list[dict[str, Any]]) -> str:
-    """The runs' rows of their scenario's board (server.demo.format_board); a run that is not on it (it ran
-    some of the sequences, or failed) by its rows on the sequences' boards, or by why it ended."""
+    """The runs' rows of their scenario's board on their track (server.demo.format_board), unofficial ones
+    saying why they are not ranked; a run that is not on it (it ran some of the sequences, or failed) by its
+    rows on the sequences' boards, or by why it ended."""
     from server.demo import format_board
 
     out = []
-    for scenario in dict.fromkeys(run["scenario"] for run in runs):
-        mine = [run for run in runs if run["scenario"] == scenario]
-        board = service.json("GET", f"/leaderboards/{scenario}", f"reading the board of {scenario!r}")
-        ids = {run["id"] for run in mine}
-        rows = [row for row in board["rows"] if row["run_id"] in ids]
+    for scenario, track in dict.fromkeys((run["scenario"], run.get("track")) for run in runs):
+        mine = [run for run in runs if run["scenario"] == scenario and run.get("track") == track]
+        query = f"?track={track}&unofficial=true" if track else "?unofficial=true"
+        board = service.json("GET", f"/leaderboards/{scenario}{query}", f"reading the board of {scenario!r}")
+        rows = list({id(row): row for run in mine for row in _rows_of(board, run["id"])}.values())
         if rows:
-            out.append(f"board of {scenario}:\n{format_board({'columns': board['columns'], 'rows': rows})}")
+            out.append(
+                f"board of {scenario} ({board.get('track', track)} track):\n{format_board({'columns': board['columns'], 'rows': rows})}"
+            )
         for run in mine:
-            if any(row["run_id"] == run["id"] for row in rows):
+            if _rows_of(board, run["id"]):
                 continue
             reason = f": {run['failure_reason']}" if run.get("failure_reason") else ""
             out.append(
@@ -386,10 +396,10 @@ def board_rows(service: Service, runs: list[dict[str, Any]]) -> str:
                     continue
                 seq_board = service.json(
                     "GET",
-                    f"/leaderboards/{scenario}/sequences/{q['sequence']}",
+                    f"/leaderboards/{scenario}/sequences/{q['sequence']}{query}",
                     f"reading the board of {q['sequence']!r}",
                 )
-                seq_rows = [row for row in seq_board["rows"] if row["run_id"] == run["id"]]
+                seq_rows = _rows_of(seq_board, run["id"])
                 if seq_rows:
                     table = format_board({"columns": seq_board["columns"], "rows": seq_rows})
                     out.append(f"board of {scenario} / {q['sequence']}:\n{table}")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Sequence
 from typing import Any
 
 
@@ -97,13 +98,13 @@ def check_budget(config: dict[str, Any], bounds: list[tuple[str, Any]], max_mode
             )
 
 
-def track_changes(config: dict[str, Any], track: str) -> list[str]:
-    """The protocol keys a resolved config changes against its track (engine.protocol): empty for an official
-    run."""
+def track_changes(config: dict[str, Any], preset: str, overrides: Sequence[str] = ()) -> list[str]:
+    """The protocol keys a resolved config changes against its track, the protocol of `preset` with
+    `overrides` (engine.protocol; server.scenarios.TrackSpec): empty for an official run."""
     from engine.config import validate_config
     from engine.protocol import protocol_changes
 
-    return protocol_changes(validate_config(config), track)
+    return protocol_changes(validate_config(config), preset, overrides)
 
 
 def config_digest(config: dict[str, Any]) -> str:

@@ -36,13 +36,17 @@ def wait_healthy(base: str, proc: subprocess.Popen, timeout_s: float = 180.0) ->
 
 
 def format_board(board: dict) -> str:
-    """A plain-text leaderboard: one row per run, * best, + second, ~ third, top-5 marks after the name."""
+    """A plain-text leaderboard: one row per run (or per config, `n` runs), * best, + second, ~ third, top-5 marks
+    after the name; an unofficial row says why it is not ranked."""
     symbol = {"best": "*", "second": "+", "third": "~", None: " "}
     cols = board["columns"]
     heads = [f"{c['label']} [{c['unit']}]{'v' if c['direction'] == 'lower' else '^'}" for c in cols]
     rows = []
     for row in board["rows"]:
         name = row["method_name"] + (f" ^{row['top_mark']}" if row["top_mark"] else "")
+        name += f" (n={row['n']})" if row.get("n", 1) > 1 else ""
+        reasons = row.get("unofficial_reasons") or []
+        name += f" [unofficial, not ranked: {'; '.join(reasons)}]" if reasons else ""
         cells = []
         for c in cols:
             cell = row["cells"][c["key"]]

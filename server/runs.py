@@ -87,21 +87,33 @@ def _track_problem(message: str) -> ConfigInvalid:
 
 
 def choose_track(spec: ScenarioSpec, preset: str | None, asked: str | None) -> str:
-    """The track a submission competes in (docs/protocol.md, "Tracks"): the one asked for, else its preset,
-    else the scenario's default. ConfigInvalid (422, field `track`) for a track the scenario does not have, or
-    one that disagrees with the preset."""
-    track = asked or preset or spec.default_track
+    """The track a submission competes in (docs/protocol.md, "Tracks"): the one asked for; else the scenario's
+    default track where the submission uses its preset (or names none); else the track of its preset.
+    ConfigInvalid (422, field `track`) for a track the scenario does not have, or one of another preset."""
+    default = spec.track_specs[spec.default_track]
+    if asked:
+        track = asked
+    elif preset is None or preset == default.preset:
+        track = spec.default_track
+    else:
+        track = preset
     if track not in spec.tracks:
         raise _track_problem(
             f"{track!r} is not a track of scenario {spec.slug!r}; its tracks: {', '.join(spec.tracks)}"
-            + ("" if asked else " (the track defaults to the preset; set track to one of them)")
+            + ("" if asked else " (a submission of another preset competes on that preset's track; set track)")
         )
-    if asked and preset and asked != preset:
+    if asked and preset and spec.track_specs[asked].preset != preset:
         raise _track_problem(
-            f"a run competes on its preset's track: track {asked!r} differs from preset {preset!r}; "
-            "drop track, or set the preset you mean"
+            f"a run competes on a track of its own preset: track {asked!r} runs preset "
+            f"{spec.track_specs[asked].preset!r}, not {preset!r}; drop track, or set the preset you mean"
         )
     return track
+
+
+def track_changes_of(spec: ScenarioSpec, track: str, config: dict[str, Any]) -> list[str]:
+    """The protocol keys a resolved config changes against one of the scenario's tracks."""
+    protocol = spec.track_specs[track]
+    return track_changes(config, protocol.preset, protocol.overrides)
 
 
 def resolve_hardware(settings: Settings, spec: ScenarioSpec, asked: Hardware | None = None) -> Hardware | None:
@@ -190,7 +202,7 @@ def create_engine_run(
         preset=body.preset,
         overrides=body.overrides,
         track=track,
-        protocol_changes=track_changes(config, track),
+        protocol_changes=track_changes_of(spec, track, config),
         hardware=resolve_hardware(settings, spec, body.hardware),
         config=config,
         config_sha256=config_digest(config),

@@ -48,6 +48,20 @@ class ColumnGroup(_Strict):
     marked_ranks: int = Field(2, ge=1, le=3)  # how many places get a mark: bold, blue, underline
 
 
+class TrackSpec(_Strict):
+    """A track's protocol: a preset, and `key=value` overrides of its protocol keys (a manifest may define tracks
+    of its own, e.g. a short one for smoke tests; the presets are tracks as they are)."""
+
+    preset: str
+    overrides: list[str] = []
+
+    @model_validator(mode="after")
+    def _is_a_preset(self) -> TrackSpec:
+        if self.preset not in presets.names():
+            raise ValueError(f"preset {self.preset!r} is not a preset; presets: {', '.join(presets.names())}")
+        return self
+
+
 class Column(_Strict):
     """One leaderboard column: a metric in its group."""
 
@@ -86,17 +100,15 @@ class ScenarioSpec(_Strict):
     # NERFSLAM_DEFAULT_HARDWARE
     hardware: Hardware | None = None
     sequences: list[SequenceSpec] = Field(min_length=1)
-    # the rankings of its board, one per protocol (a preset: docs/protocol.md, "Tracks"), and the one a board
-    # shows and a submission without a preset competes in
+    # the rankings of its board, one per protocol (docs/protocol.md, "Tracks": a preset, or a track the manifest
+    # defines), and the one a board shows first
     tracks: list[str] = Field(default_factory=presets.names, min_length=1)
     default_track: str = "paper"
     columns: list[Column] = []  # resolved from the layout by Manifest
+    track_specs: dict[str, TrackSpec] = {}  # resolved from the tracks by Manifest
 
     @model_validator(mode="after")
-    def _tracks_are_presets(self) -> ScenarioSpec:
-        unknown = [t for t in self.tracks if t not in presets.names()]
-        if unknown:
-            raise ValueError(f"tracks {unknown} are not presets; tracks are presets: {', '.join(presets.names())}")
+    def _default_is_a_track(self) -> ScenarioSpec:
         if self.default_track not in self.tracks:
             raise ValueError(f"default_track {self.default_track!r} is not one of its tracks {self.tracks}")
         return self
@@ -107,14 +119,22 @@ class ScenarioSpec(_Strict):
 
 class Manifest(_Strict):
     layouts: dict[str, list[ColumnGroup]]
+    tracks: dict[str, TrackSpec] = {}  # tracks beside the presets (each preset is a track of its own name)
     scenarios: list[ScenarioSpec]
 
     @model_validator(mode="after")
     def _resolve(self) -> Manifest:
+        known = {name: TrackSpec(preset=name) for name in presets.names()} | self.tracks
         resolved = []
         for scenario in self.scenarios:
             if scenario.layout not in self.layouts:
                 raise ValueError(f"scenario {scenario.slug}: unknown layout {scenario.layout!r}")
+            unknown = [t for t in scenario.tracks if t not in known]
+            if unknown:
+                raise ValueError(
+                    f"scenario {scenario.slug}: tracks {unknown} are neither presets nor tracks of the manifest; "
+                    f"known: {', '.join(known)}"
+                )
             columns = []
             for group in self.layouts[scenario.layout]:
                 for key in group.metrics:
@@ -127,7 +147,8 @@ class Manifest(_Strict):
                         key=key, label=spec.label, unit=spec.unit, direction=spec.direction, precision=spec.precision
                     )
                     columns.append(Column(metric=metric, group=group.title, marked_ranks=group.marked_ranks))
-            resolved.append(scenario.model_copy(update={"columns": columns}))
+            tracks = {t: known[t] for t in scenario.tracks}
+            resolved.append(scenario.model_copy(update={"columns": columns, "track_specs": tracks}))
         object.__setattr__(self, "scenarios", resolved)
         return self
 
@@ -156,6 +177,7 @@ def load_manifest(extra: Path | None = None) -> Manifest:
         more = _read(extra)
         source = f"{SHIPPED_MANIFEST} + {extra}"
         data["layouts"] = {**data["layouts"], **more.get("layouts", {})}
+        data["tracks"] = {**data.get("tracks", {}), **more.get("tracks", {})}
         replaced = {s.get("slug") for s in more.get("scenarios", [])}
         data["scenarios"] = [s for s in data["scenarios"] if s["slug"] not in replaced] + more.get("scenarios", [])
     try:

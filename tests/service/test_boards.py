@@ -21,7 +21,7 @@ from engine.results import SequenceStatus, SequenceSummary
 from server import models
 from server.db import session_scope, utcnow
 from server.boards.exports import csv_cell
-from tests.support.service import Api, make_settings
+from tests.support.service import TINY_ENGINE, Api, make_settings
 
 CPU = dict(engine_version="0.1.0", git_commit="abc", python="3.11", torch="2.13.0", open3d="0.20", numpy="2.4")
 LAPTOP = Provenance(**CPU, device="cpu", cpu_model="Laptop CPU", threads=4, host="a")
@@ -39,7 +39,7 @@ def seed_run(
     protocol: str | None = "symmetric",
     ended: dict[str, SequenceStatus] | None = None,
     running: bool = False,
-    track: str = "paper",
+    track: str | None = None,
     protocol_changes: list[str] | None = None,
     config: dict | None = None,
     frames: tuple[int, int] | None = None,
@@ -61,7 +61,7 @@ def seed_run(
             overrides=[],
             config=config,
             config_sha256=None if config is None else hashlib.sha256(repr(sorted(config.items())).encode()).hexdigest(),
-            track=track,
+            track=track or api.services.manifest.get(scenario).default_track,
             protocol_changes=protocol_changes or [],
             sequence_slugs=[q.slug for q in sc.sequences],
             request_sha256=hashlib.sha256(name.encode()).hexdigest(),
@@ -369,7 +369,7 @@ def test_a_board_is_built_with_two_queries_and_reads_an_extra_metric_with_one_mo
     event.listen(engine, "before_cursor_execute", listen)
     try:
         with session_scope(api.services.factory) as s:
-            built = build_board(s, api.services.manifest.get("tiny"), None, "paper")
+            built = build_board(s, api.services.manifest.get("tiny"), None, "tiny")
             assert len(statements) == 2
             built.load(s, ["rpe_trans_cm", "ate_cm"])  # ate_cm is read already
             assert len(statements) == 3
@@ -466,8 +466,9 @@ DENSE_DIRECT = {"field": {"type": "dense", "structure": "coupled_base"}, "render
 def test_runs_of_another_track_never_share_a_ranking(api: Api):
     paper = seed_run(api, "tiny", "paper run", {"ate_cm": 2.0}, track="paper")
     quick = seed_run(api, "tiny", "quick run", {"ate_cm": 1.0}, track="quick")
-    default = board(api, "tiny")
-    assert default["track"] == "paper" and default["tracks"] == ["paper", "quick"]
+    assert board(api, "tiny")["rows"] == []  # the default track, "tiny", has no run
+    default = board(api, "tiny", "?track=paper")
+    assert default["track"] == "paper" and default["tracks"] == ["tiny", "paper", "quick"]
     assert [r["run_id"] for r in default["rows"]] == [paper]
     assert ranked(default["rows"][0]["cells"]["ate_cm"]) == {"value": pytest.approx(2.005), "rank": 1, "mark": "best"}
     on_quick = board(api, "tiny", "?track=quick")
@@ -480,6 +481,7 @@ def test_runs_of_another_track_never_share_a_ranking(api: Api):
     assert "Track: quick." in api.client.get("/api/v1/leaderboards/tiny?format=latex&track=quick").text
     page = api.client.get("/scenarios/tiny?track=quick").text
     assert f'data-run="{quick}"' in page and f'data-run="{paper}"' not in page
+    assert f'data-run="{paper}"' in api.client.get("/scenarios/tiny?track=paper").text
     assert '<strong data-track="quick" aria-current="page">quick</strong>' in page
 
 
@@ -487,12 +489,12 @@ def test_an_unknown_track_is_a_422_naming_the_valid_ones_and_stores_nothing(api:
     api.register_tiny(tiny_root)
     resp = api.client.get("/api/v1/leaderboards/tiny?track=fast")
     assert resp.status_code == 422 and resp.json()["detail"][0]["field"] == "track"
-    assert "'fast' is not a track of scenario 'tiny'; its tracks: paper, quick" in resp.text
+    assert "'fast' is not a track of scenario 'tiny'; its tracks: tiny, paper, quick" in resp.text
     before = api.counts()
     run = {"method_name": "m", "scenario": "tiny", "preset": "quick"}
     for body, says in [
-        ({**run, "track": "fast"}, "'fast' is not a track of scenario 'tiny'; its tracks: paper, quick"),
-        ({**run, "track": "paper"}, "track 'paper' differs from preset 'quick'"),
+        ({**run, "track": "fast"}, "'fast' is not a track of scenario 'tiny'; its tracks: tiny, paper, quick"),
+        ({**run, "track": "paper"}, "track 'paper' runs preset 'paper', not 'quick'"),
     ]:
         resp = api.client.post("/api/v1/runs", json=body, headers=api.auth)
         assert resp.status_code == 422, resp.text
@@ -503,14 +505,17 @@ def test_an_unknown_track_is_a_422_naming_the_valid_ones_and_stores_nothing(api:
 
 def test_a_submission_that_changes_a_protocol_key_is_stored_as_unofficial(api: Api, tiny_root):
     api.register_tiny(tiny_root)
-    body = {"method_name": "12 frames", "scenario": "tiny", "preset": "quick", "overrides": ["max_frames=12"]}
+    tiny = ["field.type=hash", *TINY_ENGINE]  # the tiny track's protocol (tests/support/service.py)
+    body = {"method_name": "12 frames", "scenario": "tiny", "preset": "quick", "overrides": [*tiny, "max_frames=12"]}
     resp = api.client.post("/api/v1/runs", json=body, headers=api.auth)
     assert resp.status_code == 202, resp.text
     out = resp.json()
-    assert (out["track"], out["official"], out["protocol_changes"]) == ("quick", False, ["max_frames"])
-    method_only = {**body, "method_name": "hash", "overrides": ["field.type=hash", "seed=3", "device=cpu"]}
+    assert (out["track"], out["official"], out["protocol_changes"]) == ("tiny", False, ["max_frames"])
+    method_only = {**body, "method_name": "hash", "overrides": [*tiny, "seed=3", "renderer.type=sdf_density"]}
     out = api.client.post("/api/v1/runs", json=method_only, headers=api.auth).json()
-    assert (out["track"], out["official"], out["protocol_changes"]) == ("quick", True, [])
+    assert (out["track"], out["official"], out["protocol_changes"]) == ("tiny", True, [])
+    validated = api.client.post("/api/v1/runs/validate", json={**body, "track": "quick"}).json()
+    assert validated["track"] == "quick" and "mapping.first_iters" in validated["protocol_changes"]
     with session_scope(api.services.factory) as s:
         stored = {sub.method_name: sub.protocol_changes for sub in s.scalars(select(models.Submission))}
     assert stored == {"12 frames": ["max_frames"], "hash": []}

@@ -81,10 +81,13 @@ def write_tiny_dataset(root: Path, frames: int = FRAMES, scenes: tuple[str, ...]
 
 def tiny_manifest(path: Path, scenes: tuple[str, ...] = TINY_SCENES) -> Path:
     """An extra scenario manifest: scenario "tiny" on dataset "tiny" with the lab layout; the cameras see part of
-    the plane, so reconstructions are scored with the symmetric protocol (both meshes culled)."""
+    the plane, so reconstructions are scored with the symmetric protocol (both meshes culled). Its default track
+    "tiny" is the quick preset cut down by TINY_ENGINE, so runs of that protocol are official and ranked; the
+    paper and quick tracks are its others."""
     path.write_text(
         json.dumps(
             {
+                "tracks": {"tiny": {"preset": "quick", "overrides": TINY_ENGINE}},
                 "scenarios": [
                     {
                         "slug": "tiny",
@@ -92,9 +95,11 @@ def tiny_manifest(path: Path, scenes: tuple[str, ...] = TINY_SCENES) -> Path:
                         "layout": "lab",
                         "dataset": "tiny",
                         "protocol": "symmetric",
+                        "tracks": ["tiny", "paper", "quick"],
+                        "default_track": "tiny",
                         "sequences": [{"slug": scene, "path": scene} for scene in scenes],
                     }
-                ]
+                ],
             }
         )
     )

@@ -10,7 +10,7 @@ from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 
 from server import lifecycle, models, quotas, runs
-from server.configs import config_digest, track_changes
+from server.configs import config_digest
 from server.db import session_scope
 from server.deps import IdempotencyKey, Limit, Offset, RunId, ServicesDep, SessionDep, SubmitDep, ViewerDep
 from server.lifecycle import RunStatus
@@ -94,7 +94,7 @@ def validate_run(body: RunCreate, svc: ServicesDep, session: SessionDep) -> Vali
         config=config,
         config_sha256=config_digest(config),
         track=track,
-        protocol_changes=track_changes(config, track),
+        protocol_changes=runs.track_changes_of(spec, track, config),
     )
 
 

@@ -294,7 +294,8 @@ def sequence_board(
     return _board_page(request, svc, spec, sequence, options, extra, hardware, page)
 
 
-def register_command(spec: ScenarioSpec, dataset: str) -> str:
+def register_command(dataset: str) -> str:
+    """What an operator runs to register a dataset (docs/deploy.md)."""
     return f"nerfslam datasets register {dataset} /path/to/{dataset}"
 
 
@@ -429,5 +430,5 @@ def _board_page(
         show_published=options.published,
         published_url=page_url(request, paper="0" if options.published else None, page=None),
         published_tables=sorted({r.table for r in printed if r.labels is not None}),
-        missing=[(name, register_command(spec, name)) for name in missing],
+        missing=[(name, register_command(name)) for name in missing],
     )
