@@ -610,7 +610,7 @@ def test_a_measured_row_shows_its_difference_to_the_papers_row(api: Api):
     ate = row["cells"]["ate_cm"]  # the mean over room0..office4 is 1.0 + 0.035
     assert ate["published"] == 1.37 and ate["vs_published"] == pytest.approx(1.035 - 1.37)
     assert row["cells"]["acc_cm"]["published"] == 1.65 and row["cells"]["acc_cm"]["vs_published"] is None
-    assert "-0.34 vs paper" in api.client.get("/scenarios/lab").text
+    assert 'data-vs-paper="-0.34"' in api.client.get("/scenarios/lab").text  # drawn as "-0.34 vs paper"
     run_page = api.client.get(f"/runs/{run}").text
     beside = run_page[run_page.index('id="vs-paper"') :]
     assert "Table 3, SDF(direct) / Dense" in beside

@@ -164,9 +164,12 @@ def test_a_failed_run_shows_fail_cells_on_the_board_and_on_its_sequence_board(si
     assert board_rows(site, page)[-1] == "J" and len(board_rows(site, page)) == 7
     assert cell(site, page, "J", "ate_cm").inner_text() == "fail"
     assert cell(site, page, "D", "ate_cm").inner_text() == f"{1.31 + offsets[7]:.2f}"
-    # on room0, which J finished, it is ranked like any other run (its numbers are B's)
+    # on room0, which J finished, it is ranked like any other run: J is B's config again, so the two are one row
+    # of two runs with B's numbers and no spread
     page.goto(site.url("/scenarios/lab/sequences/room0"))
-    assert cell(site, page, "J", "ate_cm").inner_text() == cell(site, page, "B", "ate_cm").inner_text()
+    assert page.locator(f'#leaderboard tr[data-run="{site.runs["B"]}"]').count() == 0
+    assert cell(site, page, "J", "ate_cm").inner_text() == f"{1.40 + offsets[0]:.2f} ± 0.00"
+    assert page.locator(f'#leaderboard tr[data-run="{site.runs["J"]}"] [data-n="2"]').count() == 1
     assert page.locator("#incomplete").count() == 0
 
 
