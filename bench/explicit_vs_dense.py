@@ -25,7 +25,7 @@ from engine.config import load_config
 from engine.data import open_sequence
 from engine.data.synthetic import generate_scene
 from engine.metrics.evaluate import evaluate_run
-from engine.results import Mesh
+from engine.mesh import Mesh
 from engine.slam.loop import run_sequence
 
 # CPU-sized settings; everything else is the reference implementation's (explicit: its ScanNet config,

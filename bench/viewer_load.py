@@ -28,7 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from engine.mesh.distance_map import DistanceMap
-from engine.results import Mesh, SequenceStatus, SequenceSummary
+from engine.mesh import Mesh
+from engine.results import SequenceStatus, SequenceSummary
 from tests.web.conftest import CHROMIUM, CHROMIUM_ARGS, attach_artifact
 
 

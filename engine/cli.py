@@ -12,7 +12,7 @@ import argparse
 import sys
 from importlib.metadata import entry_points
 
-from engine.errors import UserError
+from engine.errors import DatasetError, UserError
 
 COMMAND_GROUP = "nerfslam.commands"  # name -> a function register(subparsers); each subcommand sets func(args) -> int
 SERVICE_HINT = (
@@ -49,8 +49,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from engine.data.sequence import DatasetError
-
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)

@@ -31,3 +31,7 @@ class ConfigError(UserError):
         else:
             text = f"{title}:\n" + "\n".join(f"  {path or '(top level)'}: {message}" for path, message in self.issues)
         super().__init__(text)
+
+
+class DatasetError(ValueError):
+    """A sequence on disk is missing, malformed or inconsistent; the message names the file and the fix."""

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, create_model
 
+from engine.mesh import Mesh
 from engine.metrics.catalog import METRICS
 from engine.provenance import Provenance
 
@@ -46,19 +47,6 @@ class Progress:
     loss: float
     ate_cm: float | None  # running ATE over the frames so far, where ground truth exists
     stage: Stage = Stage.TRACKING
-
-
-@dataclass
-class Mesh:
-    vertices: np.ndarray  # [V, 3] float, world metres
-    faces: np.ndarray  # [F, 3] int
-    colors: np.ndarray | None = None  # [V, 3] float in [0, 1]
-
-    def write_ply(self, path: Path) -> None:
-        import trimesh
-
-        colors = None if self.colors is None else (np.clip(self.colors, 0, 1) * 255).astype(np.uint8)
-        trimesh.Trimesh(self.vertices, self.faces, vertex_colors=colors, process=False).export(path)
 
 
 @dataclass
@@ -182,4 +170,4 @@ def summary_dict(**values: Any) -> dict[str, Any]:
     return SequenceSummary.model_validate(values).model_dump(mode="json", exclude_none=False, exclude_unset=True)
 
 
-__all__ = ["Mesh", "Progress", "SequenceResult", "SequenceStatus", "SequenceSummary", "Stage"]
+__all__ = ["Progress", "SequenceResult", "SequenceStatus", "SequenceSummary", "Stage"]

@@ -1,4 +1,4 @@
-"""The paper's studies as functions that return table rows, on any dataset (printing in studies_commands).
+"""The paper's studies as functions that return table rows, on any dataset (printing in engine/commands/studies.py).
 
 - `init_study`: the initialisation phase of Table 2 -- every F x structure is fitted to one posed frame
   for N steps; PSNR / Depth L1 of the training batches (the mean over the last tenth of the steps, the

@@ -27,7 +27,7 @@ log = logging.getLogger(__name__)
 
 
 async def _sweep_forever(services: Services) -> None:
-    from worker.sweeper import sweep
+    from server.sweeper import sweep
 
     while True:
         try:

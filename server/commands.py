@@ -7,7 +7,7 @@ from pathlib import Path
 
 from engine.cli import positive_int
 from engine.errors import UserError
-from engine.data.commands import datasets_subcommands
+from engine.commands.data import datasets_subcommands
 from server.embedded import exit_on_sigterm, open_services, start_workers, stop_workers
 from server import client
 from server.settings import Settings

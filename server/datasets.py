@@ -8,7 +8,7 @@ from pathlib import Path
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from engine.data.sequence import DatasetError
+from engine.errors import DatasetError
 from server import models
 from server.db import utcnow
 from server.scenarios import Manifest, ScenarioSpec

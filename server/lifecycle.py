@@ -13,7 +13,7 @@ workers share one run. Each task moves
 and the transaction that settles a run's last open task also finishes the run (`settle`): succeeded,
 partial or failed from the stored results, or cancelled when that was asked.
 
-The API (server/routers), the worker (worker/pipeline.py) and the sweeper (worker/sweeper.py) change a
+The API (server/routers), the worker (worker/pipeline.py) and the sweeper (server/sweeper.py) change a
 run's or a task's status only through the functions here. Each is a compare-and-set: an UPDATE whose WHERE
 clause names the state it expects (status, claim token, lease), so of two racing callers exactly one wins
 and the other sees a row count of 0 and backs off. A transaction that changes a run's tasks locks the run

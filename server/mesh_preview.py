@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from engine.mesh.distance_map import DISTANCE_PROPERTY, DistanceMap, read_distance_map
-from engine.results import Mesh
+from engine.mesh import Mesh
 
 MAX_PREVIEW_TRIANGLES = 200_000
 _FACE_COUNT = re.compile(rb"^element face (\d+)\s*$", re.MULTILINE)

@@ -36,15 +36,14 @@ class Services:
     @cached_property
     def celery(self) -> Celery:
         """The Celery app that sends to the settings' broker, made on first use (one per process)."""
-        from worker.celery_app import make_celery
+        from server.queues import make_celery
 
         return make_celery(self.settings)
 
     def enqueue(self, run_id: int, sequences: list[str] | None = None) -> None:
         """Send one message per queued sequence of a run (or the given ones) to the broker, after the run's rows
         committed, and note when each went."""
-        from worker.celery_app import SEQUENCE_TASK
-        from worker.queues import queue_for
+        from server.queues import SEQUENCE_TASK, queue_for
 
         with session_scope(self.factory) as s:
             submission = s.get_one(models.Run, run_id).submission

@@ -2,16 +2,14 @@
 
     NERFSLAM_WORKER_KIND=cpu celery -A worker.celery_app worker -c 1      # evaluation.cpu.<each readable dataset>
 
-Queues (docs/deploy.md, worker/queues.py): a sequence goes to the queue of its run's kind and its dataset,
+Queues (docs/deploy.md, server/queues.py): a sequence goes to the queue of its run's kind and its dataset,
 `evaluation.<kind>.<dataset>` (kindless: `evaluation.<dataset>`). A worker of kind `cpu` or `cuda`
 (NERFSLAM_WORKER_KIND; none: the kindless queues, as the embedded mode's worker) consumes those of its kind for
 the datasets it can read, and follows them as datasets are registered (worker/presence.py). A `-Q` on the
 command line wins.
 
-Reliability settings (see docs/rest.md "Operations"): late acks with reject on worker loss (a killed worker's
-message goes back), prefetch 1 (one long run per worker slot), soft time limit 0.9x the hard one, Redis
-visibility timeout 1.1x the hard limit, no result backend (the database is the source of truth), and no
-Celery-level retries: the sweeper (worker/sweeper.py) owns recovery and caps it by claims in the database.
+The app itself, its reliability settings and the queue names are the API's and the worker's shared contract,
+server/queues.py.
 """
 
 from __future__ import annotations
@@ -23,14 +21,11 @@ from typing import Any
 
 from celery import Celery
 from celery.signals import celeryd_init
-from kombu import Queue
 from sqlalchemy.exc import IntegrityError
 
+from server.queues import FOLLOWS_DATASETS, make_celery, worker_queues
 from server.settings import Settings
 from worker.presence import PresenceStep, presence_factory, readable_datasets
-from worker.queues import EVALUATION_QUEUE, FOLLOWS_DATASETS, WORKER_KINDS, worker_queues
-
-SEQUENCE_TASK = "worker.tasks.evaluate_sequence"  # one sequence of a run: args [run_id, sequence slug]
 
 
 def worker_threads(settings: Settings) -> int:
@@ -112,44 +107,5 @@ def _on_worker_start(sender: Any = None, instance: Any = None, options: Any = No
     print(line, file=sys.stderr, flush=True)
 
 
-def all_queues(settings: Settings) -> list[str]:
-    """Every queue of every kind: the base ones and one per dataset of the manifest."""
-    from server.scenarios import load_manifest
-
-    names = sorted({spec.dataset for spec in load_manifest(settings.scenarios_file).scenarios})
-    return [queue for kind in (None, *WORKER_KINDS) for queue in worker_queues(kind, names)]
-
-
-def make_celery(settings: Settings) -> Celery:
-    """A Celery app for the settings' broker."""
-    app = Celery("nerfslam", broker=settings.resolved_broker_url, include=["worker.tasks"])
-    hard = settings.run_time_limit_s
-    # Redis redelivers unacked messages after the visibility timeout: longer than any run may take.
-    # (The SQLAlchemy transport hands its options to create_engine, so it must get none.)
-    redis_broker = settings.resolved_broker_url.startswith(("redis://", "rediss://"))
-    app.conf.update(
-        task_acks_late=True,
-        task_reject_on_worker_lost=True,
-        worker_prefetch_multiplier=1,
-        worker_concurrency=1,
-        worker_max_tasks_per_child=20,  # releases GPU memory fragmentation now and then
-        task_time_limit=hard,
-        task_soft_time_limit=int(hard * 0.9),
-        broker_transport_options={"visibility_timeout": int(hard * 1.1)} if redis_broker else {},
-        task_ignore_result=True,
-        # every queue is declared, so the API can send to any kind and dataset; a worker consumes those of its
-        # kind and readable datasets (prepare_worker). Each binds on its own name (the default key is the
-        # default queue's), so a publish by key reaches one queue
-        task_queues=[Queue(name, routing_key=name) for name in all_queues(settings)],
-        task_default_queue=EVALUATION_QUEUE,
-        task_create_missing_queues=False,
-        broker_connection_retry_on_startup=True,
-        worker_hijack_root_logger=False,
-        task_serializer="json",
-        accept_content=["json"],
-    )
-    return app
-
-
-app = make_celery(Settings())
+app = make_celery(Settings(), include=["worker.tasks"])
 app.steps["consumer"].add(PresenceStep)  # the heartbeat row and the dataset queues (worker/presence.py)

@@ -24,7 +24,7 @@ from server import datasets, models
 from server.db import changed, make_engine, make_session_factory, session_scope, utcnow
 from server.scenarios import load_manifest
 from server.settings import Settings
-from worker.queues import follows_datasets, worker_queues
+from server.queues import follows_datasets, worker_queues
 
 log = get_logger(__name__)  # under celery's logger: the worker's log shows it
 

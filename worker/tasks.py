@@ -6,7 +6,8 @@ import os
 import sys
 from functools import lru_cache
 
-from worker.celery_app import SEQUENCE_TASK, app
+from server.queues import SEQUENCE_TASK
+from worker.celery_app import app
 
 
 @lru_cache(maxsize=1)

@@ -6,7 +6,8 @@ import inspect
 from collections.abc import Callable
 from pathlib import Path
 
-from engine.data.sequence import DatasetError, Frame, Intrinsics, Sequence
+from engine.errors import DatasetError
+from engine.data.sequence import Frame, Intrinsics, Sequence
 
 __all__ = [
     "DatasetError",

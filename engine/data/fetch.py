@@ -20,7 +20,7 @@ from pathlib import Path, PurePosixPath
 from tqdm import tqdm
 
 from engine.data import Sequence, find_sequences, open_sequence
-from engine.data.sequence import DatasetError
+from engine.errors import DatasetError
 
 MIRROR_ENV = "NERFSLAM_DATASET_MIRROR"
 CHUNK = 1 << 20

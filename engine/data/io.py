@@ -14,7 +14,8 @@ from typing import Any
 import imageio.v3 as iio
 import numpy as np
 
-from engine.data.sequence import DatasetError, Frame, Sequence
+from engine.errors import DatasetError
+from engine.data.sequence import Frame, Sequence
 
 UINT16_MAX = 65535
 # depth PNG value / scale = metres, per on-disk format (each dataset's published convention)

@@ -29,7 +29,8 @@ from engine.data.io import (
     require_dir,
     require_file,
 )
-from engine.data.sequence import DatasetError, Intrinsics
+from engine.errors import DatasetError
+from engine.data.sequence import Intrinsics
 
 PAPER_GT_MESH = "gt_mesh_cull_virt_cams.ply"
 PAPER_GT_MESH_SOURCE = (

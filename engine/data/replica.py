@@ -24,7 +24,8 @@ from engine.data.io import (
     read_float_rows,
     require_dir,
 )
-from engine.data.sequence import DatasetError, Intrinsics, opencv_to_opengl
+from engine.errors import DatasetError
+from engine.data.sequence import Intrinsics, opencv_to_opengl
 
 # The published Replica camera (NICE-SLAM / Co-SLAM YAML), used as given: no flooring of cx, cy.
 PUBLISHED_INTRINSICS = Intrinsics(width=1200, height=680, fx=600.0, fy=600.0, cx=599.5, cy=339.5)

@@ -29,7 +29,8 @@ from engine.data.io import (
     require_dir,
     resize_bilinear,
 )
-from engine.data.sequence import DatasetError, Intrinsics, opencv_to_opengl
+from engine.errors import DatasetError
+from engine.data.sequence import Intrinsics, opencv_to_opengl
 
 DEFAULT_CROP_EDGE = 10
 

@@ -24,10 +24,6 @@ def opencv_to_opengl(c2w: np.ndarray) -> np.ndarray:
     return c2w @ CV_TO_GL
 
 
-class DatasetError(ValueError):
-    """A sequence on disk is missing, malformed or inconsistent; the message names the file and the fix."""
-
-
 @dataclass(frozen=True)
 class Intrinsics:
     width: int

@@ -31,7 +31,8 @@ from engine.data.io import (
     resize_nearest,
     undistortion_map,
 )
-from engine.data.sequence import DatasetError, Intrinsics, opencv_to_opengl
+from engine.errors import DatasetError
+from engine.data.sequence import Intrinsics, opencv_to_opengl
 
 # TUM-published colour cameras; distortion in OpenCV order k1 k2 p1 p2 k3 (fr3 images need none).
 CAMERAS = {

@@ -14,7 +14,7 @@ import torch
 from skimage.measure import marching_cubes
 
 from engine.fields.field import Field, as_bound
-from engine.results import Mesh
+from engine.mesh import Mesh
 
 
 def _query(fn, points: np.ndarray, chunk: int, device: torch.device) -> torch.Tensor:

@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from engine.fields.explicit import ExplicitField
-from engine.results import Mesh
+from engine.mesh import Mesh
 
 
 @torch.no_grad()

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from engine.data.sequence import DatasetError, Sequence
+from engine.errors import DatasetError
+from engine.data.sequence import Sequence
 
 ESTIMATE_FRAMES = 20  # frames back-projected, spread evenly over the sequence
 PIXEL_STRIDE = 4  # every 4th pixel per axis is enough for percentiles

@@ -20,7 +20,8 @@ from engine.fields.explicit import ExplicitField, ExplicitFieldConfig, ExplicitL
 from engine.mesh.voxels import extract_voxel_mesh
 from engine.render import Renderer, build_renderer
 from engine.render.voxels import PAD_DEPTH, VoxelOctree, VoxelRender, sample_in_hits
-from engine.results import Mesh, Stage
+from engine.mesh import Mesh
+from engine.results import Stage
 from engine.slam.keyframes import CoverageKeyframes, MappedFrame
 from engine.slam.losses import explicit_loss
 from engine.slam.runtime import Clock, finite_mean

@@ -19,7 +19,8 @@ from engine.config import ImplicitExperiment
 from engine.data.sequence import Frame, Sequence
 from engine.fields.field import Field
 from engine.mesh.extract import extract_mesh
-from engine.results import Mesh, Stage
+from engine.mesh import Mesh
+from engine.results import Stage
 from engine.slam.keyframes import KeyframeStore
 from engine.slam.mapper import Mapper, MappingStats
 from engine.slam.pose import constant_velocity

@@ -15,7 +15,8 @@ import numpy as np
 import torch
 
 from engine.config import ExperimentConfig, ExplicitExperiment, ImplicitExperiment, validate_config
-from engine.data.sequence import DatasetError, Sequence
+from engine.errors import DatasetError
+from engine.data.sequence import Sequence
 from engine.errors import UserError
 from engine.metrics.image import depth_l1_cm, psnr
 from engine.metrics.trajectory import ate

@@ -14,7 +14,8 @@ from typing import Protocol
 import numpy as np
 
 from engine.data.sequence import Frame
-from engine.results import Mesh, Stage
+from engine.mesh import Mesh
+from engine.results import Stage
 
 
 @dataclass

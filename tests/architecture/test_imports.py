@@ -1,5 +1,6 @@
-"""The dependency rules of docs/architecture.md, checked on the source: no import cycle between files, and
-the engine imports nothing of the service (server/, worker/), statically or by name."""
+"""The dependency rules of docs/architecture.md ("Dependencies point down"), checked on the source: no import
+cycle between files; no import from a lower top-level folder to a higher one (engine < server < worker); and
+the engine imports nothing of the service (server/, worker/) by name either."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-PACKAGES = ("engine", "server", "worker")
+PACKAGES = ("engine", "server", "worker")  # the top-level folders, lowest first: each may import those before it
 
 
 def _module_name(path: Path) -> str:
@@ -80,17 +81,29 @@ def test_the_cycle_finder_finds_a_cycle():
     assert _cycle_from({"a": {"b"}, "b": set()}) is None
 
 
-def test_the_engine_imports_nothing_of_the_service():
-    graph = _graph()
-    upward = sorted(
-        (src, dst)
-        for src, dsts in graph.items()
-        if src.startswith("engine")
-        for dst in dsts
-        if dst.split(".")[0] in ("server", "worker")
+def _upward(graph: dict[str, set[str]]) -> list[tuple[str, str]]:
+    """The imports from a lower top-level folder to a higher one (PACKAGES order), as (importer, imported)."""
+    layer = {package: i for i, package in enumerate(PACKAGES)}
+    return sorted(
+        (src, dst) for src, dsts in graph.items() for dst in dsts if layer[dst.split(".")[0]] > layer[src.split(".")[0]]
     )
-    assert upward == []
-    # by name too (importlib.import_module("server..."), entry points spelled in code)
+
+
+def test_no_import_runs_up_between_top_level_folders():
+    assert _upward(_graph()) == []
+
+
+def test_the_layer_check_finds_an_upward_import():
+    graph = {
+        "server.services": {"worker.queues", "engine.errors"},
+        "worker.tasks": {"server.db"},
+        "engine.errors": set(),
+    }
+    assert _upward(graph) == [("server.services", "worker.queues")]
+
+
+def test_the_engine_imports_nothing_of_the_service_by_name():
+    # importlib.import_module("server..."), entry points spelled in code: what the static graph cannot see
     named = [
         str(p.relative_to(ROOT))
         for p in (ROOT / "engine").rglob("*.py")

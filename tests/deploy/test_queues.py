@@ -21,8 +21,8 @@ from server.settings import Settings
 from tests.deploy.dockerfile import ROOT, instructions
 from tests.support.service import REDIS_URL
 from worker import celery_app
-from worker.celery_app import SEQUENCE_TASK, make_celery, prepare_worker
-from worker.queues import WORKER_KINDS, queue_for
+from server.queues import SEQUENCE_TASK, WORKER_KINDS, make_celery, queue_for
+from worker.celery_app import prepare_worker
 
 KIND_ENV = ("CUDA_VISIBLE_DEVICES", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "PYTORCH_NVML_BASED_CUDA_CHECK")
 

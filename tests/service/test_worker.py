@@ -20,7 +20,7 @@ from server.db import session_scope, utcnow
 from server.lifecycle import ClaimLost, RunStatus
 from tests.support.service import Api
 from worker import pipeline
-from worker.sweeper import sweep
+from server.sweeper import sweep
 
 
 def _run(api: Api, run_id: int) -> models.Run:

@@ -27,7 +27,7 @@ import trimesh
 from engine.data.sequence import Intrinsics
 from engine.data.writers import write_replica
 from engine.metrics.evaluate import ReconstructionScore
-from engine.results import Mesh
+from engine.mesh import Mesh
 from server.scenarios import load_manifest
 
 

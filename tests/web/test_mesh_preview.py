@@ -9,7 +9,7 @@ import pytest
 import trimesh
 
 from engine.mesh.distance_map import DistanceMap, read_distance_map
-from engine.results import Mesh
+from engine.mesh import Mesh
 from server.mesh_preview import mesh_for_display, ply_face_count, preview_path
 
 

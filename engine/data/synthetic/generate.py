@@ -20,7 +20,7 @@ from engine.data.synthetic.scene import build_room
 from engine.data.synthetic.texture import ProceduralTexture
 from engine.data.synthetic.trajectory import CLEARANCE, lab_trajectory, practical_trajectory
 from engine.data.writers import write_neuralrgbd, write_replica
-from engine.results import Mesh
+from engine.mesh import Mesh
 
 KINDS = ("lab", "practical")
 FORMATS = ("replica", "neuralrgbd")

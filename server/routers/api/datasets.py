@@ -9,7 +9,7 @@ from typing import Annotated
 from fastapi import APIRouter, Header
 from sqlalchemy import select
 
-from engine.data.sequence import DatasetError
+from engine.errors import DatasetError
 from server import datasets, models
 from server.configs import ConfigInvalid
 from server.db import session_scope

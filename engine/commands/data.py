@@ -8,7 +8,8 @@ from pathlib import Path
 
 from engine.cli import positive_int
 from engine.errors import UserError
-from engine.data.sequence import DatasetError, Sequence
+from engine.errors import DatasetError
+from engine.data.sequence import Sequence
 
 FETCHABLE = ("replica", "neuralrgbd", "tum", "scannet")
 
