@@ -57,8 +57,12 @@ def child(args: argparse.Namespace) -> None:
 
     from engine.config import ExperimentConfig, load_config
     from engine.data import open_sequence
-    from engine.metrics.trajectory import ate
     from engine.slam.loop import run_sequence
+
+    try:  # the one scoring entry point; an engine of a revision before it is scored by its ATE, the same number
+        from engine.metrics.evaluate import score
+    except ImportError:
+        score = None
 
     torch.set_num_threads(args.threads)
     field = FIELDS[args.field]
@@ -84,7 +88,13 @@ def child(args: argparse.Namespace) -> None:
         if line.startswith("initialisation:"):
             init_s = float(line.split(" in ")[1].split()[0])
     frames = result.frame_indices
-    ate_cm = ate(result.trajectory, sequence.gt_poses[frames]).rmse_cm if result.status == "succeeded" else math.nan
+    ate_cm = math.nan
+    if result.status == "succeeded" and score is not None:
+        ate_cm = score(sequence, result.trajectory, frames, None).metrics.get("ate_cm", math.nan)
+    elif result.status == "succeeded":
+        from engine.metrics.trajectory import ate
+
+        ate_cm = ate(result.trajectory, sequence.gt_poses[frames]).rmse_cm
     print(
         json.dumps(
             {

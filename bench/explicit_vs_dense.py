@@ -1,7 +1,7 @@
 """The explicit hybrid encoding beside the dense grid, both mapping the synthetic lab sequence with GT poses.
 
 Both systems run in mapping mode (poses.source gt, tracking off) on the same generated sequence; each
-mesh is evaluated by engine.metrics.evaluate_run (culled like the ground truth, ICP, 200 k samples).
+mesh is scored by engine.metrics.evaluate.score (culled like the ground truth, ICP, 200 k samples).
 Mapping time per input frame = the summed wall time of all mapping work after frame 0 divided by the
 frames after frame 0 (the explicit system maps every frame, the dense grid every 5th); the first frame's
 fit is printed apart. Model size = every optimised tensor. Prints numbers, asserts nothing; the explicit
@@ -24,7 +24,7 @@ import trimesh
 from engine.config import load_config
 from engine.data import open_sequence
 from engine.data.synthetic import generate_scene
-from engine.metrics.evaluate import evaluate_run
+from engine.metrics.evaluate import score
 from engine.mesh import Mesh
 from engine.slam.loop import run_sequence
 
@@ -43,7 +43,7 @@ def run(label: str, overrides: list[str], sequence, frames: int) -> dict:
     result = run_sequence(config, sequence)
     wall = time.perf_counter() - start
     mesh = None if result.mesh is None else _trimesh(result.mesh)
-    metrics = evaluate_run(sequence, result.trajectory, result.frame_indices, mesh)
+    metrics = score(sequence, result.trajectory, result.frame_indices, mesh).metrics
     after_first = result.mapping_ms[1:] if config.field.type == "explicit" else result.mapping_ms
     first_s = result.mapping_ms[0] / 1000 if config.field.type == "explicit" else _init_seconds(result.log)
     return {

@@ -100,7 +100,7 @@ def run_entry(name: str, config, sequence_dir: Path, out_dir: Path, threads: int
     # the service's composition (engine.pipeline), so these rows are the board's numbers
     # synthetic loops see part of a room: the symmetric protocol, as the service's synthetic scenarios
     outcome = run_and_evaluate(config, sequence, out_dir, on_progress=report, protocol="symmetric")
-    row = dict(outcome.summary)
+    row = outcome.summary.model_dump(mode="json", exclude_unset=True)
     row["wall_s"] = time.perf_counter() - start
     (out_dir / "row.json").write_text(json.dumps(row, indent=2))
     return row

@@ -32,7 +32,12 @@ def positive_int(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="nerfslam", description="Neural implicit RGB-D SLAM benchmark")
+    # the epilog keeps its lines as written: the install hint is never broken across two
+    parser = argparse.ArgumentParser(
+        prog="nerfslam",
+        description="Neural implicit RGB-D SLAM benchmark",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     missing: list[str] = []
     # by name: "data" registers the `datasets` parser before "service" adds `datasets register` to it
@@ -44,7 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
             continue
         register(sub)
     if missing:
-        parser.epilog = f"not available here: {', '.join(missing)}; {SERVICE_HINT}"
+        parser.epilog = f"not available here: {', '.join(missing)};\n{SERVICE_HINT}"
     return parser
 
 

@@ -6,7 +6,7 @@ scores a trajectory and a mesh from another system the same way. Both score the 
 reconstruction separately: a sequence without a ground-truth mesh (or a run whose mesh no camera sees)
 still gets its ATE, and each failure is a line in the log naming its cause.
 
-The files a run leaves are named here (`ARTIFACTS`); the service stores them under these kinds.
+The files a run leaves are named in engine.artifacts (`ARTIFACTS`); the service stores them under these kinds.
 """
 
 from __future__ import annotations
@@ -17,103 +17,29 @@ import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 
+from engine.artifacts import artifact_path
 from engine.config import ExperimentConfig
 from engine.data.sequence import Sequence
-from engine.metrics.evaluate import (
-    EvalProtocol,
-    ReconstructionScore,
-    TrajectoryScore,
-    load_trajectory_for,
-    score_reconstruction,
-    score_trajectory,
-)
+from engine.metrics.catalog import DEFAULT_EVAL_SAMPLES
+from engine.metrics.evaluate import EvalProtocol, Scores, load_trajectory_for, score
 from engine.provenance import collect
-from engine.results import Progress, SequenceResult, SequenceStatus, Stage, summary_dict
-
-DEFAULT_EVAL_SAMPLES = 200_000  # surface samples per mesh for Acc / Comp (docs/protocol.md)
-
-
-@dataclass(frozen=True)
-class ArtifactSpec:
-    filename: str
-    content_type: str
-
-
-_TEXT, _JSON = "text/plain; charset=utf-8", "application/json"
-ARTIFACTS: dict[str, ArtifactSpec] = {
-    "mesh": ArtifactSpec("mesh.ply", "application/octet-stream"),
-    "trajectory_tum": ArtifactSpec("trajectory.txt", _TEXT),
-    "trajectory_replica": ArtifactSpec("traj.txt", _TEXT),
-    "trajectory_raw": ArtifactSpec("trajectory_raw.txt", _TEXT),
-    "metrics": ArtifactSpec("metrics.json", _JSON),
-    "curves": ArtifactSpec("curves.json", _JSON),
-    "config": ArtifactSpec("config.json", _JSON),
-    "log": ArtifactSpec("log.txt", _TEXT),
-    "trajectory_plot": ArtifactSpec("trajectory_plot.json", _JSON),
-    # engine.mesh.distance_map: the reconstruction as scored, each vertex with its Acc distance, and the
-    # ground truth as scored, each vertex with its Comp distance (the run page's heat maps)
-    "accuracy_map": ArtifactSpec("accuracy_map.ply", "application/octet-stream"),
-    "completion_map": ArtifactSpec("completion_map.ply", "application/octet-stream"),
-}
+from engine.results import Progress, SequenceResult, SequenceStatus, SequenceSummary, Stage, write_summary
 
 
 @dataclass
 class Evaluated:
-    """What one sequence produced: its status, error, the metrics.json summary and the files written."""
+    """What one sequence produced: its status, error, the summary written as metrics.json (and stored by the
+    service as it is) and the files written."""
 
     status: SequenceStatus
     error: str | None
-    summary: dict[str, Any]
+    summary: SequenceSummary
     files: dict[str, Path] = field(default_factory=dict)
     log: list[str] = field(default_factory=list)
-
-
-@dataclass
-class Scores:
-    metrics: dict[str, float]
-    notes: list[str]  # one line per part that could not be scored, naming why
-    trajectory: TrajectoryScore | None
-    reconstruction: ReconstructionScore | None
-
-
-def score(
-    sequence: Sequence,
-    trajectory: np.ndarray,
-    frame_indices: np.ndarray,
-    mesh,
-    *,
-    raw_trajectory: np.ndarray | None = None,
-    protocol: EvalProtocol = "paper",
-    eval_samples: int = DEFAULT_EVAL_SAMPLES,
-) -> Scores:
-    """Score the trajectory and the reconstruction separately; each failure becomes a note, not an error."""
-    metrics: dict[str, float] = {}
-    notes: list[str] = []
-    scored: TrajectoryScore | None = None
-    reconstruction: ReconstructionScore | None = None
-    try:
-        scored = score_trajectory(sequence, trajectory, frame_indices)
-        metrics.update(scored.metrics)
-        if raw_trajectory is not None:
-            metrics["ate_raw_cm"] = score_trajectory(sequence, raw_trajectory, frame_indices).metrics["ate_cm"]
-    except ValueError as exc:
-        notes.append(f"no trajectory metrics: {exc}")
-    if mesh is None:
-        notes.append("no reconstruction metrics: the run produced no surface")
-    else:
-        try:
-            reconstruction = score_reconstruction(
-                sequence, mesh, frame_indices, protocol=protocol, n_samples=eval_samples
-            )
-            metrics.update(reconstruction.metrics)
-        except ValueError as exc:
-            notes.append(f"no reconstruction metrics: {exc}")
-    return Scores(metrics, notes, scored, reconstruction)
 
 
 def run_and_evaluate(
@@ -141,7 +67,8 @@ def run_and_evaluate(
         config, sequence, on_progress=on_progress, should_stop=should_stop, max_model_bytes=max_model_bytes
     )
     if result.status == SequenceStatus.CANCELLED:
-        return Evaluated(result.status, result.error, {}, {}, result.log)
+        cancelled = SequenceSummary(sequence=result.sequence, status=result.status, error=result.error)
+        return Evaluated(result.status, result.error, cancelled, {}, result.log)
     scores = None
     if evaluate and result.status in (SequenceStatus.SUCCEEDED, SequenceStatus.DIVERGED) and len(result.frame_indices):
         if on_progress is not None:
@@ -155,16 +82,17 @@ def run_and_evaluate(
             mesh,
             raw_trajectory=result.raw_trajectory,
             protocol=protocol,
-            eval_samples=eval_samples,
+            n_samples=eval_samples,
         )
         result.metrics = scores.metrics
         result.protocol = protocol
         result.log.extend(scores.notes)
-    files = result.write(out_dir)
+    summary = result.summary()
+    files = result.write(out_dir, summary)
     keyframes = np.asarray(result.keyframes, dtype=np.int64)
     files.update(_write_trajectory_plot(out_dir, sequence, result.trajectory, result.frame_indices, scores, keyframes))
     files.update(_write_distance_maps(out_dir, scores))
-    return Evaluated(result.status, result.error, result.summary(), files, result.log)
+    return Evaluated(result.status, result.error, summary, files, result.log)
 
 
 def evaluate_external(
@@ -182,27 +110,29 @@ def evaluate_external(
     scored leaves the trajectory's numbers and a note.
     """
     c2w, frames = load_trajectory_for(sequence, trajectory)
-    scores = score(sequence, c2w, frames, mesh, protocol=protocol, eval_samples=eval_samples)
+    scores = score(sequence, c2w, frames, mesh, protocol=protocol, n_samples=eval_samples)
     if scores.trajectory is None:
         raise ValueError(f"trajectory {trajectory.name}: " + scores.notes[0].removeprefix("no trajectory metrics: "))
     out_dir.mkdir(parents=True, exist_ok=True)
-    files = {"trajectory_tum": out_dir / ARTIFACTS["trajectory_tum"].filename}
+    files = {"trajectory_tum": artifact_path(out_dir, "trajectory_tum")}
     shutil.copyfile(trajectory, files["trajectory_tum"])
     if mesh is not None:
-        files["mesh"] = out_dir / ARTIFACTS["mesh"].filename
+        files["mesh"] = artifact_path(out_dir, "mesh")
         shutil.copyfile(mesh, files["mesh"])
     provenance = collect("cpu", torch.get_num_threads())  # of the evaluation: scoring runs on the CPU
-    summary = summary_dict(
-        sequence=sequence.name,
-        status=SequenceStatus.SUCCEEDED,
-        frames=len(frames),
-        protocol=protocol,
-        provenance=provenance.model_dump(),
-        **scores.metrics,
+    summary = SequenceSummary.model_validate(
+        {
+            "sequence": sequence.name,
+            "status": SequenceStatus.SUCCEEDED,
+            "frames": len(frames),
+            "protocol": protocol,
+            "provenance": provenance,
+            **scores.metrics,
+        }
     )
-    files["metrics"] = out_dir / ARTIFACTS["metrics"].filename
-    files["metrics"].write_text(json.dumps(summary, indent=2))
-    files["log"] = out_dir / ARTIFACTS["log"].filename
+    files["metrics"] = artifact_path(out_dir, "metrics")
+    files["metrics"].write_text(write_summary(summary))
+    files["log"] = artifact_path(out_dir, "log")
     files["log"].write_text("".join(f"{line}\n" for line in scores.notes))
     files.update(_write_trajectory_plot(out_dir, sequence, c2w, frames, scores))
     files.update(_write_distance_maps(out_dir, scores))
@@ -231,7 +161,7 @@ def _write_trajectory_plot(
 
     For the run page's 3D view also the keyframes' camera-to-world poses (OpenGL, moved by the same
     alignment; only engine runs know their keyframes) and the camera's image size and focal lengths."""
-    path = Path(out_dir) / ARTIFACTS["trajectory_plot"].filename
+    path = artifact_path(out_dir, "trajectory_plot")
     c2w = np.asarray(c2w, dtype=np.float64)
     scored = scores.trajectory if scores is not None else None
     alignment = np.eye(4)
@@ -270,7 +200,7 @@ def _write_distance_maps(out_dir: Path, scores: Scores | None) -> dict[str, Path
     reconstruction = scores.reconstruction if scores is not None else None
     if reconstruction is None:
         return {}
-    files = {kind: Path(out_dir) / ARTIFACTS[kind].filename for kind in ("accuracy_map", "completion_map")}
+    files = {kind: artifact_path(out_dir, kind) for kind in ("accuracy_map", "completion_map")}
     reconstruction.accuracy_map().write_ply(
         files["accuracy_map"], "the reconstruction as scored; distance_m: to the ground-truth surface (Acc)"
     )

@@ -96,3 +96,6 @@ HYBRID_FIELDS: list[tuple[str, dict]] = [
     (FIELD_LABELS[field_type], {"type": field_type}) for field_type in ("dense+tri", "hash+tri", "explicit")
 ]
 LEADERBOARD_RENDERERS: list[tuple[str, dict]] = [(label, {"type": kind}) for kind, label in RENDERER_LABELS.items()]
+
+# `nerfslam study tradeoff` (engine.studies): the supplementary's hybrid configurations (levels x feature dims) plus the 2 x 2 leaderboard setting
+TRADEOFF_VARIANTS = ("dense+tri:2x2", "dense+tri:2x8", "hash+tri:2x2", "hash+tri:2x8", "hash+tri:16x2")

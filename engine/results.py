@@ -11,11 +11,11 @@ import math
 from dataclasses import dataclass, field
 from enum import StrEnum
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, create_model
 
+from engine.artifacts import artifact_path
 from engine.mesh import Mesh
 from engine.metrics.catalog import METRICS
 from engine.provenance import Provenance
@@ -84,10 +84,10 @@ class SequenceResult:
             "peak_memory_mb": self.peak_memory_mb,
         }
 
-    def summary(self) -> dict:
-        """The flat JSON written as metrics.json and stored by the service (validated as SequenceSummary)."""
-        return summary_dict(
-            **{
+    def summary(self) -> SequenceSummary:
+        """The SequenceSummary written as metrics.json and stored by the service as it is."""
+        return SequenceSummary.model_validate(
+            {
                 "sequence": self.sequence,
                 "status": self.status,
                 "error": self.error,
@@ -101,35 +101,29 @@ class SequenceResult:
                 **{k: finite_or_none(v) for k, v in self.timing_summary().items()},
                 "bound": self.bound.tolist(),
                 "protocol": self.protocol,
-                "provenance": None if self.provenance is None else self.provenance.model_dump(),
+                "provenance": self.provenance,
             }
         )
 
-    def write(self, out_dir: Path) -> dict[str, Path]:
-        """Write every artifact into out_dir; returns {kind: path}. The only writer of run outputs."""
+    def write(self, out_dir: Path, summary: SequenceSummary | None = None) -> dict[str, Path]:
+        """Write every artifact into out_dir, metrics.json from `summary` (this result's, made here when not
+        given); returns {kind: path}. The only writer of run outputs."""
         from engine.metrics.trajectory import write_replica_traj, write_tum_trajectory
 
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
-        paths = {
-            "trajectory_tum": out_dir / "trajectory.txt",
-            "trajectory_replica": out_dir / "traj.txt",
-            "trajectory_raw": out_dir / "trajectory_raw.txt",
-            "metrics": out_dir / "metrics.json",
-            "curves": out_dir / "curves.json",
-            "config": out_dir / "config.json",
-            "log": out_dir / "log.txt",
-        }
+        kinds = ("trajectory_tum", "trajectory_replica", "trajectory_raw", "metrics", "curves", "config", "log")
+        paths = {kind: artifact_path(out_dir, kind) for kind in kinds}
         write_tum_trajectory(paths["trajectory_tum"], self.trajectory, self.frame_indices.astype(float))
         write_replica_traj(paths["trajectory_replica"], self.trajectory)
         write_tum_trajectory(paths["trajectory_raw"], self.raw_trajectory, self.frame_indices.astype(float))
-        paths["metrics"].write_text(json.dumps(self.summary(), indent=2))
+        paths["metrics"].write_text(write_summary(summary or self.summary()))
         curves = {**self.curves, "tracking_ms": self.tracking_ms, "mapping_ms": self.mapping_ms}
         paths["curves"].write_text(json.dumps(curves))
         paths["config"].write_text(json.dumps(self.config, indent=2))
         paths["log"].write_text("\n".join(self.log) + ("\n" if self.log else ""))
         if self.mesh is not None:
-            paths["mesh"] = out_dir / "mesh.ply"
+            paths["mesh"] = artifact_path(out_dir, "mesh")
             self.mesh.write_ply(paths["mesh"])
         return paths
 
@@ -165,9 +159,10 @@ SequenceSummary: type[_SummaryBase] = create_model(  # type: ignore[call-overloa
 )
 
 
-def summary_dict(**values: Any) -> dict[str, Any]:
-    """A validated summary as the flat JSON dict metrics.json holds (keys in catalog order, absent ones out)."""
-    return SequenceSummary.model_validate(values).model_dump(mode="json", exclude_none=False, exclude_unset=True)
+def write_summary(summary: SequenceSummary) -> str:
+    """metrics.json's text: the summary's fields in catalog order, those never set left out, a metric that is not
+    finite as null (JSON has no NaN)."""
+    return summary.model_dump_json(indent=2, exclude_unset=True)
 
 
 __all__ = ["Progress", "SequenceResult", "SequenceStatus", "SequenceSummary", "Stage"]

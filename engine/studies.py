@@ -28,8 +28,6 @@ from engine.data.sequence import Sequence
 # F x structure rows of Table 2, with the labels the paper prints
 INIT_FIELDS = tuple((FIELD_LABELS[t], t) for t in ("mlp", "dense", "hash", "triplane", "factorisation"))
 STRUCTURES = tuple((label, kind) for kind, label in STRUCTURE_LABELS.items())
-# the supplementary's hybrid configurations (levels x feature dims) plus the 2 x 2 leaderboard setting
-TRADEOFF_VARIANTS = ("dense+tri:2x2", "dense+tri:2x8", "hash+tri:2x2", "hash+tri:2x8", "hash+tri:16x2")
 HYBRID_LABELS = {t: f"Hybrid({FIELD_LABELS[t]})" for t in ("dense+tri", "hash+tri")}
 TAIL_FRACTION = 0.1  # the init metrics average the last tenth of the steps (a single batch is noisy)
 
@@ -161,13 +159,13 @@ def tradeoff_study(dataset: Path, base: StudyBase, variants: list[str]) -> list[
 def _run_and_evaluate(dataset: str, config: dict) -> dict[str, float]:
     """In a child process: one SLAM run plus its ATE, as plain numbers."""
     from engine.data import open_sequence
-    from engine.metrics.evaluate import evaluate_run
+    from engine.metrics.evaluate import score
     from engine.slam.loop import run_sequence
 
     sequence = open_sequence(Path(dataset))
     result = run_sequence(validate_config(config), sequence)
-    has_gt = np.isfinite(sequence.gt_poses[result.frame_indices]).all(axis=(1, 2)).sum() >= 3
-    metrics = evaluate_run(sequence, result.trajectory, result.frame_indices, None) if has_gt else {}
+    # the ATE alone: the trade-off table has no reconstruction column (a sequence without poses: a note, NaN)
+    metrics = score(sequence, result.trajectory, result.frame_indices, None).metrics
     timing = result.timing_summary()
     return {
         "model_mb": result.model_mb,

@@ -4,13 +4,19 @@ submit and results (server/client.py; see engine/cli.py)."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from engine.cli import positive_int
 from engine.errors import UserError
 from engine.commands.data import datasets_subcommands
-from server.embedded import exit_on_sigterm, open_services, start_workers, stop_workers
 from server import client
-from server.settings import Settings
+
+if TYPE_CHECKING:
+    from server.services import Services
+    from server.settings import Settings
+
+# The settings, the database and the embedded workers are imported by the commands that use them, not here:
+# building the parser (`nerfslam --help`, `submit`, `results`) loads none of them (docs/architecture.md).
 
 
 def register(sub) -> None:
@@ -105,7 +111,15 @@ def register(sub) -> None:
 
 
 def _settings(data_dir: Path | None = None) -> Settings:
+    from server.settings import Settings
+
     return Settings(data_dir=data_dir) if data_dir is not None else Settings()
+
+
+def _open_services() -> Services:
+    from server.embedded import open_services
+
+    return open_services(_settings())
 
 
 def _migrate(direction: str, revision: str) -> int:
@@ -129,6 +143,7 @@ def run_serve(args) -> int:
 
     from server.app import create_app
     from server.db import upgrade_database
+    from server.embedded import exit_on_sigterm, start_workers, stop_workers
 
     settings = _settings(args.data_dir)
     settings.ensure_dirs()
@@ -158,7 +173,7 @@ def run_users_create(args) -> int:
     from server.db import session_scope
     from server.security import create_user
 
-    services = open_services(_settings())
+    services = _open_services()
     limits = {key: getattr(args, key) for key in LIMITS if getattr(args, key) is not None}
     try:
         with session_scope(services.factory) as s:
@@ -178,7 +193,7 @@ def run_users_list(args) -> int:
     from server.db import session_scope, utcnow
     from server.quotas import limits_of
 
-    services = open_services(_settings())
+    services = _open_services()
     with session_scope(services.factory) as s:
         now = utcnow()
         print("id  name  admin  active/day/minute limits  live tokens  email")
@@ -197,7 +212,7 @@ def run_users_limits(args) -> int:
     from server.db import session_scope
     from server.security import find_user
 
-    services = open_services(_settings())
+    services = _open_services()
     try:
         with session_scope(services.factory) as s:
             user = find_user(s, args.name)
@@ -220,7 +235,7 @@ def run_tokens_create(args) -> int:
     from server.db import session_scope, utcnow
     from server.security import create_token, find_user
 
-    services = open_services(_settings())
+    services = _open_services()
     scopes = args.scopes or ["submit"]
     expires = None if args.expires_days is None else utcnow() + timedelta(days=args.expires_days)
     try:
@@ -242,7 +257,7 @@ def run_tokens_list(args) -> int:
     def when(moment) -> str:
         return "-" if moment is None else f"{moment:%Y-%m-%d %H:%M}"
 
-    services = open_services(_settings())
+    services = _open_services()
     with session_scope(services.factory) as s:
         print("id  user  name  prefix  scopes  created  expires  last used  revoked  (UTC)")
         for t in listed_tokens(s, user=args.user):
@@ -257,7 +272,7 @@ def run_tokens_revoke(args) -> int:
     from server.db import session_scope
     from server.security import revoke_token
 
-    services = open_services(_settings())
+    services = _open_services()
     try:
         with session_scope(services.factory) as s:
             revoke_token(s, args.id)
@@ -271,7 +286,7 @@ def run_datasets_register(args) -> int:
     from server import datasets
     from server.db import session_scope
 
-    services = open_services(_settings())
+    services = _open_services()
     with session_scope(services.factory) as s:
         row = datasets.register(s, services.manifest, args.name, args.root)
         print(

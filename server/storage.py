@@ -25,14 +25,14 @@ from typing import TYPE_CHECKING, Any
 
 import fsspec
 
-from engine.pipeline import ARTIFACTS, ArtifactSpec
+from engine.artifacts import ARTIFACTS, ArtifactSpec
 
 if TYPE_CHECKING:
     from server.settings import Settings
 
 SLUG_RE = re.compile(r"^[a-z0-9][a-z0-9_-]{0,63}$")
 
-# the kinds a run's artifacts are stored and downloaded under: the files engine.pipeline writes
+# the kinds a run's artifacts are stored and downloaded under: the files the engine writes (engine.artifacts)
 ARTIFACT_KINDS: dict[str, ArtifactSpec] = dict(ARTIFACTS)
 PRIVATE_KINDS = frozenset({"log"})  # a log holds tracebacks: its run's token or an admin token only
 

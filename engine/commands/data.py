@@ -5,13 +5,15 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from engine.cli import positive_int
-from engine.errors import UserError
-from engine.errors import DatasetError
-from engine.data.sequence import Sequence
+from engine.errors import DatasetError, UserError
 
 FETCHABLE = ("replica", "neuralrgbd", "tum", "scannet")
+
+if TYPE_CHECKING:
+    from engine.data.sequence import Sequence
 
 
 def datasets_subcommands(sub) -> argparse._SubParsersAction:

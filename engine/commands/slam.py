@@ -5,14 +5,18 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from engine.errors import UserError
+
+if TYPE_CHECKING:
+    from engine.results import SequenceSummary
 
 
 def register(sub) -> None:
     """Add `run` and `schema` to the `nerfslam` parser."""
     from engine import presets
-    from engine.pipeline import DEFAULT_EVAL_SAMPLES
+    from engine.metrics.catalog import DEFAULT_EVAL_SAMPLES
 
     run = sub.add_parser("run", help="run the SLAM engine on one sequence, evaluate it and write the results")
     source = run.add_mutually_exclusive_group()
@@ -111,8 +115,9 @@ def run_command(args) -> int:
     return 0 if outcome.status == "succeeded" else 1
 
 
-def _print_summary(summary: dict) -> None:
+def _print_summary(summary: SequenceSummary) -> None:
     from engine.metrics.evaluate import format_metrics_table
 
-    shown = {k: v for k, v in summary.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    values = summary.model_dump(exclude_unset=True)
+    shown = {k: v for k, v in values.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
     print(format_metrics_table({k: float(v) for k, v in shown.items()}))

@@ -10,7 +10,6 @@ from engine.cli import positive_int
 def register(sub) -> None:
     """Add `study init` and `study tradeoff` to the `nerfslam` parser."""
     from engine import presets
-    from engine.studies import TRADEOFF_VARIANTS
 
     study = sub.add_parser("study", help="the paper's studies on any dataset, printed as tables")
     kinds = study.add_subparsers(dest="study", required=True, metavar="STUDY")
@@ -42,7 +41,7 @@ def register(sub) -> None:
         dest="variants",
         action="append",
         metavar="TYPE:LEVELSxDIM",
-        help=f"a hybrid to run, e.g. hash+tri:16x2 (repeatable; default: {', '.join(TRADEOFF_VARIANTS)})",
+        help=f"a hybrid to run, e.g. hash+tri:16x2 (repeatable; default: {', '.join(presets.TRADEOFF_VARIANTS)})",
     )
     tradeoff.set_defaults(func=run_tradeoff)
 
@@ -61,7 +60,8 @@ def run_init(args) -> int:
 
 def run_tradeoff(args) -> int:
     from engine.data import open_sequence
-    from engine.studies import TRADEOFF_VARIANTS, base_config, tradeoff_study, tradeoff_table
+    from engine.presets import TRADEOFF_VARIANTS
+    from engine.studies import base_config, tradeoff_study, tradeoff_table
 
     base = base_config(args.preset, args.overrides)
     sequence = open_sequence(args.dataset)  # fails early on a bad dataset, before any run

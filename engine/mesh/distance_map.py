@@ -1,6 +1,6 @@
 """Distance maps: a triangle mesh whose every vertex carries a distance in metres, as a binary PLY.
 
-The evaluation writes two (engine.pipeline ARTIFACTS): the reconstruction as scored with each vertex's
+The evaluation writes two (engine.artifacts ARTIFACTS): the reconstruction as scored with each vertex's
 distance to the ground-truth surface (the Acc distance) and the ground-truth mesh as scored with each
 vertex's distance to the reconstruction (the Comp distance), which the run page colours as heat maps.
 The PLY is little-endian binary: `float x, y, z, distance_m` per vertex and `uchar, int` triangle lists,

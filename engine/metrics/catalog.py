@@ -53,3 +53,6 @@ METRICS: dict[str, MetricSpec] = {
 # the keys that scoring against ground truth produces (the rest come from the run itself)
 TRAJECTORY_KEYS = ("ate_cm", "ate_mean_cm", "ate_median_cm", "ate_max_cm", "ate_rot_deg", "rpe_trans_cm", "rpe_rot_deg")
 RECONSTRUCTION_KEYS = ("acc_cm", "comp_cm", "comp_ratio", "precision", "recall", "fscore")
+
+
+DEFAULT_EVAL_SAMPLES = 200_000  # surface samples per mesh for Acc / Comp (docs/protocol.md)

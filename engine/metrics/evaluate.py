@@ -1,6 +1,7 @@
 """The one place that scores a run (a trajectory and/or a mesh) against a sequence's ground truth.
 
-Used by `nerfslam eval`, by the engine's run command and by the service, for engine runs and for
+`score` is the one entry point: engine.pipeline (`nerfslam run`, the service's worker), `nerfslam eval` (through
+`evaluate_run`, which raises where `score` notes), the studies and the benches call it, for engine runs and for
 results uploaded from other systems alike, so every number on the leaderboard comes from here.
 """
 
@@ -16,7 +17,7 @@ import trimesh
 
 from engine.data.sequence import Sequence
 from engine.mesh.cull import CULL_MAX_EDGE_M, cull_mesh, subdivided
-from engine.metrics.catalog import METRICS
+from engine.metrics.catalog import DEFAULT_EVAL_SAMPLES, METRICS
 from engine.mesh.distance_map import DistanceMap
 from engine.metrics.reconstruction import DistanceMode, evaluate_reconstruction, icp_align, surface_distance
 from engine.metrics.trajectory import AteResult, ate, ate_rotation_deg, match_frames, read_trajectory, rpe
@@ -40,7 +41,7 @@ def evaluate_run(
     cull: bool = True,
     icp: bool = True,
     mode: DistanceMode = "points",
-    n_samples: int = 200_000,
+    n_samples: int = DEFAULT_EVAL_SAMPLES,
     seed: int = 0,
 ) -> dict[str, float]:
     """Metrics of a run on `sequence`: ATE (if a trajectory is given) and reconstruction (if a mesh is given).
@@ -60,18 +61,73 @@ def evaluate_run(
     `cull=False` compares the meshes as given.
     Raises ValueError (DatasetError for the sequence) naming the problem for any bad input.
     """
+    scores = score(
+        sequence,
+        trajectory_c2w,
+        frame_indices,
+        mesh,
+        protocol=protocol,
+        gt_mesh=gt_mesh,
+        cull=cull,
+        icp=icp,
+        mode=mode,
+        n_samples=n_samples,
+        seed=seed,
+        strict=True,
+    )
+    return scores.metrics
+
+
+@dataclass
+class Scores:
+    metrics: dict[str, float]
+    notes: list[str]  # one line per part that could not be scored, naming why
+    trajectory: TrajectoryScore | None
+    reconstruction: ReconstructionScore | None
+
+
+def score(
+    sequence: Sequence,
+    trajectory: np.ndarray | None,
+    frame_indices: np.ndarray | None,
+    mesh: trimesh.Trimesh | Path | None,
+    *,
+    raw_trajectory: np.ndarray | None = None,
+    protocol: EvalProtocol = "paper",
+    gt_mesh: Path | None = None,
+    cull: bool = True,
+    icp: bool = True,
+    mode: DistanceMode = "points",
+    n_samples: int = DEFAULT_EVAL_SAMPLES,
+    seed: int = 0,
+    strict: bool = False,
+) -> Scores:
+    """The one scoring of a run on a sequence: the trajectory (ATE, RPE; `raw_trajectory` adds ate_raw_cm) and
+    the reconstruction (Acc / Comp, ...) scored separately, so one that cannot be scored leaves the other's
+    numbers. Each part that cannot be scored becomes a note naming why (`strict`: raises its ValueError).
+    Culling uses the ground-truth poses of the trajectory's frames (see evaluate_run for the options)."""
     metrics: dict[str, float] = {}
-    view_frames = None
-    if trajectory_c2w is not None:
-        scored = score_trajectory(sequence, trajectory_c2w, frame_indices)
-        metrics.update(scored.metrics)
-        view_frames = scored.frames
-    if mesh is not None:
-        metrics.update(
-            score_reconstruction(
+    notes: list[str] = []
+    scored: TrajectoryScore | None = None
+    reconstruction: ReconstructionScore | None = None
+    if trajectory is not None:
+        try:
+            scored = score_trajectory(sequence, trajectory, frame_indices)
+            metrics.update(scored.metrics)
+            if raw_trajectory is not None:
+                metrics["ate_raw_cm"] = score_trajectory(sequence, raw_trajectory, frame_indices).metrics["ate_cm"]
+        except ValueError as exc:
+            if strict:
+                raise
+            notes.append(f"no trajectory metrics: {exc}")
+    if mesh is None:
+        notes.append("no reconstruction metrics: the run produced no surface")
+    else:
+        try:
+            reconstruction = score_reconstruction(
                 sequence,
                 mesh,
-                view_frames,
+                scored.frames if scored is not None else frame_indices,
                 protocol=protocol,
                 gt_mesh=gt_mesh,
                 cull=cull,
@@ -79,9 +135,13 @@ def evaluate_run(
                 mode=mode,
                 n_samples=n_samples,
                 seed=seed,
-            ).metrics
-        )
-    return metrics
+            )
+            metrics.update(reconstruction.metrics)
+        except ValueError as exc:
+            if strict:
+                raise
+            notes.append(f"no reconstruction metrics: {exc}")
+    return Scores(metrics, notes, scored, reconstruction)
 
 
 @dataclass
@@ -142,7 +202,7 @@ def score_reconstruction(
     cull: bool = True,
     icp: bool = True,
     mode: DistanceMode = "points",
-    n_samples: int = 200_000,
+    n_samples: int = DEFAULT_EVAL_SAMPLES,
     seed: int = 0,
 ) -> ReconstructionScore:
     """Acc / Comp / Comp% (and precision, recall, F-score) of a mesh against the ground-truth mesh, with

@@ -59,7 +59,7 @@ def test_mapping_with_ground_truth_poses_keeps_them_exactly(sequence, tmp_path):
     assert result.model_mb == pytest.approx((grid + mlps + 200_000) * 4 / 2**20)
     written = result.write(tmp_path)
     assert written["mesh"].exists() and written["trajectory_tum"].exists()
-    assert result.summary()["frames"] == 4
+    assert result.summary().frames == 4
 
 
 def test_mapping_from_a_trajectory_file_uses_the_file_poses(sequence, tmp_path):

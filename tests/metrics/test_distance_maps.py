@@ -15,7 +15,8 @@ from engine.mesh.cull import CULL_MAX_EDGE_M
 from engine.mesh.distance_map import DistanceMap, read_distance_map
 from engine.metrics.evaluate import ReconstructionScore
 from engine.metrics.trajectory import write_tum_trajectory
-from engine.pipeline import ARTIFACTS, evaluate_external
+from engine.artifacts import ARTIFACTS
+from engine.pipeline import evaluate_external
 
 
 def square(half: float, height: float, centre_vertex: bool = False) -> trimesh.Trimesh:

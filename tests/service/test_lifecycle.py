@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from engine.pipeline import ARTIFACTS
+from engine.artifacts import ARTIFACTS
 from engine.results import Progress, SequenceStatus, Stage
 from server import leaderboard, lifecycle, models
 from server.db import session_scope

@@ -47,7 +47,7 @@ NOT_ALIGNED = (
     "trajectories were recorded (rerun it to see them)"
 )
 
-# the artifacts the run page's viewer shows (engine.pipeline ARTIFACTS): the reconstruction, and the two
+# the artifacts the run page's viewer shows (engine.artifacts ARTIFACTS): the reconstruction, and the two
 # distance maps of its evaluation (engine.mesh.distance_map) for the error and completion heat maps
 VIEWER_MESHES = ("mesh", "accuracy_map", "completion_map")
 
