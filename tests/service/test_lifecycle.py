@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from engine.pipeline import ARTIFACTS
+from engine.artifacts import ARTIFACTS
 from engine.results import Progress, SequenceStatus, Stage
 from server import lifecycle, models
 from server.boards import cache as board_cache
