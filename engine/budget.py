@@ -1,4 +1,4 @@
-"""What a config will allocate over a scene box, counted before anything runs (issue 21, item 10).
+"""What a config will allocate over a scene box, counted before anything runs (docs/rest.md "Limits and errors").
 
 A service worker must not be handed a config whose field or mesh grid cannot fit: a 1e-9 m cell would ask
 for more memory than exists. `estimate` counts the field's parameters exactly by building it on torch's

@@ -1,4 +1,5 @@
-"""Server paths out of what a run stored (errors, logs) before it leaves the service (issue 21, item 7).
+"""Server paths out of what a run stored (errors, logs) before it leaves the service
+(docs/rest.md "Leaderboards and downloads", where a failed sequence's log is described).
 
 A failed sequence's error and its log name files where they lie: under the data directory, the artifact
 root or a registered dataset root. The API hands them out with those prefixes made relative (`artifacts/...`,

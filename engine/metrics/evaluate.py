@@ -175,7 +175,7 @@ def load_trajectory_for(sequence: Sequence, path: Path) -> tuple[np.ndarray, np.
     """
     stamps, c2w = read_trajectory(path)
     finite = np.isfinite(c2w).all(axis=(1, 2)) & np.isfinite(stamps)
-    if not finite.all():  # a file that says NaN is broken, not a frame to drop (issue 21)
+    if not finite.all():  # a file that says NaN is broken, not a frame to drop (docs/rest.md "Limits and errors")
         raise ValueError(f"{path}: pose row {int(np.flatnonzero(~finite)[0]) + 1} has a NaN or infinite value")
     try:
         rows, frames = match_frames(stamps, len(sequence), sequence.timestamps)

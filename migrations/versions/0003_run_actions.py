@@ -1,4 +1,4 @@
-"""run_action: who cancelled or reran a run, and when (issue 21, item 1).
+"""run_action: who cancelled or reran a run, and when (docs/rest.md "Submit, follow, cancel, rerun").
 
 Revision ID: 0003
 Revises: 0002

@@ -1,5 +1,5 @@
 """Users own tokens; token scopes and expiry; per-user limits; submission visibility and method metadata;
-who acted on a run; the write log of the per-minute limit (issue 23).
+who acted on a run; the write log of the per-minute limit (docs/rest.md "Users, tokens, limits").
 
 Existing tokens: each gets a user of its own, named after the token (a name already taken gets `-<token id>`),
 an admin user for an admin token; its scopes are `submit` (+ `admin` for an admin token). So every stored run

@@ -1,4 +1,5 @@
-"""Fan-out and routing (issue 22): sequence_task, submission.hardware, worker_heartbeat.
+"""Fan-out and routing (docs/deploy.md "Per-sequence fan-out", "Routing by dataset"): sequence_task,
+submission.hardware, worker_heartbeat.
 
 sequence_task: a run fans out into one task per sequence, each with its own claim, lease and message. The run
 row loses the claim columns (claim_token, worker, lease_expires_at, enqueued_at): they move to its

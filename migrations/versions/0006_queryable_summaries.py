@@ -1,4 +1,5 @@
-"""Boards at 10,000 runs (issue 23): the numbers the boards read as columns, and a board epoch the database keeps.
+"""Boards at 10,000 runs (docs/rest.md "Leaderboards and downloads"): the numbers the boards read as columns,
+and a board epoch the database keeps.
 
 sequence_result gains `protocol`, `hardware` and one float column per metric of the catalog, copied out of the
 stored summary (the application keeps them in step on every write: server.models.result_scores); existing rows

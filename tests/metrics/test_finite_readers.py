@@ -1,4 +1,5 @@
-"""The engine's readers refuse NaN and infinite values (issue 21): a mesh vertex or a trajectory row."""
+"""The engine's readers refuse NaN and infinite values (docs/rest.md "Limits and errors"): a mesh vertex or a
+trajectory row."""
 
 from __future__ import annotations
 

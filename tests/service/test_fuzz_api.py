@@ -1,5 +1,5 @@
 """A bounded hypothesis fuzz of the JSON bodies of /runs/validate and /runs over real HTTP: whatever the body,
-the answer is never a 500 (issue 21). 150 examples per route, at most about 60 s each."""
+the answer is never a 500 (docs/rest.md "Limits and errors"). 150 examples per route, at most about 60 s each."""
 
 from __future__ import annotations
 

@@ -119,7 +119,7 @@ def test_a_failed_sequence_shows_its_error_without_server_paths_and_its_log_to_i
     (result,) = api.client.get(f"/api/v1/runs/{run_id}/results").json()
     assert str(moved) not in result["error"] and "<dataset tiny>/plane-a" in result["error"]  # the API, too
     log_url = f"/api/v1/runs/{run_id}/artifacts/plane-a/log"
-    assert api.client.get(log_url).status_code == 401  # the log is for its submitter and admins (issue 21)
+    assert api.client.get(log_url).status_code == 401  # the log is for its submitter and admins (docs/rest.md)
     log = api.client.get(log_url, headers=api.auth).text  # the whole traceback, the server's folders named
     assert "Traceback" in log and "<code>/worker/pipeline.py" in log and str(CODE_ROOT) not in log
     page = api.client.get(f"/runs/{run_id}").text

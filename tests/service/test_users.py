@@ -1,4 +1,4 @@
-"""Issue 23: users own their runs, tokens have scopes and expiry, quotas and write rates hold per user across
+"""Users own their runs, tokens have scopes and expiry, quotas and write rates hold per user across
 API processes, private runs stay hidden and anonymous ones name nobody. PostgreSQL, over real HTTP (uvicorn on
 loopback); a refused request changes no row and no file (tests/service/test_hardening.py's `refused`)."""
 

@@ -366,7 +366,7 @@ def test_a_failed_sequence_shows_its_error_and_where_its_owner_gets_the_log(site
     assert row.locator("td.fail").inner_text() == "fail"
     error = page.locator(f'tr[data-sequence-error="{FAILED_SEQUENCE}"]')
     assert error.locator(".error-message").inner_text() == FAILED_ERROR
-    assert "frame 12 loss nan" not in page.content()  # the log is not for visitors (issue 21)
+    assert "frame 12 loss nan" not in page.content()  # the log is not for visitors (docs/rest.md)
     assert f"/api/v1/runs/{site.runs['J']}/artifacts/{FAILED_SEQUENCE}/log" in error.locator(".log-note").inner_text()
     assert page.locator('#sequence-table tr[data-sequence="room0"] [data-status]').inner_text() == "succeeded"
 
