@@ -18,8 +18,8 @@ import engine.slam.scene as scene
 from server.db import upgrade_database
 from server.scenarios import load_manifest
 from server.settings import Settings
-from tests.deploy.dockerfile import ROOT, instructions
-from tests.support.service import REDIS_URL
+from tests.support.dockerfile import ROOT, instructions
+from tests.support.service import fresh_redis
 from worker import celery_app
 from worker.celery_app import SEQUENCE_TASK, make_celery, prepare_worker
 from worker.queues import WORKER_KINDS, queue_for
@@ -142,21 +142,13 @@ def test_worker_threads_go_into_runs_that_name_none(tmp_path: Path):
 
 @pytest.fixture(params=["sqlite", pytest.param("redis", marks=pytest.mark.services)])
 def broker_url(request, tmp_path: Path):
-    """The embedded SQLite broker, and Redis (NERFSLAM_TEST_REDIS_URL's database, emptied before and after; fails
+    """The embedded SQLite broker, and Redis (this test process's own database, emptied before and after; fails
     without Redis), where queue bindings live in the server as they do between compose's processes."""
     if request.param == "sqlite":
         yield ""
         return
-    import redis
-
-    url = REDIS_URL
-    client = redis.Redis.from_url(url)
-    client.flushdb()
-    try:
+    with fresh_redis() as url:
         yield url
-    finally:
-        client.flushdb()
-        client.close()
 
 
 def _messages(conn: Connection, queue) -> int:

@@ -13,7 +13,7 @@ from sqlalchemy import create_engine, text
 from server.db import normalize_url
 from server.settings import Settings
 from tests.support.live import Live, served
-from tests.support.service import PG_ADMIN_URL, REDIS_URL, Api, make_settings, write_tiny_dataset
+from tests.support.service import PG_ADMIN_URL, Api, fresh_redis, make_settings, write_tiny_dataset
 
 
 @pytest.fixture(scope="session")
@@ -49,17 +49,10 @@ def pg_url():
 
 
 @pytest.fixture
-def redis_url():
-    """A Redis database emptied before and after the test. Fails (not skips) without Redis."""
-    import redis
-
-    client = redis.Redis.from_url(REDIS_URL)
-    client.flushdb()
-    try:
-        yield REDIS_URL
-    finally:
-        client.flushdb()
-        client.close()
+def redis_url() -> Iterator[str]:
+    """This test process's own Redis database, emptied before and after (tests/support/service.py fresh_redis)."""
+    with fresh_redis() as url:
+        yield url
 
 
 @pytest.fixture

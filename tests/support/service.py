@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from urllib.parse import urlsplit, urlunsplit
 
 import numpy as np
 import trimesh
@@ -20,7 +23,24 @@ from engine.data.writers import write_replica
 from server.settings import Settings
 
 PG_ADMIN_URL = os.environ.get("NERFSLAM_TEST_PG_URL", "postgresql://root@127.0.0.1:5432/test")
-REDIS_URL = os.environ.get("NERFSLAM_TEST_REDIS_URL", "redis://127.0.0.1:6379/15")
+
+
+def _worker_redis_url(base: str) -> str:
+    """The Redis database of this pytest process: pytest-xdist's worker gwN takes the base URL's database number
+    minus N (15, 14, ... by default), so parallel workers never empty each other's queues; a run without xdist
+    takes the base database itself."""
+    index = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw"))
+    parts = urlsplit(base)
+    database = int(parts.path.lstrip("/") or 0) - index
+    if database < 1:  # database 0 is everyone's default: the tests never empty it
+        raise RuntimeError(
+            f"NERFSLAM_TEST_REDIS_URL={base} leaves no Redis database for xdist worker gw{index}: "
+            "give it a higher database number or run fewer workers (-n)"
+        )
+    return urlunsplit(parts._replace(path=f"/{database}"))
+
+
+REDIS_URL = _worker_redis_url(os.environ.get("NERFSLAM_TEST_REDIS_URL", "redis://127.0.0.1:6379/15"))
 TINY = Intrinsics(width=64, height=48, fx=40.0, fy=40.0, cx=32.0, cy=24.0)
 PLANE_Z = -1.5
 FRAMES = 8
@@ -107,7 +127,7 @@ def make_settings(data_dir: Path, scenes: tuple[str, ...] = TINY_SCENES, **overr
         data_dir=data_dir,
         token_secret="test-secret",
         scenarios_file=tiny_manifest(data_dir / "extra.json", scenes),
-        # no per-user limits unless a test sets them (tests/service/test_users.py)
+        # no per-user limits unless a test sets them (tests/service/test_quotas.py)
         max_active_runs=0,
         max_runs_per_day=0,
         max_writes_per_minute=0,
@@ -196,3 +216,17 @@ def finish_with_results(api: Api, run_id: int, values: dict[str, float]) -> None
             summary = SequenceSummary(sequence=slug, status=SequenceStatus.SUCCEEDED, protocol="symmetric", **values)
             run.results.append(models.SequenceResult(sequence=by_slug[slug], status=summary.status, metrics=summary))
         run.status, run.started_at, run.finished_at = "succeeded", utcnow(), utcnow()
+
+
+@contextmanager
+def fresh_redis() -> Iterator[str]:
+    """This process's Redis database (REDIS_URL), emptied before and after. Fails (not skips) without Redis."""
+    import redis
+
+    client = redis.Redis.from_url(REDIS_URL)
+    client.flushdb()
+    try:
+        yield REDIS_URL
+    finally:
+        client.flushdb()
+        client.close()
