@@ -27,9 +27,10 @@ RUN case "${TORCH_BUILD}" in \
         *) echo "TORCH_BUILD must be cpu or cuda, not '${TORCH_BUILD}'" >&2; exit 1 ;; \
     esac \
     && pip install $index_args "torch==${TORCH_VERSION}"
-# the dependency layer: only the lock is copied before it, so a code change does not reinstall it
-COPY requirements/lock.txt requirements/lock.txt
-RUN pip install --require-hashes -r requirements/lock.txt
+# the dependency layer: only the runtime lock is copied before it, so a code change does not reinstall it; the
+# test toolchain (requirements/test.txt) stays out of the images
+COPY requirements/runtime.txt requirements/runtime.txt
+RUN pip install --require-hashes -r requirements/runtime.txt
 COPY pyproject.toml README.md alembic.ini ./
 COPY engine engine
 COPY server server

@@ -2,32 +2,42 @@
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed
+RUNTIME := $(VENV)/.runtime-installed
+TOOLS := $(VENV)/.test-installed
+# pytest-xdist workers: one per core this process may use (nproc; PYTEST_JOBS=0: one process, no workers)
+PYTEST_JOBS ?= $(shell nproc)
 
 .PHONY: demo test check venv services clean
 
-$(STAMP): pyproject.toml requirements/lock.txt scripts/system-deps.sh
+# the runtime: what `make demo` and the images install (scripts/lock.sh writes both locks)
+$(RUNTIME): pyproject.toml requirements/runtime.txt scripts/system-deps.sh
 	bash scripts/system-deps.sh --runtime
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	# the CPU build that lies on disk; an unpinned torch would pull a multi-GB CUDA build
 	$(BIN)/pip install --quiet torch==2.13.0
 	# every other package at the lock's version and hash (scripts/lock.sh), then this package without resolving again
-	$(BIN)/pip install --quiet --require-hashes -r requirements/lock.txt
+	$(BIN)/pip install --quiet --require-hashes -r requirements/runtime.txt
 	$(BIN)/pip install --quiet --no-deps -e .
 	$(BIN)/pip check
-	touch $(STAMP)
+	touch $(RUNTIME)
 
-venv: $(STAMP)
+# the test toolchain on top (pytest, playwright, evo, ruff, mypy, ...): `make check` and `make test` only
+$(TOOLS): $(RUNTIME) requirements/test.txt
+	$(BIN)/pip install --quiet --require-hashes -r requirements/test.txt
+	$(BIN)/pip check
+	touch $(TOOLS)
 
-demo: $(STAMP)
+venv: $(TOOLS)
+
+demo: $(RUNTIME)
 	$(BIN)/nerfslam demo --workdir .demo
 
 services:
 	bash scripts/ensure-services.sh
 
 # lint, format and types (settings in pyproject.toml), before any test runs
-check: $(STAMP)
+check: $(TOOLS)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
@@ -35,7 +45,7 @@ check: $(STAMP)
 test: check
 	bash scripts/system-deps.sh chromium
 	bash scripts/ensure-services.sh
-	$(BIN)/python -m pytest $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -n $(PYTEST_JOBS) $(PYTEST_ARGS)
 
 clean:
 	rm -rf $(VENV) .demo .pytest_cache test-artifacts
