@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from rgbd_fixtures import SMALL_K, coded_depths, flat_colours, random_poses
+from tests.support.rgbd import SMALL_K, coded_depths, flat_colours, random_poses
 
 from engine.cli import build_parser, main
 from engine.data import DatasetError, detect_format, find_sequences, open_sequence

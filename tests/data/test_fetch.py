@@ -9,7 +9,7 @@ import zipfile
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import pytest
-from rgbd_fixtures import SMALL_K, coded_depths, flat_colours, random_poses
+from tests.support.rgbd import SMALL_K, coded_depths, flat_colours, random_poses
 
 from engine.cli import main
 from engine.data import DatasetError

@@ -1,7 +1,7 @@
 import imageio.v3 as iio
 import numpy as np
 import pytest
-from rgbd_fixtures import coded_depths, flat_colours, random_poses
+from tests.support.rgbd import coded_depths, flat_colours, random_poses
 
 from engine.data import DatasetError, Intrinsics, open_sequence
 from engine.data.neuralrgbd import open_neuralrgbd

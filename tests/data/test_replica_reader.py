@@ -3,7 +3,7 @@ import json
 import imageio.v3 as iio
 import numpy as np
 import pytest
-from rgbd_fixtures import SMALL_K, coded_depths, flat_colours, random_poses
+from tests.support.rgbd import SMALL_K, coded_depths, flat_colours, random_poses
 
 from engine.data import DatasetError, open_sequence
 from engine.data.replica import PUBLISHED_INTRINSICS, open_replica

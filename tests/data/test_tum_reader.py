@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from rgbd_fixtures import SMALL_K, flat_colours, random_poses
+from tests.support.rgbd import SMALL_K, flat_colours, random_poses
 
 from engine.data import DatasetError, open_sequence
 from engine.data.tum import associate, detect_camera, nearest, open_tum

@@ -7,7 +7,7 @@ import re
 import yaml
 
 from server.settings import Settings
-from tests.deploy.dockerfile import ROOT
+from tests.support.dockerfile import ROOT
 
 DOC = (ROOT / "docs" / "deploy.md").read_text()
 COMPOSE_TEXT = (ROOT / "docker-compose.yml").read_text()

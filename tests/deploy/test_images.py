@@ -8,7 +8,7 @@ import subprocess
 import pytest
 import yaml
 
-from tests.deploy.dockerfile import ROOT, instructions
+from tests.support.dockerfile import ROOT, instructions
 
 # the pip arguments each build passes before the torch pin (cuda: pip's default index)
 BUILDS = {"cpu": ["--index-url", "https://download.pytorch.org/whl/cpu"], "cuda": []}

@@ -11,7 +11,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from tests.deploy.dockerfile import ROOT, apt_packages, shell_array
+from tests.support.dockerfile import ROOT, apt_packages, shell_array
 
 WHEELS = ("open3d", "torch")
 # python:3.11-slim has glibc, libstdc++ and libgcc already (python itself links them)

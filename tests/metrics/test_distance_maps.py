@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 from scipy.spatial import cKDTree
-from tests.metrics.test_evaluate import camera_loop, make_sequence
+from tests.support.room import camera_loop, make_sequence
 
 from engine.mesh.cull import CULL_MAX_EDGE_M
 from engine.mesh.distance_map import DistanceMap, read_distance_map

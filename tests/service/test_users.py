@@ -1,6 +1,7 @@
-"""Users own their runs, tokens have scopes and expiry, quotas and write rates hold per user across
-API processes, private runs stay hidden and anonymous ones name nobody. PostgreSQL, over real HTTP (uvicorn on
-loopback); a refused request changes no row and no file (tests/service/test_hardening.py's `refused`)."""
+"""The users resource (server/routers/api/users.py, docs/rest.md "Users, tokens, limits"): users own their runs,
+tokens have scopes and expiry, private runs stay hidden and anonymous ones name nobody, and the `users` and
+`tokens` commands. PostgreSQL, over real HTTP (uvicorn on loopback); a refused request changes no row and no
+file (tests/service/test_hardening.py's `refused`). The per-user limits are tests/service/test_quotas.py."""
 
 from __future__ import annotations
 
@@ -26,11 +27,6 @@ def _submit(live: Live, headers: dict, **body) -> dict:
     resp = live.http.post("/api/v1/runs", json={**RUN, **body}, headers=headers)
     assert resp.status_code == 202, resp.text
     return resp.json()
-
-
-def _user_id(live: Live, name: str) -> int:
-    users = live.http.get("/api/v1/users", headers=live.admin).json()
-    return next(u["id"] for u in users if u["name"] == name)
 
 
 def _run_row(live: Live, run_id: int) -> tuple:
@@ -111,56 +107,6 @@ def test_an_admin_act_on_another_users_run_is_recorded_and_shown(live_pg: Live):
     page = live.http.get(f"/runs/{run['id']}").text
     assert "publish (private -&gt; anonymous)" in page and "by admin admin" in page and "by its submitter" in page
     assert "tester" not in page  # anonymous: the page names no submitter
-
-
-def test_a_write_burst_over_the_limit_gets_429_with_retry_after_across_processes(live_pg: Live, pg_settings):
-    live = live_pg
-    tester = _user_id(live, "tester")
-    resp = live.http.patch(f"/api/v1/users/{tester}", json={"max_writes_per_minute": 4}, headers=live.admin)
-    assert resp.status_code == 200 and resp.json()["max_writes_per_minute"] == 4
-    # a second API process on the same database: the limit is counted in the database, not in either process
-    other_process = SimpleNamespace(app=create_app(pg_settings))
-    with serve(other_process) as second_base:
-        import httpx
-
-        with httpx.Client(base_url=second_base, timeout=30) as second:
-            for client in (live.http, second, live.http, second):
-                assert client.post("/api/v1/runs", json=RUN, headers=live.auth).status_code == 202
-            for client in (live.http, second):
-                before = live.state()
-                over = client.post("/api/v1/runs", json=RUN, headers=live.auth)
-                assert over.status_code == 429, over.text
-                assert "max_writes_per_minute" in over.json()["detail"] and "4 write requests a minute" in over.text
-                assert 1 <= int(over.headers["Retry-After"]) <= 60
-                assert live.state() == before
-    # another user is not limited by tester's burst
-    assert live.http.post("/api/v1/runs", json=RUN, headers=live.other).status_code == 202
-
-
-def test_run_quotas_refuse_with_429_naming_the_quota_and_store_nothing(live_pg: Live):
-    live = live_pg
-    tester = _user_id(live, "tester")
-    live.http.patch(f"/api/v1/users/{tester}", json={"max_active_runs": 1, "max_runs_per_day": 2}, headers=live.admin)
-    first = _submit(live, live.auth)
-    over = refused(live, "POST", "/api/v1/runs", 429, "max_active_runs", json=RUN, headers=live.auth)
-    assert int(over.headers["Retry-After"]) == 60
-    assert live.http.post(f"/api/v1/runs/{first['id']}/cancel", headers=live.auth).status_code == 202
-    rerun = live.http.post(f"/api/v1/runs/{first['id']}/rerun", headers=live.auth)  # run 2 of the day
-    assert rerun.status_code == 202
-    live.http.post(f"/api/v1/runs/{rerun.json()['id']}/cancel", headers=live.auth)
-    over = refused(
-        live,
-        "POST",
-        "/api/v1/runs",
-        429,
-        "may start 2 runs in 24 hours (max_runs_per_day)",
-        json=RUN,
-        headers=live.auth,
-    )
-    assert 86_000 < int(over.headers["Retry-After"]) <= 86_400
-    refused(live, "POST", f"/api/v1/runs/{rerun.json()['id']}/rerun", 429, "max_runs_per_day", headers=live.auth)
-    # an admin's rerun of the user's run is recorded, not counted against the user
-    assert live.http.post(f"/api/v1/runs/{rerun.json()['id']}/rerun", headers=live.admin).status_code == 202
 
 
 def test_expired_and_revoked_tokens_get_401_saying_why(live_pg: Live):

@@ -36,6 +36,11 @@ class Live:
         files = sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file()) if root.exists() else []
         return self.api.counts(), files
 
+    def user_id(self, name: str) -> int:
+        """The id of the user called `name`, as an admin lists it."""
+        users = self.http.get("/api/v1/users", headers=self.admin).json()
+        return next(u["id"] for u in users if u["name"] == name)
+
 
 @contextmanager
 def serve(api: Api) -> Iterator[str]:

@@ -12,7 +12,7 @@ from engine.data import open_sequence
 from engine.data.synthetic import generate_scene
 from engine.data.synthetic.noise import FOCAL_BASELINE, SUBPIXEL, depth_sigma
 
-from .conftest import FRAMES, SEED, SIZE, back_project, mesh_distance
+from tests.support.synthetic import FRAMES, SEED, SIZE, back_project, mesh_distance
 
 
 def _digest(folder) -> dict[str, str]:
