@@ -1,6 +1,6 @@
 """Per-operator wall times inside the engine's tracking or mapping, measured without torch.profiler.
 
-On the AMD EPYC VM of docs/benchmarks.md ("Operator times without the profiler"), torch.profiler gave
+On the AMD EPYC VM of docs/benchmarks.md ("Operator times"), torch.profiler gave
 large operators self times several times what they take, inside a step or alone. This script wraps
 every operator dispatched inside one stage in a TorchDispatchMode that reads `perf_counter` around it.
 That adds a few microseconds per call and nothing per element, so the operator times add up to the
@@ -12,7 +12,7 @@ prints the stage's wall time, the sum of its operator times and count, and the o
 total time, grouped by name, or by name and input shapes with --shapes. Its last line splits the wall per
 call into the matrix products, the ReLUs (forward and backward) and the rest: the products and ReLUs are
 the decoders' work, whose cost no change to the encodings or the loop removes (docs/benchmarks.md,
-"An idle table, and why the 3x cannot be met on this CPU").
+"Operator times").
 
     .venv/bin/python bench/operator_times.py --field Tri. --stage mapping [--frames 6] [--first-iters 20]
         [--shapes] [--top 25] [--threads 1] [--set key=value]

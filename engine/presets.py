@@ -45,7 +45,7 @@ QUICK: dict = {
 # Field keys of `quick` for the types whose keys differ from the dense grid's (the preset's own field is
 # one type, so they cannot sit in QUICK).
 # - The pure MLP's trunk at the paper's 4 x 256 costs several times a grid per point (docs/benchmarks.md,
-#   "Speed per iteration"); 4 x 128 does a quarter of the multiply-adds.
+#   "Engine speed"); 4 x 128 does a quarter of the multiply-adds.
 # - The MLP's Fourier bandwidth is lowered with quick's resolution, as the grids' fine cell is coarsened
 #   (2 -> 6 cm): at the paper's scale 25 the MLP loses track on the synthetic lab loop; at 10, with QUICK's
 #   1024 tracking rays and 16 mapping steps, it tracks the loop on every seed tried (the runs are in

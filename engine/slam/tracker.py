@@ -5,8 +5,8 @@ the full SLAM loss, and the pose with the lowest loss among those evaluated is k
 before its step, so the prediction itself is a candidate and the pose after the last step is not (as in
 the reference implementation). With `fixed_jitter` the samples along each ray are also the same in every
 step: the reference implementation redraws their jitter, which adds sampling noise to the loss, so its
-best-loss pick partly chooses noise (measured in docs/benchmarks.md, "Tracking with a fixed sampling
-jitter").
+best-loss pick partly chooses noise (measured in docs/benchmarks.md, "Studies behind the
+defaults").
 """
 
 from __future__ import annotations
