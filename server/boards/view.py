@@ -1,8 +1,9 @@
 """A built board's rows, ranked: the columns a view shows, its rows (one per config, track and hardware), their
 ranks, marks and top-5 marks, and the API's rows of them.
 
-- Repeats: the complete runs of one config digest on one hardware form one row, its numbers the mean over the
-  runs and each cell's spread their sample standard deviation (n >= 2); every run stays listed (`run_ids`).
+- Repeats: the complete runs of one config digest on one hardware, by one submitter and shown alike, form one
+  row, its numbers the mean over the runs and each cell's spread their sample standard deviation (n >= 2);
+  every run stays listed (`run_ids`).
 - Ranks and marks are among the official complete rows shown (a hardware filter makes a board of that machine);
   the paper's top-5 marks count the layout's columns only, so switching extra columns on moves no superscript.
   An incomplete row's means are None, so it takes no rank, mark or top-5 place; an unofficial row shows its
@@ -180,12 +181,13 @@ def row_order(row: RankedRow) -> tuple:
 
 
 def _group_ids(entries: Sequence[Entry]) -> np.ndarray:
-    """Per entry, its row: complete runs of one config digest on one hardware share one, any other run has its
-    own."""
+    """Per entry, its row: complete runs of one config digest on one hardware by one submitter, shown alike
+    (public or anonymous: a row never names what one of its runs hides), share one; any other run has its own."""
     ids: dict[tuple, int] = {}
     out = np.empty(len(entries), dtype=np.int64)
     for i, e in enumerate(entries):
-        key = (e.config_digest, e.hardware) if e.complete and e.config_digest else ("run", e.run_id)
+        repeat = (e.config_digest, e.hardware, e.submitter, e.visibility)
+        key = repeat if e.complete and e.config_digest else ("run", e.run_id)
         out[i] = ids.setdefault(key, len(ids))
     return out
 

@@ -369,7 +369,7 @@ def test_a_board_is_built_with_two_queries_and_reads_an_extra_metric_with_one_mo
     event.listen(engine, "before_cursor_execute", listen)
     try:
         with session_scope(api.services.factory) as s:
-            built = build_board(s, api.services.manifest.get("tiny"), None, "tiny")
+            built = build_board(s, api.services.manifest.get("tiny"), None, "quick")
             assert len(statements) == 2
             built.load(s, ["rpe_trans_cm", "ate_cm"])  # ate_cm is read already
             assert len(statements) == 3
@@ -464,36 +464,35 @@ DENSE_DIRECT = {"field": {"type": "dense", "structure": "coupled_base"}, "render
 
 
 def test_runs_of_another_track_never_share_a_ranking(api: Api):
-    paper = seed_run(api, "tiny", "paper run", {"ate_cm": 2.0}, track="paper")
-    quick = seed_run(api, "tiny", "quick run", {"ate_cm": 1.0}, track="quick")
-    assert board(api, "tiny")["rows"] == []  # the default track, "tiny", has no run
-    default = board(api, "tiny", "?track=paper")
-    assert default["track"] == "paper" and default["tracks"] == ["tiny", "paper", "quick"]
-    assert [r["run_id"] for r in default["rows"]] == [paper]
+    paper = seed_run(api, "tiny", "paper run", {"ate_cm": 1.0}, track="paper")
+    quick = seed_run(api, "tiny", "quick run", {"ate_cm": 2.0}, track="quick")
+    default = board(api, "tiny")
+    assert default["track"] == "quick" and default["tracks"] == ["quick", "tiny", "paper"]
+    assert [r["run_id"] for r in default["rows"]] == [quick] and default["rows"][0]["track"] == "quick"
     assert ranked(default["rows"][0]["cells"]["ate_cm"]) == {"value": pytest.approx(2.005), "rank": 1, "mark": "best"}
-    on_quick = board(api, "tiny", "?track=quick")
-    assert [r["run_id"] for r in on_quick["rows"]] == [quick] and on_quick["rows"][0]["track"] == "quick"
-    assert on_quick["rows"][0]["cells"]["ate_cm"]["rank"] == 1  # first on its own track only
+    on_paper = board(api, "tiny", "?track=paper")
+    assert [r["run_id"] for r in on_paper["rows"]] == [paper] and on_paper["rows"][0]["track"] == "paper"
+    assert board(api, "tiny", "?track=tiny")["rows"] == []
     csv_rows = list(
-        csv.DictReader(io.StringIO(api.client.get("/api/v1/leaderboards/tiny?format=csv&track=quick").text))
+        csv.DictReader(io.StringIO(api.client.get("/api/v1/leaderboards/tiny?format=csv&track=paper").text))
     )
-    assert [(r["run_id"], r["track"]) for r in csv_rows] == [(str(quick), "quick")]
-    assert "Track: quick." in api.client.get("/api/v1/leaderboards/tiny?format=latex&track=quick").text
-    page = api.client.get("/scenarios/tiny?track=quick").text
-    assert f'data-run="{quick}"' in page and f'data-run="{paper}"' not in page
-    assert f'data-run="{paper}"' in api.client.get("/scenarios/tiny?track=paper").text
-    assert '<strong data-track="quick" aria-current="page">quick</strong>' in page
+    assert [(r["run_id"], r["track"]) for r in csv_rows] == [(str(paper), "paper")]
+    assert "Track: paper." in api.client.get("/api/v1/leaderboards/tiny?format=latex&track=paper").text
+    page = api.client.get("/scenarios/tiny?track=paper").text
+    assert f'data-run="{paper}"' in page and f'data-run="{quick}"' not in page
+    assert '<strong data-track="paper" aria-current="page">paper</strong>' in page
+    assert f'data-run="{quick}"' in api.client.get("/scenarios/tiny").text
 
 
 def test_an_unknown_track_is_a_422_naming_the_valid_ones_and_stores_nothing(api: Api, tiny_root):
     api.register_tiny(tiny_root)
     resp = api.client.get("/api/v1/leaderboards/tiny?track=fast")
     assert resp.status_code == 422 and resp.json()["detail"][0]["field"] == "track"
-    assert "'fast' is not a track of scenario 'tiny'; its tracks: tiny, paper, quick" in resp.text
+    assert "'fast' is not a track of scenario 'tiny'; its tracks: quick, tiny, paper" in resp.text
     before = api.counts()
     run = {"method_name": "m", "scenario": "tiny", "preset": "quick"}
     for body, says in [
-        ({**run, "track": "fast"}, "'fast' is not a track of scenario 'tiny'; its tracks: tiny, paper, quick"),
+        ({**run, "track": "fast"}, "'fast' is not a track of scenario 'tiny'; its tracks: quick, tiny, paper"),
         ({**run, "track": "paper"}, "track 'paper' runs preset 'paper', not 'quick'"),
     ]:
         resp = api.client.post("/api/v1/runs", json=body, headers=api.auth)
@@ -506,7 +505,13 @@ def test_an_unknown_track_is_a_422_naming_the_valid_ones_and_stores_nothing(api:
 def test_a_submission_that_changes_a_protocol_key_is_stored_as_unofficial(api: Api, tiny_root):
     api.register_tiny(tiny_root)
     tiny = ["field.type=hash", *TINY_ENGINE]  # the tiny track's protocol (tests/support/service.py)
-    body = {"method_name": "12 frames", "scenario": "tiny", "preset": "quick", "overrides": [*tiny, "max_frames=12"]}
+    body = {
+        "method_name": "12 frames",
+        "scenario": "tiny",
+        "preset": "quick",
+        "track": "tiny",
+        "overrides": [*tiny, "max_frames=12"],
+    }
     resp = api.client.post("/api/v1/runs", json=body, headers=api.auth)
     assert resp.status_code == 202, resp.text
     out = resp.json()
@@ -514,8 +519,10 @@ def test_a_submission_that_changes_a_protocol_key_is_stored_as_unofficial(api: A
     method_only = {**body, "method_name": "hash", "overrides": [*tiny, "seed=3", "renderer.type=sdf_density"]}
     out = api.client.post("/api/v1/runs", json=method_only, headers=api.auth).json()
     assert (out["track"], out["official"], out["protocol_changes"]) == ("tiny", True, [])
-    validated = api.client.post("/api/v1/runs/validate", json={**body, "track": "quick"}).json()
+    validated = api.client.post("/api/v1/runs/validate", json={**body, "track": None}).json()
     assert validated["track"] == "quick" and "mapping.first_iters" in validated["protocol_changes"]
+    plain = api.client.post("/api/v1/runs/validate", json={**body, "track": None, "overrides": []}).json()
+    assert (plain["track"], plain["protocol_changes"]) == ("quick", [])  # the default track's preset as it is
     with session_scope(api.services.factory) as s:
         stored = {sub.method_name: sub.protocol_changes for sub in s.scalars(select(models.Submission))}
     assert stored == {"12 frames": ["max_frames"], "hash": []}

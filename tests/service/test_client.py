@@ -136,15 +136,16 @@ def test_a_grid_sweep_queues_one_run_per_combination_and_follows_them(served, sw
         assert all(q["status"] == "succeeded" for q in run["sequences"])
     # the progress bars reached the end: one "2.00/2 sequences" per run
     assert sweep["err"].count("2.00/2 sequences") >= 4
-    # every run's row of its track's board, with the board's own numbers: 3 tracking steps are not the tiny
-    # track's protocol, so the rows are unofficial and say why
+    # every run's row of its track's board, with the board's own numbers: the cut-down protocol is not the quick
+    # track's, so the rows are unofficial and say why
     board = served.http.get("/api/v1/leaderboards/tiny?unofficial=true").json()
-    printed = sweep["out"].split("board of tiny (tiny track):\n", 1)[1].splitlines()
+    printed = sweep["out"].split("board of tiny (quick track):\n", 1)[1].splitlines()
     assert len(printed) == 1 + 4  # the header and one row per run
     assert board["rows"] == [] and {r["run_id"] for r in board["unofficial"]} == set(sweep["ids"])
     for row in board["unofficial"]:
         line = next(line for line in printed if line.startswith(f"#{row['run_id']} "))
-        assert row["method_name"] in line and "[unofficial, not ranked: changes tracking.iters]" in line
+        assert row["method_name"] in line and "[unofficial, not ranked: changes " in line
+        assert "tracking.iters" in line and "tracking.iters" in row["protocol_changes"]
         ate = row["cells"]["ate_cm"]["value"]
         assert f"{ate:.2f}" in line
 

@@ -71,7 +71,13 @@ def _fan_out_and_recover(settings, tiny_root: Path, tmp_path: Path) -> None:
     api = Api(settings)
     with TestClient(api.app):  # runs the lifespan: the sweeper every 0.5 s
         api.register_tiny(tiny_root)
-        body = {"method_name": "dense tiny", "scenario": "tiny", "preset": "quick", "overrides": TINY_ENGINE}
+        body = {
+            "method_name": "dense tiny",
+            "scenario": "tiny",
+            "preset": "quick",
+            "overrides": TINY_ENGINE,
+            "track": "tiny",  # the protocol of TINY_ENGINE: an official run, ranked on the tiny track
+        }
         run = api.client.post("/api/v1/runs", json=body, headers=api.auth).json()
         workers = {name: start_worker(settings, log_file=tmp_path / f"{name}.log", name=name) for name in ("a", "b")}
         busy = set()  # the largest set of sequences seen running at once, by their progress rows
@@ -129,7 +135,7 @@ def _fan_out_and_recover(settings, tiny_root: Path, tmp_path: Path) -> None:
                 .group_by(models.Sequence.slug)
             ).all()
         assert sorted(per_sequence) == [(slug, 1) for slug in FOUR]
-        board = api.client.get("/api/v1/leaderboards/tiny").json()
+        board = api.client.get("/api/v1/leaderboards/tiny?track=tiny").json()
         (row,) = board["rows"]
         assert row["run_id"] == run["id"] and row["labels"]["renderer"] == "SDF(direct)"
         results = api.client.get(f"/api/v1/runs/{run['id']}/results").json()

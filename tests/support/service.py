@@ -101,9 +101,9 @@ def write_tiny_dataset(root: Path, frames: int = FRAMES, scenes: tuple[str, ...]
 
 def tiny_manifest(path: Path, scenes: tuple[str, ...] = TINY_SCENES) -> Path:
     """An extra scenario manifest: scenario "tiny" on dataset "tiny" with the lab layout; the cameras see part of
-    the plane, so reconstructions are scored with the symmetric protocol (both meshes culled). Its default track
-    "tiny" is the quick preset cut down by TINY_ENGINE, so runs of that protocol are official and ranked; the
-    paper and quick tracks are its others."""
+    the plane, so reconstructions are scored with the symmetric protocol (both meshes culled). Its tracks: quick
+    (the default), "tiny" (the quick preset cut down by TINY_ENGINE: real runs of that protocol name it and are
+    official) and paper."""
     path.write_text(
         json.dumps(
             {
@@ -115,8 +115,8 @@ def tiny_manifest(path: Path, scenes: tuple[str, ...] = TINY_SCENES) -> Path:
                         "layout": "lab",
                         "dataset": "tiny",
                         "protocol": "symmetric",
-                        "tracks": ["tiny", "paper", "quick"],
-                        "default_track": "tiny",
+                        "tracks": ["quick", "tiny", "paper"],
+                        "default_track": "quick",
                         "sequences": [{"slug": scene, "path": scene} for scene in scenes],
                     }
                 ],
