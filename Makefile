@@ -4,7 +4,8 @@ VENV := .venv
 BIN := $(VENV)/bin
 RUNTIME := $(VENV)/.runtime-installed
 TOOLS := $(VENV)/.test-installed
-# pytest-xdist workers: one per core this process may use (nproc; PYTEST_JOBS=0: one process, no workers)
+# pytest-xdist workers: one per core this process may use (nproc; PYTEST_JOBS=0: one process, no workers), each
+# taking whole files, so a module's fixtures (an engine run, a served app) are built once
 PYTEST_JOBS ?= $(shell nproc)
 
 .PHONY: demo test check venv services clean
@@ -45,7 +46,7 @@ check: $(TOOLS)
 test: check
 	bash scripts/system-deps.sh chromium
 	bash scripts/ensure-services.sh
-	$(BIN)/python -m pytest -n $(PYTEST_JOBS) $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -n $(PYTEST_JOBS) --dist loadfile $(PYTEST_ARGS)
 
 clean:
 	rm -rf $(VENV) .demo .pytest_cache test-artifacts
