@@ -110,7 +110,9 @@ def test_cli_run_writes_every_artifact_and_maps_from_a_trajectory_file(tiny_lab,
         for arg in ("--set", item)
     ]
     out = tmp_path / "run"
-    code = main(["run", "--preset", "quick", *sets, "--dataset", str(tiny_lab), "--out", str(out)])
+    # 50k evaluation samples instead of 200k: the same scoring and files, a quarter of the nearest-neighbour work
+    args = ["run", "--preset", "quick", *sets, "--eval-samples", "50000", "--dataset", str(tiny_lab), "--out", str(out)]
+    code = main(args)
     assert code == 0
     for name in (
         "trajectory.txt",
@@ -162,6 +164,8 @@ def test_cli_run_writes_every_artifact_and_maps_from_a_trajectory_file(tiny_lab,
             "--preset",
             "quick",
             *sets,
+            "--eval-samples",
+            "50000",
             "--dataset",
             str(tiny_lab),
             "--out",
