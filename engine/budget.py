@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from engine.config import ExperimentConfig, ExplicitExperiment, ImplicitExperiment
+from engine.plugins import PluginError
 
 # Training holds each parameter with its gradient and Adam's two moments: four copies.
 TRAINING_COPIES = 4
@@ -70,6 +71,15 @@ def estimate(config: ExperimentConfig, bound: np.ndarray | list[list[float]]) ->
     buffer_bytes = sum(b.numel() * b.element_size() for b in field.buffers())
     points = mesh_points(box.numpy(), config.mesh_voxel_m) if isinstance(config, ImplicitExperiment) else 0
     return Estimate(sum(p.numel() for p in params), parameter_bytes, buffer_bytes, points)
+
+
+def _build_renderer_on_meta(config: ExperimentConfig) -> None:
+    """Build G as the run will (on the meta device, so nothing is allocated): a builder that raises is a
+    PluginError before the run is stored."""
+    from engine.render import build_renderer
+
+    with torch.device("meta"):
+        build_renderer(config.renderer)
 
 
 def _explicit(config: ExplicitExperiment, box: torch.Tensor) -> Estimate:
@@ -142,7 +152,11 @@ def over_budget(
         )
     if huge:
         return issues
-    found = estimate(config, bound)
+    try:
+        found = estimate(config, bound)
+        _build_renderer_on_meta(config)
+    except PluginError as exc:  # a plugin's builder refused these keys: the run could not start either
+        return [(f"{exc.group}.type", str(exc))]
     if found.training_bytes > max_model_bytes:
         issues.append(
             (

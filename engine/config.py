@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import typing
 from pathlib import Path
-from typing import Annotated, Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, Union
 
 import yaml
 from pydantic import (
@@ -27,12 +27,27 @@ from pydantic import (
     model_validator,
 )
 
-from engine import presets
+from engine import plugins, presets
 from engine.errors import ConfigError
-from engine.fields.config import DenseField, FieldConfig
+from engine.fields.config import DenseField, FieldConfigBase
 from engine.fields.explicit import ExplicitFieldConfig, ExplicitLossWeights, ExplicitMappingConfig
-from engine.render.config import DEFAULT_TRUNCATION_M, RendererConfig, SamplingConfig, SdfDirectConfig
+from engine.render.config import DEFAULT_TRUNCATION_M, RendererConfigBase, SamplingConfig, SdfDirectConfig
 from engine.strict import StrictModel
+
+
+def _union(models: list[type[BaseModel]]) -> Any:
+    """The discriminated union on `type` of the installed plugins' config models."""
+    return Annotated[Union[tuple(models)], Field(discriminator="type")]  # noqa: UP007 (a runtime tuple of members)
+
+
+# F and G: one member per installed plugin (engine.plugins), the built-ins included. The checker sees their
+# common base; pydantic sees the union of what is installed, so `nerfslam schema` shows every plugin's keys.
+if TYPE_CHECKING:
+    FieldConfig = FieldConfigBase
+    RendererConfig = RendererConfigBase
+else:
+    FieldConfig = _union([p.plugin.config for p in plugins.installed_fields().values()])
+    RendererConfig = _union([p.plugin.config for p in plugins.installed_renderers().values()])
 
 
 class LossWeights(StrictModel):
@@ -156,6 +171,17 @@ class ImplicitExperiment(_ExperimentBase):
     tracking: TrackingConfig = Field(default_factory=TrackingConfig)
     mapping: MappingConfig = Field(default_factory=MappingConfig)
 
+    @model_validator(mode="after")
+    def _structure_of_the_field(self):
+        """A plugin declares the structures (paper eq. 6) it implements; any other is refused up front."""
+        structures = plugins.field_plugin(self.field.type).structures
+        if self.field.structure not in structures:
+            raise ValueError(
+                f"field.structure: '{self.field.structure}' is not defined for field.type '{self.field.type}'; "
+                f"choose {', '.join(structures)}"
+            )
+        return self
+
 
 class ExplicitExperiment(_ExperimentBase):
     """The explicit hybrid encoding (the paper's section 4.2): mapping with given poses, its own protocol."""
@@ -172,10 +198,11 @@ class ExplicitExperiment(_ExperimentBase):
             raise ValueError(
                 "poses.source: the explicit field maps with given poses only; set poses.source to gt or file"
             )
-        if self.renderer.type == "sdf_surface":
+        if plugins.renderer_plugin(self.renderer.type).needs_gradient:
+            usable = [t for t, p in plugins.installed_renderers().items() if not p.plugin.needs_gradient]
             raise ValueError(
-                "renderer.type: sdf_surface needs SDF gradients, which the explicit mapper does not "
-                "compute; use sdf_direct (the reference) or sdf_density"
+                f"renderer.type: {self.renderer.type} needs SDF gradients, which the explicit mapper does not "
+                f"compute; use {', '.join(usable)} (sdf_direct is the reference)"
             )
         return self
 
@@ -322,7 +349,23 @@ def _describe(err, system: str) -> tuple[str, str]:
                 f"its own mapping and loss keys); remove it. Top-level keys: {', '.join(sorted(model.model_fields))}"
             )
         return _key_path(model, loc), f"unknown key; {_valid_keys_hint(model, loc[:-1])}"
+    if err["type"] == "union_tag_invalid" and loc and loc[-1] in _COMPONENTS:
+        return _key_path(model, loc), _unknown_type(loc[-1], err["ctx"]["tag"])
     return _key_path(model, loc), err["msg"]
+
+
+def _unknown_type(component: str, tag: str) -> str:
+    """The message of a field / renderer type nothing installed registers: the installed ones, by name."""
+    if component == "field":
+        known = [*plugins.installed_fields(), "explicit"]  # explicit: the other system (ExplicitExperiment)
+        what = "F"
+    else:
+        known = list(plugins.installed_renderers())
+        what = "G"
+    return (
+        f"unknown type '{tag}': no installed {what} is called that; installed: {', '.join(known)} "
+        "(`nerfslam plugins` lists them with their packages; docs/extending.md adds one)"
+    )
 
 
 def _key_path(model: type[BaseModel], loc: list[str]) -> str:

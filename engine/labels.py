@@ -1,6 +1,7 @@
 """The paper's names for F, G and the coupling structure, in the order its tables list them.
 
-One vocabulary for every table this project prints: the CLI's boards, the service's boards and pages,
+The names of F and G are their plugins' labels (engine.plugins), so an installed plugin shows by its own
+label. One vocabulary for every table this project prints: the CLI's boards, the service's boards and pages,
 and the exports. A config names components by `type`; people read these labels.
 """
 
@@ -9,22 +10,19 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-# field type -> label (Tables 2-4 and section 4.2's new designs), in table order
+from engine.plugins import installed_fields, installed_renderers
+
+# the explicit hybrid encoding (section 4.2) is a system of its own (engine.config.ExplicitExperiment), not a
+# plugin of the unified loop, but it is an F on the boards
+EXPLICIT_LABEL = "Explicit"
+# field type -> label, from the registry (engine.plugins): the built-ins in table order (Tables 2-4 and
+# section 4.2's new designs), the explicit encoding, then the installed plugins
 FIELD_LABELS: dict[str, str] = {
-    "mlp": "MLP",
-    "dense": "Dense",
-    "hash": "Sparse",
-    "triplane": "Tri.",
-    "factorisation": "Fact.",
-    "dense+tri": "Dense+Tri",
-    "hash+tri": "Hash+Tri",
-    "explicit": "Explicit",
+    **{t: p.plugin.label for t, p in installed_fields().items() if p.builtin},
+    "explicit": EXPLICIT_LABEL,
+    **{t: p.plugin.label for t, p in installed_fields().items() if not p.builtin},
 }
-RENDERER_LABELS: dict[str, str] = {
-    "sdf_direct": "SDF(direct)",
-    "sdf_density": "SDF(density)",
-    "sdf_surface": "SDF(surface)",
-}
+RENDERER_LABELS: dict[str, str] = {t: p.plugin.label for t, p in installed_renderers().items()}
 STRUCTURE_LABELS: dict[str, str] = {
     "coupled_base": "Coupled(base)",
     "coupled": "Coupled",

@@ -1,7 +1,8 @@
 """Typed configuration of a scene representation F (paper section 3.1: Table 1 and eq. 6).
 
-One model per F, selected by the discriminator `type`:
-"mlp", "dense", "hash", "triplane", "factorisation", "dense+tri", "hash+tri".
+One model per built-in F, selected by the discriminator `type`:
+"mlp", "dense", "hash", "triplane", "factorisation", "dense+tri", "hash+tri" (registered in
+engine.fields.builtins; engine.config's `FieldConfig` is the union of every installed F, plugins included).
 Every key has the paper's default, unknown keys are rejected and combinations the paper does not define
 (e.g. a hybrid in the decoupled structure) fail with a message naming the key.
 
@@ -17,7 +18,7 @@ and an axis of length A gets ceil(A / c_l) cells (so no cell is larger than aske
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Literal
 
 from pydantic import Field, model_validator
 
@@ -34,7 +35,10 @@ class LearningRates(StrictModel):
     decoder: float = Field(0.01, gt=0, le=1.0, description="MLP decoder weights")
 
 
-class _FieldBase(StrictModel):
+class FieldConfigBase(StrictModel):
+    """Keys every F of the unified loop has; a plugin's config derives from it (docs/extending.md)."""
+
+    type: str
     structure: Structure = Field(
         "coupled_base",
         description="coupled_base: colour reuses the geometry features; coupled: colour sees a "
@@ -44,7 +48,7 @@ class _FieldBase(StrictModel):
     lr: LearningRates = Field(default_factory=LearningRates)
 
 
-class _LevelledField(_FieldBase):
+class _LevelledField(FieldConfigBase):
     """Common keys of the spatial encodings (grids, planes, hybrids)."""
 
     feature_dim: int = Field(2, ge=1, le=64, description="features per level")
@@ -93,7 +97,7 @@ class _GridOrPlaneField(_LevelledField):
         return coarse, fine
 
 
-class MLPField(_FieldBase):
+class MLPField(FieldConfigBase):
     """Pure MLP (paper Table 1, MLP) on Gaussian Fourier features sin(p_hat B), B ~ N(0, 1) * fourier_scale,
     fixed; [sin, cos] with `fourier_cos` (docs/benchmarks.md measures it on the lab loop)."""
 
@@ -162,12 +166,6 @@ class HybridHashTriField(_HybridField):
     log2_table_size: int = Field(19, ge=4, le=26, description="entries per level = 2 ** log2_table_size")
 
 
-FieldConfig = Annotated[
-    MLPField | DenseField | HashField | TriplaneField | FactorisationField | HybridDenseTriField | HybridHashTriField,
-    Field(discriminator="type"),
-]
-
-
 def level_cells(coarse_cell_m: float, fine_cell_m: float, levels: int) -> list[float]:
     """Cell size in metres of every level, geometric from coarse to fine."""
     if levels == 1:
@@ -179,7 +177,7 @@ def level_cells(coarse_cell_m: float, fine_cell_m: float, levels: int) -> list[f
 __all__ = [
     "DenseField",
     "FactorisationField",
-    "FieldConfig",
+    "FieldConfigBase",
     "HashField",
     "HybridDenseTriField",
     "HybridHashTriField",

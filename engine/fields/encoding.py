@@ -24,6 +24,10 @@ class Encoding(nn.Module, ABC):
     # All of them, except in the hybrids, whose tri-plane features are geometry-only (as the reference
     # implementation's hybrid decoder).
     colour_channels: slice = slice(None)
+    # Set by the mapper for `mapping.optimizer: sparse_adam` on the encodings of the kinds the field's plugin
+    # declares sparse (engine.plugins.FieldPlugin.sparse_kinds); such an encoding then gives its tables
+    # row-sparse gradients. The others ignore it.
+    sparse_grad: bool = False
 
     @abstractmethod
     def parameter_kinds(self) -> dict[str, list[nn.Parameter]]:

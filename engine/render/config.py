@@ -1,7 +1,8 @@
 """Typed configuration of the geometric rendering function G (paper Table 1) and of the ray sampling
 (paper section 3.2, Sampling).
 
-`RendererConfig` is a discriminated union on `type`: "sdf_direct", "sdf_density", "sdf_surface".
+The built-in G are "sdf_direct", "sdf_density", "sdf_surface" (registered in engine.render.builtins;
+engine.config's `RendererConfig` is the union of every installed G, plugins included).
 
 The SDF truncation T is NOT part of these models: the field's output unit (SDF in units of T), the
 sampling band, SDF(direct) and the losses all share it, so it lives once in the experiment config
@@ -12,7 +13,7 @@ sampling band, SDF(direct) and the losses all share it, so it lives once in the 
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import Literal
 
 from pydantic import Field, model_validator
 
@@ -21,13 +22,19 @@ from engine.strict import StrictModel
 DEFAULT_TRUNCATION_M = 0.1
 
 
-class SdfDirectConfig(StrictModel):
+class RendererConfigBase(StrictModel):
+    """What every G's config has; a plugin's config derives from it (docs/extending.md)."""
+
+    type: str
+
+
+class SdfDirectConfig(RendererConfigBase):
     """SDF(direct), Co-SLAM style: w = sig(s/T) sig(-s/T), first-surface mask, normalised (paper Table 1)."""
 
     type: Literal["sdf_direct"] = "sdf_direct"
 
 
-class SdfDensityConfig(StrictModel):
+class SdfDensityConfig(RendererConfigBase):
     """SDF(density), ESLAM style: alpha = 1 - exp(-beta sig(-beta s)) (paper Table 1)."""
 
     type: Literal["sdf_density"] = "sdf_density"
@@ -40,7 +47,7 @@ class SdfDensityConfig(StrictModel):
 NEUS_START_LOG_SHARPNESS = math.log(10.0)
 
 
-class SdfSurfaceConfig(StrictModel):
+class SdfSurfaceConfig(RendererConfigBase):
     """SDF(surface), NeuS: alpha from the logistic CDF of the SDF at the interval ends (paper Table 1;
     docs/protocol.md, "SDF(surface)")."""
 
@@ -52,9 +59,6 @@ class SdfSurfaceConfig(StrictModel):
     anneal_fraction: float = Field(
         0.1, ge=0.0, le=1.0, description="fraction of the sequence over which the cos annealing ends (0: none)"
     )
-
-
-RendererConfig = Annotated[SdfDirectConfig | SdfDensityConfig | SdfSurfaceConfig, Field(discriminator="type")]
 
 
 class SamplingConfig(StrictModel):
@@ -80,7 +84,7 @@ class SamplingConfig(StrictModel):
 
 __all__ = [
     "DEFAULT_TRUNCATION_M",
-    "RendererConfig",
+    "RendererConfigBase",
     "SamplingConfig",
     "SdfDensityConfig",
     "SdfDirectConfig",

@@ -20,8 +20,9 @@ from dataclasses import dataclass, field
 import torch
 
 from engine.config import ImplicitExperiment
-from engine.fields.dense import DenseGrid
+from engine.fields.encoding import Encoding
 from engine.fields.sparse_adam import SparseAdam
+from engine.plugins import field_plugin
 from engine.slam.keyframes import KeyframeStore, sample_without_replacement
 from engine.slam.pose import PoseParameters
 from engine.slam.scene import FrameTensors, SceneModel
@@ -64,8 +65,11 @@ class Mapper:
         if kind not in ("adam", "sparse_adam"):
             raise ValueError(f"mapping.optimizer: unknown optimiser '{kind}'; choose adam or sparse_adam")
         sparse = kind == "sparse_adam"
+        # the encodings of the kinds the field's plugin declares sparse (dense, hash, the hybrids' grid) read
+        # sparse_grad and then give row-sparse gradients; SparseAdam steps every other parameter as Adam does
+        sparse_kinds = set(field_plugin(self.config.field.type).sparse_kinds)
         for module in self.scene.field.modules():
-            if isinstance(module, DenseGrid):  # the grids (dense, hash, the hybrids' grid) have sparse_grad
+            if isinstance(module, Encoding) and sparse_kinds & set(module.parameter_kinds()):
                 module.sparse_grad = sparse
         return SparseAdam(groups) if sparse else torch.optim.Adam(groups)
 

@@ -7,7 +7,8 @@ import torch
 from pydantic import TypeAdapter, ValidationError
 
 from engine.fields import build_field
-from engine.fields.config import FieldConfig, LearningRates
+from engine.config import FieldConfig
+from engine.fields.config import LearningRates
 from engine.fields.positional import FourierFeatures
 
 FIELD_CONFIG = TypeAdapter(FieldConfig)

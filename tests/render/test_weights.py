@@ -7,7 +7,8 @@ import torch
 from pydantic import TypeAdapter, ValidationError
 
 from engine.render import build_renderer
-from engine.render.config import RendererConfig, SdfDensityConfig, SdfDirectConfig, SdfSurfaceConfig
+from engine.config import RendererConfig
+from engine.render.config import SdfDensityConfig, SdfDirectConfig, SdfSurfaceConfig
 from engine.render.weights import SdfDensity, SdfSurface
 
 T = 0.1
