@@ -32,6 +32,9 @@ class Provenance(BaseModel):
     cpu_model: str
     threads: int  # torch intra-op threads the run used
     host: str
+    # plugin key -> version of the F and G from other packages the run used (engine.plugins.provenance),
+    # e.g. {"field:kplanes": "0.1.0"}; empty for the built-ins alone
+    plugins: dict[str, str] = {}
 
     def hardware(self) -> str:
         return hardware_label(self.device, self.cpu_model, self.threads)
@@ -86,8 +89,9 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine() or UNKNOWN
 
 
-def collect(device_name: str, threads: int) -> Provenance:
-    """The provenance of a result computed now, in this process, on `device_name` with `threads` threads."""
+def collect(device_name: str, threads: int, plugins: dict[str, str] | None = None) -> Provenance:
+    """The provenance of a result computed now, in this process, on `device_name` with `threads` threads,
+    with the versions of the `plugins` it used."""
     return Provenance(
         engine_version=_version("nerfslam-bench"),
         git_commit=_git_commit(),
@@ -99,4 +103,5 @@ def collect(device_name: str, threads: int) -> Provenance:
         cpu_model=cpu_model(),
         threads=threads,
         host=socket.gethostname(),
+        plugins=plugins or {},
     )

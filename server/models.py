@@ -245,7 +245,19 @@ class WorkerHeartbeat(Base):
     kind: Mapped[str | None] = mapped_column(String(8))  # server.settings.Hardware; None: a kindless worker
     device: Mapped[str] = mapped_column(String(200))  # the CPU model or the GPU's name
     datasets: Mapped[list[str]] = mapped_column(JSON, default=list)  # manifest dataset names it can read
+    # plugin key -> version of the F and G plugins it has (engine.plugins.external; the built-ins are everyone's)
+    plugins: Mapped[dict[str, str]] = mapped_column(JSON, default=dict)
     started_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    last_seen: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+
+
+class WorkerPlugin(Base):
+    """A plugin (engine.plugins.plugin_key, e.g. field:kplanes) some worker has reported, kept when the worker
+    leaves: a submission may name only a plugin reported here (server.plugins.check_reported)."""
+
+    __tablename__ = "worker_plugin"
+    key: Mapped[str] = mapped_column(String(80), primary_key=True)
+    version: Mapped[str] = mapped_column(String(80))  # the version last reported
     last_seen: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
 
 

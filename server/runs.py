@@ -17,7 +17,7 @@ from datetime import timedelta
 from sqlalchemy import ColumnElement, or_, select, true
 from sqlalchemy.orm import Session, joinedload, selectinload
 
-from server import datasets, lifecycle, models, quotas
+from server import datasets, lifecycle, models, plugins, quotas
 from server.configs import check_budget, config_digest, resolve_config
 from server.db import utcnow
 from server.errors import Conflict, NotFound
@@ -75,10 +75,15 @@ def sequence_bounds(spec: ScenarioSpec, sequences: list[str], config: dict[str, 
     return found
 
 
-def resolve_checked(settings: Settings, spec: ScenarioSpec, sequences: list[str], body: RunCreate) -> dict[str, Any]:
-    """The resolved config of a submission, checked against the worker's memory budget on its sequences."""
+def resolve_checked(
+    settings: Settings, spec: ScenarioSpec, sequences: list[str], body: RunCreate, session: Session
+) -> dict[str, Any]:
+    """The resolved config of a submission, checked against the worker's memory budget on its sequences and
+    against the plugins the workers have reported (server.plugins)."""
     config = resolve_config(body.preset, body.config, body.overrides)
     check_budget(config, sequence_bounds(spec, sequences, config), settings.max_model_gb)
+    plugins.check_builds(config)
+    plugins.check_reported(session, config)
     return config
 
 
@@ -149,7 +154,7 @@ def create_engine_run(
         return replay, False
     spec = scenario_spec(manifest, body.scenario)
     sequences = select_sequences(session, settings, spec, body.sequences)
-    config = resolve_checked(settings, spec, sequences, body)
+    config = resolve_checked(settings, spec, sequences, body, session)
     submission = _new_submission(
         session,
         settings,
@@ -282,7 +287,8 @@ def method_view(
 
 def waiting_for(session: Session, settings: Settings, manifest: Manifest, run: models.Run) -> str | None:
     """What a run with queued sequences waits for when no live worker (a heartbeat within NERFSLAM_LEASE_S;
-    worker/presence.py) of its kind can read its scenario's dataset; None when one can, or nothing is queued."""
+    worker/presence.py) of its kind can read its scenario's dataset, or none of those has the plugins its config
+    names; None when one can, or nothing is queued."""
     spec = manifest.get(run.submission.scenario.slug)
     if spec is None or not any(t.status == TaskStatus.QUEUED for t in run.tasks):
         return None
@@ -293,8 +299,9 @@ def waiting_for(session: Session, settings: Settings, manifest: Manifest, run: m
             models.WorkerHeartbeat.kind.is_(None) if kind is None else models.WorkerHeartbeat.kind == kind,
         )
     ).all()
-    if any(spec.dataset in worker.datasets for worker in live):
-        return None
+    reading = [worker for worker in live if spec.dataset in worker.datasets]
+    if reading:
+        return plugins.waiting_for_plugins(reading, plugins.needed(run.submission.config or {}), kind)
     return f"waiting for a {kind + ' ' if kind else ''}worker that can read dataset {spec.dataset!r}"
 
 

@@ -44,14 +44,19 @@ class Services:
         """Send one message per queued sequence of a run (or the given ones) to the broker, after the run's rows
         committed, and note when each went."""
         from worker.celery_app import SEQUENCE_TASK
-        from worker.queues import queue_for
+        from server.plugins import needed
+        from worker.queues import plugin_queue, queue_for
 
         with session_scope(self.factory) as s:
             submission = s.get_one(models.Run, run_id).submission
             hardware, spec = submission.hardware, self.manifest.get(submission.scenario.slug)
+            plugins = needed(submission.config or {}) if spec else []
         # the queue of the worker kind the submission resolved (server.runs.resolve_hardware; rows stored before
-        # submissions had one: the deployment's default) for its dataset: only workers that read it consume it
-        queue = queue_for(hardware or self.settings.default_hardware, spec.dataset if spec else None)
+        # submissions had one: the deployment's default) for its dataset and the plugins its config names: only
+        # workers that read it and have them consume it
+        queue = plugin_queue(
+            queue_for(hardware or self.settings.default_hardware, spec.dataset if spec else None), plugins
+        )
         for sequence in lifecycle.queued_tasks(self.factory, run_id) if sequences is None else sequences:
             self.celery.send_task(SEQUENCE_TASK, args=[run_id, sequence], queue=queue)
             lifecycle.mark_sent(self.factory, run_id, sequence)

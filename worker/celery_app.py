@@ -27,7 +27,7 @@ from kombu import Queue
 from sqlalchemy.exc import IntegrityError
 
 from server.settings import Settings
-from worker.presence import PresenceStep, presence_factory, readable_datasets
+from worker.presence import PresenceStep, installed_plugins, presence_factory, readable_datasets
 from worker.queues import EVALUATION_QUEUE, FOLLOWS_DATASETS, WORKER_KINDS, worker_queues
 
 SEQUENCE_TASK = "worker.tasks.evaluate_sequence"  # one sequence of a run: args [run_id, sequence slug]
@@ -68,9 +68,10 @@ def prepare_worker(settings: Settings, app: Celery, datasets: list[str], cli_que
     os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = str(threads)
     app.conf[FOLLOWS_DATASETS] = not cli_queues
     if not cli_queues:
-        for queue in worker_queues(kind, datasets):
-            app.amqp.queues.select_add(queue)  # declared if a dataset is new to this process's manifest
-        app.amqp.queues.select(worker_queues(kind, datasets))
+        consumed = worker_queues(kind, datasets, installed_plugins())
+        for queue in consumed:
+            app.amqp.queues.select_add(queue)  # declared if a dataset (or plugin) is new to this process's manifest
+        app.amqp.queues.select(consumed)
     queues = ", ".join(sorted(app.amqp.queues.consume_from))
     return f"nerfslam worker: kind {kind or 'none'}, queues {queues}, {threads} torch threads"
 

@@ -3,7 +3,7 @@
 At start (celery_app's celeryd_init hook) a worker reads the registered datasets and consumes the queue of
 each one it can read (server.datasets.readable; queue names: celery_app.queue_for). Then, every
 NERFSLAM_HEARTBEAT_S, the `PresenceStep` of its consumer writes its worker_heartbeat row (name, kind, device,
-datasets, last seen) and follows the datasets: it starts consuming the queue of one registered (or mounted)
+datasets, F and G plugins with their versions, last seen) and follows the datasets: it starts consuming the queue of one registered (or mounted)
 since, and stops consuming one it can no longer read. A run whose dataset no live worker reads stays queued,
 and server.runs.waiting_for says so on its page and in the API.
 """
@@ -60,14 +60,33 @@ def device_name(kind: str | None) -> str:
     return cpu_model()
 
 
-def record(factory: sessionmaker[Session], name: str, kind: str | None, device: str, readable: list[str]) -> None:
-    """Upsert the worker's heartbeat row."""
+def installed_plugins() -> dict[str, str]:
+    """plugin key -> version of the F and G plugins this worker has (the built-ins are every worker's)."""
+    from engine.plugins import external, plugin_key
+
+    return {plugin_key(p.group, p.type): p.version for p in external()}
+
+
+def record(
+    factory: sessionmaker[Session],
+    name: str,
+    kind: str | None,
+    device: str,
+    readable: list[str],
+    plugins: dict[str, str] | None = None,
+) -> None:
+    """Upsert the worker's heartbeat row, and note each of its plugins as reported (models.WorkerPlugin)."""
     now = utcnow()
-    values = {"kind": kind, "device": device, "datasets": readable, "last_seen": now}
+    plugins = plugins or {}
+    values = {"kind": kind, "device": device, "datasets": readable, "plugins": plugins, "last_seen": now}
     with session_scope(factory) as s:
         row = models.WorkerHeartbeat
         if changed(s, update(row).where(row.name == name).values(**values)) == 0:
             s.add(row(name=name, started_at=now, **values))
+        for key, version in sorted(plugins.items()):
+            seen = models.WorkerPlugin
+            if changed(s, update(seen).where(seen.key == key).values(version=version, last_seen=now)) == 0:
+                s.add(seen(key=key, version=version, last_seen=now))
 
 
 def forget(factory: sessionmaker[Session], name: str) -> None:
@@ -85,6 +104,7 @@ class PresenceStep(bootsteps.StartStopStep):
         self.settings = Settings()
         self.factory = presence_factory(self.settings)
         self.device = device_name(self.settings.worker_kind)
+        self.plugins = installed_plugins()
         self.timer_ref: Any = None
         # beats run on the consumer's timer, which may be a thread of its own (the SQL broker's): a beat in
         # flight at shutdown must not write the row back after shutdown removed it
@@ -116,13 +136,13 @@ class PresenceStep(bootsteps.StartStopStep):
                 if self._stopped:
                     return
                 readable = readable_datasets(self.settings, self.factory)
-                record(self.factory, c.hostname, kind, self.device, readable)
+                record(self.factory, c.hostname, kind, self.device, readable, self.plugins)
         except Exception:  # a database hiccup: the next beat tries again; the live window has slack for it
             log.exception("worker heartbeat failed")
             return
         if not follows_datasets(c.app):
             return  # -Q named the queues
-        wanted = set(worker_queues(kind, readable))
+        wanted = set(worker_queues(kind, readable, self.plugins))
         consumed = set(c.app.amqp.queues.consume_from)
         for queue in sorted(wanted - consumed):
             log.info("dataset queue %s: readable now; consuming it", queue)

@@ -19,6 +19,7 @@ from engine.data.sequence import DatasetError, Sequence
 from engine.errors import UserError
 from engine.metrics.image import depth_l1_cm, psnr
 from engine.metrics.trajectory import ate
+from engine.plugins import provenance as plugin_versions
 from engine.provenance import collect
 from engine.results import Progress, SequenceResult, SequenceStatus
 from engine.slam.bounds import scene_bound
@@ -152,7 +153,7 @@ def run_sequence(
         peak_memory_mb=peak_memory_mb(device),
         bound=bound,
         config=config.model_dump(mode="json"),
-        provenance=collect(device_name(device), torch.get_num_threads()),
+        provenance=collect(device_name(device), torch.get_num_threads(), plugin_versions(config.model_dump())),
         log=log,
     )
 

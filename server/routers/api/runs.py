@@ -86,7 +86,7 @@ def validate_run(body: RunCreate, svc: ServicesDep, session: SessionDep) -> Vali
     """Everything a submission checks, without submitting (no token needed): the resolved config, or a 404/422."""
     spec = runs.scenario_spec(svc.manifest, body.scenario)
     sequences = runs.select_sequences(session, svc.settings, spec, body.sequences)
-    config = runs.resolve_checked(svc.settings, spec, sequences, body)
+    config = runs.resolve_checked(svc.settings, spec, sequences, body, session)
     return ValidateOut(scenario=spec.slug, sequences=sequences, config=config, config_sha256=config_digest(config))
 
 
