@@ -49,11 +49,14 @@ def worker_env(settings: Settings) -> dict[str, str]:
     return env
 
 
-def start_worker(settings: Settings, log_file: Path | None = None, name: str | None = None) -> subprocess.Popen:
+def start_worker(
+    settings: Settings, log_file: Path | None = None, name: str | None = None, python: str | None = None
+) -> subprocess.Popen:
     """One Celery worker (prefork, concurrency 1) in its own process group; output to `log_file` if given.
-    `name` is its Celery node name (default embedded-<this pid>); sequence tasks record it as their worker."""
+    `name` is its Celery node name (default embedded-<this pid>); sequence tasks record it as their worker.
+    `python`: the interpreter of another environment (one with other F / G plugins installed); default this one."""
     command = [
-        sys.executable,
+        python or sys.executable,
         "-m",
         "celery",
         "-A",

@@ -5,6 +5,7 @@ registers and a builder that raises are clear errors that write nothing."""
 from __future__ import annotations
 
 import json
+import os
 import math
 import subprocess
 import sys
@@ -130,3 +131,20 @@ def test_kplanes_and_occupancy_run_the_unified_loop_to_a_finite_ate(plugin_pytho
         check=True,
     ).stdout
     assert labels.strip() == "Labels(field='K-Planes', renderer='Occupancy', structure='Coupled(base)')"
+
+
+@pytest.mark.services
+@pytest.mark.slow
+def test_the_service_sends_a_plugin_run_only_to_the_worker_that_has_it(plugin_python):
+    """tests/plugins/service_scenario.py in the plugins' venv: the service and a worker with the plugins run
+    there, a second worker with the project's python has none."""
+    env = {**os.environ, "NERFSLAM_TEST_PLAIN_PYTHON": sys.executable}
+    done = subprocess.run(
+        [str(plugin_python), "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/plugins/service_scenario.py"],
+        env=env,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=1800,
+    )
+    assert done.returncode == 0 and "1 passed" in done.stdout, done.stdout[-4000:] + done.stderr[-2000:]

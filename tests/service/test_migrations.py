@@ -25,6 +25,7 @@ TABLES = {
     "sequence_result",
     "sequence_task",
     "worker_heartbeat",
+    "worker_plugin",
     "submission",
     "submission_file",
     "user_account",
