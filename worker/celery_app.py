@@ -114,11 +114,13 @@ def _on_worker_start(sender: Any = None, instance: Any = None, options: Any = No
 
 
 def all_queues(settings: Settings) -> list[str]:
-    """Every queue of every kind: the base ones and one per dataset of the manifest."""
+    """Every queue of every kind: the base ones and one per dataset of the manifest and set of the plugins
+    installed here (the server sends only configs naming plugins it has: it validated them)."""
     from server.scenarios import load_manifest
 
     names = sorted({spec.dataset for spec in load_manifest(settings.scenarios_file).scenarios})
-    return [queue for kind in (None, *WORKER_KINDS) for queue in worker_queues(kind, names)]
+    plugins = installed_plugins()
+    return [queue for kind in (None, *WORKER_KINDS) for queue in worker_queues(kind, names, plugins)]
 
 
 def make_celery(settings: Settings) -> Celery:
