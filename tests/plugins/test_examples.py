@@ -109,6 +109,30 @@ def test_a_plugin_structure_it_does_not_declare_is_refused(plugin_python, tiny_l
     assert "field" in second and "init_low (0.6) must be below init_high (0.5)" in second
 
 
+def test_the_memory_budget_counts_a_plugin_on_the_meta_device_and_reports_a_raising_builder(plugin_python):
+    script = (
+        "import torch\n"
+        "from engine.budget import estimate, over_budget\n"
+        "from engine.config import load_config\n"
+        "from engine.fields import build_field\n"
+        "box = [[0.0, 2.0], [0.0, 2.0], [0.0, 2.0]]\n"
+        "config = load_config('quick', overrides=['field.type=kplanes', 'renderer.type=occupancy'])\n"
+        "with torch.device('meta'):\n"
+        "    planes = sum(p.numel() for p in build_field(config.field, box).encoding.parameters())\n"
+        "print(planes, estimate(config, box).parameters, build_field(config.field, box).num_parameters())\n"
+        "print(over_budget(config, box, 1e3)[0][0])\n"
+        "print(over_budget(load_config('quick', overrides=['field.type=raises']), box, 1e9))\n"
+    )
+    done = subprocess.run([str(plugin_python), "-c", script], capture_output=True, text=True, cwd=ROOT, check=True)
+    counts, too_big, raising = done.stdout.splitlines()
+    planes, estimated, built = map(int, counts.split())
+    # 8 features on 3 planes per scale: 10 x 10 vertices at 0.24 m cells over 2 m, 35 x 35 at 0.06 m
+    assert planes == 3 * 8 * (10 * 10 + 35 * 35)
+    assert estimated == built > planes
+    assert too_big == "field.fine_cell_m"
+    assert raising.startswith("[('field.type', \"field.type 'raises' (nerfslam-raises 0.2.0): its builder raised")
+
+
 @pytest.mark.slow
 def test_kplanes_and_occupancy_run_the_unified_loop_to_a_finite_ate(plugin_python, tiny_lab, tmp_path):
     """K-Planes as F and occupancy rendering as G together in the unified loop: a finite ATE under the lab
