@@ -93,6 +93,8 @@ def test_a_run_naming_a_plugin_goes_only_to_the_worker_that_has_it(tmp_path: Pat
                 results = s.scalars(select(models.SequenceResult).where(models.SequenceResult.run_id == run_id)).all()
                 assert [r.metrics.provenance.plugins for r in results] == [{"field:kplanes": "0.1.0"}] * 2
                 assert all(r.metrics.ate_cm is not None for r in results)
+            page = api.client.get(f"/runs/{run_id}").text
+            assert '<th class="text">Plugins</th>' in page and "field:kplanes 0.1.0" in page
             # a built-in run goes to either; with the plugin worker gone, a plugin run waits and says for what
             stop_workers([with_plugin])
             waiting = submit("field.type=kplanes")

@@ -95,13 +95,15 @@ PROVENANCE_FIELDS = (
     ("torch", "torch"),
     ("open3d", "Open3D"),
     ("numpy", "NumPy"),
+    ("plugins", "Plugins"),  # the F / G plugins of other packages it ran with (docs/extending.md)
 )
 
 
 def provenance_rows(provenance: Provenance | None) -> dict[str, str] | None:
     if provenance is None:
         return None
-    values = {**provenance.model_dump(), "hardware": provenance.hardware()}
+    plugins = ", ".join(f"{key} {version}" for key, version in sorted(provenance.plugins.items())) or "none"
+    values = {**provenance.model_dump(), "hardware": provenance.hardware(), "plugins": plugins}
     return {key: str(values[key]) for key, _ in PROVENANCE_FIELDS}
 
 
