@@ -28,7 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from engine.mesh.distance_map import DistanceMap
-from engine.results import Mesh, SequenceStatus, SequenceSummary
+from engine.mesh import Mesh
+from engine.results import SequenceStatus, SequenceSummary
 from tests.web.conftest import CHROMIUM, CHROMIUM_ARGS, attach_artifact
 
 
@@ -82,6 +83,7 @@ def seed(services, triangles: int) -> int:
             kind="external",
             method_name="200k-triangle mesh",
             overrides=[],
+            track="paper",
             sequence_slugs=[sequence.slug],
             request_sha256=hashlib.sha256(b"viewer-load").hexdigest(),
         )

@@ -1,8 +1,10 @@
 """The paper's names for F, G and the coupling structure, in the order its tables list them.
 
-The names of F and G are their plugins' labels (engine.plugins), so an installed plugin shows by its own
-label. One vocabulary for every table this project prints: the CLI's boards, the service's boards and pages,
-and the exports. A config names components by `type`; people read these labels.
+One vocabulary for every table this project prints: the CLI's boards, the service's boards and pages,
+and the exports. A config names components by `type`; people read these labels. The built-in F and G
+(engine.fields.builtins, engine.render.builtins) take their labels from these tables; a plugin of another
+package (engine.plugins) brings its own, which `describe` reads from the registry and which sorts after the
+paper's.
 """
 
 from __future__ import annotations
@@ -10,19 +12,22 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from engine.plugins import installed_fields, installed_renderers
-
-# the explicit hybrid encoding (section 4.2) is a system of its own (engine.config.ExplicitExperiment), not a
-# plugin of the unified loop, but it is an F on the boards
-EXPLICIT_LABEL = "Explicit"
-# field type -> label, from the registry (engine.plugins): the built-ins in table order (Tables 2-4 and
-# section 4.2's new designs), the explicit encoding, then the installed plugins
+# field type -> label (Tables 2-4 and section 4.2's new designs), in table order
 FIELD_LABELS: dict[str, str] = {
-    **{t: p.plugin.label for t, p in installed_fields().items() if p.builtin},
-    "explicit": EXPLICIT_LABEL,
-    **{t: p.plugin.label for t, p in installed_fields().items() if not p.builtin},
+    "mlp": "MLP",
+    "dense": "Dense",
+    "hash": "Sparse",
+    "triplane": "Tri.",
+    "factorisation": "Fact.",
+    "dense+tri": "Dense+Tri",
+    "hash+tri": "Hash+Tri",
+    "explicit": "Explicit",
 }
-RENDERER_LABELS: dict[str, str] = {t: p.plugin.label for t, p in installed_renderers().items()}
+RENDERER_LABELS: dict[str, str] = {
+    "sdf_direct": "SDF(direct)",
+    "sdf_density": "SDF(density)",
+    "sdf_surface": "SDF(surface)",
+}
 STRUCTURE_LABELS: dict[str, str] = {
     "coupled_base": "Coupled(base)",
     "coupled": "Coupled",
@@ -35,26 +40,52 @@ STRUCTURE_ORDER: list[str] = list(STRUCTURE_LABELS.values())
 
 @dataclass(frozen=True)
 class Labels:
-    """What a board shows of one config: F, G and the structure, as the paper names them."""
+    """What a board shows of one config: F, G and the structure, as the paper names them, and the grid's
+    features per level x levels ("-" where F has none)."""
 
     field: str
     renderer: str
     structure: str
+    dims: str = "-"
+
+    def paper_order(self) -> tuple:
+        """Where a row of this method stands in the paper's tables: by G, then F, then structure and dims."""
+        return (
+            position(RENDERER_ORDER, self.renderer),
+            self.renderer,
+            position(FIELD_ORDER, self.field),
+            self.field,
+            position(STRUCTURE_ORDER, self.structure),
+            self.structure,
+            self.dims,
+        )
 
 
 def describe(config: dict[str, Any] | None) -> Labels:
-    """The labels of a resolved config dict; a type this project does not know shows as its own name."""
+    """The labels of a resolved config dict; a plugin's type shows by its plugin's label, a type nothing installed
+    registers as its own name."""
     config = config or {}
     field = config.get("field") or {}
     renderer = config.get("renderer") or {}
     field_type = str(field.get("type", "?"))
     renderer_type = str(renderer.get("type", "?"))
     structure = field.get("structure")
+    dims = f"{field['feature_dim']}x{field['levels']}" if "feature_dim" in field and "levels" in field else "-"
     return Labels(
-        field=FIELD_LABELS.get(field_type, field_type),
-        renderer=RENDERER_LABELS.get(renderer_type, renderer_type),
+        field=FIELD_LABELS.get(field_type) or plugin_label("field", field_type),
+        renderer=RENDERER_LABELS.get(renderer_type) or plugin_label("renderer", renderer_type),
         structure="-" if structure is None else STRUCTURE_LABELS.get(str(structure), str(structure)),
+        dims=dims,
     )
+
+
+def plugin_label(group: str, type_: str) -> str:
+    """The label an installed plugin declares for its type; the type itself where none is installed (a result
+    stored by a worker that had a plugin this process lacks)."""
+    from engine.plugins import installed_fields, installed_renderers  # loads the plugins: only for their types
+
+    found = (installed_fields() if group == "field" else installed_renderers()).get(type_)
+    return type_ if found is None else found.plugin.label
 
 
 def position(order: list[str], label: str) -> int:

@@ -235,6 +235,11 @@ def external() -> list[Installed]:
     return [p for p in installed() if not p.builtin]
 
 
+def external_versions() -> dict[str, str]:
+    """plugin key -> version of every installed plugin from another package: what a worker reports."""
+    return {plugin_key(p.group, p.type): p.version for p in external()}
+
+
 def plugin_key(group: str, type_: str) -> str:
     """How a worker names a plugin it has, and a run one it needs: 'field:kplanes', 'renderer:occupancy'."""
     return f"{group}:{type_}"

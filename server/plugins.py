@@ -3,7 +3,7 @@ is submitted and routed when it is sent (docs/extending.md, "Installing a plugin
 
 The built-in F and G are every worker's; a plugin from another package is a worker's when its heartbeat
 reports it (worker/presence.py). A submission may name only a plugin some worker has reported
-(models.WorkerPlugin), and its sequences go to the queues of workers that have it (worker.queues.plugin_queue).
+(models.WorkerPlugin), and its sequences go to the queues of workers that have it (server.queues.plugin_queue).
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ from sqlalchemy import ColumnElement, or_, select, true
 from sqlalchemy.orm import Session, joinedload, selectinload
 
 from server import datasets, lifecycle, models, plugins, quotas
-from server.configs import check_budget, config_digest, resolve_config
+from server.configs import ConfigInvalid, check_budget, config_digest, resolve_config, track_changes
 from server.db import utcnow
 from server.errors import Conflict, NotFound
 from server.lifecycle import SequenceActivity, TaskStatus, Visibility
@@ -85,6 +85,40 @@ def resolve_checked(
     plugins.check_builds(config)
     plugins.check_reported(session, config)
     return config
+
+
+def _track_problem(message: str) -> ConfigInvalid:
+    return ConfigInvalid([{"loc": ["body", "track"], "field": "track", "msg": message, "type": "value_error"}])
+
+
+def choose_track(spec: ScenarioSpec, preset: str | None, asked: str | None) -> str:
+    """The track a submission competes in (docs/protocol.md, "Tracks"): the one asked for; else the scenario's
+    default track where the submission uses its preset (or names none); else the track of its preset.
+    ConfigInvalid (422, field `track`) for a track the scenario does not have, or one of another preset."""
+    default = spec.track_specs[spec.default_track]
+    if asked:
+        track = asked
+    elif preset is None or preset == default.preset:
+        track = spec.default_track
+    else:
+        track = preset
+    if track not in spec.tracks:
+        raise _track_problem(
+            f"{track!r} is not a track of scenario {spec.slug!r}; its tracks: {', '.join(spec.tracks)}"
+            + ("" if asked else " (a submission of another preset competes on that preset's track; set track)")
+        )
+    if asked and preset and spec.track_specs[asked].preset != preset:
+        raise _track_problem(
+            f"a run competes on a track of its own preset: track {asked!r} runs preset "
+            f"{spec.track_specs[asked].preset!r}, not {preset!r}; drop track, or set the preset you mean"
+        )
+    return track
+
+
+def track_changes_of(spec: ScenarioSpec, track: str, config: dict[str, Any]) -> list[str]:
+    """The protocol keys a resolved config changes against one of the scenario's tracks."""
+    protocol = spec.track_specs[track]
+    return track_changes(config, protocol.preset, protocol.overrides)
 
 
 def resolve_hardware(settings: Settings, spec: ScenarioSpec, asked: Hardware | None = None) -> Hardware | None:
@@ -155,6 +189,7 @@ def create_engine_run(
     spec = scenario_spec(manifest, body.scenario)
     sequences = select_sequences(session, settings, spec, body.sequences)
     config = resolve_checked(settings, spec, sequences, body, session)
+    track = choose_track(spec, body.preset, body.track)
     submission = _new_submission(
         session,
         settings,
@@ -171,6 +206,8 @@ def create_engine_run(
         code_url=body.code_url,
         preset=body.preset,
         overrides=body.overrides,
+        track=track,
+        protocol_changes=track_changes_of(spec, track, config),
         hardware=resolve_hardware(settings, spec, body.hardware),
         config=config,
         config_sha256=config_digest(config),
@@ -189,9 +226,11 @@ def create_external_run(
     key: str | None,
     payload: dict[str, Any],
     hardware: Hardware | None,
+    track: str,
 ) -> models.Submission:
     """Store an external submission from its checked form fields (its files are attached by the caller) with its
-    first run, scored on `hardware` (resolve_hardware: external runs ask for no kind of their own)."""
+    first run, scored on `hardware` (resolve_hardware: external runs ask for no kind of their own) and ranked on
+    `track` (choose_track)."""
     visibility = fields.get("visibility", "").strip()
     return _new_submission(
         session,
@@ -209,6 +248,8 @@ def create_external_run(
         code_url=fields.get("code_url", "").strip() or None,
         sequence_slugs=sequences,
         hardware=hardware,
+        track=track,
+        protocol_changes=[],
     )
 
 
@@ -355,6 +396,9 @@ def run_out(
         description=submission.description,
         preset=submission.preset,
         overrides=submission.overrides,
+        track=submission.track,
+        official=not submission.protocol_changes,
+        protocol_changes=submission.protocol_changes or [],
         visibility=submission.visibility,
         submitter=submitter,
         method=method,

@@ -17,6 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from engine import presets
 from engine.metrics.catalog import METRICS
 from server import models
 from server.settings import Hardware
@@ -45,6 +46,20 @@ class ColumnGroup(_Strict):
     title: str
     metrics: list[str]
     marked_ranks: int = Field(2, ge=1, le=3)  # how many places get a mark: bold, blue, underline
+
+
+class TrackSpec(_Strict):
+    """A track's protocol: a preset, and `key=value` overrides of its protocol keys (a manifest may define tracks
+    of its own, e.g. a short one for smoke tests; the presets are tracks as they are)."""
+
+    preset: str
+    overrides: list[str] = []
+
+    @model_validator(mode="after")
+    def _is_a_preset(self) -> TrackSpec:
+        if self.preset not in presets.names():
+            raise ValueError(f"preset {self.preset!r} is not a preset; presets: {', '.join(presets.names())}")
+        return self
 
 
 class Column(_Strict):
@@ -85,7 +100,18 @@ class ScenarioSpec(_Strict):
     # NERFSLAM_DEFAULT_HARDWARE
     hardware: Hardware | None = None
     sequences: list[SequenceSpec] = Field(min_length=1)
+    # the rankings of its board, one per protocol (docs/protocol.md, "Tracks": a preset, or a track the manifest
+    # defines), and the one a board shows first
+    tracks: list[str] = Field(default_factory=presets.names, min_length=1)
+    default_track: str = "paper"
     columns: list[Column] = []  # resolved from the layout by Manifest
+    track_specs: dict[str, TrackSpec] = {}  # resolved from the tracks by Manifest
+
+    @model_validator(mode="after")
+    def _default_is_a_track(self) -> ScenarioSpec:
+        if self.default_track not in self.tracks:
+            raise ValueError(f"default_track {self.default_track!r} is not one of its tracks {self.tracks}")
+        return self
 
     def sequence(self, slug: str) -> SequenceSpec | None:
         return next((s for s in self.sequences if s.slug == slug), None)
@@ -93,14 +119,22 @@ class ScenarioSpec(_Strict):
 
 class Manifest(_Strict):
     layouts: dict[str, list[ColumnGroup]]
+    tracks: dict[str, TrackSpec] = {}  # tracks beside the presets (each preset is a track of its own name)
     scenarios: list[ScenarioSpec]
 
     @model_validator(mode="after")
     def _resolve(self) -> Manifest:
+        known = {name: TrackSpec(preset=name) for name in presets.names()} | self.tracks
         resolved = []
         for scenario in self.scenarios:
             if scenario.layout not in self.layouts:
                 raise ValueError(f"scenario {scenario.slug}: unknown layout {scenario.layout!r}")
+            unknown = [t for t in scenario.tracks if t not in known]
+            if unknown:
+                raise ValueError(
+                    f"scenario {scenario.slug}: tracks {unknown} are neither presets nor tracks of the manifest; "
+                    f"known: {', '.join(known)}"
+                )
             columns = []
             for group in self.layouts[scenario.layout]:
                 for key in group.metrics:
@@ -113,7 +147,8 @@ class Manifest(_Strict):
                         key=key, label=spec.label, unit=spec.unit, direction=spec.direction, precision=spec.precision
                     )
                     columns.append(Column(metric=metric, group=group.title, marked_ranks=group.marked_ranks))
-            resolved.append(scenario.model_copy(update={"columns": columns}))
+            tracks = {t: known[t] for t in scenario.tracks}
+            resolved.append(scenario.model_copy(update={"columns": columns, "track_specs": tracks}))
         object.__setattr__(self, "scenarios", resolved)
         return self
 
@@ -142,6 +177,7 @@ def load_manifest(extra: Path | None = None) -> Manifest:
         more = _read(extra)
         source = f"{SHIPPED_MANIFEST} + {extra}"
         data["layouts"] = {**data["layouts"], **more.get("layouts", {})}
+        data["tracks"] = {**data.get("tracks", {}), **more.get("tracks", {})}
         replaced = {s.get("slug") for s in more.get("scenarios", [])}
         data["scenarios"] = [s for s in data["scenarios"] if s["slug"] not in replaced] + more.get("scenarios", [])
     try:

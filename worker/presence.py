@@ -24,7 +24,8 @@ from server import datasets, models
 from server.db import changed, make_engine, make_session_factory, session_scope, utcnow
 from server.scenarios import load_manifest
 from server.settings import Settings
-from worker.queues import follows_datasets, worker_queues
+from engine.plugins import external_versions
+from server.queues import follows_datasets, worker_queues
 
 log = get_logger(__name__)  # under celery's logger: the worker's log shows it
 
@@ -58,13 +59,6 @@ def device_name(kind: str | None) -> str:
     from engine.provenance import cpu_model
 
     return cpu_model()
-
-
-def installed_plugins() -> dict[str, str]:
-    """plugin key -> version of the F and G plugins this worker has (the built-ins are every worker's)."""
-    from engine.plugins import external, plugin_key
-
-    return {plugin_key(p.group, p.type): p.version for p in external()}
 
 
 def record(
@@ -104,7 +98,7 @@ class PresenceStep(bootsteps.StartStopStep):
         self.settings = Settings()
         self.factory = presence_factory(self.settings)
         self.device = device_name(self.settings.worker_kind)
-        self.plugins = installed_plugins()
+        self.plugins = external_versions()  # F / G plugins from other packages: key -> version
         self.timer_ref: Any = None
         # beats run on the consumer's timer, which may be a thread of its own (the SQL broker's): a beat in
         # flight at shutdown must not write the row back after shutdown removed it

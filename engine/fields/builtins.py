@@ -25,6 +25,7 @@ from engine.fields.field import EncodedField, Field, FourierMLPField
 from engine.fields.hash import HashGrid
 from engine.fields.hybrid import HybridGridTriPlane
 from engine.fields.triplane import TriPlane
+from engine.labels import FIELD_LABELS
 from engine.plugins import THE_PAPER, FieldPlugin
 
 # (config, scene extent [3], level cells in metres) -> the spatial encoding of one plain F
@@ -107,7 +108,7 @@ def _factorisation(cfg: Any, extent: torch.Tensor, cells: list[float]) -> Encodi
 
 MLP = FieldPlugin(
     type="mlp",
-    label="MLP",
+    label=FIELD_LABELS["mlp"],
     citation=f"{THE_PAPER}, Table 1 (MLP; iMAP's Fourier-feature MLP)",
     config=MLPField,
     build=_build_mlp,
@@ -116,7 +117,7 @@ MLP = FieldPlugin(
 )
 DENSE = FieldPlugin(
     type="dense",
-    label="Dense",
+    label=FIELD_LABELS["dense"],
     citation=f"{THE_PAPER}, Table 1 (Phi_dense)",
     config=DenseField,
     build=_encoded_field(_dense, decomposition=False),
@@ -126,7 +127,7 @@ DENSE = FieldPlugin(
 )
 HASH = FieldPlugin(
     type="hash",
-    label="Sparse",
+    label=FIELD_LABELS["hash"],
     citation=f"{THE_PAPER}, Table 1 (Phi_hash; instant-ngp's hash grid)",
     config=HashField,
     build=_encoded_field(_hash, decomposition=False),
@@ -136,7 +137,7 @@ HASH = FieldPlugin(
 )
 TRIPLANE = FieldPlugin(
     type="triplane",
-    label="Tri.",
+    label=FIELD_LABELS["triplane"],
     citation=f"{THE_PAPER}, Table 1 (Phi_tri)",
     config=TriplaneField,
     build=_encoded_field(_triplane, decomposition=True),
@@ -145,7 +146,7 @@ TRIPLANE = FieldPlugin(
 )
 FACTORISATION = FieldPlugin(
     type="factorisation",
-    label="Fact.",
+    label=FIELD_LABELS["factorisation"],
     citation=f"{THE_PAPER}, Table 1 (Phi_fac; TensoRF's vector-matrix factorisation)",
     config=FactorisationField,
     build=_encoded_field(_factorisation, decomposition=True),
@@ -154,7 +155,7 @@ FACTORISATION = FieldPlugin(
 )
 DENSE_TRI = FieldPlugin(
     type="dense+tri",
-    label="Dense+Tri",
+    label=FIELD_LABELS["dense+tri"],
     citation=f"{THE_PAPER}, section 4.2 (Hybrid Encoding)",
     config=HybridDenseTriField,
     build=_hybrid(_dense),
@@ -164,7 +165,7 @@ DENSE_TRI = FieldPlugin(
 )
 HASH_TRI = FieldPlugin(
     type="hash+tri",
-    label="Hash+Tri",
+    label=FIELD_LABELS["hash+tri"],
     citation=f"{THE_PAPER}, section 4.2 (Hybrid Encoding)",
     config=HybridHashTriField,
     build=_hybrid(_hash),

@@ -3,13 +3,14 @@ entry points of pyproject.toml like any plugin (engine.plugins)."""
 
 from __future__ import annotations
 
+from engine.labels import RENDERER_LABELS
 from engine.plugins import THE_PAPER, RendererPlugin
 from engine.render.config import SdfDensityConfig, SdfDirectConfig, SdfSurfaceConfig
 from engine.render.weights import SdfDensity, SdfDirect, SdfSurface
 
 SDF_DIRECT = RendererPlugin(
     type="sdf_direct",
-    label="SDF(direct)",
+    label=RENDERER_LABELS["sdf_direct"],
     citation=f"{THE_PAPER}, Table 1 (SDF(direct), as Co-SLAM)",
     config=SdfDirectConfig,
     build=lambda cfg: SdfDirect(),
@@ -17,7 +18,7 @@ SDF_DIRECT = RendererPlugin(
 )
 SDF_DENSITY = RendererPlugin(
     type="sdf_density",
-    label="SDF(density)",
+    label=RENDERER_LABELS["sdf_density"],
     citation=f"{THE_PAPER}, Table 1 (SDF(density), as ESLAM)",
     config=SdfDensityConfig,
     build=lambda cfg: SdfDensity(cfg.beta, cfg.learnable),
@@ -25,7 +26,7 @@ SDF_DENSITY = RendererPlugin(
 )
 SDF_SURFACE = RendererPlugin(
     type="sdf_surface",
-    label="SDF(surface)",
+    label=RENDERER_LABELS["sdf_surface"],
     citation=f"{THE_PAPER}, Table 1 (SDF(surface), NeuS's unbiased weights)",
     config=SdfSurfaceConfig,
     build=lambda cfg: SdfSurface(cfg.init_log_sharpness, cfg.learnable, cfg.anneal_fraction),

@@ -15,7 +15,8 @@ import numpy as np
 import torch
 
 from engine.config import ExperimentConfig, ExplicitExperiment, ImplicitExperiment, validate_config
-from engine.data.sequence import DatasetError, Sequence
+from engine.errors import DatasetError
+from engine.data.sequence import Sequence
 from engine.errors import UserError
 from engine.metrics.image import depth_l1_cm, psnr
 from engine.metrics.trajectory import ate
@@ -154,6 +155,7 @@ def run_sequence(
         bound=bound,
         config=config.model_dump(mode="json"),
         provenance=collect(device_name(device), torch.get_num_threads(), plugin_versions(config.model_dump())),
+        frames_total=len(sequence),
         log=log,
     )
 

@@ -26,7 +26,7 @@ from engine.plugins import (
 )
 from engine.slam.mapper import Mapper
 from engine.slam.scene import SceneModel
-from worker.queues import plugin_queue, plugin_sets, worker_queues
+from server.queues import plugin_queue, plugin_sets, worker_queues
 
 BOUND = [[-0.4, 0.4], [-0.3, 0.5], [-0.2, 0.3]]
 

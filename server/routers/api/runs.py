@@ -87,7 +87,15 @@ def validate_run(body: RunCreate, svc: ServicesDep, session: SessionDep) -> Vali
     spec = runs.scenario_spec(svc.manifest, body.scenario)
     sequences = runs.select_sequences(session, svc.settings, spec, body.sequences)
     config = runs.resolve_checked(svc.settings, spec, sequences, body, session)
-    return ValidateOut(scenario=spec.slug, sequences=sequences, config=config, config_sha256=config_digest(config))
+    track = runs.choose_track(spec, body.preset, body.track)
+    return ValidateOut(
+        scenario=spec.slug,
+        sequences=sequences,
+        config=config,
+        config_sha256=config_digest(config),
+        track=track,
+        protocol_changes=runs.track_changes_of(spec, track, config),
+    )
 
 
 @router.post(
