@@ -10,8 +10,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-import torch
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
@@ -61,6 +59,9 @@ def check_builds(config: dict[str, Any]) -> None:
     allocated) over the config's box, or a unit box."""
     if not needed(config):
         return
+    import numpy as np
+    import torch
+
     from engine.config import ImplicitExperiment, validate_config
     from engine.fields import build_field
     from engine.plugins import PluginError

@@ -6,8 +6,8 @@ plugins the worker has; {} for the rows already there (their next beat fills it)
 worker_plugin: one row per plugin key ever reported, with its last version and report, kept when the worker
 leaves: a submission naming a plugin no worker has reported is refused.
 
-Revision ID: 0007
-Revises: 0006
+Revision ID: 0008
+Revises: 0007
 Create Date: 2026-12-25
 """
 
@@ -16,8 +16,8 @@ from __future__ import annotations
 import sqlalchemy as sa
 from alembic import op
 
-revision = "0007"
-down_revision = "0006"
+revision = "0008"
+down_revision = "0007"
 branch_labels = None
 depends_on = None
 
