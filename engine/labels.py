@@ -1,7 +1,10 @@
 """The paper's names for F, G and the coupling structure, in the order its tables list them.
 
 One vocabulary for every table this project prints: the CLI's boards, the service's boards and pages,
-and the exports. A config names components by `type`; people read these labels.
+and the exports. A config names components by `type`; people read these labels. The built-in F and G
+(engine.fields.builtins, engine.render.builtins) take their labels from these tables; a plugin of another
+package (engine.plugins) brings its own, which `describe` reads from the registry and which sorts after the
+paper's.
 """
 
 from __future__ import annotations
@@ -59,7 +62,8 @@ class Labels:
 
 
 def describe(config: dict[str, Any] | None) -> Labels:
-    """The labels of a resolved config dict; a type this project does not know shows as its own name."""
+    """The labels of a resolved config dict; a plugin's type shows by its plugin's label, a type nothing installed
+    registers as its own name."""
     config = config or {}
     field = config.get("field") or {}
     renderer = config.get("renderer") or {}
@@ -68,11 +72,20 @@ def describe(config: dict[str, Any] | None) -> Labels:
     structure = field.get("structure")
     dims = f"{field['feature_dim']}x{field['levels']}" if "feature_dim" in field and "levels" in field else "-"
     return Labels(
-        field=FIELD_LABELS.get(field_type, field_type),
-        renderer=RENDERER_LABELS.get(renderer_type, renderer_type),
+        field=FIELD_LABELS.get(field_type) or plugin_label("field", field_type),
+        renderer=RENDERER_LABELS.get(renderer_type) or plugin_label("renderer", renderer_type),
         structure="-" if structure is None else STRUCTURE_LABELS.get(str(structure), str(structure)),
         dims=dims,
     )
+
+
+def plugin_label(group: str, type_: str) -> str:
+    """The label an installed plugin declares for its type; the type itself where none is installed (a result
+    stored by a worker that had a plugin this process lacks)."""
+    from engine.plugins import installed_fields, installed_renderers  # loads the plugins: only for their types
+
+    found = (installed_fields() if group == "field" else installed_renderers()).get(type_)
+    return type_ if found is None else found.plugin.label
 
 
 def position(order: list[str], label: str) -> int:

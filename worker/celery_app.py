@@ -23,6 +23,7 @@ from celery import Celery
 from celery.signals import celeryd_init
 from sqlalchemy.exc import IntegrityError
 
+from engine.plugins import external_versions
 from server.queues import FOLLOWS_DATASETS, make_celery, worker_queues
 from server.settings import Settings
 from worker.presence import PresenceStep, presence_factory, readable_datasets
@@ -63,9 +64,10 @@ def prepare_worker(settings: Settings, app: Celery, datasets: list[str], cli_que
     os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = str(threads)
     app.conf[FOLLOWS_DATASETS] = not cli_queues
     if not cli_queues:
-        for queue in worker_queues(kind, datasets):
-            app.amqp.queues.select_add(queue)  # declared if a dataset is new to this process's manifest
-        app.amqp.queues.select(worker_queues(kind, datasets))
+        consumed = worker_queues(kind, datasets, external_versions())
+        for queue in consumed:
+            app.amqp.queues.select_add(queue)  # declared if a dataset (or plugin) is new to this process's manifest
+        app.amqp.queues.select(consumed)
     queues = ", ".join(sorted(app.amqp.queues.consume_from))
     return f"nerfslam worker: kind {kind or 'none'}, queues {queues}, {threads} torch threads"
 
