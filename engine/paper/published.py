@@ -54,6 +54,19 @@ class PublishedTable:
     columns: tuple[str, ...]
     rows: tuple[PublishedRow, ...]
     scenario: str | None = None
+    # columns that are not catalog metrics (Table 2's init metrics, the runtime tables' sequences)
+    free_columns: bool = False
+    sequences: tuple[str, ...] = ()  # the sequences the paper ran, where the table names them
+    unit: str | None = None  # of every cell, where the columns are sequences
+    column_labels: dict[str, str] = dataclasses.field(default_factory=dict)
+    notes: str | None = None
+
+    def row_named(self, name: str) -> PublishedRow:
+        """The printed row called `name` (a KeyError naming the table's rows otherwise)."""
+        for row in self.rows:
+            if row.row == name:
+                return row
+        raise KeyError(f"{self.key}: no row {name!r}; rows: {', '.join(r.row for r in self.rows)}")
 
     def row_for(self, field_type: str, renderer_type: str) -> PublishedRow | None:
         """The printed row of one F x G of this engine, if the table has it."""
@@ -95,7 +108,8 @@ def _read_row(table: str, raw: dict, columns: tuple[str, ...], extra_columns: tu
 
 @cache
 def tables() -> dict[str, PublishedTable]:
-    """Every table of the data file, by key (table3, table4, sota, ...)."""
+    """Every table of the data file, by key (table2, table3, table4, sota, compute, acc, strategy, map_time,
+    hybrid_time, tradeoff)."""
     doc = json.loads(DATA_FILE.read_text())
     out: dict[str, PublishedTable] = {}
     for key, raw in doc["tables"].items():
@@ -114,6 +128,11 @@ def tables() -> dict[str, PublishedTable]:
             columns=columns,
             rows=rows,
             scenario=raw.get("scenario"),
+            free_columns=bool(raw.get("free_columns", False)),
+            sequences=tuple(raw.get("sequences", ())),
+            unit=raw.get("unit"),
+            column_labels=dict(raw.get("column_labels", {})),
+            notes=raw.get("notes"),
         )
     return out
 
