@@ -43,6 +43,13 @@ class LossWeights(StrictModel):
     fs: float = Field(10.0, ge=0, le=1e6, description="free-space SDF (lambda_fs)")
     center: float = Field(50.0, ge=0, le=1e6, description="SDF within 0.4 T of the surface (lambda_c)")
     tail: float = Field(200.0, ge=0, le=1e6, description="SDF between 0.4 T and T (lambda_t)")
+    fs_target: float = Field(
+        1.0,
+        ge=-1.0,
+        le=1.0,
+        description="the free-space samples' SDF target in units of T: 1 is +T (the supplementary's e_fs = s - 1); "
+        "the strategy study's loss variant sets 0.1 (docs/protocol.md)",
+    )
 
 
 class TrackingConfig(StrictModel):

@@ -66,6 +66,13 @@ class SamplingConfig(StrictModel):
     surface_band: float = Field(1.5, ge=0.0, le=100.0, description="half-width of the band in units of T")
     free_range: float = Field(1.2, gt=0.0, le=100.0, description="free samples reach this multiple of depth")
     jitter: bool = Field(True, description="stratified jitter between midpoints of the sorted samples")
+    importance_samples: int = Field(
+        0,
+        ge=0,
+        le=1024,
+        description="the strategy study's sampling variant (docs/protocol.md): this many more samples per ray, "
+        "drawn from the weights of a first pass over the others (0: off, the paper's protocol)",
+    )
 
     @model_validator(mode="after")
     def _enough_samples(self):
@@ -75,6 +82,7 @@ class SamplingConfig(StrictModel):
 
     @property
     def samples_per_ray(self) -> int:
+        """The samples placed before the importance draws (those fix the jitter's shape)."""
         return self.free_samples + self.surface_samples
 
 

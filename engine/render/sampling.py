@@ -6,6 +6,10 @@ d +- surface_band*T plus `free_samples` uniform on [0, free_range*d]. Rays witho
 uniform on [0, far], far = box exit + 0.01 m. Then sorted, and (with jitter) each sample is redrawn
 uniformly between the midpoints to its neighbours. The jitter's uniform draws can be passed in, so that
 repeated renders of the same rays (one frame's tracking iterations) place their samples identically.
+
+`importance_depths` is the strategy study's sampling variant (docs/protocol.md, "Strategy variants"):
+further samples drawn by inverse transform from the piecewise-constant density that a first pass's
+weights put on the intervals between the samples (NeRF's hierarchical sampling, one level).
 """
 
 from __future__ import annotations
@@ -58,3 +62,27 @@ def sample_depths(
     without_depth = far * torch.linspace(0.0, 1.0, n, device=depth.device, dtype=rays_o.dtype)
     z = torch.where(has_depth[:, None], with_depth, without_depth).sort(-1).values
     return stratified_jitter(z, jitter_uniforms) if cfg.jitter else z
+
+
+def importance_depths(
+    z: torch.Tensor, weights: torch.Tensor, count: int, uniforms: torch.Tensor | None = None
+) -> torch.Tensor:
+    """`count` depths per ray [R, count] drawn from the intervals between the sorted samples z [R, S], each
+    interval [z_k, z_k+1] with probability proportional to (w_k + w_k+1) / 2 and uniformly inside it.
+
+    `uniforms` [R, count] in [0, 1) are the draws (fresh when None). A ray whose weights are all zero
+    draws uniformly over [z_0, z_S-1], as if every interval weighed the same per metre.
+    """
+    widths = (z[:, 1:] - z[:, :-1]).clamp_min(0.0)
+    mass = 0.5 * (weights[:, 1:] + weights[:, :-1]).clamp_min(0.0)
+    empty = mass.sum(-1, keepdim=True) <= 0
+    mass = torch.where(empty, widths, mass) + 1e-12  # the guard keeps a zero-width ray finite
+    cdf = torch.cat([torch.zeros_like(mass[:, :1]), mass.cumsum(-1)], -1)
+    cdf = cdf / cdf[:, -1:]
+    u = torch.rand(z.shape[0], count, dtype=z.dtype, device=z.device) if uniforms is None else uniforms
+    upper = torch.searchsorted(cdf.contiguous(), u.contiguous(), right=True).clamp(1, widths.shape[1])
+    lower = upper - 1
+    c0, c1 = cdf.gather(1, lower), cdf.gather(1, upper)
+    z0, z1 = z.gather(1, lower), z.gather(1, upper)
+    share = ((u - c0) / (c1 - c0).clamp_min(1e-12)).clamp(0.0, 1.0)
+    return z0 + share * (z1 - z0)

@@ -9,7 +9,7 @@ import torch
 
 from engine.fields.field import Field
 from engine.render.config import SamplingConfig
-from engine.render.sampling import sample_depths
+from engine.render.sampling import importance_depths, sample_depths
 from engine.render.weights import Renderer
 
 
@@ -51,10 +51,14 @@ def render_rays(
     """Render R rays (origins and unnormalised directions [R, 3], measured depth [R], 0 = none).
 
     `progress` in [0, 1] is the position in the sequence (frame / last frame), read by SDF(surface);
-    `jitter_uniforms` [R, S] fix the sampling jitter (engine.render.sampling).
+    `jitter_uniforms` [R, S] fix the sampling jitter (engine.render.sampling). With
+    `sampling.importance_samples` the weights of a first pass (no gradients) at those samples place that
+    many more (the strategy study's sampling variant; docs/protocol.md).
     """
     with torch.no_grad():
         z = sample_depths(depth, rays_o.detach(), rays_d.detach(), bound, sampling, truncation, jitter_uniforms)
+        if sampling.importance_samples:
+            z = _with_importance_samples(field, renderer, rays_o, rays_d, z, sampling, truncation, progress)
     n_rays, n_samples = z.shape
     points = (rays_o[:, None, :] + z[..., None] * rays_d[:, None, :]).reshape(-1, 3)
     grad = None
@@ -67,3 +71,29 @@ def render_rays(
     rgb = rgb.view(n_rays, n_samples, 3)
     w = renderer.weights(sdf, z, truncation=truncation, dirs=rays_d, grad=grad, progress=progress)
     return RenderOutput(rgb=(w[..., None] * rgb).sum(1), depth=(w * z).sum(1), sdf=sdf, z=z, weights=w)
+
+
+def _with_importance_samples(
+    field: Field,
+    renderer: Renderer,
+    rays_o: torch.Tensor,
+    rays_d: torch.Tensor,
+    z: torch.Tensor,
+    sampling: SamplingConfig,
+    truncation: float,
+    progress: float,
+) -> torch.Tensor:
+    """z [R, S] and `importance_samples` more depths drawn from its weights, sorted [R, S + n]."""
+    n_rays, n_samples = z.shape
+    points = (rays_o.detach()[:, None, :] + z[..., None] * rays_d.detach()[:, None, :]).reshape(-1, 3)
+    grad = None
+    if renderer.needs_gradient:
+        sdf, _, grad = _sdf_gradient(field, points)
+        grad = grad.view(n_rays, n_samples, 3)
+    else:
+        sdf, _ = field(points)
+    w = renderer.weights(
+        sdf.view(n_rays, n_samples), z, truncation=truncation, dirs=rays_d.detach(), grad=grad, progress=progress
+    )
+    extra = importance_depths(z, w.detach(), sampling.importance_samples)
+    return torch.cat([z, extra], -1).sort(-1).values

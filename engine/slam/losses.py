@@ -3,7 +3,8 @@
 L = w_rgb L_rgb + w_depth L_depth + w_fs L_fs + w_center L_center + w_tail L_tail, where
 - L_rgb: mean over all rays and channels of the squared colour error (rays without depth included);
 - L_depth: mean over rays with depth d > 0 of the squared depth error;
-- L_fs: mean over free-space samples (z < d - T) of (s - 1)^2, s the SDF in truncation units;
+- L_fs: mean over free-space samples (z < d - T) of (s - 1)^2, s the SDF in truncation units (the target 1
+  is `loss.fs_target`, which the strategy study's loss variant changes; docs/protocol.md);
 - L_center / L_tail: mean over samples within 0.4 T of d (centre) or between 0.4 T and T (tail) of
   (z + s T - d)^2, in metres^2.
 Every mean is a global mean over the masked entries of the batch (the reference implementation's
@@ -60,7 +61,7 @@ def slam_loss(
 
     rgb [R, 3] and depth [R] are the rendered values; sdf and z [R, S] the raw SDF (truncation units) and
     z-depth of every sample; target_rgb [R, 3], target_depth [R] (0 = no depth); weights has the fields
-    rgb, depth, fs, center, tail (engine.config.LossWeights).
+    rgb, depth, fs, center, tail and fs_target (engine.config.LossWeights).
     """
     has_depth = target_depth > 0
     d = target_depth[:, None]
@@ -72,7 +73,7 @@ def slam_loss(
 
     loss_rgb = ((rgb - target_rgb) ** 2).mean()
     loss_depth = _masked_mean((depth - target_depth) ** 2, has_depth)
-    loss_fs = _masked_mean((sdf - 1.0) ** 2, front)
+    loss_fs = _masked_mean((sdf - weights.fs_target) ** 2, front)
     sdf_error = (z + sdf * truncation - d) ** 2
     loss_center = _masked_mean(sdf_error, center)
     loss_tail = _masked_mean(sdf_error, tail)

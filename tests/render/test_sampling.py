@@ -93,3 +93,55 @@ def test_sample_counts_and_validation():
         SamplingConfig(free_samples=1, surface_samples=0)
     with pytest.raises(ValidationError, match="Extra inputs"):
         SamplingConfig(near=0.1)
+
+
+def test_importance_draws_land_where_the_weights_are():
+    """The strategy study's sampling variant: inverse-transform draws from the first pass's weights."""
+    from engine.render.sampling import importance_depths
+
+    z = torch.tensor([[0.0, 1.0, 2.0, 3.0, 4.0]])
+    # all weight on samples 2 and 3: only the interval [2, 3] carries mass ((w2 + w3) / 2 = 0.5, its
+    # neighbours (0 + 0.5) / 2 each: a quarter each of the mass in [1, 2] and [3, 4], a half in [2, 3])
+    w = torch.tensor([[0.0, 0.0, 0.5, 0.5, 0.0]])
+    u = torch.tensor([[0.1, 0.25, 0.5, 0.6, 0.9]])
+    drawn = importance_depths(z, w, 5, u)
+    # cdf at z = 1, 2, 3, 4: 0, 0.25, 0.75, 1.0; u = 0.1 -> 1 + 0.1 / 0.25 = 1.4; 0.5 -> 2 + 0.25 / 0.5 = 2.5
+    torch.testing.assert_close(drawn, torch.tensor([[1.4, 2.0, 2.5, 2.7, 3.6]]))
+    many = importance_depths(z, w, 4000, torch.rand(1, 4000, generator=torch.Generator().manual_seed(0)))
+    assert ((many > 2) & (many < 3)).float().mean().item() == pytest.approx(0.5, abs=0.03)
+    assert (many < 1).sum() == 0  # no mass before z = 1
+
+
+def test_importance_without_weight_draws_uniformly_over_the_ray():
+    from engine.render.sampling import importance_depths
+
+    z = torch.tensor([[0.0, 0.5, 2.0]])  # unequal intervals: uniform per metre, not per interval
+    drawn = importance_depths(z, torch.zeros(1, 3), 2, torch.tensor([[0.2, 0.5]]))
+    torch.testing.assert_close(drawn, torch.tensor([[0.4, 1.0]]))
+
+
+def test_render_rays_adds_the_importance_samples_near_the_surface():
+    from engine.render import build_renderer
+    from engine.render.config import SdfDirectConfig
+    from engine.render.volume import render_rays
+
+    class Plane(torch.nn.Module):
+        """SDF of the plane z = -2 seen along -z, in units of T, grey everywhere."""
+
+        def forward(self, points):
+            sdf = ((points[:, 2] + 2.0) / T).clamp(-1.0, 1.0)
+            return sdf, torch.full((len(points), 3), 0.5)
+
+    o, d = rays(3)
+    depth = torch.zeros(3)  # no depth: 60 uniform samples to the box exit (3 m), 5 cm apart
+    plain = SamplingConfig(jitter=False)
+    variant = SamplingConfig(jitter=False, importance_samples=30)
+    args = dict(truncation=T, bound=BOUND)
+    renderer = build_renderer(SdfDirectConfig())
+    base = render_rays(Plane(), renderer, o, d, depth, sampling=plain, **args)
+    more = render_rays(Plane(), renderer, o, d, depth, sampling=variant, **args)
+    assert base.z.shape == (3, 60) and more.z.shape == (3, 90)
+    assert (more.z[:, 1:] >= more.z[:, :-1]).all()
+    # the 30 draws fall where SDF(direct) puts its weight: within T of the plane at 2 m
+    near = lambda z: ((z - 2.0).abs() < T).sum(-1)  # noqa: E731
+    assert (near(more.z) - near(base.z) == 30).all()

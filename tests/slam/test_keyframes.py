@@ -41,3 +41,20 @@ def test_sampling_without_replacement_is_distinct_in_both_regimes():
     for _ in range(2000):
         counts[sample_without_replacement(100, 20, gen)] += 1
     assert counts.min() > 300 and counts.max() < 500  # expectation 400
+
+
+def test_the_keyframe_variant_samples_every_pixel_of_every_keyframe():
+    """The strategy study's keyframe variant (mapping.keyframe_fraction 1): the store holds whole keyframes,
+    so bundle adjustment draws from every pixel of the whole keyframe set, not a 5 % subset of each."""
+    gen = torch.Generator().manual_seed(3)
+    store = KeyframeStore.for_image(6, 8, 1.0, torch.device("cpu"))
+    subset = KeyframeStore.for_image(6, 8, 0.05, torch.device("cpu"))
+    for k in range(3):
+        store.add(k, *frame_tensors(0.5 * k, 6, 8), generator=gen)
+        subset.add(k, *frame_tensors(0.5 * k, 6, 8), generator=gen)
+    assert store.total_rays == 3 * 48 and subset.total_rays == 3 * 2
+    batch = store.sample(10_000, gen)
+    # each keyframe's 48 pixel ids 1..48, once each
+    for k in range(3):
+        ids = batch.depth[batch.keyframe == k].sort().values
+        assert torch.equal(ids, torch.arange(1, 49, dtype=torch.float32))

@@ -6,7 +6,7 @@ import torch
 
 from engine.slam.losses import slam_loss
 
-PAPER_WEIGHTS = SimpleNamespace(rgb=5.0, depth=1.0, fs=10.0, center=50.0, tail=200.0)
+PAPER_WEIGHTS = SimpleNamespace(rgb=5.0, depth=1.0, fs=10.0, center=50.0, tail=200.0, fs_target=1.0)
 T = 0.1
 
 
@@ -62,3 +62,13 @@ def test_empty_masks_contribute_zero_not_nan():
     )
     assert terms.total.item() == 0.0
     assert terms.depth.item() == 0.0 and terms.fs.item() == 0.0 and terms.center.item() == 0.0
+
+
+def test_the_loss_variant_moves_the_free_space_target():
+    """The strategy study's loss variant (loss.fs_target 0.1): free space is pulled to s = 0.1 instead of 1."""
+    variant = SimpleNamespace(**{**vars(PAPER_WEIGHTS), "fs_target": 0.1})
+    terms = slam_loss(*hand_made_batch(), truncation=T, weights=variant)
+    # the two front samples (s = 0.8 on ray 0, s = 0.9 on ray 2) against 0.1
+    assert terms.fs.item() == pytest.approx((0.7**2 + 0.8**2) / 2)
+    original = slam_loss(*hand_made_batch(), truncation=T, weights=PAPER_WEIGHTS)
+    assert terms.center.item() == original.center.item() and terms.rgb.item() == original.rgb.item()
