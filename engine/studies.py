@@ -79,6 +79,16 @@ def base_config(preset: str | None, overrides: list[str]) -> StudyBase:
 
 def init_study(sequence: Sequence, base: StudyBase, iters: int, frame: int) -> list[InitRow]:
     """Fit every F x structure to frame `frame` at its ground-truth pose for `iters` steps (Table 2)."""
+    return [
+        init_row(sequence, base.config({"field": {"type": field_type, "structure": structure}}), iters, frame)
+        for _, field_type in INIT_FIELDS
+        for _, structure in STRUCTURES
+    ]
+
+
+def init_row(sequence: Sequence, config: ExperimentConfig, iters: int, frame: int) -> InitRow:
+    """One row of Table 2: the config's F (and structure) fitted to frame `frame` at its ground-truth pose
+    for `iters` steps; PSNR / Depth L1 of the last tenth of the steps and the wall time of the fit."""
     from engine.slam.bounds import scene_bound
     from engine.slam.runtime import Clock, finite_mean, resolve_device, seed_everything
     from engine.slam.mapper import Mapper
@@ -89,35 +99,28 @@ def init_study(sequence: Sequence, base: StudyBase, iters: int, frame: int) -> l
     pose = sequence.pose_or_none(frame)
     if pose is None:
         raise UserError(f"--frame {frame} has no valid ground-truth pose; the study needs a posed frame")
-    rows = []
-    for field_label, field_type in INIT_FIELDS:
-        for structure_label, structure in STRUCTURES:
-            config = base.config(
-                {"field": {"type": field_type, "structure": structure}, "mapping": {"first_iters": iters}}
-            )
-            assert isinstance(config, ImplicitExperiment)  # every F of Table 2 is one of the loop's
-            device = resolve_device(config.device)
-            clock = Clock(device)
-            bound, _ = scene_bound(sequence, config.bound, np.array([frame]), pose[None])
-            seed_everything(config.seed)
-            scene = SceneModel.build(config, bound, device)
-            mapper = Mapper(scene, config, torch.Generator().manual_seed(config.seed))
-            directions = torch.as_tensor(sequence.intrinsics.camera_directions(), device=device).reshape(-1, 3)
-            tensors = FrameTensors.from_frame(sequence.frame(frame), directions, device)
-            start = clock.now()
-            stats = mapper.initialise(tensors, torch.as_tensor(pose, dtype=torch.float32, device=device))
-            elapsed = clock.now() - start
-            tail = max(1, math.ceil(TAIL_FRACTION * len(stats.psnr)))
-            rows.append(
-                InitRow(
-                    field_label,
-                    structure_label,
-                    finite_mean(stats.psnr[-tail:]),
-                    100.0 * finite_mean(stats.depth_l1_m[-tail:]),
-                    elapsed,
-                )
-            )
-    return rows
+    if not isinstance(config, ImplicitExperiment):
+        raise UserError(f"field.type {config.field.type}: the initialisation study fits the SLAM loop's F only")
+    config = config.model_copy(update={"mapping": config.mapping.model_copy(update={"first_iters": iters})})
+    device = resolve_device(config.device)
+    clock = Clock(device)
+    bound, _ = scene_bound(sequence, config.bound, np.array([frame]), pose[None])
+    seed_everything(config.seed)
+    scene = SceneModel.build(config, bound, device)
+    mapper = Mapper(scene, config, torch.Generator().manual_seed(config.seed))
+    directions = torch.as_tensor(sequence.intrinsics.camera_directions(), device=device).reshape(-1, 3)
+    tensors = FrameTensors.from_frame(sequence.frame(frame), directions, device)
+    start = clock.now()
+    stats = mapper.initialise(tensors, torch.as_tensor(pose, dtype=torch.float32, device=device))
+    elapsed = clock.now() - start
+    tail = max(1, math.ceil(TAIL_FRACTION * len(stats.psnr)))
+    return InitRow(
+        FIELD_LABELS.get(config.field.type, config.field.type),
+        STRUCTURE_LABELS.get(config.field.structure, config.field.structure),
+        finite_mean(stats.psnr[-tail:]),
+        100.0 * finite_mean(stats.depth_l1_m[-tail:]),
+        elapsed,
+    )
 
 
 def parse_variant(text: str) -> tuple[str, int, int]:
@@ -211,6 +214,7 @@ __all__ = [
     "InitRow",
     "TradeoffRow",
     "base_config",
+    "init_row",
     "init_study",
     "init_table",
     "parse_variant",
