@@ -21,8 +21,9 @@ POLL_S = 5.0
 
 
 class ServiceExecutor:
-    def __init__(self, url: str, token: str | None) -> None:
+    def __init__(self, url: str, token: str | None, poll_s: float | None = None) -> None:
         self.service = Service(url, token)
+        self.poll_s = POLL_S if poll_s is None else poll_s
 
     def run(self, tasks: list[Task], report: Callable[[Task, dict[str, Any]], None]) -> None:
         """Submit one run per row config, wait for them all, then report every task's summary."""
@@ -49,7 +50,7 @@ class ServiceExecutor:
                 )
                 print(f"submitted run {resp['id']}: {run} -> {self.service.base}{resp['url']}", file=sys.stderr)
                 submitted.append((resp, members))
-            finished = follow(self.service, [r for r, _ in submitted], POLL_S)
+            finished = follow(self.service, [r for r, _ in submitted], self.poll_s)
             for run_view, (_, members) in zip(finished, submitted):
                 results = self.service.json(
                     "GET", f"/runs/{run_view['id']}/results", f"reading the results of run {run_view['id']}"
