@@ -235,8 +235,9 @@ def execute(
 class Progress:
     """Prints one line per finished task: how many are done, its time and the ETA of the rest."""
 
-    def __init__(self, total: int, jobs: int, stream=sys.stderr) -> None:
-        self.total, self.jobs, self.stream = total, jobs, stream
+    def __init__(self, total: int, jobs: int, stream=None) -> None:
+        self.total, self.jobs = total, jobs
+        self.stream = sys.stderr if stream is None else stream  # at call time: a test may have replaced it
         self.done = 0
         self.ran = 0  # tasks run in this invocation (the ETA is their mean wall time times the rest)
         self.started = time.monotonic()
@@ -274,7 +275,7 @@ def run_tasks(
     eval_samples: int,
     via: str | None = None,
     token: str | None = None,
-    stream=sys.stderr,
+    stream=None,
 ) -> dict[Task, dict[str, Any]]:
     """Every task's summary: kept ones (with resume) read back, the others run and stored as they finish."""
     results: dict[Task, dict[str, Any]] = {}

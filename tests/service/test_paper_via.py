@@ -22,6 +22,16 @@ from tests.support.service import TINY_ENGINE, finish_with_results
 TINY_DATASET = Dataset("tiny", "Tiny", "tiny", (("plane-a", "plane-a"), ("plane-b", "plane-b")), "lab")
 
 
+def finish_queued_runs(api, stop: threading.Event) -> None:
+    """What a worker stores once it ran a run's sequences: a result per sequence, the run succeeded."""
+    while not stop.is_set():
+        with session_scope(api.services.factory) as s:
+            queued = s.scalars(select(models.Run.id).where(models.Run.status == "queued")).all()
+        for run_id in queued:
+            finish_with_results(api, run_id, {"ate_cm": 1.25, "procedural_psnr": 20.5})
+        time.sleep(0.1)
+
+
 def test_rows_run_on_the_service_and_come_back_as_results(settings, tiny_root, tmp_path, monkeypatch):
     import server.paper_via
 
@@ -36,16 +46,7 @@ def test_rows_run_on_the_service_and_come_back_as_results(settings, tiny_root, t
         api = live.api
         stop = threading.Event()
 
-        def worker() -> None:
-            # what a worker stores once it ran the sequences: a result per sequence, the run succeeded
-            while not stop.is_set():
-                with session_scope(api.services.factory) as s:
-                    queued = s.scalars(select(models.Run.id).where(models.Run.status == "queued")).all()
-                for run_id in queued:
-                    finish_with_results(api, run_id, {"ate_cm": 1.25, "procedural_psnr": 20.5})
-                time.sleep(0.1)
-
-        thread = threading.Thread(target=worker, daemon=True)
+        thread = threading.Thread(target=finish_queued_runs, args=(api, stop), daemon=True)
         thread.start()
         try:
             results = run_tasks(tasks, resume=False, jobs=1, protocol="paper", eval_samples=1000,
