@@ -325,12 +325,15 @@ def run_tasks(
 
 def remote_executor(url: str, token: str | None) -> RemoteExecutor:
     """The executor that submits tasks to a service (registered by the service's package)."""
+    hint = "--via needs the service's client: pip install 'nerfslam-bench[service]' (it registers the executor)"
     found = [e for e in entry_points(group=EXECUTOR_GROUP) if e.name == "service"]
     if not found:
-        raise UserError(
-            "--via needs the service's client: pip install 'nerfslam-bench[service]' (it registers the executor)"
-        )
-    return found[0].load()(url, token)
+        raise UserError(hint)
+    try:
+        executor = found[0].load()
+    except ModuleNotFoundError as exc:  # registered, but the extra's packages are not installed
+        raise UserError(f"{hint}; {exc.name} is missing") from None
+    return executor(url, token)
 
 
 __all__ = [
