@@ -78,9 +78,9 @@ def fetch_hint(dataset: Dataset) -> str:
     if dataset.name == "scannet":
         return (
             "ScanNet needs a signed terms-of-use form: `nerfslam datasets fetch scannet` prints the steps; "
-            "unpack the scenes under datasets/scannet/"
+            "unpack its scenes under ./datasets/scannet/"
         )
-    return f"`nerfslam datasets fetch {dataset.name}` (unpacks into ./datasets/{dataset.name}/)"
+    return f"get them with `nerfslam datasets fetch {dataset.name}` (unpacks into ./datasets/{dataset.name}/)"
 
 
 def find_sequences(needed: dict[Dataset, tuple[str, ...]], roots: list[Path]) -> dict[tuple[str, str], SequenceRef]:
@@ -106,7 +106,7 @@ def find_sequences(needed: dict[Dataset, tuple[str, ...]], roots: list[Path]) ->
             else:
                 lost.append(folder)
         if lost:
-            missing.append(f"  {dataset.title}: {', '.join(lost)}; get them with {fetch_hint(dataset)}")
+            missing.append(f"  {dataset.title}: {', '.join(lost)}; {fetch_hint(dataset)}")
     if missing:
         where = ", ".join(str(r) for r in search)
         raise MissingSequences(

@@ -180,3 +180,19 @@ def test_an_override_that_no_row_has_is_an_error(tmp_path, capsys):
 def test_via_and_synthetic_exclude_each_other(tmp_path, capsys):
     code = main(["paper", "strategy", "--synthetic", "--via", "http://127.0.0.1:9", "--out", str(tmp_path)])
     assert code == 2 and "choose one" in capsys.readouterr().err
+
+
+def test_the_paper_sequences_are_found_by_folder_name_under_the_roots(tmp_path):
+    from engine.paper.runner import MissingSequences, find_sequences
+    from engine.paper.tables import NEURALRGBD, REPLICA
+
+    for folder in ("replica/Replica/room0", "replica/Replica/office1"):  # the layout `datasets fetch` unpacks
+        (tmp_path / folder / "results").mkdir(parents=True)
+        (tmp_path / folder / "traj.txt").write_text("")
+    found = find_sequences({REPLICA: ("room0", "office1")}, [tmp_path])
+    assert found[("replica", "room0")].path == tmp_path / "replica/Replica/room0"
+    assert not found[("replica", "office1")].synthetic
+    with pytest.raises(MissingSequences) as missing:
+        find_sequences({REPLICA: ("room0", "room1"), NEURALRGBD: ("br",)}, [tmp_path])
+    text = str(missing.value)
+    assert "Replica: room1;" in text and "NeuralRGBD: breakfast_room;" in text and "room0" not in text
