@@ -76,6 +76,15 @@ def register(sub) -> None:
         parser.add_argument(
             "--out", type=Path, help=f"results, per-run folders and the table files (default {DEFAULT_OUT}/{command})"
         )
+        parser.add_argument(
+            "--row",
+            dest="rows",
+            action="append",
+            default=[],
+            metavar="NAME",
+            help="run only this row, as the table names it, e.g. --row Original (repeatable; default every row; "
+            "the others print without ours)",
+        )
         parser.add_argument("--resume", action="store_true", help="keep the finished runs found in --out")
         parser.add_argument("--jobs", type=positive_int, default=1, help="runs at once, one process each (default 1)")
         parser.add_argument(
@@ -108,7 +117,13 @@ def run_table(args) -> int:
     if args.via and args.synthetic:
         raise UserError("--via runs the rows on the service's scenarios; --synthetic runs them here: choose one")
     check_overrides(spec.rows, args.preset, args.overrides)
-    ran = [r for r in spec.rows if r.layer is not None]
+    names = [r.name for r in spec.rows if r.layer is not None]
+    unknown = [n for n in args.rows if n not in names]
+    if unknown:
+        raise UserError(
+            f"--row {unknown[0]!r}: not a row of {spec.command} that runs here; its rows: {', '.join(names)}"
+        )
+    ran = [r for r in spec.rows if r.layer is not None and (not args.rows or r.name in args.rows)]
     needed: dict = {}
     for row in ran:
         dataset = spec.row_dataset(row)

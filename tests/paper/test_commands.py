@@ -196,3 +196,9 @@ def test_the_paper_sequences_are_found_by_folder_name_under_the_roots(tmp_path):
         find_sequences({REPLICA: ("room0", "room1"), NEURALRGBD: ("br",)}, [tmp_path])
     text = str(missing.value)
     assert "Replica: room1;" in text and "NeuralRGBD: breakfast_room;" in text and "room0" not in text
+
+
+def test_an_unknown_row_is_an_error_naming_the_rows(tmp_path, capsys):
+    code = main(["paper", "strategy", *SYNTHETIC, "--row", "Orignal", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == 2 and "--row 'Orignal'" in err and "Original" in err and not (tmp_path / "synthetic").exists()
