@@ -229,7 +229,7 @@ def execute(
     from engine.pipeline import run_and_evaluate
 
     outcome = run_and_evaluate(validated, sequence, out_dir, protocol=protocol, eval_samples=eval_samples)
-    return outcome.summary
+    return outcome.summary.model_dump(mode="json")
 
 
 class Progress:
