@@ -3,7 +3,9 @@ submit and results (server/client.py; see engine/cli.py)."""
 
 from __future__ import annotations
 
+import shlex
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from engine.cli import positive_int
 from engine.errors import UserError
@@ -11,6 +13,9 @@ from engine.data.commands import datasets_subcommands
 from server.embedded import exit_on_sigterm, open_services, start_workers, stop_workers
 from server import client
 from server.settings import Settings
+
+if TYPE_CHECKING:
+    from server.services import Services
 
 
 def register(sub) -> None:
@@ -29,6 +34,9 @@ def register(sub) -> None:
         help="embedded workers, one run's sequence each at a time; the cores are split between them (default 1)",
     )
     serve.add_argument("--no-access-log", action="store_true", help="do not log every HTTP request")
+    serve.add_argument(
+        "--worker-log", type=Path, help="append the embedded workers' output to this file (default: this terminal)"
+    )
     serve.set_defaults(func=run_serve)
 
     db = sub.add_parser("db", help="apply or revert the database migrations")
@@ -46,12 +54,15 @@ def register(sub) -> None:
     create_user.add_argument("name", help="1..100 letters, digits, '.', '_', '@' or '-'")
     create_user.add_argument("--email")
     create_user.add_argument("--admin", action="store_true", help="may act on any run, user and token")
+    _data_dir_flag(create_user)
     _limit_flags(create_user)
     create_user.set_defaults(func=run_users_create)
     list_users = user_commands.add_parser("list", help="every user, their limits and live tokens")
+    _data_dir_flag(list_users)
     list_users.set_defaults(func=run_users_list)
     limits = user_commands.add_parser("limits", help="set a user's own limits (-1: back to the server's setting)")
     limits.add_argument("name")
+    _data_dir_flag(limits)
     _limit_flags(limits)
     limits.set_defaults(func=run_users_limits)
 
@@ -68,12 +79,15 @@ def register(sub) -> None:
         help="repeatable; default submit. admin (an admin user only): any run, user, token, dataset",
     )
     create.add_argument("--expires-days", type=float, help="it stops working after this many days")
+    _data_dir_flag(create)
     create.set_defaults(func=run_tokens_create)
     list_tokens = token_commands.add_parser("list", help="tokens (never their secrets), oldest first")
     list_tokens.add_argument("--user", help="one user's only")
+    _data_dir_flag(list_tokens)
     list_tokens.set_defaults(func=run_tokens_list)
     revoke = token_commands.add_parser("revoke", help="revoke a token by id")
     revoke.add_argument("id", type=int)
+    _data_dir_flag(revoke)
     revoke.set_defaults(func=run_tokens_revoke)
 
     register_cmd = datasets_subcommands(sub).add_parser("register", help="register a dataset root with the service")
@@ -108,6 +122,24 @@ def _settings(data_dir: Path | None = None) -> Settings:
     return Settings(data_dir=data_dir) if data_dir is not None else Settings()
 
 
+def _data_dir_flag(parser) -> None:
+    parser.add_argument(
+        "--data-dir",
+        type=Path,
+        help="the service's data directory, as given to `nerfslam serve` (default $NERFSLAM_DATA_DIR or ./data; "
+        "the demo's is .demo); NERFSLAM_DATABASE_URL, when set, names the database instead",
+    )
+
+
+def _open(args, *, writes: bool = False) -> Services:
+    """The services of the data directory (or database) the command names. A write first says which database it
+    writes: a token written into another service's database is refused with a 401 where it is used."""
+    services = open_services(_settings(args.data_dir))
+    if writes:
+        print(f"database: {_redacted(services.settings.resolved_database_url)}")
+    return services
+
+
 def _migrate(direction: str, revision: str) -> int:
     from server.db import downgrade_database, upgrade_database
 
@@ -134,7 +166,7 @@ def run_serve(args) -> int:
     settings.ensure_dirs()
     upgrade_database(settings.resolved_database_url)
     exit_on_sigterm()
-    workers = [] if args.no_worker else start_workers(settings, args.workers)
+    workers = [] if args.no_worker else start_workers(settings, args.workers, log_file=args.worker_log)
     try:
         uvicorn.run(
             create_app(settings), host=args.host, port=args.port, log_level="info", access_log=not args.no_access_log
@@ -158,7 +190,7 @@ def run_users_create(args) -> int:
     from server.db import session_scope
     from server.security import create_user
 
-    services = open_services(_settings())
+    services = _open(args, writes=True)
     limits = {key: getattr(args, key) for key in LIMITS if getattr(args, key) is not None}
     try:
         with session_scope(services.factory) as s:
@@ -167,7 +199,9 @@ def run_users_create(args) -> int:
     except ValueError as exc:
         raise UserError(str(exc)) from None
     print(f"user {user_id} {args.name!r}{' (admin)' if args.admin else ''}; give it a token with")
-    print(f"  nerfslam tokens create --user {args.name}" + (" --scope submit --scope admin" if args.admin else ""))
+    data_dir = f" --data-dir {shlex.quote(str(args.data_dir))}" if args.data_dir is not None else ""
+    scopes = " --scope submit --scope admin" if args.admin else ""
+    print(f"  nerfslam tokens create --user {args.name}{data_dir}{scopes}")
     return 0
 
 
@@ -178,7 +212,7 @@ def run_users_list(args) -> int:
     from server.db import session_scope, utcnow
     from server.quotas import limits_of
 
-    services = open_services(_settings())
+    services = _open(args)
     with session_scope(services.factory) as s:
         now = utcnow()
         print("id  name  admin  active/day/minute limits  live tokens  email")
@@ -197,7 +231,7 @@ def run_users_limits(args) -> int:
     from server.db import session_scope
     from server.security import find_user
 
-    services = open_services(_settings())
+    services = _open(args, writes=True)
     try:
         with session_scope(services.factory) as s:
             user = find_user(s, args.name)
@@ -220,7 +254,7 @@ def run_tokens_create(args) -> int:
     from server.db import session_scope, utcnow
     from server.security import create_token, find_user
 
-    services = open_services(_settings())
+    services = _open(args, writes=True)
     scopes = args.scopes or ["submit"]
     expires = None if args.expires_days is None else utcnow() + timedelta(days=args.expires_days)
     try:
@@ -242,7 +276,7 @@ def run_tokens_list(args) -> int:
     def when(moment) -> str:
         return "-" if moment is None else f"{moment:%Y-%m-%d %H:%M}"
 
-    services = open_services(_settings())
+    services = _open(args)
     with session_scope(services.factory) as s:
         print("id  user  name  prefix  scopes  created  expires  last used  revoked  (UTC)")
         for t in listed_tokens(s, user=args.user):
@@ -257,7 +291,7 @@ def run_tokens_revoke(args) -> int:
     from server.db import session_scope
     from server.security import revoke_token
 
-    services = open_services(_settings())
+    services = _open(args, writes=True)
     try:
         with session_scope(services.factory) as s:
             revoke_token(s, args.id)

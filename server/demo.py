@@ -1,9 +1,10 @@
 """`nerfslam demo`: the embedded service end to end, driven through its own REST API.
 
 Starts `nerfslam serve` on 127.0.0.1 (SQLite database and broker under the work dir; one worker per core, at
-most one per sequence of the scenario, so its sequences run side by side), creates a token, submits a `quick`
-run on the demo scenario, shows its progress, waits for it, prints the leaderboard and the page URL, then
-keeps serving until Ctrl-C (or stops at once with --exit).
+most one per sequence of the scenario, so its sequences run side by side; their output goes to worker.log
+there, so the terminal shows the demo's own lines), creates a token, submits a `quick` run on the demo scenario,
+shows its progress, waits for it, prints the leaderboard, the page URLs and the token with the line that puts
+it in a shell for `nerfslam submit`, then keeps serving until Ctrl-C (or stops at once with --exit).
 """
 
 from __future__ import annotations
@@ -18,6 +19,10 @@ import httpx
 from engine.errors import UserError
 from server.lifecycle import TERMINAL, RunStatus, SequenceActivity
 from server.settings import Settings
+
+
+# README.md, "Against the demo", shows the same command; tests/service/test_demo_flow.py runs it
+SUBMIT_EXAMPLE = "nerfslam submit --name sweep --scenario {scenario} --preset quick --grid field.type=dense,triplane"
 
 
 def wait_healthy(base: str, proc: subprocess.Popen, timeout_s: float = 180.0) -> None:
@@ -77,8 +82,9 @@ def run_demo(
     settings = Settings(data_dir=workdir, public_url=f"http://127.0.0.1:{port}")
     services = open_services(settings)  # migrates the database before the server starts
     with session_scope(services.factory) as s:
-        _, token = create_token(s, services.secret_key, ensure_user(s, "demo"))
+        _, token = create_token(s, services.secret_key, ensure_user(s, "demo"), "nerfslam demo")
     base = settings.public_url
+    env_line = f"export NERFSLAM_URL={base} NERFSLAM_TOKEN={token}"
     print(f"starting the service on {base} (data under {workdir})", flush=True)
     # no access log: the demo polls the run every 2 s, and a line per request would bury its progress lines
     proc = subprocess.Popen(
@@ -94,6 +100,8 @@ def run_demo(
             "--port",
             str(port),
             "--no-access-log",
+            "--worker-log",
+            str(workdir / "worker.log"),
             "--workers",
             str(workers or demo_workers(settings, scenario)),
         ]
@@ -135,7 +143,10 @@ def run_demo(
         print(f"\nleaderboard of {scenario}:\n{format_board(board)}\n")
         print(f"leaderboard page: {base}/scenarios/{scenario}")
         print(f"run page:         {base}/runs/{run['id']}")
-        print(f"REST API:         {base}/api/v1/docs", flush=True)
+        print(f"REST API:         {base}/api/v1/docs")
+        print(f"worker log:       {workdir / 'worker.log'}\n")
+        print(f"a token of user demo for this service (scope submit; shown only now), for your shell:\n\n{env_line}\n")
+        print(f"then, for example:\n\n  {SUBMIT_EXAMPLE.format(scenario=scenario)}\n", flush=True)
         if not exit_after:
             print("serving until Ctrl-C", flush=True)
             proc.wait()

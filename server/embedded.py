@@ -74,8 +74,8 @@ def start_worker(settings: Settings, log_file: Path | None = None, name: str | N
         )
 
 
-def start_workers(settings: Settings, count: int) -> list[subprocess.Popen]:
-    """`count` embedded workers of one slot each. Without a worker_threads setting the cores are split
+def start_workers(settings: Settings, count: int, log_file: Path | None = None) -> list[subprocess.Popen]:
+    """`count` embedded workers of one slot each, their output appended to `log_file` if given. Without a worker_threads setting the cores are split
     between them: on a 2-core CPU one run with two torch threads is barely faster than with one
     (docs/benchmarks.md, "make demo"), so two one-thread workers finish two sequences in about half the time."""
     from engine.slam.scene import default_threads
@@ -86,7 +86,7 @@ def start_workers(settings: Settings, count: int) -> list[subprocess.Popen]:
     workers: list[subprocess.Popen] = []
     try:
         for i in range(count):
-            workers.append(start_worker(shared, name=base if count == 1 else f"{base}-{i + 1}"))
+            workers.append(start_worker(shared, log_file, name=base if count == 1 else f"{base}-{i + 1}"))
     except BaseException:
         stop_workers(workers)
         raise

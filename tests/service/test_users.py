@@ -294,9 +294,11 @@ def test_the_users_and_tokens_commands(pg_url, tmp_path, monkeypatch, capsys):
     assert code == 0 and "(submit, until" in text
     secret = text.strip().splitlines()[-1]
     assert secret.startswith("nsb_")
-    assert run("users", "limits", "alice", "--max-active-runs", "-1", "--max-runs-per-day", "5")[1].strip() == (
-        "user 'alice': max_active_runs=default, max_runs_per_day=5, max_writes_per_minute=default"
-    )
+    database = f"database: {pg_url}"  # a write says which database it wrote (the test's URL has no password)
+    assert run("users", "limits", "alice", "--max-active-runs", "-1", "--max-runs-per-day", "5")[1].splitlines() == [
+        database,
+        "user 'alice': max_active_runs=default, max_runs_per_day=5, max_writes_per_minute=default",
+    ]
     code, text = run("users", "list")
     assert code == 0 and "alice  no  10/5/60  1  alice@lab.org" in text  # the settings' defaults fill the gaps
     code, text = run("tokens", "list")
@@ -305,7 +307,7 @@ def test_the_users_and_tokens_commands(pg_url, tmp_path, monkeypatch, capsys):
     with serve(SimpleNamespace(app=create_app(settings))) as base, httpx.Client(base_url=base) as http:
         me = http.get("/api/v1/users/me", headers={"Authorization": f"Bearer {secret}"})
         assert me.status_code == 200 and me.json()["max_runs_per_day"] == 5
-        assert run("tokens", "revoke", "1") == (0, "token 1 revoked\n")
+        assert run("tokens", "revoke", "1") == (0, f"{database}\ntoken 1 revoked\n")
         gone = http.get("/api/v1/users/me", headers={"Authorization": f"Bearer {secret}"})
         assert gone.status_code == 401 and "token 1 (nsb_" in gone.json()["detail"] and "revoked" in gone.text
     assert run("tokens", "revoke", "7")[0] == 2

@@ -16,6 +16,13 @@ from server.lifecycle import RANKED
 from server.routers.pages.common import ACTIVE_FILTER, render, run_rows, runs_query
 
 LATEST_RUNS_SHOWN = 10
+# how an operator makes a user and its token, for each way of running the service (README.md, "Using the service")
+TOKEN_COMMANDS = {
+    "embedded": "nerfslam users create alice --data-dir /path/to/data\n"
+    "nerfslam tokens create --user alice --name my-lab --data-dir /path/to/data",
+    "compose": "docker compose exec api nerfslam users create alice\n"
+    "docker compose exec api nerfslam tokens create --user alice --name my-lab",
+}
 
 router = APIRouter(include_in_schema=False)
 
@@ -34,7 +41,7 @@ def _curl_examples(request: Request, scenario: str) -> tuple[str, str]:
     validate = f"curl -sS -X POST {base}/api/v1/runs/validate {json_header} \\\n  -d {shlex.quote(body)}"
     submit = (
         f"curl -sS -X POST {base}/api/v1/runs {json_header} \\\n"
-        f'  -H "Authorization: Bearer $NERFSLAM_TOKEN" -H "Idempotency-Key: $(uuidgen)" \\\n'
+        f'  -H "Authorization: Bearer $NERFSLAM_TOKEN" -H "Idempotency-Key: dense-sdf-direct-1" \\\n'
         f"  -d {shlex.quote(body)}"
     )
     return validate, submit
@@ -77,5 +84,5 @@ def home(request: Request, svc: ServicesDep) -> HTMLResponse:
         latest_runs=latest,
         curl_validate=validate,
         curl_submit=submit,
-        token_command="NERFSLAM_DATA_DIR=/path/to/data nerfslam tokens create --name my-lab",
+        token_commands=TOKEN_COMMANDS,
     )
