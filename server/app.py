@@ -18,6 +18,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException
 
 from server.db import private_file
+from server.openapi import build_openapi
 from server.routers import api, errors, pages
 from server.routers.pages.common import IMPORT_MAP_SHA256
 from server.services import Services, build_services
@@ -74,12 +75,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version="0.1.0",
         lifespan=lifespan,
         openapi_url="/api/v1/openapi.json",
-        docs_url="/api/v1/docs",
+        docs_url=None,  # the vendored Swagger UI: server/routers/pages/api_docs.py
         redoc_url=None,
         description="Evaluation service for neural implicit RGB-D SLAM. Reads are public (a token also shows its "
         "user's private runs); writes need `Authorization: Bearer <token>` (`nerfslam tokens create`).",
     )
     app.state.services = services
+    app.openapi = lambda: build_openapi(app, PUBLIC_WRITES)  # type: ignore[method-assign]
     app.add_middleware(BodyLimit, settings=services.settings, services=services)
     errors.install(app)
     app.include_router(api.router)
@@ -196,7 +198,6 @@ CSP = (
     f"default-src 'self'; script-src 'self' 'sha256-{IMPORT_MAP_SHA256}'; style-src 'self'; img-src 'self' data: blob:; connect-src 'self'; "
     "worker-src 'self' blob:; object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
 )
-DOCS_PATHS = frozenset({"/api/v1/docs", "/api/v1/docs/oauth2-redirect"})  # Swagger UI: its own inline script
 
 
 def _security_headers(path: str) -> list[tuple[bytes, bytes]]:
@@ -204,9 +205,8 @@ def _security_headers(path: str) -> list[tuple[bytes, bytes]]:
         (b"x-content-type-options", b"nosniff"),
         (b"referrer-policy", b"no-referrer"),
         (b"x-frame-options", b"DENY"),
+        (b"content-security-policy", CSP.encode()),
     ]
-    if path not in DOCS_PATHS:
-        headers.append((b"content-security-policy", CSP.encode()))
     return headers
 
 
