@@ -31,8 +31,18 @@ def positive_int(text: str) -> int:
     return value
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("nerfslam-bench")
+    except PackageNotFoundError:  # run from a checkout that was never installed
+        return "(not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="nerfslam", description="Neural implicit RGB-D SLAM benchmark")
+    parser.add_argument("--version", action="version", version=f"nerfslam-bench {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     missing: list[str] = []
     # by name: "data" registers the `datasets` parser before "service" adds `datasets register` to it

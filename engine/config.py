@@ -322,6 +322,10 @@ def _describe(err, system: str) -> tuple[str, str]:
                 f"its own mapping and loss keys); remove it. Top-level keys: {', '.join(sorted(model.model_fields))}"
             )
         return _key_path(model, loc), f"unknown key; {_valid_keys_hint(model, loc[:-1])}"
+    if err["type"] == "union_tag_invalid" and loc == ["field"]:
+        # the implicit system's union names its own F only; explicit is the other system (SYSTEMS)
+        kinds = [*_union_members(ImplicitExperiment, "field"), "explicit"]
+        return "field.type", f"{err['ctx']['tag']!r} is not a field type; one of: {', '.join(kinds)}"
     return _key_path(model, loc), err["msg"]
 
 

@@ -24,6 +24,8 @@ from typing import Any
 
 import httpx
 
+from engine import presets
+
 EXIT_DONE = 0  # every run succeeded / every file downloaded
 EXIT_RUN_FAILED = 1  # a followed run ended partial, failed or cancelled
 EXIT_USAGE = 2  # a bad flag, or the service refused what was asked (404, 409, 413, 422)
@@ -583,7 +585,11 @@ def register(sub) -> None:
     submit.add_argument("--scenario", required=True, help="e.g. lab, practical, demo-lab")
     submit.add_argument("--sequences", help="comma-separated subset of the scenario's sequences (default all)")
     source = submit.add_mutually_exclusive_group()
-    source.add_argument("--preset", help="a named config of the engine (default: paper)")
+    source.add_argument(
+        "--preset",
+        choices=presets.names(),
+        help="a named config of the engine (engine.presets; default: paper, quick is minutes per sequence on a CPU)",
+    )
     source.add_argument("--config", type=Path, help="a YAML/JSON config file (over the paper defaults)")
     submit.add_argument(
         "--set",

@@ -313,6 +313,8 @@ def _run_one(
         if sequence_dir is None:
             raise FileNotFoundError(f"dataset {spec.dataset!r} is no longer registered or lacks {slug!r}")
         sequence = open_sequence(sequence_dir)
+        # metrics.json names it as the API and the boards do (a generated scene's folder is synth_<kind>_<seed>)
+        sequence.name = slug
         if kind == SubmissionKind.EXTERNAL:
             return evaluate_external(
                 sequence,

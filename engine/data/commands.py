@@ -47,12 +47,35 @@ def register(sub) -> None:
     verify.set_defaults(func=run_verify)
 
     synth = commands.add_parser("synth", help="generate a synthetic indoor scene in a real format")
-    synth.add_argument("out", type=Path)
-    synth.add_argument("--kind", choices=("lab", "practical"), default="lab")
-    synth.add_argument("--frames", type=positive_int, default=100)
-    synth.add_argument("--size", type=_image_size, default=(320, 240), metavar="WxH")
-    synth.add_argument("--seed", type=int, default=0)
-    synth.add_argument("--format", choices=("replica", "neuralrgbd"), default="replica")
+    synth.add_argument(
+        "out",
+        type=Path,
+        help="replica: the folder that receives synth_<kind>_<seed>/, its mesh and cam_params.json; neuralrgbd: the "
+        "scene folder itself",
+    )
+    synth.add_argument(
+        "--kind",
+        choices=("lab", "practical"),
+        default="lab",
+        help="lab: clean depth, a closed loop over the whole room, 90 deg camera (like Replica); practical: noisy "
+        "depth and colour, an open sweep over part of the room, 60 deg camera (like NeuralRGBD); default lab",
+    )
+    synth.add_argument("--frames", type=positive_int, default=100, help="frames along the camera path (default 100)")
+    synth.add_argument(
+        "--size", type=_image_size, default=(320, 240), metavar="WxH", help="image size in pixels (default 320x240)"
+    )
+    synth.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="the room and its textures (the same for both kinds) and the camera path (default 0)",
+    )
+    synth.add_argument(
+        "--format",
+        choices=("replica", "neuralrgbd"),
+        default="replica",
+        help="the files' layout, that of a real dataset, so its reader opens them (default replica)",
+    )
     synth.set_defaults(func=run_synth)
 
 

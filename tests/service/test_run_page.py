@@ -90,6 +90,9 @@ def test_a_demo_run_page_shows_ground_truth_and_progress_within_the_total_and_no
     metrics = result["metrics"]
     assert metrics["protocol"] == "symmetric" and metrics["provenance"]["threads"] >= 1
     assert metrics["rpe_trans_cm"] is not None and metrics["ate_rot_deg"] is not None
+    # the generated scene's folder is synth_lab_1; its metrics.json says room-a, as the API and boards do
+    metrics_file = next(a for a in result["artifacts"] if a["kind"] == "metrics")
+    assert api.client.get(metrics_file["url"]).json()["sequence"] == "room-a"
 
     plots = api.client.get(f"/runs/{run_id}/sequences/room-a/plots.json").json()
     assert plots["problems"] == []

@@ -134,3 +134,15 @@ def test_non_finite_numbers_and_seeds_beyond_32_bits_are_config_errors(override,
         load_config("quick", overrides=[override])
     assert [path for path, _ in caught.value.issues] == [key]
     assert load_config("quick", overrides=["seed=4294967295"]).seed == 2**32 - 1
+
+
+def test_an_unknown_field_type_lists_every_type_of_both_systems():
+    with pytest.raises(ConfigError) as caught:
+        load_config(preset="quick", overrides=["field.type=nope"])
+    assert caught.value.issues == [
+        (
+            "field.type",
+            "'nope' is not a field type; one of: mlp, dense, hash, triplane, factorisation, dense+tri, "
+            "hash+tri, explicit",
+        )
+    ]
