@@ -19,7 +19,15 @@ from engine.mesh.cull import CULL_MAX_EDGE_M, cull_mesh, subdivided
 from engine.metrics.catalog import METRICS
 from engine.mesh.distance_map import DistanceMap
 from engine.metrics.reconstruction import DistanceMode, evaluate_reconstruction, icp_align, surface_distance
-from engine.metrics.trajectory import AteResult, ate, ate_rotation_deg, match_frames, read_trajectory, rpe
+from engine.metrics.trajectory import (
+    Alignment,
+    AteResult,
+    ate,
+    ate_rotation_deg,
+    match_frames,
+    read_trajectory,
+    rpe,
+)
 
 EvalProtocol = Literal["paper", "symmetric"]
 PROTOCOLS: dict[str, str] = {
@@ -93,12 +101,17 @@ class TrajectoryScore:
 
 
 def score_trajectory(
-    sequence: Sequence, trajectory_c2w: np.ndarray, frame_indices: np.ndarray | None
+    sequence: Sequence,
+    trajectory_c2w: np.ndarray,
+    frame_indices: np.ndarray | None,
+    align: Alignment = "se3",
+    align_origin: bool = False,
 ) -> TrajectoryScore:
-    """ATE of a trajectory against the sequence's ground-truth poses; ValueError naming any problem."""
+    """ATE of a trajectory against the sequence's ground-truth poses, aligned as engine.metrics.trajectory.ate
+    says (SE(3) by default, the benchmark's protocol); ValueError naming any problem."""
     trajectory_c2w, frame_indices = _checked_trajectory(sequence, trajectory_c2w, frame_indices)
     ground_truth = sequence.gt_poses[frame_indices]
-    result = ate(trajectory_c2w, ground_truth)
+    result = ate(trajectory_c2w, ground_truth, align, align_origin)
     # RPE over consecutive frames of the trajectory, in frame order
     order = np.argsort(frame_indices)
     relative = rpe(trajectory_c2w[order], ground_truth[order])

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -161,12 +162,18 @@ def align_rigid(
     return rotation, translation, scale
 
 
-def ate(est_c2w: np.ndarray, gt_c2w: np.ndarray, with_scale: bool = False) -> AteResult:
+Alignment = Literal["se3", "sim3", "none"]
+ALIGNMENTS: tuple[Alignment, ...] = ("se3", "sim3", "none")
+
+
+def ate(est_c2w: np.ndarray, gt_c2w: np.ndarray, align: Alignment = "se3", align_origin: bool = False) -> AteResult:
     """Absolute trajectory error of camera positions, frames matched by index.
 
     Frames whose ground truth or estimate is not finite (NaN or +-inf) are dropped from both. The
-    estimate is aligned to the ground truth with `align_rigid` (no scale unless `with_scale`).
-    Raises ValueError for mismatched shapes or fewer than 3 usable frames.
+    estimate is aligned to the ground truth by `align` (ALIGNMENTS: se3, the benchmark's protocol, or sim3 with
+    `align_rigid`; none), or, with `align_origin` (and align none), moved rigidly so that its first usable pose
+    is the ground truth's: evo_ape's -a, -as, no flag and --align_origin.
+    Raises ValueError for mismatched shapes, an unknown alignment or fewer than 3 usable frames.
     """
     est_c2w = np.asarray(est_c2w, dtype=np.float64)
     gt_c2w = np.asarray(gt_c2w, dtype=np.float64)
@@ -181,8 +188,18 @@ def ate(est_c2w: np.ndarray, gt_c2w: np.ndarray, with_scale: bool = False) -> At
             f"ATE needs at least 3 frames with finite estimated and ground-truth poses, "
             f"got {int(valid.sum())} of {len(valid)}"
         )
+    if align not in ALIGNMENTS:
+        raise ValueError(f"align must be one of {', '.join(ALIGNMENTS)}; got {align!r}")
+    if align_origin and align != "none":
+        raise ValueError(f"align_origin replaces the {align} fit; use it with align none")
     est_xyz, gt_xyz = est_c2w[valid, :3, 3], gt_c2w[valid, :3, 3]
-    rotation, translation, scale = align_rigid(est_xyz, gt_xyz, with_scale)
+    rotation, translation, scale = np.eye(3), np.zeros(3), 1.0
+    if align != "none":
+        rotation, translation, scale = align_rigid(est_xyz, gt_xyz, with_scale=align == "sim3")
+    elif align_origin:
+        first = np.flatnonzero(valid)[0]
+        origin = gt_c2w[first] @ np.linalg.inv(est_c2w[first])  # the same in either camera-axis convention
+        rotation, translation = origin[:3, :3], origin[:3, 3]
     aligned = scale * est_xyz @ rotation.T + translation
     errors = np.linalg.norm(aligned - gt_xyz, axis=1)
     return AteResult(

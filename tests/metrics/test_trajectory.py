@@ -96,8 +96,8 @@ def test_sim3_alignment_recovers_a_known_scale():
     gt_poses = random_poses(30, seed=3)
     est_poses = gt_poses.copy()
     est_poses[:, :3, 3] *= 0.5
-    assert ate(est_poses, gt_poses, with_scale=True).rmse < 1e-9
-    assert ate(est_poses, gt_poses, with_scale=True).scale == pytest.approx(2.0, abs=1e-9)
+    assert ate(est_poses, gt_poses, align="sim3").rmse < 1e-9
+    assert ate(est_poses, gt_poses, align="sim3").scale == pytest.approx(2.0, abs=1e-9)
     assert ate(est_poses, gt_poses).rmse > 0.01
 
 
@@ -116,7 +116,7 @@ def test_ate_agrees_with_evo_ape(with_scale):
         est = rigid([0.1, 0.4, -0.2], [0.5, 0.1, -0.3]) @ gt
         est[:, :3, 3] *= 0.8 if with_scale else 1.0
         est[:, :3, 3] += np.random.default_rng(seed).normal(scale=0.05, size=(60, 3))
-        ours = ate(est, gt, with_scale=with_scale)
+        ours = ate(est, gt, align="sim3" if with_scale else "se3")
 
         ref_path, est_path = PosePath3D(poses_se3=list(gt)), PosePath3D(poses_se3=list(est))
         est_path.align(ref_path, correct_scale=with_scale)
@@ -264,3 +264,21 @@ def test_match_frames_by_index_and_by_nearest_timestamp():
         match_frames(np.array([0.5, 1.5]), n_frames=4)
     with pytest.raises(ValueError, match="within 0.02 s"):
         match_frames(np.array([200.0]), n_frames=4, frame_timestamps=frame_times)
+
+
+@pytest.mark.parametrize("align_origin", [False, True])
+def test_ate_without_a_fit_agrees_with_evo_ape_and_its_align_origin(align_origin):
+    gt = random_poses(40, seed=21)
+    est = rigid([0.2, -0.1, 0.3], [0.3, -0.2, 0.1]) @ gt
+    est[:, :3, 3] += np.random.default_rng(5).normal(scale=0.03, size=(40, 3))
+    ours = ate(est, gt, align="none", align_origin=align_origin)
+
+    ref_path, est_path = PosePath3D(poses_se3=list(gt)), PosePath3D(poses_se3=list(est))
+    if align_origin:
+        est_path.align_origin(ref_path)
+    ape = evo_metrics.APE(evo_metrics.PoseRelation.translation_part)
+    ape.process_data((ref_path, est_path))
+    np.testing.assert_allclose(ours.errors, ape.error, atol=1e-9)
+    assert ours.rmse == pytest.approx(ape.get_statistic(evo_metrics.StatisticsType.rmse), abs=1e-9)
+    with pytest.raises(ValueError, match="align_origin replaces the se3 fit"):
+        ate(est, gt, align="se3", align_origin=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import tempfile
@@ -126,6 +127,7 @@ def generate_scene(
         sequence.mesh.write_ply(mesh_file)
         if fmt == "replica":
             write_replica(staging, name, sequence.rgbs, sequence.depths, sequence.c2ws, sequence.intrinsics, mesh_file)
+            _write_marker(staging / name, kind, frames, width, height, seed)
             for entry in (name, f"{name}_mesh.ply", "cam_params.json"):
                 os.replace(staging / entry, out / entry)
             return out / name
@@ -138,12 +140,27 @@ def generate_scene(
             clean_depths=sequence.clean_depths,
             mesh_path=mesh_file,
         )
+        _write_marker(staging / name, kind, frames, width, height, seed)
         if out.is_dir():
             out.rmdir()  # _check_target allowed only an empty folder
         os.replace(staging / name, out)
         return out
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+
+
+SYNTHETIC_MARKER = "synthetic.json"  # in the scene folder: what made it (`nerfslam eval` reads it to pick its protocol)
+
+
+def _write_marker(scene_dir: Path, kind: str, frames: int, width: int, height: int, seed: int) -> None:
+    marker = {
+        "generator": "engine.data.synthetic",
+        "kind": kind,
+        "frames": frames,
+        "size": [width, height],
+        "seed": seed,
+    }
+    (scene_dir / SYNTHETIC_MARKER).write_text(json.dumps(marker, indent=2) + "\n")
 
 
 def _check_arguments(kind, frames, width, height, seed, fmt) -> None:
