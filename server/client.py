@@ -317,6 +317,27 @@ def progress(run: dict[str, Any]) -> float:
     return done
 
 
+def format_eta(seconds: float | None) -> str:
+    """The API's eta_s as a person reads it ("ETA 40 s", "ETA 12 min", "ETA 2 h 05 min"); "" without one."""
+    if seconds is None:
+        return ""
+    minutes = round(seconds / 60)
+    if seconds < 60:
+        return f"ETA {max(1, round(seconds))} s"
+    if minutes < 60:
+        return f"ETA {minutes} min"
+    return f"ETA {minutes // 60} h {minutes % 60:02d} min"
+
+
+def _status_line(run: dict[str, Any]) -> str:
+    """Whole sequences stored of all, the run's ETA, then what runs now."""
+    stored = sum(q["status"] in STORED for q in run["sequences"])
+    parts = [f"{stored}/{len(run['sequences'])} sequences"]
+    if run["status"] not in TERMINAL and run.get("eta_s") is not None:
+        parts.append(format_eta(run["eta_s"]))
+    return ", ".join([*parts, _activity(run)])
+
+
 def _activity(run: dict[str, Any]) -> str:
     running = [q for q in run["sequences"] if q["status"] == "running"]
     if not running:
@@ -337,7 +358,7 @@ def follow(service: Service, runs: list[dict[str, Any]], poll_s: float) -> list[
             desc=f"run {run['id']}",
             position=i,
             file=sys.stderr,
-            bar_format="{desc}: {percentage:3.0f}%|{bar:20}| {n:.2f}/{total} sequences [{elapsed}] {postfix}",
+            bar_format="{desc}: {percentage:3.0f}%|{bar:20}| [{elapsed}] {postfix}",
         )
         for i, run in enumerate(runs)
     }
@@ -349,7 +370,7 @@ def follow(service: Service, runs: list[dict[str, Any]], poll_s: float) -> list[
                     latest[run_id] = run = service.json("GET", f"/runs/{run_id}", f"reading run {run_id}")
                 bar = bars[run_id]
                 bar.n = len(run["sequences"]) if run["status"] in TERMINAL else progress(run)
-                bar.set_postfix_str(_activity(run), refresh=False)
+                bar.set_postfix_str(_status_line(run), refresh=False)
                 bar.refresh()
             if all(run["status"] in TERMINAL for run in latest.values()):
                 return [latest[run["id"]] for run in runs]

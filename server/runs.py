@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from collections.abc import Sequence
 from typing import Any
 
-from datetime import timedelta
+from datetime import datetime, timedelta
 
 from sqlalchemy import ColumnElement, or_, select, true
 from sqlalchemy.orm import Session, joinedload, selectinload
@@ -298,6 +299,28 @@ def waiting_for(session: Session, settings: Settings, manifest: Manifest, run: m
     return f"waiting for a {kind + ' ' if kind else ''}worker that can read dataset {spec.dataset!r}"
 
 
+def seconds_per_frame(started: datetime | None, updated: datetime | None, frames_done: int) -> float | None:
+    """A running sequence's pace so far: its time from the claim to its latest progress over its frames."""
+    if started is None or updated is None or frames_done < 1 or updated <= started:
+        return None
+    return (updated - started).total_seconds() / frames_done
+
+
+def run_eta(sequences: list[SequenceProgressOut]) -> float | None:
+    """Seconds until a run's last frame: the slowest running sequence's own ETA, then the pending ones, each at
+    the running ones' mean time per sequence, as many at once as run now. None while none runs (no pace yet)."""
+    paced = [
+        (q.eta_s, q.seconds_per_frame * q.total)  # (its ETA, its whole time at its pace)
+        for q in sequences
+        if q.eta_s is not None and q.seconds_per_frame is not None and q.total
+    ]
+    if not paced:
+        return None
+    pending = sum(q.status == SequenceActivity.PENDING for q in sequences)
+    per_sequence = sum(whole for _, whole in paced) / len(paced)
+    return max(eta for eta, _ in paced) + math.ceil(pending / len(paced)) * per_sequence
+
+
 def run_out(
     run: models.Run,
     names: list[tuple[str, str]] | None = None,
@@ -312,7 +335,7 @@ def run_out(
     submitter, method = method_info(submission, viewer)
     results = {r.sequence.slug: r for r in run.results}
     progress = {p.sequence.slug: p for p in run.progress}
-    running = {t.sequence.slug for t in run.tasks if t.status == TaskStatus.RUNNING}
+    running = {t.sequence.slug: t for t in run.tasks if t.status == TaskStatus.RUNNING}
     sequences = []
     for slug in submission.sequence_slugs:
         if slug in results:
@@ -320,6 +343,7 @@ def run_out(
             sequences.append(SequenceProgressOut(sequence=slug, status=results[slug].status, error=error))
         elif slug in progress and slug in running:
             p = progress[slug]
+            pace = seconds_per_frame(running[slug].started_at, p.updated_at, p.frames_done)
             sequences.append(
                 SequenceProgressOut(
                     sequence=slug,
@@ -329,6 +353,8 @@ def run_out(
                     stage=p.stage,
                     loss=p.loss,
                     ate_cm=p.ate_cm,
+                    seconds_per_frame=pace,
+                    eta_s=None if pace is None else max(0, p.total - p.frames_done) * pace,
                 )
             )
         else:
@@ -357,6 +383,7 @@ def run_out(
         started_at=run.started_at,
         finished_at=run.finished_at,
         sequences=sequences,
+        eta_s=run_eta(sequences),
         actions=[
             RunActionOut(
                 action=a.action, at=a.at, by_admin=a.as_admin, by=a.user.name if a.as_admin else None, detail=a.detail

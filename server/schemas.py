@@ -215,6 +215,10 @@ class SequenceProgressOut(BaseModel):
     stage: Stage | None = None
     loss: float | None = None
     ate_cm: float | None = None
+    seconds_per_frame: float | None = Field(
+        None, description="while running: its time since it started over frames_done (loading included)"
+    )
+    eta_s: float | None = Field(None, description="while running: seconds to its last frame at that pace")
     error: str | None = None
 
 
@@ -262,6 +266,11 @@ class RunOut(BaseModel):
     started_at: datetime | None
     finished_at: datetime | None
     sequences: list[SequenceProgressOut]
+    eta_s: float | None = Field(
+        None,
+        description="while a sequence runs: seconds until the run's last frame, from the running sequences' pace "
+        "(server.runs.run_eta); scoring after the last frame is not counted",
+    )
     actions: list[RunActionOut] = Field([], description="cancels, reruns and publishes of this run, oldest first")
     url: str
 

@@ -134,8 +134,8 @@ def test_a_grid_sweep_queues_one_run_per_combination_and_follows_them(served, sw
         assert run["overrides"] == [*FAST, *combo]  # the grid's values after --set's
         assert run["method_name"] == f"sweep ({', '.join(combo)})"
         assert all(q["status"] == "succeeded" for q in run["sequences"])
-    # the progress bars reached the end: one "2.00/2 sequences" per run
-    assert sweep["err"].count("2.00/2 sequences") >= 4
+    # the progress bars reached the end, counting whole sequences: one "2/2 sequences" per run
+    assert sweep["err"].count("2/2 sequences") >= 4 and "0.5" not in re.findall(r"[\d.]+/2 sequences", sweep["err"])
     # every run's row of the board, with the board's own numbers
     board = served.http.get("/api/v1/leaderboards/tiny").json()
     printed = sweep["out"].split("board of tiny:\n", 1)[1].splitlines()

@@ -69,6 +69,7 @@ def test_a_demo_run_page_shows_ground_truth_and_progress_within_the_total_and_no
     assert resp.status_code == 202, resp.text
     run_id = resp.json()["id"]
     seen: list[tuple[int | None, int | None, str | None]] = []
+    etas: list[tuple[int, float | None, float | None]] = []  # frames_done, the sequence's ETA, the run's
     write = pipeline.write_progress
 
     def recorded(factory, run, sequence, **values):
@@ -76,6 +77,7 @@ def test_a_demo_run_page_shows_ground_truth_and_progress_within_the_total_and_no
         # what the run page's script reads while the run goes on (web/static/js/pages.js)
         (live,) = api.client.get(f"/api/v1/runs/{run_id}").json()["sequences"]
         seen.append((live["frames_done"], live["total"], live["stage"]))
+        etas.append((live["frames_done"], live["eta_s"], api.client.get(f"/api/v1/runs/{run_id}").json()["eta_s"]))
 
     monkeypatch.setattr(pipeline, "write_progress", recorded)
     monkeypatch.setattr(pipeline, "PROGRESS_EVERY_S", 0.0)  # every frame writes (the throttle is timing-dependent)
@@ -85,6 +87,9 @@ def test_a_demo_run_page_shows_ground_truth_and_progress_within_the_total_and_no
     assert seen and all(done is not None and 1 <= done <= total for done, total, _ in seen), seen
     assert seen[-1] == (6, 6, "evaluating")  # max_frames=6: the last frame, then scoring at frames_done == total
     assert [done for done, _, stage in seen if stage != "evaluating"] == list(range(1, 7))
+    # an ETA from the pace so far: (frames left) x (time since the claim / frames done); 0 at the last frame
+    assert all(eta is not None and eta >= 0 and run_eta == eta for _, eta, run_eta in etas), etas
+    assert [eta for done, eta, _ in etas if done == 6][-1] == 0.0 and etas[0][1] > 0
 
     (result,) = api.client.get(f"/api/v1/runs/{run_id}/results").json()
     metrics = result["metrics"]

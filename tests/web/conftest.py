@@ -161,9 +161,10 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
             if task.sequence is room0:  # held by a live worker: its lease runs for a day
                 task.status, task.worker, task.claim_count = "running", "test-worker", 1
                 task.claim_token, task.lease_expires_at = "t" * 32, now + timedelta(days=1)
+                task.started_at = now - timedelta(seconds=20)  # 10 frames in 20 s: 2 s a frame
         running.runs.append(running_run)
         running_run.progress.append(
-            models.Progress(sequence=room0, frames_done=10, total=20, stage="tracking", ate_cm=0.84)
+            models.Progress(sequence=room0, frames_done=10, total=20, stage="tracking", ate_cm=0.84, updated_at=now)
         )
         s.flush()
         ids["Q"], ids["R"] = queued.runs[0].id, running_run.id

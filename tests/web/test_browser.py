@@ -376,7 +376,8 @@ def test_live_progress_comes_from_the_json_api(site, page):
         page.goto(site.url("/"))
     row = page.locator(f'#latest-runs tr[data-live-run="/api/v1/runs/{site.runs["R"]}"]')
     page.wait_for_function("row => row.querySelector('[data-progress] progress') !== null", arg=row.element_handle())
-    assert "0/8 sequences · room0: tracking frame 10/20 · ATE so far 0.84 cm" in row.inner_text()
+    # ETA: room0's 10 frames left at 2 s each, then the 7 pending sequences at 40 s each, one at a time
+    assert "0/8 sequences · ETA 5 min · room0: tracking frame 10/20 · ATE so far 0.84 cm" in row.inner_text()
     fraction = row.locator("progress").evaluate("p => p.value")
     assert fraction == pytest.approx((10 / 20) / 8)
 
@@ -387,7 +388,7 @@ def test_live_progress_comes_from_the_json_api(site, page):
         "row => row.querySelector('[data-sequence-progress]').textContent !== ''", arg=room0.element_handle()
     )
     assert room0.locator("[data-status]").inner_text() == "running"
-    assert room0.locator("[data-sequence-progress]").inner_text().strip() == "tracking 10/20"
+    assert room0.locator("[data-sequence-progress]").inner_text().strip() == "tracking 10/20, ETA 20 s"
     assert page.locator('#sequence-table tr[data-sequence="room1"] [data-status]').inner_text() == "pending"
 
 

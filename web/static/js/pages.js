@@ -10,6 +10,15 @@ for (const form of document.querySelectorAll("form[data-autosubmit]")) {
   form.addEventListener("change", () => form.requestSubmit());
 }
 
+/** The API's eta_s as a person reads it ("ETA 40 s", "ETA 12 min", "ETA 2 h 05 min"), as the CLI shows it. */
+function formatEta(seconds) {
+  if (seconds == null) return "";
+  const minutes = Math.round(seconds / 60);
+  if (seconds < 60) return `ETA ${Math.max(1, Math.round(seconds))} s`;
+  if (minutes < 60) return `ETA ${minutes} min`;
+  return `ETA ${Math.floor(minutes / 60)} h ${String(minutes % 60).padStart(2, "0")} min`;
+}
+
 /** Fraction done and a one-line description of a run's progress, from the API's per-sequence states. */
 function describeProgress(run) {
   const total = run.sequences.length || 1;
@@ -19,6 +28,8 @@ function describeProgress(run) {
   // frames_done counts the frames processed so far, 1..total
   const partial = running ? running.frames_done / running.total : 0;
   let text = `${done}/${run.sequences.length} sequences`;
+  // from the running sequences' pace so far (server/runs.py run_eta); scoring after the last frame not counted
+  if (run.eta_s != null && !TERMINAL.has(run.status)) text += ` · ${formatEta(run.eta_s)}`;
   if (running) text += ` · ${running.sequence}: ${running.stage} frame ${running.frames_done}/${running.total}`;
   if (running && running.ate_cm != null) text += ` · ATE so far ${running.ate_cm.toFixed(2)} cm`;
   return { fraction: (done + partial) / total, text };
@@ -48,7 +59,8 @@ function render(element, run) {
     if (!row) continue;
     setStatus(row.querySelector("[data-status]"), seq.status);
     const detail = row.querySelector("[data-sequence-progress]");
-    if (detail) detail.textContent = seq.status === "running" && seq.total ? ` ${seq.stage} ${seq.frames_done}/${seq.total}` : "";
+    const eta = seq.eta_s != null ? `, ${formatEta(seq.eta_s)}` : "";
+    if (detail) detail.textContent = seq.status === "running" && seq.total ? ` ${seq.stage} ${seq.frames_done}/${seq.total}${eta}` : "";
   }
 }
 
