@@ -89,8 +89,9 @@ def linear_scale(values: Sequence[float], start: float, end: float, *, zero: boo
     lo, hi = (min(values), max(values)) if values else (0.0, 1.0)
     if zero:
         lo = min(lo, 0.0)
-    if hi - lo <= 1e-12 * max(1.0, abs(hi)):  # one value: a unit around it
-        lo, hi = (0.0, hi or 1.0) if zero else (lo - 0.5, hi + 0.5)
+    if hi - lo <= 1e-12 * max(1.0, abs(hi)):  # one value: an axis of its own size around it, not of its noise
+        mid = (lo + hi) / 2
+        lo, hi = (0.0, hi or 1.0) if zero else ((0.5 * mid, 1.5 * mid) if mid > 0 else (mid - 1.0, mid + 1.0))
     step = nice_step((hi - lo) / ticks)
     lo = math.floor(lo / step + 1e-9) * step
     hi = math.ceil(hi / step - 1e-9) * step
@@ -186,6 +187,47 @@ def front(points: Sequence[Point]) -> list[Point]:
     return best
 
 
+LABEL_HEIGHT = 12  # an 11 px label's box: 10 above its baseline, 2 below
+POINT_RADIUS = 5
+
+
+class LabelPlacer:
+    """Boxes for point labels that overlap no other label, no point and nothing outside the plot area: each label
+    tries spots beside its point (right, left, above, below), then the same farther out with a leader line."""
+
+    def __init__(self, x0: float, x1: float, y0: float, y1: float, points: list[tuple[float, float]]) -> None:
+        self.area = (x0, y0 - 30, WIDTH - 4, y1)  # labels may run into the right margin and over the title gap
+        pad = POINT_RADIUS + 1
+        self.taken = [(x - pad, y - pad, x + pad, y + pad) for x, y in points]
+
+    def _free(self, box: tuple[float, float, float, float]) -> bool:
+        left, top, right, bottom = self.area
+        if box[0] < left or box[1] < top or box[2] > right or box[3] > bottom:
+            return False
+        return all(box[2] <= t[0] or t[2] <= box[0] or box[3] <= t[1] or t[3] <= box[1] for t in self.taken)
+
+    def place(self, x: float, y: float, width: float):
+        """(text x, baseline y, anchor, leader end or None) of a free spot for a label `width` wide, or None."""
+        for reach in (7.0, 20.0, 34.0):
+            spots = [
+                (x + reach, y - reach + 3, "start"),  # above right
+                (x + reach, y + reach + 7, "start"),  # below right
+                (x - reach, y - reach + 3, "end"),  # above left
+                (x - reach, y + reach + 7, "end"),  # below left
+                (x, y - reach - 2, "middle"),  # above
+                (x, y + reach + 12, "middle"),  # below
+            ]
+            for tx, baseline, anchor in spots:
+                start = tx if anchor == "start" else tx - width if anchor == "end" else tx - width / 2
+                box = (start, baseline - 10, start + width, baseline + 2)
+                if self._free(box):
+                    self.taken.append(box)
+                    # a leader from the point to the near edge of a label set farther than beside it
+                    leader = None if reach == 7.0 else (min(max(x, box[0]), box[2]), min(max(y, box[1]), box[3]))
+                    return tx, baseline, anchor, leader
+        return None
+
+
 def scatter(
     points: Sequence[Point],
     *,
@@ -217,8 +259,14 @@ def scatter(
     if len(best) > 1:
         path = " ".join(f"{_num(xscale(p.x))},{_num(yscale(p.y))}" for p in best)
         body.append(f'<polyline class="front" points="{path}" fill="none" stroke="{MUTED}" stroke-dasharray="4 3"/>')
+    if not points:
+        body.append(
+            f'<text class="empty" x="{(x0 + x1) / 2}" y="{(y0 + y1) / 2}" text-anchor="middle" fill="{MUTED}">'
+            "No run has both values yet: the figure fills in as runs finish.</text>"
+        )
     colors = Colors()
     labelled = {id(p) for p in (points if len(points) <= LABELLED_POINTS else best)}
+    placed = LabelPlacer(x0, x1, y0, y1, [(xscale(p.x), yscale(p.y)) for p in points])
     for p in points:
         cx, cy = _num(xscale(p.x)), _num(yscale(p.y))
         run = f' data-run="{p.run_id}"' if p.run_id is not None else ""
@@ -227,16 +275,23 @@ def scatter(
             f'<circle class="point"{run} cx="{cx}" cy="{cy}" r="5" fill="{colors(p.color_key)}" stroke="#ffffff">'
             f"<title>{text(tip)}</title></circle>"
         )
-        if id(p) in labelled:
-            label = clip(p.label)
-            # left of the point where the text would run past the figure's right edge
-            left = xscale(p.x) + 7 + CHAR_WIDTH * len(label) > WIDTH - 4
-            label_x = xscale(p.x) - 7 if left else xscale(p.x) + 7
-            anchor = ' text-anchor="end"' if left else ""
+    # front points first: where labels compete, the trade-off's own are placed nearest their points
+    for p in sorted((p for p in points if id(p) in labelled), key=lambda p: id(p) not in {id(b) for b in best}):
+        label = clip(p.label)
+        spot = placed.place(xscale(p.x), yscale(p.y), CHAR_WIDTH * len(label))
+        if spot is None:  # no free place near it: its name stays in the point's tooltip
+            continue
+        label_x, label_y, anchor, leader = spot
+        if leader is not None:
             body.append(
-                f'<text class="point-label" x="{_num(label_x)}" y="{_num(yscale(p.y) - 7)}" font-size="11"{anchor}>'
-                f"{text(label)}</text>"
+                f'<line class="leader" x1="{_num(xscale(p.x))}" y1="{_num(yscale(p.y))}" x2="{_num(leader[0])}" '
+                f'y2="{_num(leader[1])}" stroke="{MUTED}" stroke-width="0.75"/>'
             )
+        anchor_attr = "" if anchor == "start" else f' text-anchor="{anchor}"'
+        body.append(
+            f'<text class="point-label" x="{_num(label_x)}" y="{_num(label_y)}" font-size="11"{anchor_attr}>'
+            f"{text(label)}</text>"
+        )
     legend, legend_height = _legend(colors, SCATTER_HEIGHT - 6)
     height = SCATTER_HEIGHT + legend_height
     if caption:

@@ -115,3 +115,42 @@ def test_every_text_is_escaped():
         root = parse(part + "</svg>")
         assert not [e for e in root.iter() if e.tag.endswith("script")]
         assert any('<script>alert("x")</script>' in (e.text or "") for e in root.iter())  # shown as text, cut or not
+
+
+def label_boxes(root: ET.Element) -> list[tuple[float, float, float, float]]:
+    """Each point label's box as the figure lays it out (CHAR_WIDTH per character, 10 px above the baseline)."""
+    from server.svg import CHAR_WIDTH
+
+    boxes = []
+    for t in root.iterfind(".//svg:text[@class='point-label']", NS):
+        x, y, width = float(t.get("x")), float(t.get("y")), CHAR_WIDTH * len(t.text)
+        start = {"end": x - width, "middle": x - width / 2}.get(t.get("text-anchor"), x)
+        boxes.append((start, y - 10, start + width, y + 2))
+    return boxes
+
+
+def test_crowded_labels_do_not_overlap_each_other_nor_the_points():
+    # twelve runs within a few ms and mm of each other: the board's usual cluster of close configurations
+    points = [Point(100 + i % 4, 1.0 + 0.01 * (i // 4), f"Hash grid variant {i}", "g", i) for i in range(12)]
+    root = parse(scatter(points, title="t", x_label="x", y_label="y"))
+    boxes = label_boxes(root)
+    assert len(boxes) >= 8  # most are placed; any left out keeps its name in the point's tooltip
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1 :]:
+            assert a[2] <= b[0] or b[2] <= a[0] or a[3] <= b[1] or b[3] <= a[1], (a, b)
+        for cx, cy in circles(root).values():
+            assert a[2] <= cx - 5 or cx + 5 <= a[0] or a[3] <= cy - 5 or cy + 5 <= a[1], (a, cx, cy)
+    leaders = root.findall(".//svg:line[@class='leader']", NS)
+    assert leaders  # the ones set farther out point back to their points
+
+
+def test_a_single_point_gets_ticks_of_its_own_size_and_an_empty_figure_says_so():
+    root = parse(scatter([Point(821.0, 1.2, "only", "g", 1)], title="t", x_label="x", y_label="y"))
+    ticks = [
+        float(t.text) for t in root.iterfind(".//svg:text", NS) if t.get("text-anchor") == "middle" and t.get("fill")
+    ]
+    assert ticks == [400.0, 600.0, 800.0, 1000.0, 1200.0, 1400.0]  # not 820.2 ... 821.4
+    s = linear_scale([821.0], 0, 100)
+    assert s.step == 200 and s.lo <= 821 <= s.hi
+    empty = parse(scatter([], title="t", x_label="x", y_label="y"))
+    assert empty.find(".//svg:text[@class='empty']", NS).text.startswith("No run has both values yet")
