@@ -203,3 +203,16 @@ def test_the_home_pages_curl_example_validates_as_it_is_printed(site):
     response = httpx.post(words[4], json=body, timeout=30)
     assert response.status_code == 200, response.text
     assert response.json()["config"]["field"]["type"] == "dense"
+
+
+def test_the_runs_list_names_submitter_preset_frames_and_mean_ate(site):
+    import re
+
+    html = get(site, "/runs").text
+    row = re.search(rf'<a href="/runs/{site.runs["A"]}">.*?</tr>', html, re.S).group(0)
+    cells = dict(re.findall(r"<td[^>]*data-(submitter|preset|frames|ate)>([^<]*)</td>", row))
+    # run A of tests/support/web_scene.py: the seeding user's, quick preset, its board mean ATE of 1.37 cm; the
+    # seeded summaries carry no frame count
+    assert cells == {"submitter": "web-tests", "preset": "quick", "frames": "–", "ate": "1.37"}
+    running = re.search(rf'<a href="/runs/{site.runs["R"]}">.*?</tr>', html, re.S).group(0)
+    assert "data-ate>–</td>" in running  # nothing stored yet

@@ -10,6 +10,7 @@ import base64
 import hashlib
 import math
 from collections.abc import Callable, Mapping
+import dataclasses
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -24,7 +25,7 @@ from sqlalchemy.orm import Session
 
 from server import models
 from server.errors import NotFound
-from server.lifecycle import ACTIVE, TERMINAL, RunStatus
+from server.lifecycle import ACTIVE, TERMINAL, RunStatus, Visibility
 from server.runs import visible_to
 from server.schemas import SubmissionKind
 from server.services import Services
@@ -134,6 +135,11 @@ class RunRow:
     status: RunStatus
     queued_at: datetime
     finished_at: datetime | None
+    # the runs list's details (run_details): who submitted it, its preset, its frames and mean ATE so far
+    submitter: str | None = None
+    preset: str | None = None
+    frames: int | None = None
+    ate_cm: float | None = None
 
     @property
     def terminal(self) -> bool:
@@ -159,6 +165,45 @@ def run_rows(session: Session, query: Select) -> list[RunRow]:
     return [
         RunRow(run_id, method, kind, scenario, RunStatus(status), queued, finished)
         for run_id, method, kind, scenario, status, queued, finished in rows
+    ]
+
+
+def run_details(session: Session, rows: list[RunRow]) -> list[RunRow]:
+    """`rows` with their submitter (none for an anonymous run, server.runs.method_view), preset, the frames of
+    their stored sequences and the mean ATE over those, read in two queries for the whole page."""
+    ids = [row.id for row in rows]
+    if not ids:
+        return rows
+    who = dict(
+        (run_id, (name if visibility != Visibility.ANONYMOUS else None, preset))
+        for run_id, name, visibility, preset in session.execute(
+            select(models.Run.id, models.User.name, models.Submission.visibility, models.Submission.preset)
+            .join(models.Submission, models.Run.submission_id == models.Submission.id)
+            .join(models.ApiToken, models.Submission.token_id == models.ApiToken.id)
+            .join(models.User, models.ApiToken.user_id == models.User.id)
+            .where(models.Run.id.in_(ids))
+        ).all()
+    )
+    frames: dict[int, int] = {}
+    ates: dict[int, list[float]] = {}
+    for run_id, summary, ate in session.execute(
+        select(
+            models.SequenceResult.run_id, models.SequenceResult.metrics, models.SequenceResult.__table__.c["ate_cm"]
+        ).where(models.SequenceResult.run_id.in_(ids))
+    ).all():
+        if summary is not None and summary.frames:
+            frames[run_id] = frames.get(run_id, 0) + summary.frames
+        if ate is not None:
+            ates.setdefault(run_id, []).append(ate)
+    return [
+        dataclasses.replace(
+            row,
+            submitter=who.get(row.id, (None, None))[0],
+            preset=who.get(row.id, (None, None))[1],
+            frames=frames.get(row.id),
+            ate_cm=sum(ates[row.id]) / len(ates[row.id]) if row.id in ates else None,
+        )
+        for row in rows
     ]
 
 

@@ -32,6 +32,7 @@ from server.routers.pages.common import (
     identity,
     page_url,
     render,
+    run_details,
     run_rows,
     runs_query,
     unknown_scenario,
@@ -70,7 +71,9 @@ def runs_list(
     with session_scope(svc.factory) as session:
         query = runs_query(scenario or None, status or None, viewer)
         current = Page(page, RUNS_PAGE_SIZE, count(session, query), lambda n: page_url(request, page=n))
-        rows = run_rows(session, query.order_by(models.Run.id.desc()).offset(current.offset).limit(current.size))
+        rows = run_details(
+            session, run_rows(session, query.order_by(models.Run.id.desc()).offset(current.offset).limit(current.size))
+        )
     return render(
         request,
         "runs.html",
