@@ -53,3 +53,5 @@ METRICS: dict[str, MetricSpec] = {
 # the keys that scoring against ground truth produces (the rest come from the run itself)
 TRAJECTORY_KEYS = ("ate_cm", "ate_mean_cm", "ate_median_cm", "ate_max_cm", "ate_rot_deg", "rpe_trans_cm", "rpe_rot_deg")
 RECONSTRUCTION_KEYS = ("acc_cm", "comp_cm", "comp_ratio", "precision", "recall", "fscore")
+# the keys measured in time, which compare only between runs on the same hardware
+TIMING_KEYS = ("tracking_ms", "mapping_ms", "total_s")

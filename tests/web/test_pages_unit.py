@@ -81,6 +81,17 @@ def test_compare_cells_judge_by_direction_at_display_precision():
     assert higher[2]["delta"] == pytest.approx(0.35)
 
 
+def test_timings_are_judged_only_against_a_run_on_the_same_hardware():
+    from server.routers.pages.compare import same_hardware
+
+    hardware = ["cpu: EPYC 7763 x2", "cpu: EPYC 7763 x2", "cuda: H100", "mixed", None, "unrecorded"]
+    assert same_hardware(hardware) == [True, True, False, False, False, False]
+    cells = compare_cells([820.0, 900.0, 40.0, 10.0, 5.0, 1.0], [False] * 6, "lower", 0, same_hardware(hardware))
+    assert [c["verdict"] for c in cells] == ["", "worse", "", "", "", ""]  # the H100's 40 ms is not "better"
+    assert [c["unjudged"] for c in cells] == [False, False, True, True, True, True]
+    assert cells[2]["value"] == 40.0 and cells[2]["delta"] is None  # shown, not compared
+
+
 def test_config_differences_list_only_the_keys_that_differ():
     a = {"field": {"type": "dense", "levels": 2}, "renderer": {"type": "sdf_direct"}, "seed": 1}
     b = {"field": {"type": "hash", "levels": 2}, "renderer": {"type": "sdf_density", "beta": 10.0}, "seed": 1}

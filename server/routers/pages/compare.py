@@ -13,7 +13,17 @@ from engine.results import SequenceStatus
 from server.db import session_scope
 from server.deps import ServicesDep, ViewerDep
 from server.errors import BadRequest
-from server.leaderboard import board_means, hardware_label_of, column_out, describe_config, hardware_of, protocol_of
+from engine.metrics.catalog import TIMING_KEYS
+from server.leaderboard import (
+    MIXED,
+    UNRECORDED,
+    board_means,
+    hardware_label_of,
+    column_out,
+    describe_config,
+    hardware_of,
+    protocol_of,
+)
 from server.routers.pages.common import identity, render
 from server.routers.pages.runs import VIEWER_MESHES, load_run
 from server.runs import run_out
@@ -41,19 +51,36 @@ def config_differences(configs: Sequence[Mapping[str, Any] | None]) -> list[tupl
     return rows
 
 
-def compare_cells(values: Sequence[float | None], failed: Sequence[bool], direction: str, precision: int) -> list[dict]:
-    """Each run's value against the first run's, at display precision: better / worse / equal, and the delta."""
+def compare_cells(
+    values: Sequence[float | None],
+    failed: Sequence[bool],
+    direction: str,
+    precision: int,
+    comparable: Sequence[bool] | None = None,
+) -> list[dict]:
+    """Each run's value against the first run's, at display precision: better / worse / equal, and the delta.
+    A run not `comparable` with the first (a timing measured on other hardware) shows its value, unjudged."""
     reference = values[0]
     cells = []
     for i, (value, fail) in enumerate(zip(values, failed)):
-        cell: dict[str, Any] = {"value": value, "failed": fail, "verdict": "", "delta": None}
+        cell: dict[str, Any] = {"value": value, "failed": fail, "verdict": "", "delta": None, "unjudged": False}
         if i > 0 and value is not None and reference is not None:
-            delta = round(value - reference, precision)
-            cell["delta"] = delta
-            better = delta < 0 if direction == "lower" else delta > 0
-            cell["verdict"] = "" if delta == 0 else "better" if better else "worse"
+            if comparable is not None and not comparable[i]:
+                cell["unjudged"] = True
+            else:
+                delta = round(value - reference, precision)
+                cell["delta"] = delta
+                better = delta < 0 if direction == "lower" else delta > 0
+                cell["verdict"] = "" if delta == 0 else "better" if better else "worse"
         cells.append(cell)
     return cells
+
+
+def same_hardware(hardware: Sequence[str | None]) -> list[bool]:
+    """Per run, whether its timings compare with the first run's: both measured on one known kind of hardware
+    (server.leaderboard.hardware_of: a label, or "mixed" where a run's sequences disagree)."""
+    first = hardware[0]
+    return [h is not None and h == first and h not in (MIXED, UNRECORDED) for h in hardware]
 
 
 @router.get("/compare", response_class=HTMLResponse)
@@ -112,6 +139,7 @@ def compare(
     keys = [c.key for c in columns]
     slugs = [q.slug for q in spec.sequences]
     metric_rows = []
+    comparable = same_hardware([v["hardware"] for v in views])
     for sequence in [None, *slugs]:
         if sequence is None:  # the board's number (server.leaderboard): none unless every sequence succeeded
             summaries = [
@@ -136,7 +164,11 @@ def compare(
                     "sequence": sequence,
                     "first_of_sequence": n == 0,
                     "cells": compare_cells(
-                        [v.get(column.key) for v in values], failed, column.direction, column.precision
+                        [v.get(column.key) for v in values],
+                        failed,
+                        column.direction,
+                        column.precision,
+                        comparable if column.key in TIMING_KEYS else None,
                     ),
                 }
             )
