@@ -139,7 +139,7 @@ def compare(
     keys = [c.key for c in columns]
     slugs = [q.slug for q in spec.sequences]
     metric_rows = []
-    comparable = same_hardware([v["hardware"] for v in views])
+    comparable = same_hardware([r["hardware"] if isinstance(r["hardware"], str) else None for r in views])
     for sequence in [None, *slugs]:
         if sequence is None:  # the board's number (server.leaderboard): none unless every sequence succeeded
             summaries = [
