@@ -495,3 +495,37 @@ def test_a_one_finger_drag_turns_the_mesh_on_a_touch_screen(site, browser):
         assert changed.mean() > 0.005  # the sphere and the paths turned, not a few pixels of noise
     finally:
         context.close()
+
+
+def neutral_grey(png: bytes) -> int:
+    """Pixels of the overlaid ground truth's grey (r = g = b within a few levels), darker than the background."""
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    spread = rgb.max(axis=-1) - rgb.min(axis=-1)
+    return int(((spread <= 12) & (rgb.mean(axis=-1) < 225) & (rgb.mean(axis=-1) > 80)).sum())
+
+
+def test_the_overlay_draws_the_ground_truth_grey_under_the_reconstruction_and_each_mode_says_what_it_shows(
+    site, page, artifacts_dir
+):
+    canvas = open_viewer(site, page)
+    status = page.locator(f"{VIEWER} [data-status]")
+    # the web scene's sphere is seen from outside (its first camera is 1 m off its centre, beyond its box)
+    assert page.locator(VIEWER).get_attribute("data-view") == "outside"
+    assert status.inner_text().startswith("642 vertices, 1,280 triangles: the reconstruction as submitted")
+    page.uncheck(f"{VIEWER} [data-control=paths]")
+    settle(page)
+    page.select_option(f"{VIEWER} [data-control=shading]", "error")
+    settle(page)
+    heat = canvas.screenshot()  # the heat map alone (its shaded rim has some grey)
+    page.select_option(f"{VIEWER} [data-control=gt]", "overlay")
+    settle(page)
+    overlay = canvas.screenshot()
+    # the ground truth (shifted sphere and the box under it) as a grey wireframe; the heat map keeps its colours
+    assert neutral_grey(overlay) > 1.5 * max(100, neutral_grey(heat)), (neutral_grey(overlay), neutral_grey(heat))
+    text = status.inner_text()
+    assert "the reconstruction as scored (culled to the views, ICP-aligned)" in text
+    assert "ground truth as scored (grey wireframe under it): " in text and text.count("vertices") == 2
+    page.screenshot(path=artifacts_dir / "run-page-overlay.png", full_page=True)
+    page.select_option(f"{VIEWER} [data-control=gt]", "side")
+    settle(page)
+    assert "ground truth as scored (right, coloured by its distance to the reconstruction)" in status.inner_text()

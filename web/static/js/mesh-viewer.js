@@ -11,6 +11,7 @@ import { PLYLoader } from "three/addons/loaders/PLYLoader.js";
 const BACKGROUND = 0xf5f5f7;
 const UNCOLOURED = 0xb8bcc7;
 const GROUND_TRUTH = 0x7fa7d9;
+const OVERLAID_GROUND_TRUTH = 0x8a8f99; // neutral grey: under a heat-coloured reconstruction it carries no colour of the scale
 const GT_PATH = 0x1d2330;
 const ESTIMATE_PATH = 0xc0392b;
 const DEFAULT_CLIP_CM = 5;
@@ -153,10 +154,9 @@ export class MeshViewer {
       if (showing !== this.showing) return;
       const main = this.add(first, geometry);
       this.setPath(path, geometry.boundingSphere.radius);
-      this.frame(new THREE.Box3().setFromObject(main).expandByObject(this.paths));
+      const room = new THREE.Box3().setFromObject(main);
+      this.frame(room.clone().expandByObject(this.paths), room);
       this.enableOptions();
-      const triangles = (geometry.index ? geometry.index.count : geometry.attributes.position.count) / 3;
-      this.readyMessage = `${geometry.attributes.position.count.toLocaleString()} vertices, ${triangles.toLocaleString()} triangles · drag to rotate, right-drag to pan, wheel or pinch to zoom`;
       await this.applyShading();
       this.render();
       performance.mark("mesh-viewer-ready"); // bench/viewer_load.py times the page by it
@@ -196,8 +196,10 @@ export class MeshViewer {
     this.draw();
   }
 
-  /** The first view: all of `box` (the mesh and the camera paths) from above and aside. */
-  frame(box) {
+  /** The first view: from the first camera of the paths where it stands inside the reconstruction's box
+   * `room` (a room seen from within, as its sequence began), looking at the box's centre; else all of `box`
+   * (the mesh and the camera paths) from above and aside (an object seen from outside). */
+  frame(box, room = box) {
     const centre = box.getCenter(new THREE.Vector3()), radius = Math.max(box.getSize(new THREE.Vector3()).length() / 2, 1e-6);
     const up = upAxis(box);
     this.camera.up.copy(up);
@@ -206,7 +208,12 @@ export class MeshViewer {
     this.camera.updateProjectionMatrix();
     const across = new THREE.Vector3(1, 1, 1).sub(up).normalize();
     this.camera.position.copy(centre).addScaledVector(across, 1.9 * radius).addScaledVector(up, 1.3 * radius);
-    this.controls.target.copy(centre);
+    const path = this.trajectory?.path_3d, first = path?.gt?.[0] ?? path?.estimate?.[0];
+    const eye = first && first.every((v) => v !== null) ? new THREE.Vector3(...first) : null;
+    const inside = eye && room.containsPoint(eye) && eye.distanceTo(room.getCenter(new THREE.Vector3())) > radius / 50;
+    if (inside) this.camera.position.copy(eye);
+    this.container.dataset.view = inside ? "first-camera" : "outside";
+    this.controls.target.copy(inside ? room.getCenter(new THREE.Vector3()) : centre);
     this.controls.update();
     this.controls.saveState();
     this.draw();
@@ -267,27 +274,52 @@ export class MeshViewer {
         return;
       }
     }
-    if (Object.keys(this.meshes).length) this.setState("ready", this.readyMessage);
     const { mesh, accuracy_map: accuracy, completion_map: completion } = this.meshes;
     const error = this.shading === "error" && accuracy;
     const shown = error ? accuracy : mesh ?? accuracy;
     for (const m of [mesh, accuracy]) if (m) m.visible = m === shown;
     this.recon = shown;
     if (shown) this.shade(shown, error ? "distance" : this.shading === "normals" ? "normals" : "colour", UNCOLOURED);
+    const overlay = this.groundTruth === "overlay";
     if (completion) {
       completion.visible = this.groundTruth !== "off";
-      this.shade(completion, error ? "distance" : this.shading === "normals" ? "normals" : "tint", GROUND_TRUTH);
-      // overlaid, the ground truth is see-through so the reconstruction shows where they coincide
-      const overlay = this.groundTruth === "overlay";
-      completion.material.transparent = overlay;
-      completion.material.opacity = overlay ? 0.45 : 1;
-      completion.material.depthWrite = !overlay;
+      if (overlay) {
+        // overlaid: a neutral grey wireframe under the reconstruction, which keeps its colours (or heat map)
+        completion.material.dispose();
+        completion.material = new THREE.MeshBasicMaterial({ color: OVERLAID_GROUND_TRUTH, wireframe: true, transparent: true, opacity: 0.5, depthWrite: false });
+        completion.renderOrder = -1;
+      } else {
+        this.shade(completion, error ? "distance" : this.shading === "normals" ? "normals" : "tint", GROUND_TRUTH);
+        completion.renderOrder = 0;
+      }
     }
+    if (Object.keys(this.meshes).length) this.setState("ready", this.caption(shown, error, completion?.visible ? completion : null));
     const bar = this.container.querySelector("[data-colour-bar]");
     if (bar) bar.hidden = !error;
     if (error) this.paintColourBar(bar);
     this.container.dataset.shading = error ? "error" : this.shading;
     this.draw();
+  }
+
+  /** What the view shows in this mode, with the counts of the meshes it draws (colour and normals: the
+   * reconstruction as submitted; error: as scored, culled and ICP-aligned; the ground truth as scored). */
+  caption(shown, error, groundTruth) {
+    const counts = (object) => {
+      const geometry = object.geometry, vertices = geometry.attributes.position.count;
+      const triangles = (geometry.index ? geometry.index.count : vertices) / 3;
+      return `${vertices.toLocaleString()} vertices, ${triangles.toLocaleString()} triangles`;
+    };
+    const parts = [];
+    if (shown) {
+      const what = error ? "the reconstruction as scored (culled to the views, ICP-aligned), coloured by its distance to the ground truth"
+        : shown === this.meshes.mesh ? "the reconstruction as submitted" : "the reconstruction as scored";
+      parts.push(`${counts(shown)}: ${what}`);
+    }
+    if (groundTruth) {
+      const how = this.groundTruth === "overlay" ? "grey wireframe under it" : error ? "right, coloured by its distance to the reconstruction" : "right";
+      parts.push(`ground truth as scored (${how}): ${counts(groundTruth)}`);
+    }
+    return `${parts.join(" · ")} · drag to rotate, right-drag to pan, wheel or pinch to zoom`;
   }
 
   shade(object, how, tint) {
