@@ -529,3 +529,27 @@ def test_the_overlay_draws_the_ground_truth_grey_under_the_reconstruction_and_ea
     page.select_option(f"{VIEWER} [data-control=gt]", "side")
     settle(page)
     assert "ground truth as scored (right, coloured by its distance to the reconstruction)" in status.inner_text()
+
+
+def test_compare_overlays_the_runs_trajectories_and_error_curves(site, page, artifacts_dir):
+    a, b, c = site.runs["A"], site.runs["B"], site.runs["C"]
+    page.goto(site.url(f"/compare?run={a}&run={b}&run={c}"))
+    plot = page.locator("#compare-plot-trajectory svg")
+    plot.wait_for(timeout=30_000)
+    sequence = page.locator("#compare-plot-sequence").input_value()
+    # what each run's plots.json holds for that sequence decides what the overlay must draw
+    trajectories = [
+        page.request.get(site.url(f"/runs/{run}/sequences/{sequence}/plots.json")).json().get("trajectory")
+        for run in (a, b, c)
+    ]
+    drawn = [t for t in trajectories if t]
+    assert drawn, "the web scene has a trajectory for the first sequence"
+    has_gt = any(t.get("gt") for t in drawn)
+    assert plot.locator("polyline").count() == len(drawn) + (1 if has_gt else 0)
+    names = [f"#{run} run {name}" for run, name, t in zip((a, b, c), "ABC", trajectories) if t]
+    legend = plot.locator("text.legend").all_text_contents()
+    assert legend == (["ground truth"] if has_gt else []) + names  # one ground truth, then each run's estimate
+    errors = [t for t in drawn if t.get("error_cm")]
+    if errors:
+        assert page.locator("#compare-plot-error svg polyline").count() == len(errors)
+    page.locator("#compare-trajectories").screenshot(path=artifacts_dir / "compare-trajectories.png")

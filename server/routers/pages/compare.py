@@ -173,11 +173,14 @@ def compare(
                 }
             )
     viewer_sequences = [slug for slug in slugs if any(slug in m for m in meshes)]
+    # the sequences any run stored a result for: their trajectories and error curves overlay (compare-page.js)
+    plotted_sequences = [slug for slug in slugs if any(slug in r for r in per_run)]
     viewers = [{"id": v["id"], "label": f"#{v['id']} {v['method_name']}", "meshes": m} for v, m in zip(views, meshes)]
     return render(
         request,
         "compare.html",
         viewer_sequences=viewer_sequences,
+        plotted_sequences=plotted_sequences,
         viewers=viewers,
         scenario=spec,
         runs=views,
