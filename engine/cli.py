@@ -31,6 +31,15 @@ def positive_int(text: str) -> int:
     return value
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("nerfslam-bench")
+    except PackageNotFoundError:  # run from a checkout that was never installed
+        return "(not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     # the epilog keeps its lines as written: the install hint is never broken across two
     parser = argparse.ArgumentParser(
@@ -38,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Neural implicit RGB-D SLAM benchmark",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    parser.add_argument("--version", action="version", version=f"nerfslam-bench {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     missing: list[str] = []
     # by name: "data" registers the `datasets` parser before "service" adds `datasets register` to it

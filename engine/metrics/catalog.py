@@ -56,3 +56,6 @@ RECONSTRUCTION_KEYS = ("acc_cm", "comp_cm", "comp_ratio", "precision", "recall",
 
 
 DEFAULT_EVAL_SAMPLES = 200_000  # surface samples per mesh for Acc / Comp (docs/protocol.md)
+
+# the keys measured in time, which compare only between runs on the same hardware
+TIMING_KEYS = ("tracking_ms", "mapping_ms", "total_s")

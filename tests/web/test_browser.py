@@ -409,7 +409,8 @@ def test_live_progress_comes_from_the_json_api(site, page):
         page.goto(site.url("/"))
     row = page.locator(f'#latest-runs tr[data-live-run="/api/v1/runs/{site.runs["R"]}"]')
     page.wait_for_function("row => row.querySelector('[data-progress] progress') !== null", arg=row.element_handle())
-    assert "0/8 sequences · room0: tracking frame 10/20 · ATE so far 0.84 cm" in row.inner_text()
+    # ETA: room0's 10 frames left at 2 s each, then the 7 pending sequences at 40 s each, one at a time
+    assert "0/8 sequences · ETA 5 min · room0: tracking frame 10/20 · ATE so far 0.84 cm" in row.inner_text()
     fraction = row.locator("progress").evaluate("p => p.value")
     assert fraction == pytest.approx((10 / 20) / 8)
 
@@ -420,7 +421,7 @@ def test_live_progress_comes_from_the_json_api(site, page):
         "row => row.querySelector('[data-sequence-progress]').textContent !== ''", arg=room0.element_handle()
     )
     assert room0.locator("[data-status]").inner_text() == "running"
-    assert room0.locator("[data-sequence-progress]").inner_text().strip() == "tracking 10/20"
+    assert room0.locator("[data-sequence-progress]").inner_text().strip() == "tracking 10/20, ETA 20 s"
     assert page.locator('#sequence-table tr[data-sequence="room1"] [data-status]').inner_text() == "pending"
 
 
@@ -527,3 +528,61 @@ def test_a_one_finger_drag_turns_the_mesh_on_a_touch_screen(site, browser):
         assert changed.mean() > 0.005  # the sphere and the paths turned, not a few pixels of noise
     finally:
         context.close()
+
+
+def neutral_grey(png: bytes) -> int:
+    """Pixels of the overlaid ground truth's grey (r = g = b within a few levels), darker than the background."""
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    spread = rgb.max(axis=-1) - rgb.min(axis=-1)
+    return int(((spread <= 12) & (rgb.mean(axis=-1) < 225) & (rgb.mean(axis=-1) > 80)).sum())
+
+
+def test_the_overlay_draws_the_ground_truth_grey_under_the_reconstruction_and_each_mode_says_what_it_shows(
+    site, page, artifacts_dir
+):
+    canvas = open_viewer(site, page)
+    status = page.locator(f"{VIEWER} [data-status]")
+    # the web scene's sphere is seen from outside (its first camera is 1 m off its centre, beyond its box)
+    assert page.locator(VIEWER).get_attribute("data-view") == "outside"
+    assert status.inner_text().startswith("642 vertices, 1,280 triangles: the reconstruction as submitted")
+    page.uncheck(f"{VIEWER} [data-control=paths]")
+    settle(page)
+    page.select_option(f"{VIEWER} [data-control=shading]", "error")
+    settle(page)
+    heat = canvas.screenshot()  # the heat map alone (its shaded rim has some grey)
+    page.select_option(f"{VIEWER} [data-control=gt]", "overlay")
+    settle(page)
+    overlay = canvas.screenshot()
+    # the ground truth (shifted sphere and the box under it) as a grey wireframe; the heat map keeps its colours
+    assert neutral_grey(overlay) > 1.5 * max(100, neutral_grey(heat)), (neutral_grey(overlay), neutral_grey(heat))
+    text = status.inner_text()
+    assert "the reconstruction as scored (culled to the views, ICP-aligned)" in text
+    assert "ground truth as scored (grey wireframe under it): " in text and text.count("vertices") == 2
+    page.screenshot(path=artifacts_dir / "run-page-overlay.png", full_page=True)
+    page.select_option(f"{VIEWER} [data-control=gt]", "side")
+    settle(page)
+    assert "ground truth as scored (right, coloured by its distance to the reconstruction)" in status.inner_text()
+
+
+def test_compare_overlays_the_runs_trajectories_and_error_curves(site, page, artifacts_dir):
+    a, b, c = site.runs["A"], site.runs["B"], site.runs["C"]
+    page.goto(site.url(f"/compare?run={a}&run={b}&run={c}"))
+    plot = page.locator("#compare-plot-trajectory svg")
+    plot.wait_for(timeout=30_000)
+    sequence = page.locator("#compare-plot-sequence").input_value()
+    # what each run's plots.json holds for that sequence decides what the overlay must draw
+    trajectories = [
+        page.request.get(site.url(f"/runs/{run}/sequences/{sequence}/plots.json")).json().get("trajectory")
+        for run in (a, b, c)
+    ]
+    drawn = [t for t in trajectories if t]
+    assert drawn, "the web scene has a trajectory for the first sequence"
+    has_gt = any(t.get("gt") for t in drawn)
+    assert plot.locator("polyline").count() == len(drawn) + (1 if has_gt else 0)
+    names = [f"#{run} run {name}" for run, name, t in zip((a, b, c), "ABC", trajectories) if t]
+    legend = plot.locator("text.legend").all_text_contents()
+    assert legend == (["ground truth"] if has_gt else []) + names  # one ground truth, then each run's estimate
+    errors = [t for t in drawn if t.get("error_cm")]
+    if errors:
+        assert page.locator("#compare-plot-error svg polyline").count() == len(errors)
+    page.locator("#compare-trajectories").screenshot(path=artifacts_dir / "compare-trajectories.png")

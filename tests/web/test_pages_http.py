@@ -229,3 +229,16 @@ def test_an_unofficial_run_is_in_no_ranking_or_export_over_http(site):
     assert (run["official"], run["protocol_changes"], run["track"]) == (False, ["max_frames"], "paper")
     quick = get(site, "/api/v1/leaderboards/lab?track=quick").json()
     assert [r["run_id"] for r in quick["rows"]] == [site.runs["K"]] and quick["published"] == []
+
+
+def test_the_runs_list_names_submitter_preset_frames_and_mean_ate(site):
+    import re
+
+    html = get(site, "/runs").text
+    row = re.search(rf'<a href="/runs/{site.runs["A"]}">.*?</tr>', html, re.S).group(0)
+    cells = dict(re.findall(r"<td[^>]*data-(submitter|preset|frames|ate)>([^<]*)</td>", row))
+    # run A of tests/support/web_scene.py: the seeding user's, quick preset, its board mean ATE of 1.37 cm; the
+    # seeded summaries carry no frame count
+    assert cells == {"submitter": "web-tests", "preset": "paper", "frames": "–", "ate": "1.37"}
+    running = re.search(rf'<a href="/runs/{site.runs["R"]}">.*?</tr>', html, re.S).group(0)
+    assert "data-ate>–</td>" in running  # nothing stored yet
