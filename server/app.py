@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import re
 from collections.abc import Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -17,6 +18,7 @@ from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException
 
+from server import models
 from server.db import private_file
 from server.routers import api, errors, pages
 from server.routers.pages.common import IMPORT_MAP_SHA256
@@ -91,6 +93,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 PUBLIC_WRITES = frozenset({"/api/v1/runs/validate"})
 UPLOAD_PATHS = frozenset({"/api/v1/external-runs"})  # the only routes that take multipart bodies
 WRITE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+# revoking a token is never counted against the write rate: a leaked token must not spend the budget its owner
+# needs to revoke it (docs/rest.md, "Quotas and rate limits")
+REVOCATION = re.compile(r"^/api/v1/tokens/[^/]+$")
 
 
 class BodyTooLarge(HTTPException):
@@ -104,36 +109,41 @@ class BodyTooLarge(HTTPException):
         )
 
 
+class BodyTooSlow(HTTPException):
+    """Raised from the request's receive channel when the body falls behind its deadline (docs/rest.md,
+    "Request bodies"): a client trickling bytes must not hold a request, and what it holds, for ever."""
+
+    def __init__(self, received: int, grace_s: float, rate_kb_s: float) -> None:
+        super().__init__(
+            408,
+            f"request body too slow: {received} bytes arrived in time; a body must arrive within "
+            f"{grace_s:g} s plus 1 s per {rate_kb_s:g} KB (NERFSLAM_BODY_GRACE_S, NERFSLAM_MIN_BODY_RATE_KB_S); "
+            "send it at once",
+        )
+
+
 class BodyLimit:
     """ASGI middleware: a write under /api is authenticated and counted against its user's write rate before
-    any of its body is read, and its body is
-    capped on the bytes actually received (chunked or under-declared bodies included), so nothing over the
-    limit is ever held in memory or stored. Every response gets the security headers (CSP, nosniff, no
-    framing, no referrer).
+    any of its body is read (one database session; the token goes on to the route in `request.state.token`,
+    so it is authenticated once), and its body is capped on the bytes actually received (chunked or
+    under-declared bodies included) and must arrive in time, so nothing over the limit is ever held in memory
+    or stored and no slow client holds a request open. Every response gets the security headers (CSP,
+    nosniff, no framing, no referrer).
 
     /api/v1/external-runs gets NERFSLAM_MAX_UPLOAD_MB, every other route NERFSLAM_MAX_JSON_KB. A declared
     Content-Length over the limit is refused up front; past the limit mid-stream the app's read raises
-    BodyTooLarge (a 413 through the error handler, before anything is stored).
+    BodyTooLarge (a 413 through the error handler, before anything is stored), past the deadline BodyTooSlow
+    (a 408). Writes take their turn (server.services.Services.write_turn) in the route, after this and after
+    the body, around their database work only.
     """
 
     def __init__(self, app, settings: Settings, services: Services | None = None) -> None:
         self.app, self.settings, self.services = app, settings, services
-        self._turns: tuple[asyncio.AbstractEventLoop, asyncio.Semaphore] | None = None
-
-    def turns(self) -> asyncio.Semaphore:
-        """Writes take turns (NERFSLAM_CONCURRENT_WRITES at once): a submission is CPU work under the GIL, and the
-        reads of this process (boards, pages) wait for the GIL behind every write running at once, while the
-        database serialises the writes anyway. Uploads stream their bodies for long and do not take a turn. One
-        semaphore per event loop (a semaphore belongs to the loop it first waited on; tests start several)."""
-        loop = asyncio.get_running_loop()
-        if self._turns is None or self._turns[0] is not loop:
-            self._turns = (loop, asyncio.Semaphore(self.settings.concurrent_writes))
-        return self._turns[1]
 
     async def __call__(self, scope, receive, send) -> None:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
-        path, method = scope["path"], scope["method"]
+        path = scope["path"]
         started = False
         extra = _security_headers(path)
 
@@ -152,33 +162,44 @@ class BodyLimit:
             message = "the URL holds a NUL byte (%00); remove it"
             refusal = errors.respond(Request(scope), 400, message, message)  # scope["app"] is set: pages render
             return await refusal(scope, receive, secured_send)
-        if method in WRITE_METHODS and path.startswith("/api/") and path not in UPLOAD_PATHS:
-            async with self.turns():
-                return await self._admitted(scope, receive, secured_send, lambda: started)
         return await self._admitted(scope, receive, secured_send, lambda: started)
 
     async def _admitted(self, scope, receive, send, started: Callable[[], bool]) -> None:
         """A request past the NUL check: a write is authenticated and counted where it needs a token, then the
-        body is read under its limit (`started`: whether the response began, so a late 413 cannot follow it)."""
+        body is read under its limit and deadline (`started`: whether the response began, so a late 413 or 408
+        cannot follow it)."""
         path, method = scope["path"], scope["method"]
         headers = dict(scope["headers"])
         needs_token = method in WRITE_METHODS and path.startswith("/api/") and path not in PUBLIC_WRITES
         if self.services is not None and needs_token:
-            refused = await _refuse_write(self.services, headers.get(b"authorization", b""))
-            if refused is not None:
-                return await refused(scope, receive, send)
+            counted = not (method == "DELETE" and REVOCATION.match(path))
+            token = await _admit_write(self.services, headers.get(b"authorization", b""), counted)
+            if isinstance(token, JSONResponse):
+                return await token(scope, receive, send)
+            scope.setdefault("state", {})["token"] = token
         is_upload = path in UPLOAD_PATHS and headers.get(b"content-type", b"").startswith(b"multipart/")
         limit = int((self.settings.max_upload_mb * 1024 if is_upload else self.settings.max_json_kb) * 1024)
         declared = headers.get(b"content-length")
         if declared is not None and (not declared.isdigit() or int(declared) > limit):
             return await _too_large(limit)(scope, receive, send)
-        size = 0
+        grace, rate = self.settings.body_grace_s, self.settings.min_body_rate_kb_s
+        size, first, complete = 0, 0.0, False
 
         async def capped():
-            nonlocal size
-            message = await receive()
+            # the body's n-th byte must arrive within grace + n / rate seconds of the first read
+            nonlocal size, first, complete
+            if complete:  # the body is in: what follows is the wait for a disconnect, which has no deadline
+                return await receive()
+            loop = asyncio.get_running_loop()
+            first = first or loop.time()
+            left = first + grace + size / (rate * 1024) - loop.time()
+            try:
+                message = await asyncio.wait_for(receive(), max(left, 0.0))
+            except TimeoutError:
+                raise BodyTooSlow(size, grace, rate) from None
             if message["type"] == "http.request":
                 size += len(message.get("body", b""))
+                complete = not message.get("more_body", False)
                 if size > limit:
                     raise BodyTooLarge(limit)
             return message
@@ -188,6 +209,11 @@ class BodyLimit:
         except BodyTooLarge:  # read outside FastAPI's body parsing (none today): answer here if still possible
             if not started():
                 await _too_large(limit)(scope, receive, send)
+        except BodyTooSlow as exc:
+            if not started():
+                await JSONResponse({"detail": exc.detail}, status_code=408, headers={"Connection": "close"})(
+                    scope, receive, send
+                )
 
 
 # The pages load only their own scripts, styles and data (web/static): no inline script but the import map
@@ -210,24 +236,27 @@ def _security_headers(path: str) -> list[tuple[bytes, bytes]]:
     return headers
 
 
-async def _refuse_write(services: Services, header: bytes) -> JSONResponse | None:
-    """The 401 for a write without a live token, or the 429 of a user past their write rate
-    (server/quotas.py), else None: the write is counted and goes on."""
+async def _admit_write(services: Services, header: bytes, counted: bool) -> models.ApiToken | JSONResponse:
+    """The live token of a write, counted against its user's write rate where `counted` (server/quotas.py), in
+    one database session; else the 401 for a write without a live token or the 429 of a user past their rate."""
     from server import quotas
     from server.db import session_scope
-    from server.deps import authenticate_header
+    from server.deps import bearer_secret
     from server.errors import ServiceError
+    from server.security import authenticate
 
-    def check() -> None:
-        token = authenticate_header(services, header.decode("latin-1") or None)
+    def check() -> models.ApiToken:
+        secret = bearer_secret(header.decode("latin-1") or None)
         with session_scope(services.factory) as s:
-            quotas.admit_write(s, services.settings, token.user_id)
+            token = authenticate(s, services.secret_key, secret)
+            if counted:
+                quotas.admit_write(s, services.settings, token.user_id)
+            return token
 
     try:
-        await asyncio.to_thread(check)
+        return await asyncio.to_thread(check)
     except ServiceError as exc:
         return JSONResponse({"detail": exc.message}, status_code=exc.status_code, headers=exc.headers)
-    return None
 
 
 def _too_large(limit: int) -> JSONResponse:

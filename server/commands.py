@@ -247,10 +247,16 @@ def run_tokens_list(args) -> int:
         print("id  user  name  prefix  scopes  created  expires  last used  revoked  (UTC)")
         for t in listed_tokens(s, user=args.user):
             print(
-                f"{t.id}  {t.user.name}  {t.name}  {t.prefix}...  {','.join(t.scopes)}  {when(t.created_at)}  "
+                f"{t.id}  {t.user.name}  {_printable(t.name)}  {t.prefix}...  {','.join(t.scopes)}  {when(t.created_at)}  "
                 f"{when(t.expires_at)}  {when(t.last_used_at)}  {when(t.revoked_at)}"
             )
     return 0
+
+
+def _printable(text: str) -> str:
+    """`text` with every character a terminal would act on (escape sequences, direction overrides) escaped as
+    Python writes it, so a stored name cannot rewrite the listing it is printed in."""
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)
 
 
 def run_tokens_revoke(args) -> int:

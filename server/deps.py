@@ -5,7 +5,8 @@ Routers import these (never server.app), so the app imports its routers and noth
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import asyncio
+from collections.abc import AsyncIterator, Iterator
 from typing import Annotated
 
 from fastapi import Depends, Header, Path, Query, Request
@@ -39,23 +40,37 @@ SessionDep = Annotated[Session, Depends(read_session)]
 NEEDS_TOKEN = "this endpoint needs `Authorization: Bearer <token>`; " + NEW_TOKEN_HINT
 
 
-def authenticate_header(svc: Services, authorization: str | None) -> models.ApiToken:
-    """The live token of an `Authorization: Bearer` header, else Unauthorized saying why."""
+def bearer_secret(authorization: str | None) -> str:
+    """The secret of an `Authorization: Bearer` header, else Unauthorized saying what to send."""
     scheme, _, token = (authorization or "").partition(" ")
     if scheme.lower() != "bearer" or not token.strip():
         raise Unauthorized(NEEDS_TOKEN)
+    return token.strip()
+
+
+def authenticate_header(svc: Services, authorization: str | None) -> models.ApiToken:
+    """The live token of an `Authorization: Bearer` header, else Unauthorized saying why."""
+    secret = bearer_secret(authorization)
     with session_scope(svc.factory) as s:
-        return authenticate(s, svc.secret_key, token.strip())
+        return authenticate(s, svc.secret_key, secret)
 
 
-def require_token(svc: ServicesDep, authorization: Annotated[str | None, Header()] = None) -> models.ApiToken:
-    """The caller's live token, else 401."""
-    return authenticate_header(svc, authorization)
+async def require_token(
+    request: Request, svc: ServicesDep, authorization: Annotated[str | None, Header()] = None
+) -> models.ApiToken:
+    """The caller's live token, else 401: the one the write middleware (server/app.py) authenticated, so a
+    write's token is looked up once; a read's is looked up here, off the event loop."""
+    admitted = getattr(request.state, "token", None)
+    if admitted is not None:
+        return admitted
+    return await asyncio.to_thread(authenticate_header, svc, authorization)
 
 
-def optional_token(svc: ServicesDep, authorization: Annotated[str | None, Header()] = None) -> models.ApiToken | None:
+async def optional_token(
+    request: Request, svc: ServicesDep, authorization: Annotated[str | None, Header()] = None
+) -> models.ApiToken | None:
     """A reader's token where one is sent (it shows them their private runs), else None; a bad one is a 401."""
-    return None if authorization is None else authenticate_header(svc, authorization)
+    return None if authorization is None else await require_token(request, svc, authorization)
 
 
 def require_submit(token: Annotated[models.ApiToken, Depends(require_token)]) -> models.ApiToken:
@@ -73,9 +88,29 @@ def require_admin(token: Annotated[models.ApiToken, Depends(require_token)]) -> 
     return token
 
 
+async def write_session(
+    svc: ServicesDep, token: Annotated[models.ApiToken, Depends(require_token)]
+) -> AsyncIterator[Session]:
+    """A write's one transaction, inside the API's write turn (Services.write_turn). FastAPI reads the body
+    before it resolves dependencies and this one needs the token, so the turn is taken after authentication
+    and after the body, and given back once the handler returned (scope "function": before the response is
+    sent). The handler commits where it must act after the commit (enqueue); the rest commits here."""
+    async with svc.write_turn():
+        session = svc.factory()
+        try:
+            yield session
+            await asyncio.to_thread(session.commit)
+        except BaseException:
+            await asyncio.to_thread(session.rollback)
+            raise
+        finally:
+            await asyncio.to_thread(session.close)
+
+
 TokenDep = Annotated[models.ApiToken, Depends(require_token)]
 SubmitDep = Annotated[models.ApiToken, Depends(require_submit)]
 AdminDep = Annotated[models.ApiToken, Depends(require_admin)]
+WriteSessionDep = Annotated[Session, Depends(write_session, scope="function")]
 ViewerDep = Annotated[models.ApiToken | None, Depends(optional_token)]
 IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", max_length=200)]
 

@@ -156,29 +156,33 @@ def selected_sequences(submission: models.Submission) -> list[models.Sequence]:
 def queued_tasks(factory: sessionmaker[Session], run_id: int) -> list[str]:
     """The slugs of a run's queued sequences (the ones its messages are for), in scenario order."""
     with session_scope(factory) as s:
-        return list(
-            s.scalars(
-                select(models.Sequence.slug)
-                .join(models.SequenceTask.sequence)
-                .where(models.SequenceTask.run_id == run_id, models.SequenceTask.status == TaskStatus.QUEUED)
-                .order_by(models.Sequence.position)
-            ).all()
-        )
+        return queued_in(s, run_id)
 
 
-def mark_sent(factory: sessionmaker[Session], run_id: int, sequence: str) -> None:
-    """Note that a sequence task's message went to the broker (the sweeper re-sends tasks never sent)."""
-    with session_scope(factory) as s:
-        sequence_id = (
-            select(models.Sequence.id)
+def queued_in(session: Session, run_id: int) -> list[str]:
+    """queued_tasks in the caller's session."""
+    return list(
+        session.scalars(
+            select(models.Sequence.slug)
             .join(models.SequenceTask.sequence)
-            .where(models.SequenceTask.run_id == run_id, models.Sequence.slug == sequence)
-        )
-        s.execute(
-            update(models.SequenceTask)
-            .where(models.SequenceTask.run_id == run_id, models.SequenceTask.sequence_id.in_(sequence_id))
-            .values(enqueued_at=utcnow())
-        )
+            .where(models.SequenceTask.run_id == run_id, models.SequenceTask.status == TaskStatus.QUEUED)
+            .order_by(models.Sequence.position)
+        ).all()
+    )
+
+
+def mark_sent(session: Session, run_id: int, sequences: list[str]) -> None:
+    """Note that these sequence tasks' messages went to the broker (the sweeper re-sends tasks never sent)."""
+    sequence_ids = (
+        select(models.Sequence.id)
+        .join(models.SequenceTask.sequence)
+        .where(models.SequenceTask.run_id == run_id, models.Sequence.slug.in_(sequences))
+    )
+    session.execute(
+        update(models.SequenceTask)
+        .where(models.SequenceTask.run_id == run_id, models.SequenceTask.sequence_id.in_(sequence_ids))
+        .values(enqueued_at=utcnow())
+    )
 
 
 def cancel(session: Session, run_id: int) -> None:

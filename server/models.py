@@ -128,6 +128,9 @@ class ApiToken(Base):
     expires_at: Mapped[datetime | None] = mapped_column(DateTime)
     last_used_at: Mapped[datetime | None] = mapped_column(DateTime)
     revoked_at: Mapped[datetime | None] = mapped_column(DateTime)
+    # the token that minted this one (server.security.create_token): it bounds this one's expiry and scopes, and
+    # revoking it revokes this one; null for tokens an operator or an admin made
+    parent_id: Mapped[int | None] = mapped_column(ForeignKey("api_token.id"), index=True)
     user: Mapped[User] = relationship(back_populates="tokens", lazy="joined")
 
     @property

@@ -12,6 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from engine.results import SequenceStatus, SequenceSummary, Stage
 from server.lifecycle import RunStatus, SequenceActivity, Visibility
 from server.scenarios import SLUG
+from server.security import check_token_name
 from server.settings import Hardware
 
 
@@ -375,9 +376,18 @@ class UserOut(BaseModel):
 
 class TokenCreate(_Request):
     user: str | None = Field(None, max_length=100, description="an admin names the user; default: the caller's")
-    name: str | None = Field(None, min_length=1, max_length=100, description="what the token is for")
+    name: str | None = Field(
+        None, min_length=1, max_length=100, description="what the token is for: printable text, no control characters"
+    )
     scopes: list[Literal["submit", "admin"]] = Field(["submit"], min_length=1, max_length=2)
-    expires_in_days: float | None = Field(None, gt=0, le=3650)
+    expires_in_days: float | None = Field(
+        None, gt=0, le=3650, description="default: never, or the calling token's expiry where it has one"
+    )
+
+    @field_validator("name")
+    @classmethod
+    def _printable_name(cls, value: str | None) -> str | None:
+        return None if value is None else check_token_name(value)
 
 
 class TokenOut(BaseModel):

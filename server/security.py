@@ -7,11 +7,12 @@ import hashlib
 import hmac
 import re
 import secrets
+import unicodedata
 from collections.abc import Iterable
 from datetime import datetime, timedelta
 from enum import StrEnum
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from server import models
@@ -42,6 +43,11 @@ def check_user_name(name: str) -> str:
     return name
 
 
+def _named(name: str):
+    """User names are compared without case: `Alice` and `alice` are one user (docs/rest.md)."""
+    return func.lower(models.User.name) == name.lower()
+
+
 def create_user(
     session: Session,
     name: str,
@@ -52,10 +58,11 @@ def create_user(
     max_runs_per_day: int | None = None,
     max_writes_per_minute: int | None = None,
 ) -> models.User:
-    """Store a new user; ValueError for a bad or taken name."""
+    """Store a new user; ValueError for a bad name or one taken in any case."""
     check_user_name(name)
-    if session.scalar(select(models.User.id).where(models.User.name == name)) is not None:
-        raise ValueError(f"a user named {name!r} exists already")
+    taken = session.scalar(select(models.User.name).where(_named(name)))
+    if taken is not None:
+        raise ValueError(f"a user named {taken!r} exists already (user names ignore case)")
     user = models.User(
         name=name,
         email=email,
@@ -71,15 +78,37 @@ def create_user(
 
 def ensure_user(session: Session, name: str, is_admin: bool = False) -> models.User:
     """The user named `name`, created (with `is_admin`) when there is none: for the demo and scripted set-ups."""
-    found = session.scalar(select(models.User).where(models.User.name == name))
+    found = session.scalar(select(models.User).where(_named(name)))
     return found if found is not None else create_user(session, name, is_admin=is_admin)
 
 
 def find_user(session: Session, name: str) -> models.User:
-    user = session.scalar(select(models.User).where(models.User.name == name))
+    user = session.scalar(select(models.User).where(_named(name)))
     if user is None:
         raise ValueError(f"no user named {name!r}; create it with `nerfslam users create {name}`")
     return user
+
+
+def check_token_name(name: str) -> str:
+    """A token's name: 1..100 characters, none of them a control or format character (a name is printed to
+    terminals and pages; an escape sequence or a direction override there would rewrite what is shown)."""
+    label = name.strip()
+    if not label or len(label) > 100:
+        raise ValueError("a token's name is 1..100 characters")
+    bad = next((c for c in label if unicodedata.category(c)[0] == "C"), None)
+    if bad is not None:
+        raise ValueError(
+            f"a token's name may not hold control characters (it holds U+{ord(bad):04X}); use printable text"
+        )
+    return label
+
+
+class TokenRefused(ValueError):
+    """A token its parent may not mint (server.security.create_token); `field` is the request field at fault."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(message)
+        self.field = field
 
 
 def create_token(
@@ -89,9 +118,15 @@ def create_token(
     name: str | None = None,
     scopes: Iterable[Scope | str] = (Scope.SUBMIT,),
     expires_at: datetime | None = None,
+    parent: models.ApiToken | None = None,
 ) -> tuple[models.ApiToken, str]:
     """Store a new token of `user`; returns the row and the secret (the only time the secret exists in clear).
-    ValueError for an unknown scope, the admin scope for a non-admin user, or an expiry in the past."""
+    ValueError for an unknown scope, the admin scope for a non-admin user, an expiry in the past or a bad name.
+
+    `parent`: the token that asks, where it is not an admin's (an admin, like the operator, mints tokens that
+    stand alone and may live long). The child then holds no scope the parent lacks (TokenRefused on `scopes`),
+    expires no later than the parent (no expiry asked: the parent's; a later one: TokenRefused on
+    `expires_in_days`) and is revoked with it (revoke_token)."""
     wanted = [Scope(s) for s in dict.fromkeys(scopes)] if scopes else []
     if not wanted:
         raise ValueError(f"a token needs a scope: {', '.join(Scope)}")
@@ -99,9 +134,22 @@ def create_token(
         raise ValueError(f"user {user.name!r} is not an admin, so a token of theirs cannot have the admin scope")
     if expires_at is not None and expires_at <= utcnow():
         raise ValueError("a token's expiry must lie in the future")
-    label = (name or user.name).strip()
-    if not label or len(label) > 100:
-        raise ValueError("a token's name is 1..100 characters")
+    label = check_token_name(name or user.name)
+    if parent is not None:
+        wider = [str(s) for s in wanted if str(s) not in parent.scopes]
+        if wider:
+            raise TokenRefused(
+                "scopes", f"token {parent.id} lacks {', '.join(wider)}; a token mints only scopes it holds"
+            )
+        if parent.expires_at is not None:
+            if expires_at is None:
+                expires_at = parent.expires_at
+            elif expires_at > parent.expires_at:
+                raise TokenRefused(
+                    "expires_in_days",
+                    f"token {parent.id} expires at {parent.expires_at:%Y-%m-%d %H:%M} UTC and a token it mints may "
+                    "not outlive it; ask for fewer days or leave expires_in_days out",
+                )
     token = TOKEN_PREFIX + secrets.token_urlsafe(32)
     row = models.ApiToken(
         user=user,
@@ -110,6 +158,7 @@ def create_token(
         token_hash=hash_token(secret_key, token),
         scopes=[str(s) for s in wanted],
         expires_at=expires_at,
+        parent_id=None if parent is None else parent.id,
     )
     session.add(row)
     session.flush()
@@ -147,12 +196,20 @@ def may_manage(actor: models.ApiToken, token: models.ApiToken) -> bool:
 
 
 def revoke_token(session: Session, token_id: int, actor: models.ApiToken | None = None) -> models.ApiToken:
-    """Revoke a token (a second revoke keeps the first time). `actor` None: the operator's CLI. LookupError when
-    there is no such token or it is not the actor's (a user cannot tell another's token ids from unknown ones)."""
+    """Revoke a token and every token minted from it, down the chain (a second revoke keeps the first time).
+    `actor` None: the operator's CLI. LookupError when there is no such token or it is not the actor's (a user
+    cannot tell another's token ids from unknown ones)."""
     row = session.get(models.ApiToken, token_id)
     if row is None or (actor is not None and not may_manage(actor, row)):
         raise LookupError(f"no token {token_id}" + ("" if actor is None else " of yours"))
-    row.revoked_at = row.revoked_at or utcnow()
+    now = utcnow()
+    row.revoked_at = row.revoked_at or now
+    parents = [row.id]
+    while parents:
+        children = session.scalars(select(models.ApiToken).where(models.ApiToken.parent_id.in_(parents))).all()
+        for child in children:
+            child.revoked_at = child.revoked_at or now
+        parents = [c.id for c in children]
     return row
 
 

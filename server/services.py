@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import asyncio
 import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import TYPE_CHECKING
@@ -32,6 +35,20 @@ class Services:
     store: ArtifactStore
     secret_key: bytes
     boards: BoardCache = field(default_factory=BoardCache)
+    _turns: tuple[asyncio.AbstractEventLoop, asyncio.Semaphore] | None = field(default=None, init=False, repr=False)
+
+    @asynccontextmanager
+    async def write_turn(self) -> AsyncIterator[None]:
+        """Writes take turns (NERFSLAM_CONCURRENT_WRITES at once) around their database work: a submission is CPU
+        work under the GIL, the reads of this process (boards, pages) wait for the GIL behind every write running
+        at once, and the database serialises the writes anyway. A turn is taken after authentication and after
+        the body is read (server.deps.write_session), so no client can hold one by sending slowly. One semaphore
+        per event loop (a semaphore belongs to the loop it first waited on; tests start several)."""
+        loop = asyncio.get_running_loop()
+        if self._turns is None or self._turns[0] is not loop:
+            self._turns = (loop, asyncio.Semaphore(self.settings.concurrent_writes))
+        async with self._turns[1]:
+            yield
 
     @cached_property
     def celery(self) -> Celery:
@@ -40,27 +57,36 @@ class Services:
 
         return make_celery(self.settings)
 
-    def enqueue(self, run_id: int, sequences: list[str] | None = None) -> None:
+    def enqueue(self, session: Session, run_id: int, sequences: list[str] | None = None) -> None:
         """Send one message per queued sequence of a run (or the given ones) to the broker, after the run's rows
-        committed, and note when each went."""
+        committed, and note in `session` (committed here) when they went. A crash between the two re-sends
+        them (the sweeper): a redelivered task finds its claim taken (server.lifecycle)."""
         from worker.celery_app import SEQUENCE_TASK
         from worker.queues import queue_for
 
-        with session_scope(self.factory) as s:
-            submission = s.get_one(models.Run, run_id).submission
-            hardware, spec = submission.hardware, self.manifest.get(submission.scenario.slug)
+        submission = session.get_one(models.Run, run_id).submission
+        hardware, spec = submission.hardware, self.manifest.get(submission.scenario.slug)
         # the queue of the worker kind the submission resolved (server.runs.resolve_hardware; rows stored before
         # submissions had one: the deployment's default) for its dataset: only workers that read it consume it
         queue = queue_for(hardware or self.settings.default_hardware, spec.dataset if spec else None)
-        for sequence in lifecycle.queued_tasks(self.factory, run_id) if sequences is None else sequences:
+        wanted = lifecycle.queued_in(session, run_id) if sequences is None else sequences
+        for sequence in wanted:
             self.celery.send_task(SEQUENCE_TASK, args=[run_id, sequence], queue=queue)
-            lifecycle.mark_sent(self.factory, run_id, sequence)
+        lifecycle.mark_sent(session, run_id, wanted)
+        session.commit()
 
-    def try_enqueue(self, run_id: int, sequences: list[str] | None = None) -> None:
-        """enqueue, where a broker outage is logged, not raised: the sweeper re-sends unsent sequences."""
+    def try_enqueue(self, run_id: int, sequences: list[str] | None = None, session: Session | None = None) -> None:
+        """enqueue (in `session`, else one of its own), where a broker outage is logged, not raised: the sweeper
+        re-sends unsent sequences."""
         try:
-            self.enqueue(run_id, sequences)
+            if session is not None:
+                self.enqueue(session, run_id, sequences)
+            else:
+                with session_scope(self.factory) as own:
+                    self.enqueue(own, run_id, sequences)
         except Exception:
+            if session is not None:
+                session.rollback()
             log.exception("run %s: could not reach the broker; the sweeper will send it", run_id)
 
 

@@ -46,9 +46,15 @@ class Settings(BaseSettings):
 
     max_upload_mb: float = Field(200.0, gt=0, description="largest request body of an external submission")
     max_json_kb: float = Field(256.0, gt=0, description="largest JSON request body")
+    max_decode_mb: int = Field(
+        3072, ge=256, description="address space of the child process that decodes one uploaded mesh"
+    )
     concurrent_writes: int = Field(
         1, ge=1, description="writes under /api one API process handles at once (the rest wait their turn)"
     )
+    # a request body must arrive within body_grace_s plus 1 s per min_body_rate_kb_s KB, else 408 (docs/rest.md)
+    body_grace_s: float = Field(10.0, gt=0, description="seconds any request body may take before its minimum rate")
+    min_body_rate_kb_s: float = Field(32.0, gt=0, description="KB per second a request body must average past that")
     max_model_gb: float = Field(
         8.0, gt=0, description="largest field (with gradients and Adam moments) or mesh grid a submitted config may ask"
     )

@@ -4,29 +4,22 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from typing import Annotated
-
-from fastapi import APIRouter, Header
+from fastapi import APIRouter
 from sqlalchemy import select
 
 from engine.data.sequence import DatasetError
 from server import datasets, models
 from server.configs import ConfigInvalid
-from server.db import session_scope
-from server.deps import AdminDep, ServicesDep, SessionDep, require_token
+from server.deps import AdminDep, ServicesDep, SessionDep, ViewerDep, WriteSessionDep
 from server.schemas import DatasetOut, DatasetRegister
 
 router = APIRouter(tags=["datasets"])
 
 
 @router.get("/datasets")
-def list_datasets(
-    session: SessionDep, svc: ServicesDep, authorization: Annotated[str | None, Header()] = None
-) -> list[DatasetOut]:
+def list_datasets(session: SessionDep, viewer: ViewerDep) -> list[DatasetOut]:
     """The registered datasets; their roots (paths on the server) only for an admin token."""
-    admin = False
-    if authorization:
-        admin = require_token(svc, authorization).is_admin
+    admin = viewer is not None and viewer.is_admin
     rows = session.scalars(select(models.Dataset).order_by(models.Dataset.name))
     return [
         DatasetOut.model_validate(d, from_attributes=True).model_copy(update={} if admin else {"root": None})
@@ -35,13 +28,10 @@ def list_datasets(
 
 
 @router.post("/datasets", status_code=201)
-def register_dataset(body: DatasetRegister, svc: ServicesDep, token: AdminDep) -> DatasetOut:
+def register_dataset(body: DatasetRegister, token: AdminDep, s: WriteSessionDep, svc: ServicesDep) -> DatasetOut:
     """Register (or re-point) a dataset root by its path on the server; verified before it is stored."""
-    with session_scope(svc.factory) as s:
-        try:
-            row = datasets.register(s, svc.manifest, body.name, Path(body.root))
-        except DatasetError as exc:
-            raise ConfigInvalid(
-                [{"loc": ["body", "root"], "field": "root", "msg": str(exc), "type": "dataset"}]
-            ) from None
-        return DatasetOut.model_validate(row, from_attributes=True)
+    try:
+        row = datasets.register(s, svc.manifest, body.name, Path(body.root))
+    except DatasetError as exc:
+        raise ConfigInvalid([{"loc": ["body", "root"], "field": "root", "msg": str(exc), "type": "dataset"}]) from None
+    return DatasetOut.model_validate(row, from_attributes=True)

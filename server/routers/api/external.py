@@ -35,7 +35,15 @@ from server.schemas import (
 )
 from server.services import Services
 from server.storage import StoredFile, TooLarge, file_digest
-from server.uploads import TextPartTooLong, UploadInvalid, check_mesh, check_trajectory, read_form, sniff_mesh
+from server.uploads import (
+    SNIFF_BYTES,
+    TextPartTooLong,
+    UploadInvalid,
+    check_mesh_bounded,
+    check_trajectory,
+    read_form,
+    sniff_mesh,
+)
 
 router = APIRouter(tags=["runs"])
 log = logging.getLogger(__name__)
@@ -118,6 +126,8 @@ async def submit_external(
         ) from None
     except MultiPartException as exc:
         raise BadRequest(f"body: {exc.message}") from None
+    except UploadInvalid as exc:  # a part refused while it arrived (server.uploads.UploadScan)
+        raise ConfigInvalid([_problem(exc.field, exc.message, "upload")]) from None
     try:
         return await _submit(form, svc, token, idempotency_key)
     finally:
@@ -138,9 +148,13 @@ async def _submit(form: FormData, svc: Services, token: models.ApiToken, idempot
     uploads = {name: UPLOAD_FIELD.match(name).groups() for name in files}  # type: ignore[union-attr]
     spec = runs.scenario_spec(svc.manifest, fields["scenario"])
     wanted = [x.strip() for x in fields["sequences"].split(",")] if fields.get("sequences", "").strip() else None
-    with session_scope(svc.factory) as s:
-        sequences = runs.select_sequences(s, svc.settings, spec, wanted)
-        dirs = {slug: datasets.sequence_dir(s, svc.settings, spec, slug) for slug in sequences}
+
+    def selected() -> tuple[list[str], dict[str, Path | None]]:
+        with session_scope(svc.factory) as s:
+            sequences = runs.select_sequences(s, svc.settings, spec, wanted)
+            return sequences, {slug: datasets.sequence_dir(s, svc.settings, spec, slug) for slug in sequences}
+
+    sequences, dirs = await asyncio.to_thread(selected)
     kinds = ("mesh", "trajectory") if spec.ground_truth_mesh else ("trajectory",)
     missing = [f"{kind}:{slug}" for slug in sequences for kind in kinds if f"{kind}:{slug}" not in files]
     extra = [name for name, (_, slug) in uploads.items() if slug not in sequences]
@@ -159,30 +173,32 @@ async def _submit(form: FormData, svc: Services, token: models.ApiToken, idempot
                 svc, name, kind, upload, f"{batch}/{slug}", max_bytes, dirs[slug]
             )
         payload = {**fields, "files": {f"{k}:{q}": f.sha256 for (k, q), f in sorted(stored.items())}}
-        with session_scope(svc.factory) as s:
-            replay = runs.replayed_run(s, token, idempotency_key, payload)
-            if replay is not None:
-                svc.store.remove(batch)
-                return run_response(svc, replay.id, 200, token)
-            submission = runs.create_external_run(
-                s,
-                svc.settings,
-                spec,
-                token,
-                fields,
-                sequences,
-                idempotency_key,
-                payload,
-                runs.resolve_hardware(svc.settings, spec),
-            )
-            seq_ids = {q.slug: q.id for q in submission.scenario.sequences}
-            for (kind, slug), f in stored.items():
-                submission.files.append(
-                    models.SubmissionFile(
-                        sequence_id=seq_ids[slug], kind=kind, relpath=f.relpath, bytes=f.bytes, sha256=f.sha256
-                    )
+        hardware = runs.resolve_hardware(svc.settings, spec)
+
+        def record() -> JSONResponse:
+            # the database work of the submission, in one session inside the write turn
+            with session_scope(svc.factory) as s:
+                replay = runs.replayed_run(s, token, idempotency_key, payload)
+                if replay is not None:
+                    svc.store.remove(batch)
+                    return run_response(s, svc, replay.id, 200, token)
+                submission = runs.create_external_run(
+                    s, svc.settings, spec, token, fields, sequences, idempotency_key, payload, hardware
                 )
-            run_id = submission.runs[0].id
+                seq_ids = {q.slug: q.id for q in submission.scenario.sequences}
+                for (kind, slug), f in stored.items():
+                    submission.files.append(
+                        models.SubmissionFile(
+                            sequence_id=seq_ids[slug], kind=kind, relpath=f.relpath, bytes=f.bytes, sha256=f.sha256
+                        )
+                    )
+                run_id = submission.runs[0].id
+                s.commit()
+                svc.try_enqueue(run_id, session=s)
+                return run_response(s, svc, run_id, 202, token)
+
+        async with svc.write_turn():
+            return await asyncio.to_thread(record)
     except TooLarge as exc:
         svc.store.remove(batch)
         raise PayloadTooLarge(str(exc)) from None
@@ -192,8 +208,6 @@ async def _submit(form: FormData, svc: Services, token: models.ApiToken, idempot
     except BaseException:
         svc.store.remove(batch)
         raise
-    svc.try_enqueue(run_id)
-    return run_response(svc, run_id, 202, token)
 
 
 def _text_problems(fields: dict[str, str]) -> list[dict]:
@@ -234,12 +248,13 @@ async def _store_checked(
         frames, stamps = await asyncio.to_thread(_sequence_frames, sequence_dir)
         await asyncio.to_thread(check_trajectory, field, svc.store.path(stored.relpath), frames, stamps)
         return stored
-    head = await upload.read(4096)
+    head = await upload.read(SNIFF_BYTES)  # the parser checked the part while it arrived (UploadScan)
     await upload.seek(0)
     fmt = sniff_mesh(field, head)
     stored = await svc.store.save_stream(_chunks(upload), f"{folder}/mesh{fmt.suffix}", max_bytes)
-    kept = await asyncio.to_thread(check_mesh, field, svc.store.path(stored.relpath), fmt)
-    if kept == svc.store.path(stored.relpath):
+    path = svc.store.path(stored.relpath)
+    kept = await check_mesh_bounded(field, path, fmt, svc.settings.max_decode_mb)
+    if kept == path:
         return stored
     relpath = f"{folder}/{kept.name}"  # an OBJ, rewritten as PLY
     return StoredFile(relpath=relpath, bytes=kept.stat().st_size, sha256=await asyncio.to_thread(file_digest, kept))

@@ -8,11 +8,21 @@ from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
 
 from server import lifecycle, models, quotas, runs
 from server.configs import config_digest
-from server.db import session_scope
-from server.deps import IdempotencyKey, Limit, Offset, RunId, ServicesDep, SessionDep, SubmitDep, ViewerDep
+from server.deps import (
+    IdempotencyKey,
+    Limit,
+    Offset,
+    RunId,
+    ServicesDep,
+    SessionDep,
+    SubmitDep,
+    ViewerDep,
+    WriteSessionDep,
+)
 from server.lifecycle import RunStatus
 from server.redact import path_names, relative
 from server.schemas import ArtifactOut, PublishIn, RunCreate, RunList, RunOut, SequenceResultOut, ValidateOut
@@ -94,60 +104,63 @@ def validate_run(body: RunCreate, svc: ServicesDep, session: SessionDep) -> Vali
     "/runs", status_code=202, response_model=RunOut, responses={200: {"description": "replay of an Idempotency-Key"}}
 )
 def submit_run(
-    body: RunCreate, svc: ServicesDep, token: SubmitDep, idempotency_key: IdempotencyKey = None
+    body: RunCreate, token: SubmitDep, s: WriteSessionDep, svc: ServicesDep, idempotency_key: IdempotencyKey = None
 ) -> JSONResponse:
     """Submit an engine config (preset or complete config, plus overrides) on a scenario or some of its sequences;
     429 past the user's run quotas (server/quotas.py)."""
     try:
-        with session_scope(svc.factory) as s:
-            run, created = runs.create_engine_run(s, svc.settings, svc.manifest, token, body, idempotency_key)
-            run_id = run.id
+        run, created = runs.create_engine_run(s, svc.settings, svc.manifest, token, body, idempotency_key)
+        run_id = run.id
+        s.commit()
     except IntegrityError:  # a concurrent request with the same Idempotency-Key won the insert
-        with session_scope(svc.factory) as s:
-            run, created = runs.create_engine_run(s, svc.settings, svc.manifest, token, body, idempotency_key)
-            run_id = run.id
+        s.rollback()
+        run, created = runs.create_engine_run(s, svc.settings, svc.manifest, token, body, idempotency_key)
+        run_id = run.id
     if created:
-        svc.try_enqueue(run_id)
-    return run_response(svc, run_id, 202 if created else 200, token)
+        svc.try_enqueue(run_id, session=s)
+    return run_response(s, svc, run_id, 202 if created else 200, token)
 
 
-def run_response(svc: Services, run_id: int, status: int, viewer: models.ApiToken) -> JSONResponse:
-    """A run's view for `viewer` with the given status code and its URL as Location."""
-    with session_scope(svc.factory) as s:
-        run = runs.get_run(s, run_id, runs.RUN_VIEW)
-        waiting = runs.waiting_for(s, svc.settings, svc.manifest, run)
-        out = runs.run_out(run, path_names(svc.settings, s), viewer, waiting)
+def run_response(s: Session, svc: Services, run_id: int, status: int, viewer: models.ApiToken) -> JSONResponse:
+    """A run's view for `viewer` (read in the caller's session) with the given status code and its URL as
+    Location."""
+    s.expire_all()  # the acts update rows by statement: read what was committed, not what the session holds
+    run = runs.get_run(s, run_id, runs.RUN_VIEW)
+    waiting = runs.waiting_for(s, svc.settings, svc.manifest, run)
+    out = runs.run_out(run, path_names(svc.settings, s), viewer, waiting)
     return JSONResponse(out.model_dump(mode="json"), status_code=status, headers={"Location": out.url})
 
 
 @router.post("/runs/{run_id}/cancel", status_code=202, response_model=RunOut)
-def cancel_run(run_id: RunId, svc: ServicesDep, token: SubmitDep) -> JSONResponse:
+def cancel_run(run_id: RunId, token: SubmitDep, s: WriteSessionDep, svc: ServicesDep) -> JSONResponse:
     """Cancel a queued run now, or a running one between frames; 409 if it already finished, 403 for a run of
     another user (an admin token may cancel any run; the act is recorded on the run)."""
-    with session_scope(svc.factory) as s:
-        runs.visible_run(s, run_id, token)
-        lifecycle.act(s, run_id, token, lifecycle.Action.CANCEL)
-    return run_response(svc, run_id, 202, token)
+    runs.visible_run(s, run_id, token)
+    lifecycle.act(s, run_id, token, lifecycle.Action.CANCEL)
+    s.commit()
+    return run_response(s, svc, run_id, 202, token)
 
 
 @router.post("/runs/{run_id}/rerun", status_code=202, response_model=RunOut)
-def rerun_run(run_id: RunId, svc: ServicesDep, token: SubmitDep) -> JSONResponse:
+def rerun_run(run_id: RunId, token: SubmitDep, s: WriteSessionDep, svc: ServicesDep) -> JSONResponse:
     """A new run of the same submission (the old one is kept and leaves the leaderboard); 403 for a run of
     another user (an admin token may rerun any run); 429 past the owner's run quotas when the owner asks."""
-    with session_scope(svc.factory) as s:
-        run = runs.visible_run(s, run_id, token)
-        if lifecycle.owns(run, token):  # an admin's rerun of another user's run is recorded, not counted
-            quotas.check_new_run(s, svc.settings, token.user_id)
-        new_id = lifecycle.act(s, run_id, token, lifecycle.Action.RERUN).id
-    svc.try_enqueue(new_id)
-    return run_response(svc, new_id, 202, token)
+    run = runs.visible_run(s, run_id, token)
+    if lifecycle.owns(run, token):  # an admin's rerun of another user's run is recorded, not counted
+        quotas.check_new_run(s, svc.settings, token.user_id)
+    new_id = lifecycle.act(s, run_id, token, lifecycle.Action.RERUN).id
+    s.commit()
+    svc.try_enqueue(new_id, session=s)
+    return run_response(s, svc, new_id, 202, token)
 
 
 @router.post("/runs/{run_id}/publish", response_model=RunOut)
-def publish_run(run_id: RunId, svc: ServicesDep, token: SubmitDep, body: PublishIn | None = None) -> JSONResponse:
+def publish_run(
+    run_id: RunId, token: SubmitDep, s: WriteSessionDep, svc: ServicesDep, body: PublishIn | None = None
+) -> JSONResponse:
     """Make a private (or anonymous) run's submission more public: `public` (default) or `anonymous`; its
     finished runs then enter the boards. 409 when it is that public already; 403 for another user's run."""
-    with session_scope(svc.factory) as s:
-        runs.visible_run(s, run_id, token)
-        lifecycle.act(s, run_id, token, lifecycle.Action.PUBLISH, (body or PublishIn()).visibility)
-    return run_response(svc, run_id, 200, token)
+    runs.visible_run(s, run_id, token)
+    lifecycle.act(s, run_id, token, lifecycle.Action.PUBLISH, (body or PublishIn()).visibility)
+    s.commit()
+    return run_response(s, svc, run_id, 200, token)
