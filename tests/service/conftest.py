@@ -3,6 +3,7 @@ settings on a migrated database, fresh PostgreSQL and Redis databases, an app cl
 
 from __future__ import annotations
 
+import logging
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -81,3 +82,18 @@ def pg_settings(pg_url, tmp_path) -> Settings:
 def live_pg(pg_settings, tiny_root: Path) -> Iterator[Live]:
     """The app on PostgreSQL served over real HTTP (tests/support/live.py), the tiny dataset registered."""
     yield from served(pg_settings, tiny_root)
+
+
+@pytest.fixture
+def live(settings, tiny_root: Path) -> Iterator[Live]:
+    """The app on embedded settings served over real HTTP, the tiny dataset registered."""
+    yield from served(settings, tiny_root)
+
+
+@pytest.fixture
+def no_traceback(caplog):
+    """Nothing logged a traceback (or an error) while the test ran: files of refusals use it for every test."""
+    caplog.set_level(logging.INFO)
+    yield
+    bad = [r for r in caplog.records if r.exc_info or r.levelno >= logging.ERROR or "Traceback" in r.getMessage()]
+    assert not bad, [r.getMessage()[:300] for r in bad]

@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import json
 import socket
 import threading
 import time
@@ -70,3 +71,17 @@ def served(settings: Settings, tiny_root: Path) -> Iterator[Live]:
         live = Live(api, base)
         yield live
         live.http.close()
+
+
+RUN = {"method_name": "dense quick", "scenario": "tiny", "preset": "quick"}  # the quickest engine submission
+
+
+def refused(live: Live, method: str, path: str, status: int, says: str, **kwargs) -> httpx.Response:
+    """Send a request that must be refused with `status` and a detail containing `says`, changing nothing."""
+    before = live.state()
+    resp = live.http.request(method, path, **kwargs)
+    assert resp.status_code == status, resp.text[:500]
+    assert says in json.dumps(resp.json()), resp.text[:500]
+    assert "Traceback" not in resp.text and str(live.api.services.store.root) not in resp.text
+    assert live.state() == before
+    return resp
