@@ -192,3 +192,98 @@ def test_uploads_left_by_a_killed_request_are_removed_at_start(settings, tiny_ro
     with serve(api):
         pass
     assert not old.exists() and fresh.exists()  # a young batch may be an upload still in flight
+
+
+# ------------------------------------------------------------- checked while streamed, decoded in a bounded child
+
+
+def _obj(vertices: int) -> bytes:
+    rows = [f"v {i} {i % 7} 0" for i in range(vertices)] + [f"f {i} {i + 1} {i + 2}" for i in range(1, vertices - 1)]
+    return ("\n".join(rows) + "\n").encode()
+
+
+@pytest.fixture
+def undecoded(monkeypatch):
+    """The decoding child must not run: a refusal here comes from the checks made while the file streamed."""
+    from server.routers.api import external
+
+    async def decode(*args, **kwargs):
+        raise AssertionError("the mesh was decoded")
+
+    monkeypatch.setattr(external, "check_mesh_bounded", decode)
+
+
+PLY_HEADER = (
+    b"ply\nformat binary_little_endian 1.0\nelement vertex 30000000\nproperty float x\nproperty float y\n"
+    b"property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
+)
+
+
+@pytest.mark.parametrize(
+    ("content", "limits", "says"),
+    [
+        (PLY_HEADER + b"\0" * 4096, {}, "has 30000000 vertices and 1 faces (read so far)"),
+        (PLY_HEADER.replace(b"30000000", b"3").replace(b"element face 1\n", b""), {}, "declares no faces"),
+        (b"ply\nformat ascii 1.0\n" + b"comment x\n" * 8000, {}, "PLY header longer than 65536 bytes"),
+        (_obj(300), {"MAX_MESH_VERTICES": 100}, "the limits are 100 and"),
+        (_obj(300), {"FORMAT_MAX_BYTES": {".ply": 10**9, ".obj": 4096, "trajectory": 10**9}}, "limit of an OBJ mesh"),
+    ],
+)
+def test_a_mesh_over_its_format_limits_is_refused_before_it_is_decoded(
+    live: Live, undecoded, monkeypatch, content: bytes, limits: dict, says: str
+):
+    from server import uploads
+
+    for name, value in limits.items():
+        monkeypatch.setattr(uploads, name, value)
+    files = {"mesh:plane-a": ("m", content), "trajectory:plane-a": ("t.txt", _trajectory())}
+    resp = refused(live, "POST", "/api/v1/external-runs", 422, says, data=EXTERNAL, files=files, headers=live.auth)
+    assert [d["field"] for d in resp.json()["detail"]] == ["mesh:plane-a"]
+
+
+def test_a_trajectory_over_its_byte_cap_is_refused_while_it_streams(live: Live, undecoded, monkeypatch):
+    from server import uploads
+
+    monkeypatch.setitem(uploads.FORMAT_MAX_BYTES, "trajectory", 100)
+    files = {"mesh:plane-a": ("m.ply", _mesh_ply()), "trajectory:plane-a": ("t.txt", _trajectory())}
+    resp = refused(
+        live,
+        "POST",
+        "/api/v1/external-runs",
+        422,
+        "limit of a trajectory",
+        data=EXTERNAL,
+        files=files,
+        headers=live.auth,
+    )
+    assert [d["field"] for d in resp.json()["detail"]] == ["trajectory:plane-a"]
+
+
+def test_a_file_sent_twice_is_a_422_naming_it(live: Live):
+    """Two parts for one sequence's mesh: neither is silently dropped, the form is refused."""
+    files = [
+        ("mesh:plane-a", ("first.ply", _mesh_ply())),
+        ("mesh:plane-a", ("second.ply", _mesh_ply())),
+        ("trajectory:plane-a", ("t.txt", _trajectory())),
+    ]
+    resp = refused(
+        live, "POST", "/api/v1/external-runs", 422, "sent twice", data=EXTERNAL, files=files, headers=live.auth
+    )
+    assert [d["field"] for d in resp.json()["detail"]] == ["mesh:plane-a"]
+
+
+def test_a_mesh_is_decoded_under_the_childs_memory_limit(tmp_path: Path):
+    """The decoding child answers a mesh it cannot decode within its address space with a 422 message, and a
+    good one with the file to keep; the API process never decodes it."""
+    import asyncio
+
+    from server import uploads
+
+    obj = tmp_path / "mesh.obj"
+    obj.write_bytes(_obj(200_000))
+    with pytest.raises(uploads.UploadInvalid, match="256 MB"):
+        asyncio.run(uploads.check_mesh_bounded("mesh:plane-a", obj, uploads.OBJ, 256))
+    small = tmp_path / "small.obj"
+    small.write_bytes(_obj(50))
+    kept = asyncio.run(uploads.check_mesh_bounded("mesh:plane-a", small, uploads.OBJ, 2048))
+    assert kept == tmp_path / "small.ply" and kept.is_file() and not small.exists()
