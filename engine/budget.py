@@ -1,9 +1,11 @@
-"""What a config will allocate over a scene box, counted before anything runs (issue 21, item 10).
+"""What a config will allocate over a scene box, counted before anything runs (docs/rest.md, "Limits and errors").
 
 A service worker must not be handed a config whose field or mesh grid cannot fit: a 1e-9 m cell would ask
 for more memory than exists. `estimate` counts the field's parameters exactly by building it on torch's
 meta device (shapes, no storage), and the marching-cubes grid from `mesh_voxel_m` as engine.mesh.extract
-samples it; `over_budget` names the key that drives each excess, the memory it implies and the limit.
+samples it; `step_bytes` counts the tensors of one tracking or mapping step (its rays times their samples
+times what the field's forward keeps per sample for the backward pass, also counted on the meta device);
+`over_budget` names the key that drives each excess, the memory it implies and the limit.
 """
 
 from __future__ import annotations
@@ -70,6 +72,45 @@ def estimate(config: ExperimentConfig, bound: np.ndarray | list[list[float]]) ->
     buffer_bytes = sum(b.numel() * b.element_size() for b in field.buffers())
     points = mesh_points(box.numpy(), config.mesh_voxel_m) if isinstance(config, ImplicitExperiment) else 0
     return Estimate(sum(p.numel() for p in params), parameter_bytes, buffer_bytes, points)
+
+
+# Per sample, besides the field's saved tensors: the renderer's own (depth, SDF, colour, alpha, weight and their
+# products: about 16 float32 values), and during the backward pass a gradient beside each saved tensor.
+RENDER_BYTES_PER_SAMPLE = 64
+BACKWARD_COPIES = 2
+_PROBE_SAMPLES = 1024
+
+
+def step_bytes(config: ExperimentConfig, bound: np.ndarray | list[list[float]]) -> dict[str, int]:
+    """Bytes of one step's ray and sample tensors, per key that sets its rays (`tracking.pixels`,
+    `mapping.pixels` with its `min_current_pixels`, `mapping.first_pixels`): rays x samples per ray x (what the
+    field's forward saves for backward per sample, counted on the meta device, plus the renderer's) x 2. The
+    explicit system's steps are sized by its sparse voxels, not by these keys: none for it."""
+    if not isinstance(config, ImplicitExperiment):
+        return {}
+    from engine.fields import build_field
+
+    box = _box(bound)
+    saved = 0
+
+    def pack(tensor: torch.Tensor) -> torch.Tensor:
+        nonlocal saved
+        saved += tensor.numel() * tensor.element_size()
+        return tensor
+
+    with torch.device("meta"):
+        field = build_field(config.field, box).to("meta")
+        points = torch.zeros(_PROBE_SAMPLES, 3, requires_grad=True)  # tracking differentiates the points too
+        with torch.autograd.graph.saved_tensors_hooks(pack, lambda tensor: tensor):
+            field(points)
+    per_sample = BACKWARD_COPIES * (math.ceil(saved / _PROBE_SAMPLES) + RENDER_BYTES_PER_SAMPLE)
+    samples = config.sampling.samples_per_ray
+    rays = {
+        "tracking.pixels": config.tracking.pixels,
+        "mapping.pixels": config.mapping.pixels + config.mapping.min_current_pixels,
+        "mapping.first_pixels": config.mapping.first_pixels,
+    }
+    return {key: n * samples * per_sample for key, n in rays.items()}
 
 
 def _explicit(config: ExplicitExperiment, box: torch.Tensor) -> Estimate:
@@ -152,6 +193,17 @@ def over_budget(
                 "cells or a smaller table",
             )
         )
+    if found.training_bytes <= max_model_bytes:  # each step's tensors come on top of the field it trains
+        for key, step in step_bytes(config, bound).items():
+            if found.training_bytes + step > max_model_bytes:
+                issues.append(
+                    (
+                        key,
+                        f"{getattr(config, key.split('.')[0]).model_dump()[key.split('.')[1]]} rays of "
+                        f"{config.sampling.samples_per_ray} samples hold {_gb(step)} in one step, beside the "
+                        f"field's {_gb(found.training_bytes)}: above the limit of {_gb(max_model_bytes)}; use fewer rays",
+                    )
+                )
     if found.mesh_bytes > max_model_bytes:
         issues.append(
             (

@@ -1,5 +1,5 @@
-"""Service subcommands of `nerfslam`: serve, db, users, tokens, datasets register, demo, and the client's
-submit and results (server/client.py; see engine/cli.py)."""
+"""Service subcommands of `nerfslam`: serve, db, users, tokens, datasets register, demo (see engine/cli.py; the
+client's submit and results are client.rest's)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,6 @@ from engine.cli import positive_int
 from engine.errors import UserError
 from engine.data.commands import datasets_subcommands
 from server.embedded import exit_on_sigterm, open_services, start_workers, stop_workers
-from server import client
 from server.settings import Settings
 
 
@@ -100,8 +99,6 @@ def register(sub) -> None:
     )
     demo.add_argument("--exit", action="store_true", help="stop the service after printing the leaderboard")
     demo.set_defaults(func=run_demo)
-
-    client.register(sub)  # submit, results: a client of a remote service
 
 
 def _settings(data_dir: Path | None = None) -> Settings:

@@ -35,27 +35,6 @@ def wait_healthy(base: str, proc: subprocess.Popen, timeout_s: float = 180.0) ->
     raise UserError(f"the service did not answer on {base} within {timeout_s:.0f} s")
 
 
-def format_board(board: dict) -> str:
-    """A plain-text leaderboard: one row per run, * best, + second, ~ third, top-5 marks after the name."""
-    symbol = {"best": "*", "second": "+", "third": "~", None: " "}
-    cols = board["columns"]
-    heads = [f"{c['label']} [{c['unit']}]{'v' if c['direction'] == 'lower' else '^'}" for c in cols]
-    rows = []
-    for row in board["rows"]:
-        name = row["method_name"] + (f" ^{row['top_mark']}" if row["top_mark"] else "")
-        cells = []
-        for c in cols:
-            cell = row["cells"][c["key"]]
-            text = "-" if cell["value"] is None else f"{cell['value']:.{c['precision']}f}"
-            cells.append(text + symbol[cell["mark"]])
-        rows.append([f"#{row['run_id']}", name, *cells])
-    table = [["run", "method", *heads], *rows]
-    widths = [max(len(r[i]) for r in table) for i in range(len(table[0]))]
-    return "\n".join(
-        "  ".join(v.rjust(w) if i > 1 else v.ljust(w) for i, (v, w) in enumerate(zip(r, widths))) for r in table
-    )
-
-
 def demo_workers(settings: Settings, scenario: str) -> int:
     """One embedded worker per core, but no more than the scenario has sequences (at least one)."""
     from engine.slam.scene import default_threads
@@ -132,6 +111,8 @@ def run_demo(
         if run["status"] != RunStatus.SUCCEEDED:
             print(f"run {run['id']} ended {run['status']}: {run['failure_reason']}", flush=True)
         board = httpx.get(f"{base}/api/v1/leaderboards/{scenario}", timeout=60).json()
+        from client.rest import format_board
+
         print(f"\nleaderboard of {scenario}:\n{format_board(board)}\n")
         print(f"leaderboard page: {base}/scenarios/{scenario}")
         print(f"run page:         {base}/runs/{run['id']}")

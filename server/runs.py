@@ -18,7 +18,7 @@ from sqlalchemy import ColumnElement, or_, select, true
 from sqlalchemy.orm import Session, joinedload, selectinload
 
 from server import datasets, lifecycle, models, quotas
-from server.configs import check_budget, config_digest, resolve_config
+from server.configs import ConfigInvalid, check_budget, config_digest, resolve_config
 from server.db import utcnow
 from server.errors import Conflict, NotFound
 from server.lifecycle import SequenceActivity, TaskStatus, Visibility
@@ -42,8 +42,18 @@ def select_sequences(session: Session, settings: Settings, spec: ScenarioSpec, w
     for slug in wanted:
         if slug not in slugs:
             raise NotFound(f"scenario {spec.slug!r} has no sequence {slug!r}; its sequences: {', '.join(slugs)}")
-    if len(set(wanted)) != len(wanted):
-        raise Conflict("a sequence is listed twice in 'sequences'")
+    twice = sorted({slug for slug in wanted if wanted.count(slug) > 1})
+    if twice:
+        raise ConfigInvalid(
+            [
+                {
+                    "loc": ["body", "sequences"],
+                    "field": "sequences",
+                    "msg": f"{', '.join(twice)} listed twice; name each sequence once",
+                    "type": "value_error",
+                }
+            ]
+        )
     for slug in wanted:
         if datasets.sequence_dir(session, settings, spec, slug) is None:
             raise NotFound(

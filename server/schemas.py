@@ -142,6 +142,13 @@ class RunCreate(_Request):
             raise ValueError(f"an override's value nests deeper than {NESTING_MAX} levels")
         return value
 
+    @field_validator("preset")
+    @classmethod
+    def _preset_names_one(cls, value: str | None) -> str | None:
+        if value is not None and not value.strip():
+            raise ValueError('an empty preset names none: give one such as "quick" or "paper", or leave it out')
+        return value
+
     @field_validator("method_name")
     @classmethod
     def _method_name(cls, value: str) -> str:

@@ -1,13 +1,16 @@
 """The dependency rules of docs/architecture.md, checked on the source: no import cycle between files, and
-the engine imports nothing of the service (server/, worker/), statically or by name."""
+the engine and the REST client (client/) import nothing of the service (server/, worker/), statically or by
+name."""
 
 from __future__ import annotations
 
 import ast
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
-PACKAGES = ("engine", "server", "worker")
+PACKAGES = ("engine", "server", "worker", "client")
 
 
 def _module_name(path: Path) -> str:
@@ -80,12 +83,13 @@ def test_the_cycle_finder_finds_a_cycle():
     assert _cycle_from({"a": {"b"}, "b": set()}) is None
 
 
-def test_the_engine_imports_nothing_of_the_service():
+@pytest.mark.parametrize("package", ["engine", "client"])
+def test_the_engine_and_the_client_import_nothing_of_the_service(package: str):
     graph = _graph()
     upward = sorted(
         (src, dst)
         for src, dsts in graph.items()
-        if src.startswith("engine")
+        if src.split(".")[0] == package
         for dst in dsts
         if dst.split(".")[0] in ("server", "worker")
     )
@@ -93,7 +97,7 @@ def test_the_engine_imports_nothing_of_the_service():
     # by name too (importlib.import_module("server..."), entry points spelled in code)
     named = [
         str(p.relative_to(ROOT))
-        for p in (ROOT / "engine").rglob("*.py")
+        for p in (ROOT / package).rglob("*.py")
         if any(f'"{pkg}.' in p.read_text() or f"'{pkg}." in p.read_text() for pkg in ("server", "worker"))
     ]
     assert named == []

@@ -65,3 +65,32 @@ def test_a_symlinked_artifact_is_a_404(live: Live, tmp_path: Path):
     log.unlink()
     log.symlink_to(outside)
     refused(live, "GET", f"/api/v1/runs/{run_id}/artifacts/plane-a/log", 404, "missing", headers=live.auth)
+
+
+def test_a_symlinked_artifact_is_missing_on_the_pages_too(live: Live, tmp_path: Path):
+    """The viewer's mesh and the plots read stored files as the API does: a link out of the store is a 404
+    (the mesh) or a missing plot, never a 500."""
+    run_id, _ = _failed_with_log(live)
+    store = live.api.services.store
+    outside = tmp_path / "outside.json"
+    outside.write_text('{"frames": [0], "estimate": [[0, 0, 0]]}')
+    with session_scope(live.api.services.factory) as s:
+        seq = s.get(models.Run, run_id).submission.scenario.sequences[0]
+        for kind, name in (("mesh", "mesh.ply"), ("trajectory_plot", "trajectory_plot.json")):
+            link = store.path(f"runs/{run_id}/plane-a/x/{name}")
+            link.symlink_to(outside)
+            s.add(
+                models.Artifact(
+                    run_id=run_id,
+                    sequence_id=seq.id,
+                    kind=kind,
+                    relpath=f"runs/{run_id}/plane-a/x/{name}",
+                    bytes=1,
+                    sha256="0" * 64,
+                    content_type="application/octet-stream",
+                )
+            )
+    mesh = live.http.get(f"/runs/{run_id}/sequences/plane-a/mesh.ply")
+    assert mesh.status_code == 404 and "has no mesh" in mesh.text
+    plots = live.http.get(f"/runs/{run_id}/sequences/plane-a/plots.json")
+    assert plots.status_code == 200 and plots.json()["trajectory"] is None, plots.text

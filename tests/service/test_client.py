@@ -18,7 +18,7 @@ import httpx
 import pytest
 
 from engine.cli import main
-from server.client import EXIT_LIMITED, EXIT_SERVICE, EXIT_USAGE
+from client.rest import EXIT_LIMITED, EXIT_SERVICE, EXIT_USAGE
 from server.db import session_scope
 from server.demo import wait_healthy
 from server.embedded import open_services
@@ -156,13 +156,13 @@ def test_results_downloads_the_files_the_api_serves(served, sweep, tmp_path, cap
     assert code == 0, capsys.readouterr().err
     results = served.http.get(f"/api/v1/runs/{run_id}/results").json()
     auth = {"Authorization": f"Bearer {served.token}"}
-    from server.storage import ARTIFACT_KINDS
+    from engine.pipeline import ARTIFACTS
 
     seen = 0
     for seq in results:
         for art in seq["artifacts"]:
             body = served.http.get(art["url"], headers=auth).content
-            local = (tmp_path / seq["sequence"] / ARTIFACT_KINDS[art["kind"]].filename).read_bytes()
+            local = (tmp_path / seq["sequence"] / ARTIFACTS[art["kind"]].filename).read_bytes()
             assert local == body, art["kind"]
             if art["kind"] != "log":
                 assert hashlib.sha256(local).hexdigest() == art["sha256"]
@@ -171,16 +171,15 @@ def test_results_downloads_the_files_the_api_serves(served, sweep, tmp_path, cap
     assert f"{seen} files of run {run_id}" in capsys.readouterr().out
     assert not list(tmp_path.rglob("*.part"))
 
-    # without a token the log is skipped, with a note; another user's token gets a 403 for it (exit 3)
-    anon = tmp_path / "anon"
-    assert main(["results", str(run_id), "--url", served.base, "--out", str(anon)]) == 0
-    assert "skipped" in capsys.readouterr().out
-    assert not (anon / "plane-a" / "log.txt").exists() and (anon / "plane-a" / "mesh.ply").exists()
-    other = tmp_path / "other"
-    code = main(["results", str(run_id), "--url", served.base, "--token", served.other_token, "--out", str(other)])
-    assert code == EXIT_SERVICE
-    assert "403" in capsys.readouterr().err
-    assert not list(other.rglob("log.txt*"))
+    # without a token, or with another user's, each log is skipped with a warning (401, 403) and the rest is read
+    for name, token in (("anon", []), ("other", ["--token", served.other_token])):
+        folder = tmp_path / name
+        assert main(["results", str(run_id), "--url", served.base, *token, "--out", str(folder)]) == 0
+        out = capsys.readouterr()
+        assert out.err.count("warning: skipped") == len(results), out.err
+        assert ("401" if name == "anon" else "403") in out.err
+        assert f"{seen - len(results)} files of run {run_id}" in out.out
+        assert not list(folder.rglob("log.txt*")) and (folder / "plane-a" / "mesh.ply").exists()
 
 
 def test_a_bad_grid_key_exits_2_naming_it_and_submits_nothing(served, capsys):

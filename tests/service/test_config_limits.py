@@ -39,6 +39,9 @@ def test_a_config_may_not_name_a_server_file(live: Live):
         (["mesh_voxel_m=0.000000001"], "config.mesh_voxel_m", "points over this scene's box"),
         (["field.fine_cell_m=0.000000001"], "config.field.fine_cell_m", "cells over this scene's box"),
         (["field.fine_cell_m=0.002"], "config.field.fine_cell_m", "with gradients and Adam moments"),
+        (["tracking.pixels=1000000"], "config.tracking.pixels", "rays of 32 samples hold"),
+        (["mapping.pixels=1000000"], "config.mapping.pixels", "rays of 32 samples hold"),
+        (["mapping.first_pixels=1000000"], "config.mapping.first_pixels", "in one step, beside the field's"),
     ],
 )
 def test_a_config_past_the_memory_budget_gets_422_naming_key_memory_and_limit(
@@ -63,3 +66,25 @@ def test_a_synthetic_scenario_is_budgeted_by_its_largest_room_before_it_is_gener
     assert not (live.api.services.settings.generated_root / "demo-lab").exists()
     fits = {**RUN, "scenario": "demo-lab", "overrides": ["field.type=dense"]}
     assert live.http.post("/api/v1/runs/validate", json=fits).status_code == 200
+
+
+def test_each_step_counts_its_rays_and_samples_against_the_budget():
+    """The ray and sample tensors of one step grow with its rays and its samples per ray, by what the field's
+    forward keeps per sample (an MLP far more than a grid), and the paper's presets fit the default 8 GB."""
+    from engine.budget import over_budget, step_bytes
+    from engine.config import overrides_layer, resolve_preset, validate_config
+
+    box = [[-3, 3], [-3, 3], [-1.5, 1.5]]
+
+    def config(*overrides: str):
+        return validate_config(resolve_preset("paper", overrides_layer(list(overrides))))
+
+    base = step_bytes(config("field.type=dense"), box)
+    doubled = step_bytes(config("field.type=dense", "tracking.pixels=2048"), box)
+    assert doubled["tracking.pixels"] == 2 * base["tracking.pixels"]
+    assert doubled["mapping.first_pixels"] == base["mapping.first_pixels"]
+    fewer = step_bytes(config("field.type=dense", "sampling.free_samples=18"), box)  # 30 samples instead of 60
+    assert 2 * fewer["mapping.pixels"] == base["mapping.pixels"]
+    assert step_bytes(config("field.type=mlp"), box)["tracking.pixels"] > 5 * base["tracking.pixels"]
+    for field in ("dense", "hash", "triplane", "mlp"):
+        assert over_budget(config(f"field.type={field}"), box, 8e9) == []

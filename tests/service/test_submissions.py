@@ -41,3 +41,19 @@ def test_infinite_numbers_in_a_config_get_422(live: Live):
         content=body,
         headers={"Content-Type": "application/json"},
     )
+
+
+@pytest.mark.parametrize(
+    ("body", "field", "says"),
+    [
+        ({"sequences": ["plane-a", "plane-a"]}, "sequences", "plane-a listed twice"),
+        ({"preset": ""}, "preset", "an empty preset names none"),
+        ({"preset": "   "}, "preset", "an empty preset names none"),
+    ],
+)
+def test_a_sequence_listed_twice_or_an_empty_preset_is_a_422_naming_the_field(
+    live: Live, body: dict, field: str, says: str
+):
+    for path, headers in (("/api/v1/runs/validate", {}), ("/api/v1/runs", live.auth)):
+        resp = refused(live, "POST", path, 422, says, json={**RUN, **body}, headers=headers)
+        assert [d["field"] for d in resp.json()["detail"]] == [field]

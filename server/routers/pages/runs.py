@@ -222,7 +222,16 @@ def _sequence_files(
         .join(models.Sequence)
         .where(models.Artifact.run_id == run_id, models.Sequence.slug == sequence)
     )
-    return {a.kind: svc.store.local(a.relpath) for a in artifacts}
+    return {a.kind: path for a in artifacts if (path := _stored(svc, a.relpath)) is not None}
+
+
+def _stored(svc: Services, relpath: str) -> Path | None:
+    """The local file of a stored artifact, or None where it is gone, is not a regular file, or links out of
+    the store (such a file is for no one to read: the pages then say it is missing, as the API does)."""
+    try:
+        return svc.store.local(relpath) if svc.store.exists(relpath) else None
+    except ValueError:  # it resolves outside the store's root
+        return None
 
 
 @router.get("/runs/{run_id}/sequences/{sequence}/{kind}.ply")

@@ -18,11 +18,16 @@ import sys
 import time
 import uuid
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import re
+
 import httpx
+
+from engine.pipeline import ARTIFACTS
 
 EXIT_DONE = 0  # every run succeeded / every file downloaded
 EXIT_RUN_FAILED = 1  # a followed run ended partial, failed or cancelled
@@ -35,6 +40,11 @@ API = "/api/v1"
 TERMINAL = frozenset({"succeeded", "partial", "failed", "cancelled"})  # server.lifecycle.TERMINAL, as JSON
 STORED = frozenset({"succeeded", "diverged", "failed"})  # a sequence whose result is stored
 RETRIES_429 = 5  # waits on Retry-After before giving up
+SLUG = re.compile(r"^[a-z0-9][a-z0-9_-]{0,63}$")  # a sequence's slug, as the service names its folders
+REWRITTEN = frozenset(
+    {"log"}
+)  # the service rewrites the paths in a log (docs/rest.md): its digest is the stored file's
+MAX_REDIRECTS = 5
 
 
 class ClientError(Exception):
@@ -100,19 +110,38 @@ def refusal(resp: httpx.Response, what: str) -> ClientError:
     return ClientError(f"{what}: the service failed ({status}: {detail}); see its log", EXIT_SERVICE)
 
 
+class OriginToken(httpx.Auth):
+    """The bearer token on requests to the service's own origin (scheme, host, port) only: a URL a response
+    names elsewhere never sees it (docs/rest.md, "The command-line client")."""
+
+    def __init__(self, base: str, token: str | None) -> None:
+        self.origin, self.token = _origin(httpx.URL(base)), token
+
+    def auth_flow(self, request: httpx.Request):
+        if self.token is not None and _origin(request.url) == self.origin:
+            request.headers["Authorization"] = f"Bearer {self.token}"
+        yield request
+
+
+def _origin(url: httpx.URL) -> tuple[str, str, int | None]:
+    return url.scheme, url.host, url.port or {"http": 80, "https": 443}.get(url.scheme)
+
+
 class Service:
     """The REST API of one service: JSON requests, 429s waited out up to `max_wait_s`, every failure a
-    ClientError."""
+    ClientError. The token goes to the service's origin alone (OriginToken); `plain` is a client without it,
+    for the signed URLs downloads are redirected to."""
 
     def __init__(self, url: str, token: str | None, *, timeout_s: float = 60.0, max_wait_s: float = 60.0) -> None:
         self.base = service_url(url)
         self.token = token or None
         self.max_wait_s = max_wait_s
-        headers = {"Authorization": f"Bearer {self.token}"} if self.token else {}
-        self.http = httpx.Client(base_url=self.base + API, headers=headers, timeout=timeout_s)
+        self.http = httpx.Client(base_url=self.base + API, auth=OriginToken(self.base, self.token), timeout=timeout_s)
+        self.plain = httpx.Client(timeout=timeout_s, follow_redirects=True, max_redirects=MAX_REDIRECTS)
 
     def close(self) -> None:
         self.http.close()
+        self.plain.close()
 
     def _unreachable(self, exc: httpx.HTTPError) -> ClientError:
         reason = "connection refused" if isinstance(exc, httpx.ConnectError) else type(exc).__name__
@@ -362,10 +391,8 @@ def follow(service: Service, runs: list[dict[str, Any]], poll_s: float) -> list[
 
 
 def board_rows(service: Service, runs: list[dict[str, Any]]) -> str:
-    """The runs' rows of their scenario's board (server.demo.format_board); a run that is not on it (it ran
+    """The runs' rows of their scenario's board (format_board); a run that is not on it (it ran
     some of the sequences, or failed) by its rows on the sequences' boards, or by why it ended."""
-    from server.demo import format_board
-
     out = []
     for scenario in dict.fromkeys(run["scenario"] for run in runs):
         mine = [run for run in runs if run["scenario"] == scenario]
@@ -396,6 +423,27 @@ def board_rows(service: Service, runs: list[dict[str, Any]]) -> str:
     return "\n\n".join(out)
 
 
+def format_board(board: dict) -> str:
+    """A plain-text leaderboard: one row per run, * best, + second, ~ third, top-5 marks after the name."""
+    symbol = {"best": "*", "second": "+", "third": "~", None: " "}
+    cols = board["columns"]
+    heads = [f"{c['label']} [{c['unit']}]{'v' if c['direction'] == 'lower' else '^'}" for c in cols]
+    rows = []
+    for row in board["rows"]:
+        name = row["method_name"] + (f" ^{row['top_mark']}" if row["top_mark"] else "")
+        cells = []
+        for c in cols:
+            cell = row["cells"][c["key"]]
+            text = "-" if cell["value"] is None else f"{cell['value']:.{c['precision']}f}"
+            cells.append(text + symbol[cell["mark"]])
+        rows.append([f"#{row['run_id']}", name, *cells])
+    table = [["run", "method", *heads], *rows]
+    widths = [max(len(r[i]) for r in table) for i in range(len(table[0]))]
+    return "\n".join(
+        "  ".join(v.rjust(w) if i > 1 else v.ljust(w) for i, (v, w) in enumerate(zip(r, widths))) for r in table
+    )
+
+
 # ------------------------------------------------------------------------------------------------ downloads
 
 
@@ -406,20 +454,29 @@ class Downloaded:
     checked: bool  # size and SHA-256 matched the API's listing (a log is rewritten by the server: not checked)
 
 
+class Forbidden(ClientError):
+    """A file this token may not read (401 or 403): skipped with a warning, the rest downloaded."""
+
+
 def download(service: Service, url: str, dest: Path, expected_bytes: int, sha256: str | None) -> Downloaded:
-    """Stream one artifact to `dest` (through a .part file, renamed at the end). With `sha256`, more bytes than
-    listed stop the transfer, and a size or digest that differs is an error that leaves no file."""
+    """Stream one artifact to `dest` (through a .part file, renamed at the end), never more than the listed
+    `expected_bytes`; with `sha256`, a size or digest that differs is an error that leaves no file. A redirect
+    (a signed URL of the artifact store, docs/rest.md) is followed without the token. Forbidden for a file
+    this token may not read."""
     part = dest.with_name(dest.name + ".part")
     digest, received = hashlib.sha256(), 0
     try:
-        with service.http.stream("GET", url.removeprefix(API)) as resp:
+        with _artifact_stream(service, url) as resp:
+            if resp.status_code in (401, 403):
+                resp.read()
+                raise Forbidden(str(refusal(resp, f"downloading {url}")), EXIT_SERVICE)
             if resp.status_code >= 400:
                 resp.read()
                 raise refusal(resp, f"downloading {url}")
             with part.open("wb") as f:
                 for chunk in resp.iter_bytes(1 << 20):
                     received += len(chunk)
-                    if sha256 is not None and received > expected_bytes:
+                    if received > expected_bytes:
                         raise ClientError(
                             f"{url} sent more than the {expected_bytes} bytes the run's results list; stopped",
                             EXIT_SERVICE,
@@ -440,33 +497,41 @@ def download(service: Service, url: str, dest: Path, expected_bytes: int, sha256
     return Downloaded(dest, received, sha256 is not None)
 
 
+@contextmanager
+def _artifact_stream(service: Service, url: str) -> Iterator[httpx.Response]:
+    """The artifact's response: from the service, or, where it redirects, from where it points, asked without
+    the token (the redirect's URL carries its own signature)."""
+    with service.http.stream("GET", url.removeprefix(API)) as resp:
+        location = resp.headers.get("location") if resp.is_redirect else None
+        if location is None:
+            yield resp
+            return
+    with service.plain.stream("GET", resp.url.join(location)) as redirected:
+        yield redirected
+
+
 def fetch_results(service: Service, run_id: int, out: Path, kinds: set[str] | None) -> Iterator[Downloaded | str]:
     """Every artifact of a run into out/<sequence>/<file name> (engine.pipeline.ARTIFACTS); a line for each
-    file skipped (the log without the run's token)."""
-    from server.storage import ARTIFACT_KINDS, PRIVATE_KINDS, SLUG_RE
-
+    file skipped (one this token may not read, such as another user's log, with the service's reason)."""
     results = service.json("GET", f"/runs/{run_id}/results", f"reading the results of run {run_id}")
     if not results:
         yield f"run {run_id} has no stored results yet (GET {API}/runs/{run_id} shows its progress)"
         return
     for seq in results:
-        if not SLUG_RE.match(seq["sequence"]):  # a folder name from the network: no `..`, no slash
+        if not SLUG.match(seq["sequence"]):  # a folder name from the network: no `..`, no slash
             raise ClientError(f"the service named a sequence {seq['sequence']!r}; refusing to write it", EXIT_SERVICE)
         folder = out / seq["sequence"]
         folder.mkdir(parents=True, exist_ok=True)
         for art in seq["artifacts"]:
             kind = art["kind"]
-            if kind not in ARTIFACT_KINDS or (kinds is not None and kind not in kinds):
+            if kind not in ARTIFACTS or (kinds is not None and kind not in kinds):
                 continue
-            dest = folder / ARTIFACT_KINDS[kind].filename
-            if kind in PRIVATE_KINDS:
-                if service.token is None:
-                    yield f"skipped {dest}: the log is for the run's own token or an admin's (pass --token)"
-                    continue
-                # the server rewrites its paths in a log (docs/rest.md): its size is not the stored file's
-                yield download(service, art["url"], dest, art["bytes"], None)
-            else:
-                yield download(service, art["url"], dest, art["bytes"], art["sha256"])
+            dest = folder / ARTIFACTS[kind].filename
+            try:
+                yield download(service, art["url"], dest, art["bytes"], None if kind in REWRITTEN else art["sha256"])
+            except Forbidden as exc:
+                hint = "" if service.token is not None else " (pass --token)"
+                yield f"warning: skipped {dest}: {exc}{hint}"
 
 
 # ------------------------------------------------------------------------------------------------ commands
@@ -529,17 +594,15 @@ def run_results(args) -> int:
     """`nerfslam results RUN --out DIR`: download its artifacts, checked; the exit status."""
     kinds = set(args.kinds.split(",")) if args.kinds else None
     try:
-        from server.storage import ARTIFACT_KINDS
-
-        unknown = sorted(kinds - set(ARTIFACT_KINDS)) if kinds else []
+        unknown = sorted(kinds - set(ARTIFACTS)) if kinds else []
         if unknown:
-            raise ClientError(f"--kinds: unknown {', '.join(unknown)}; kinds: {', '.join(ARTIFACT_KINDS)}", EXIT_USAGE)
+            raise ClientError(f"--kinds: unknown {', '.join(unknown)}; kinds: {', '.join(ARTIFACTS)}", EXIT_USAGE)
         service = _service(args)
         try:
             total = 0
             for item in fetch_results(service, args.run, args.out, kinds):
                 if isinstance(item, str):
-                    print(item)
+                    print(item, file=sys.stderr if item.startswith("warning:") else sys.stdout)
                     continue
                 total += 1
                 check = "size and SHA-256 checked" if item.checked else "paths rewritten by the server: not checked"
@@ -570,7 +633,7 @@ def _connection_flags(parser) -> None:
 
 
 def register(sub) -> None:
-    """Add `submit` and `results` to the `nerfslam` parser (called by server.commands.register)."""
+    """Add `submit` and `results` to the `nerfslam` parser (the `nerfslam.commands` entry point `client`)."""
     submit = sub.add_parser(
         "submit",
         help="submit runs to a remote service (a config or preset, or a --grid sweep), follow them, print their rows",
