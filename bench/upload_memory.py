@@ -52,7 +52,7 @@ def children(pid: int) -> list[int]:
 
 def obj_of(megabytes: float, path: Path) -> None:
     """A grid of triangles whose OBJ text is about `megabytes` MB."""
-    side = int((megabytes * 1024 * 1024 / 75) ** 0.5)  # per vertex: one `v` line (~25 B) and two `f` lines
+    side = int((megabytes * 1024 * 1024 / 67) ** 0.5)  # per vertex: one `v` line and two `f` lines, ~67 B
     with path.open("w") as f:
         for i in range(side):
             f.writelines(f"v {i * 0.01:.4f} {j * 0.01:.4f} {((i * j) % 13) * 0.001:.4f}\n" for j in range(side))
