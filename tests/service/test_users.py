@@ -1,6 +1,6 @@
 """Issue 23: users own their runs, tokens have scopes and expiry, quotas and write rates hold per user across
 API processes, private runs stay hidden and anonymous ones name nobody. PostgreSQL, over real HTTP (uvicorn on
-loopback); a refused request changes no row and no file (tests/service/test_hardening.py's `refused`)."""
+loopback); a refused request changes no row and no file (tests/support/live.py's `refused`)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from sqlalchemy import select
 from server import models
 from server.app import create_app
 from server.db import session_scope
-from tests.service.test_hardening import RUN, refused
+from tests.support.live import RUN, refused
 from tests.support.live import Live, serve
 from tests.support.service import finish_with_results
 
