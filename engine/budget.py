@@ -193,7 +193,8 @@ def over_budget(
                 "cells or a smaller table",
             )
         )
-    if found.training_bytes <= max_model_bytes:  # each step's tensors come on top of the field it trains
+    # each step's tensors come on top of the field it trains (the implicit system's: step_bytes)
+    if isinstance(config, ImplicitExperiment) and found.training_bytes <= max_model_bytes:
         for key, step in step_bytes(config, bound).items():
             if found.training_bytes + step > max_model_bytes:
                 issues.append(

@@ -1,7 +1,8 @@
 """Boards that say how their numbers were made: the evaluation protocol, extra columns a user switches on,
 hardware (filter, group, the mixed-hardware note), trajectory-only scenarios, CSV cells that a spreadsheet
 cannot run as formulas, runs with a failed or diverged sequence (fail cells, ranked last), each sequence's own
-board, paging, and a cache that follows the runs."""
+board, paging, a cache that follows the runs, and what a board ranks: one track at a time, only official runs,
+repeats as one row, the paper's printed rows beside ours."""
 
 from __future__ import annotations
 
@@ -19,8 +20,8 @@ from engine.provenance import Provenance
 from engine.results import SequenceStatus, SequenceSummary
 from server import models
 from server.db import session_scope, utcnow
-from server.leaderboard import csv_cell
-from tests.support.service import Api, make_settings
+from server.boards.exports import csv_cell
+from tests.support.service import TINY_ENGINE, Api, make_settings
 
 CPU = dict(engine_version="0.1.0", git_commit="abc", python="3.11", torch="2.13.0", open3d="0.20", numpy="2.4")
 LAPTOP = Provenance(**CPU, device="cpu", cpu_model="Laptop CPU", threads=4, host="a")
@@ -38,6 +39,10 @@ def seed_run(
     protocol: str | None = "symmetric",
     ended: dict[str, SequenceStatus] | None = None,
     running: bool = False,
+    track: str | None = None,
+    protocol_changes: list[str] | None = None,
+    config: dict | None = None,
+    frames: tuple[int, int] | None = None,
 ) -> int:
     """A finished engine-less run on every sequence of `scenario`, each sequence with `values` (+ its position
     / 100, so means are known) and its provenance; `ended` fails or diverges some sequences (a failed one has
@@ -50,12 +55,14 @@ def seed_run(
         sub = models.Submission(
             scenario=sc,
             token_id=token.id,
-            kind="external",
+            kind="external" if config is None else "engine",
             method_name=name,
             preset=None,
             overrides=[],
-            config=None,
-            config_sha256=None,
+            config=config,
+            config_sha256=None if config is None else hashlib.sha256(repr(sorted(config.items())).encode()).hexdigest(),
+            track=track or api.services.manifest.get(scenario).default_track,
+            protocol_changes=protocol_changes or [],
             sequence_slugs=[q.slug for q in sc.sequences],
             request_sha256=hashlib.sha256(name.encode()).hexdigest(),
         )
@@ -77,6 +84,8 @@ def seed_run(
                 error=None if ending == SequenceStatus.SUCCEEDED else f"{ending} at frame 3",
                 protocol=protocol,
                 provenance=(provenance or {}).get(seq.slug),
+                frames=None if frames is None else frames[0],
+                frames_total=None if frames is None else frames[1],
                 **numbers,
             )
             run.results.append(
@@ -84,6 +93,11 @@ def seed_run(
             )
         s.flush()
         return run.id
+
+
+def ranked(cell: dict) -> dict:
+    """A board cell's value, rank and mark (its spread and the paper's value are other tests' subject)."""
+    return {k: cell[k] for k in ("value", "rank", "mark")}
 
 
 def board(api: Api, scenario: str, query: str = "") -> dict:
@@ -133,7 +147,7 @@ def test_extra_columns_are_switched_on_by_query_and_move_no_top_mark(api: Api):
     assert keys[-3:] == ["ate_rot_deg", "rpe_trans_cm", "rpe_rot_deg"]  # catalog order, after the layout's
     assert {c["group"] for c in extra["columns"][-3:]} == {"Extra"}
     rows = {r["method_name"]: r for r in extra["rows"]}
-    assert rows["second"]["cells"]["rpe_trans_cm"] == {"value": pytest.approx(1.005), "rank": 1, "mark": "best"}
+    assert ranked(rows["second"]["cells"]["rpe_trans_cm"]) == {"value": pytest.approx(1.005), "rank": 1, "mark": "best"}
     assert rows["first"]["per_sequence"]["plane-b"]["rpe_trans_cm"] == pytest.approx(5.01)
     # the extra columns' bests leave the paper's superscripts as they are
     assert [r["top_mark"] for r in extra["rows"]] == [r["top_mark"] for r in default["rows"]]
@@ -141,8 +155,9 @@ def test_extra_columns_are_switched_on_by_query_and_move_no_top_mark(api: Api):
     same = board(api, "tiny", "?extra=rpe_trans_cm,ate_rot_deg&extra=rpe_rot_deg&extra=ate_cm")
     assert [c["key"] for c in same["columns"]] == keys  # a layout key asked again is not doubled
     csv_head = api.client.get("/api/v1/leaderboards/tiny?format=csv&extra=rpe_rot_deg").text.splitlines()[0]
-    assert csv_head.endswith(
-        "mapping_ms,rpe_rot_deg,top_mark,protocol,hardware,failed,submitter,authors,paper_url,code_url"
+    assert "mapping_ms,rpe_rot_deg,acc_cm_sd" in csv_head and csv_head.endswith(
+        "mapping_ms_sd,rpe_rot_deg_sd,top_mark,track,official,unofficial_reasons,published_row,protocol,hardware,"
+        "failed,submitter,authors,paper_url,code_url"
     )
     page = api.client.get("/scenarios/tiny?extra=rpe_trans_cm&sort=rpe_trans_cm").text
     assert '<th data-key="rpe_trans_cm"' in page and "extra=rpe_trans_cm&amp;format=csv" in page
@@ -210,7 +225,7 @@ def test_trajectory_only_scenarios_rank_without_reconstruction_columns(api: Api)
     out = board(api, "tum")
     assert [c["key"] for c in out["columns"]] == ["ate_cm", "procedural_psnr", "procedural_depth_l1_cm"]
     rows = {r["run_id"]: r for r in out["rows"]}
-    assert rows[better]["cells"]["ate_cm"] == {"value": pytest.approx(2.01), "rank": 1, "mark": "best"}
+    assert ranked(rows[better]["cells"]["ate_cm"]) == {"value": pytest.approx(2.01), "rank": 1, "mark": "best"}
     assert rows[worse]["cells"]["procedural_psnr"]["rank"] == 1  # higher is better
     assert rows[better]["top_mark"] == 1 and rows[worse]["top_mark"] == 2
     page = api.client.get("/scenarios/tum").text
@@ -255,14 +270,14 @@ def test_a_run_with_a_failed_or_diverged_sequence_stays_on_the_board_after_the_c
     assert out["total"] == 4
     rows = {r["run_id"]: r for r in out["rows"]}
     # the complete runs are ranked among themselves, as if the others were not there
-    assert rows[good]["cells"]["ate_cm"] == {"value": pytest.approx(1.005), "rank": 1, "mark": "best"}
-    assert rows[fine]["cells"]["acc_cm"] == {"value": pytest.approx(2.005), "rank": 1, "mark": "best"}
+    assert ranked(rows[good]["cells"]["ate_cm"]) == {"value": pytest.approx(1.005), "rank": 1, "mark": "best"}
+    assert ranked(rows[fine]["cells"]["acc_cm"]) == {"value": pytest.approx(2.005), "rank": 1, "mark": "best"}
     assert rows[good]["complete"] and rows[good]["sequence_status"] == {"plane-a": "succeeded", "plane-b": "succeeded"}
     assert (rows[good]["top_mark"], rows[fine]["top_mark"]) == (1, 1)
     # a clear null per cell and a status per sequence
     assert not rows[broken]["complete"] and rows[broken]["top_mark"] is None
     assert rows[broken]["sequence_status"] == {"plane-a": "failed", "plane-b": "succeeded"}
-    assert rows[broken]["cells"]["ate_cm"] == {"value": None, "rank": None, "mark": None}
+    assert ranked(rows[broken]["cells"]["ate_cm"]) == {"value": None, "rank": None, "mark": None}
     assert rows[broken]["per_sequence"]["plane-a"]["ate_cm"] is None
     assert rows[broken]["per_sequence"]["plane-b"]["ate_cm"] == pytest.approx(0.11)
     # a diverged sequence's numbers stay on the run page, not on the board
@@ -290,7 +305,7 @@ def test_a_run_with_a_failed_or_diverged_sequence_stays_on_the_board_after_the_c
     per_sequence = api.client.get("/scenarios/tiny?per_sequence=ate_cm").text
     assert 'class="per-sequence fail" data-sequence="plane-a" title="failed">fail</td>' in per_sequence
     assert '<td class="per-sequence" data-sequence="plane-b">0.11</td>' in per_sequence
-    assert "4 runs, 2 with a failed or diverged sequence" in page
+    assert "4 rows, 2 with a failed or diverged sequence" in page
 
 
 def test_each_sequence_has_its_own_board_where_only_its_own_failures_count(db_api: Api):
@@ -302,7 +317,7 @@ def test_each_sequence_has_its_own_board_where_only_its_own_failures_count(db_ap
     assert on_a["rows"][1]["sequence_status"] == {"plane-a": "failed"} and not on_a["rows"][1]["complete"]
     on_b = board(api, "tiny", "/sequences/plane-b")  # broken ran plane-b fine: it leads there
     assert [r["run_id"] for r in on_b["rows"]] == [broken, good]
-    assert on_b["rows"][0]["cells"]["ate_cm"] == {"value": pytest.approx(0.11), "rank": 1, "mark": "best"}
+    assert ranked(on_b["rows"][0]["cells"]["ate_cm"]) == {"value": pytest.approx(0.11), "rank": 1, "mark": "best"}
     assert on_b["rows"][0]["top_mark"] == 1 and on_b["rows"][0]["complete"]
 
     scenario_page = api.client.get("/scenarios/tiny").text
@@ -343,7 +358,7 @@ def test_a_board_is_built_with_two_queries_and_reads_an_extra_metric_with_one_mo
 
     from sqlalchemy import event
 
-    from server.leaderboard import build_board
+    from server.boards.build import build_board
 
     seed_run(api, "tiny", "one", {"ate_cm": 1.0, "rpe_trans_cm": 0.5}, ended={"plane-b": DIVERGED})
     seed_run(api, "tiny", "two", {"ate_cm": 2.0, "rpe_trans_cm": 0.25})
@@ -354,7 +369,7 @@ def test_a_board_is_built_with_two_queries_and_reads_an_extra_metric_with_one_mo
     event.listen(engine, "before_cursor_execute", listen)
     try:
         with session_scope(api.services.factory) as s:
-            built = build_board(s, api.services.manifest.get("tiny"))
+            built = build_board(s, api.services.manifest.get("tiny"), None, "tiny")
             assert len(statements) == 2
             built.load(s, ["rpe_trans_cm", "ate_cm"])  # ate_cm is read already
             assert len(statements) == 3
@@ -374,7 +389,7 @@ def test_the_board_epoch_advances_with_what_the_boards_read_and_nothing_else(db_
     from sqlalchemy import update
 
     from server import lifecycle
-    from server.leaderboard import board_version
+    from server.boards.build import board_version
 
     api = db_api
 
@@ -441,3 +456,179 @@ def test_the_board_cache_follows_finishes_reruns_and_cancels(db_api: Api):
     assert api.client.post(f"/api/v1/runs/{resp.json()['id']}/cancel", headers=api.auth).status_code == 202
     assert [r["run_id"] for r in board(api, "tiny")["rows"]] == [first]
     assert [r["run_id"] for r in board(api, "tiny", "/sequences/plane-a")["rows"]] == [first]
+
+
+# ------------------------------------------------------------------ what a board ranks (docs/protocol.md)
+
+DENSE_DIRECT = {"field": {"type": "dense", "structure": "coupled_base"}, "renderer": {"type": "sdf_direct"}}
+
+
+def test_runs_of_another_track_never_share_a_ranking(api: Api):
+    paper = seed_run(api, "tiny", "paper run", {"ate_cm": 2.0}, track="paper")
+    quick = seed_run(api, "tiny", "quick run", {"ate_cm": 1.0}, track="quick")
+    assert board(api, "tiny")["rows"] == []  # the default track, "tiny", has no run
+    default = board(api, "tiny", "?track=paper")
+    assert default["track"] == "paper" and default["tracks"] == ["tiny", "paper", "quick"]
+    assert [r["run_id"] for r in default["rows"]] == [paper]
+    assert ranked(default["rows"][0]["cells"]["ate_cm"]) == {"value": pytest.approx(2.005), "rank": 1, "mark": "best"}
+    on_quick = board(api, "tiny", "?track=quick")
+    assert [r["run_id"] for r in on_quick["rows"]] == [quick] and on_quick["rows"][0]["track"] == "quick"
+    assert on_quick["rows"][0]["cells"]["ate_cm"]["rank"] == 1  # first on its own track only
+    csv_rows = list(
+        csv.DictReader(io.StringIO(api.client.get("/api/v1/leaderboards/tiny?format=csv&track=quick").text))
+    )
+    assert [(r["run_id"], r["track"]) for r in csv_rows] == [(str(quick), "quick")]
+    assert "Track: quick." in api.client.get("/api/v1/leaderboards/tiny?format=latex&track=quick").text
+    page = api.client.get("/scenarios/tiny?track=quick").text
+    assert f'data-run="{quick}"' in page and f'data-run="{paper}"' not in page
+    assert f'data-run="{paper}"' in api.client.get("/scenarios/tiny?track=paper").text
+    assert '<strong data-track="quick" aria-current="page">quick</strong>' in page
+
+
+def test_an_unknown_track_is_a_422_naming_the_valid_ones_and_stores_nothing(api: Api, tiny_root):
+    api.register_tiny(tiny_root)
+    resp = api.client.get("/api/v1/leaderboards/tiny?track=fast")
+    assert resp.status_code == 422 and resp.json()["detail"][0]["field"] == "track"
+    assert "'fast' is not a track of scenario 'tiny'; its tracks: tiny, paper, quick" in resp.text
+    before = api.counts()
+    run = {"method_name": "m", "scenario": "tiny", "preset": "quick"}
+    for body, says in [
+        ({**run, "track": "fast"}, "'fast' is not a track of scenario 'tiny'; its tracks: tiny, paper, quick"),
+        ({**run, "track": "paper"}, "track 'paper' runs preset 'paper', not 'quick'"),
+    ]:
+        resp = api.client.post("/api/v1/runs", json=body, headers=api.auth)
+        assert resp.status_code == 422, resp.text
+        assert resp.json()["detail"][0]["field"] == "track" and says in resp.text
+    assert api.counts() == before
+    assert api.client.get("/scenarios/tiny?track=fast").status_code == 400
+
+
+def test_a_submission_that_changes_a_protocol_key_is_stored_as_unofficial(api: Api, tiny_root):
+    api.register_tiny(tiny_root)
+    tiny = ["field.type=hash", *TINY_ENGINE]  # the tiny track's protocol (tests/support/service.py)
+    body = {"method_name": "12 frames", "scenario": "tiny", "preset": "quick", "overrides": [*tiny, "max_frames=12"]}
+    resp = api.client.post("/api/v1/runs", json=body, headers=api.auth)
+    assert resp.status_code == 202, resp.text
+    out = resp.json()
+    assert (out["track"], out["official"], out["protocol_changes"]) == ("tiny", False, ["max_frames"])
+    method_only = {**body, "method_name": "hash", "overrides": [*tiny, "seed=3", "renderer.type=sdf_density"]}
+    out = api.client.post("/api/v1/runs", json=method_only, headers=api.auth).json()
+    assert (out["track"], out["official"], out["protocol_changes"]) == ("tiny", True, [])
+    validated = api.client.post("/api/v1/runs/validate", json={**body, "track": "quick"}).json()
+    assert validated["track"] == "quick" and "mapping.first_iters" in validated["protocol_changes"]
+    with session_scope(api.services.factory) as s:
+        stored = {sub.method_name: sub.protocol_changes for sub in s.scalars(select(models.Submission))}
+    assert stored == {"12 frames": ["max_frames"], "hash": []}
+
+
+def test_unofficial_runs_are_never_ranked_or_marked_and_name_their_reasons(api: Api):
+    fair = seed_run(api, "tiny", "fair", {"ate_cm": 2.0, "acc_cm": 2.0})
+    short = seed_run(api, "tiny", "12 frames", {"ate_cm": 0.1, "acc_cm": 0.1}, protocol_changes=["max_frames"])
+    partial = seed_run(api, "tiny", "partial trajectory", {"ate_cm": 0.2, "acc_cm": 0.2}, frames=(12, 120))
+    out = board(api, "tiny")
+    assert [r["run_id"] for r in out["rows"]] == [fair] and out["unofficial"] == [] and out["unofficial_total"] == 2
+    assert out["rows"][0]["cells"]["ate_cm"]["mark"] == "best" and out["rows"][0]["top_mark"] == 1
+    shown = board(api, "tiny", "?unofficial=true")
+    assert [r["run_id"] for r in shown["rows"]] == [fair]
+    unofficial = {r["run_id"]: r for r in shown["unofficial"]}
+    assert unofficial[short]["unofficial_reasons"] == ["changes max_frames"]
+    assert unofficial[partial]["unofficial_reasons"] == [
+        "trajectory has 12 of 120 frames on plane-a",
+        "trajectory has 12 of 120 frames on plane-b",
+    ]
+    for row in unofficial.values():
+        assert not row["official"] and row["top_mark"] is None
+        assert all(cell["rank"] is None and cell["mark"] is None for cell in row["cells"].values())
+    assert unofficial[short]["cells"]["ate_cm"]["value"] == pytest.approx(0.105)  # shown, not ranked
+    # the exports: without the flag only the ranked row; with it the unofficial ones too, saying so
+    plain = list(csv.DictReader(io.StringIO(api.client.get("/api/v1/leaderboards/tiny?format=csv").text)))
+    assert [r["run_id"] for r in plain] == [str(fair)]
+    flagged = list(
+        csv.DictReader(io.StringIO(api.client.get("/api/v1/leaderboards/tiny?format=csv&unofficial=true").text))
+    )
+    by_id = {r["run_id"]: r for r in flagged}
+    assert by_id[str(short)]["official"] == "no" and by_id[str(short)]["unofficial_reasons"] == "changes max_frames"
+    assert by_id[str(short)]["top_mark"] == "" and by_id[str(fair)]["top_mark"] == "1"
+    latex = api.client.get("/api/v1/leaderboards/tiny?format=latex&unofficial=true").text
+    assert r"\rotatebox{90}{unofficial}" in latex and "unofficial: changes max_frames" in latex
+    page = api.client.get("/scenarios/tiny").text
+    assert f'data-run="{short}"' not in page and "Show unofficial runs (2)" in page
+    page = api.client.get("/scenarios/tiny?unofficial=1").text
+    unofficial_block = page[page.index('id="unofficial"') :]
+    assert f'data-run="{short}" data-official="false"' in unofficial_block
+    assert '<span class="badge unofficial" data-reason>changes max_frames</span>' in unofficial_block
+
+
+def test_repeats_of_one_config_are_one_row_with_n_and_the_spread(api: Api):
+    first = seed_run(api, "tiny", "dense", {"ate_cm": 1.0}, config=DENSE_DIRECT)
+    second = seed_run(api, "tiny", "dense again", {"ate_cm": 1.2}, config=DENSE_DIRECT)
+    other = seed_run(api, "tiny", "hash", {"ate_cm": 1.5}, config={**DENSE_DIRECT, "field": {"type": "hash"}})
+    rows = board(api, "tiny")["rows"]
+    assert [(r["run_ids"], r["n"]) for r in rows] == [([first, second], 2), ([other], 1)]
+    ate = rows[0]["cells"]["ate_cm"]
+    # the runs' means are 1.005 and 1.205: their mean and sample standard deviation
+    assert ate["value"] == pytest.approx(1.105) and ate["spread"] == pytest.approx(0.2 / 2**0.5)
+    assert rows[0]["run_id"] == second and rows[0]["per_sequence"]["plane-b"]["ate_cm"] == pytest.approx(1.11)
+    assert rows[1]["cells"]["ate_cm"]["spread"] is None
+    page = api.client.get("/scenarios/tiny").text
+    assert (
+        '<span class="badge repeats" data-n="2">n = 2</span>' in page and '<span class="spread"> ± 0.14</span>' in page
+    )
+
+
+def test_a_fresh_lab_board_shows_the_papers_rows_and_says_what_is_missing(api: Api):
+    from engine.paper import published
+
+    out = board(api, "lab")
+    assert (out["available"], out["missing_datasets"], out["rows"]) == (False, ["replica"], [])
+    table3 = published.table("table3")
+    printed = {r["row"]: r for r in out["published"]}
+    assert len(printed) == 16 and all(r["source"] == "paper" for r in out["published"])  # 15 F x G + NICE-SLAM
+    for row in table3.rows:  # every printed value of Table 3 on the board, with its marks
+        for key, value in row.values.items():
+            assert printed[row.row]["cells"][key] == {"value": value, "mark": row.marks.get(key)}
+    assert printed["SDF(direct) / Dense"]["top_mark"] == 1 and printed["Lab / NICE-SLAM"]["method"] == "NICE-SLAM"
+    practical = board(api, "practical")
+    assert len(practical["published"]) == 13 and practical["missing_datasets"] == ["neuralrgbd"]
+    hybrid = next(r for r in practical["published"] if r["row"] == "SDF(direct) / Hybrid")
+    assert hybrid["cells"]["ate_cm"] == {"value": 1.86, "mark": "best"}
+    assert board(api, "lab", "?track=quick")["published"] == []  # the paper's numbers are of its protocol
+    assert board(api, "lab", "?published=false")["published"] == []
+    page = api.client.get("/scenarios/lab").text
+    assert 'data-missing-dataset="replica"' in page and "nerfslam datasets register replica" in page
+    assert 'id="figures"' not in page  # no empty figure
+    assert page.count('data-source="paper"') == 16
+    dense_density = page[page.index('data-row="SDF(density) / Dense"') :]
+    assert '<td data-key="ate_cm" class="best">1.31</td>' in dense_density[: dense_density.index("</tr>")]
+    assert 'data-source="paper"' not in api.client.get("/scenarios/lab?paper=0").text
+
+
+def test_a_measured_row_shows_its_difference_to_the_papers_row(api: Api):
+    run = seed_run(api, "lab", "dense direct", {"ate_cm": 1.0}, config=DENSE_DIRECT)
+    row = board(api, "lab")["rows"][0]
+    assert row["run_id"] == run and row["published_row"] == "Table 3, SDF(direct) / Dense"
+    ate = row["cells"]["ate_cm"]  # the mean over room0..office4 is 1.0 + 0.035
+    assert ate["published"] == 1.37 and ate["vs_published"] == pytest.approx(1.035 - 1.37)
+    assert row["cells"]["acc_cm"]["published"] == 1.65 and row["cells"]["acc_cm"]["vs_published"] is None
+    assert "-0.34 vs paper" in api.client.get("/scenarios/lab").text
+    run_page = api.client.get(f"/runs/{run}").text
+    beside = run_page[run_page.index('id="vs-paper"') :]
+    assert "Table 3, SDF(direct) / Dense" in beside
+    difference = beside[beside.index('data-source="difference"') :]
+    assert '<td data-key="ate_cm">-0.34</td>' in difference[: difference.index("</tr>")]
+    unofficial = seed_run(api, "lab", "short", {"ate_cm": 1.0}, config=DENSE_DIRECT, protocol_changes=["max_frames"])
+    short_page = api.client.get(f"/runs/{unofficial}").text
+    assert 'id="vs-paper"' not in short_page and "<code data-protocol-change>max_frames</code>" in short_page
+
+
+def test_a_sequence_boards_figures_draw_that_sequences_numbers(api: Api):
+    seed_run(api, "tiny", "dense", {"ate_cm": 1.0, "tracking_ms": 100.0, "acc_cm": 2.0, "comp_ratio": 90.0})
+    page = api.client.get("/scenarios/tiny/sequences/plane-b").text
+    assert "/scenarios/tiny/figures/acc-comp.svg?sequence=plane-b" in page
+    acc = api.client.get("/scenarios/tiny/figures/acc-comp.svg?sequence=plane-b").text
+    assert 'data-value="2.01"' in acc  # plane-b's Acc (2.01), where the scenario's figure draws the mean
+    bars = api.client.get("/scenarios/tiny/figures/per-sequence.svg?sequence=plane-b").text
+    assert "plane-b" in bars and "plane-a" not in bars
+    whole = api.client.get("/scenarios/tiny/figures/acc-comp.svg").text
+    assert 'data-value="2.00"' in whole and 'data-value="2.01"' not in whole  # the mean, 2.005
+    assert api.client.get("/scenarios/tiny/figures/acc-comp.svg?sequence=plane-z").status_code == 404

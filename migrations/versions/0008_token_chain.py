@@ -4,8 +4,8 @@ A child never outlives its parent's expiry, holds no scope its parent lacks, and
 (server.security.create_token and revoke_token; docs/rest.md, "Users and tokens"). Tokens made before this
 revision, by the operator's CLI or by an admin, have none.
 
-Revision ID: 0007
-Revises: 0006
+Revision ID: 0008
+Revises: 0007
 Create Date: 2026-12-25
 """
 
@@ -14,8 +14,8 @@ from __future__ import annotations
 import sqlalchemy as sa
 from alembic import op
 
-revision = "0007"
-down_revision = "0006"
+revision = "0008"
+down_revision = "0007"
 branch_labels = None
 depends_on = None
 
