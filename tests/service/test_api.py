@@ -182,19 +182,24 @@ def test_oversized_upload_gets_413_and_stores_nothing(tmp_path: Path, tiny_root:
     )
 
 
+# a PLY whose header passes the checks made while it streams (server.uploads.UploadScan): the form's own checks
+# come next
+PLY_STUB = b"ply\nformat ascii 1.0\nelement vertex 0\nelement face 1\nend_header\n"
+
+
 def test_external_submission_needs_both_files_per_sequence(api: Api, tiny_root: Path):
     api.register_tiny(tiny_root)
     before = api.counts()
     data = {"method_name": "other slam", "scenario": "tiny", "sequences": "plane-a"}
     resp = api.client.post(
-        "/api/v1/external-runs", data=data, files={"mesh:plane-a": ("m.ply", b"ply")}, headers=api.auth
+        "/api/v1/external-runs", data=data, files={"mesh:plane-a": ("m.ply", PLY_STUB)}, headers=api.auth
     )
     assert resp.status_code == 422 and [d["field"] for d in resp.json()["detail"]] == ["trajectory:plane-a"]
     resp = api.client.post(
         "/api/v1/external-runs",
         data=data,
         headers=api.auth,
-        files={"mesh:plane-a": ("m.ply", b"ply"), "trajectory:plane-a": ("t", b"1"), "mesh:plane-b": ("m.ply", b"ply")},
+        files={"mesh:plane-a": ("m.ply", PLY_STUB), "trajectory:plane-a": ("t", b"1"), "mesh:plane-b": ("m.ply", PLY_STUB)},
     )
     assert resp.status_code == 422 and [d["field"] for d in resp.json()["detail"]] == ["mesh:plane-b"]
     assert api.counts() == before
