@@ -27,7 +27,7 @@ import re
 
 import httpx
 
-from engine.pipeline import ARTIFACTS
+from engine.artifacts import ARTIFACTS
 
 EXIT_DONE = 0  # every run succeeded / every file downloaded
 EXIT_RUN_FAILED = 1  # a followed run ended partial, failed or cancelled
@@ -525,7 +525,7 @@ def _artifact_stream(service: Service, url: str) -> Iterator[httpx.Response]:
 
 
 def fetch_results(service: Service, run_id: int, out: Path, kinds: set[str] | None) -> Iterator[Downloaded | str]:
-    """Every artifact of a run into out/<sequence>/<file name> (engine.pipeline.ARTIFACTS); a line for each
+    """Every artifact of a run into out/<sequence>/<file name> (engine.artifacts.ARTIFACTS); a line for each
     file skipped (one this token may not read, such as another user's log, with the service's reason)."""
     results = service.json("GET", f"/runs/{run_id}/results", f"reading the results of run {run_id}")
     if not results:

@@ -12,7 +12,7 @@ import argparse
 import sys
 from importlib.metadata import entry_points
 
-from engine.errors import UserError
+from engine.errors import DatasetError, UserError
 
 COMMAND_GROUP = "nerfslam.commands"  # name -> a function register(subparsers); each subcommand sets func(args) -> int
 SERVICE_HINT = (
@@ -32,7 +32,12 @@ def positive_int(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="nerfslam", description="Neural implicit RGB-D SLAM benchmark")
+    # the epilog keeps its lines as written: the install hint is never broken across two
+    parser = argparse.ArgumentParser(
+        prog="nerfslam",
+        description="Neural implicit RGB-D SLAM benchmark",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     missing: list[str] = []
     # by name: "data" registers the `datasets` parser before "service" adds `datasets register` to it
@@ -44,13 +49,11 @@ def build_parser() -> argparse.ArgumentParser:
             continue
         register(sub)
     if missing:
-        parser.epilog = f"not available here: {', '.join(missing)}; {SERVICE_HINT}"
+        parser.epilog = f"not available here: {', '.join(missing)};\n{SERVICE_HINT}"
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    from engine.data.sequence import DatasetError
-
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)

@@ -53,7 +53,7 @@ class Services:
     @cached_property
     def celery(self) -> Celery:
         """The Celery app that sends to the settings' broker, made on first use (one per process)."""
-        from worker.celery_app import make_celery
+        from server.queues import make_celery
 
         return make_celery(self.settings)
 
@@ -61,8 +61,7 @@ class Services:
         """Send one message per queued sequence of a run (or the given ones) to the broker, after the run's rows
         committed, and note in `session` (committed here) when they went. A crash between the two re-sends
         them (the sweeper): a redelivered task finds its claim taken (server.lifecycle)."""
-        from worker.celery_app import SEQUENCE_TASK
-        from worker.queues import queue_for
+        from server.queues import SEQUENCE_TASK, queue_for
 
         submission = session.get_one(models.Run, run_id).submission
         hardware, spec = submission.hardware, self.manifest.get(submission.scenario.slug)

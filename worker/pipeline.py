@@ -168,7 +168,7 @@ def ensure_synthetic(settings: Settings, spec: ScenarioSpec, sequence_slug: str)
 
 def failed_result(slug: str, error: str, files: dict[str, Path]) -> Evaluated:
     """A sequence that raised: stored like any other result, its summary holding only the status and error."""
-    summary = lifecycle.failed_summary(slug, error).model_dump(mode="json")
+    summary = lifecycle.failed_summary(slug, error)
     return Evaluated(SequenceStatus.FAILED, error, summary, files)
 
 

@@ -1,6 +1,7 @@
-"""The dependency rules of docs/architecture.md, checked on the source: no import cycle between files, and
-the engine and the REST client (client/) import nothing of the service (server/, worker/), statically or by
-name."""
+"""The dependency rules of docs/architecture.md ("Dependencies point down"), checked on the source: no import
+cycle between files; no import from a lower top-level folder to a higher one (engine < client < server <
+worker: the REST client speaks to a service through its API alone); and neither the engine nor the client
+imports the service (server/, worker/) by name either."""
 
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-PACKAGES = ("engine", "server", "worker", "client")
+# the top-level folders, lowest first: each may import those before it
+PACKAGES = ("engine", "client", "server", "worker")
 
 
 def _module_name(path: Path) -> str:
@@ -83,18 +85,30 @@ def test_the_cycle_finder_finds_a_cycle():
     assert _cycle_from({"a": {"b"}, "b": set()}) is None
 
 
-@pytest.mark.parametrize("package", ["engine", "client"])
-def test_the_engine_and_the_client_import_nothing_of_the_service(package: str):
-    graph = _graph()
-    upward = sorted(
-        (src, dst)
-        for src, dsts in graph.items()
-        if src.split(".")[0] == package
-        for dst in dsts
-        if dst.split(".")[0] in ("server", "worker")
+def _upward(graph: dict[str, set[str]]) -> list[tuple[str, str]]:
+    """The imports from a lower top-level folder to a higher one (PACKAGES order), as (importer, imported)."""
+    layer = {package: i for i, package in enumerate(PACKAGES)}
+    return sorted(
+        (src, dst) for src, dsts in graph.items() for dst in dsts if layer[dst.split(".")[0]] > layer[src.split(".")[0]]
     )
-    assert upward == []
-    # by name too (importlib.import_module("server..."), entry points spelled in code)
+
+
+def test_no_import_runs_up_between_top_level_folders():
+    assert _upward(_graph()) == []
+
+
+def test_the_layer_check_finds_an_upward_import():
+    graph = {
+        "server.services": {"worker.queues", "engine.errors"},
+        "worker.tasks": {"server.db"},
+        "engine.errors": set(),
+    }
+    assert _upward(graph) == [("server.services", "worker.queues")]
+
+
+@pytest.mark.parametrize("package", ["engine", "client"])
+def test_the_engine_and_the_client_import_nothing_of_the_service_by_name(package: str):
+    # importlib.import_module("server..."), entry points spelled in code: what the static graph cannot see
     named = [
         str(p.relative_to(ROOT))
         for p in (ROOT / package).rglob("*.py")

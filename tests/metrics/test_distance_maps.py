@@ -9,13 +9,14 @@ import numpy as np
 import pytest
 import trimesh
 from scipy.spatial import cKDTree
-from tests.metrics.test_evaluate import camera_loop, make_sequence
+from tests.support.room import camera_loop, make_sequence
 
 from engine.mesh.cull import CULL_MAX_EDGE_M
 from engine.mesh.distance_map import DistanceMap, read_distance_map
 from engine.metrics.evaluate import ReconstructionScore
 from engine.metrics.trajectory import write_tum_trajectory
-from engine.pipeline import ARTIFACTS, evaluate_external
+from engine.artifacts import ARTIFACTS
+from engine.pipeline import evaluate_external
 
 
 def square(half: float, height: float, centre_vertex: bool = False) -> trimesh.Trimesh:

@@ -199,7 +199,11 @@ def test_external_submission_needs_both_files_per_sequence(api: Api, tiny_root: 
         "/api/v1/external-runs",
         data=data,
         headers=api.auth,
-        files={"mesh:plane-a": ("m.ply", PLY_STUB), "trajectory:plane-a": ("t", b"1"), "mesh:plane-b": ("m.ply", PLY_STUB)},
+        files={
+            "mesh:plane-a": ("m.ply", PLY_STUB),
+            "trajectory:plane-a": ("t", b"1"),
+            "mesh:plane-b": ("m.ply", PLY_STUB),
+        },
     )
     assert resp.status_code == 422 and [d["field"] for d in resp.json()["detail"]] == ["mesh:plane-b"]
     assert api.counts() == before

@@ -164,9 +164,12 @@ def test_a_failed_run_shows_fail_cells_on_the_board_and_on_its_sequence_board(si
     assert board_rows(site, page)[-1] == "J" and len(board_rows(site, page)) == 7
     assert cell(site, page, "J", "ate_cm").inner_text() == "fail"
     assert cell(site, page, "D", "ate_cm").inner_text() == f"{1.31 + offsets[7]:.2f}"
-    # on room0, which J finished, it is ranked like any other run (its numbers are B's)
+    # on room0, which J finished, it is ranked like any other run: J is B's config again, so the two are one row
+    # of two runs with B's numbers and no spread
     page.goto(site.url("/scenarios/lab/sequences/room0"))
-    assert cell(site, page, "J", "ate_cm").inner_text() == cell(site, page, "B", "ate_cm").inner_text()
+    assert page.locator(f'#leaderboard tr[data-run="{site.runs["B"]}"]').count() == 0
+    assert cell(site, page, "J", "ate_cm").inner_text() == f"{1.40 + offsets[0]:.2f} ± 0.00"
+    assert page.locator(f'#leaderboard tr[data-run="{site.runs["J"]}"] [data-n="2"]').count() == 1
     assert page.locator("#incomplete").count() == 0
 
 
@@ -396,7 +399,7 @@ def test_a_failed_sequence_shows_its_error_and_where_its_owner_gets_the_log(site
     assert row.locator("td.fail").inner_text() == "fail"
     error = page.locator(f'tr[data-sequence-error="{FAILED_SEQUENCE}"]')
     assert error.locator(".error-message").inner_text() == FAILED_ERROR
-    assert "frame 12 loss nan" not in page.content()  # the log is not for visitors (issue 21)
+    assert "frame 12 loss nan" not in page.content()  # the log is not for visitors (docs/rest.md)
     assert f"/api/v1/runs/{site.runs['J']}/artifacts/{FAILED_SEQUENCE}/log" in error.locator(".log-note").inner_text()
     assert page.locator('#sequence-table tr[data-sequence="room0"] [data-status]').inner_text() == "succeeded"
 

@@ -7,7 +7,7 @@ from pathlib import Path
 from fastapi import APIRouter
 from sqlalchemy import select
 
-from engine.data.sequence import DatasetError
+from engine.errors import DatasetError
 from server import datasets, models
 from server.configs import ConfigInvalid
 from server.deps import AdminDep, ServicesDep, SessionDep, ViewerDep, WriteSessionDep
