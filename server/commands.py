@@ -3,12 +3,16 @@ client's submit and results are client.rest's)."""
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from engine.cli import positive_int
 from engine.errors import UserError
 from engine.commands.data import datasets_subcommands
+
+if importlib.util.find_spec("fastapi") is None:  # no service extra: engine.cli leaves these commands out
+    raise ModuleNotFoundError("the service extra is not installed", name="fastapi")
 
 if TYPE_CHECKING:
     from server.services import Services

@@ -185,9 +185,10 @@ def test_an_anonymous_runs_board_row_names_no_user_and_a_private_run_joins_when_
 
     assert live.http.post(f"/api/v1/runs/{private['id']}/publish", headers=live.auth).status_code == 200
     assert live.http.post(f"/api/v1/runs/{anonymous['id']}/publish", headers=live.auth).status_code == 200
-    rows = {r["method_name"]: r for r in live.http.get("/api/v1/leaderboards/tiny").json()["rows"]}
-    assert set(rows) == {"blind method", "open method", "held method"}
-    assert rows["blind method"]["submitter"] == "tester"  # accepted: the name is out
+    # all three public now, and one config of one submitter: one row of three runs, named by the latest
+    (row,) = live.http.get("/api/v1/leaderboards/tiny").json()["rows"]
+    assert row["n"] == 3 and row["run_ids"] == [anonymous["id"], public["id"], private["id"]]
+    assert (row["method_name"], row["submitter"]) == ("held method", "tester")  # accepted: the name is out
 
 
 def test_method_metadata_is_checked_and_a_bad_field_stores_nothing(live_pg: Live):
