@@ -1,8 +1,9 @@
-"""Service subcommands of `nerfslam`: serve, db, users, tokens, datasets register, demo, and the client's
-submit and results (server/client.py; see engine/cli.py)."""
+"""Service subcommands of `nerfslam`: serve, db, users, tokens, datasets register, demo (see engine/cli.py; the
+client's submit and results are client.rest's)."""
 
 from __future__ import annotations
 
+import importlib.util
 import shlex
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -10,7 +11,9 @@ from typing import TYPE_CHECKING
 from engine.cli import positive_int
 from engine.errors import UserError
 from engine.commands.data import datasets_subcommands
-from server import client
+
+if importlib.util.find_spec("fastapi") is None:  # no service extra: engine.cli leaves these commands out
+    raise ModuleNotFoundError("the service extra is not installed", name="fastapi")
 
 if TYPE_CHECKING:
     from server.services import Services
@@ -120,8 +123,6 @@ def register(sub) -> None:
     )
     demo.add_argument("--exit", action="store_true", help="stop the service after printing the leaderboard")
     demo.set_defaults(func=run_demo)
-
-    client.register(sub)  # submit, results: a client of a remote service
 
 
 def _settings(data_dir: Path | None = None) -> Settings:
@@ -292,10 +293,16 @@ def run_tokens_list(args) -> int:
         print("id  user  name  prefix  scopes  created  expires  last used  revoked  (UTC)")
         for t in listed_tokens(s, user=args.user):
             print(
-                f"{t.id}  {t.user.name}  {t.name}  {t.prefix}...  {','.join(t.scopes)}  {when(t.created_at)}  "
+                f"{t.id}  {t.user.name}  {_printable(t.name)}  {t.prefix}...  {','.join(t.scopes)}  {when(t.created_at)}  "
                 f"{when(t.expires_at)}  {when(t.last_used_at)}  {when(t.revoked_at)}"
             )
     return 0
+
+
+def _printable(text: str) -> str:
+    """`text` with every character a terminal would act on (escape sequences, direction overrides) escaped as
+    Python writes it, so a stored name cannot rewrite the listing it is printed in."""
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)
 
 
 def run_tokens_revoke(args) -> int:

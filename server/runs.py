@@ -43,8 +43,18 @@ def select_sequences(session: Session, settings: Settings, spec: ScenarioSpec, w
     for slug in wanted:
         if slug not in slugs:
             raise NotFound(f"scenario {spec.slug!r} has no sequence {slug!r}; its sequences: {', '.join(slugs)}")
-    if len(set(wanted)) != len(wanted):
-        raise Conflict("a sequence is listed twice in 'sequences'")
+    twice = sorted({slug for slug in wanted if wanted.count(slug) > 1})
+    if twice:
+        raise ConfigInvalid(
+            [
+                {
+                    "loc": ["body", "sequences"],
+                    "field": "sequences",
+                    "msg": f"{', '.join(twice)} listed twice; name each sequence once",
+                    "type": "value_error",
+                }
+            ]
+        )
     for slug in wanted:
         if datasets.sequence_dir(session, settings, spec, slug) is None:
             raise NotFound(

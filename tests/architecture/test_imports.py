@@ -1,14 +1,18 @@
 """The dependency rules of docs/architecture.md ("Dependencies point down"), checked on the source: no import
-cycle between files; no import from a lower top-level folder to a higher one (engine < server < worker); and
-the engine imports nothing of the service (server/, worker/) by name either."""
+cycle between files; no import from a lower top-level folder to a higher one (engine < client < server <
+worker: the REST client speaks to a service through its API alone); and neither the engine nor the client
+imports the service (server/, worker/) by name either."""
 
 from __future__ import annotations
 
 import ast
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
-PACKAGES = ("engine", "server", "worker")  # the top-level folders, lowest first: each may import those before it
+# the top-level folders, lowest first: each may import those before it
+PACKAGES = ("engine", "client", "server", "worker")
 
 
 def _module_name(path: Path) -> str:
@@ -102,11 +106,12 @@ def test_the_layer_check_finds_an_upward_import():
     assert _upward(graph) == [("server.services", "worker.queues")]
 
 
-def test_the_engine_imports_nothing_of_the_service_by_name():
+@pytest.mark.parametrize("package", ["engine", "client"])
+def test_the_engine_and_the_client_import_nothing_of_the_service_by_name(package: str):
     # importlib.import_module("server..."), entry points spelled in code: what the static graph cannot see
     named = [
         str(p.relative_to(ROOT))
-        for p in (ROOT / "engine").rglob("*.py")
+        for p in (ROOT / package).rglob("*.py")
         if any(f'"{pkg}.' in p.read_text() or f"'{pkg}." in p.read_text() for pkg in ("server", "worker"))
     ]
     assert named == []

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import pytest
 
 from server.app import create_app
-from tests.service.test_hardening import RUN, refused
+from tests.support.live import RUN, refused
 from tests.support.live import Live, serve
 
 pytestmark = pytest.mark.services

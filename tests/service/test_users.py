@@ -1,7 +1,7 @@
 """The users resource (server/routers/api/users.py, docs/rest.md "Users, tokens, limits"): users own their runs,
 tokens have scopes and expiry, private runs stay hidden and anonymous ones name nobody, and the `users` and
 `tokens` commands. PostgreSQL, over real HTTP (uvicorn on loopback); a refused request changes no row and no
-file (tests/service/test_hardening.py's `refused`). The per-user limits are tests/service/test_quotas.py."""
+file (tests/support/live.py's `refused`). The per-user limits are tests/service/test_quotas.py."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from sqlalchemy import select
 from server import models
 from server.app import create_app
 from server.db import session_scope
-from tests.service.test_hardening import RUN, refused
+from tests.support.live import RUN, refused
 from tests.support.live import Live, serve
 from tests.support.service import finish_with_results
 

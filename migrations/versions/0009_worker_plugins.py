@@ -6,8 +6,8 @@ plugins the worker has; {} for the rows already there (their next beat fills it)
 worker_plugin: one row per plugin key ever reported, with its last version and report, kept when the worker
 leaves: a submission naming a plugin no worker has reported is refused.
 
-Revision ID: 0008
-Revises: 0007
+Revision ID: 0009
+Revises: 0008
 Create Date: 2026-12-25
 """
 
@@ -16,8 +16,8 @@ from __future__ import annotations
 import sqlalchemy as sa
 from alembic import op
 
-revision = "0008"
-down_revision = "0007"
+revision = "0009"
+down_revision = "0008"
 branch_labels = None
 depends_on = None
 
