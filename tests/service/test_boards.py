@@ -639,3 +639,35 @@ def test_a_sequence_boards_figures_draw_that_sequences_numbers(api: Api):
     whole = api.client.get("/scenarios/tiny/figures/acc-comp.svg").text
     assert 'data-value="2.00"' in whole and 'data-value="2.01"' not in whole  # the mean, 2.005
     assert api.client.get("/scenarios/tiny/figures/acc-comp.svg?sequence=plane-z").status_code == 404
+
+
+def test_the_api_csv_latex_and_page_list_a_boards_rows_in_one_order(api: Api):
+    """One order everywhere (server.boards.view.row_order): by G, then F in the paper's order, external results
+    after the engine's, incomplete rows last; seeded out of that order on purpose."""
+    config = lambda f, g: {"field": {"type": f}, "renderer": {"type": g}}  # noqa: E731
+    seeded = [
+        seed_run(api, "tiny", "tri density", {"ate_cm": 1.0}, config=config("triplane", "sdf_density")),
+        seed_run(api, "tiny", "external", {"ate_cm": 1.0}),
+        seed_run(
+            api,
+            "tiny",
+            "failed mlp",
+            {"ate_cm": 1.0},
+            config=config("mlp", "sdf_direct"),
+            ended={"plane-a": SequenceStatus.FAILED},
+        ),
+        seed_run(api, "tiny", "dense density", {"ate_cm": 1.0}, config=config("dense", "sdf_density")),
+        seed_run(api, "tiny", "hash direct", {"ate_cm": 1.0}, config=config("hash", "sdf_direct")),
+        seed_run(api, "tiny", "mlp direct", {"ate_cm": 1.0}, config=config("mlp", "sdf_direct")),
+    ]
+    names = ["mlp direct", "hash direct", "dense density", "tri density", "external", "failed mlp"]
+    api_order = [r["method_name"] for r in board(api, "tiny")["rows"]]
+    assert api_order == names and len(seeded) == len(names)
+    csv_order = [
+        r["method"] for r in csv.DictReader(io.StringIO(api.client.get("/api/v1/leaderboards/tiny?format=csv").text))
+    ]
+    latex = api.client.get("/api/v1/leaderboards/tiny?format=latex").text
+    latex_order = sorted(names, key=lambda name: latex.index(f" & {name}"))
+    page = api.client.get("/scenarios/tiny").text
+    page_order = sorted(names, key=lambda name: page.index(f">{name}</a>"))
+    assert csv_order == latex_order == page_order == api_order
