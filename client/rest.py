@@ -582,7 +582,7 @@ def _service(args, *, need_token: bool = False) -> Service:
 
 
 def _config_layer(path: Path | None) -> dict[str, Any] | None:
-    from engine.config import read_config_file
+    from engine.config_file import read_config_file
     from engine.errors import ConfigError
 
     if path is None:

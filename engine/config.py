@@ -28,6 +28,7 @@ from pydantic import (
 )
 
 from engine import plugins, presets
+from engine.config_file import read_config_file
 from engine.errors import ConfigError
 from engine.fields.config import DenseField, FieldConfigBase
 from engine.fields.explicit import ExplicitFieldConfig, ExplicitLossWeights, ExplicitMappingConfig
@@ -339,20 +340,6 @@ def validate_config(data: dict) -> ExperimentConfig:
     except ValidationError as exc:
         system = system_of(data)
         raise ConfigError([_describe(err, system) for err in exc.errors()]) from None
-
-
-def read_config_file(path: Path) -> dict:
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"cannot read config file {path}: {exc.strerror}", source="config") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"config file {path} is not valid YAML/JSON: {exc}", source="config") from None
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"config file {path} must hold a mapping of keys, got {type(data).__name__}", source="config")
-    return data
 
 
 def _parse_override(item: str) -> tuple[list[str], Any]:

@@ -8,8 +8,9 @@ with its reason in docs/protocol.md.
 from __future__ import annotations
 
 import copy
+import re
 
-from engine.errors import ConfigError
+from engine.errors import ConfigError, UserError
 from engine.labels import FIELD_LABELS, RENDERER_LABELS
 
 # The supplementary's protocol (its Implementation Details; the reference implementation's standard
@@ -99,3 +100,13 @@ LEADERBOARD_RENDERERS: list[tuple[str, dict]] = [(label, {"type": kind}) for kin
 
 # `nerfslam study tradeoff` (engine.studies): the supplementary's hybrid configurations (levels x feature dims) plus the 2 x 2 leaderboard setting
 TRADEOFF_VARIANTS = ("dense+tri:2x2", "dense+tri:2x8", "hash+tri:2x2", "hash+tri:2x8", "hash+tri:16x2")
+
+
+def parse_variant(text: str) -> tuple[str, int, int]:
+    """'hash+tri:16x2' -> ('hash+tri', 16 levels, 2 features per level)."""
+    match = re.fullmatch(r"(dense\+tri|hash\+tri):(\d+)x(\d+)", text.strip())
+    if match is None:
+        raise UserError(
+            f"--variant {text!r}: write TYPE:LEVELSxDIM with TYPE dense+tri or hash+tri, e.g. hash+tri:16x2"
+        )
+    return match.group(1), int(match.group(2)), int(match.group(3))

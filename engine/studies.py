@@ -13,7 +13,6 @@ from __future__ import annotations
 import concurrent.futures
 import math
 import multiprocessing
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +22,7 @@ import torch
 from engine.config import ExperimentConfig, ImplicitExperiment, overrides_layer, resolve_preset, validate_config
 from engine.errors import UserError
 from engine.labels import FIELD_LABELS, STRUCTURE_LABELS
+from engine.presets import parse_variant
 from engine.data.sequence import Sequence
 
 # F x structure rows of Table 2, with the labels the paper prints
@@ -119,16 +119,6 @@ def init_row(sequence: Sequence, config: ExperimentConfig, iters: int, frame: in
         100.0 * finite_mean(stats.depth_l1_m[-tail:]),
         elapsed,
     )
-
-
-def parse_variant(text: str) -> tuple[str, int, int]:
-    """'hash+tri:16x2' -> ('hash+tri', 16 levels, 2 features per level)."""
-    match = re.fullmatch(r"(dense\+tri|hash\+tri):(\d+)x(\d+)", text.strip())
-    if match is None:
-        raise UserError(
-            f"--variant {text!r}: write TYPE:LEVELSxDIM with TYPE dense+tri or hash+tri, e.g. hash+tri:16x2"
-        )
-    return match.group(1), int(match.group(2)), int(match.group(3))
 
 
 def tradeoff_study(dataset: Path, base: StudyBase, variants: list[str]) -> list[TradeoffRow]:

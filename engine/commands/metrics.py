@@ -6,7 +6,7 @@ import json
 import math
 from pathlib import Path
 
-from engine.metrics.trajectory import ALIGNMENTS, Alignment
+from engine.metrics.catalog import ALIGNMENTS, Alignment
 
 
 def register(sub) -> None:

@@ -59,3 +59,9 @@ DEFAULT_EVAL_SAMPLES = 200_000  # surface samples per mesh for Acc / Comp (docs/
 
 # the keys measured in time, which compare only between runs on the same hardware
 TIMING_KEYS = ("tracking_ms", "mapping_ms", "total_s")
+
+# how a trajectory is aligned to the ground truth before ATE (engine.metrics.trajectory.ate): se3, the
+# benchmark's protocol; sim3 with scale, for monocular systems; none with --align-origin; here so the command
+# line lists them without loading the metrics
+Alignment = Literal["se3", "sim3", "none"]
+ALIGNMENTS: tuple[Alignment, ...] = ("se3", "sim3", "none")

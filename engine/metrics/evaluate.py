@@ -17,11 +17,10 @@ import trimesh
 
 from engine.data.sequence import Sequence
 from engine.mesh.cull import CULL_MAX_EDGE_M, cull_mesh, subdivided
-from engine.metrics.catalog import DEFAULT_EVAL_SAMPLES, METRICS
+from engine.metrics.catalog import DEFAULT_EVAL_SAMPLES, METRICS, Alignment
 from engine.mesh.distance_map import DistanceMap
 from engine.metrics.reconstruction import DistanceMode, evaluate_reconstruction, icp_align, surface_distance
 from engine.metrics.trajectory import (
-    Alignment,
     AteResult,
     ate,
     ate_rotation_deg,

@@ -16,12 +16,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from engine.data.sequence import opencv_to_opengl
+from engine.metrics.catalog import ALIGNMENTS, Alignment
 
 # Nearest-timestamp association tolerance, the TUM benchmark tool's default `max_difference`.
 MAX_TIMESTAMP_DIFFERENCE_S = 0.02
@@ -160,10 +160,6 @@ def align_rigid(
         scale = float((sigma * flip).sum() / est_var)
     translation = gt_mean - scale * rotation @ est_mean
     return rotation, translation, scale
-
-
-Alignment = Literal["se3", "sim3", "none"]
-ALIGNMENTS: tuple[Alignment, ...] = ("se3", "sim3", "none")
 
 
 def ate(est_c2w: np.ndarray, gt_c2w: np.ndarray, align: Alignment = "se3", align_origin: bool = False) -> AteResult:

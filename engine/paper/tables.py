@@ -16,8 +16,7 @@ from typing import Literal
 from engine.labels import FIELD_LABELS, RENDERER_LABELS, STRUCTURE_LABELS
 from engine.paper import published
 from engine.presets import LEADERBOARD_FIELDS, LEADERBOARD_RENDERERS
-from engine.presets import TRADEOFF_VARIANTS
-from engine.studies import parse_variant
+from engine.presets import TRADEOFF_VARIANTS, parse_variant
 
 SyntheticKind = Literal["lab", "practical"]
 
