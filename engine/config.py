@@ -377,7 +377,7 @@ def _describe(err, system: str) -> tuple[str, str]:
             )
         return _key_path(model, loc), f"unknown key; {_valid_keys_hint(model, loc[:-1])}"
     if err["type"] == "union_tag_invalid" and loc and loc[-1] in _COMPONENTS:
-        return _key_path(model, loc), _unknown_type(loc[-1], err["ctx"]["tag"])
+        return f"{_key_path(model, loc)}.type", _unknown_type(loc[-1], err["ctx"]["tag"])
     return _key_path(model, loc), err["msg"]
 
 

@@ -1,5 +1,5 @@
 """`nerfslam paper TABLE --via URL`: a table's rows submitted to a service through its REST API
-(server.client), followed, and their per-sequence summaries collected.
+(client.rest), followed, and their per-sequence summaries collected.
 
 One run per row config, on the scenario of the row's dataset and the row's sequences (the slugs of
 engine.paper.tables, which are the scenarios' own). The engine finds this class through the
@@ -15,7 +15,7 @@ from typing import Any
 
 from engine.errors import UserError
 from engine.paper.runner import Task
-from server.client import ClientError, Service, follow
+from client.rest import ClientError, Service, follow
 
 POLL_S = 5.0
 

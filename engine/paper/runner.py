@@ -227,9 +227,10 @@ def execute(
         return {"sequence": sequence.name, "status": "succeeded", "psnr": fit.psnr, "depth_l1_cm": fit.depth_l1_cm,
                 "time_s": fit.time_s}  # fmt: skip
     from engine.pipeline import run_and_evaluate
+    from engine.results import write_summary
 
     outcome = run_and_evaluate(validated, sequence, out_dir, protocol=protocol, eval_samples=eval_samples)
-    return outcome.summary.model_dump(mode="json")
+    return json.loads(write_summary(outcome.summary))  # as metrics.json holds it
 
 
 class Progress:

@@ -50,7 +50,7 @@ def test_the_command_line_parser_loads_no_torch():
 )
 def test_the_service_commands_run_without_torch(argv: list[str], status: int, tmp_path: Path, monkeypatch):
     # users and tokens read an empty database of their own; submit and results stop at their first request
-    # (3: the service is unreachable, server/client.py)
+    # (3: the service is unreachable, client/rest.py)
     monkeypatch.setenv("NERFSLAM_DATA_DIR", str(tmp_path))
     monkeypatch.chdir(tmp_path)
     code = f"import engine.cli\nstatus = engine.cli.main({argv!r})\nassert status == {status}, status"

@@ -71,7 +71,7 @@ def test_a_type_nothing_registers_lists_the_installed_ones_and_writes_nothing(ti
     out = tmp_path / "run"
     done = nerfslam(sys.executable, "run", "--set", "field.type=kplanes", "--dataset", str(tiny_lab), "--out", str(out))
     assert done.returncode == 2
-    assert "field: unknown type 'kplanes'" in done.stderr
+    assert "field.type: unknown type 'kplanes'" in done.stderr
     assert "installed: mlp, dense, hash, triplane, factorisation, dense+tri, hash+tri, explicit" in done.stderr
     g = nerfslam(
         sys.executable, "run", "--set", "renderer.type=occupancy", "--dataset", str(tiny_lab), "--out", str(out)

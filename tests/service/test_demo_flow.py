@@ -11,6 +11,7 @@ added. Also: the operator's commands of the home page and README (`users create`
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shlex
@@ -29,9 +30,12 @@ from tests.support.service import TINY_ENGINE
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIO = "demo-mini"
-MANIFEST = f"""{{"scenarios": [{{
+# its one track is the cut-down protocol the demo and the sweep run (docs/protocol.md, "Tracks"), so they rank
+MANIFEST = f"""{{"tracks": {{"mini": {{"preset": "quick", "overrides": {json.dumps(TINY_ENGINE)}}}}},
+"scenarios": [{{
   "slug": "{SCENARIO}", "title": "Demo mini", "layout": "lab", "dataset": "{SCENARIO}", "protocol": "symmetric",
   "synthetic": {{"kind": "lab", "frames": 8, "width": 64, "height": 48, "format": "replica"}},
+  "tracks": ["mini"], "default_track": "mini",
   "sequences": [{{"slug": "room-a", "path": "room-a", "seed": 1}}]
 }}]}}"""
 ENGINE = [arg for item in TINY_ENGINE for arg in ("--set", item)]
@@ -133,10 +137,11 @@ def test_demo_then_its_token_then_the_readme_submit(tmp_path: Path):
         args = [SCENARIO if a == "demo-lab" else a for a in submit[1:]] + ENGINE
         done = _nerfslam(args, {**env, **shell_env}, tmp_path)
         assert done.returncode == 0, done.stdout + done.stderr
-        assert f"board of {SCENARIO}:" in done.stdout
+        assert f"board of {SCENARIO} (mini track):" in done.stdout
         assert "sweep (field.type=dense)" in done.stdout and "sweep (field.type=triplane)" in done.stdout
         board = httpx.get(f"http://127.0.0.1:{port}/api/v1/leaderboards/{SCENARIO}", timeout=30).json()
-        assert len(board["rows"]) == 3  # the demo's run and the sweep's two
+        # the demo's run and the sweep's two; the demo's Dense and the sweep's are one config: one row of two
+        assert sum(row["n"] for row in board["rows"]) == 3 and board["unofficial_total"] == 0
 
         # an operator's token, made as the home page and README say, in the demo's data directory, works too
         data = ["--data-dir", ".demo"]

@@ -7,7 +7,7 @@ from datetime import datetime, timedelta
 
 import pytest
 
-from server.client import _status_line, format_eta
+from client.rest import _status_line, format_eta
 from server.lifecycle import SequenceActivity
 from server.runs import run_eta, seconds_per_frame
 from server.schemas import SequenceProgressOut

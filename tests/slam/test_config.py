@@ -142,7 +142,8 @@ def test_an_unknown_field_type_lists_every_type_of_both_systems():
     assert caught.value.issues == [
         (
             "field.type",
-            "'nope' is not a field type; one of: mlp, dense, hash, triplane, factorisation, dense+tri, "
-            "hash+tri, explicit",
+            "unknown type 'nope': no installed F is called that; installed: mlp, dense, hash, triplane, "
+            "factorisation, dense+tri, hash+tri, explicit (`nerfslam plugins` lists them with their packages; "
+            "docs/extending.md adds one)",
         )
     ]
