@@ -33,7 +33,7 @@ NAMING = {
 }
 
 
-# a JSON document the boards read keys of inside the database (server.leaderboard): JSONB on PostgreSQL,
+# a JSON document the boards read keys of inside the database (server.boards.build): JSONB on PostgreSQL,
 # whose json type would parse the whole text again for every key read
 QueryableJSON = JSON().with_variant(JSONB(), "postgresql")
 

@@ -70,7 +70,7 @@ def compare_cells(
 
 def same_hardware(hardware: Sequence[str | None]) -> list[bool]:
     """Per run, whether its timings compare with the first run's: both measured on one known kind of hardware
-    (server.leaderboard.hardware_of: a label, or "mixed" where a run's sequences disagree)."""
+    (server.boards.build.hardware_of: a label, or "mixed" where a run's sequences disagree)."""
     first = hardware[0]
     return [h is not None and h == first and h not in (MIXED, UNRECORDED) for h in hardware]
 
@@ -116,7 +116,7 @@ def compare(
                 "method_name": o.method_name,
                 "status": o.status,
                 "identity": identity(labels_of(c)),
-                # where its numbers came from (server.leaderboard: "mixed" when its sequences disagree)
+                # where its numbers came from (server.boards.build: "mixed" when its sequences disagree)
                 "protocol": protocol_of([res.metrics.protocol for res in r.results]) if r.results else None,
                 "hardware": hardware_of([hardware_label_of(res.metrics.provenance) for res in r.results])
                 if r.results
@@ -133,7 +133,7 @@ def compare(
     metric_rows = []
     comparable = same_hardware([r["hardware"] if isinstance(r["hardware"], str) else None for r in views])
     for sequence in [None, *slugs]:
-        if sequence is None:  # the board's number (server.leaderboard): none unless every sequence succeeded
+        if sequence is None:  # the board's number (server.boards.view.board_means): none unless every sequence succeeded
             summaries = [
                 {slug: res.metrics.model_dump() for slug, res in r.items() if res.status == SequenceStatus.SUCCEEDED}
                 for r in per_run
