@@ -154,7 +154,7 @@ def test_kplanes_and_occupancy_run_the_unified_loop_to_a_finite_ate(plugin_pytho
         cwd=ROOT,
         check=True,
     ).stdout
-    assert labels.strip() == "Labels(field='K-Planes', renderer='Occupancy', structure='Coupled(base)')"
+    assert labels.strip() == "Labels(field='K-Planes', renderer='Occupancy', structure='Coupled(base)', dims='8x2')"
 
 
 @pytest.mark.services

@@ -133,7 +133,8 @@ def compare(
     metric_rows = []
     comparable = same_hardware([r["hardware"] if isinstance(r["hardware"], str) else None for r in views])
     for sequence in [None, *slugs]:
-        if sequence is None:  # the board's number (server.boards.view.board_means): none unless every sequence succeeded
+        # the board's number (server.boards.view.board_means): none unless every sequence succeeded
+        if sequence is None:
             summaries = [
                 {slug: res.metrics.model_dump() for slug, res in r.items() if res.status == SequenceStatus.SUCCEEDED}
                 for r in per_run
