@@ -327,6 +327,13 @@ def submit_all(service: Service, planned: list[Planned]) -> list[dict[str, Any]]
             "POST", "/runs", f"submitting {name!r}", json=p.body, headers={"Idempotency-Key": f"submit-{batch}-{i}"}
         )
         print(f"submitted run {run['id']}: {name} -> {service.base}{run['url']}", flush=True)
+        if run.get("protocol_changes"):  # accepted, but its boards show it apart (docs/protocol.md, Tracks)
+            changed = ", ".join(run["protocol_changes"])
+            print(
+                f"  unofficial on the {run.get('track')} track, never ranked: it changes {changed}",
+                file=sys.stderr,
+                flush=True,
+            )
         runs.append(run)
     return runs
 

@@ -148,6 +148,8 @@ def test_a_grid_sweep_queues_one_run_per_combination_and_follows_them(served, sw
         assert "tracking.iters" in line and "tracking.iters" in row["protocol_changes"]
         ate = row["cells"]["ate_cm"]["value"]
         assert f"{ate:.2f}" in line
+    # and at submission, on stderr: each run says it will not be ranked, and why
+    assert sweep["err"].count("unofficial on the quick track, never ranked: it changes ") == 4
 
 
 @pytest.mark.slow
