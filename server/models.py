@@ -154,6 +154,8 @@ class Submission(Base):
     overrides: Mapped[list[str]] = mapped_column(JSON, default=list)
     config: Mapped[dict[str, Any] | None] = mapped_column(QueryableJSON)  # the complete resolved engine config
     config_sha256: Mapped[str | None] = mapped_column(String(64))
+    # engine.config.CONFIG_VERSION the config was validated in: the worker trusts a config of its own version
+    config_version: Mapped[int | None] = mapped_column(Integer)
     # the ranking it competes in (a preset: docs/protocol.md) and the protocol keys its config changes against
     # that track's; any change makes it unofficial (shown, never ranked)
     track: Mapped[str] = mapped_column(String(16))
