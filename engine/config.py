@@ -333,6 +333,45 @@ def overrides_layer(overrides: typing.Sequence[str]) -> dict:
     return layer
 
 
+# The format of a stored config (the service's submission.config_version): bump it when a key is renamed, removed
+# or changes meaning, so a worker never runs an older stored config as if it were validated in its own format.
+CONFIG_VERSION = 1
+
+
+def trusted_config(data: dict, version: int | None) -> ExperimentConfig:
+    """A config this engine validated and the service stored (`model_dump(mode="json")`), rebuilt without
+    validating it again: the worker runs what the API checked at submission. ConfigError when it was stored
+    in another format version, or names an F or G this process does not have installed."""
+    if version != CONFIG_VERSION:
+        raise ConfigError(
+            f"the stored config is in format version {version}, this engine reads version {CONFIG_VERSION}: "
+            "submit the run again to this service (its config is then checked by this engine)",
+            source="config_version",
+        )
+    return typing.cast(ExperimentConfig, _construct(SYSTEMS[system_of(data)], data, ""))
+
+
+def _construct(model: type[BaseModel], data: dict, prefix: str) -> BaseModel:
+    """model_construct all the way down: each sub-config its own model, a component's by its `type` tag."""
+    values: dict[str, Any] = {}
+    for name, info in model.model_fields.items():
+        if name not in data:
+            continue  # model_construct fills the default
+        value = data[name]
+        members = _models_in(info.annotation)
+        if isinstance(value, dict) and members:
+            chosen = members[0]
+            if len(members) > 1:
+                tags = {typing.get_args(m.model_fields["type"].annotation)[0]: m for m in members}
+                found = tags.get(value.get("type"))
+                if found is None:
+                    raise ConfigError([(f"{prefix}{name}.type", _unknown_type(name, str(value.get("type"))))])
+                chosen = found
+            value = _construct(chosen, value, f"{prefix}{name}.")
+        values[name] = value
+    return model.model_construct(**values)
+
+
 def validate_config(data: dict) -> ExperimentConfig:
     """ExperimentConfig from a plain dict; errors become one ConfigError listing every dotted path."""
     try:

@@ -5,7 +5,10 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from engine.config import ExperimentConfig
 
 
 class ConfigInvalid(Exception):
@@ -25,8 +28,10 @@ def _details(error) -> list[dict[str, Any]]:
     return entries
 
 
-def resolve_config(preset: str | None, config: dict[str, Any] | None, overrides: list[str]) -> dict[str, Any]:
-    """The complete engine config (defaults filled) of a preset or a config dict, with overrides applied."""
+def resolve_config(preset: str | None, config: dict[str, Any] | None, overrides: list[str]) -> ExperimentConfig:
+    """The complete engine config (defaults filled) of a preset or a config dict, with overrides applied: the
+    one validation of a submission's config. The checks after it and the stored copy take this model; the
+    worker rebuilds it from the stored JSON without validating again (engine.config.trusted_config)."""
     from engine.config import load_config
     from engine.errors import ConfigError
 
@@ -34,11 +39,10 @@ def resolve_config(preset: str | None, config: dict[str, Any] | None, overrides:
         resolved = load_config(preset=preset, layers=[] if config is None else [config], overrides=overrides)
     except ConfigError as exc:
         raise ConfigInvalid(_details(exc)) from None
-    config = resolved.model_dump(mode="json")
-    refused = server_file_keys(config)
+    refused = server_file_keys(resolved.model_dump(mode="json"))
     if refused:
         raise ConfigInvalid(refused)
-    return config
+    return resolved
 
 
 # Keys that make the worker open a file by its path on the server. A submission may use only what it uploads
@@ -67,16 +71,14 @@ def server_file_keys(config: dict[str, Any]) -> list[dict[str, Any]]:
     return entries
 
 
-def check_budget(config: dict[str, Any], bounds: list[tuple[str, Any]], max_model_gb: float) -> None:
+def check_budget(experiment: ExperimentConfig, bounds: list[tuple[str, Any]], max_model_gb: float) -> None:
     """422 when the config would allocate more than NERFSLAM_MAX_MODEL_GB over a sequence's scene box.
 
     `bounds` are (sequence, [3, 2] box) pairs: the config's own `bound` or the sequences' published boxes
     (engine.data.bounds); a sequence without either is sized when it runs (its box comes from its depth).
     """
     from engine.budget import over_budget
-    from engine.config import validate_config
 
-    experiment = validate_config(config)
     checked: set[str] = set()
     for sequence, bound in bounds:
         box = json.dumps(bound)  # sequences sharing a box (a synthetic scenario's, the config's own) fit alike
@@ -98,13 +100,12 @@ def check_budget(config: dict[str, Any], bounds: list[tuple[str, Any]], max_mode
             )
 
 
-def track_changes(config: dict[str, Any], preset: str, overrides: Sequence[str] = ()) -> list[str]:
+def track_changes(experiment: ExperimentConfig, preset: str, overrides: Sequence[str] = ()) -> list[str]:
     """The protocol keys a resolved config changes against its track, the protocol of `preset` with
     `overrides` (engine.protocol; server.scenarios.TrackSpec): empty for an official run."""
-    from engine.config import validate_config
     from engine.protocol import protocol_changes
 
-    return protocol_changes(validate_config(config), preset, overrides)
+    return protocol_changes(experiment, preset, overrides)
 
 
 def config_digest(config: dict[str, Any]) -> str:

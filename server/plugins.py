@@ -8,13 +8,16 @@ reports it (worker/presence.py). A submission may name only a plugin some worker
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server import models
 from server.configs import ConfigInvalid
+
+if TYPE_CHECKING:
+    from engine.config import ExperimentConfig
 
 # the box a plugin is built over at submission when its scenario publishes none (engine.budget sizes it on a
 # real box where there is one): enough to call its builder once
@@ -54,20 +57,19 @@ def check_reported(session: Session, config: dict[str, Any]) -> None:
         )
 
 
-def check_builds(config: dict[str, Any]) -> None:
+def check_builds(experiment: ExperimentConfig) -> None:
     """422 when a plugin's builder raises on this config: build its F and G on the meta device (nothing is
     allocated) over the config's box, or a unit box."""
-    if not needed(config):
+    if not needed(experiment.model_dump(mode="json")):
         return
     import numpy as np
     import torch
 
-    from engine.config import ImplicitExperiment, validate_config
+    from engine.config import ImplicitExperiment
     from engine.fields import build_field
     from engine.plugins import PluginError
     from engine.render import build_renderer
 
-    experiment = validate_config(config)
     try:
         with torch.device("meta"):
             if isinstance(experiment, ImplicitExperiment):

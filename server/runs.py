@@ -11,7 +11,7 @@ import hashlib
 import json
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from datetime import datetime, timedelta
 
@@ -27,6 +27,9 @@ from server.redact import relative
 from server.scenarios import Manifest, ScenarioSpec
 from server.schemas import MethodInfo, RunActionOut, RunCreate, RunOut, SequenceProgressOut, SubmissionKind
 from server.settings import Hardware, Settings
+
+if TYPE_CHECKING:
+    from engine.config import ExperimentConfig
 
 
 def scenario_spec(manifest: Manifest, slug: str) -> ScenarioSpec:
@@ -64,7 +67,7 @@ def select_sequences(session: Session, settings: Settings, spec: ScenarioSpec, w
     return [slug for slug in slugs if slug in wanted]
 
 
-def sequence_bounds(spec: ScenarioSpec, sequences: list[str], config: dict[str, Any]) -> list[tuple[str, Any]]:
+def sequence_bounds(spec: ScenarioSpec, sequences: list[str], experiment: ExperimentConfig) -> list[tuple[str, Any]]:
     """The scene box each selected sequence will run in, where it is known before the run: the config's
     `bound`, else the sequence's published box (engine.data.bounds), else for a synthetic scenario the box
     of the largest room the generator makes. Sequences without any are left out here; the worker checks
@@ -73,8 +76,8 @@ def sequence_bounds(spec: ScenarioSpec, sequences: list[str], config: dict[str, 
     from engine.data.synthetic.scene import largest_room_box
     from engine.slam.bounds import MARGIN_M
 
-    if config.get("bound") is not None:
-        return [(slug, config["bound"]) for slug in sequences]
+    if experiment.bound is not None:
+        return [(slug, experiment.bound) for slug in sequences]
     if spec.synthetic is not None:
         return [(slug, largest_room_box(MARGIN_M).tolist()) for slug in sequences]
     found = []
@@ -88,14 +91,14 @@ def sequence_bounds(spec: ScenarioSpec, sequences: list[str], config: dict[str, 
 
 def resolve_checked(
     settings: Settings, spec: ScenarioSpec, sequences: list[str], body: RunCreate, session: Session
-) -> dict[str, Any]:
-    """The resolved config of a submission, checked against the worker's memory budget on its sequences and
-    against the plugins the workers have reported (server.plugins)."""
-    config = resolve_config(body.preset, body.config, body.overrides)
-    check_budget(config, sequence_bounds(spec, sequences, config), settings.max_model_gb)
-    plugins.check_builds(config)
-    plugins.check_reported(session, config)
-    return config
+) -> ExperimentConfig:
+    """The resolved config of a submission, validated once, then checked against the worker's memory budget
+    on its sequences and against the plugins the workers have reported (server.plugins)."""
+    experiment = resolve_config(body.preset, body.config, body.overrides)
+    check_budget(experiment, sequence_bounds(spec, sequences, experiment), settings.max_model_gb)
+    plugins.check_builds(experiment)
+    plugins.check_reported(session, experiment.model_dump(mode="json"))
+    return experiment
 
 
 def _track_problem(message: str) -> ConfigInvalid:
@@ -126,10 +129,10 @@ def choose_track(spec: ScenarioSpec, preset: str | None, asked: str | None) -> s
     return track
 
 
-def track_changes_of(spec: ScenarioSpec, track: str, config: dict[str, Any]) -> list[str]:
+def track_changes_of(spec: ScenarioSpec, track: str, experiment: ExperimentConfig) -> list[str]:
     """The protocol keys a resolved config changes against one of the scenario's tracks."""
     protocol = spec.track_specs[track]
-    return track_changes(config, protocol.preset, protocol.overrides)
+    return track_changes(experiment, protocol.preset, protocol.overrides)
 
 
 def resolve_hardware(settings: Settings, spec: ScenarioSpec, asked: Hardware | None = None) -> Hardware | None:
@@ -199,7 +202,10 @@ def create_engine_run(
         return replay, False
     spec = scenario_spec(manifest, body.scenario)
     sequences = select_sequences(session, settings, spec, body.sequences)
-    config = resolve_checked(settings, spec, sequences, body, session)
+    from engine.config import CONFIG_VERSION
+
+    experiment = resolve_checked(settings, spec, sequences, body, session)
+    config = experiment.model_dump(mode="json")
     track = choose_track(spec, body.preset, body.track)
     submission = _new_submission(
         session,
@@ -218,9 +224,10 @@ def create_engine_run(
         preset=body.preset,
         overrides=body.overrides,
         track=track,
-        protocol_changes=track_changes_of(spec, track, config),
+        protocol_changes=track_changes_of(spec, track, experiment),
         hardware=resolve_hardware(settings, spec, body.hardware),
         config=config,
+        config_version=CONFIG_VERSION,
         config_sha256=config_digest(config),
         sequence_slugs=sequences,
     )

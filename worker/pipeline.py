@@ -35,7 +35,7 @@ from sqlalchemy import update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
-from engine.config import ExperimentConfig, validate_config
+from engine.config import ExperimentConfig, trusted_config
 from engine.pipeline import Evaluated
 from engine.results import Progress, SequenceStatus, SequenceSummary
 from server import datasets, lifecycle, models
@@ -264,7 +264,7 @@ def _process(settings: Settings, factory: sessionmaker[Session], manifest: Manif
         submission = s.get_one(models.Run, claim.run_id).submission
         spec = manifest.get(submission.scenario.slug)
         uploads = {(f.sequence.slug, f.kind): store.local(f.relpath) for f in submission.files}
-        kind, config = submission.kind, submission.config
+        kind, config, version = submission.kind, submission.config, submission.config_version
         sequence_dir = None if spec is None else datasets.sequence_dir(s, settings, spec, slug)
     if spec is None:
         evaluated = failed_result(slug, f"scenario {submission.scenario.slug!r} left the manifest", {})
@@ -272,7 +272,7 @@ def _process(settings: Settings, factory: sessionmaker[Session], manifest: Manif
     monitor = RunMonitor(factory, claim, claim.sequence_id)
     out_dir = store.path(f"{store.run_sequence_relpath(claim.run_id, slug)}/{claim.token[:12]}")
     try:
-        evaluated = _run_one(settings, spec, slug, sequence_dir, kind, config, uploads, out_dir, monitor)
+        evaluated = _run_one(settings, spec, slug, sequence_dir, kind, config, version, uploads, out_dir, monitor)
     except SoftTimeLimitExceeded:
         evaluated = failed_result(slug, f"time limit of {settings.run_time_limit_s} s exceeded", {})
     if claim.lost.is_set():
@@ -282,10 +282,11 @@ def _process(settings: Settings, factory: sessionmaker[Session], manifest: Manif
     return store_sequence_result(factory, store, claim, evaluated)
 
 
-def run_config(config: dict[str, Any], settings: Settings) -> ExperimentConfig:
-    """A submission's engine config as this worker runs it: where it names no `threads`, the worker's own
+def run_config(config: dict[str, Any], version: int | None, settings: Settings) -> ExperimentConfig:
+    """A submission's engine config as this worker runs it: the stored config the API validated, trusted in its
+    format version (engine.config.trusted_config), and where it names no `threads`, the worker's own
     (NERFSLAM_WORKER_THREADS), so two workers on one machine do not oversubscribe its cores."""
-    resolved = validate_config(config)
+    resolved = trusted_config(config, version)
     if resolved.threads is None and settings.worker_threads is not None:
         resolved = resolved.model_copy(update={"threads": settings.worker_threads})
     return resolved
@@ -298,6 +299,7 @@ def _run_one(
     sequence_dir: Path | None,
     kind: str,
     config: dict | None,
+    config_version: int | None,
     uploads: dict[tuple[str, str], Path],
     out_dir: Path,
     monitor: RunMonitor,
@@ -327,7 +329,7 @@ def _run_one(
         if config is None:
             raise ValueError(f"submission of run {monitor.claim.run_id} has no engine config")
         return run_and_evaluate(
-            run_config(config, settings),
+            run_config(config, config_version, settings),
             sequence,
             out_dir,
             on_progress=monitor.on_progress,

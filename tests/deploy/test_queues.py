@@ -131,13 +131,13 @@ def test_the_engine_default_threads_read_the_containers_cpu_quota(
 
 def test_worker_threads_go_into_runs_that_name_none(tmp_path: Path):
     """NERFSLAM_WORKER_THREADS becomes a run's `threads` where its config names none; a config's own wins."""
-    from engine.config import load_config
+    from engine.config import CONFIG_VERSION, load_config
     from worker.pipeline import run_config
 
     config = load_config("quick").model_dump(mode="json")
-    assert run_config(config, _settings(tmp_path, worker_threads=3)).threads == 3
-    assert run_config({**config, "threads": 2}, _settings(tmp_path, worker_threads=3)).threads == 2
-    assert run_config(config, _settings(tmp_path)).threads is None  # the engine's default then applies
+    assert run_config(config, CONFIG_VERSION, _settings(tmp_path, worker_threads=3)).threads == 3
+    assert run_config({**config, "threads": 2}, CONFIG_VERSION, _settings(tmp_path, worker_threads=3)).threads == 2
+    assert run_config(config, CONFIG_VERSION, _settings(tmp_path)).threads is None  # the engine's default applies
 
 
 @pytest.fixture(params=["sqlite", pytest.param("redis", marks=pytest.mark.services)])

@@ -18,7 +18,7 @@ from engine.results import SequenceStatus
 from server import lifecycle, models
 from server.db import session_scope, utcnow
 from server.lifecycle import ClaimLost, RunStatus
-from tests.support.service import Api
+from tests.support.service import TINY_ENGINE, Api
 from worker import pipeline
 from server.sweeper import sweep
 
@@ -183,3 +183,58 @@ def test_external_results_are_scored_and_ranked(api: Api, tiny_root: Path, tmp_p
     assert api.client.get("/api/v1/leaderboards/tiny").json()["rows"] == []
     pipeline.execute_run(api.services.settings, api.services.factory, api.services.manifest, rerun["id"])
     assert [r["run_id"] for r in api.client.get("/api/v1/leaderboards/tiny").json()["rows"]] == [rerun["id"]]
+
+
+def test_a_submitted_config_is_validated_once_and_its_workers_trust_it(api: Api, tiny_root: Path, monkeypatch):
+    """The config is validated when it is submitted and never again: the budget, plugin and track checks take the
+    validated model, and each sequence's worker rebuilds it from the stored JSON in its format version
+    (engine.config.trusted_config). The track's own reference config (engine.protocol) is another config."""
+    import engine.config
+    import engine.protocol
+
+    validated: list[dict] = []
+    references: list[str] = []
+    adapter = engine.config._CONFIG_ADAPTER  # every validation of an experiment config, wherever it is called from
+    real_validate, real_reference = adapter.validate_python, engine.protocol.track_reference
+
+    def counting_validate(data, *args, **kwargs):
+        validated.append(data)
+        return real_validate(data, *args, **kwargs)
+
+    def counting_reference(config, preset, overrides=()):
+        references.append(preset)
+        return real_reference(config, preset, overrides)
+
+    monkeypatch.setattr(adapter, "validate_python", counting_validate)
+    monkeypatch.setattr(engine.protocol, "track_reference", counting_reference)
+    run_id = api.queue_tiny_run(tiny_root, overrides=[*TINY_ENGINE, "tracking.iters=2"], track="tiny")
+    assert len(references) == 1
+    assert len(validated) == 1 + len(references)
+    with session_scope(api.services.factory) as s:
+        submission = s.get_one(models.Run, run_id).submission
+        stored, version = submission.config, submission.config_version
+    assert version == engine.config.CONFIG_VERSION
+    assert validated[0]["tracking"]["iters"] == 2 and stored["tracking"]["iters"] == 2
+
+    svc = api.services
+    assert pipeline.execute_run(svc.settings, svc.factory, svc.manifest, run_id) == "succeeded"
+    assert len(validated) == 1 + len(references)  # two sequences ran, neither validated the config again
+    results = api.client.get(f"/api/v1/runs/{run_id}/results").json()
+    assert [r["status"] for r in results] == ["succeeded", "succeeded"]
+    assert all(np.isfinite(r["metrics"]["ate_cm"]) for r in results)
+
+
+def test_a_stored_config_of_another_format_version_fails_its_run_with_the_reason(api: Api, tiny_root: Path):
+    """A worker whose engine reads another config format fails the sequence, naming both versions and the fix,
+    instead of running a config it did not check."""
+    run_id = api.queue_tiny_run(tiny_root, overrides=TINY_ENGINE, track="tiny", sequences=["plane-a"])
+    with session_scope(api.services.factory) as s:
+        s.get_one(models.Run, run_id).submission.config_version = 0
+    svc = api.services
+    assert pipeline.execute_run(svc.settings, svc.factory, svc.manifest, run_id) == "failed"
+    (result,) = api.client.get(f"/api/v1/runs/{run_id}/results").json()
+    assert result["status"] == "failed"
+    from engine.config import CONFIG_VERSION
+
+    assert f"format version 0, this engine reads version {CONFIG_VERSION}" in result["error"]
+    assert "submit the run again" in result["error"]

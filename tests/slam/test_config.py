@@ -147,3 +147,34 @@ def test_an_unknown_field_type_lists_every_type_of_both_systems():
             "docs/extending.md adds one)",
         )
     ]
+
+
+def test_a_stored_config_is_rebuilt_as_validated_without_validating_again():
+    """trusted_config (the worker's reading of a config the service validated and stored as JSON) gives the same
+    model as validating it, for every preset, F and G of both systems; a type this process does not have, or
+    another format version, is a ConfigError naming the key."""
+    from engine import plugins
+    from engine.config import CONFIG_VERSION, trusted_config
+
+    rebuilt = 0
+    for preset in presets.names():
+        for field_type in [*plugins.installed_fields(), "explicit"]:
+            for renderer in plugins.installed_renderers():
+                extra = ["poses.source=gt"] if field_type == "explicit" else []
+                try:
+                    config = load_config(
+                        preset, overrides=[f"field.type={field_type}", f"renderer.type={renderer}"] + extra
+                    )
+                except ConfigError:
+                    continue  # e.g. the explicit system with a renderer that needs SDF gradients
+                stored = json.loads(json.dumps(config.model_dump(mode="json")))
+                trusted = trusted_config(stored, CONFIG_VERSION)
+                assert trusted == config and type(trusted.field) is type(config.field)
+                assert trusted.model_dump(mode="json") == stored
+                rebuilt += 1
+    assert rebuilt >= 2 * (len(plugins.installed_fields()) + 1)
+    stored = load_config("quick").model_dump(mode="json")
+    with pytest.raises(ConfigError, match="field.type: unknown type 'nowhere'"):
+        trusted_config({**stored, "field": {**stored["field"], "type": "nowhere"}}, CONFIG_VERSION)
+    with pytest.raises(ConfigError, match="format version 7, this engine reads version 1"):
+        trusted_config(stored, 7)

@@ -36,7 +36,7 @@ from tests.support.web_scene import (
     write_ground_truth,
 )
 
-from engine.config import load_config
+from engine.config import CONFIG_VERSION, load_config
 from engine.data import open_sequence
 from engine.metrics.trajectory import write_tum_trajectory
 from engine.pipeline import evaluate_external
@@ -101,7 +101,7 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
         ):
             """An engine submission on a preset (the paper's, the lab board's default track), `overrides` on top,
             or (field_type None) an external one without config; its protocol changes as the service finds them."""
-            config = (
+            experiment = (
                 None
                 if field_type is None
                 else load_config(
@@ -112,8 +112,9 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
                         f"renderer.type={renderer}",
                         *overrides,
                     ],
-                ).model_dump(mode="json")
+                )
             )
+            config = None if experiment is None else experiment.model_dump(mode="json")
             sc = scenarios[scenario]
             sub = models.Submission(
                 scenario=sc,
@@ -123,8 +124,9 @@ def seed(services, dataset_root: Path) -> dict[str, int]:
                 preset=None if config is None else track,
                 overrides=list(overrides),
                 track=track,
-                protocol_changes=[] if config is None else track_changes(config, track),
+                protocol_changes=[] if experiment is None else track_changes(experiment, track),
                 config=config,
+                config_version=None if experiment is None else CONFIG_VERSION,
                 config_sha256=None if config is None else hashlib.sha256(json.dumps(config).encode()).hexdigest(),
                 sequence_slugs=[q.slug for q in sc.sequences],
                 request_sha256=hashlib.sha256(name.encode()).hexdigest(),

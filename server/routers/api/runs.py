@@ -96,7 +96,8 @@ def validate_run(body: RunCreate, svc: ServicesDep, session: SessionDep) -> Vali
     """Everything a submission checks, without submitting (no token needed): the resolved config, or a 404/422."""
     spec = runs.scenario_spec(svc.manifest, body.scenario)
     sequences = runs.select_sequences(session, svc.settings, spec, body.sequences)
-    config = runs.resolve_checked(svc.settings, spec, sequences, body, session)
+    experiment = runs.resolve_checked(svc.settings, spec, sequences, body, session)
+    config = experiment.model_dump(mode="json")
     track = runs.choose_track(spec, body.preset, body.track)
     return ValidateOut(
         scenario=spec.slug,
@@ -104,7 +105,7 @@ def validate_run(body: RunCreate, svc: ServicesDep, session: SessionDep) -> Vali
         config=config,
         config_sha256=config_digest(config),
         track=track,
-        protocol_changes=runs.track_changes_of(spec, track, config),
+        protocol_changes=runs.track_changes_of(spec, track, experiment),
     )
 
 
