@@ -39,6 +39,11 @@ class Provenance(BaseModel):
     def hardware(self) -> str:
         return hardware_label(self.device, self.cpu_model, self.threads)
 
+    def plugins_label(self) -> str | None:
+        """The plugins and versions in one sorted line, "field:kplanes 0.1.0, renderer:occupancy 0.2.0" (what a
+        board row groups and shows); None for the built-ins alone."""
+        return ", ".join(f"{key} {self.plugins[key]}" for key in sorted(self.plugins)) or None
+
 
 def hardware_label(device: str, cpu_model: str, threads: int) -> str:
     """One label for grouping timings: the device, or the CPU model and thread count (the boards read it

@@ -121,6 +121,11 @@ def register(sub) -> None:
         type=positive_int,
         help="embedded workers (default: one per core, at most one per demo sequence: they run side by side)",
     )
+    demo.add_argument(
+        "--plugins",
+        action="store_true",
+        help="also submit one run per installed F or G plugin (docs/extending.md), beside the demo's own",
+    )
     demo.add_argument("--exit", action="store_true", help="stop the service after printing the leaderboard")
     demo.set_defaults(func=run_demo)
 
@@ -336,4 +341,12 @@ def run_datasets_register(args) -> int:
 def run_demo(args) -> int:
     from server.demo import run_demo as demo
 
-    return demo(args.workdir, args.port, args.scenario, args.overrides, exit_after=args.exit, workers=args.workers)
+    return demo(
+        args.workdir,
+        args.port,
+        args.scenario,
+        args.overrides,
+        exit_after=args.exit,
+        workers=args.workers,
+        plugins=args.plugins,
+    )

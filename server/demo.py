@@ -4,7 +4,9 @@ Starts `nerfslam serve` on 127.0.0.1 (SQLite database and broker under the work 
 most one per sequence of the scenario, so its sequences run side by side; their output goes to worker.log
 there, so the terminal shows the demo's own lines), creates a token, submits a `quick` run on the demo scenario,
 shows its progress, waits for it, prints the leaderboard, the page URLs and the token with the line that puts
-it in a shell for `nerfslam submit`, then keeps serving until Ctrl-C (or stops at once with --exit).
+it in a shell for `nerfslam submit`, then keeps serving until Ctrl-C (or stops at once with --exit). With
+--plugins it also submits one run per installed F or G plugin (the examples of docs/extending.md, once pip
+installed), each beside the built-in partner of the demo's own run, so their rows join the demo board.
 """
 
 from __future__ import annotations
@@ -49,8 +51,47 @@ def demo_workers(settings: Settings, scenario: str) -> int:
     return max(1, min(default_threads(), len(spec.sequences) if spec is not None else 1))
 
 
+DEMO_METHOD = "Dense grid, SDF(direct), quick"
+
+
+def demo_submissions(scenario: str, overrides: list[str], plugins: bool) -> list[dict]:
+    """The demo's own run, then with `plugins` one per installed plugin: an F plugin with SDF(direct) and a G
+    plugin with the Dense grid, the demo run's partners, on the same preset and overrides."""
+    from engine.plugins import external
+
+    def body(name: str, extra: list[str]) -> dict:
+        return {
+            "method_name": name,
+            "scenario": scenario,
+            "preset": "quick",
+            "overrides": [*overrides, *extra],
+            "description": "submitted by `nerfslam demo`",
+        }
+
+    bodies = [body(DEMO_METHOD, [])]
+    for plugin in external() if plugins else []:
+        partner = "SDF(direct)" if plugin.group == "field" else "Dense grid"
+        name = f"{plugin.plugin.label} ({plugin.distribution} {plugin.version}), {partner}, quick"
+        bodies.append(body(name, [f"{plugin.group}.type={plugin.type}"]))
+    return bodies
+
+
+def _progress_line(run: dict) -> str:
+    return f"run {run['id']} {run['status']}: " + ", ".join(
+        f"{q['sequence']} {q['status']}"
+        + (f" {q['frames_done']}/{q['total']}" if q["status"] == SequenceActivity.RUNNING else "")
+        for q in run["sequences"]
+    )
+
+
 def run_demo(
-    workdir: Path, port: int, scenario: str, overrides: list[str], exit_after: bool, workers: int | None = None
+    workdir: Path,
+    port: int,
+    scenario: str,
+    overrides: list[str],
+    exit_after: bool,
+    workers: int | None = None,
+    plugins: bool = False,
 ) -> int:
     from server.db import session_scope
     from server.embedded import exit_on_sigterm, open_services
@@ -88,36 +129,35 @@ def run_demo(
     try:
         wait_healthy(base, proc)
         headers = {"Authorization": f"Bearer {token}"}
-        body = {
-            "method_name": "Dense grid, SDF(direct), quick",
-            "scenario": scenario,
-            "preset": "quick",
-            "overrides": overrides,
-            "description": "submitted by `nerfslam demo`",
-        }
-        resp = httpx.post(f"{base}/api/v1/runs", json=body, headers=headers, timeout=60)
-        if resp.status_code not in (200, 202):
-            raise UserError(f"submission refused ({resp.status_code}): {resp.text}")
-        run = resp.json()
+        runs = []
+        for i, body in enumerate(demo_submissions(scenario, overrides, plugins)):
+            resp = httpx.post(f"{base}/api/v1/runs", json=body, headers=headers, timeout=60)
+            if resp.status_code not in (200, 202):
+                if i == 0:
+                    raise UserError(f"submission refused ({resp.status_code}): {resp.text}")
+                print(f"{body['method_name']}: refused ({resp.status_code}): {resp.text}", flush=True)
+                continue
+            runs.append(resp.json())
+            print(f"submitted run {runs[-1]['id']}: {body['method_name']}", flush=True)
+        run = runs[0]
         print(
-            f"submitted run {run['id']} on {scenario} ({len(run['sequences'])} synthetic sequences, generated on "
-            "first use; the quick preset takes a few minutes per sequence on a laptop CPU)",
+            f"{len(runs)} run(s) on {scenario} ({len(run['sequences'])} synthetic sequences, generated on first use; "
+            "the quick preset takes a few minutes per sequence on a laptop CPU)",
             flush=True,
         )
-        shown = ""
-        while run["status"] not in TERMINAL:
+        shown: dict[int, str] = {}
+        while any(r["status"] not in TERMINAL for r in runs):
             time.sleep(2)
-            run = httpx.get(f"{base}/api/v1/runs/{run['id']}", timeout=30).json()
-            line = f"run {run['id']} {run['status']}: " + ", ".join(
-                f"{q['sequence']} {q['status']}"
-                + (f" {q['frames_done']}/{q['total']}" if q["status"] == SequenceActivity.RUNNING else "")
-                for q in run["sequences"]
-            )
-            if line != shown:
-                print(line, flush=True)
-                shown = line
-        if run["status"] != RunStatus.SUCCEEDED:
-            print(f"run {run['id']} ended {run['status']}: {run['failure_reason']}", flush=True)
+            runs = [httpx.get(f"{base}/api/v1/runs/{r['id']}", timeout=30).json() for r in runs]
+            for r in runs:
+                line = _progress_line(r)
+                if line != shown.get(r["id"]):
+                    print(line, flush=True)
+                    shown[r["id"]] = line
+        run = runs[0]
+        for r in runs:
+            if r["status"] != RunStatus.SUCCEEDED:
+                print(f"run {r['id']} ended {r['status']}: {r['failure_reason']}", flush=True)
         board = httpx.get(f"{base}/api/v1/leaderboards/{scenario}", timeout=60).json()
         from client.rest import format_board
 
@@ -131,7 +171,7 @@ def run_demo(
         if not exit_after:
             print("serving until Ctrl-C", flush=True)
             proc.wait()
-        return 0 if run["status"] == RunStatus.SUCCEEDED else 1
+        return 0 if all(r["status"] == RunStatus.SUCCEEDED for r in runs) else 1
     finally:
         if proc.poll() is None:
             proc.terminate()

@@ -329,6 +329,8 @@ class SequenceResult(Base):
     # the frames the result covers and the sequence's frames (migration 0007): fewer makes the run unofficial
     frames: Mapped[int | None] = mapped_column(Integer)
     frames_total: Mapped[int | None] = mapped_column(Integer)
+    # the plugins from other packages it ran with, "field:kplanes 0.1.0" (migration 0010): part of its board row
+    plugins: Mapped[str | None] = mapped_column(String(300))
     locals().update({key: mapped_column(Float) for key in METRICS})
 
 
@@ -338,6 +340,7 @@ def result_scores(summary: SequenceSummary | None) -> dict[str, Any]:
     scores: dict[str, Any] = {key: finite_or_none(stored.get(key)) for key in METRICS}
     scores["protocol"] = None if summary is None else summary.protocol
     scores["hardware"] = None if summary is None or summary.provenance is None else summary.provenance.hardware()
+    scores["plugins"] = None if summary is None or summary.provenance is None else summary.provenance.plugins_label()
     scores["frames"] = None if summary is None else summary.frames
     scores["frames_total"] = None if summary is None else summary.frames_total
     return scores

@@ -388,6 +388,11 @@ class LeaderboardRow(BaseModel):
     hardware: str | None = Field(
         None, description="its sequences' hardware (engine.provenance.Provenance.hardware), mixed, unrecorded"
     )
+    plugins: dict[str, str] = Field(
+        {},
+        description="the F and G plugins from other packages its runs used, key -> version "
+        '(e.g. {"field:kplanes": "0.1.0"}; docs/extending.md); empty for the built-ins',
+    )
 
 
 class PublishedCell(BaseModel):

@@ -60,6 +60,12 @@ def protocol_of(protocols: Sequence[str | None]) -> str:
     return found.pop() if len(found) == 1 else MIXED
 
 
+def plugins_of(labels: Sequence[str | None]) -> str | None:
+    """A run's plugin versions: its sequences' if they agree (None: the built-ins alone), else "mixed"."""
+    found = set(labels)
+    return found.pop() if len(found) == 1 else MIXED if found else None
+
+
 def labels_of(config: Mapping[str, Any] | None) -> Labels | None:
     """G, F, structure and dims of an engine config in the paper's words (engine.labels); None for an external
     result, which has no config."""
@@ -90,6 +96,7 @@ class Entry:
     failed: tuple[str, ...]  # the sequences that failed or diverged, in the board's order
     protocol: str
     hardware: str
+    plugins: str | None  # the F and G plugins its results ran with ("field:kplanes 0.1.0"), MIXED, None: built-ins
     config_digest: str | None  # the resolved config's sha256: runs sharing it (and hardware) are repeats
     protocol_changes: tuple[str, ...]  # the protocol keys its config changes against the track
     short: tuple[str, ...]  # the results that cover too few frames (coverage_reason)
@@ -218,7 +225,7 @@ def runs_query(spec: ScenarioSpec, track: str) -> Select:
 
 
 # the columns of results_query before the metrics
-RESULT_COLUMNS = ("run_id", "slug", "status", "protocol", "hardware", "frames", "frames_total")
+RESULT_COLUMNS = ("run_id", "slug", "status", "protocol", "hardware", "plugins", "frames", "frames_total")
 
 
 def results_query(spec: ScenarioSpec, sequence: str | None, track: str, columns: Sequence[str]) -> Select:
@@ -233,6 +240,7 @@ def results_query(spec: ScenarioSpec, sequence: str | None, track: str, columns:
             result.c.status,
             result.c.protocol,
             result.c.hardware,
+            result.c.plugins,
             result.c.frames,
             result.c.frames_total,
             *(result.c[name] for name in columns),
@@ -295,6 +303,7 @@ def build_board(session: Session, spec: ScenarioSpec, sequence: str | None, trac
                 else tuple(r.slug for r in mine if r.status != SequenceStatus.SUCCEEDED),
                 protocol=protocol_of([r.protocol for r in ran]),
                 hardware=hardware_of([r.hardware for r in ran]),
+                plugins=plugins_of([r.plugins for r in ran]),
                 config_digest=row.config_sha256,
                 protocol_changes=tuple(row.protocol_changes or ()),
                 short=tuple(reason for reason in short if reason),

@@ -54,14 +54,25 @@ def measured_rows(board: LeaderboardOut) -> list[LeaderboardRow]:
 
 
 CSV_HEAD = ("source", "run_id", "run_ids", "n", "method", "kind", "renderer", "representation", "structure", "dims")
-CSV_TAIL = ("top_mark", "track", "official", "unofficial_reasons", "published_row", "protocol", "hardware", "failed")
+CSV_TAIL = (
+    "top_mark",
+    "track",
+    "official",
+    "unofficial_reasons",
+    "published_row",
+    "protocol",
+    "hardware",
+    "plugins",
+    "failed",
+)
 
 
 def to_csv(board: LeaderboardOut) -> str:
     """One line per row: identity, G/F labels, each metric at its display precision ("fail" for a run with a
     failed or diverged sequence) and its spread over the row's runs (`_sd`), the top-5 mark, the track, whether
-    it is ranked and why not, the evaluation protocol and hardware its numbers came from, the sequences that
-    failed or diverged, and who made the method (METHOD_COLUMNS); the paper's rows follow (source `paper`)."""
+    it is ranked and why not, the evaluation protocol, hardware and plugin versions its numbers came from, the
+    sequences that failed or diverged, and who made the method (METHOD_COLUMNS); the paper's rows follow (source
+    `paper`)."""
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
     keys = [c.key for c in board.columns]
@@ -102,6 +113,7 @@ def to_csv(board: LeaderboardOut) -> str:
                 csv_cell(row.published_row or ""),
                 csv_cell(row.protocol or ""),
                 csv_cell(row.hardware or ""),
+                csv_cell("; ".join(f"{key} {version}" for key, version in sorted(row.plugins.items()))),
                 ";".join(failed(row)),
                 *(csv_cell(value) for value in method_cells(row)),
             ]
@@ -128,12 +140,7 @@ def to_csv(board: LeaderboardOut) -> str:
                 *("" for _ in keys),
                 printed.top_mark or "",
                 "paper",
-                "",
-                "",
-                "",
-                "",
-                "",
-                "",
+                *("" for _ in CSV_TAIL[2:]),
                 *("" for _ in METHOD_COLUMNS),
             ]
         )

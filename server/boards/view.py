@@ -186,7 +186,7 @@ def _group_ids(entries: Sequence[Entry]) -> np.ndarray:
     ids: dict[tuple, int] = {}
     out = np.empty(len(entries), dtype=np.int64)
     for i, e in enumerate(entries):
-        repeat = (e.config_digest, e.hardware, e.submitter, e.visibility)
+        repeat = (e.config_digest, e.hardware, e.plugins, e.submitter, e.visibility)
         key = repeat if e.complete and e.config_digest else ("run", e.run_id)
         out[i] = ids.setdefault(key, len(ids))
     return out
@@ -293,7 +293,18 @@ def row_out(board_view: View, row: RankedRow) -> LeaderboardRow:
         created_at=row.entries[0].created_at,
         protocol=e.protocol,
         hardware=e.hardware,
+        plugins=plugin_versions(e.plugins),
     )
+
+
+def plugin_versions(label: str | None) -> dict[str, str]:
+    """plugin key -> version of a row's plugins label (engine.provenance.Provenance.plugins_label); a row whose
+    sequences ran different versions shows {"mixed": "mixed"}."""
+    if label is None:
+        return {}
+    if label == MIXED:
+        return {MIXED: MIXED}
+    return dict(part.split(" ", 1) for part in label.split(", "))
 
 
 def _per_sequence(board_view: View, row: RankedRow) -> dict[str, dict[str, float | None]]:

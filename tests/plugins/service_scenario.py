@@ -38,7 +38,13 @@ def test_a_run_naming_a_plugin_goes_only_to_the_worker_that_has_it(tmp_path: Pat
     api = Api(settings)
 
     def submit(*overrides: str, protocol: list[str] = TINY_ENGINE):
-        body = {"method_name": "kp", "scenario": "tiny", "preset": "quick", "overrides": [*protocol, *overrides]}
+        body = {
+            "method_name": "kp",
+            "scenario": "tiny",
+            "preset": "quick",
+            "track": "tiny",  # the cut-down protocol of TINY_ENGINE: its runs are ranked there
+            "overrides": [*protocol, *overrides],
+        }
         return api.client.post("/api/v1/runs", json=body, headers=api.auth)
 
     def heartbeat(prefix: str) -> models.WorkerHeartbeat | None:
@@ -95,6 +101,13 @@ def test_a_run_naming_a_plugin_goes_only_to_the_worker_that_has_it(tmp_path: Pat
                 assert all(r.metrics.ate_cm is not None for r in results)
             page = api.client.get(f"/runs/{run_id}").text
             assert '<th class="text">Plugins</th>' in page and "field:kplanes 0.1.0" in page
+            # its board row: the plugin's own label, and the version its results ran with
+            (row,) = api.client.get("/api/v1/leaderboards/tiny", params={"track": "tiny"}).json()["rows"]
+            assert row["run_id"] == run_id and row["official"]
+            assert row["labels"]["representation"] == "K-Planes" and row["plugins"] == {"field:kplanes": "0.1.0"}
+            board_page = api.client.get("/scenarios/tiny", params={"track": "tiny"}).text
+            assert '<span class="badge plugin" data-plugin="field:kplanes"' in board_page
+            assert ">kplanes 0.1.0</span>" in board_page and "K-Planes" in board_page
             # a built-in run goes to either; with the plugin worker gone, a plugin run waits and says for what
             stop_workers([with_plugin])
             waiting = submit("field.type=kplanes")

@@ -172,3 +172,25 @@ def test_the_service_sends_a_plugin_run_only_to_the_worker_that_has_it(plugin_py
         timeout=1800,
     )
     assert done.returncode == 0 and "1 passed" in done.stdout, done.stdout[-4000:] + done.stderr[-2000:]
+
+
+def test_the_demo_with_plugins_submits_one_run_per_installed_plugin_beside_its_own(plugin_python):
+    """`nerfslam demo --plugins`: the demo's own run (Dense x SDF(direct)), then each installed plugin with the
+    built-in partner of that run, on the same preset and overrides, so their rows join the demo board."""
+    code = (
+        "import json; from server.demo import demo_submissions; "
+        "print(json.dumps(demo_submissions('demo-lab', ['max_frames=20'], plugins=True)))"
+    )
+    done = subprocess.run([str(plugin_python), "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    bodies = json.loads(done.stdout)
+    assert [(b["method_name"], b["overrides"]) for b in bodies] == [
+        ("Dense grid, SDF(direct), quick", ["max_frames=20"]),
+        ("K-Planes (nerfslam-kplanes 0.1.0), SDF(direct), quick", ["max_frames=20", "field.type=kplanes"]),
+        ("Raises (nerfslam-raises 0.2.0), SDF(direct), quick", ["max_frames=20", "field.type=raises"]),
+        ("Occupancy (nerfslam-occupancy 0.1.0), Dense grid, quick", ["max_frames=20", "renderer.type=occupancy"]),
+    ]
+    assert all(b["scenario"] == "demo-lab" and b["preset"] == "quick" for b in bodies)
+    plain = subprocess.run(
+        [sys.executable, "-c", code.replace("plugins=True", "plugins=False")], capture_output=True, text=True, cwd=ROOT
+    )
+    assert [b["method_name"] for b in json.loads(plain.stdout)] == ["Dense grid, SDF(direct), quick"]

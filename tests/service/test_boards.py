@@ -157,7 +157,7 @@ def test_extra_columns_are_switched_on_by_query_and_move_no_top_mark(api: Api):
     csv_head = api.client.get("/api/v1/leaderboards/tiny?format=csv&extra=rpe_rot_deg").text.splitlines()[0]
     assert "mapping_ms,rpe_rot_deg,acc_cm_sd" in csv_head and csv_head.endswith(
         "mapping_ms_sd,rpe_rot_deg_sd,top_mark,track,official,unofficial_reasons,published_row,protocol,hardware,"
-        "failed,submitter,authors,paper_url,code_url"
+        "plugins,failed,submitter,authors,paper_url,code_url"
     )
     page = api.client.get("/scenarios/tiny?extra=rpe_trans_cm&sort=rpe_trans_cm").text
     assert '<th data-key="rpe_trans_cm"' in page and "extra=rpe_trans_cm&amp;format=csv" in page
@@ -671,3 +671,38 @@ def test_the_api_csv_latex_and_page_list_a_boards_rows_in_one_order(api: Api):
     page = api.client.get("/scenarios/tiny").text
     page_order = sorted(names, key=lambda name: page.index(f">{name}</a>"))
     assert csv_order == latex_order == page_order == api_order
+
+
+def test_a_row_names_the_plugin_versions_its_runs_used_and_other_versions_are_other_rows(api: Api):
+    """A plugin's version is part of what a row ran: runs of one config with the same plugin versions repeat
+    one row, carrying {key: version}; another version of the plugin is a row of its own, and so is a run whose
+    sequences ran different versions (mixed)."""
+
+    def with_plugins(version_a: str, version_b: str) -> dict[str, Provenance]:
+        return {
+            "plane-a": LAPTOP.model_copy(update={"plugins": {"field:kplanes": version_a}}),
+            "plane-b": LAPTOP.model_copy(update={"plugins": {"field:kplanes": version_b}}),
+        }
+
+    first = seed_run(api, "tiny", "kp", {"ate_cm": 1.0}, config=DENSE_DIRECT, provenance=with_plugins("0.1.0", "0.1.0"))
+    again = seed_run(api, "tiny", "kp", {"ate_cm": 1.2}, config=DENSE_DIRECT, provenance=with_plugins("0.1.0", "0.1.0"))
+    newer = seed_run(api, "tiny", "kp", {"ate_cm": 1.4}, config=DENSE_DIRECT, provenance=with_plugins("0.2.0", "0.2.0"))
+    mixed = seed_run(api, "tiny", "kp", {"ate_cm": 1.6}, config=DENSE_DIRECT, provenance=with_plugins("0.1.0", "0.2.0"))
+    builtin = seed_run(
+        api, "tiny", "dense", {"ate_cm": 1.8}, config=DENSE_DIRECT, provenance={"plane-a": LAPTOP, "plane-b": LAPTOP}
+    )
+    rows = {tuple(r["run_ids"]): r for r in board(api, "tiny")["rows"]}
+    assert set(rows) == {(first, again), (newer,), (mixed,), (builtin,)}
+    assert rows[(first, again)]["plugins"] == {"field:kplanes": "0.1.0"} and rows[(first, again)]["n"] == 2
+    assert rows[(newer,)]["plugins"] == {"field:kplanes": "0.2.0"}
+    assert rows[(mixed,)]["plugins"] == {"mixed": "mixed"}
+    assert rows[(builtin,)]["plugins"] == {}
+    page = api.client.get("/scenarios/tiny").text
+    assert page.count('data-plugin="field:kplanes"') == 2 and ">kplanes 0.2.0</span>" in page
+    lines = list(csv.DictReader(io.StringIO(api.client.get("/api/v1/leaderboards/tiny?format=csv").text)))
+    assert [line["plugins"] for line in lines if line["source"] == "measured"] == [
+        "field:kplanes 0.1.0",
+        "field:kplanes 0.2.0",
+        "mixed mixed",
+        "",
+    ]

@@ -181,13 +181,13 @@ def _board() -> LeaderboardOut:
 def test_csv_of_known_rows():
     assert to_csv(_board()) == (
         "source,run_id,run_ids,n,method,kind,renderer,representation,structure,dims,ate_cm,comp_ratio,ate_cm_sd,"
-        "comp_ratio_sd,top_mark,track,official,unofficial_reasons,published_row,protocol,hardware,failed,"
+        "comp_ratio_sd,top_mark,track,official,unofficial_reasons,published_row,protocol,hardware,plugins,failed,"
         "submitter,authors,paper_url,code_url\n"
-        'measured,1,1;4,2,Dense,engine,SDF(direct),Dense,-,-,1.23,83.90,0.02,,1,paper,yes,,,,,,ann,"A. One, B. Two",'
+        'measured,1,1;4,2,Dense,engine,SDF(direct),Dense,-,-,1.23,83.90,0.02,,1,paper,yes,,,,,,,ann,"A. One, B. Two",'
         "https://arxiv.org/abs/2403.19473,\n"
-        "measured,2,2,1,Tri_plane & co,engine,SDF(direct),Tri_plane & co,-,-,2.00,,,,,paper,yes,,,,,,,,,\n"
-        "measured,3,3,1,MLP,engine,SDF(density),MLP,-,-,3.50,90.00,,,2,paper,yes,,,,,,,,,\n"
-        "paper,,,,Table 4: SDF(direct) / Dense,paper,SDF(direct),Dense,Coupled(base),2x2,1.96,,,,,paper,,,,,,,,,,\n"
+        "measured,2,2,1,Tri_plane & co,engine,SDF(direct),Tri_plane & co,-,-,2.00,,,,,paper,yes,,,,,,,,,,\n"
+        "measured,3,3,1,MLP,engine,SDF(density),MLP,-,-,3.50,90.00,,,2,paper,yes,,,,,,,,,,\n"
+        "paper,,,,Table 4: SDF(direct) / Dense,paper,SDF(direct),Dense,Coupled(base),2x2,1.96,,,,,paper,,,,,,,,,,,\n"
     )
 
 
