@@ -156,32 +156,27 @@ def selected_sequences(submission: models.Submission) -> list[models.Sequence]:
 def queued_tasks(factory: sessionmaker[Session], run_id: int) -> list[str]:
     """The slugs of a run's queued sequences (the ones its messages are for), in scenario order."""
     with session_scope(factory) as s:
-        return queued_in(s, run_id)
+        return [slug for slug, _ in to_send(s, run_id)]
 
 
-def queued_in(session: Session, run_id: int) -> list[str]:
-    """queued_tasks in the caller's session."""
-    return list(
-        session.scalars(
-            select(models.Sequence.slug)
-            .join(models.SequenceTask.sequence)
-            .where(models.SequenceTask.run_id == run_id, models.SequenceTask.status == TaskStatus.QUEUED)
-            .order_by(models.Sequence.position)
-        ).all()
-    )
-
-
-def mark_sent(session: Session, run_id: int, sequences: list[str]) -> None:
-    """Note that these sequence tasks' messages went to the broker (the sweeper re-sends tasks never sent)."""
-    sequence_ids = (
-        select(models.Sequence.id)
+def to_send(session: Session, run_id: int, sequences: list[str] | None = None) -> list[tuple[str, int]]:
+    """(sequence slug, task id) of the run's queued sequence tasks (of `sequences` only, when given), in the
+    scenario's order: what a message names (server.queues.SEQUENCE_TASK)."""
+    query = (
+        select(models.Sequence.slug, models.SequenceTask.id)
         .join(models.SequenceTask.sequence)
-        .where(models.SequenceTask.run_id == run_id, models.Sequence.slug.in_(sequences))
+        .where(models.SequenceTask.run_id == run_id, models.SequenceTask.status == TaskStatus.QUEUED)
+        .order_by(models.Sequence.position)
     )
+    if sequences is not None:
+        query = query.where(models.Sequence.slug.in_(sequences))
+    return [(slug, task_id) for slug, task_id in session.execute(query)]
+
+
+def mark_sent(session: Session, task_ids: list[int]) -> None:
+    """Note that these sequence tasks' messages went to the broker (the sweeper re-sends tasks never sent)."""
     session.execute(
-        update(models.SequenceTask)
-        .where(models.SequenceTask.run_id == run_id, models.SequenceTask.sequence_id.in_(sequence_ids))
-        .values(enqueued_at=utcnow())
+        update(models.SequenceTask).where(models.SequenceTask.id.in_(task_ids)).values(enqueued_at=utcnow())
     )
 
 
@@ -322,13 +317,18 @@ def _task_of(session: Session, run_id: int, sequence: str) -> models.SequenceTas
     )
 
 
-def claim(factory: sessionmaker[Session], run_id: int, sequence: str, worker: str, lease_s: float) -> Claim | None:
+def claim(
+    factory: sessionmaker[Session], run_id: int, sequence: str, worker: str, lease_s: float, task_id: int | None = None
+) -> Claim | None:
     """A queued sequence task -> running under a new claim token (and its run -> running); None if it is not
-    claimable (held elsewhere, done, cancelled, or its run finished or asked to cancel)."""
+    claimable (held elsewhere, done, cancelled, or its run finished or asked to cancel). `task_id`: the task the
+    message names, read by its key (a message sent before messages named it: found by run and sequence)."""
     token, now = uuid.uuid4().hex, utcnow()
     with session_scope(factory) as s:
         run = _lock_run(s, run_id)
-        task = _task_of(s, run_id, sequence)
+        task = _task_of(s, run_id, sequence) if task_id is None else s.get(models.SequenceTask, task_id)
+        if task is not None and task.run_id != run_id:
+            return None  # a message whose task belongs to another run: nothing of this run to claim
         if run is None or task is None or run.status not in ACTIVE or run.cancel_requested:
             return None
         claimed = changed(

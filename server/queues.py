@@ -20,7 +20,8 @@ from server.settings import Hardware, Settings
 if TYPE_CHECKING:
     from celery import Celery
 
-SEQUENCE_TASK = "worker.tasks.evaluate_sequence"  # one sequence of a run: args [run_id, sequence slug]
+# one sequence of a run: args [run_id, sequence slug, sequence task id] (the slug for the logs, the id to claim)
+SEQUENCE_TASK = "worker.tasks.evaluate_sequence"
 
 EVALUATION_QUEUE = "evaluation"
 WORKER_KINDS: tuple[str, ...] = get_args(Hardware)

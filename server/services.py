@@ -73,10 +73,10 @@ class Services:
         queue = plugin_queue(
             queue_for(hardware or self.settings.default_hardware, spec.dataset if spec else None), plugins
         )
-        wanted = lifecycle.queued_in(session, run_id) if sequences is None else sequences
-        for sequence in wanted:
-            self.celery.send_task(SEQUENCE_TASK, args=[run_id, sequence], queue=queue)
-        lifecycle.mark_sent(session, run_id, wanted)
+        wanted = lifecycle.to_send(session, run_id, sequences)
+        for sequence, task_id in wanted:
+            self.celery.send_task(SEQUENCE_TASK, args=[run_id, sequence, task_id], queue=queue)
+        lifecycle.mark_sent(session, [task_id for _, task_id in wanted])
         session.commit()
 
     def try_enqueue(self, run_id: int, sequences: list[str] | None = None, session: Session | None = None) -> None:

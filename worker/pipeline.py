@@ -230,10 +230,11 @@ def execute_sequence(
     run_id: int,
     sequence: str,
     worker: str | None = None,
+    task_id: int | None = None,
 ) -> str:
-    """Claim and process one sequence of run `run_id`; returns the run's status after it (final where this
-    was its last sequence), or NOT_CLAIMED / CLAIM_LOST."""
-    claim = lifecycle.claim(factory, run_id, sequence, worker or worker_name(), settings.lease_s)
+    """Claim and process one sequence of run `run_id` (its task `task_id`, where the message names it); returns
+    the run's status after it (final where this was its last sequence), or NOT_CLAIMED / CLAIM_LOST."""
+    claim = lifecycle.claim(factory, run_id, sequence, worker or worker_name(), settings.lease_s, task_id)
     if claim is None:
         log.info("run %s, sequence %s: not claimable (held elsewhere, done or cancelled); skipping", run_id, sequence)
         return NOT_CLAIMED

@@ -28,11 +28,12 @@ def _context():
 
 
 @app.task(name=SEQUENCE_TASK, bind=True, acks_late=True, reject_on_worker_lost=True)
-def evaluate_sequence(self, run_id: int, sequence: str) -> str:
-    """Claim and process one sequence of a run; one that is not claimable is acknowledged and left alone."""
+def evaluate_sequence(self, run_id: int, sequence: str, task_id: int | None = None) -> str:
+    """Claim and process one sequence of a run; one that is not claimable is acknowledged and left alone.
+    `task_id` is None in a message sent before messages named their task."""
     from worker.pipeline import execute_sequence
 
     settings, factory, manifest = _context()
     # the worker's node name (celery -n) and the pool process: which worker of a host ran which sequence
     worker = f"{self.request.hostname}:{os.getpid()}"
-    return execute_sequence(settings, factory, manifest, run_id, sequence, worker)
+    return execute_sequence(settings, factory, manifest, run_id, sequence, worker, task_id)

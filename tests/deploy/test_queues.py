@@ -13,9 +13,11 @@ import torch
 import yaml
 from kombu import Connection
 from kombu.exceptions import ChannelError
+from sqlalchemy import select
 
 import engine.slam.scene as scene
-from server.db import upgrade_database
+from server import models
+from server.db import session_scope, upgrade_database
 from server.scenarios import load_manifest
 from server.settings import Settings
 from tests.support.dockerfile import ROOT, instructions
@@ -257,7 +259,15 @@ def test_a_submission_runs_on_the_hardware_it_asks_for(kind_api, broker_url, ask
         }
         with conn.SimpleQueue(queues[queue_for(expected, "tiny")]) as simple:
             message = simple.get(timeout=10)
-            assert message.headers["task"] == SEQUENCE_TASK and message.headers["argsrepr"] == f"[{run_id}, 'plane-a']"
+            with session_scope(api.services.factory) as s:
+                task_id = s.scalar(
+                    select(models.SequenceTask.id)
+                    .join(models.SequenceTask.sequence)
+                    .where(models.SequenceTask.run_id == run_id, models.Sequence.slug == "plane-a")
+                )
+            # the message names the run, the sequence (for the logs) and the task a worker claims by its key
+            assert message.headers["task"] == SEQUENCE_TASK
+            assert message.headers["argsrepr"] == f"[{run_id}, 'plane-a', {task_id}]"
             message.ack()
     page = api.client.get(f"/runs/{run_id}").text
     assert (f"{expected} workers" if expected else "any worker") in page

@@ -53,6 +53,14 @@ def test_only_one_claim_per_sequence_wins_and_cancelled_runs_are_not_claimed(api
     api.client.post(f"/api/v1/runs/{other}/cancel", headers=api.auth)
     assert lifecycle.claim(factory, other, "plane-a", "w1", lease_s=30) is None
     assert lifecycle.claim(factory, run_id, "plane-c", "w1", lease_s=30) is None  # no such sequence in the run
+    # a message names its task: claimed by its key, and never a task of another run
+    third = api.queue_tiny_run(tiny_root, method_name="third")
+    with session_scope(factory) as s:
+        (slug, task_id), _ = lifecycle.to_send(s, third)
+        assert lifecycle.to_send(s, third, ["plane-b"])[0][0] == "plane-b"
+    assert lifecycle.claim(factory, run_id, slug, "w1", lease_s=30, task_id=task_id) is None
+    by_key = lifecycle.claim(factory, third, slug, "w1", lease_s=30, task_id=task_id)
+    assert by_key is not None and (by_key.task_id, by_key.sequence) == (task_id, "plane-a")
 
 
 def test_sweeper_requeues_stale_sequences_then_fails_them_at_the_cap(api: Api, tiny_root: Path):
