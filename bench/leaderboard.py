@@ -77,7 +77,7 @@ def entry_key(kind: str, entry, args) -> str:
 
 def run_entry(name: str, config, sequence_dir: Path, out_dir: Path, threads: int | None) -> dict:
     """One combination: run, evaluate, write the run folder (trajectory, mesh, metrics) and return its row."""
-    if threads:  # the run sets torch's threads from its config (engine.slam.scene.configure_process)
+    if threads:  # the run sets torch's threads from its config (engine.process.configure_process)
         config = config.model_copy(update={"threads": threads})
     sequence = open_sequence(sequence_dir)
     start = time.perf_counter()

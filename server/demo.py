@@ -44,7 +44,7 @@ def wait_healthy(base: str, proc: subprocess.Popen, timeout_s: float = 180.0) ->
 
 def demo_workers(settings: Settings, scenario: str) -> int:
     """One embedded worker per core, but no more than the scenario has sequences (at least one)."""
-    from engine.slam.scene import default_threads
+    from engine.process import default_threads
     from server.scenarios import load_manifest
 
     spec = load_manifest(settings.scenarios_file).get(scenario)

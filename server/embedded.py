@@ -81,7 +81,7 @@ def start_workers(settings: Settings, count: int, log_file: Path | None = None) 
     """`count` embedded workers of one slot each, their output appended to `log_file` if given. Without a worker_threads setting the cores are split
     between them: on a 2-core CPU one run with two torch threads is barely faster than with one
     (docs/benchmarks.md, "make demo"), so two one-thread workers finish two sequences in about half the time."""
-    from engine.slam.scene import default_threads
+    from engine.process import default_threads
 
     threads = settings.worker_threads or max(1, default_threads() // count)
     shared = settings.model_copy(update={"worker_threads": threads})

@@ -32,7 +32,7 @@ from worker.presence import PresenceStep, presence_factory, readable_datasets
 def worker_threads(settings: Settings) -> int:
     """torch CPU threads of a worker's runs: NERFSLAM_WORKER_THREADS, else the cores it is given (the
     engine's default: affinity capped by the container's CPU quota)."""
-    from engine.slam.scene import default_threads
+    from engine.process import default_threads
 
     return settings.worker_threads or default_threads()
 

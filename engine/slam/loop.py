@@ -27,7 +27,7 @@ from engine.slam.bounds import scene_bound
 from engine.slam.explicit import ExplicitSystem
 from engine.slam.implicit import ImplicitSystem
 from engine.slam.runtime import Clock, device_name, finite_mean, peak_memory_mb, resolve_device, seed_everything
-from engine.slam.scene import configure_process
+from engine.process import configure_process
 from engine.slam.system import SlamSystem, SystemContext
 from engine.slam.tracker import Diverged
 

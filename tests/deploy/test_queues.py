@@ -15,7 +15,7 @@ from kombu import Connection
 from kombu.exceptions import ChannelError
 from sqlalchemy import select
 
-import engine.slam.scene as scene
+import engine.process as process
 from server import models
 from server.db import session_scope, upgrade_database
 from server.scenarios import load_manifest
@@ -128,7 +128,7 @@ def test_the_engine_default_threads_read_the_containers_cpu_quota(
         (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / name).write_text(text)
     affinity = len(os.sched_getaffinity(0))
-    assert scene.default_threads(tmp_path) == (affinity if expected is None else min(affinity, expected))
+    assert process.default_threads(tmp_path) == (affinity if expected is None else min(affinity, expected))
 
 
 def test_worker_threads_go_into_runs_that_name_none(tmp_path: Path):

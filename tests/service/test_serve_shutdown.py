@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from engine.slam.scene import default_threads
+from engine.process import default_threads
 from server.demo import wait_healthy
 
 

@@ -12,7 +12,8 @@ from engine.presets import HYBRID_FIELDS, LEADERBOARD_FIELDS
 from engine.slam.bounds import estimate_bound
 from engine.slam.loop import run_sequence
 from engine.slam.mapper import Mapper
-from engine.slam.scene import FrameTensors, SceneModel, configure_process, default_threads
+from engine.process import configure_process, default_threads
+from engine.slam.scene import FrameTensors, SceneModel
 from engine.slam.tracker import track_frame
 
 FIELDS = [entry for entry in [*LEADERBOARD_FIELDS, *HYBRID_FIELDS] if entry[1]["type"] != "explicit"]
