@@ -17,11 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from engine.data.bounds import published_bound
-from engine.data.io import (
-    DEPTH_SCALE,
-    ImageSequence,
+from engine.data.files import (
     check_counts,
-    image_size,
     invalid_to_nan,
     listing,
     natural_key,
@@ -29,6 +26,7 @@ from engine.data.io import (
     require_dir,
     require_file,
 )
+from engine.data.images import DEPTH_SCALE, ImageSequence, image_size
 from engine.errors import DatasetError
 from engine.data.sequence import Intrinsics
 

@@ -14,16 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from engine.data.bounds import published_bound
-from engine.data.io import (
-    DEPTH_SCALE,
-    ImageSequence,
-    check_counts,
-    image_size,
-    invalid_to_nan,
-    listing,
-    read_float_rows,
-    require_dir,
-)
+from engine.data.files import check_counts, invalid_to_nan, listing, read_float_rows, require_dir
+from engine.data.images import DEPTH_SCALE, ImageSequence, image_size
 from engine.errors import DatasetError
 from engine.data.sequence import Intrinsics, opencv_to_opengl
 

@@ -17,18 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from engine.data.bounds import published_bound
-from engine.data.io import (
-    DEPTH_SCALE,
-    ImageSequence,
-    check_counts,
-    image_size,
-    integer_stem,
-    invalid_to_nan,
-    listing,
-    read_matrix_file,
-    require_dir,
-    resize_bilinear,
-)
+from engine.data.files import check_counts, integer_stem, invalid_to_nan, listing, read_matrix_file, require_dir
+from engine.data.images import DEPTH_SCALE, ImageSequence, image_size, resize_bilinear
 from engine.errors import DatasetError
 from engine.data.sequence import Intrinsics, opencv_to_opengl
 

@@ -19,14 +19,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from engine.data.bounds import published_bound
-from engine.data.io import (
+from engine.data.files import content_lines, read_float_rows, require_file
+from engine.data.images import (
     DEPTH_SCALE,
     ImageSequence,
     Remap,
-    content_lines,
     image_size,
-    read_float_rows,
-    require_file,
     resize_bilinear,
     resize_nearest,
     undistortion_map,

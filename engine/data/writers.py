@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from engine.data.io import DEPTH_SCALE, invalid_to_nan, write_depth, write_matrix_rows, write_rgb
+from engine.data.files import invalid_to_nan, write_matrix_rows
+from engine.data.images import DEPTH_SCALE, write_depth, write_rgb
 from engine.data.sequence import Intrinsics, opencv_to_opengl
 
 

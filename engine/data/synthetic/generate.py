@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from engine.data.io import DEPTH_SCALE, rgb_to_uint8
+from engine.data.images import DEPTH_SCALE, rgb_to_uint8
 from engine.data.replica import read_cam_params
 from engine.data.sequence import Intrinsics
 from engine.data.synthetic.noise import noisy_colour, noisy_depth

@@ -1,9 +1,8 @@
-from pathlib import Path
+"""engine.data.images: resizing, undistortion, remapping and depth quantisation against hand-computed cases."""
 
 import numpy as np
 
-from engine.data.bounds import published_bound
-from engine.data.io import Remap, depth_to_uint16, natural_key, resize_bilinear, resize_nearest, undistortion_map
+from engine.data.images import Remap, depth_to_uint16, resize_bilinear, resize_nearest, undistortion_map
 
 
 def test_bilinear_halving_averages_two_by_two_blocks():
@@ -48,43 +47,3 @@ def test_remap_is_exact_on_a_linear_image_and_black_outside():
 def test_depth_quantisation_rounds_clips_and_marks_invalid():
     depth = np.array([[0.0, 1.00009, 1.00011, 20.0], [np.nan, np.inf, -1.0, 2.5]])
     assert depth_to_uint16(depth, 5000.0).tolist() == [[0, 5000, 5001, 65535], [0, 0, 0, 12500]]
-
-
-def test_natural_sort():
-    names = [Path(f"img{i}.png") for i in (10, 2, 1, 0, 11)]
-    assert [p.name for p in sorted(names, key=natural_key)] == [
-        "img0.png",
-        "img1.png",
-        "img2.png",
-        "img10.png",
-        "img11.png",
-    ]
-
-
-def test_published_bounds_table():
-    assert published_bound("replica", "room1", source="coslam").tolist() == [[-5.6, 1.4], [-3.2, 2.8], [-1.6, 1.8]]
-    assert published_bound("replica", "office0", "marching_cubes_bound", source="coslam").tolist() == [
-        [-2.2, 2.6],
-        [-3.4, 2.1],
-        [-1.4, 2.0],
-    ]
-    assert published_bound("replica", "office3").tolist() == [[-5.7, 4.1], [-6.5, 3.9], [-1.8, 2.5]]
-    # the benchmark has no configs of its own beyond Replica: Co-SLAM's values, reachable by short names
-    assert published_bound("neuralrgbd", "gwr").tolist() == published_bound("neuralrgbd", "grey_white_room").tolist()
-    assert published_bound("scannet", "0169").tolist() == [[0.5, 9.1], [-0.3, 7.8], [-0.3, 2.7]]
-    assert published_bound("tum", "fr2/xyz").tolist() == [[-0.5, 8.0], [-3.5, 3.0], [-0.3, 3.0]]
-    assert published_bound("replica", "room9") is None and published_bound("azure", "x") is None
-    scenes = {
-        fmt: [s for s in names if published_bound(fmt, s) is not None]
-        for fmt, names in {
-            "replica": ["room0", "room1", "room2", "office0", "office1", "office2", "office3", "office4"],
-            "neuralrgbd": ["br", "ck", "gr", "gwr", "ma", "tg", "wr"],
-            "scannet": ["scene0000", "scene0059", "scene0106", "scene0169", "scene0181", "scene0207"],
-            "tum": ["fr1/desk", "fr2/xyz", "fr3/office"],
-        }.items()
-    }
-    assert [len(v) for v in scenes.values()] == [8, 7, 6, 3]
-    for fmt, names in scenes.items():
-        for name in names:
-            box = published_bound(fmt, name)
-            assert box.shape == (3, 2) and (box[:, 1] > box[:, 0]).all()
