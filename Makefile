@@ -46,7 +46,7 @@ check: $(TOOLS)
 test: check
 	bash scripts/system-deps.sh chromium
 	bash scripts/ensure-services.sh
-	$(BIN)/python -m pytest -n $(PYTEST_JOBS) --dist loadfile $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -n $(PYTEST_JOBS) --dist loadfile --no-loadscope-reorder $(PYTEST_ARGS)
 
 clean:
 	rm -rf $(VENV) .demo .pytest_cache test-artifacts

@@ -39,6 +39,7 @@ def test_study_init_refuses_a_frame_outside_the_sequence(dataset, capsys):
     assert "--frame 7" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_tradeoff_runs_each_variant_and_reports_size_and_memory(dataset):
     rows = tradeoff_study(dataset, base_config(None, TINY), ["hash+tri:2x2", "dense+tri:2x4"])
     assert [(r.variant, r.levels, r.feature_dim) for r in rows] == [

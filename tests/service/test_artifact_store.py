@@ -37,6 +37,7 @@ def s3_endpoint():
         server.stop()
 
 
+@pytest.mark.slow
 def test_a_run_stored_on_s3_downloads_with_the_same_bytes(s3_endpoint, tiny_root: Path, tmp_path: Path):
     import boto3
     import s3fs

@@ -190,6 +190,7 @@ class Trickle:
             self.sock.close()
 
 
+@pytest.mark.slow
 def test_a_trickled_body_holds_up_no_other_write_and_gets_408_after_its_deadline(slow_live: Live):
     """One unauthenticated client trickles a body to /runs/validate and one authenticated client a body to
     /runs: meanwhile another user submits and cancels a run, and both answers come while the trickles are still

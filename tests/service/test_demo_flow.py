@@ -109,6 +109,7 @@ class Demo:
         self.reader.join(10)
 
 
+@pytest.mark.slow
 def test_demo_then_its_token_then_the_readme_submit(tmp_path: Path):
     env = _clean_env(tmp_path)
     port = _free_port()

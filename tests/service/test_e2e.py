@@ -147,10 +147,12 @@ def _fan_out_and_recover(settings, tiny_root: Path, tmp_path: Path) -> None:
 
 
 @pytest.mark.services
+@pytest.mark.slow
 def test_fan_out_kill_and_recover_on_postgresql_and_redis(pg_url, redis_url, four_tiny_root, tmp_path):
     settings = _e2e_settings(tmp_path / "data", database_url=pg_url, broker_url=redis_url)
     _fan_out_and_recover(settings, four_tiny_root, tmp_path)
 
 
+@pytest.mark.slow
 def test_fan_out_kill_and_recover_on_the_embedded_default(four_tiny_root, tmp_path):
     _fan_out_and_recover(_e2e_settings(tmp_path / "data"), four_tiny_root, tmp_path)

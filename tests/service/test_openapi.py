@@ -73,6 +73,7 @@ def test_the_document_declares_the_bearer_scheme_and_who_needs_it(live: Live):
     assert error["content"]["application/json"]["schema"] == {"$ref": "#/components/schemas/Error"}
 
 
+@pytest.mark.slow
 def test_every_error_a_route_answers_is_declared(live: Live, tiny_root: Path):
     doc = live.http.get("/api/v1/openapi.json").json()
     run_id = live.api.queue_tiny_run(tiny_root)

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import shutil
 import time
+
+import pytest
 from datetime import timedelta
 from pathlib import Path
 
@@ -68,6 +70,7 @@ def _wait(predicate, timeout_s: float, what: str, worker) -> object:
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
+@pytest.mark.slow
 def test_a_worker_takes_a_dataset_once_it_can_read_it(tmp_path: Path):
     """The embedded worker starts while the tiny dataset's folder is away: the run stays queued (not failed) and
     waits; the folder comes back, the worker's next heartbeat consumes its queue, and the run succeeds."""

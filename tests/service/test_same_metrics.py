@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from engine.cli import main
 from server import models
 from server.db import session_scope
@@ -24,6 +26,7 @@ CHEAP = [
 WALL_CLOCK = {"tracking_ms", "mapping_ms", "total_s", "peak_memory_mb"}  # measured, not computed
 
 
+@pytest.mark.slow
 def test_cli_and_worker_write_the_same_metrics(api: Api, tiny_root: Path, tmp_path: Path):
     run_id = api.queue_tiny_run(tiny_root, method_name="same", sequences=["plane-a"], overrides=CHEAP)
     settings = api.services.settings

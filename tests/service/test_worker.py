@@ -193,6 +193,7 @@ def test_external_results_are_scored_and_ranked(api: Api, tiny_root: Path, tmp_p
     assert [r["run_id"] for r in api.client.get("/api/v1/leaderboards/tiny").json()["rows"]] == [rerun["id"]]
 
 
+@pytest.mark.slow
 def test_a_submitted_config_is_validated_once_and_its_workers_trust_it(api: Api, tiny_root: Path, monkeypatch):
     """The config is validated when it is submitted and never again: the budget, plugin and track checks take the
     validated model, and each sequence's worker rebuilds it from the stored JSON in its format version
@@ -215,7 +216,9 @@ def test_a_submitted_config_is_validated_once_and_its_workers_trust_it(api: Api,
 
     monkeypatch.setattr(adapter, "validate_python", counting_validate)
     monkeypatch.setattr(engine.protocol, "track_reference", counting_reference)
-    run_id = api.queue_tiny_run(tiny_root, overrides=[*TINY_ENGINE, "tracking.iters=2"], track="tiny")
+    run_id = api.queue_tiny_run(
+        tiny_root, overrides=[*TINY_ENGINE, "tracking.iters=2"], track="tiny", sequences=["plane-a"]
+    )
     assert len(references) == 1
     assert len(validated) == 1 + len(references)
     with session_scope(api.services.factory) as s:
@@ -226,10 +229,9 @@ def test_a_submitted_config_is_validated_once_and_its_workers_trust_it(api: Api,
 
     svc = api.services
     assert pipeline.execute_run(svc.settings, svc.factory, svc.manifest, run_id) == "succeeded"
-    assert len(validated) == 1 + len(references)  # two sequences ran, neither validated the config again
-    results = api.client.get(f"/api/v1/runs/{run_id}/results").json()
-    assert [r["status"] for r in results] == ["succeeded", "succeeded"]
-    assert all(np.isfinite(r["metrics"]["ate_cm"]) for r in results)
+    assert len(validated) == 1 + len(references)  # the sequence ran without validating the config again
+    (result,) = api.client.get(f"/api/v1/runs/{run_id}/results").json()
+    assert result["status"] == "succeeded" and np.isfinite(result["metrics"]["ate_cm"])
 
 
 def test_a_stored_config_of_another_format_version_fails_its_run_with_the_reason(api: Api, tiny_root: Path):

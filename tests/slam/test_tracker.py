@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 import torch
 
 from engine.config import load_config
@@ -23,6 +24,7 @@ def rotation_about(axis: np.ndarray, degrees: float) -> np.ndarray:
     return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
 
 
+@pytest.mark.slow
 def test_tracking_recovers_a_3cm_2deg_perturbation_to_5mm(tmp_path):
     sequence = open_sequence(generate_scene(tmp_path, "lab", 100, 64, 48, seed=0, fmt="replica", progress=False))
     config = load_config("quick", overrides=[
