@@ -12,7 +12,7 @@ import math
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import JSON, Boolean, DateTime, Float, ForeignKey, Index, Integer, MetaData, String, Text
+from sqlalchemy import JSON, Boolean, DateTime, Float, ForeignKey, Index, Integer, LargeBinary, MetaData, String, Text
 from sqlalchemy import UniqueConstraint, event
 from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.engine import Dialect
@@ -278,6 +278,69 @@ class BoardEpoch(Base):
     __tablename__ = "board_epoch"
     id: Mapped[int] = mapped_column(primary_key=True)
     n: Mapped[int] = mapped_column(Integer, default=0)  # no row but id 1
+
+
+class Board(Base):
+    """A board the service keeps (server.boards.state): a scenario's (sequence "") or one of its sequences' on one
+    track."""
+
+    __tablename__ = "board"
+    __table_args__ = (UniqueConstraint("scenario_id", "sequence", "track"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    scenario_id: Mapped[int] = mapped_column(ForeignKey("scenario.id", ondelete="CASCADE"))
+    sequence: Mapped[str] = mapped_column(String(64))  # "" for the scenario's board
+    track: Mapped[str] = mapped_column(String(16))
+    rebuilt: Mapped[int] = mapped_column(Integer, default=0)  # the board epoch of its last full rebuild
+
+
+class BoardRow(Base):
+    """One row of a board as server.boards.view groups it (a config's repeats, or one run), kept in the
+    transaction of every change to its runs: what ranking, ordering and filtering read, so a board is read in
+    time that does not grow with the runs stored. `n` = 0: the row left the board at `version` (kept so every
+    API process learns it left)."""
+
+    __tablename__ = "board_row"
+    __table_args__ = (
+        UniqueConstraint("board_id", "key"),
+        Index("ix_board_row_board_version", "board_id", "version"),
+        Index("ix_board_row_board_order", "board_id", "order_key"),  # the board's one order
+    )
+    id: Mapped[int] = mapped_column(primary_key=True)
+    board_id: Mapped[int] = mapped_column(ForeignKey("board.id", ondelete="CASCADE"))
+    key: Mapped[str] = mapped_column(Text)  # server.boards.state.group_key
+    version: Mapped[int] = mapped_column(Integer)  # the board epoch of its last change
+    n: Mapped[int] = mapped_column(Integer)
+    run_ids: Mapped[list[int]] = mapped_column(JSON)  # oldest first
+    official: Mapped[bool] = mapped_column(Boolean)
+    complete: Mapped[bool] = mapped_column(Boolean)
+    hardware: Mapped[str] = mapped_column(String(300))
+    kind: Mapped[str] = mapped_column(String(16))
+    # the lead run's labels as the page's filters read them (null: an external result)
+    renderer: Mapped[str | None] = mapped_column(String(100))
+    field: Mapped[str | None] = mapped_column(String(100))
+    structure: Mapped[str | None] = mapped_column(String(100))
+    order_key: Mapped[bytes] = mapped_column(LargeBinary)  # server.boards.view.row_order, as sortable bytes
+    # per catalog metric, the row's mean (the value it ranks by; null where it has none)
+    locals().update({key: mapped_column(Float) for key in METRICS})
+
+
+class BoardMember(Base):
+    """Which row of a board holds a run (a run leaves no row behind when it is deleted: kept without a foreign
+    key)."""
+
+    __tablename__ = "board_member"
+    run_id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    board_id: Mapped[int] = mapped_column(ForeignKey("board.id", ondelete="CASCADE"), primary_key=True)
+    row_id: Mapped[int] = mapped_column(ForeignKey("board_row.id", ondelete="CASCADE"), index=True)
+
+
+class BoardDirty(Base):
+    """Runs whose board rows are due: triggers of migration 0011 add them in the transaction that changes a
+    run, its results or its visibility, and server.boards.state drains them before that transaction commits."""
+
+    __tablename__ = "board_dirty"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int] = mapped_column(Integer)
 
 
 class RunAction(Base):

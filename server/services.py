@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from server import lifecycle, models
 from server.db import make_engine, make_session_factory, session_scope
 from server.boards.cache import BoardCache
+from server.boards.state import keep_boards
 from server.scenarios import Manifest, load_manifest, sync_scenarios
 from server.settings import Settings
 from server.storage import ArtifactStore
@@ -96,7 +97,8 @@ class Services:
 
 def build_services(settings: Settings) -> Services:
     settings.ensure_dirs()
-    factory = make_session_factory(make_engine(settings.resolved_database_url))
+    # every session keeps the boards in the transaction that changes their runs (server.boards.state)
+    factory = keep_boards(make_session_factory(make_engine(settings.resolved_database_url)))
     manifest = load_manifest(settings.scenarios_file)
     with session_scope(factory) as s:
         sync_scenarios(s, manifest)

@@ -13,6 +13,7 @@ from worker.celery_app import app
 @lru_cache(maxsize=1)
 def _context():
     """Settings, session factory and manifest, built once per worker process."""
+    from server.boards.state import keep_boards
     from server.db import make_engine, make_session_factory
     from server.scenarios import load_manifest
     from server.settings import Settings
@@ -23,7 +24,7 @@ def _context():
         import torch
 
         print(f"nerfslam worker: runs on {torch.cuda.get_device_name(0)}", file=sys.stderr, flush=True)
-    factory = make_session_factory(make_engine(settings.resolved_database_url))
+    factory = keep_boards(make_session_factory(make_engine(settings.resolved_database_url)))
     return settings, factory, load_manifest(settings.scenarios_file)
 
 

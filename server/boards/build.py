@@ -122,6 +122,7 @@ class Board:
     sequence: str | None
     track: str
     entries: list[Entry]  # by run id
+    run_ids: Sequence[int] | None = None  # built from these runs only (server.boards.state, a page's rows)
     _values: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     _means: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
@@ -186,8 +187,9 @@ LABEL_PATHS = {
 }
 
 
-def runs_query(spec: ScenarioSpec, track: str) -> Select:
-    """The scenario's runs on `track` that a board may show, by id: who ran, what, and the config's labels."""
+def runs_query(spec: ScenarioSpec, track: str, run_ids: Sequence[int] | None = None) -> Select:
+    """The scenario's runs on `track` that a board may show (those of `run_ids` only, where given), by id: who
+    ran, what, and the config's labels."""
     run, sub = models.Run.__table__, models.Submission.__table__
     token, user = models.ApiToken.__table__, models.User.__table__
     config = type_coerce(sub.c.config, JSON)
@@ -212,16 +214,26 @@ def runs_query(spec: ScenarioSpec, track: str) -> Select:
             .join(token, token.c.id == sub.c.token_id)
             .join(user, user.c.id == token.c.user_id)
         )
-        .where(sub.c.scenario_id == _scenario_id(spec), *_on_boards(run, sub, track))
+        .where(sub.c.scenario_id == _scenario_id(spec), *_on_boards(run, sub, track), *_among(run, run_ids))
         .order_by(run.c.id)
     )
+
+
+def _among(run, run_ids: Sequence[int] | None) -> list:
+    if run_ids is None:
+        return []
+    if isinstance(run_ids, range):  # a full rebuild's chunk
+        return [run.c.id >= run_ids.start, run.c.id < run_ids.stop]
+    return [run.c.id.in_(list(run_ids))]
 
 
 # the columns of results_query before the metrics
 RESULT_COLUMNS = ("run_id", "slug", "status", "protocol", "hardware", "frames", "frames_total")
 
 
-def results_query(spec: ScenarioSpec, sequence: str | None, track: str, columns: Sequence[str]) -> Select:
+def results_query(
+    spec: ScenarioSpec, sequence: str | None, track: str, columns: Sequence[str], run_ids: Sequence[int] | None = None
+) -> Select:
     """One row per stored result of those runs on the board's sequences: RESULT_COLUMNS, then the metric
     `columns`, by run id and then in the scenario's sequence order."""
     run, sub = models.Run.__table__, models.Submission.__table__
@@ -243,7 +255,7 @@ def results_query(spec: ScenarioSpec, sequence: str | None, track: str, columns:
             .join(sub, sub.c.id == run.c.submission_id)
         )
         .where(seq.c.scenario_id == _scenario_id(spec), seq.c.slug.in_(board_sequences(spec, sequence)))
-        .where(*_on_boards(run, sub, track))
+        .where(*_on_boards(run, sub, track), *_among(run, run_ids))
         .order_by(result.c.run_id, seq.c.position)
     )
 
@@ -259,19 +271,27 @@ def _labels(field_type: Any, structure: Any, feature_dim: Any, levels: Any, rend
     return labels_of({"field": field, "renderer": {} if renderer_type is None else {"type": renderer_type}})
 
 
-def build_board(session: Session, spec: ScenarioSpec, sequence: str | None, track: str) -> Board:
-    """The runs of a scenario's board (means over all its sequences) or of one of its sequences on `track`,
-    with the layout's metrics read: a run is on it when it has a stored result on every board sequence."""
+def build_board(
+    session: Session,
+    spec: ScenarioSpec,
+    sequence: str | None,
+    track: str,
+    keys: Sequence[str] | None = None,
+    run_ids: Sequence[int] | None = None,
+) -> Board:
+    """The runs of a scenario's board (means over all its sequences) or of one of its sequences on `track`
+    (of `run_ids` only, where given), with the layout's metrics (or `keys`) read: a run is on it when it has a
+    stored result on every board sequence."""
     wanted = board_sequences(spec, sequence)
-    keys = [c.metric.key for c in spec.columns]
-    results = session.execute(results_query(spec, sequence, track, keys)).all()
+    keys = [c.metric.key for c in spec.columns] if keys is None else list(keys)
+    results = session.execute(results_query(spec, sequence, track, keys, run_ids)).all()
     spans: dict[int, tuple[int, int]] = {}  # run id -> its rows [start, stop), in the board's sequence order
     for i, row in enumerate(results):
         spans[row.run_id] = (spans.get(row.run_id, (i, i))[0], i + 1)
 
     entries: list[Entry] = []
     starts: list[int] = []  # per entry, its first result row
-    for row in session.execute(runs_query(spec, track)):
+    for row in session.execute(runs_query(spec, track, run_ids)):
         start, stop = spans.get(row.run_id, (0, 0))
         if stop - start != len(wanted):  # a board sequence not run (not selected, or cancelled): not on it
             continue
@@ -305,7 +325,7 @@ def build_board(session: Session, spec: ScenarioSpec, sequence: str | None, trac
                 code_url=row.code_url,
             )
         )
-    board = Board(spec, sequence, track, entries)
+    board = Board(spec, sequence, track, entries, run_ids=run_ids)
     board._values.update(_arrays(results, len(RESULT_COLUMNS), keys, np.array(starts, dtype=np.int64), len(wanted)))
     return board
 
@@ -326,7 +346,7 @@ def _arrays(
 def read_metrics(session: Session, board: Board, keys: Sequence[str]) -> dict[str, np.ndarray]:
     """{key: [runs, sequences]} of more metrics for a built board's entries (NaN unless the sequence
     succeeded)."""
-    results = session.execute(results_query(board.spec, board.sequence, board.track, keys)).all()
+    results = session.execute(results_query(board.spec, board.sequence, board.track, keys, board.run_ids)).all()
     first_row: dict[int, int] = {}
     for i, row in enumerate(results):
         first_row.setdefault(row.run_id, i)

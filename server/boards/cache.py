@@ -1,65 +1,87 @@
-"""The one cache of built boards, their views and the bodies rendered from them (the API and the pages read
-through it), keyed by the database's board epoch so several API processes agree."""
+"""The one cache of kept boards (server.boards.live mirrors), their views and the bodies rendered from them (the
+API and the pages read through it), keyed by the database's board epoch so several API processes agree. A new
+epoch moves the rows that changed; no request rebuilds a board."""
 
 from __future__ import annotations
 
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Literal
 
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from server.boards.build import Board, board_version, build_board
+from server import models
+from server.boards.build import board_version
 from server.boards.exports import FORMATS
-from server.boards.view import PAGE_SIZE, View, board_out, keep, view
+from server.boards.live import LiveView, Mirror, extra_columns, live_out
+from server.boards.view import PAGE_SIZE, keep
 from server.scenarios import ScenarioSpec
 
 BoardFormat = Literal["json", "csv", "latex"]
 ViewKey = tuple[tuple[str, ...], str | None]  # (extra columns, hardware)
-# how many views and bodies a build keeps (each of those may hold a list of every row: a few hundred kB at
-# 10,000 runs)
-KEPT = 32
+KEPT = 32  # views and bodies kept per board epoch
 
 
 @dataclass
-class _Built:
-    """A built board while `board_version` stays the same, with the views and bodies asked of it."""
+class _Kept:
+    """A board's mirror and, while the epoch stays `version`, the views and bodies asked of it."""
 
-    version: int
-    board: Board
-    views: dict[ViewKey, View] = field(default_factory=dict)
+    mirror: Mirror
+    version: int = -1
+    views: dict[ViewKey, LiveView] = field(default_factory=dict)
     bodies: dict[tuple, str] = field(default_factory=dict)  # (view key, format, page, options) -> body
 
 
 class BoardCache:
-    """Built boards (per scenario, sequence and track), rebuilt when `board_version` changes (a run finished, was
-    rerun, or changed visibility). The views and bodies of one build are bounded (KEPT each); a board is built
-    by one request at a time, the others wait for it."""
+    """Per scenario, sequence and track, the board's mirror, caught up with the board epoch when it moves (a run
+    finished, was rerun, cancelled or published): one request at a time moves it, reads of one board take turns
+    (a view reads the mirror's arrays)."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        self._entries: dict[tuple[str, str | None, str], _Built] = {}
-        self._building: dict[tuple[str, str | None, str], threading.Lock] = {}
+        self._kept: dict[tuple[str, str | None, str], _Kept] = {}
+        self.loads = 0  # mirrors read whole (tests: one cache for the API and the pages)
 
-    def _built(self, session: Session, spec: ScenarioSpec, sequence: str | None, track: str) -> _Built:
+    @contextmanager
+    def _current(self, session: Session, spec: ScenarioSpec, sequence: str | None, track: str) -> Iterator[_Kept]:
         version = board_version(session)
         key = (spec.slug, sequence, track)
         with self._lock:
-            entry = self._entries.get(key)
-            building = self._building.setdefault(key, threading.Lock())
-        if entry is not None and entry.version == version:
-            return entry
-        with building:
-            with self._lock:
-                entry = self._entries.get(key)
-            if entry is None or entry.version != version:
-                entry = _Built(version, build_board(session, spec, sequence, track))
-                with self._lock:
-                    self._entries[key] = entry
-        return entry
+            kept = self._kept.setdefault(key, _Kept(Mirror(None)))
+        with kept.mirror.lock:
+            if kept.version != version:
+                board, scenario = models.Board.__table__, models.Scenario.__table__
+                found = session.execute(
+                    select(board.c.id, board.c.rebuilt)
+                    .join(scenario, scenario.c.id == board.c.scenario_id)
+                    .where(scenario.c.slug == spec.slug, board.c.sequence == (sequence or ""), board.c.track == track)
+                ).first()
+                board_id, rebuilt = (None, -1) if found is None else found
+                mirror = kept.mirror
+                if board_id != mirror.board_id or mirror.version < 0 or rebuilt > mirror.version:
+                    mirror.board_id = board_id
+                    mirror.load(session, version)
+                    self.loads += 1
+                else:
+                    mirror.refresh(session, board_id, version)
+                kept.version = version
+                kept.views, kept.bodies = {}, {}
+            yield kept
 
-    def view(
+    def _view(self, session: Session, kept: _Kept, spec, sequence, track, extra, hardware) -> LiveView:
+        columns = extra_columns(spec, extra)
+        kept.mirror.need(session, [c.metric.key for c in columns])
+
+        def make() -> LiveView:
+            return LiveView(spec, sequence, track, columns, hardware, kept.mirror, kept.version)
+
+        return keep(kept.views, (tuple(extra), hardware), make, KEPT)
+
+    @contextmanager
+    def reading(
         self,
         session: Session,
         spec: ScenarioSpec,
@@ -67,10 +89,10 @@ class BoardCache:
         track: str,
         extra: Sequence[str] = (),
         hardware: str | None = None,
-    ) -> View:
-        built = self._built(session, spec, sequence, track)
-        built.board.load(session, extra)
-        return keep(built.views, (tuple(extra), hardware), lambda: view(built.board, extra, hardware), KEPT)
+    ) -> Iterator[LiveView]:
+        """A view of the board as of now, read while no other request moves its mirror."""
+        with self._current(session, spec, sequence, track) as kept:
+            yield self._view(session, kept, spec, sequence, track, extra, hardware)
 
     def rendered(
         self,
@@ -89,17 +111,15 @@ class BoardCache:
         missing_datasets: Sequence[str] = (),
     ) -> str:
         """A view as JSON (rows offset .. offset + limit) or as a CSV / LaTeX export (every row)."""
-        built = self._built(session, spec, sequence, track)
-        built.board.load(session, extra)
-        views_key = (tuple(extra), hardware)
         page = (offset, limit) if fmt == "json" else (0, None)
         options = (unofficial, published, tuple(missing_datasets))
-
-        def render() -> str:
-            ranked = keep(built.views, views_key, lambda: view(built.board, extra, hardware), KEPT)
-            body = board_out(
-                ranked, *page, unofficial=unofficial, published_rows=published, missing_datasets=missing_datasets
+        with self._current(session, spec, sequence, track) as kept:
+            key = ((tuple(extra), hardware), fmt, page, options)
+            found = kept.bodies.get(key)
+            if found is not None:
+                return found
+            live = self._view(session, kept, spec, sequence, track, extra, hardware)
+            body = live_out(
+                session, live, *page, unofficial=unofficial, published_rows=published, missing_datasets=missing_datasets
             )
-            return FORMATS[fmt][1](body)
-
-        return keep(built.bodies, (views_key, fmt, page, options), render, KEPT)
+            return keep(kept.bodies, key, lambda: FORMATS[fmt][1](body), KEPT)

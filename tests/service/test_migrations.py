@@ -20,6 +20,10 @@ TABLES = {
     "run",
     "run_action",
     "board_epoch",
+    "board",
+    "board_row",
+    "board_member",
+    "board_dirty",
     "scenario",
     "sequence",
     "sequence_result",
@@ -247,7 +251,7 @@ def test_0006_fills_the_board_columns_from_the_stored_summaries_and_keeps_the_ep
                 ),
                 {"m": stored},
             )
-        upgrade_database(url)
+        upgrade_database(url, "0010")  # from 0011 on the application advances the epoch (server.boards.state)
         expected = result_scores(SequenceSummary.model_validate(summary))
         if backend == "sqlite":
             expected["acc_cm"] = None

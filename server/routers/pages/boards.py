@@ -11,18 +11,21 @@ paper's printed rows each have a block of their own too.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Annotated, Any
 from urllib.parse import urlencode
 
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import HTMLResponse
+from sqlalchemy.orm import Session
 
 from engine.labels import FIELD_ORDER, RENDERER_ORDER, STRUCTURE_ORDER, position
 from engine.metrics.catalog import METRICS
 from server import datasets, models
 from server.boards import published as paper
-from server.boards.view import HARDWARE_DEPENDENT, RankedRow, board_out, parse_extra, row_out
+from server.boards.build import MIXED
+from server.boards.live import LiveView
+from server.boards.view import HARDWARE_DEPENDENT, RankedRow, column_out, parse_extra, row_out
 from server.db import session_scope
 from server.deps import PageNumber, ServicesDep
 from server.errors import BadRequest, NotFound
@@ -131,13 +134,23 @@ def _filter_value(item: BoardItem, name: str) -> str:
     }[name]
 
 
-def _filter_options(items: list[BoardItem]) -> list[tuple[str, str, list[str]]]:
-    """Each filter with the values present on the board, in the paper's order."""
+def _filter_options(live: LiveView) -> list[tuple[str, str, list[str]]]:
+    """Each filter with the values present on the board's rows, in the paper's order."""
     out = []
+    at = live.official_positions()
     for name, title in BOARD_FILTERS:
-        present = {_filter_value(it, name) for it in items} - {"–"}
+        present = set(live.labels(name)[at].tolist()) - {"–"}
         out.append((name, title, sorted(present, key=lambda v: (position(FILTER_ORDERS[name], v), v))))
     return out
+
+
+def _items(session: Session, live: LiveView, positions: Any, first: int) -> list[BoardItem]:
+    """The rows at these positions of the view, built (server.boards.live) and as the template shows them."""
+    board_view, built = live.rows(session, positions)
+    return [
+        BoardItem(row, identity(row.entry.labels), first + i, row=row_out(board_view, row))
+        for i, row in enumerate(built)
+    ]
 
 
 def _mark_groups(items: list[BoardItem], by_hardware: bool = False) -> None:
@@ -313,64 +326,59 @@ def _board_page(
     if options.group not in GROUPINGS:
         raise BadRequest(f"group={options.group!r}: use one of {', '.join(GROUPINGS)}", title="Unknown grouping")
     slug, track = spec.slug, options.track
-    with session_scope(svc.factory) as session:
-        every = svc.boards.view(session, spec, sequence, track)
-        ranked = svc.boards.view(session, spec, sequence, track, extra_keys, hardware or None)
-        in_progress_query = runs_query(slug, ACTIVE_FILTER)
-        in_progress_total = count(session, in_progress_query)
-        in_progress = run_rows(session, in_progress_query.order_by(models.Run.id.desc()).limit(IN_PROGRESS_SHOWN))
-        # the per-sequence figure draws the metric of the per-sequence columns
-        per_sequence_metric = options.per_sequence if options.per_sequence in METRICS else DEFAULT_METRIC
-        where = FigureBoard(spec, sequence, track, hardware or None)
-        figures = board_figures(svc, session, where, per_sequence_metric)
-        missing = datasets.missing(session, spec)
-    board = board_out(ranked, 0, 0)  # the board without rows: columns, protocol, hardware
-    columns = board.columns
-    directions = {c.key: c.direction for c in columns}
-    sortable = [*TEXT_SORTS, *directions]
     sort, order, per_sequence = options.sort, options.order, options.per_sequence
-    if sort and sort not in sortable:
-        raise BadRequest(
-            f"sort={sort!r} is not a column of this board; sort by one of: {', '.join(sortable)}",
-            title="Unknown sort column",
-        )
     if order not in ("asc", "desc"):
         raise BadRequest(f"order={order!r}: use asc or desc", title="Unknown sort order")
-    if per_sequence and per_sequence not in directions:
-        raise BadRequest(
-            f"per_sequence={per_sequence!r} is not a metric of this board; use one of: {', '.join(directions)}",
-            title="Unknown metric",
-        )
     chosen = options.chosen
     by_hardware = options.group == "hardware"
-    # the view's rows as the page sorts and filters them, made once per cached view (a board of 10,000 runs)
-    items: list[BoardItem] = ranked.remember(
-        "items", lambda: [BoardItem(row, identity(row.entry.labels), i) for i, row in enumerate(ranked.rows)]
-    )
-    shown: list[BoardItem] = ranked.remember(
-        ("shown", sort, order, by_hardware, tuple(chosen.items())),
-        lambda: sort_board(
-            [it for it in items if all(not v or _filter_value(it, k) == v for k, v in chosen.items())],
-            sort or None,
-            order,
-            by_hardware,
-        ),
-    )
-    current = Page(page, BOARD_PAGE_SIZE, len(shown), lambda n: page_url(request, page=n))
-    rows = [replace(it, row=row_out(ranked, it.ranked)) for it in shown[current.offset : current.offset + current.size]]
-    if not sort:
-        _mark_groups(rows, by_hardware)
-    unofficial = (
-        [
-            replace(BoardItem(r, identity(r.entry.labels), i), row=row_out(ranked, r))
-            for i, r in enumerate(ranked.unofficial[:UNOFFICIAL_SHOWN])
-        ]
-        if options.unofficial
-        else []
-    )
-    printed = (
-        [paper.row_out(r, ranked.keys) for r in ranked.published] if options.published and ranked.published else []
-    )
+    with session_scope(svc.factory) as session:
+        with svc.boards.reading(session, spec, sequence, track) as every:
+            hardware_options = every.hardware
+        with svc.boards.reading(session, spec, sequence, track, extra_keys, hardware or None) as ranked:
+            in_progress_query = runs_query(slug, ACTIVE_FILTER)
+            in_progress_total = count(session, in_progress_query)
+            in_progress = run_rows(session, in_progress_query.order_by(models.Run.id.desc()).limit(IN_PROGRESS_SHOWN))
+            # the per-sequence figure draws the metric of the per-sequence columns
+            per_sequence_metric = options.per_sequence if options.per_sequence in METRICS else DEFAULT_METRIC
+            where = FigureBoard(spec, sequence, track, hardware or None)
+            figures = board_figures(svc, session, where, per_sequence_metric)
+            missing = datasets.missing(session, spec)
+            columns = [column_out(c) for c in ranked.columns]
+            directions = {c.key: c.direction for c in columns}
+            sortable = [*TEXT_SORTS, *directions]
+            if sort and sort not in sortable:
+                raise BadRequest(
+                    f"sort={sort!r} is not a column of this board; sort by one of: {', '.join(sortable)}",
+                    title="Unknown sort column",
+                )
+            if per_sequence and per_sequence not in directions:
+                raise BadRequest(
+                    f"per_sequence={per_sequence!r} is not a metric of this board; use one of: "
+                    f"{', '.join(directions)}",
+                    title="Unknown metric",
+                )
+            # the rows as the page sorts and filters them (server.boards.live), only the shown page built
+            shown = ranked.ordered(session, sort or None, order, by_hardware, chosen)
+            board_size = ranked.total
+            current = Page(page, BOARD_PAGE_SIZE, len(shown), lambda n: page_url(request, page=n))
+            at = shown[current.offset : current.offset + current.size]
+            rows = ranked.remember(("page", sort, order, by_hardware, tuple(chosen.items()), current.offset), lambda: _items(session, ranked, at, current.offset))
+            if not sort:
+                _mark_groups(rows, by_hardware)
+            unofficial = (
+                ranked.remember("unofficial-items", lambda: _items(session, ranked, ranked.unofficial_positions()[:UNOFFICIAL_SHOWN], 0))
+                if options.unofficial
+                else []
+            )
+            filters = ranked.remember("filters", lambda: _filter_options(ranked))
+            incomplete = int((~ranked.mirror.complete[shown]).sum())
+            unofficial_total = ranked.unofficial_total
+            printed_rows = ranked.published
+            keys = ranked.keys
+            protocol = spec.protocol
+            board_hardware = ranked.hardware
+    mixed = len(board_hardware) > 1 or MIXED in board_hardware
+    printed = [paper.row_out(r, keys) for r in printed_rows] if options.published and printed_rows else []
     api = f"/api/v1/leaderboards/{slug}" + (f"/sequences/{sequence}" if sequence else "")
     # the exports carry the same track, columns, hardware and blocks as the page
     query = urlencode(
@@ -383,7 +391,7 @@ def _board_page(
         ]
     )
     export = f"{api}?{query}&" if query else f"{api}?"
-    has_rows = bool(items or unofficial or printed)
+    has_rows = bool(board_size or unofficial or printed)
     return render(
         request,
         "board.html",
@@ -398,11 +406,11 @@ def _board_page(
         rows=rows,
         grouped=not sort,
         by_hardware=by_hardware and not sort,
-        filters=ranked.remember("filters", lambda: _filter_options(items)),
+        filters=filters,
         chosen=chosen,
         filtered=any(chosen.values()),
-        board_size=len(items),
-        incomplete=ranked.remember(("incomplete", tuple(chosen.items())), lambda: sum(not it.complete for it in shown)),
+        board_size=board_size,
+        incomplete=incomplete,
         page=current,
         sort=BoardSort(sort or None, order, directions, request),
         per_sequence=next((c for c in columns if c.key == per_sequence), None),
@@ -410,23 +418,27 @@ def _board_page(
         exports={"csv": f"{export}format=csv", "latex": f"{export}format=latex", "json": f"{export}format=json"}
         if has_rows
         else None,
-        protocol=board.protocol,
+        protocol=protocol,
         extra_choices=[(k, METRICS[k]) for k in METRICS if k not in {c.metric.key for c in spec.columns}],
         extra_keys=extra_keys,
-        hardware_options=every.hardware,
+        hardware_options=hardware_options,
         hardware=hardware,
         group=options.group,
-        hardware_note=hardware_note(board),
+        hardware_note=hardware_note(
+            LeaderboardOut(
+                scenario=slug, sequence=sequence, columns=columns, rows=[], hardware=board_hardware, mixed_hardware=mixed
+            )
+        ),
         timing_keys=HARDWARE_DEPENDENT,
         in_progress=in_progress,
         in_progress_more=max(0, in_progress_total - len(in_progress)),
         figures=figures,
         unofficial=unofficial,
-        unofficial_total=len(ranked.unofficial),
+        unofficial_total=unofficial_total,
         show_unofficial=options.unofficial,
         unofficial_url=page_url(request, unofficial=None if options.unofficial else "1", page=None),
         published=printed,
-        published_total=len(ranked.published),
+        published_total=len(printed_rows),
         show_published=options.published,
         published_url=page_url(request, paper="0" if options.published else None, page=None),
         published_tables=sorted({r.table for r in printed if r.labels is not None}),

@@ -26,7 +26,11 @@ from sqlalchemy.orm import Session
 from server.db import session_scope
 from server.deps import ServicesDep
 from server.errors import BadRequest, NotFound
-from server.boards.view import View, board_out, parse_extra
+import numpy as np
+
+from server.boards.build import MIXED
+from server.boards.live import LiveView, lead_run
+from server.boards.view import column_out, parse_extra, row_out
 from engine.labels import FIELD_ORDER, RENDERER_ORDER, position
 from engine.metrics.catalog import METRICS
 from server.routers.pages.common import EXTERNAL, identity, page_track, unknown_scenario
@@ -70,27 +74,78 @@ class FigureBoard:
         ]
 
 
-def figure_view(svc: Services, session: Session, where: FigureBoard, metric: str = DEFAULT_METRIC) -> View:
-    """The cached board view the figures read, with the metrics they draw switched on: a sequence's board draws
-    that sequence's numbers."""
-    extra = parse_extra([",".join((*NEEDED, metric))], where.spec)
-    return svc.boards.view(session, where.spec, where.sequence, where.track, extra, where.hardware or None)
+@dataclass
+class FigureRows:
+    """What the figures draw of a board: the rows each one shows (as the JSON API returns them, in the board's
+    order) and how many rows have the values they plot."""
+
+    board: LeaderboardOut  # columns and the rows some figure shows
+    total: int  # the board's official rows
+    counts: dict[str, int]  # figure -> rows with its values
+    picks: dict[str, list[int]]  # figure -> the run ids (row names) it shows, in its order
 
 
-def figure_board(view: View) -> LeaderboardOut:
-    """The view as the JSON API returns it, made once per board build (every row: seconds at 10,000 runs)."""
-    return view.remember("figure-board", lambda: board_out(view))
+def _best(live: LiveView, positions: np.ndarray, key: str, n: int) -> np.ndarray:
+    """The positions of the n best rows by `key` (ties in the board's order), best first."""
+    values = live.mirror.values[key][positions]
+    direction = next(c.metric.direction for c in live.columns if c.metric.key == key)
+    signed = values if direction == "lower" else -values
+    return positions[np.lexsort((positions, signed))][:n]
 
 
-def best_rows(board: LeaderboardOut, key: str, n: int) -> list[LeaderboardRow]:
-    """The rows with a value of `key`, at most the n best of them by its direction, in the board's order."""
-    column = _column(board, key)
-    present = [row for row in board.rows if row.cells[key].value is not None]
-    if len(present) <= n:
-        return present
-    ranked = sorted(present, key=lambda row: row.cells[key].value, reverse=column.direction == "higher")  # type: ignore[arg-type,return-value]
-    kept = {row.run_id for row in ranked[:n]}
-    return [row for row in present if row.run_id in kept]
+def figure_rows(session: Session, live: LiveView, metric: str, runs: Sequence[int] = ()) -> FigureRows:
+    """The rows the figures draw (made once per board epoch): the MAX_POINTS best by ATE with a tracking time,
+    the MAX_BARS best by Acc, and the chosen runs or the PER_SEQUENCE_RUNS best by `metric`."""
+
+    def make() -> FigureRows:
+        at = live.official_positions()
+        values = live.mirror.values
+        both = at[np.isfinite(values["ate_cm"][at]) & np.isfinite(values["tracking_ms"][at])]
+        with_acc = at[np.isfinite(values["acc_cm"][at])]
+        with_metric = at[np.isfinite(values[metric][at])]
+        picks = {
+            "tradeoff": np.sort(_best(live, both, "ate_cm", MAX_POINTS)),
+            "acc-comp": np.sort(_best(live, with_acc, "acc_cm", MAX_BARS)),
+        }
+        if runs:
+            leads = np.array([lead_run(k) for k in live.mirror.order[at].tolist()], dtype=np.int64)
+            absent = [str(r) for r in runs if r not in set(leads.tolist())]
+            if absent:
+                raise BadRequest(
+                    f"run={','.join(absent)} is not on this board; choose runs from its rows", title="Unknown run"
+                )
+            place = dict(zip(leads.tolist(), at.tolist()))
+            picks["per-sequence"] = np.array([place[r] for r in dict.fromkeys(runs)], dtype=np.int64)
+        else:
+            picks["per-sequence"] = _best(live, with_metric, metric, PER_SEQUENCE_RUNS)
+        shown = np.unique(np.concatenate(list(picks.values())))
+        page, built = live.rows(session, shown)
+        rows = [row_out(page, r) for r in built]
+        by_place = dict(zip(shown.tolist(), rows))
+        board = LeaderboardOut(
+            scenario=live.spec.slug,
+            sequence=live.sequence,
+            track=live.track,
+            tracks=list(live.spec.tracks),
+            protocol=live.spec.protocol,
+            columns=[column_out(c) for c in live.columns],
+            rows=rows,
+            total=live.total,
+            offset=0,
+            limit=None,
+            hardware=live.hardware,
+            mixed_hardware=len(live.hardware) > 1 or MIXED in live.hardware,
+        )
+        counts = {"tradeoff": len(both), "acc-comp": len(with_acc), "per-sequence": len(with_metric)}
+        chosen = {name: [by_place[p].run_id for p in found.tolist()] for name, found in picks.items()}
+        return FigureRows(board, live.total, counts, chosen)
+
+    return live.remember(("figure-rows", metric, tuple(runs)), make)
+
+
+def _picked(figure: FigureRows, name: str) -> list[LeaderboardRow]:
+    by_run = {row.run_id: row for row in figure.board.rows}
+    return [by_run[r] for r in figure.picks[name]]
 
 
 def _column(board: LeaderboardOut, key: str) -> MetricOut:
@@ -105,11 +160,11 @@ def _hardware_caption(board: LeaderboardOut) -> str:
     return f"Timings from different hardware: {'; '.join(board.hardware)}." if board.mixed_hardware else ""
 
 
-def tradeoff(board: LeaderboardOut) -> str:
+def tradeoff(figure: FigureRows) -> str:
     """ATE against tracking time per frame, one point per run that has both; coloured by G."""
+    board = figure.board
     ate, tracking = _column(board, "ate_cm"), _column(board, "tracking_ms")
-    both = [row for row in board.rows if row.cells["tracking_ms"].value is not None]
-    shown = best_rows(board.model_copy(update={"rows": both}), "ate_cm", MAX_POINTS)
+    shown = _picked(figure, "tradeoff")
     points = [
         Point(
             row.cells["tracking_ms"].value,  # type: ignore[arg-type]
@@ -121,8 +176,8 @@ def tradeoff(board: LeaderboardOut) -> str:
         for row in shown
     ]
     log = wants_log([p.x for p in points])
-    plotted = sum(row.cells["ate_cm"].value is not None for row in both)
-    missing = len(board.rows) - plotted
+    plotted = figure.counts["tradeoff"]
+    missing = figure.total - plotted
     caption = " ".join(
         filter(
             None,
@@ -143,11 +198,12 @@ def tradeoff(board: LeaderboardOut) -> str:
     )
 
 
-def acc_comp(board: LeaderboardOut) -> str:
+def acc_comp(figure: FigureRows) -> str:
     """Two panels, Acc and Comp%, with one group of bars per G and one bar per run, coloured by its F, in the
     paper's order (engine.labels: G, then F; external results last)."""
+    board = figure.board
     groups: dict[str, list[tuple[LeaderboardRow, str]]] = {}
-    shown = best_rows(board, "acc_cm", MAX_BARS)
+    shown = _picked(figure, "acc-comp")
     for row in shown:
         who = identity(row.labels)
         groups.setdefault(who.g_label, []).append((row, who.f_label))
@@ -172,31 +228,16 @@ def acc_comp(board: LeaderboardOut) -> str:
                 extra={"metric": key},
             )
         )
-    with_acc = sum(row.cells["acc_cm"].value is not None for row in board.rows)
+    with_acc = figure.counts["acc-comp"]
     caption = f"The {len(shown)} best of {with_acc} runs by Acc." if len(shown) < with_acc else ""
     return bars(panels, title=f"{board.scenario}: Acc and Comp% per ℱ, grouped by 𝒢", caption=caption)
 
 
-def chosen_rows(board: LeaderboardOut, metric: str, runs: Sequence[int]) -> list[LeaderboardRow]:
-    """The rows asked for by run id (each must be on the board), else the best PER_SEQUENCE_RUNS by `metric`."""
-    if runs:
-        by_id = {row.run_id: row for row in board.rows}
-        absent = [str(r) for r in runs if r not in by_id]
-        if absent:
-            raise BadRequest(
-                f"run={','.join(absent)} is not on this board; choose runs from its rows", title="Unknown run"
-            )
-        return [by_id[r] for r in dict.fromkeys(runs)]
+def per_sequence(figure: FigureRows, sequences: Sequence[str], metric: str, runs: Sequence[int] = ()) -> str:
+    """One group per sequence, one bar per run (coloured by run): the runs chosen, else the best by their mean."""
+    board = figure.board
     column = _column(board, metric)
-    present = [row for row in board.rows if row.cells[metric].value is not None]
-    present.sort(key=lambda row: row.cells[metric].value, reverse=column.direction == "higher")  # type: ignore[arg-type,return-value]
-    return present[:PER_SEQUENCE_RUNS]
-
-
-def per_sequence(board: LeaderboardOut, sequences: Sequence[str], metric: str, runs: Sequence[int] = ()) -> str:
-    """One group per sequence, one bar per run (coloured by run)."""
-    column = _column(board, metric)
-    rows = chosen_rows(board, metric, runs)
+    rows = _picked(figure, "per-sequence")
     groups = [
         BarGroup(
             sequence,
@@ -212,7 +253,7 @@ def per_sequence(board: LeaderboardOut, sequences: Sequence[str], metric: str, r
         )
         for sequence in sequences
     ]
-    shown = "" if runs else f"The best {len(rows)} of {len(board.rows)} runs by their mean. "
+    shown = "" if runs else f"The best {len(rows)} of {figure.total} runs by their mean. "
     panel = Panel(_axis(column), groups, note=f"{column.direction} is better", value_precision=column.precision)
     return bars([panel], title=f"{board.scenario}: {column.label} per sequence", caption=shown.strip())
 
@@ -225,13 +266,18 @@ class Figure:
 
 
 def draw(
-    name: str, board: LeaderboardOut, sequences: Sequence[str], metric: str = DEFAULT_METRIC, runs: Sequence[int] = ()
+    name: str, figure: FigureRows, sequences: Sequence[str], metric: str = DEFAULT_METRIC, runs: Sequence[int] = ()
 ) -> str:
     if name == "tradeoff":
-        return tradeoff(board)
+        return tradeoff(figure)
     if name == "acc-comp":
-        return acc_comp(board)
-    return per_sequence(board, sequences, metric, runs)
+        return acc_comp(figure)
+    return per_sequence(figure, sequences, metric, runs)
+
+
+def figure_extra(where: FigureBoard, metric: str) -> tuple[str, ...]:
+    """The board's extra columns the figures read (where the layout lacks them)."""
+    return parse_extra([",".join((*NEEDED, metric))], where.spec)
 
 
 def check_metric(metric: str) -> None:
@@ -242,15 +288,16 @@ def check_metric(metric: str) -> None:
 def board_figures(svc: Services, session: Session, where: FigureBoard, metric: str = DEFAULT_METRIC) -> list[Figure]:
     """Every figure of the board page (the per-sequence one of `metric`), with its export URL; drawn once per
     board build. None where the board has no ranked row (no empty figure is drawn)."""
-    view = figure_view(svc, session, where, metric)
-    if not view.rows:
-        return []
-    out = []
-    for name in FIGURES:
-        query = where.query(metric if name == "per-sequence" else None)
-        url = f"/scenarios/{where.spec.slug}/figures/{name}.svg" + (f"?{urlencode(query)}" if query else "")
-        svg = view.remember(("figure", name, metric), partial(draw, name, figure_board(view), where.sequences, metric))
-        out.append(Figure(name, svg, url))
+    with svc.boards.reading(session, where.spec, where.sequence, where.track, figure_extra(where, metric), where.hardware) as live:
+        if not live.total:
+            return []
+        figure = figure_rows(session, live, metric)
+        out = []
+        for name in FIGURES:
+            query = where.query(metric if name == "per-sequence" else None)
+            url = f"/scenarios/{where.spec.slug}/figures/{name}.svg" + (f"?{urlencode(query)}" if query else "")
+            svg = live.remember(("figure", name, metric), partial(draw, name, figure, where.sequences, metric))
+            out.append(Figure(name, svg, url))
     return out
 
 
@@ -277,9 +324,11 @@ def board_figure(
     check_metric(metric)
     where = FigureBoard(spec, sequence or None, page_track(spec, track), hardware or None)
     with session_scope(svc.factory) as session:
-        view = figure_view(svc, session, where, metric)
+        extra = figure_extra(where, metric)
+        with svc.boards.reading(session, spec, where.sequence, where.track, extra, where.hardware) as live:
+            svg = draw(figure, figure_rows(session, live, metric, run), where.sequences, metric, run)
     return Response(
-        draw(figure, figure_board(view), where.sequences, metric, run),
+        svg,
         media_type="image/svg+xml",
         headers={"Content-Disposition": f'inline; filename="{slug}-{figure}.svg"'},
     )
