@@ -163,7 +163,9 @@ class Mirror:
             direction, precision = self.columns[key]
             for at in gone.tolist():
                 if self._indexed(at, hardware):
-                    index.remove(float(_column_keys(self.values[key][at : at + 1], direction, precision)[0]), int(self.ids[at]))
+                    index.remove(
+                        float(_column_keys(self.values[key][at : at + 1], direction, precision)[0]), int(self.ids[at])
+                    )
         self.ids, self.order = np.delete(self.ids, gone), np.delete(self.order, gone)
         self.official, self.complete = np.delete(self.official, gone), np.delete(self.complete, gone)
         for name in self.text:
@@ -190,9 +192,7 @@ class Mirror:
 
     def _indexed(self, at: int, hardware: str | None) -> bool:
         return bool(
-            self.official[at]
-            and self.complete[at]
-            and (hardware is None or self.text["hardware"][at] == hardware)
+            self.official[at] and self.complete[at] and (hardware is None or self.text["hardware"][at] == hardware)
         )
 
     # what views read
@@ -378,7 +378,9 @@ class LiveView:
                 _, codes = np.unique(np.array(self._method_names(session, complete), dtype=str), return_inverse=True)
                 codes = codes.reshape(-1)
                 # Python's sorted(reverse=True) keeps equal names in the board's order
-                return np.concatenate([complete[np.lexsort((complete, codes if order == "asc" else -codes))], incomplete])
+                return np.concatenate(
+                    [complete[np.lexsort((complete, codes if order == "asc" else -codes))], incomplete]
+                )
             else:
                 values = self.mirror.values[sort][complete]
                 present = np.isfinite(values)

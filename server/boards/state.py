@@ -285,6 +285,7 @@ def rebuild_boards(session: Session, chunk: int = CHUNK) -> int:
                 )
             written += len(batch)
     if session.get_bind().dialect.name == "postgresql":  # the rows above named their ids
-        session.execute(text("SELECT setval(pg_get_serial_sequence('board_row', 'id'), (SELECT max(id) FROM board_row))"))
+        session.execute(
+            text("SELECT setval(pg_get_serial_sequence('board_row', 'id'), (SELECT max(id) FROM board_row))")
+        )
     return written
-

@@ -10,7 +10,6 @@ import pytest
 from engine.artifacts import ARTIFACTS
 from engine.results import Progress, SequenceStatus, Stage
 from server import lifecycle, models
-from server.boards import cache as board_cache
 from server.db import session_scope
 from server.errors import Conflict, NotFound
 from server.lifecycle import RunStatus
@@ -89,14 +88,12 @@ def test_a_failed_sequence_is_stored_as_a_complete_summary(api: Api, tiny_root: 
     assert metrics["ate_cm"] is None and [a["kind"] for a in result["artifacts"]] == ["log"]
 
 
-def test_the_api_and_the_pages_share_one_board_cache(api: Api, tiny_root: Path, monkeypatch):
-    builds = []
-    real = board_cache.build_board
-    monkeypatch.setattr(board_cache, "build_board", lambda *a, **k: builds.append(a[1].slug) or real(*a, **k))
+def test_the_api_and_the_pages_share_one_board_cache(api: Api, tiny_root: Path):
     assert api.client.get("/scenarios/tiny").status_code == 200
     assert api.client.get("/api/v1/leaderboards/tiny").status_code == 200
     assert api.client.get("/api/v1/leaderboards/tiny?format=csv").status_code == 200
-    assert builds == ["tiny"]  # built once, by the page; the API's JSON and CSV come from the same entry
+    # the board read once, by the page; the API's JSON and CSV come from the same mirror
+    assert api.services.boards.loads == 1
 
 
 @pytest.mark.parametrize(

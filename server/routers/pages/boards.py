@@ -353,8 +353,7 @@ def _board_page(
                 )
             if per_sequence and per_sequence not in directions:
                 raise BadRequest(
-                    f"per_sequence={per_sequence!r} is not a metric of this board; use one of: "
-                    f"{', '.join(directions)}",
+                    f"per_sequence={per_sequence!r} is not a metric of this board; use one of: {', '.join(directions)}",
                     title="Unknown metric",
                 )
             # the rows as the page sorts and filters them (server.boards.live), only the shown page built
@@ -362,11 +361,17 @@ def _board_page(
             board_size = ranked.total
             current = Page(page, BOARD_PAGE_SIZE, len(shown), lambda n: page_url(request, page=n))
             at = shown[current.offset : current.offset + current.size]
-            rows = ranked.remember(("page", sort, order, by_hardware, tuple(chosen.items()), current.offset), lambda: _items(session, ranked, at, current.offset))
+            rows = ranked.remember(
+                ("page", sort, order, by_hardware, tuple(chosen.items()), current.offset),
+                lambda: _items(session, ranked, at, current.offset),
+            )
             if not sort:
                 _mark_groups(rows, by_hardware)
             unofficial = (
-                ranked.remember("unofficial-items", lambda: _items(session, ranked, ranked.unofficial_positions()[:UNOFFICIAL_SHOWN], 0))
+                ranked.remember(
+                    "unofficial-items",
+                    lambda: _items(session, ranked, ranked.unofficial_positions()[:UNOFFICIAL_SHOWN], 0),
+                )
                 if options.unofficial
                 else []
             )
@@ -426,7 +431,12 @@ def _board_page(
         group=options.group,
         hardware_note=hardware_note(
             LeaderboardOut(
-                scenario=slug, sequence=sequence, columns=columns, rows=[], hardware=board_hardware, mixed_hardware=mixed
+                scenario=slug,
+                sequence=sequence,
+                columns=columns,
+                rows=[],
+                hardware=board_hardware,
+                mixed_hardware=mixed,
             )
         ),
         timing_keys=HARDWARE_DEPENDENT,

@@ -288,7 +288,9 @@ def check_metric(metric: str) -> None:
 def board_figures(svc: Services, session: Session, where: FigureBoard, metric: str = DEFAULT_METRIC) -> list[Figure]:
     """Every figure of the board page (the per-sequence one of `metric`), with its export URL; drawn once per
     board build. None where the board has no ranked row (no empty figure is drawn)."""
-    with svc.boards.reading(session, where.spec, where.sequence, where.track, figure_extra(where, metric), where.hardware) as live:
+    with svc.boards.reading(
+        session, where.spec, where.sequence, where.track, figure_extra(where, metric), where.hardware
+    ) as live:
         if not live.total:
             return []
         figure = figure_rows(session, live, metric)
