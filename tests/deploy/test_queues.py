@@ -13,9 +13,11 @@ import torch
 import yaml
 from kombu import Connection
 from kombu.exceptions import ChannelError
+from sqlalchemy import select
 
-import engine.slam.scene as scene
-from server.db import upgrade_database
+import engine.process as process
+from server import models
+from server.db import session_scope, upgrade_database
 from server.scenarios import load_manifest
 from server.settings import Settings
 from tests.support.dockerfile import ROOT, instructions
@@ -126,18 +128,18 @@ def test_the_engine_default_threads_read_the_containers_cpu_quota(
         (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / name).write_text(text)
     affinity = len(os.sched_getaffinity(0))
-    assert scene.default_threads(tmp_path) == (affinity if expected is None else min(affinity, expected))
+    assert process.default_threads(tmp_path) == (affinity if expected is None else min(affinity, expected))
 
 
 def test_worker_threads_go_into_runs_that_name_none(tmp_path: Path):
     """NERFSLAM_WORKER_THREADS becomes a run's `threads` where its config names none; a config's own wins."""
-    from engine.config import load_config
+    from engine.config import CONFIG_VERSION, load_config
     from worker.pipeline import run_config
 
     config = load_config("quick").model_dump(mode="json")
-    assert run_config(config, _settings(tmp_path, worker_threads=3)).threads == 3
-    assert run_config({**config, "threads": 2}, _settings(tmp_path, worker_threads=3)).threads == 2
-    assert run_config(config, _settings(tmp_path)).threads is None  # the engine's default then applies
+    assert run_config(config, CONFIG_VERSION, _settings(tmp_path, worker_threads=3)).threads == 3
+    assert run_config({**config, "threads": 2}, CONFIG_VERSION, _settings(tmp_path, worker_threads=3)).threads == 2
+    assert run_config(config, CONFIG_VERSION, _settings(tmp_path)).threads is None  # the engine's default applies
 
 
 @pytest.fixture(params=["sqlite", pytest.param("redis", marks=pytest.mark.services)])
@@ -257,7 +259,15 @@ def test_a_submission_runs_on_the_hardware_it_asks_for(kind_api, broker_url, ask
         }
         with conn.SimpleQueue(queues[queue_for(expected, "tiny")]) as simple:
             message = simple.get(timeout=10)
-            assert message.headers["task"] == SEQUENCE_TASK and message.headers["argsrepr"] == f"[{run_id}, 'plane-a']"
+            with session_scope(api.services.factory) as s:
+                task_id = s.scalar(
+                    select(models.SequenceTask.id)
+                    .join(models.SequenceTask.sequence)
+                    .where(models.SequenceTask.run_id == run_id, models.Sequence.slug == "plane-a")
+                )
+            # the message names the run, the sequence (for the logs) and the task a worker claims by its key
+            assert message.headers["task"] == SEQUENCE_TASK
+            assert message.headers["argsrepr"] == f"[{run_id}, 'plane-a', {task_id}]"
             message.ack()
     page = api.client.get(f"/runs/{run_id}").text
     assert (f"{expected} workers" if expected else "any worker") in page
