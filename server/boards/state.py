@@ -18,9 +18,9 @@ import math
 from collections.abc import Iterable
 from datetime import datetime, timedelta, UTC
 from types import SimpleNamespace
-from typing import Any
+from typing import Any, cast
 
-from sqlalchemy import delete, func, insert, select, text, update
+from sqlalchemy import Table, delete, func, insert, select, text, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from engine.metrics.catalog import METRICS
@@ -34,10 +34,15 @@ CHUNK = 50_000  # runs a full rebuild reads at a time
 _EPOCH = datetime(1970, 1, 1)
 
 
+def _table(model: type[models.Base]) -> Table:
+    return cast(Table, model.__table__)
+
+
 def group_key(entry: Entry) -> str:
     """The row a run belongs to on a board (server.boards.view._group_ids): its config's repeats, or itself."""
     if entry.complete and entry.config_digest:
-        return "cfg:" + json.dumps([entry.config_digest, entry.hardware, entry.submitter, entry.visibility])
+        repeat = [entry.config_digest, entry.hardware, entry.plugins, entry.submitter, entry.visibility]
+        return "cfg:" + json.dumps(repeat)
     return f"run:{entry.run_id}"
 
 
@@ -93,11 +98,8 @@ def scope(session: Session, scenario_id: int) -> ScenarioSpec:
     """What the board code reads of a scenario (its slug and sequences in order), from the database's mirror of
     the manifest: a session that changes runs holds no manifest."""
     scenario = session.get_one(models.Scenario, scenario_id)
-    return ScenarioSpec.model_construct(
-        slug=scenario.slug,
-        sequences=[SequenceSpec.model_construct(slug=q.slug) for q in scenario.sequences],
-        columns=[],
-    )
+    sequences = [SequenceSpec.model_construct(slug=q.slug) for q in scenario.sequences]  # type: ignore[call-arg]
+    return ScenarioSpec.model_construct(slug=scenario.slug, sequences=sequences, columns=[])  # type: ignore[call-arg]
 
 
 def _bump(session: Session) -> int:
@@ -106,7 +108,7 @@ def _bump(session: Session) -> int:
 
 
 def _board_id(session: Session, scenario_id: int, sequence: str, track: str) -> int:
-    board = models.Board.__table__
+    board = _table(models.Board)
     where = (board.c.scenario_id == scenario_id, board.c.sequence == sequence, board.c.track == track)
     found = session.execute(select(board.c.id).where(*where)).scalar()
     if found is None:
@@ -120,10 +122,10 @@ def _board_id(session: Session, scenario_id: int, sequence: str, track: str) -> 
 
 def _members(session: Session, spec: ScenarioSpec, scenario_id: int, track: str, key: str) -> list[int]:
     """The runs that may form the row `key`: the run itself, or the board's runs of that config by that
-    submitter shown alike (board_rows keeps those of its hardware)."""
+    submitter shown alike (board_rows keeps those of its hardware and plugin versions)."""
     if key.startswith("run:"):
         return [int(key[4:])]
-    digest, _, submitter, visibility = json.loads(key[4:])
+    digest, _, _, submitter, visibility = json.loads(key[4:])
     run, sub = models.Run.__table__, models.Submission.__table__
     token, user = models.ApiToken.__table__, models.User.__table__
     query = (
@@ -146,7 +148,7 @@ def _members(session: Session, spec: ScenarioSpec, scenario_id: int, track: str,
 
 def _write(session: Session, board_id: int, version: int, rows: dict[str, dict[str, Any] | None]) -> None:
     """Replace the rows `rows` names on a board (None: the row left it) and their members."""
-    table, member = models.BoardRow.__table__, models.BoardMember.__table__
+    table, member = _table(models.BoardRow), _table(models.BoardMember)
     found: dict[str, int] = {
         key: row_id
         for key, row_id in session.execute(
@@ -193,7 +195,7 @@ def update_runs(session: Session, run_ids: Iterable[int]) -> None:
         spec = scopes.get(scenario_id) or scopes.setdefault(scenario_id, scope(session, scenario_id))
         for sequence in ("", *(q.slug for q in spec.sequences)):
             boards.setdefault((scenario_id, sequence, track), set()).add(run_id)
-    board, member = models.Board.__table__, models.BoardMember.__table__
+    board, member = _table(models.Board), _table(models.BoardMember)
     held = session.execute(
         select(member.c.run_id, board.c.scenario_id, board.c.sequence, board.c.track)
         .select_from(member.join(board, board.c.id == member.c.board_id))
@@ -204,7 +206,7 @@ def update_runs(session: Session, run_ids: Iterable[int]) -> None:
     for (scenario_id, sequence, track), runs in sorted(boards.items()):
         spec = scopes.get(scenario_id) or scopes.setdefault(scenario_id, scope(session, scenario_id))
         board_id = _board_id(session, scenario_id, sequence, track)
-        table = models.BoardRow.__table__
+        table = _table(models.BoardRow)
         keys = set(
             session.execute(
                 select(table.c.key)
@@ -225,7 +227,7 @@ def update_runs(session: Session, run_ids: Iterable[int]) -> None:
 def drain(session: Session) -> None:
     """Update the boards for the runs this transaction changed (the triggers' notes), before it commits."""
     session.flush()
-    dirty = models.BoardDirty.__table__
+    dirty = _table(models.BoardDirty)
     noted = session.execute(select(dirty.c.id, dirty.c.run_id)).all()
     if noted:
         update_runs(session, [run_id for _, run_id in noted])
@@ -252,7 +254,7 @@ def rebuild_boards(session: Session, chunk: int = CHUNK) -> int:
     run, sub = models.Run.__table__, models.Submission.__table__
     last = session.execute(select(func.max(run.c.id))).scalar() or 0
     tracks = session.execute(select(sub.c.scenario_id, sub.c.track).distinct()).all()
-    table, member = models.BoardRow.__table__, models.BoardMember.__table__
+    table, member = _table(models.BoardRow), _table(models.BoardMember)
     next_id = first
     written = 0
     for scenario_id, track in sorted(tracks):

@@ -95,9 +95,9 @@ def assert_agree(api: Api) -> None:
 
 
 def finish(api: Api, draw) -> None:
-    """A new run ends (on a random config, hardware and visibility; some fail a sequence or are unofficial), or the
-    reruns' queued runs do."""
-    config, value, machine, failed, unofficial, visibility, track, queued = draw
+    """A new run ends (on a random config, hardware, plugin versions and visibility; some fail a sequence or are
+    unofficial), or the reruns' queued runs do."""
+    config, value, machine, plugins, failed, unofficial, visibility, track, queued = draw
     spec = api.services.manifest.get("tiny")
     with session_scope(api.services.factory) as s:
         waiting = s.scalars(select(models.Run).where(models.Run.status == "queued").order_by(models.Run.id)).all()
@@ -116,6 +116,12 @@ def finish(api: Api, draw) -> None:
         return
     provenance = {q.slug: (LAPTOP, SERVER, None)[(machine + i) % 3 if machine == 2 else machine] for i, q in
                   enumerate(spec.sequences)}  # fmt: skip
+    if plugins:  # another plugin version is another row (server.boards.view._group_ids)
+        version = {1: "0.1.0", 2: "0.2.0"}[plugins]
+        provenance = {
+            slug: None if p is None else p.model_copy(update={"plugins": {"field:kplanes": version}})
+            for slug, p in provenance.items()
+        }
     run_id = seed_run(
         api,
         "tiny",
@@ -178,6 +184,7 @@ FINISH = st.tuples(
     st.integers(0, len(CONFIGS) - 1),
     st.sampled_from(VALUES),
     st.integers(0, 2),  # laptop, server, or mixed / unrecorded
+    st.integers(0, 2),  # the built-ins alone, or a field plugin at one of two versions
     st.booleans(),  # a failed sequence
     st.integers(0, 4),  # 1: a protocol change, 2: too few frames
     st.sampled_from(("public", "public", "anonymous", "private")),
