@@ -139,7 +139,7 @@ def _filter_options(live: LiveView) -> list[tuple[str, str, list[str]]]:
     out = []
     at = live.official_positions()
     for name, title in BOARD_FILTERS:
-        present = set(live.labels(name)[at].tolist()) - {"–"}
+        present = live.present(name, at) - {"–"}
         out.append((name, title, sorted(present, key=lambda v: (position(FILTER_ORDERS[name], v), v))))
     return out
 

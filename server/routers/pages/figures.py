@@ -29,7 +29,7 @@ from server.errors import BadRequest, NotFound
 import numpy as np
 
 from server.boards.build import MIXED
-from server.boards.live import LiveView, lead_run
+from server.boards.live import LiveView
 from server.boards.view import column_out, parse_extra, row_out
 from engine.labels import FIELD_ORDER, RENDERER_ORDER, position
 from engine.metrics.catalog import METRICS
@@ -83,13 +83,19 @@ class FigureRows:
     total: int  # the board's official rows
     counts: dict[str, int]  # figure -> rows with its values
     picks: dict[str, list[int]]  # figure -> the run ids (row names) it shows, in its order
+    key: tuple  # what it was made of: the figures drawn from it are kept under it
 
 
 def _best(live: LiveView, positions: np.ndarray, key: str, n: int) -> np.ndarray:
-    """The positions of the n best rows by `key` (ties in the board's order), best first."""
+    """The positions of the n best rows by `key` (ties in the board's order), best first: those up to the n-th
+    best value found in linear time, then sorted."""
     values = live.mirror.values[key][positions]
     direction = next(c.metric.direction for c in live.columns if c.metric.key == key)
     signed = values if direction == "lower" else -values
+    if len(signed) > n:
+        nth = np.partition(signed, n - 1)[n - 1]
+        keep = signed <= nth
+        positions, signed = positions[keep], signed[keep]
     return positions[np.lexsort((positions, signed))][:n]
 
 
@@ -108,7 +114,7 @@ def figure_rows(session: Session, live: LiveView, metric: str, runs: Sequence[in
             "acc-comp": np.sort(_best(live, with_acc, "acc_cm", MAX_BARS)),
         }
         if runs:
-            leads = np.array([lead_run(k) for k in live.mirror.order[at].tolist()], dtype=np.int64)
+            leads = live.mirror.lead[at]
             absent = [str(r) for r in runs if r not in set(leads.tolist())]
             if absent:
                 raise BadRequest(
@@ -119,28 +125,50 @@ def figure_rows(session: Session, live: LiveView, metric: str, runs: Sequence[in
         else:
             picks["per-sequence"] = _best(live, with_metric, metric, PER_SEQUENCE_RUNS)
         shown = np.unique(np.concatenate(list(picks.values())))
-        page, built = live.rows(session, shown)
-        rows = [row_out(page, r) for r in built]
-        by_place = dict(zip(shown.tolist(), rows))
-        board = LeaderboardOut(
-            scenario=live.spec.slug,
-            sequence=live.sequence,
-            track=live.track,
-            tracks=list(live.spec.tracks),
-            protocol=live.spec.protocol,
-            columns=[column_out(c) for c in live.columns],
-            rows=rows,
-            total=live.total,
-            offset=0,
-            limit=None,
-            hardware=live.hardware,
-            mixed_hardware=len(live.hardware) > 1 or MIXED in live.hardware,
-        )
         counts = {"tradeoff": len(both), "acc-comp": len(with_acc), "per-sequence": len(with_metric)}
-        chosen = {name: [by_place[p].run_id for p in found.tolist()] for name, found in picks.items()}
-        return FigureRows(board, live.total, counts, chosen)
+        # what the figures draw changes only with these rows (their ids and versions) and the counts
+        mirror = live.mirror
+        key = (
+            "figure-rows",
+            tuple(mirror.ids[shown].tolist()),
+            tuple(mirror.row_version[shown].tolist()),
+            tuple(tuple(mirror.ids[found].tolist()) for found in picks.values()),
+            tuple(counts.values()),
+            live.total,
+            tuple(live.hardware),
+            tuple(live.keys),
+            live.hardware_filter,
+            metric,
+            tuple(runs),
+        )
+        return mirror.memo(key, lambda: _figure_rows(session, live, shown, picks, counts, key))
 
     return live.remember(("figure-rows", metric, tuple(runs)), make)
+
+
+def _figure_rows(
+    session: Session, live: LiveView, shown: np.ndarray, picks: dict[str, np.ndarray], counts: dict[str, int], key
+) -> FigureRows:
+    """FigureRows of the rows at `shown` (built from their runs)."""
+    page, built = live.rows(session, shown)
+    rows = [row_out(page, r) for r in built]
+    by_place = dict(zip(shown.tolist(), rows))
+    board = LeaderboardOut(
+        scenario=live.spec.slug,
+        sequence=live.sequence,
+        track=live.track,
+        tracks=list(live.spec.tracks),
+        protocol=live.spec.protocol,
+        columns=[column_out(c) for c in live.columns],
+        rows=rows,
+        total=live.total,
+        offset=0,
+        limit=None,
+        hardware=live.hardware,
+        mixed_hardware=len(live.hardware) > 1 or MIXED in live.hardware,
+    )
+    chosen = {name: [by_place[p].run_id for p in found.tolist()] for name, found in picks.items()}
+    return FigureRows(board, live.total, counts, chosen, key)
 
 
 def _picked(figure: FigureRows, name: str) -> list[LeaderboardRow]:
@@ -298,7 +326,7 @@ def board_figures(svc: Services, session: Session, where: FigureBoard, metric: s
         for name in FIGURES:
             query = where.query(metric if name == "per-sequence" else None)
             url = f"/scenarios/{where.spec.slug}/figures/{name}.svg" + (f"?{urlencode(query)}" if query else "")
-            svg = live.remember(("figure", name, metric), partial(draw, name, figure, where.sequences, metric))
+            svg = live.mirror.memo((figure.key, name), partial(draw, name, figure, where.sequences, metric))
             out.append(Figure(name, svg, url))
     return out
 
