@@ -55,6 +55,11 @@ def register(sub) -> None:
     down = db_commands.add_parser("downgrade", help="revert to a revision (default base: drops every table)")
     down.add_argument("revision", nargs="?", default="base")
     down.set_defaults(func=lambda args: _migrate("downgrade", args.revision))
+    rebuild = db_commands.add_parser(
+        "rebuild-boards", help="rebuild every board from the runs stored (a repair: the boards are kept as runs change)"
+    )
+    _data_dir_flag(rebuild)
+    rebuild.set_defaults(func=run_rebuild_boards)
 
     users = sub.add_parser("users", help="the service's users: who owns tokens and runs")
     user_commands = users.add_subparsers(dest="users_command", required=True, metavar="SUBCOMMAND")
@@ -162,6 +167,22 @@ def _migrate(direction: str, revision: str) -> int:
     url = _settings().resolved_database_url
     (upgrade_database if direction == "upgrade" else downgrade_database)(url, revision)
     print(f"database {direction}d to {revision}: {_redacted(url)}")
+    return 0
+
+
+def run_rebuild_boards(args) -> int:
+    """The full rebuild of server.boards.state, in one transaction: API processes read the rebuilt boards whole
+    at their next request."""
+    import time
+
+    from server.boards.state import rebuild_boards
+    from server.db import session_scope
+
+    services = _open(args, writes=True)
+    started = time.perf_counter()
+    with session_scope(services.factory) as session:
+        rows = rebuild_boards(session)
+    print(f"rebuilt the boards: {rows} rows in {time.perf_counter() - started:.1f} s")
     return 0
 
 

@@ -242,3 +242,18 @@ def test_a_finished_run_is_on_its_board_in_the_transaction_that_finishes_it(db_a
     }
     assert ranks == {second: 1}
     assert_agree(api)
+
+
+def test_nerfslam_db_rebuild_boards_repairs_lost_board_rows(api: Api, capsys):
+    """The repair command rebuilds the rows from the runs stored; API processes read the rebuilt boards whole."""
+    from engine.cli import main
+
+    run_id = seed_run(api, "tiny", "a", {"ate_cm": 2.0, "acc_cm": 2.0}, config=CONFIGS[0])
+    assert [r["run_id"] for r in api.client.get("/api/v1/leaderboards/tiny").json()["rows"]] == [run_id]
+    with session_scope(api.services.factory) as s:  # the rows lost, as a broken restore would lose them
+        s.execute(text("DELETE FROM board_member"))
+        s.execute(text("DELETE FROM board_row"))
+    assert main(["db", "rebuild-boards", "--data-dir", str(api.services.settings.data_dir)]) == 0
+    assert "rebuilt the boards" in capsys.readouterr().out
+    assert [r["run_id"] for r in api.client.get("/api/v1/leaderboards/tiny").json()["rows"]] == [run_id]
+    assert_agree(api)
