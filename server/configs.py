@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -71,21 +73,44 @@ def server_file_keys(config: dict[str, Any]) -> list[dict[str, Any]]:
     return entries
 
 
+KEPT_BUDGETS = 256  # budget verdicts kept per process (each a short list)
+_budgets: OrderedDict[tuple[str, str, float], list[tuple[str, str]]] = OrderedDict()
+_budgets_lock = threading.Lock()
+
+
+def _over_budget(experiment: ExperimentConfig, box: str, bound: Any, max_model_bytes: float) -> list[tuple[str, str]]:
+    """engine.budget.over_budget, kept per resolved config, box and limit: the verdict depends on nothing else
+    (the plugins a process has installed do not change while it runs), and a service sees the same configs
+    again and again (a preset, a sweep's repeats), where one check sizes the model on the meta device."""
+    from engine.budget import over_budget
+
+    key = (experiment.model_dump_json(), box, max_model_bytes)
+    with _budgets_lock:
+        found = _budgets.get(key)
+        if found is not None:
+            _budgets.move_to_end(key)
+            return found
+    found = over_budget(experiment, bound, max_model_bytes)
+    with _budgets_lock:
+        _budgets[key] = found
+        while len(_budgets) > KEPT_BUDGETS:
+            _budgets.popitem(last=False)
+    return found
+
+
 def check_budget(experiment: ExperimentConfig, bounds: list[tuple[str, Any]], max_model_gb: float) -> None:
     """422 when the config would allocate more than NERFSLAM_MAX_MODEL_GB over a sequence's scene box.
 
     `bounds` are (sequence, [3, 2] box) pairs: the config's own `bound` or the sequences' published boxes
     (engine.data.bounds); a sequence without either is sized when it runs (its box comes from its depth).
     """
-    from engine.budget import over_budget
-
     checked: set[str] = set()
     for sequence, bound in bounds:
         box = json.dumps(bound)  # sequences sharing a box (a synthetic scenario's, the config's own) fit alike
         if box in checked:
             continue
         checked.add(box)
-        issues = over_budget(experiment, bound, max_model_gb * 1e9)
+        issues = _over_budget(experiment, box, bound, max_model_gb * 1e9)
         if issues:
             raise ConfigInvalid(
                 [
