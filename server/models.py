@@ -199,6 +199,7 @@ class Run(Base):
     __table_args__ = (
         UniqueConstraint("submission_id", "number"),
         Index("ix_run_current_status", "is_current", "status"),  # the leaderboard's filter
+        Index("ix_run_status", "status"),  # the runs in progress (the board page's, the runs page's filter)
     )
     id: Mapped[int] = mapped_column(primary_key=True)
     submission_id: Mapped[int] = mapped_column(ForeignKey("submission.id", ondelete="CASCADE"), index=True)
