@@ -214,12 +214,13 @@ class Mirror:
             for at in gone.tolist():
                 if self._indexed(at, hardware):
                     index.remove(_key(self.values[key][at], direction, precision), int(self.ids[at]))
-        for name in ("ids", "prefix", "created", "lead", "official", "complete", "row_version"):
-            setattr(self, name, np.delete(getattr(self, name), gone))
-        for name in TEXT:
-            self.codes[name] = np.delete(self.codes[name], gone)
-        for key in keys:
-            self.values[key] = np.delete(self.values[key], gone)
+        if len(gone):  # each np.delete copies its array: a run that only joins the board deletes nothing
+            for name in ("ids", "prefix", "created", "lead", "official", "complete", "row_version"):
+                setattr(self, name, np.delete(getattr(self, name), gone))
+            for name in TEXT:
+                self.codes[name] = np.delete(self.codes[name], gone)
+            for key in keys:
+                self.values[key] = np.delete(self.values[key], gone)
         live = [r for r in changed if r[0] > 0]
         if not live:
             return

@@ -149,9 +149,22 @@ def figure_rows(session: Session, live: LiveView, metric: str, runs: Sequence[in
 def _figure_rows(
     session: Session, live: LiveView, shown: np.ndarray, picks: dict[str, np.ndarray], counts: dict[str, int], key
 ) -> FigureRows:
-    """FigureRows of the rows at `shown` (built from their runs)."""
-    page, built = live.rows(session, shown)
-    rows = [row_out(page, r) for r in built]
+    """FigureRows of the rows at `shown` (built from their runs). The figures draw the rows' values and names,
+    never their ranks, so the rows as built are kept while they are the same rows at the same versions."""
+    mirror = live.mirror
+    built_key = (
+        "figure-row-out",
+        tuple(mirror.ids[shown].tolist()),
+        tuple(mirror.row_version[shown].tolist()),
+        tuple(live.keys),
+        live.hardware_filter,
+    )
+
+    def build() -> list[LeaderboardRow]:
+        page, built = live.rows(session, shown)
+        return [row_out(page, r) for r in built]
+
+    rows = mirror.memo(built_key, build)
     by_place = dict(zip(shown.tolist(), rows))
     board = LeaderboardOut(
         scenario=live.spec.slug,
