@@ -143,7 +143,11 @@ class Submission(Base):
     """What a user asked for: immutable after creation, but for its visibility (published later)."""
 
     __tablename__ = "submission"
-    __table_args__ = (UniqueConstraint("token_id", "idempotency_key"),)
+    __table_args__ = (
+        UniqueConstraint("token_id", "idempotency_key"),
+        # a config's repeats on a board (server.boards.state reads them whenever one of them changes)
+        Index("ix_submission_config_sha256", "config_sha256"),
+    )
     id: Mapped[int] = mapped_column(primary_key=True)
     scenario_id: Mapped[int] = mapped_column(ForeignKey("scenario.id"))
     token_id: Mapped[int] = mapped_column(ForeignKey("api_token.id"))

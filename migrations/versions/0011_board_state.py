@@ -10,8 +10,9 @@ application (server.boards.state.drain) before that transaction commits.
 The triggers note a run when it enters or leaves the set the boards read (current, and succeeded or partial),
 when a result of such a run is written or removed, when its submission's visibility changes and when its
 owner's name changes. The new tables are filled by the full rebuild (server.boards.state.rebuild_boards), so an
-upgraded deployment's boards hold its runs. run.status gets an index of its own: the board page lists the
-runs in progress beside the board.
+upgraded deployment's boards hold its runs. run.status gets an index of its own (the board page lists the
+runs in progress beside the board), and so does submission.config_sha256 (a change to one of a config's
+repeats reads them all).
 
 Revision ID: 0011
 Revises: 0010
@@ -95,6 +96,8 @@ def upgrade() -> None:
         op.execute("DROP FUNCTION bump_board_epoch()")
     # the board page lists a scenario's runs in progress beside its board: by status, not a scan of every run
     op.create_index("ix_run_status", "run", ["status"])
+    # a change to one of a config's repeats reads them all (server.boards.state._members): by their digest
+    op.create_index("ix_submission_config_sha256", "submission", ["config_sha256"])
     op.create_table(
         "board",
         sa.Column("id", sa.Integer(), nullable=False),
@@ -191,6 +194,7 @@ def downgrade() -> None:
     op.drop_index("ix_board_row_board_version", table_name="board_row")
     op.drop_table("board_row")
     op.drop_table("board")
+    op.drop_index("ix_submission_config_sha256", table_name="submission")
     op.drop_index("ix_run_status", table_name="run")
     if postgresql:
         op.execute(
