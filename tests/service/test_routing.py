@@ -79,7 +79,7 @@ def test_a_worker_takes_a_dataset_once_it_can_read_it(tmp_path: Path):
     upgrade_database(settings.resolved_database_url)
     api = Api(settings)
     with TestClient(api.app):
-        run_id = api.queue_tiny_run(root, overrides=TINY_ENGINE)
+        run_id = api.queue_tiny_run(root, overrides=TINY_ENGINE, sequences=["plane-a"])
         away = root.rename(tmp_path / "unmounted")
         worker = start_worker(settings, log_file=tmp_path / "worker.log", name="router")
         try:
