@@ -71,6 +71,12 @@ def pg_settings(pg_url, tmp_path) -> Settings:
     return s
 
 
+@pytest.fixture(params=["sqlite", "postgresql"])
+def db_api(request, settings) -> Api:
+    """The app on the embedded SQLite database and on a fresh PostgreSQL one (a board's queries are SQL of each)."""
+    return Api(settings if request.param == "sqlite" else request.getfixturevalue("pg_settings"))
+
+
 @pytest.fixture
 def live_pg(pg_settings, tiny_root: Path) -> Iterator[Live]:
     """The app on PostgreSQL served over real HTTP (tests/support/live.py), the tiny dataset registered."""

@@ -18,21 +18,10 @@ from server.boards.state import rebuild_boards
 from server.boards.view import board_out, view
 from server.db import session_scope, utcnow
 from tests.service.test_boards import LAPTOP, SERVER, seed_run
-from tests.support.service import Api, make_settings
+from tests.support.service import Api
 
 CONFIGS = ({"field": {"type": "dense"}}, {"field": {"type": "hash_grid"}}, {"field": {"type": "tri_plane"}})
 VALUES = (1.0, 1.25, 2.0)  # few, so rows tie on their rounded means
-
-
-@pytest.fixture(params=["sqlite", "postgresql"])
-def db_api(request, settings, tmp_path) -> Api:
-    if request.param == "sqlite":
-        return Api(settings)
-    from server.db import upgrade_database
-
-    pg = make_settings(tmp_path / "pg-data", database_url=request.getfixturevalue("pg_url"))
-    upgrade_database(pg.resolved_database_url)
-    return Api(pg)
 
 
 def snapshot(session) -> dict:

@@ -21,7 +21,7 @@ from engine.results import SequenceStatus, SequenceSummary
 from server import models
 from server.db import session_scope, utcnow
 from server.boards.exports import csv_cell
-from tests.support.service import TINY_ENGINE, Api, make_settings
+from tests.support.service import TINY_ENGINE, Api
 
 CPU = dict(engine_version="0.1.0", git_commit="abc", python="3.11", torch="2.13.0", open3d="0.20", numpy="2.4")
 LAPTOP = Provenance(**CPU, device="cpu", cpu_model="Laptop CPU", threads=4, host="a")
@@ -244,18 +244,6 @@ def test_compare_names_each_runs_hardware_and_warns_when_they_differ(api: Api):
 
 
 FAILED, DIVERGED = SequenceStatus.FAILED, SequenceStatus.DIVERGED
-
-
-@pytest.fixture(params=["sqlite", "postgresql"])
-def db_api(request, settings, tmp_path) -> Api:
-    """The app on the embedded SQLite database and on a fresh PostgreSQL one (the board's query is SQL of each)."""
-    if request.param == "sqlite":
-        return Api(settings)
-    from server.db import upgrade_database
-
-    pg = make_settings(tmp_path / "pg-data", database_url=request.getfixturevalue("pg_url"))
-    upgrade_database(pg.resolved_database_url)
-    return Api(pg)
 
 
 def test_a_run_with_a_failed_or_diverged_sequence_stays_on_the_board_after_the_complete_runs(db_api: Api):
