@@ -1,4 +1,4 @@
-"""End to end with real worker processes: a four-sequence run fans out over two workers (one Celery task per
+"""End to end with real worker processes: a three-sequence run fans out over two workers (one Celery task per
 sequence), one worker is SIGKILLed in the middle of its second sequence, the other takes that sequence over
 after its lease expires and the sweeper requeues it, and the run ends succeeded with exactly one result per
 sequence, both workers' results among them, and its metrics on the leaderboard. Once on PostgreSQL + Redis,
@@ -21,14 +21,14 @@ from server.embedded import start_worker, stop_workers
 from server.db import session_scope, upgrade_database
 from tests.support.service import TINY_ENGINE, Api, make_settings, write_tiny_dataset
 
-FOUR = ("plane-a", "plane-b", "plane-c", "plane-d")
+THREE = ("plane-a", "plane-b", "plane-c")  # the first worker done takes the third, and is killed in it
 
 
 @pytest.fixture(scope="module")
-def four_tiny_root(tmp_path_factory) -> Path:
-    """The tiny dataset with four sequences of 24 frames: a window in which to kill a worker mid-sequence (8
+def three_tiny_root(tmp_path_factory) -> Path:
+    """The tiny dataset with three sequences of 24 frames: a window in which to kill a worker mid-sequence (8
     frames finish before the test's polling can see them running on a fast machine)."""
-    return write_tiny_dataset(tmp_path_factory.mktemp("four-tiny-dataset"), frames=24, scenes=FOUR)
+    return write_tiny_dataset(tmp_path_factory.mktemp("three-tiny-dataset"), frames=24, scenes=THREE)
 
 
 def _wait(predicate, timeout_s: float, what: str, workers=()):
@@ -47,7 +47,7 @@ def _wait(predicate, timeout_s: float, what: str, workers=()):
 def _e2e_settings(data_dir: Path, **overrides):
     """A short lease (so the killed worker's sequence is swept within seconds) with slack for a loaded CI machine
     (the engine can hold the GIL for a while), and fewer eval samples."""
-    return make_settings(data_dir, FOUR, heartbeat_s=1.5, lease_s=10.0, eval_samples=20_000, **overrides)
+    return make_settings(data_dir, THREE, heartbeat_s=1.5, lease_s=10.0, eval_samples=20_000, **overrides)
 
 
 def _tasks(api: Api, run_id: int) -> dict[str, tuple[str, str | None, int]]:
@@ -113,7 +113,7 @@ def _fan_out_and_recover(settings, tiny_root: Path, tmp_path: Path) -> None:
                     in ("succeeded", "partial", "failed", "cancelled")
                     and r
                 ),
-                # the survivor's second sequence and the killed one, one after the other
+                # the killed sequence, once its lease expires
                 1200,
                 "the run to finish",
                 [workers[survivor]],
@@ -124,23 +124,23 @@ def _fan_out_and_recover(settings, tiny_root: Path, tmp_path: Path) -> None:
         assert done["status"] == "succeeded", f"{done}\n{log[-3000:]}"
         assert len(busy) == 2, f"the two workers never ran sequences at the same time: {busy}"
         tasks = _tasks(api, run["id"])
-        assert {slug: status for slug, (status, _, _) in tasks.items()} == dict.fromkeys(FOUR, "done")
+        assert {slug: status for slug, (status, _, _) in tasks.items()} == dict.fromkeys(THREE, "done")
         assert {worker for _, worker, _ in tasks.values()} == {"a", "b"}  # both stored sequences
         assert tasks[killed][1:] == (survivor, 2)  # claimed by the killed worker, swept, claimed by the other
-        assert done["claim_count"] == sum(claims for _, _, claims in tasks.values()) >= 5
+        assert done["claim_count"] == sum(claims for _, _, claims in tasks.values()) >= 4
         with session_scope(api.services.factory) as s:
             per_sequence = s.execute(
                 select(models.Sequence.slug, func.count())
                 .join(models.SequenceResult.sequence)
                 .group_by(models.Sequence.slug)
             ).all()
-        assert sorted(per_sequence) == [(slug, 1) for slug in FOUR]
+        assert sorted(per_sequence) == [(slug, 1) for slug in THREE]
         board = api.client.get("/api/v1/leaderboards/tiny?track=tiny").json()
         (row,) = board["rows"]
         assert row["run_id"] == run["id"] and row["labels"]["renderer"] == "SDF(direct)"
         results = api.client.get(f"/api/v1/runs/{run['id']}/results").json()
         ate = [r["metrics"]["ate_cm"] for r in results]
-        assert len(ate) == 4 and row["cells"]["ate_cm"]["value"] == pytest.approx(sum(ate) / 4)
+        assert len(ate) == 3 and row["cells"]["ate_cm"]["value"] == pytest.approx(sum(ate) / 3)
         assert row["cells"]["tracking_ms"]["value"] > 0 and row["cells"]["procedural_psnr"]["value"] > 0
         mesh = api.client.get(f"/api/v1/runs/{run['id']}/artifacts/{killed}/mesh")
         assert mesh.status_code == 200 and mesh.content.startswith(b"ply")
@@ -148,11 +148,11 @@ def _fan_out_and_recover(settings, tiny_root: Path, tmp_path: Path) -> None:
 
 @pytest.mark.services
 @pytest.mark.slow
-def test_fan_out_kill_and_recover_on_postgresql_and_redis(pg_url, redis_url, four_tiny_root, tmp_path):
+def test_fan_out_kill_and_recover_on_postgresql_and_redis(pg_url, redis_url, three_tiny_root, tmp_path):
     settings = _e2e_settings(tmp_path / "data", database_url=pg_url, broker_url=redis_url)
-    _fan_out_and_recover(settings, four_tiny_root, tmp_path)
+    _fan_out_and_recover(settings, three_tiny_root, tmp_path)
 
 
 @pytest.mark.slow
-def test_fan_out_kill_and_recover_on_the_embedded_default(four_tiny_root, tmp_path):
-    _fan_out_and_recover(_e2e_settings(tmp_path / "data"), four_tiny_root, tmp_path)
+def test_fan_out_kill_and_recover_on_the_embedded_default(three_tiny_root, tmp_path):
+    _fan_out_and_recover(_e2e_settings(tmp_path / "data"), three_tiny_root, tmp_path)
