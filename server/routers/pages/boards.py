@@ -125,15 +125,6 @@ FILTER_ORDERS: dict[str, list[str]] = {
 }
 
 
-def _filter_value(item: BoardItem, name: str) -> str:
-    return {
-        "g": item.identity.g_label,
-        "f": item.identity.f_label,
-        "structure": item.identity.structure_label,
-        "kind": item.ranked.entry.kind,
-    }[name]
-
-
 def _filter_options(live: LiveView) -> list[tuple[str, str, list[str]]]:
     """Each filter with the values present on the board's rows, in the paper's order."""
     out = []
