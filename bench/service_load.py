@@ -3,6 +3,7 @@
     python bench/service_load.py [--runs 10000] [--clients 8] [--requests 400] [--max-seconds 60]
                                  [--api-processes 1]
                                  [--postgresql postgresql://root@127.0.0.1:5432/test [--broker redis://127.0.0.1:6379/5]]
+                                 [--keep]
 
 Seeds in bulk (COPY on PostgreSQL, executemany on SQLite; one in twenty runs has a failed sequence) and rebuilds
 the boards from the rows (server.boards.state.rebuild_boards, as migration 0011 does), timing both. Prints the
@@ -14,7 +15,9 @@ commit until every API process's board lists it; the same reads with one client 
 run finishes and after a rerun (each must change the board's total).
 Uses a fresh embedded data directory (SQLite database and broker), or with --postgresql a scratch database
 created on that server and dropped afterwards, with the embedded broker or the one --broker names (a deployment
-on PostgreSQL has Redis beside it: docs/deploy.md). After seeding, the database's planner statistics are
+on PostgreSQL has Redis beside it: docs/deploy.md). With --keep, the PostgreSQL database is named after --runs and
+kept, and a later run with --keep reads it instead of seeding again (a million runs take about 15 minutes to
+seed; each run of the bench adds its submissions to it). After seeding, the database's planner statistics are
 gathered (ANALYZE), as a database that has been in use has them.
 """
 
@@ -39,7 +42,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
-from sqlalchemy import create_engine, select, text
+from sqlalchemy import create_engine, func, select, text
 
 from engine.metrics.catalog import METRICS
 from engine.results import SequenceSummary
@@ -143,6 +146,23 @@ def seed(settings: Settings, runs: int) -> str:
     return token
 
 
+def reseed_token(settings: Settings, runs: int) -> str:
+    """A new token of the bench user that seed() made, in a database kept from an earlier run."""
+    from server.security import create_token
+    from server.services import build_services
+
+    services = build_services(settings)
+    with session_scope(services.factory) as s:
+        bench = s.scalar(select(models.User).where(models.User.name == "bench"))
+        stored = s.scalar(select(func.count()).select_from(models.Run))
+        rows = s.scalar(select(func.count()).select_from(models.BoardRow))
+        if bench is None or stored < runs or not rows:  # an earlier seeding that did not finish
+            raise SystemExit(f"the kept database holds {stored} runs and {rows} board rows: drop it and seed again")
+        _, token = create_token(s, services.secret_key, bench)
+    services.factory.kw["bind"].dispose()
+    return token
+
+
 CHUNK = 20_000  # runs written at a time
 
 
@@ -187,18 +207,24 @@ def finish_one(factory, keys: list[str]) -> int:
 
 
 @contextmanager
-def scratch_postgresql(server_url: str) -> Iterator[str]:
-    """A fresh database on the PostgreSQL server of `server_url`, dropped afterwards."""
-    name = f"nerfslam_load_{uuid.uuid4().hex[:8]}"
+def scratch_postgresql(server_url: str, kept: str | None = None) -> Iterator[tuple[str, bool]]:
+    """A fresh database on the PostgreSQL server of `server_url`, dropped afterwards; with `kept`, the database
+    of that name, created when missing and kept. Yields its URL and whether it already existed."""
+    name = kept or f"nerfslam_load_{uuid.uuid4().hex[:8]}"
     admin = create_engine(normalize_url(server_url), isolation_level="AUTOCOMMIT")
     with admin.connect() as conn:
-        conn.execute(text(f'CREATE DATABASE "{name}"'))
+        existed = conn.scalar(text("SELECT 1 FROM pg_database WHERE datname = :n"), {"n": name}) is not None
+        if not existed:
+            conn.execute(text(f'CREATE DATABASE "{name}"'))
     try:
-        yield server_url.rsplit("/", 1)[0] + f"/{name}"
+        yield server_url.rsplit("/", 1)[0] + f"/{name}", existed
     finally:
-        with admin.connect() as conn:
-            conn.execute(text("SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = :n"), {"n": name})
-            conn.execute(text(f'DROP DATABASE IF EXISTS "{name}"'))
+        if not kept:
+            with admin.connect() as conn:
+                conn.execute(
+                    text("SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = :n"), {"n": name}
+                )
+                conn.execute(text(f'DROP DATABASE IF EXISTS "{name}"'))
         admin.dispose()
 
 
@@ -272,22 +298,29 @@ def main() -> int:
     parser.add_argument("--api-processes", type=int, default=1, help="API processes (`nerfslam serve`) on one database")
     parser.add_argument("--postgresql", metavar="URL", help="a database URL on the PostgreSQL server to load")
     parser.add_argument("--broker", metavar="URL", default="", help="the Celery broker (default: the embedded one)")
+    parser.add_argument("--keep", action="store_true", help="keep the seeded PostgreSQL database and reuse it")
     args = parser.parse_args()
+    if args.keep and not args.postgresql:
+        parser.error("--keep needs --postgresql (an embedded data folder is fresh every run)")
     if args.postgresql:
-        with scratch_postgresql(args.postgresql) as url:
-            return load(args, url)
+        with scratch_postgresql(args.postgresql, f"nerfslam_load_kept_{args.runs}" if args.keep else None) as found:
+            return load(args, *found)
     return load(args, "")
 
 
-def load(args: argparse.Namespace, database_url: str) -> int:
+def load(args: argparse.Namespace, database_url: str, seeded: bool = False) -> int:
     data_dir = Path(tempfile.mkdtemp(prefix="nerfslam-load-"))
     settings = Settings(data_dir=data_dir, token_secret="bench", database_url=database_url, broker_url=args.broker)
     upgrade_database(settings.resolved_database_url)
     t0 = time.perf_counter()
-    token = seed(settings, args.runs)
-    print(
-        f"seeded {args.runs} runs in {time.perf_counter() - t0:.1f} s ({settings.resolved_database_url.split(':')[0]})"
-    )
+    if seeded:
+        token = reseed_token(settings, args.runs)
+        print(f"reusing the kept database of {args.runs} seeded runs (and the submissions of earlier runs)")
+    else:
+        token = seed(settings, args.runs)
+        print(
+            f"seeded {args.runs} runs in {time.perf_counter() - t0:.1f} s ({settings.resolved_database_url.split(':')[0]})"
+        )
     servers, sites = [], []
     for _ in range(args.api_processes):
         with socket.socket() as sock:

@@ -161,6 +161,20 @@ def _open(args, *, writes: bool = False) -> Services:
     return services
 
 
+def _reading(args):
+    """Sessions on the database the command names, for a command that only reads: the database is checked to be
+    at the latest revision, not migrated, and neither Alembic nor the service's scenarios are loaded."""
+    from server.db import check_revision, make_engine, make_session_factory
+
+    settings = _settings(args.data_dir)
+    engine = make_engine(settings.resolved_database_url)
+    try:
+        check_revision(engine)
+    except ValueError as exc:
+        raise UserError(f"{_redacted(settings.resolved_database_url)}: {exc}") from None
+    return settings, make_session_factory(engine)
+
+
 def _migrate(direction: str, revision: str) -> int:
     from server.db import downgrade_database, upgrade_database
 
@@ -250,12 +264,12 @@ def run_users_list(args) -> int:
     from server.db import session_scope, utcnow
     from server.quotas import limits_of
 
-    services = _open(args)
-    with session_scope(services.factory) as s:
+    settings, factory = _reading(args)
+    with session_scope(factory) as s:
         now = utcnow()
         print("id  name  admin  active/day/minute limits  live tokens  email")
         for user in s.scalars(select(models.User).order_by(models.User.id)):
-            limits = limits_of(services.settings, user)
+            limits = limits_of(settings, user)
             live = [t for t in user.tokens if t.revoked_at is None and (t.expires_at is None or t.expires_at > now)]
             print(
                 f"{user.id}  {user.name}  {'yes' if user.is_admin else 'no'}  "
@@ -314,8 +328,8 @@ def run_tokens_list(args) -> int:
     def when(moment) -> str:
         return "-" if moment is None else f"{moment:%Y-%m-%d %H:%M}"
 
-    services = _open(args)
-    with session_scope(services.factory) as s:
+    _, factory = _reading(args)
+    with session_scope(factory) as s:
         print("id  user  name  prefix  scopes  created  expires  last used  revoked  (UTC)")
         for t in listed_tokens(s, user=args.user):
             print(

@@ -102,6 +102,29 @@ def alembic_config(url: str):
     return cfg
 
 
+def latest_revision() -> str:
+    """The newest migration's revision, read from the file names (each migration's revision is its file name's
+    number, NNNN_what.py; tests/service/test_migrations.py checks that against Alembic's head), so a command that
+    only reads can check the database without loading Alembic."""
+    return max(path.name.split("_", 1)[0] for path in (MIGRATIONS_DIR / "versions").glob("[0-9]*_*.py"))
+
+
+def check_revision(engine: Engine) -> None:
+    """Refuse a database that is not at the latest revision, naming both and the fix, before anything reads it."""
+    from sqlalchemy import text
+    from sqlalchemy.exc import DBAPIError
+
+    wanted = latest_revision()
+    try:
+        with engine.connect() as conn:
+            found = conn.scalar(text("SELECT version_num FROM alembic_version"))
+    except DBAPIError:
+        found = None
+    if found != wanted:
+        at = "has no migrations applied" if found is None else f"is at revision {found}"
+        raise ValueError(f"the database {at}; this nerfslam needs revision {wanted}: run `nerfslam db upgrade`")
+
+
 def upgrade_database(url: str, revision: str = "head") -> None:
     """Apply the Alembic migrations up to `revision`."""
     from alembic import command

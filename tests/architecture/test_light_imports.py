@@ -49,9 +49,14 @@ def test_the_command_line_parser_loads_no_torch():
     ids=["submit", "results", "users", "tokens"],
 )
 def test_the_service_commands_run_without_torch(argv: list[str], status: int, tmp_path: Path, monkeypatch):
-    # users and tokens read an empty database of their own; submit and results stop at their first request
-    # (3: the service is unreachable, client/rest.py)
+    # users and tokens read an empty database of their own (migrated first); submit and results stop at their
+    # first request (3: the service is unreachable, client/rest.py)
     monkeypatch.setenv("NERFSLAM_DATA_DIR", str(tmp_path))
     monkeypatch.chdir(tmp_path)
+    if argv[0] in ("users", "tokens"):
+        from server.db import upgrade_database
+        from server.settings import Settings
+
+        upgrade_database(Settings(data_dir=tmp_path).resolved_database_url)
     code = f"import engine.cli\nstatus = engine.cli.main({argv!r})\nassert status == {status}, status"
     assert _loaded_after(code) == []

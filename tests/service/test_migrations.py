@@ -53,6 +53,31 @@ def _round_trip(url: str) -> None:
         engine.dispose()
 
 
+def test_the_latest_revision_read_from_the_file_names_is_alembics_head():
+    from alembic.script import ScriptDirectory
+
+    from server.db import alembic_config, latest_revision
+
+    assert latest_revision() == ScriptDirectory.from_config(alembic_config("sqlite://")).get_current_head()
+
+
+def test_a_reading_command_refuses_a_database_behind_the_migrations(tmp_path, monkeypatch, capsys):
+    """`users list` and `tokens list` read without migrating: a database behind says so and how to fix it."""
+    from engine.cli import main
+    from server.db import latest_revision
+    from server.settings import Settings
+
+    monkeypatch.setenv("NERFSLAM_DATA_DIR", str(tmp_path))
+    assert main(["users", "list"]) == 2
+    assert f"has no migrations applied; this nerfslam needs revision {latest_revision()}" in capsys.readouterr().err
+    upgrade_database(Settings(data_dir=tmp_path).resolved_database_url, "0010")
+    assert main(["tokens", "list"]) == 2
+    err = capsys.readouterr().err
+    assert "is at revision 0010" in err and "run `nerfslam db upgrade`" in err
+    upgrade_database(Settings(data_dir=tmp_path).resolved_database_url)
+    assert main(["users", "list"]) == 0
+
+
 def test_migrations_round_trip_on_sqlite(tmp_path):
     _round_trip(f"sqlite:///{tmp_path / 'm.sqlite'}")
 
