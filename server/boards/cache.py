@@ -27,32 +27,33 @@ KEPT = 32  # views and bodies kept per board epoch
 
 @dataclass
 class _Kept:
-    """A board's mirror and, while the epoch stays `version`, the views and bodies asked of it."""
+    """A board's mirror and, while its snapshot stays the same, the views and bodies asked of it."""
 
     mirror: Mirror
-    version: int = -1
     views: dict[ViewKey, LiveView] = field(default_factory=dict)
     bodies: dict[tuple, str] = field(default_factory=dict)  # (view key, format, page, options) -> body
 
 
 class BoardCache:
     """Per scenario, sequence and track, the board's mirror, caught up with the board epoch when it moves (a run
-    finished, was rerun, cancelled or published): one request at a time moves it, reads of one board take turns
-    (a view reads the mirror's arrays)."""
+    finished, was rerun, cancelled or published): one request at a time makes the next snapshot, while the others
+    go on reading the last one (a snapshot never changes)."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._kept: dict[tuple[str, str | None, str], _Kept] = {}
         self.loads = 0  # mirrors read whole (tests: one cache for the API and the pages)
 
-    @contextmanager
-    def _current(self, session: Session, spec: ScenarioSpec, sequence: str | None, track: str) -> Iterator[_Kept]:
+    def _current(self, session: Session, spec: ScenarioSpec, sequence: str | None, track: str) -> _Kept:
         version = board_version(session)
         key = (spec.slug, sequence, track)
         with self._lock:
             kept = self._kept.setdefault(key, _Kept(Mirror(None)))
-        with kept.mirror.lock:
-            if kept.version != version:
+        mirror = kept.mirror
+        if mirror.version >= version:  # a request whose epoch is older reads the newer snapshot
+            return kept
+        with mirror.lock:
+            if mirror.version < version:  # not made by the request this one waited for
                 board, scenario = models.Board.__table__, models.Scenario.__table__
                 found = session.execute(
                     select(board.c.id, board.c.rebuilt)
@@ -60,25 +61,31 @@ class BoardCache:
                     .where(scenario.c.slug == spec.slug, board.c.sequence == (sequence or ""), board.c.track == track)
                 ).first()
                 board_id, rebuilt = (None, -1) if found is None else found
-                mirror = kept.mirror
                 if board_id != mirror.board_id or mirror.version < 0 or rebuilt > mirror.version:
                     mirror.board_id = board_id
                     mirror.load(session, version)
                     self.loads += 1
                 else:
                     mirror.refresh(session, board_id, version)
-                kept.version = version
                 kept.views, kept.bodies = {}, {}
-            yield kept
+        return kept
 
     def _view(self, session: Session, kept: _Kept, spec, sequence, track, extra, hardware) -> LiveView:
         columns = extra_columns(spec, extra)
-        kept.mirror.need(session, [c.metric.key for c in columns])
+        mirror = kept.mirror
+        keys = [c.metric.key for c in columns]
+        if any(k not in mirror.snapshot.values for k in keys):
+            with mirror.lock:
+                mirror.need(session, keys)
+                kept.views = {}
+        snapshot = mirror.snapshot
+        views = kept.views
 
         def make() -> LiveView:
-            return LiveView(spec, sequence, track, columns, hardware, kept.mirror, kept.version)
+            return LiveView(spec, sequence, track, columns, hardware, snapshot)
 
-        return keep(kept.views, (tuple(extra), hardware), make, KEPT)
+        view = keep(views, (tuple(extra), hardware), make, KEPT)
+        return view if view.snapshot is snapshot else make()
 
     @contextmanager
     def reading(
@@ -90,9 +97,9 @@ class BoardCache:
         extra: Sequence[str] = (),
         hardware: str | None = None,
     ) -> Iterator[LiveView]:
-        """A view of the board as of now, read while no other request moves its mirror."""
-        with self._current(session, spec, sequence, track) as kept:
-            yield self._view(session, kept, spec, sequence, track, extra, hardware)
+        """A view of the board as of now (its snapshot stays as it is while the caller reads it)."""
+        kept = self._current(session, spec, sequence, track)
+        yield self._view(session, kept, spec, sequence, track, extra, hardware)
 
     def rendered(
         self,
@@ -113,13 +120,14 @@ class BoardCache:
         """A view as JSON (rows offset .. offset + limit) or as a CSV / LaTeX export (every row)."""
         page = (offset, limit) if fmt == "json" else (0, None)
         options = (unofficial, published, tuple(missing_datasets))
-        with self._current(session, spec, sequence, track) as kept:
-            key = ((tuple(extra), hardware), fmt, page, options)
-            found = kept.bodies.get(key)
-            if found is not None:
-                return found
-            live = self._view(session, kept, spec, sequence, track, extra, hardware)
-            body = live_out(
-                session, live, *page, unofficial=unofficial, published_rows=published, missing_datasets=missing_datasets
-            )
-            return keep(kept.bodies, key, lambda: FORMATS[fmt][1](body), KEPT)
+        kept = self._current(session, spec, sequence, track)
+        key = ((tuple(extra), hardware), fmt, page, options, kept.mirror.version)
+        bodies = kept.bodies
+        found = bodies.get(key)
+        if found is not None:
+            return found
+        live = self._view(session, kept, spec, sequence, track, extra, hardware)
+        body = live_out(
+            session, live, *page, unofficial=unofficial, published_rows=published, missing_datasets=missing_datasets
+        )
+        return keep(bodies, key, lambda: FORMATS[fmt][1](body), KEPT)

@@ -1,11 +1,13 @@
 """A kept board read by an API process (server/boards/state.py keeps its rows): the rows in the board's order
 (the database's ordered index on the order key), their ranks and top-5 marks, and views of one page of rows.
 
-Each process holds, per board, a `Mirror` of the rows' order, flags, labels and the means it was asked for, and per
-ranked column a sorted array of the rounded means (`RankIndex`: a rank is a binary search). When the board epoch
-moves, the mirror reads only the rows changed since (board_row.version) and moves them: the work of a change
-does not grow with the board. A page's rows are built by server.boards.build and server.boards.view from their
-own runs, so a page shows what the full board would, its ranks and marks from the indexes.
+Each process holds, per board, a `Mirror`: its current `Snapshot` of the rows' order, flags, labels and the means
+it was asked for, as blocks of arrays (server.boards.blocks), and per ranked column the rounded means in order
+(`RankIndex`: a rank is a binary search). When the board epoch moves, the mirror reads only the rows changed
+since (board_row.version) and makes the next snapshot from them, copying only the blocks they land in: the work
+of a change does not grow with the board, and requests reading the last snapshot go on while it is made. A page's
+rows are built by server.boards.build and server.boards.view from their own runs, so a page shows what the full
+board would, its ranks and marks from the indexes.
 """
 
 from __future__ import annotations
@@ -13,8 +15,9 @@ from __future__ import annotations
 import bisect
 import math
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -23,7 +26,8 @@ from sqlalchemy.orm import Session
 
 from engine.labels import FIELD_ORDER, position
 from server import models, ranking
-from server.boards import published
+from server.boards import blocks, published
+from server.boards.blocks import Blocks
 from server.boards.build import MIXED, build_board
 from server.boards.view import EXTRA_GROUP, RankedRow, View, column_out, extra_column, rank_columns, row_out, view
 from server.scenarios import Column, ScenarioSpec
@@ -40,37 +44,60 @@ def _column_keys(values: np.ndarray, direction: str, precision: int) -> np.ndarr
     return sign * ranking.display_round(np.asarray(values, dtype=np.float64), precision)
 
 
-@dataclass
 class RankIndex:
-    """The ranked rows (official and complete) of one column, by their rounded mean: keys ascending, better first."""
+    """The ranked rows (official and complete, with a value) of one column by their rounded mean, ascending
+    (better first), as blocks of keys and row ids; never changed in place (`changed` makes the next one)."""
 
-    keys: np.ndarray
-    ids: np.ndarray
+    def __init__(self, rows: Blocks) -> None:
+        self.rows = rows
 
-    def rank(self, key: float) -> int | None:
-        if math.isnan(key):
-            return None
-        return 1 + int(np.searchsorted(self.keys, key, side="left"))
+    @classmethod
+    def of(cls, keys: np.ndarray, ids: np.ndarray, block: int) -> RankIndex:
+        finite = np.isfinite(keys)
+        keys, ids = keys[finite], ids[finite]
+        order = np.argsort(keys, kind="stable")
+        return cls(Blocks.of({"key": keys[order], "id": ids[order]}, block))
 
-    def placed(self, marked: int) -> np.ndarray:
-        """The ids of the rows whose rank is at most `marked`."""
-        if len(self.keys) <= marked:
-            return self.ids
-        return self.ids[: int(np.searchsorted(self.keys, self.keys[marked - 1], side="right"))]
+    def __len__(self) -> int:
+        return len(self.rows)
 
-    def remove(self, key: float, row_id: int) -> None:
-        lo, hi = np.searchsorted(self.keys, key, side="left"), np.searchsorted(self.keys, key, side="right")
-        at = lo + np.flatnonzero(self.ids[lo:hi] == row_id)
-        if len(at):
-            self.keys, self.ids = np.delete(self.keys, at[0]), np.delete(self.ids, at[0])
+    def ranks(self, keys: np.ndarray) -> np.ndarray:
+        """1 + the number of ranked rows better than each key."""
+        return 1 + self.rows.lower_bound("key", keys)
 
-    def add(self, key: float, row_id: int) -> None:
-        at = int(np.searchsorted(self.keys, key, side="right"))
-        self.keys, self.ids = np.insert(self.keys, at, key), np.insert(self.ids, at, row_id)
+    def placed(self, marked: int) -> tuple[np.ndarray, np.ndarray]:
+        """The ids of the rows whose rank is at most `marked`, and those ranks."""
+        end = len(self)
+        if end > marked:
+            end = int(self.rows.lower_bound("key", self.rows.take("key", [marked - 1]), "right")[0])
+        first = np.arange(end)
+        return self.rows.take("id", first), self.ranks(self.rows.take("key", first))
+
+    def changed(self, gone: Iterable[tuple[float, int]], new: Iterable[tuple[float, int]]) -> RankIndex:
+        """The index without the rows `gone` and with the rows `new` (key, row id; a NaN key: not ranked)."""
+        rows = self.rows
+        out = []
+        for key, row_id in gone:
+            if math.isnan(key):
+                continue
+            lo = int(rows.lower_bound("key", np.array([key]))[0])
+            hi = int(rows.lower_bound("key", np.array([key]), "right")[0])
+            found = np.flatnonzero(rows.take("id", np.arange(lo, hi)) == row_id)
+            if len(found):
+                out.append(lo + int(found[0]))
+        rows = rows.delete(np.array(out, dtype=np.int64))
+        added = sorted((key, row_id) for key, row_id in new if not math.isnan(key))
+        if added:
+            keys = np.array([k for k, _ in added], dtype=np.float64)
+            rows = rows.insert(
+                rows.lower_bound("key", keys, "right"), {"key": keys, "id": np.array([i for _, i in added])}
+            )
+        return RankIndex(rows)
 
 
 _FLAGS = ("id", "order_key", "official", "complete", "version")
 TEXT = ("hardware", "kind", "renderer", "field", "structure")  # kept as codes into a table per mirror
+ORDER = ("prefix", "created", "lead")  # the board's order, as columns compared in turn
 
 
 def _split(order_key: bytes) -> tuple[bytes, int, int]:
@@ -80,22 +107,96 @@ def _split(order_key: bytes) -> tuple[bytes, int, int]:
     return key[:-16], int.from_bytes(key[-16:-8], "big"), int.from_bytes(key[-8:], "big") - 2**62
 
 
-class Mirror:
-    """The live rows of one board in its order, as of board epoch `version`: per row its id, order (prefix code,
-    first run's time, lead run), flags, label codes and the means asked for, each an array."""
+class _Columns:
+    """One kind of a snapshot's columns by name (codes of a text column, means of a metric), each whole."""
 
-    def __init__(self, board_id: int | None) -> None:
+    def __init__(self, rows: Blocks, kind: str) -> None:
+        self.rows, self.kind = rows, kind
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.rows.column(f"{self.kind}:{name}")
+
+    def __contains__(self, name: str) -> bool:
+        return f"{self.kind}:{name}" in self.rows.names
+
+
+class Snapshot:
+    """The live rows of one board in its order as of board epoch `version`, never changed: per row its id, order
+    (prefix code, first run's time, lead run), flags, label codes and the means asked for (whole columns joined
+    on first use), and the rank indexes over them."""
+
+    def __init__(
+        self, mirror: Mirror, version: int, rows: Blocks, prefixes: list[bytes], indexes: dict | None = None
+    ) -> None:
+        self.mirror = mirror
+        self.version = version
+        self.rows = rows
+        self.prefixes = prefixes  # sorted: a row's prefix code is its index here
+        self.indexes: dict[tuple[str | None, str], RankIndex] = indexes or {}  # (hardware, column key)
+        self.codes = _Columns(rows, "code")
+        self.values = _Columns(rows, "value")
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    @cached_property
+    def ids(self) -> np.ndarray:
+        return self.rows.column("id")
+
+    @cached_property
+    def official(self) -> np.ndarray:
+        return self.rows.column("official")
+
+    @cached_property
+    def complete(self) -> np.ndarray:
+        return self.rows.column("complete")
+
+    def take(self, name: str, positions: np.ndarray | Sequence[int]) -> np.ndarray:
+        """Column `name` (id, lead, row_version, official, complete, value:<key>, ...) at these positions."""
+        return self.rows.take(name, positions)
+
+    @property
+    def tables(self) -> dict[str, list[str | None]]:
+        return self.mirror.tables
+
+    def memo(self, key: Any, make: Callable[[], Any]) -> Any:
+        return self.mirror.memo(key, make)
+
+    def shown(self, hardware: str | None) -> np.ndarray:
+        """A mask of the rows a view over `hardware` (None: every machine) holds."""
+        if hardware is None:
+            return np.ones(len(self), dtype=bool)
+        return self.codes["hardware"] == self.mirror.lookup["hardware"].get(hardware, -1)
+
+    def index(self, hardware: str | None, key: str, direction: str, precision: int) -> RankIndex:
+        found = self.indexes.get((hardware, key))
+        if found is None:
+            ranked = self.official & self.complete & self.shown(hardware)
+            keys = _column_keys(self.values[key][ranked], direction, precision)
+            found = RankIndex.of(keys, self.ids[ranked], self.rows.block)
+            with self.mirror.lock:  # a refresh carries the indexes of the snapshot it starts from
+                self.indexes[(hardware, key)] = found
+                self.mirror.columns[key] = (direction, precision)
+        return found
+
+
+class Mirror:
+    """One board's rows as this process last read them (`snapshot`), made anew from the rows changed at each
+    board epoch; the label tables (codes only grow), and what is derived from some rows' content."""
+
+    def __init__(self, board_id: int | None, block: int | None = None) -> None:
         self.board_id = board_id
-        self.version = -1
-        self.prefixes: list[bytes] = []  # sorted: a row's prefix code is its index here
+        self.block = blocks.BLOCK if block is None else block  # read here: tests make it small
         self.tables: dict[str, list[str | None]] = {name: [] for name in TEXT}
         self.lookup: dict[str, dict[str | None, int]] = {name: {} for name in TEXT}
-        self._clear()
-        self.values: dict[str, np.ndarray] = {}
-        self.indexes: dict[tuple[str | None, str], RankIndex] = {}  # (hardware, column key)
         self.columns: dict[str, tuple[str, int]] = {}  # key -> (direction, precision) of the indexes
-        self.lock = threading.RLock()  # a page reads its figures' view of the same board
+        self.lock = threading.Lock()  # one request at a time makes the next snapshot
         self._memo: dict[Any, Any] = {}  # what is derived from some rows' content (keyed by their versions)
+        self.snapshot = Snapshot(self, -1, self._empty([]), [])
+
+    @property
+    def version(self) -> int:
+        return self.snapshot.version
 
     def memo(self, key: Any, make: Callable[[], Any]) -> Any:
         """make(), kept while its key (which names the rows it read and their versions) is among the last MEMO."""
@@ -104,34 +205,32 @@ class Mirror:
             found = make()
         self._memo[key] = found
         while len(self._memo) > MEMO:
-            self._memo.pop(next(iter(self._memo)))
+            self._memo.pop(next(iter(self._memo)), None)
         return found
 
-    def _clear(self) -> None:
-        self.ids = np.empty(0, dtype=np.int64)
-        self.prefix = np.empty(0, dtype=np.int32)
-        self.created = np.empty(0, dtype=np.int64)
-        self.lead = np.empty(0, dtype=np.int64)
-        self.official = np.empty(0, dtype=bool)
-        self.complete = np.empty(0, dtype=bool)
-        self.row_version = np.empty(0, dtype=np.int64)
-        self.codes: dict[str, np.ndarray] = {name: np.empty(0, dtype=np.int32) for name in TEXT}
+    def _empty(self, keys: Sequence[str]) -> Blocks:
+        columns: dict[str, np.ndarray] = {
+            "id": np.empty(0, np.int64),
+            "prefix": np.empty(0, np.int32),
+            "created": np.empty(0, np.int64),
+        }
+        columns |= {"lead": np.empty(0, np.int64), "row_version": np.empty(0, np.int64)}
+        columns |= {"official": np.empty(0, bool), "complete": np.empty(0, bool)}
+        columns |= {f"code:{name}": np.empty(0, np.int32) for name in TEXT}
+        columns |= {f"value:{key}": np.empty(0, np.float64) for key in keys}
+        return Blocks.of(columns, self.block)
 
     def code(self, name: str, value: str | None) -> int:
         found = self.lookup[name].get(value)
         if found is None:
-            found = self.lookup[name][value] = len(self.tables[name])
-            self.tables[name].append(value)
+            self.tables[name].append(value)  # before the lookup names it: a reader never sees a code unnamed
+            found = self.lookup[name][value] = len(self.tables[name]) - 1
         return found
 
-    def _prefix_code(self, prefix: bytes) -> None:
-        """Add a prefix in its place (the codes after it move up one) when new."""
-        at = bisect.bisect_left(self.prefixes, prefix)
-        if at == len(self.prefixes) or self.prefixes[at] != prefix:
-            self.prefixes.insert(at, prefix)
-            self.prefix[self.prefix >= at] += 1
+    def _keys(self) -> list[str]:
+        return [name.split(":", 1)[1] for name in self.snapshot.rows.names if name.startswith("value:")]
 
-    # reading from the database
+    # reading from the database (the caller holds the lock)
 
     def _query(self, *columns):
         table = models.BoardRow.__table__
@@ -139,49 +238,52 @@ class Mirror:
 
     def load(self, session: Session, version: int) -> None:
         """Every live row, in the board's order (the ordered index on the order key)."""
-        self.version = version
-        self.indexes.clear()
-        self.prefixes = []
-        self._clear()
-        keys = list(self.values)
-        self.values = {}
+        keys = self._keys()
+        self.columns = {}
         if self.board_id is None:
-            self.values = {k: np.empty(0) for k in keys}
+            self.snapshot = Snapshot(self, version, self._empty(keys), [])
             return
         table = models.BoardRow.__table__
         found = session.execute(self._query(*_FLAGS, *TEXT, *keys).order_by(table.c.order_key)).all()
         n = len(found)
         split = [_split(row[1]) for row in found]
-        self.prefixes = sorted({p for p, _, _ in split})
-        codes = {p: i for i, p in enumerate(self.prefixes)}
-        self.ids = np.fromiter((row[0] for row in found), dtype=np.int64, count=n)
-        self.prefix = np.fromiter((codes[p] for p, _, _ in split), dtype=np.int32, count=n)
-        self.created = np.fromiter((c for _, c, _ in split), dtype=np.int64, count=n)
-        self.lead = np.fromiter((lead for _, _, lead in split), dtype=np.int64, count=n)
-        self.official = np.fromiter((row[2] for row in found), dtype=bool, count=n)
-        self.complete = np.fromiter((row[3] for row in found), dtype=bool, count=n)
-        self.row_version = np.fromiter((row[4] for row in found), dtype=np.int64, count=n)
+        prefixes = sorted({p for p, _, _ in split})
+        codes = {p: i for i, p in enumerate(prefixes)}
+        columns: dict[str, np.ndarray] = {
+            "id": np.fromiter((row[0] for row in found), dtype=np.int64, count=n),
+            "prefix": np.fromiter((codes[p] for p, _, _ in split), dtype=np.int32, count=n),
+            "created": np.fromiter((c for _, c, _ in split), dtype=np.int64, count=n),
+            "lead": np.fromiter((lead for _, _, lead in split), dtype=np.int64, count=n),
+            "official": np.fromiter((row[2] for row in found), dtype=bool, count=n),
+            "complete": np.fromiter((row[3] for row in found), dtype=bool, count=n),
+            "row_version": np.fromiter((row[4] for row in found), dtype=np.int64, count=n),
+        }
         for i, name in enumerate(TEXT, start=len(_FLAGS)):
-            self.codes[name] = np.fromiter((self.code(name, row[i]) for row in found), dtype=np.int32, count=n)
+            columns[f"code:{name}"] = np.fromiter((self.code(name, row[i]) for row in found), np.int32, count=n)
         for i, key in enumerate(keys, start=len(_FLAGS) + len(TEXT)):
-            self.values[key] = np.fromiter((math.nan if r[i] is None else r[i] for r in found), np.float64, count=n)
+            columns[f"value:{key}"] = np.fromiter((math.nan if r[i] is None else r[i] for r in found), np.float64, n)
+        rows = Blocks.of(columns, self.block) if n else self._empty(keys)
+        self.snapshot = Snapshot(self, version, rows, prefixes)
 
     def need(self, session: Session, keys: Sequence[str]) -> None:
-        """Read the means of `keys` not held yet."""
-        missing = [k for k in keys if k not in self.values]
+        """Read the means of `keys` not held yet (a snapshot with them, at the same epoch)."""
+        snapshot = self.snapshot
+        missing = [k for k in keys if k not in snapshot.values]
         if not missing:
             return
-        if self.board_id is None or not len(self.ids):
+        rows = snapshot.rows
+        if self.board_id is None or not len(rows):
             for k in missing:
-                self.values[k] = np.full(len(self.ids), math.nan)
-            return
-        found = session.execute(self._query("id", *missing)).all()
-        ids = np.fromiter((r[0] for r in found), dtype=np.int64, count=len(found))
-        where = np.argsort(ids)
-        at = where[np.searchsorted(ids[where], self.ids)]
-        for i, key in enumerate(missing, start=1):
-            column = np.fromiter((math.nan if r[i] is None else r[i] for r in found), np.float64, count=len(found))
-            self.values[key] = column[at]
+                rows = rows.with_column(f"value:{k}", np.full(len(rows), math.nan))
+        else:
+            found = session.execute(self._query("id", *missing)).all()
+            ids = np.fromiter((r[0] for r in found), dtype=np.int64, count=len(found))
+            where = np.argsort(ids)
+            at = where[np.searchsorted(ids[where], snapshot.ids)]
+            for i, key in enumerate(missing, start=1):
+                column = np.fromiter((math.nan if r[i] is None else r[i] for r in found), np.float64, len(found))
+                rows = rows.with_column(f"value:{key}", column[at])
+        self.snapshot = Snapshot(self, snapshot.version, rows, snapshot.prefixes, dict(snapshot.indexes))
 
     def refresh(self, session: Session, board_id: int | None, version: int) -> None:
         """Catch up with board epoch `version`: the rows changed since, moved into place."""
@@ -189,121 +291,87 @@ class Mirror:
             self.board_id = board_id
             self.load(session, version)
             return
+        snapshot = self.snapshot
         if self.board_id is None:
-            self.version = version
+            self.snapshot = Snapshot(self, version, snapshot.rows, snapshot.prefixes, dict(snapshot.indexes))
             return
         table = models.BoardRow.__table__
-        keys = list(self.values)
+        keys = self._keys()
         changed = session.execute(
             select(table.c.n, *(table.c[c] for c in (*_FLAGS, *TEXT, *keys))).where(
-                table.c.board_id == self.board_id, table.c.version > self.version
+                table.c.board_id == self.board_id, table.c.version > snapshot.version
             )
         ).all()
         if len(changed) > BULK:
             self.load(session, version)
             return
-        if changed:
-            self._move(changed, keys)
-        self.version = version
+        self.snapshot = (
+            self._moved(snapshot, changed, keys, version)
+            if changed
+            else Snapshot(self, version, snapshot.rows, snapshot.prefixes, dict(snapshot.indexes))
+        )
 
-    def _move(self, changed: Sequence[Any], keys: Sequence[str]) -> None:
-        """Take the changed rows out (of the arrays and the rank indexes) and put the live ones in their place."""
-        gone = np.flatnonzero(np.isin(self.ids, np.array([r[1] for r in changed], dtype=np.int64)))
-        for (hardware, key), index in self.indexes.items():
-            direction, precision = self.columns[key]
-            for at in gone.tolist():
-                if self._indexed(at, hardware):
-                    index.remove(_key(self.values[key][at], direction, precision), int(self.ids[at]))
-        if len(gone):  # each np.delete copies its array: a run that only joins the board deletes nothing
-            for name in ("ids", "prefix", "created", "lead", "official", "complete", "row_version"):
-                setattr(self, name, np.delete(getattr(self, name), gone))
-            for name in TEXT:
-                self.codes[name] = np.delete(self.codes[name], gone)
-            for key in keys:
-                self.values[key] = np.delete(self.values[key], gone)
-        live = [r for r in changed if r[0] > 0]
-        if not live:
-            return
-        split = [_split(r[2]) for r in live]
-        for prefix, _, _ in split:
-            self._prefix_code(prefix)  # may move the codes of the rows kept
-        codes = {p: i for i, p in enumerate(self.prefixes)}
-        new = sorted(((codes[p], c, lead, i) for i, (p, c, lead) in enumerate(split)))
-        places = []
-        for code, created, lead, _ in new:
-            lo, hi = np.searchsorted(self.prefix, code, "left"), np.searchsorted(self.prefix, code, "right")
-            first = int(lo + np.searchsorted(self.created[lo:hi], created, "left"))
-            last = int(lo + np.searchsorted(self.created[lo:hi], created, "right"))
-            places.append(first + int(np.searchsorted(self.lead[first:last], lead)))
-        rows = [live[i] for *_, i in new]
-        self.ids = np.insert(self.ids, places, [r[1] for r in rows])
-        self.prefix = np.insert(self.prefix, places, [p for p, *_ in new])
-        self.created = np.insert(self.created, places, [c for _, c, *_ in new])
-        self.lead = np.insert(self.lead, places, [lead for _, _, lead, _ in new])
-        self.official = np.insert(self.official, places, [r[3] for r in rows])
-        self.complete = np.insert(self.complete, places, [r[4] for r in rows])
-        self.row_version = np.insert(self.row_version, places, [r[5] for r in rows])
-        for i, name in enumerate(TEXT, start=len(_FLAGS) + 1):
-            self.codes[name] = np.insert(self.codes[name], places, [self.code(name, r[i]) for r in rows])
-        for i, key in enumerate(keys, start=len(_FLAGS) + len(TEXT) + 1):
-            self.values[key] = np.insert(self.values[key], places, [math.nan if r[i] is None else r[i] for r in rows])
-        # np.insert puts each new row before the row at its place in the old arrays, so the k-th stands k later
-        now = np.asarray(places) + np.arange(len(places))
-        for (hardware, key), index in self.indexes.items():
-            direction, precision = self.columns[key]
-            for at in now.tolist():
-                if self._indexed(at, hardware):
-                    index.add(_key(self.values[key][at], direction, precision), int(self.ids[at]))
-
-    def _indexed(self, at: int, hardware: str | None) -> bool:
-        if not (self.official[at] and self.complete[at]):
-            return False
-        return hardware is None or self.tables["hardware"][self.codes["hardware"][at]] == hardware
-
-    # what views read
-
-    def shown(self, hardware: str | None) -> np.ndarray:
-        """A mask of the rows a view over `hardware` (None: every machine) holds."""
+    def _indexed(self, snapshot: Snapshot, at: np.ndarray, hardware: str | None) -> np.ndarray:
+        """Which of the rows at these positions an index over `hardware` ranks."""
+        ranked = snapshot.take("official", at) & snapshot.take("complete", at)
         if hardware is None:
-            return np.ones(len(self.ids), dtype=bool)
-        return self.codes["hardware"] == self.lookup["hardware"].get(hardware, -1)
+            return ranked
+        return ranked & (snapshot.take("code:hardware", at) == self.lookup["hardware"].get(hardware, -1))
 
-    def text(self, name: str, positions: np.ndarray) -> list[str | None]:
-        table = self.tables[name]
-        return [table[c] for c in self.codes[name][positions].tolist()]
-
-    def index(self, hardware: str | None, key: str, direction: str, precision: int) -> RankIndex:
-        found = self.indexes.get((hardware, key))
-        if found is None:
-            ranked = self.official & self.complete & self.shown(hardware)
-            keys = _column_keys(self.values[key][ranked], direction, precision)
-            ids = self.ids[ranked]
-            finite = np.isfinite(keys)
-            keys, ids = keys[finite], ids[finite]
-            order = np.argsort(keys, kind="stable")
-            found = RankIndex(keys[order], ids[order])
-            self.indexes[(hardware, key)] = found
-            self.columns[key] = (direction, precision)
-        return found
-
-    def positions(self, ids: Sequence[int]) -> np.ndarray:
-        """Where the rows of `ids` stand in the board's order."""
-        wanted = np.asarray(ids, dtype=np.int64)
-        at = np.flatnonzero(np.isin(self.ids, wanted))
-        by_id = dict(zip(self.ids[at].tolist(), at.tolist()))
-        return np.array([by_id[i] for i in wanted.tolist()], dtype=np.int64)
-
-
-def _key(value: float | None, direction: str, precision: int) -> float:
-    """One mean as _column_keys compares it (NaN: none)."""
-    if value is None or math.isnan(value):
-        return math.nan
-    return float(_column_keys(np.array([value]), direction, precision)[0])
+    def _moved(self, snapshot: Snapshot, changed: Sequence[Any], keys: Sequence[str], version: int) -> Snapshot:
+        """The next snapshot: the changed rows taken out (of the blocks and the rank indexes) and the live ones
+        put in their place."""
+        rows = snapshot.rows
+        gone = rows.find("id", np.array([r[1] for r in changed], dtype=np.int64))
+        live = [r for r in changed if r[0] > 0]
+        columns: dict[str, np.ndarray] = {}
+        if live:
+            columns = {
+                "id": np.array([r[1] for r in live], dtype=np.int64),
+                "official": np.array([r[3] for r in live], dtype=bool),
+                "complete": np.array([r[4] for r in live], dtype=bool),
+                "row_version": np.array([r[5] for r in live], dtype=np.int64),
+            }
+            for i, name in enumerate(TEXT, start=len(_FLAGS) + 1):
+                columns[f"code:{name}"] = np.array([self.code(name, r[i]) for r in live], dtype=np.int32)
+            for i, key in enumerate(keys, start=len(_FLAGS) + len(TEXT) + 1):
+                columns[f"value:{key}"] = np.array([math.nan if r[i] is None else r[i] for r in live], np.float64)
+        indexes = {}
+        for (hardware, key), index in snapshot.indexes.items():
+            direction, precision = self.columns[key]
+            out = gone[self._indexed(snapshot, gone, hardware)]
+            old = zip(_column_keys(snapshot.take(f"value:{key}", out), direction, precision).tolist(),
+                      snapshot.take("id", out).tolist())  # fmt: skip
+            new: list[tuple[float, int]] = []
+            if live:
+                ranked = columns["official"] & columns["complete"]
+                if hardware is not None:
+                    ranked &= columns["code:hardware"] == self.lookup["hardware"].get(hardware, -1)
+                new = list(zip(_column_keys(columns[f"value:{key}"][ranked], direction, precision).tolist(),
+                               columns["id"][ranked].tolist()))  # fmt: skip
+            indexes[(hardware, key)] = index.changed(old, new)
+        rows = rows.delete(gone)
+        prefixes = snapshot.prefixes
+        if live:
+            split = [_split(r[2]) for r in live]
+            for prefix, _, _ in split:  # a new prefix takes its place: the codes after it move up one
+                at = bisect.bisect_left(prefixes, prefix)
+                if at == len(prefixes) or prefixes[at] != prefix:
+                    prefixes = [*prefixes[:at], prefix, *prefixes[at:]]
+                    rows = rows.mapped("prefix", lambda codes, at=at: codes + (codes >= at))
+            codes = {p: i for i, p in enumerate(prefixes)}
+            columns["prefix"] = np.array([codes[p] for p, _, _ in split], dtype=np.int32)
+            columns["created"] = np.array([c for _, c, _ in split], dtype=np.int64)
+            columns["lead"] = np.array([lead for _, _, lead in split], dtype=np.int64)
+            order = sorted(range(len(live)), key=lambda i: (codes[split[i][0]], split[i][1], split[i][2]))
+            places = [rows.lex_bound(ORDER, (codes[split[i][0]], split[i][1], split[i][2])) for i in order]
+            rows = rows.insert(np.array(places, dtype=np.int64), {k: v[order] for k, v in columns.items()})
+        return Snapshot(self, version, rows, prefixes, indexes)
 
 
 @dataclass
 class LiveView:
-    """One board's view (columns, hardware) over a mirror: the rows in order, their ranks, and the rows of any
+    """One board's view (columns, hardware) over a snapshot of its rows: the rows in order, their ranks, and the rows of any
     set of them built as server.boards.view builds them."""
 
     spec: ScenarioSpec
@@ -311,8 +379,7 @@ class LiveView:
     track: str
     columns: list[Column]
     hardware_filter: str | None
-    mirror: Mirror
-    version: int
+    snapshot: Snapshot
     derived: dict[Any, Any] = field(default_factory=dict)
 
     @property
@@ -331,13 +398,13 @@ class LiveView:
         return found
 
     def _mask(self) -> np.ndarray:
-        return self.mirror.shown(self.hardware_filter)
+        return self.snapshot.shown(self.hardware_filter)
 
     def official_positions(self) -> np.ndarray:
-        return self.remember("official", lambda: np.flatnonzero(self._mask() & self.mirror.official))
+        return self.remember("official", lambda: np.flatnonzero(self._mask() & self.snapshot.official))
 
     def unofficial_positions(self) -> np.ndarray:
-        return self.remember("unofficial", lambda: np.flatnonzero(self._mask() & ~self.mirror.official))
+        return self.remember("unofficial", lambda: np.flatnonzero(self._mask() & ~self.snapshot.official))
 
     @property
     def total(self) -> int:
@@ -350,8 +417,8 @@ class LiveView:
     @property
     def hardware(self) -> list[str]:
         def make() -> list[str]:
-            table = self.mirror.tables["hardware"]
-            present = np.bincount(self.mirror.codes["hardware"][self._mask()], minlength=len(table))
+            table = self.snapshot.tables["hardware"]
+            present = np.bincount(self.snapshot.codes["hardware"][self._mask()], minlength=len(table))
             return sorted(str(table[c]) for c in np.flatnonzero(present).tolist())
 
         return self.remember("hardware", make)
@@ -365,7 +432,7 @@ class LiveView:
         return rank_columns(self.columns)
 
     def _index(self, column: ranking.RankColumn) -> RankIndex:
-        return self.mirror.index(self.hardware_filter, column.key, column.direction, column.precision)
+        return self.snapshot.index(self.hardware_filter, column.key, column.direction, column.precision)
 
     def top_marks(self) -> dict[int, int]:
         """Row id -> its top-5 mark (ranking.top_marks_array over the layout's columns): only a row placed in
@@ -373,27 +440,34 @@ class LiveView:
 
         def make() -> dict[int, int]:
             layout = [c for c, col in zip(self.rank_columns, self.columns) if col.group != EXTRA_GROUP]
-            placed = sorted({int(i) for c in layout for i in self._index(c).placed(c.marked_ranks).tolist()})
-            if not placed:
+            placed = [self._index(c).placed(c.marked_ranks) for c in layout]
+            ids = sorted({int(i) for found, _ in placed for i in found.tolist()})
+            if not ids:
                 return {}
-            at = self.mirror.positions(placed)
-            ranked = np.ones(len(at), dtype=bool)
-            ranks = np.zeros((len(placed), len(layout)), dtype=np.int64)
-            for j, c in enumerate(layout):
-                ranks[:, j] = [r or 0 for r in self._ranks(c, at, ranked)]
+            # a row's rank in a column where it is not placed is past the marked ones: it counts as unranked
+            row = {row_id: k for k, row_id in enumerate(ids)}
+            ranks = np.zeros((len(ids), len(layout)), dtype=np.int64)
+            for j, (found, at) in enumerate(placed):
+                ranks[[row[i] for i in found.tolist()], j] = at
             tops = ranking.top_marks_array(ranks, [c.marked_ranks for c in layout])
-            return {i: int(t) for i, t in zip(placed, tops.tolist()) if t}
+            return {i: int(t) for i, t in zip(ids, tops.tolist()) if t}
 
         return self.remember("top", make)
 
     def rows(self, session: Session, positions: Sequence[int] | np.ndarray) -> tuple[View, list[RankedRow]]:
         """The rows at these positions of the board's order, built from their runs, with the board's ranks and
         marks; and the view they belong to (row_out reads it)."""
-        mirror = self.mirror
+        snapshot = self.snapshot
         at = np.asarray(positions, dtype=np.int64)
-        ids = mirror.ids[at].tolist()
+        ids = snapshot.take("id", at).tolist()
         # the rows as built from their runs stay right while the rows do (their ids and versions): only ranks move
-        memo = ("rows", tuple(ids), tuple(mirror.row_version[at].tolist()), tuple(self.keys), self.hardware_filter)
+        memo = (
+            "rows",
+            tuple(ids),
+            tuple(snapshot.take("row_version", at).tolist()),
+            tuple(self.keys),
+            self.hardware_filter,
+        )
 
         def build() -> tuple[View, dict[int, RankedRow]]:
             table = models.BoardRow.__table__
@@ -404,12 +478,12 @@ class LiveView:
             page = view(board, self.extra, self.hardware_filter)
             return page, {row.entry.run_id: row for row in [*page.rows, *page.unofficial]}
 
-        page, by_lead = mirror.memo(memo, build)
-        ranked = mirror.official[at] & mirror.complete[at]
+        page, by_lead = snapshot.memo(memo, build)
+        ranked = snapshot.take("official", at) & snapshot.take("complete", at)
         columns = {c.key: self._ranks(c, at, ranked) for c in self.rank_columns}
         tops = self.top_marks()
         out = []
-        for k, (row_id, lead) in enumerate(zip(ids, mirror.lead[at].tolist())):
+        for k, (row_id, lead) in enumerate(zip(ids, snapshot.take("lead", at).tolist())):
             row = by_lead[lead]
             row.ranks = {key: ranks[k] for key, ranks in columns.items()}
             row.top_mark = tops.get(row_id)
@@ -418,24 +492,24 @@ class LiveView:
 
     def _ranks(self, column: ranking.RankColumn, at: np.ndarray, ranked: np.ndarray) -> list[int | None]:
         """The ranks of the rows at these positions in one column (None: unranked, or no value)."""
-        keys = _column_keys(self.mirror.values[column.key][at], column.direction, column.precision)
-        ranks = 1 + np.searchsorted(self._index(column).keys, keys, side="left")
+        keys = _column_keys(self.snapshot.take(f"value:{column.key}", at), column.direction, column.precision)
+        ranks = self._index(column).ranks(keys)
         return [int(r) if ok else None for r, ok in zip(ranks.tolist(), (ranked & np.isfinite(keys)).tolist())]
 
     # the page's sorts and filters (server.routers.pages.boards)
 
     def labels(self, name: str) -> tuple[np.ndarray, list[str]]:
         """What the page's filter `name` (g, f, structure, kind) reads: per row a code, and per code its label."""
-        mirror = self.mirror
+        snapshot = self.snapshot
         column = {"g": "renderer", "f": "field", "structure": "structure", "kind": "kind"}[name]
-        table = mirror.tables[column]
+        table = snapshot.tables[column]
         if name == "kind":
             labels = [str(v) for v in table]
         elif name == "structure":  # server.routers.pages.common.identity
             labels = ["–" if v is None or v == "-" else v for v in table]
         else:
             labels = [EXTERNAL if v is None else v for v in table]
-        return mirror.codes[column], labels
+        return snapshot.codes[column], labels
 
     def present(self, name: str, positions: np.ndarray) -> set[str]:
         """The labels of filter `name` among the rows at these positions."""
@@ -458,13 +532,13 @@ class LiveView:
             for name, value in chosen.items():
                 if value:
                     at = self._chosen(name, value, at)
-            complete, incomplete = at[self.mirror.complete[at]], at[~self.mirror.complete[at]]
+            complete, incomplete = at[self.snapshot.complete[at]], at[~self.snapshot.complete[at]]
             if sort is None:
                 if by_hardware:
-                    table = self.mirror.tables["hardware"]
+                    table = self.snapshot.tables["hardware"]
                     rank = np.empty(len(table), dtype=np.int64)
                     rank[sorted(range(len(table)), key=lambda c: str(table[c]))] = np.arange(len(table))
-                    complete = complete[np.lexsort((complete, rank[self.mirror.codes["hardware"][complete]]))]
+                    complete = complete[np.lexsort((complete, rank[self.snapshot.codes["hardware"][complete]]))]
                 return np.concatenate([complete, incomplete])
             if sort == "g":
                 keyed: np.ndarray = complete
@@ -483,7 +557,7 @@ class LiveView:
                     [complete[np.lexsort((complete, codes if order == "asc" else -codes))], incomplete]
                 )
             else:
-                values = self.mirror.values[sort][complete]
+                values = self.snapshot.values[sort][complete]
                 present = np.isfinite(values)
                 p = complete[present]
                 v = values[present] if order == "asc" else -values[present]
@@ -495,7 +569,7 @@ class LiveView:
         return self.remember(("ordered", sort, order, by_hardware, tuple(chosen.items())), make)
 
     def _method_names(self, session: Session, positions: np.ndarray) -> list[str]:
-        leads = self.mirror.lead[positions].tolist()
+        leads = self.snapshot.take("lead", positions).tolist()
         run, sub = models.Run.__table__, models.Submission.__table__
         found = session.execute(
             select(run.c.id, sub.c.method_name).join(sub, sub.c.id == run.c.submission_id).where(run.c.id.in_(leads))

@@ -13,12 +13,20 @@ from sqlalchemy import select, text
 
 from engine.results import SequenceStatus, SequenceSummary
 from server import datasets, lifecycle, models
+from server.boards import blocks
 from server.boards.build import build_board
 from server.boards.state import rebuild_boards
 from server.boards.view import board_out, view
 from server.db import session_scope, utcnow
 from tests.service.test_boards import LAPTOP, SERVER, seed_run
 from tests.support.service import Api
+
+
+@pytest.fixture(autouse=True)
+def small_blocks(monkeypatch):
+    """Blocks of two rows (server/boards/blocks.py): the boards here span many, and changes split them."""
+    monkeypatch.setattr(blocks, "BLOCK", 2)
+
 
 CONFIGS = ({"field": {"type": "dense"}}, {"field": {"type": "hash_grid"}}, {"field": {"type": "tri_plane"}})
 VALUES = (1.0, 1.25, 2.0)  # few, so rows tie on their rounded means

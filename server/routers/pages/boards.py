@@ -367,7 +367,7 @@ def _board_page(
                 else []
             )
             filters = ranked.remember("filters", lambda: _filter_options(ranked))
-            incomplete = int((~ranked.mirror.complete[shown]).sum())
+            incomplete = int((~ranked.snapshot.complete[shown]).sum())
             unofficial_total = ranked.unofficial_total
             printed_rows = ranked.published
             keys = ranked.keys

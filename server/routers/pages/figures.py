@@ -89,7 +89,7 @@ class FigureRows:
 def _best(live: LiveView, positions: np.ndarray, key: str, n: int) -> np.ndarray:
     """The positions of the n best rows by `key` (ties in the board's order), best first: those up to the n-th
     best value found in linear time, then sorted."""
-    values = live.mirror.values[key][positions]
+    values = live.snapshot.take(f"value:{key}", positions)
     direction = next(c.metric.direction for c in live.columns if c.metric.key == key)
     signed = values if direction == "lower" else -values
     if len(signed) > n:
@@ -105,7 +105,7 @@ def figure_rows(session: Session, live: LiveView, metric: str, runs: Sequence[in
 
     def make() -> FigureRows:
         at = live.official_positions()
-        values = live.mirror.values
+        values = live.snapshot.values
         both = at[np.isfinite(values["ate_cm"][at]) & np.isfinite(values["tracking_ms"][at])]
         with_acc = at[np.isfinite(values["acc_cm"][at])]
         with_metric = at[np.isfinite(values[metric][at])]
@@ -114,7 +114,7 @@ def figure_rows(session: Session, live: LiveView, metric: str, runs: Sequence[in
             "acc-comp": np.sort(_best(live, with_acc, "acc_cm", MAX_BARS)),
         }
         if runs:
-            leads = live.mirror.lead[at]
+            leads = live.snapshot.take("lead", at)
             absent = [str(r) for r in runs if r not in set(leads.tolist())]
             if absent:
                 raise BadRequest(
@@ -127,12 +127,12 @@ def figure_rows(session: Session, live: LiveView, metric: str, runs: Sequence[in
         shown = np.unique(np.concatenate(list(picks.values())))
         counts = {"tradeoff": len(both), "acc-comp": len(with_acc), "per-sequence": len(with_metric)}
         # what the figures draw changes only with these rows (their ids and versions) and the counts
-        mirror = live.mirror
+        snapshot = live.snapshot
         key = (
             "figure-rows",
-            tuple(mirror.ids[shown].tolist()),
-            tuple(mirror.row_version[shown].tolist()),
-            tuple(tuple(mirror.ids[found].tolist()) for found in picks.values()),
+            tuple(snapshot.take("id", shown).tolist()),
+            tuple(snapshot.take("row_version", shown).tolist()),
+            tuple(tuple(snapshot.take("id", found).tolist()) for found in picks.values()),
             tuple(counts.values()),
             live.total,
             tuple(live.hardware),
@@ -141,7 +141,7 @@ def figure_rows(session: Session, live: LiveView, metric: str, runs: Sequence[in
             metric,
             tuple(runs),
         )
-        return mirror.memo(key, lambda: _figure_rows(session, live, shown, picks, counts, key))
+        return snapshot.memo(key, lambda: _figure_rows(session, live, shown, picks, counts, key))
 
     return live.remember(("figure-rows", metric, tuple(runs)), make)
 
@@ -151,11 +151,11 @@ def _figure_rows(
 ) -> FigureRows:
     """FigureRows of the rows at `shown` (built from their runs). The figures draw the rows' values and names,
     never their ranks, so the rows as built are kept while they are the same rows at the same versions."""
-    mirror = live.mirror
+    snapshot = live.snapshot
     built_key = (
         "figure-row-out",
-        tuple(mirror.ids[shown].tolist()),
-        tuple(mirror.row_version[shown].tolist()),
+        tuple(snapshot.take("id", shown).tolist()),
+        tuple(snapshot.take("row_version", shown).tolist()),
         tuple(live.keys),
         live.hardware_filter,
     )
@@ -164,7 +164,7 @@ def _figure_rows(
         page, built = live.rows(session, shown)
         return [row_out(page, r) for r in built]
 
-    rows = mirror.memo(built_key, build)
+    rows = snapshot.memo(built_key, build)
     by_place = dict(zip(shown.tolist(), rows))
     board = LeaderboardOut(
         scenario=live.spec.slug,
@@ -339,7 +339,7 @@ def board_figures(svc: Services, session: Session, where: FigureBoard, metric: s
         for name in FIGURES:
             query = where.query(metric if name == "per-sequence" else None)
             url = f"/scenarios/{where.spec.slug}/figures/{name}.svg" + (f"?{urlencode(query)}" if query else "")
-            svg = live.mirror.memo((figure.key, name), partial(draw, name, figure, where.sequences, metric))
+            svg = live.snapshot.memo((figure.key, name), partial(draw, name, figure, where.sequences, metric))
             out.append(Figure(name, svg, url))
     return out
 
