@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import re
+import threading
 from collections.abc import Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -58,6 +59,15 @@ def _clean_orphans(services: Services) -> None:
         log.info("removed %d orphaned uploads left by an interrupted request", len(removed))
 
 
+def _warm_up() -> None:
+    from server.configs import warm_up
+
+    try:
+        warm_up()
+    except Exception:  # the first submission then pays for it, and reports what fails
+        log.exception("warming up the submission checks failed")
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The service: REST API, web pages, one error handler and the periodic sweeper."""
     services = build_services(settings or Settings())
@@ -67,6 +77,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
+        threading.Thread(target=_warm_up, name="warm-up", daemon=True).start()
         await asyncio.to_thread(_clean_orphans, services)
         sweeper = asyncio.create_task(_sweep_forever(services))
         yield

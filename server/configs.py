@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
 import threading
 from collections import OrderedDict
 from collections.abc import Sequence
+from functools import cache
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -96,6 +98,19 @@ def _over_budget(experiment: ExperimentConfig, box: str, bound: Any, max_model_b
         while len(_budgets) > KEPT_BUDGETS:
             _budgets.popitem(last=False)
     return found
+
+
+@cache
+def warm_up() -> None:
+    """Once per process, in the background at the API's start: what its first submission would otherwise wait
+    for (seconds, holding the interpreter): the engine modules the checks import, torch among them, and torch's
+    own imports on its first use of the meta device."""
+    from engine.budget import over_budget
+    from engine.config import load_config
+
+    for name in ("engine.data.bounds", "engine.data.synthetic.scene"):  # server.runs.sequence_bounds's
+        importlib.import_module(name)
+    over_budget(load_config("quick"), [[-1.0, 1.0]] * 3, 1e12)
 
 
 def check_budget(experiment: ExperimentConfig, bounds: list[tuple[str, Any]], max_model_gb: float) -> None:
