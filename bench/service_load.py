@@ -397,7 +397,11 @@ def load(args: argparse.Namespace, database_url: str, seeded: bool = False) -> i
         ms, resp = timed(lambda: httpx.get(board_urls[0], timeout=300))
         assert resp.json()["total"] == before + 1, "a finished run must enter the board"
         print(f"a run finishing (its transaction, boards included): {commit:.0f} ms; the next board JSON: {ms:.0f} ms")
-        rerun = httpx.post(f"{sites[0]}/api/v1/runs/1/rerun", headers=auth, timeout=60)
+        with session_scope(factory) as s:  # a seeded run not rerun yet (a kept database's earlier runs reran some)
+            first = s.scalar(
+                select(func.min(models.Run.id)).where(models.Run.is_current.is_(True), models.Run.status == "succeeded")
+            )
+        rerun = httpx.post(f"{sites[0]}/api/v1/runs/{first}/rerun", headers=auth, timeout=60)
         rerun.raise_for_status()
         ms, resp = timed(lambda: httpx.get(board_urls[0], timeout=300))
         assert resp.json()["total"] == before, "a rerun's old run must leave the board"

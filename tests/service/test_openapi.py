@@ -95,7 +95,8 @@ def test_every_error_a_route_answers_is_declared(live: Live, tiny_root: Path):
         names = [p.name for p in route.dependant.path_params]
         choices = [PATH_VALUES[name] for name in names]
         declared = _declared(doc, template, method)
-        bodies = BODIES if method != "GET" else (None,)
+        # a body only where the operation takes one (its document says so); the others never read it
+        bodies = BODIES if "requestBody" in doc["paths"][template][method.lower()] else (None,)
         for values, headers, body in itertools.product(itertools.product(*choices), identities, bodies):
             path = template
             for name, value in zip(names, values):
