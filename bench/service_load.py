@@ -16,8 +16,8 @@ run finishes and after a rerun (each must change the board's total).
 Uses a fresh embedded data directory (SQLite database and broker), or with --postgresql a scratch database
 created on that server and dropped afterwards, with the embedded broker or the one --broker names (a deployment
 on PostgreSQL has Redis beside it: docs/deploy.md). With --keep, the PostgreSQL database is named after --runs and
-kept, and a later run with --keep reads it instead of seeding again (a million runs take about 15 minutes to
-seed; each run of the bench adds its submissions to it). After seeding, the database's planner statistics are
+kept, and a later run with --keep puts it back to its seeded runs instead of seeding again (a million runs take
+about 15 minutes to seed). After seeding, the database's planner statistics are
 gathered (ANALYZE), as a database that has been in use has them.
 """
 
@@ -146,19 +146,25 @@ def seed(settings: Settings, runs: int) -> str:
     return token
 
 
-def reseed_token(settings: Settings, runs: int) -> str:
-    """A new token of the bench user that seed() made, in a database kept from an earlier run."""
+def reuse_kept(settings: Settings, runs: int) -> str:
+    """A database kept from an earlier run put back to the runs seed() wrote (what later runs submitted, finished
+    and reran is deleted, in a session that keeps the boards), and a new token of its bench user."""
     from server.security import create_token
     from server.services import build_services
 
     services = build_services(settings)
     with session_scope(services.factory) as s:
         bench = s.scalar(select(models.User).where(models.User.name == "bench"))
-        stored = s.scalar(select(func.count()).select_from(models.Run))
+        stored = s.scalar(select(func.count()).select_from(models.Run).where(models.Run.id <= runs))
         rows = s.scalar(select(func.count()).select_from(models.BoardRow))
         if bench is None or stored < runs or not rows:  # an earlier seeding that did not finish
             raise SystemExit(f"the kept database holds {stored} runs and {rows} board rows: drop it and seed again")
-        _, token = create_token(s, services.secret_key, bench)
+    with session_scope(keep_boards(services.factory)) as s:
+        s.execute(text("DELETE FROM run WHERE id > :n"), {"n": runs})  # reruns of seeded submissions among them
+        s.execute(text("DELETE FROM submission WHERE id > :n"), {"n": runs})
+        s.execute(text("UPDATE run SET is_current = true WHERE NOT is_current"))
+    with session_scope(services.factory) as s:
+        _, token = create_token(s, services.secret_key, s.get_one(models.User, bench.id))
     services.factory.kw["bind"].dispose()
     return token
 
@@ -314,8 +320,8 @@ def load(args: argparse.Namespace, database_url: str, seeded: bool = False) -> i
     upgrade_database(settings.resolved_database_url)
     t0 = time.perf_counter()
     if seeded:
-        token = reseed_token(settings, args.runs)
-        print(f"reusing the kept database of {args.runs} seeded runs (and the submissions of earlier runs)")
+        token = reuse_kept(settings, args.runs)
+        print(f"reusing the kept database of {args.runs} seeded runs ({time.perf_counter() - t0:.1f} s to put it back)")
     else:
         token = seed(settings, args.runs)
         print(

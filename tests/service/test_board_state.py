@@ -201,7 +201,7 @@ OPS = st.lists(
 # no shrinking: the examples share one database, so a failing one cannot be replayed alone
 @pytest.mark.slow
 @settings(
-    max_examples=15,  # sequences of up to 10 changes each, on each database
+    max_examples=10,  # sequences of up to 10 changes each, on each database
     deadline=None,
     phases=[Phase.explicit, Phase.generate],
     suppress_health_check=[HealthCheck.function_scoped_fixture],

@@ -110,8 +110,8 @@ def submit(served: Served, *args: str, token: str | None = None) -> list[str]:
 
 @pytest.fixture(scope="module")
 def sweep(served) -> dict:
-    """The 2 x 2 sweep of the issue, submitted and followed to the end by the CLI: its exit status, output
-    and the ids it printed."""
+    """A 2 x 2 sweep (F x G), submitted and followed to the end by the CLI: its exit status, output and the
+    ids it printed."""
     import contextlib
     import io
 

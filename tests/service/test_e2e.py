@@ -26,9 +26,9 @@ THREE = ("plane-a", "plane-b", "plane-c")  # the first worker done takes the thi
 
 @pytest.fixture(scope="module")
 def three_tiny_root(tmp_path_factory) -> Path:
-    """The tiny dataset with three sequences of 24 frames: a window in which to kill a worker mid-sequence (8
-    frames finish before the test's polling can see them running on a fast machine)."""
-    return write_tiny_dataset(tmp_path_factory.mktemp("three-tiny-dataset"), frames=24, scenes=THREE)
+    """The tiny dataset with three sequences of 16 frames: a window in which to kill a worker mid-sequence (the
+    kill comes at its second frame; 8 frames finish before the test's polling can see them on a fast machine)."""
+    return write_tiny_dataset(tmp_path_factory.mktemp("three-tiny-dataset"), frames=16, scenes=THREE)
 
 
 def _wait(predicate, timeout_s: float, what: str, workers=()):
