@@ -4,10 +4,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 RUNTIME := $(VENV)/.runtime-installed
 TOOLS := $(VENV)/.test-installed
-# pytest-xdist workers: one more than the cores this process may use (nproc + 1; PYTEST_JOBS=0: one process, no
-# workers), since the end-to-end tests spend much of their time waiting on worker processes and servers; each
-# worker takes whole files, so a module's fixtures (an engine run, a served app) are built once
-PYTEST_JOBS ?= $(shell echo $$(( $$(nproc) + 1 )))
+# pytest-xdist workers: one per core this process may use (nproc; PYTEST_JOBS=0: one process, no workers), each
+# taking whole files, so a module's fixtures (an engine run, a served app) are built once
+PYTEST_JOBS ?= $(shell nproc)
 
 .PHONY: demo test check venv services clean
 
