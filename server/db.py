@@ -116,10 +116,15 @@ def check_revision(engine: Engine) -> None:
 
     wanted = latest_revision()
     try:
-        with engine.connect() as conn:
+        conn = engine.connect()
+    except DBAPIError as exc:
+        reason = str(exc.orig).strip().splitlines()[0] if exc.orig is not None else type(exc).__name__
+        raise ValueError(f"cannot reach the database ({reason}): start it, or name another one") from None
+    with conn:
+        try:
             found = conn.scalar(text("SELECT version_num FROM alembic_version"))
-    except DBAPIError:
-        found = None
+        except DBAPIError:  # no such table: never migrated
+            found = None
     if found != wanted:
         at = "has no migrations applied" if found is None else f"is at revision {found}"
         raise ValueError(f"the database {at}; this nerfslam needs revision {wanted}: run `nerfslam db upgrade`")

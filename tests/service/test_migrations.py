@@ -76,6 +76,9 @@ def test_a_reading_command_refuses_a_database_behind_the_migrations(tmp_path, mo
     assert "is at revision 0010" in err and "run `nerfslam db upgrade`" in err
     upgrade_database(Settings(data_dir=tmp_path).resolved_database_url)
     assert main(["users", "list"]) == 0
+    monkeypatch.setenv("NERFSLAM_DATABASE_URL", "postgresql://nobody@127.0.0.1:9/none")  # the discard port
+    assert main(["users", "list"]) == 2
+    assert "cannot reach the database (" in capsys.readouterr().err
 
 
 def test_migrations_round_trip_on_sqlite(tmp_path):
