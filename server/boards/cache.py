@@ -121,7 +121,7 @@ class BoardCache:
         page = (offset, limit) if fmt == "json" else (0, None)
         options = (unofficial, published, tuple(missing_datasets))
         kept = self._current(session, spec, sequence, track)
-        key = ((tuple(extra), hardware), fmt, page, options, kept.mirror.version)
+        key = ((tuple(extra), hardware), fmt, page, options)  # emptied when the snapshot moves
         bodies = kept.bodies
         found = bodies.get(key)
         if found is not None:

@@ -17,7 +17,6 @@ import math
 import threading
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -139,15 +138,21 @@ class Snapshot:
     def __len__(self) -> int:
         return len(self.rows)
 
-    @cached_property
+    def moved(self, version: int, rows: Blocks | None = None) -> Snapshot:
+        """These rows (or `rows`: the same rows with more columns) as of board epoch `version`, with the same
+        prefixes and indexes."""
+        rows = self.rows if rows is None else rows
+        return Snapshot(self.mirror, version, rows, self.prefixes, dict(self.indexes))
+
+    @property
     def ids(self) -> np.ndarray:
         return self.rows.column("id")
 
-    @cached_property
+    @property
     def official(self) -> np.ndarray:
         return self.rows.column("official")
 
-    @cached_property
+    @property
     def complete(self) -> np.ndarray:
         return self.rows.column("complete")
 
@@ -283,7 +288,7 @@ class Mirror:
             for i, key in enumerate(missing, start=1):
                 column = np.fromiter((math.nan if r[i] is None else r[i] for r in found), np.float64, len(found))
                 rows = rows.with_column(f"value:{key}", column[at])
-        self.snapshot = Snapshot(self, snapshot.version, rows, snapshot.prefixes, dict(snapshot.indexes))
+        self.snapshot = snapshot.moved(snapshot.version, rows)
 
     def refresh(self, session: Session, board_id: int | None, version: int) -> None:
         """Catch up with board epoch `version`: the rows changed since, moved into place."""
@@ -293,7 +298,7 @@ class Mirror:
             return
         snapshot = self.snapshot
         if self.board_id is None:
-            self.snapshot = Snapshot(self, version, snapshot.rows, snapshot.prefixes, dict(snapshot.indexes))
+            self.snapshot = snapshot.moved(version)
             return
         table = models.BoardRow.__table__
         keys = self._keys()
@@ -305,11 +310,7 @@ class Mirror:
         if len(changed) > BULK:
             self.load(session, version)
             return
-        self.snapshot = (
-            self._moved(snapshot, changed, keys, version)
-            if changed
-            else Snapshot(self, version, snapshot.rows, snapshot.prefixes, dict(snapshot.indexes))
-        )
+        self.snapshot = self._moved(snapshot, changed, keys, version) if changed else snapshot.moved(version)
 
     def _indexed(self, snapshot: Snapshot, at: np.ndarray, hardware: str | None) -> np.ndarray:
         """Which of the rows at these positions an index over `hardware` ranks."""

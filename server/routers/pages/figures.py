@@ -128,10 +128,10 @@ def figure_rows(session: Session, live: LiveView, metric: str, runs: Sequence[in
         counts = {"tradeoff": len(both), "acc-comp": len(with_acc), "per-sequence": len(with_metric)}
         # what the figures draw changes only with these rows (their ids and versions) and the counts
         snapshot = live.snapshot
+        versions = (tuple(snapshot.take("id", shown).tolist()), tuple(snapshot.take("row_version", shown).tolist()))
         key = (
             "figure-rows",
-            tuple(snapshot.take("id", shown).tolist()),
-            tuple(snapshot.take("row_version", shown).tolist()),
+            *versions,
             tuple(tuple(snapshot.take("id", found).tolist()) for found in picks.values()),
             tuple(counts.values()),
             live.total,
@@ -141,30 +141,30 @@ def figure_rows(session: Session, live: LiveView, metric: str, runs: Sequence[in
             metric,
             tuple(runs),
         )
-        return snapshot.memo(key, lambda: _figure_rows(session, live, shown, picks, counts, key))
+        return snapshot.memo(key, lambda: _figure_rows(session, live, shown, versions, picks, counts, key))
 
     return live.remember(("figure-rows", metric, tuple(runs)), make)
 
 
 def _figure_rows(
-    session: Session, live: LiveView, shown: np.ndarray, picks: dict[str, np.ndarray], counts: dict[str, int], key
+    session: Session,
+    live: LiveView,
+    shown: np.ndarray,
+    versions: tuple[tuple[int, ...], tuple[int, ...]],
+    picks: dict[str, np.ndarray],
+    counts: dict[str, int],
+    key,
 ) -> FigureRows:
-    """FigureRows of the rows at `shown` (built from their runs). The figures draw the rows' values and names,
-    never their ranks, so the rows as built are kept while they are the same rows at the same versions."""
-    snapshot = live.snapshot
-    built_key = (
-        "figure-row-out",
-        tuple(snapshot.take("id", shown).tolist()),
-        tuple(snapshot.take("row_version", shown).tolist()),
-        tuple(live.keys),
-        live.hardware_filter,
-    )
+    """FigureRows of the rows at `shown` (built from their runs; `versions`: their ids and versions). The figures
+    draw the rows' values and names, never their ranks, so the rows as built are kept while they are the same
+    rows at the same versions."""
+    built_key = ("figure-row-out", *versions, tuple(live.keys), live.hardware_filter)
 
     def build() -> list[LeaderboardRow]:
         page, built = live.rows(session, shown)
         return [row_out(page, r) for r in built]
 
-    rows = snapshot.memo(built_key, build)
+    rows = live.snapshot.memo(built_key, build)
     by_place = dict(zip(shown.tolist(), rows))
     board = LeaderboardOut(
         scenario=live.spec.slug,
