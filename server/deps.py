@@ -10,6 +10,7 @@ from collections.abc import AsyncIterator, Iterator
 from typing import Annotated
 
 from fastapi import Depends, Header, Path, Query, Request
+from sqlalchemy import Connection
 from sqlalchemy.orm import Session
 
 from server import models
@@ -94,9 +95,11 @@ async def write_session(
     """A write's one transaction, inside the API's write turn (Services.write_turn). FastAPI reads the body
     before it resolves dependencies and this one needs the token, so the turn is taken after authentication
     and after the body, and given back once the handler returned (scope "function": before the response is
-    sent). The handler commits where it must act after the commit (enqueue); the rest commits here."""
+    sent). The handler commits where it must act after the commit (enqueue); the rest commits here. Its
+    transactions share one connection, checked out (and checked) once."""
     async with svc.write_turn():
-        session = svc.factory()
+        connection = await asyncio.to_thread(svc.factory.kw["bind"].connect)
+        session = svc.factory(bind=connection)
         try:
             yield session
             await asyncio.to_thread(session.commit)
@@ -104,7 +107,12 @@ async def write_session(
             await asyncio.to_thread(session.rollback)
             raise
         finally:
-            await asyncio.to_thread(session.close)
+            await asyncio.to_thread(_close, session, connection)
+
+
+def _close(session: Session, connection: Connection) -> None:
+    session.close()
+    connection.close()
 
 
 TokenDep = Annotated[models.ApiToken, Depends(require_token)]

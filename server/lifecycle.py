@@ -142,7 +142,7 @@ def final_status(wanted: Sequence[str], results: Mapping[str, models.SequenceRes
 def new_run(number: int, sequences: Sequence[models.Sequence]) -> models.Run:
     """A run row as it starts: queued and current (its submission's runs list takes it), with one queued task
     per selected sequence."""
-    run = models.Run(number=number, status=RunStatus.QUEUED, is_current=True)
+    run = models.Run(number=number, status=RunStatus.QUEUED, is_current=True, results=[], progress=[], actions=[])
     run.tasks = [models.SequenceTask(sequence=seq, status=TaskStatus.QUEUED) for seq in sequences]
     return run
 

@@ -177,7 +177,16 @@ def _new_submission(
     **fields: Any,
 ) -> models.Submission:
     quotas.check_new_run(session, settings, token.user_id)
-    scenario = session.scalar(select(models.Scenario).where(models.Scenario.slug == spec.slug))
+    # with its sequences (the new run's tasks name them): one statement
+    scenario = (
+        session.execute(
+            select(models.Scenario)
+            .where(models.Scenario.slug == spec.slug)
+            .options(joinedload(models.Scenario.sequences))
+        )
+        .unique()
+        .scalar_one()
+    )
     submission = models.Submission(
         scenario=scenario,
         token_id=token.id,

@@ -34,6 +34,20 @@ class _Kept:
     bodies: dict[tuple, str] = field(default_factory=dict)  # (view key, format, page, options) -> body
 
 
+EPOCH = "boards: epoch"  # session.info: (the transaction it was read in, the board epoch)
+
+
+def _epoch(session: Session) -> int:
+    """The board epoch, read once per transaction: a page reads its board, its figures' and its hardware list
+    as of one epoch."""
+    found = session.info.get(EPOCH)
+    if found is not None and found[0] is session.get_transaction():
+        return found[1]
+    version = board_version(session)  # begins the transaction where none had begun
+    session.info[EPOCH] = (session.get_transaction(), version)
+    return version
+
+
 class BoardCache:
     """Per scenario, sequence and track, the board's mirror, caught up with the board epoch when it moves (a run
     finished, was rerun, cancelled or published): one request at a time makes the next snapshot, while the others
@@ -45,7 +59,7 @@ class BoardCache:
         self.loads = 0  # mirrors read whole (tests: one cache for the API and the pages)
 
     def _current(self, session: Session, spec: ScenarioSpec, sequence: str | None, track: str) -> _Kept:
-        version = board_version(session)
+        version = _epoch(session)
         key = (spec.slug, sequence, track)
         with self._lock:
             kept = self._kept.setdefault(key, _Kept(Mirror(None)))

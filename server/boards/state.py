@@ -6,8 +6,8 @@ changes a run, so that reading a board never rebuilds it.
   the kept rows equal a full rebuild's number for number (tests/service/test_board_state.py).
 - Triggers of migration 0011 note each run whose rows may change (a run entering or leaving the current
   finished set, its results, its submission's visibility, its owner's name) in `board_dirty`; `keep_boards`
-  makes a session factory drain those before every commit (`update_runs`), so the change and its boards commit
-  together. A change costs the rows of the runs that share its config, not the board's size.
+  makes a session factory drain those before every commit of a transaction that wrote (`update_runs`), so the
+  change and its boards commit together. A change costs the rows of the runs that share its config, not the board's size.
 - `rebuild_boards` is the full rebuild: migration 0011 and `nerfslam db rebuild-boards` (a repair) only.
 """
 
@@ -20,8 +20,8 @@ from datetime import datetime, timedelta, UTC
 from types import SimpleNamespace
 from typing import Any, cast
 
-from sqlalchemy import Table, delete, func, insert, select, text, update
-from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy import Table, delete, event, func, insert, select, text, update
+from sqlalchemy.orm import ORMExecuteState, Session, SessionTransaction, sessionmaker
 
 from engine.metrics.catalog import METRICS
 from server import models
@@ -224,9 +224,16 @@ def update_runs(session: Session, run_ids: Iterable[int]) -> None:
         _write(session, board_id, version, rows)
 
 
+WROTE = "boards: wrote"  # session.info: this transaction wrote to a table a board trigger watches
+WATCHED = frozenset({"run", "sequence_result", "submission", "user_account"})  # migration 0011's triggers
+
+
 def drain(session: Session) -> None:
-    """Update the boards for the runs this transaction changed (the triggers' notes), before it commits."""
+    """Update the boards for the runs this transaction changed (the triggers' notes), before it commits. A
+    transaction that wrote nothing has nothing noted: it commits without reading board_dirty."""
     session.flush()
+    if not session.info.pop(WROTE, False):
+        return
     dirty = _table(models.BoardDirty)
     noted = session.execute(select(dirty.c.id, dirty.c.run_id)).all()
     if noted:
@@ -234,10 +241,30 @@ def drain(session: Session) -> None:
         session.execute(delete(dirty).where(dirty.c.id.in_([i for i, _ in noted])))
 
 
+def _flushed(session: Session, _context: Any) -> None:
+    # after a flush, new, dirty and deleted still hold what it wrote
+    if any(obj.__table__.name in WATCHED for obj in (*session.new, *session.dirty, *session.deleted)):
+        session.info[WROTE] = True
+
+
+def _executed(state: ORMExecuteState) -> None:
+    if state.is_select:
+        return
+    table = getattr(state.statement, "table", None)  # an UPDATE, DELETE or INSERT names it; text() does not
+    if table is None or getattr(table, "name", None) in WATCHED:
+        state.session.info[WROTE] = True
+
+
+def _ended(session: Session, transaction: SessionTransaction) -> None:
+    if transaction.parent is None:  # committed or rolled back (not a savepoint inside it): the next starts clean
+        session.info.pop(WROTE, None)
+
+
 def keep_boards(factory: sessionmaker[Session]) -> sessionmaker[Session]:
     """Make every session of `factory` keep the boards in the transaction that changes them."""
-    from sqlalchemy import event
-
+    event.listen(factory, "after_flush", _flushed)
+    event.listen(factory, "do_orm_execute", _executed)
+    event.listen(factory, "after_transaction_end", _ended)
     event.listen(factory, "before_commit", drain)
     return factory
 

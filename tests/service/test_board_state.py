@@ -5,6 +5,7 @@ SQLite and PostgreSQL."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, Phase, given, settings
@@ -254,4 +255,44 @@ def test_nerfslam_db_rebuild_boards_repairs_lost_board_rows(api: Api, capsys):
     assert main(["db", "rebuild-boards", "--data-dir", str(api.services.settings.data_dir)]) == 0
     assert "rebuilt the boards" in capsys.readouterr().out
     assert [r["run_id"] for r in api.client.get("/api/v1/leaderboards/tiny").json()["rows"]] == [run_id]
+    assert_agree(api)
+
+
+def test_only_a_transaction_that_wrote_to_a_watched_table_reads_the_triggers_notes(db_api: Api):
+    """A commit drains board_dirty only after a write to a table a board trigger watches, by the ORM or by a
+    statement; reads and other tables' writes commit without reading it, and the board stays exact."""
+    import importlib.util
+
+    from sqlalchemy import event
+
+    from server.boards.state import WATCHED
+
+    path = Path(__file__).resolve().parents[2] / "migrations" / "versions" / "0011_board_state.py"
+    found = importlib.util.spec_from_file_location("board_state_migration", path)
+    migration = importlib.util.module_from_spec(found)
+    found.loader.exec_module(migration)
+    assert WATCHED == {table for _, table, *_ in migration.TRIGGERS}
+
+    api = db_api
+    run_id = seed_run(api, "tiny", "a", {"ate_cm": 2.0, "acc_cm": 2.0}, config=CONFIGS[0])
+    reads = []
+    engine = api.services.factory.kw["bind"]
+
+    def note(conn, cursor, statement, *_):
+        if statement.startswith("SELECT") and "FROM board_dirty" in statement:
+            reads.append(statement)
+
+    event.listen(engine, "before_cursor_execute", note)
+    try:
+        with session_scope(api.services.factory) as s:
+            assert s.get_one(models.Run, run_id).status == "succeeded"
+        with session_scope(api.services.factory) as s:  # a table no trigger watches
+            s.add(models.WriteRequest(user_id=s.get_one(models.Run, run_id).submission.token.user_id, at=utcnow()))
+        assert reads == []
+        with session_scope(api.services.factory) as s:  # a statement the ORM does not track: the run leaves
+            s.execute(text("UPDATE run SET is_current = false WHERE id = :id"), {"id": run_id})
+        assert len(reads) == 1
+    finally:
+        event.remove(engine, "before_cursor_execute", note)
+    assert api.client.get("/api/v1/leaderboards/tiny").json()["rows"] == []
     assert_agree(api)

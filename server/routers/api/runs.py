@@ -125,18 +125,24 @@ def submit_run(
         s.rollback()
         run, created = runs.create_engine_run(s, svc.settings, svc.manifest, token, body, idempotency_key)
         run_id = run.id
-    if created:
-        svc.try_enqueue(run_id, session=s)
-    return run_response(s, svc, run_id, 202 if created else 200, token)
+    if not created:
+        return run_response(s, svc, run_id, 200, token)
+    svc.try_enqueue(run_id, session=s)
+    # the new run as this session wrote it (enqueueing noted its tasks' send time, which the view does not show)
+    return run_response(s, svc, run_id, 202, token, run)
 
 
-def run_response(s: Session, svc: Services, run_id: int, status: int, viewer: models.ApiToken) -> JSONResponse:
-    """A run's view for `viewer` (read in the caller's session) with the given status code and its URL as
-    Location."""
-    s.expire_all()  # the acts update rows by statement: read what was committed, not what the session holds
-    run = runs.get_run(s, run_id, runs.RUN_VIEW)
+def run_response(
+    s: Session, svc: Services, run_id: int, status: int, viewer: models.ApiToken, created: models.Run | None = None
+) -> JSONResponse:
+    """A run's view for `viewer` (read in the caller's session, or the run it just `created`) with the given status
+    code and its URL as Location."""
+    if created is None:
+        s.expire_all()  # the acts update rows by statement: read what was committed, not what the session holds
+    run = created or runs.get_run(s, run_id, runs.RUN_VIEW)
     waiting = runs.waiting_for(s, svc.settings, svc.manifest, run)
-    out = runs.run_out(run, path_names(svc.settings, s), viewer, waiting)
+    names = [] if created is not None else path_names(svc.settings, s)  # a new run holds no error to redact
+    out = runs.run_out(run, names, viewer, waiting)
     return JSONResponse(out.model_dump(mode="json"), status_code=status, headers={"Location": out.url})
 
 

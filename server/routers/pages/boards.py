@@ -17,6 +17,7 @@ from urllib.parse import urlencode
 
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import HTMLResponse
+from markupsafe import Markup
 from sqlalchemy.orm import Session
 
 from engine.labels import FIELD_ORDER, RENDERER_ORDER, STRUCTURE_ORDER, position
@@ -40,6 +41,7 @@ from server.routers.pages.common import (
     render,
     run_rows,
     runs_query,
+    templates,
     unknown_scenario,
 )
 from server.routers.pages.figures import DEFAULT_METRIC, FigureBoard, board_figures
@@ -142,6 +144,24 @@ def _items(session: Session, live: LiveView, positions: Any, first: int) -> list
         BoardItem(row, identity(row.entry.labels), first + i, row=row_out(board_view, row))
         for i, row in enumerate(built)
     ]
+
+
+def _marked_items(
+    session: Session, live: LiveView, positions: Any, first: int, sort: str, by_hardware: bool
+) -> list[BoardItem]:
+    """_items, with the board's blocks marked where the page shows them (its own order, not a sort's)."""
+    items = _items(session, live, positions, first)
+    if not sort:
+        _mark_groups(items, by_hardware)
+    return items
+
+
+def _rows_html(
+    spec: ScenarioSpec, columns: list[MetricOut], rows: list[BoardItem], grouped: bool, metric: str
+) -> Markup:
+    per_sequence = next((c for c in columns if c.key == metric), None)
+    context = dict(scenario=spec, columns=columns, rows=rows, grouped=grouped, per_sequence=per_sequence)
+    return Markup(templates.get_template("_board_rows.html").render(context, protocol=spec.protocol))
 
 
 def _mark_groups(items: list[BoardItem], by_hardware: bool = False) -> None:
@@ -352,12 +372,15 @@ def _board_page(
             board_size = ranked.total
             current = Page(page, BOARD_PAGE_SIZE, len(shown), lambda n: page_url(request, page=n))
             at = shown[current.offset : current.offset + current.size]
+            shown_rows = ("page", sort, order, by_hardware, tuple(chosen.items()), current.offset)
             rows = ranked.remember(
-                ("page", sort, order, by_hardware, tuple(chosen.items()), current.offset),
-                lambda: _items(session, ranked, at, current.offset),
+                shown_rows, lambda: _marked_items(session, ranked, at, current.offset, sort, by_hardware)
             )
-            if not sort:
-                _mark_groups(rows, by_hardware)
+            # the ranked rows are most of the page's markup: rendered once while the board and the view stay
+            rows_html = ranked.remember(
+                (*shown_rows, "html", per_sequence),
+                lambda: _rows_html(spec, columns, rows, not sort, per_sequence),
+            )
             unofficial = (
                 ranked.remember(
                     "unofficial-items",
@@ -400,7 +423,7 @@ def _board_page(
         columns=columns,
         column_groups=_column_groups(columns),
         rows=rows,
-        grouped=not sort,
+        rows_html=rows_html,
         by_hardware=by_hardware and not sort,
         filters=filters,
         chosen=chosen,
