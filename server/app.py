@@ -261,7 +261,7 @@ async def _admit_write(services: Services, header: bytes, counted: bool) -> mode
         with session_scope(services.factory) as s:
             token = authenticate(s, services.secret_key, secret)
             if counted:
-                quotas.admit_write(s, services.settings, token.user_id)
+                quotas.admit_write(s, services.settings, token.user)
             return token
 
     try:

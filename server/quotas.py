@@ -1,8 +1,9 @@
 """Per-user quotas and rate limits, kept in the database so they hold across API processes (docs/rest.md,
 "Quotas and rate limits"): queued + running runs, runs started in 24 hours, write requests a minute.
 
-Each check locks the user's row (PostgreSQL: SELECT ... FOR UPDATE; SQLite serialises writers), so two
-processes cannot both take the last place. A refusal raises TooManyRequests and its transaction stores nothing.
+Each check of a limit the user has locks the user's row (PostgreSQL: SELECT ... FOR UPDATE; SQLite serialises
+writers), so two processes cannot both take the last place; a user without such limits (0: none) takes no lock and
+nothing is counted for them. A refusal raises TooManyRequests and its transaction stores nothing.
 """
 
 from __future__ import annotations
@@ -46,7 +47,12 @@ def limits_of(settings: Settings, user: models.User) -> Limits:
 
 
 def _lock(session: Session, user_id: int) -> models.User:
-    user = session.scalar(select(models.User).where(models.User.id == user_id).with_for_update())
+    user = session.scalar(
+        select(models.User)
+        .where(models.User.id == user_id)
+        .with_for_update()
+        .execution_options(populate_existing=True)  # the row as locked, not as the session loaded it before
+    )
     assert user is not None, "a token's user is never deleted"
     return user
 
@@ -55,10 +61,14 @@ def _seconds_until(moment: datetime, now: datetime) -> int:
     return math.ceil((moment - now).total_seconds())
 
 
-def admit_write(session: Session, settings: Settings, user_id: int, now: datetime | None = None) -> None:
-    """Count one write request of the user, or refuse it when the last minute already holds the limit."""
+def admit_write(session: Session, settings: Settings, user: models.User, now: datetime | None = None) -> None:
+    """Count one write request of the user (as their token loaded them), or refuse it when the last minute
+    already holds the limit."""
+    if not limits_of(settings, user).max_writes_per_minute:
+        return
     now = now or utcnow()
-    user = _lock(session, user_id)
+    user_id = user.id
+    user = _lock(session, user_id)  # the limit as of the lock
     limit = limits_of(settings, user).max_writes_per_minute
     window = now - MINUTE
     session.execute(
@@ -88,10 +98,15 @@ def _user_runs(user_id: int):
     )
 
 
-def check_new_run(session: Session, settings: Settings, user_id: int, now: datetime | None = None) -> None:
-    """Refuse a new run (a submission or a rerun) of the user when it would pass one of their run quotas."""
+def check_new_run(session: Session, settings: Settings, user: models.User, now: datetime | None = None) -> None:
+    """Refuse a new run (a submission or a rerun) of the user (as their token loaded them) when it would pass
+    one of their run quotas."""
+    limits = limits_of(settings, user)
+    if not (limits.max_active_runs or limits.max_runs_per_day):
+        return
     now = now or utcnow()
-    user = _lock(session, user_id)
+    user_id = user.id
+    user = _lock(session, user_id)  # the quotas as of the lock
     limits = limits_of(settings, user)
     if limits.max_active_runs:
         active = session.scalar(

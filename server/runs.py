@@ -176,7 +176,7 @@ def _new_submission(
     visibility: Visibility | None,
     **fields: Any,
 ) -> models.Submission:
-    quotas.check_new_run(session, settings, token.user_id)
+    quotas.check_new_run(session, settings, token.user)
     # with its sequences (the new run's tasks name them): one statement
     scenario = (
         session.execute(

@@ -69,3 +69,33 @@ def test_run_quotas_refuse_with_429_naming_the_quota_and_store_nothing(live_pg: 
     refused(live, "POST", f"/api/v1/runs/{rerun.json()['id']}/rerun", 429, "max_runs_per_day", headers=live.auth)
     # an admin's rerun of the user's run is recorded, not counted against the user
     assert live.http.post(f"/api/v1/runs/{rerun.json()['id']}/rerun", headers=live.admin).status_code == 202
+
+
+def test_a_user_without_limits_is_not_counted_and_a_limit_set_later_counts_from_then(live_pg: Live):
+    """0 is no limit: such a user's writes and runs take no lock and store no write count; a limit an admin sets
+    holds from the user's next request."""
+    from sqlalchemy import func, select
+
+    from server import models
+    from server.db import session_scope
+
+    live = live_pg
+    tester = live.user_id("tester")
+    unlimited = {"max_writes_per_minute": 0, "max_active_runs": 0, "max_runs_per_day": 0}
+    assert live.http.patch(f"/api/v1/users/{tester}", json=unlimited, headers=live.admin).status_code == 200
+
+    def counted() -> int:
+        with session_scope(live.api.services.factory) as s:
+            return s.scalar(
+                select(func.count()).select_from(models.WriteRequest).where(models.WriteRequest.user_id == tester)
+            )
+
+    for _ in range(3):
+        _submit(live, live.auth)
+    assert counted() == 0
+    resp = live.http.patch(f"/api/v1/users/{tester}", json={"max_writes_per_minute": 2}, headers=live.admin)
+    assert resp.status_code == 200
+    _submit(live, live.auth)
+    _submit(live, live.auth)
+    assert counted() == 2
+    refused(live, "POST", "/api/v1/runs", 429, "2 write requests a minute", json=RUN, headers=live.auth)

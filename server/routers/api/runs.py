@@ -162,7 +162,7 @@ def rerun_run(run_id: RunId, token: SubmitDep, s: WriteSessionDep, svc: Services
     another user (an admin token may rerun any run); 429 past the owner's run quotas when the owner asks."""
     run = runs.visible_run(s, run_id, token)
     if lifecycle.owns(run, token):  # an admin's rerun of another user's run is recorded, not counted
-        quotas.check_new_run(s, svc.settings, token.user_id)
+        quotas.check_new_run(s, svc.settings, token.user)
     new_id = lifecycle.act(s, run_id, token, lifecycle.Action.RERUN).id
     s.commit()
     svc.try_enqueue(new_id, session=s)
