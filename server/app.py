@@ -20,6 +20,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException
 
 from server import models
+from server.boards.follow import Follower
 from server.db import private_file
 from server.openapi import build_openapi
 from server.routers import api, errors, pages
@@ -80,8 +81,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         threading.Thread(target=_warm_up, name="warm-up", daemon=True).start()
         await asyncio.to_thread(_clean_orphans, services)
         sweeper = asyncio.create_task(_sweep_forever(services))
+        follower = Follower(services)  # the boards this process read move as soon as the epoch does
+        follower.start()
         yield
         sweeper.cancel()
+        await asyncio.to_thread(follower.stop)
 
     app = FastAPI(
         title="nerfslam-bench",

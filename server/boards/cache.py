@@ -18,7 +18,7 @@ from server.boards.build import board_version
 from server.boards.exports import FORMATS
 from server.boards.live import LiveView, Mirror, extra_columns, live_out
 from server.boards.view import PAGE_SIZE, keep
-from server.scenarios import ScenarioSpec
+from server.scenarios import Manifest, ScenarioSpec
 
 BoardFormat = Literal["json", "csv", "latex"]
 ViewKey = tuple[tuple[str, ...], str | None]  # (extra columns, hardware)
@@ -83,6 +83,15 @@ class BoardCache:
                     mirror.refresh(session, board_id, version)
                 kept.views, kept.bodies = {}, {}
         return kept
+
+    def follow(self, session: Session, manifest: Manifest) -> None:
+        """Every board this process has read, moved to the epoch (server.boards.follow)."""
+        with self._lock:
+            keys = list(self._kept)
+        for slug, sequence, track in keys:
+            spec = manifest.get(slug)
+            if spec is not None:
+                self._current(session, spec, sequence, track)
 
     def _view(self, session: Session, kept: _Kept, spec, sequence, track, extra, hardware) -> LiveView:
         columns = extra_columns(spec, extra)

@@ -16,7 +16,7 @@ import bisect
 import math
 import threading
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -35,6 +35,7 @@ from server.schemas import LeaderboardOut
 EXTERNAL = "External"  # server.routers.pages.common.EXTERNAL: an external result's G and F
 BULK = 2_000  # changed rows past which a mirror is read again whole
 MEMO = 64  # derived things a mirror keeps across epochs
+BUILT = 4096  # rows as built from their runs a mirror keeps across epochs (a page shows 100)
 
 
 def _column_keys(values: np.ndarray, direction: str, precision: int) -> np.ndarray:
@@ -197,11 +198,26 @@ class Mirror:
         self.columns: dict[str, tuple[str, int]] = {}  # key -> (direction, precision) of the indexes
         self.lock = threading.Lock()  # one request at a time makes the next snapshot
         self._memo: dict[Any, Any] = {}  # what is derived from some rows' content (keyed by their versions)
+        self._built: dict[tuple, tuple[View, RankedRow]] = {}  # rows as built from their runs (LiveView.rows)
         self.snapshot = Snapshot(self, -1, self._empty([]), [])
 
     @property
     def version(self) -> int:
         return self.snapshot.version
+
+    def built_rows(self, keys: Sequence[tuple]) -> dict[tuple, tuple[View, RankedRow]]:
+        """The rows of these keys (row id, version, columns, hardware) kept as built, each with its view."""
+        found = {}
+        for key in keys:
+            kept = self._built.pop(key, None)
+            if kept is not None:
+                found[key] = self._built[key] = kept  # the most recently read leave last
+        return found
+
+    def keep_built(self, rows: dict[tuple, tuple[View, RankedRow]]) -> None:
+        self._built.update(rows)
+        while len(self._built) > BUILT:
+            self._built.pop(next(iter(self._built)), None)
 
     def memo(self, key: Any, make: Callable[[], Any]) -> Any:
         """make(), kept while its key (which names the rows it read and their versions) is among the last MEMO."""
@@ -455,41 +471,45 @@ class LiveView:
 
         return self.remember("top", make)
 
-    def rows(self, session: Session, positions: Sequence[int] | np.ndarray) -> tuple[View, list[RankedRow]]:
+    def rows(self, session: Session, positions: Sequence[int] | np.ndarray) -> list[tuple[View, RankedRow]]:
         """The rows at these positions of the board's order, built from their runs, with the board's ranks and
-        marks; and the view they belong to (row_out reads it)."""
+        marks, each with the view it was built in (row_out reads it)."""
         snapshot = self.snapshot
         at = np.asarray(positions, dtype=np.int64)
         ids = snapshot.take("id", at).tolist()
-        # the rows as built from their runs stay right while the rows do (their ids and versions): only ranks move
-        memo = (
-            "rows",
-            tuple(ids),
-            tuple(snapshot.take("row_version", at).tolist()),
-            tuple(self.keys),
-            self.hardware_filter,
-        )
-
-        def build() -> tuple[View, dict[int, RankedRow]]:
-            table = models.BoardRow.__table__
-            found = session.execute(select(table.c.id, table.c.run_ids).where(table.c.id.in_(ids))).all() if ids else []
-            members: dict[int, list[int]] = {row_id: run_ids for row_id, run_ids in found}
-            runs = sorted(r for i in ids for r in members.get(i, []))
-            board = build_board(session, self.spec, self.sequence, self.track, keys=self.keys, run_ids=runs)
-            page = view(board, self.extra, self.hardware_filter)
-            return page, {row.entry.run_id: row for row in [*page.rows, *page.unofficial]}
-
-        page, by_lead = snapshot.memo(memo, build)
+        leads = snapshot.take("lead", at).tolist()
+        # a row as built from its runs stays right while the row does (its id and version): only ranks move, so
+        # a new epoch builds only the rows it changed
+        keys = [
+            (row_id, version, tuple(self.keys), self.hardware_filter)
+            for row_id, version in zip(ids, snapshot.take("row_version", at).tolist())
+        ]
+        found = snapshot.mirror.built_rows(keys)
+        missing = [k for k, key in enumerate(keys) if key not in found]
+        if missing:
+            page, by_lead = self._build(session, [ids[k] for k in missing])
+            made = {keys[k]: (page, by_lead[leads[k]]) for k in missing}
+            snapshot.mirror.keep_built(made)
+            found |= made
         ranked = snapshot.take("official", at) & snapshot.take("complete", at)
         columns = {c.key: self._ranks(c, at, ranked) for c in self.rank_columns}
         tops = self.top_marks()
         out = []
-        for k, (row_id, lead) in enumerate(zip(ids, snapshot.take("lead", at).tolist())):
-            row = by_lead[lead]
-            row.ranks = {key: ranks[k] for key, ranks in columns.items()}
-            row.top_mark = tops.get(row_id)
-            out.append(row)
-        return page, out
+        for k, (row_id, key) in enumerate(zip(ids, keys)):
+            page, row = found[key]
+            ranks = {name: ranks[k] for name, ranks in columns.items()}
+            out.append((page, replace(row, ranks=ranks, top_mark=tops.get(row_id))))  # the kept row stays unranked
+        return out
+
+    def _build(self, session: Session, ids: list[int]) -> tuple[View, dict[int, RankedRow]]:
+        """These board rows built from their runs: their view, and the rows by their latest run."""
+        table = models.BoardRow.__table__
+        found = session.execute(select(table.c.id, table.c.run_ids).where(table.c.id.in_(ids))).all()
+        members: dict[int, list[int]] = {row_id: run_ids for row_id, run_ids in found}
+        runs = sorted(r for i in ids for r in members.get(i, []))
+        board = build_board(session, self.spec, self.sequence, self.track, keys=self.keys, run_ids=runs)
+        page = view(board, self.extra, self.hardware_filter)
+        return page, {row.entry.run_id: row for row in [*page.rows, *page.unofficial]}
 
     def _ranks(self, column: ranking.RankColumn, at: np.ndarray, ranked: np.ndarray) -> list[int | None]:
         """The ranks of the rows at these positions in one column (None: unranked, or no value)."""
@@ -596,8 +616,8 @@ def live_out(
     """server.boards.view.board_out of a kept board: the rows offset .. offset + limit (all without a limit)."""
     positions = live.official_positions()
     shown = positions[offset : None if limit is None else offset + limit]
-    page, rows = live.rows(session, shown)
-    odd_page, odd = live.rows(session, live.unofficial_positions()) if unofficial else (page, [])
+    rows = live.rows(session, shown)
+    odd = live.rows(session, live.unofficial_positions()) if unofficial else []
     spec = live.spec
     return LeaderboardOut(
         scenario=spec.slug,
@@ -608,11 +628,11 @@ def live_out(
         available=not missing_datasets,
         missing_datasets=list(missing_datasets),
         columns=[column_out(c) for c in live.columns],
-        rows=[row_out(page, r) for r in rows],
+        rows=[row_out(page, r) for page, r in rows],
         total=live.total,
         offset=offset,
         limit=limit,
-        unofficial=[row_out(odd_page, r) for r in odd],
+        unofficial=[row_out(page, r) for page, r in odd],
         unofficial_total=live.unofficial_total,
         published=[published.row_out(r, live.keys) for r in live.published] if published_rows else [],
         hardware=live.hardware,

@@ -30,6 +30,7 @@ from server.boards.view import _group_ids, _group_stats, row_order
 from server.scenarios import ScenarioSpec, SequenceSpec
 
 KEYS = tuple(METRICS)
+EPOCH_CHANNEL = "board_epoch"  # PostgreSQL: notified by each transaction that advances the board epoch
 CHUNK = 50_000  # runs a full rebuild reads at a time
 _EPOCH = datetime(1970, 1, 1)
 
@@ -104,6 +105,8 @@ def scope(session: Session, scenario_id: int) -> ScenarioSpec:
 
 def _bump(session: Session) -> int:
     session.execute(update(models.BoardEpoch).where(models.BoardEpoch.id == 1).values(n=models.BoardEpoch.n + 1))
+    if session.get_bind().dialect.name == "postgresql":  # API processes listen for it (server.boards.follow)
+        session.execute(text(f"NOTIFY {EPOCH_CHANNEL}"))  # sent when this transaction commits
     return session.execute(select(models.BoardEpoch.n).where(models.BoardEpoch.id == 1)).scalar_one()
 
 

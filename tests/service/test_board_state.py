@@ -296,3 +296,31 @@ def test_only_a_transaction_that_wrote_to_a_watched_table_reads_the_triggers_not
         event.remove(engine, "before_cursor_execute", note)
     assert api.client.get("/api/v1/leaderboards/tiny").json()["rows"] == []
     assert_agree(api)
+
+
+def test_an_api_process_moves_the_boards_it_read_when_the_epoch_moves_without_a_reader_asking(db_api: Api):
+    """The follower (server/boards/follow.py: LISTEN on PostgreSQL, polling on SQLite) moves a board this process
+    has read to the epoch of a run finished in another session; no request reads the board meanwhile."""
+    import time
+
+    from server.boards.build import board_version
+    from server.boards.follow import Follower
+
+    api = db_api
+    first = seed_run(api, "tiny", "a", {"ate_cm": 2.0, "acc_cm": 2.0}, config=CONFIGS[0])
+    assert [r["run_id"] for r in api.client.get("/api/v1/leaderboards/tiny").json()["rows"]] == [first]
+    (kept,) = api.services.boards._kept.values()
+    follower = Follower(api.services)
+    follower.start()
+    try:
+        second = seed_run(api, "tiny", "b", {"ate_cm": 1.0, "acc_cm": 1.0}, config=CONFIGS[1])
+        with session_scope(api.services.factory) as s:
+            epoch = board_version(s)
+        deadline = time.monotonic() + 10
+        while kept.mirror.version < epoch and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert kept.mirror.version == epoch
+        assert sorted(kept.mirror.snapshot.take("lead", range(len(kept.mirror.snapshot))).tolist()) == [first, second]
+    finally:
+        follower.stop()
+    assert sorted(r["run_id"] for r in api.client.get("/api/v1/leaderboards/tiny").json()["rows"]) == [first, second]

@@ -139,10 +139,9 @@ def _filter_options(live: LiveView) -> list[tuple[str, str, list[str]]]:
 
 def _items(session: Session, live: LiveView, positions: Any, first: int) -> list[BoardItem]:
     """The rows at these positions of the view, built (server.boards.live) and as the template shows them."""
-    board_view, built = live.rows(session, positions)
     return [
         BoardItem(row, identity(row.entry.labels), first + i, row=row_out(board_view, row))
-        for i, row in enumerate(built)
+        for i, (board_view, row) in enumerate(live.rows(session, positions))
     ]
 
 

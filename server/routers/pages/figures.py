@@ -161,8 +161,7 @@ def _figure_rows(
     built_key = ("figure-row-out", *versions, tuple(live.keys), live.hardware_filter)
 
     def build() -> list[LeaderboardRow]:
-        page, built = live.rows(session, shown)
-        return [row_out(page, r) for r in built]
+        return [row_out(page, r) for page, r in live.rows(session, shown)]
 
     rows = live.snapshot.memo(built_key, build)
     by_place = dict(zip(shown.tolist(), rows))
