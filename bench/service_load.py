@@ -8,7 +8,7 @@
 Seeds in bulk (COPY on PostgreSQL, executemany on SQLite; one in twenty runs has a failed sequence) and rebuilds
 the boards from the rows (server.boards.state.rebuild_boards, as migration 0011 does), timing both. Prints the
 cold board (each API process's first GET of /leaderboards/demo-lab, which reads the kept rows, then the board
-page); warm p50/p95 of the board JSON (its first page), the board page (/scenarios/demo-lab, figures included)
+page, then its first submission); warm p50/p95 of the board JSON (its first page), the board page (/scenarios/demo-lab, figures included)
 and POST /runs (a quick submission; no worker runs, so they stay queued) with C clients at once, each client a
 process (half read, half submit), while a run finishes every second beside them, with the time from each such
 commit until every API process's board lists it; the same reads with one client alone; and the board after a
@@ -351,9 +351,15 @@ def load(args: argparse.Namespace, database_url: str, seeded: bool = False) -> i
         colds = [timed(lambda url=url: httpx.get(url, timeout=600)) for url in board_urls]
         total = colds[0][1].json()["total"]
         cold_page = [timed(lambda site=site: httpx.get(f"{site}/scenarios/demo-lab", timeout=600))[0] for site in sites]
+        # a process's first submission waits for the submission checks' imports (server.configs.warm_up)
+        cold_submit = [
+            timed(lambda site=site: httpx.post(f"{site}/api/v1/runs", headers=auth, json=SUBMISSION, timeout=600))[0]
+            for site in sites
+        ]
         print(
             f"cold board over {total} rows (each API process's first GET reads the kept rows): "
-            f"JSON {max(ms for ms, _ in colds):.0f} ms, then the page {max(cold_page):.0f} ms"
+            f"JSON {max(ms for ms, _ in colds):.0f} ms, then the page {max(cold_page):.0f} ms; "
+            f"the first submission {max(cold_submit):.0f} ms"
         )
         # each client is a process of its own, as the users of a service are: threads of one Python process
         # would also measure how long each waits for that process's GIL behind the others

@@ -21,7 +21,7 @@ class Blocks:
     """Rows 0 .. len-1 in order; `parts` the blocks (one empty block when there are no rows), `starts` the
     position of each block's first row followed by the number of rows."""
 
-    __slots__ = ("parts", "starts", "block", "_whole")
+    __slots__ = ("parts", "starts", "block", "_whole", "_last")
 
     def __init__(self, parts: tuple[dict[str, np.ndarray], ...], block: int) -> None:
         self.parts = parts
@@ -30,6 +30,7 @@ class Blocks:
         lengths = [len(next(iter(p.values()))) for p in parts] if first is not None else [0]
         self.starts = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
         self._whole: dict[str, np.ndarray] = {}
+        self._last: dict = {}  # per column (or tuple of columns), each block's last value
 
     @classmethod
     def of(cls, columns: dict[str, np.ndarray], block: int = BLOCK) -> Blocks:
@@ -101,19 +102,15 @@ class Blocks:
             return self
         last = len(self.parts) - 1
         block = np.minimum(np.searchsorted(self.starts, at, side="right") - 1, last)
-        parts: list[dict[str, np.ndarray]] = []
-        for b, part in enumerate(self.parts):
+        parts = list(self.parts)
+        for b in reversed(np.unique(block).tolist()):  # from the last: a split block leaves earlier ones in place
             chosen = np.flatnonzero(block == b)
-            if not len(chosen):
-                parts.append(part)
-                continue
             local = at[chosen] - self.starts[b]
-            grown = {k: np.insert(v, local, np.asarray(rows[k])[chosen]) for k, v in part.items()}
+            grown = {k: np.insert(v, local, np.asarray(rows[k])[chosen]) for k, v in parts[b].items()}
             n = len(next(iter(grown.values())))
-            if n <= 2 * self.block:
-                parts.append(grown)
-            else:
-                parts += [{k: v[i : i + self.block] for k, v in grown.items()} for i in range(0, n, self.block)]
+            pieces = range(0, n, self.block) if n > 2 * self.block else [0]
+            size = self.block if n > 2 * self.block else n
+            parts[b : b + 1] = [{k: v[i : i + size] for k, v in grown.items()} for i in pieces]
         return Blocks(tuple(parts), self.block)
 
     def lower_bound(self, name: str, values: np.ndarray, side: Literal["left", "right"] = "left") -> np.ndarray:
@@ -121,7 +118,7 @@ class Blocks:
         found = np.asarray(values)
         if not len(self):
             return np.zeros(len(found), dtype=np.int64)
-        lasts = np.array([p[name][-1] for p in self.parts])
+        lasts = self._lasts(name)
         block = np.searchsorted(lasts, found, side=side)  # the first block whose last value is past the value
         out = np.full(len(found), len(self), dtype=np.int64)
         for b in np.unique(block[block < len(self.parts)]).tolist():
@@ -129,12 +126,21 @@ class Blocks:
             out[chosen] = self.starts[b] + np.searchsorted(self.parts[b][name], found[chosen], side=side)
         return out
 
+    def _lasts(self, name: str) -> np.ndarray:
+        """Each block's last value of column `name` (kept: the blocks never change)."""
+        found = self._last.get(name)
+        if found is None:
+            found = self._last[name] = np.array([p[name][-1] for p in self.parts])
+        return found
+
     def lex_bound(self, names: tuple[str, ...], key: tuple[int, ...]) -> int:
         """Where a row with these values of the columns `names` goes among rows kept in ascending order of those
         columns compared in turn (the first position whose row is not before it)."""
         if not len(self):
             return 0
-        lasts = [tuple(int(p[name][-1]) for name in names) for p in self.parts]
+        lasts = self._last.get(names)
+        if lasts is None:
+            lasts = self._last[names] = [tuple(int(p[name][-1]) for name in names) for p in self.parts]
         b = bisect.bisect_left(lasts, key)  # the first block whose last row is not before the key
         if b == len(self.parts):
             return len(self)
