@@ -74,13 +74,14 @@ async def optional_token(
     return None if authorization is None else await require_token(request, svc, authorization)
 
 
-def require_submit(token: Annotated[models.ApiToken, Depends(require_token)]) -> models.ApiToken:
+async def require_submit(token: Annotated[models.ApiToken, Depends(require_token)]) -> models.ApiToken:
+    """async (no I/O): resolved on the event loop, not in a trip to the thread pool (get_services)."""
     if Scope.SUBMIT not in token.scopes and not token.is_admin:
         raise Forbidden(f"token {token.id} lacks the `submit` scope; create one with `--scope submit`")
     return token
 
 
-def require_admin(token: Annotated[models.ApiToken, Depends(require_token)]) -> models.ApiToken:
+async def require_admin(token: Annotated[models.ApiToken, Depends(require_token)]) -> models.ApiToken:
     if not token.is_admin:
         raise Forbidden(
             "this endpoint needs an admin token: the `admin` scope on a token of an admin user "

@@ -189,7 +189,7 @@ def _new_submission(
     )
     submission = models.Submission(
         scenario=scenario,
-        token_id=token.id,
+        token=token,  # the caller's token, its user loaded with it: the run's view reads them
         idempotency_key=key,
         request_sha256=_request_digest(payload),
         visibility=visibility or settings.default_visibility,
