@@ -1,6 +1,6 @@
 """Load on the REST API: a database seeded with N finished runs, C concurrent clients on 127.0.0.1.
 
-    python bench/service_load.py [--runs 10000] [--clients 8] [--requests 400] [--max-seconds 60]
+    python bench/service_load.py [--runs 10000] [--clients 8] [--requests N] [--max-seconds 60]
                                  [--api-processes 1]
                                  [--postgresql postgresql://root@127.0.0.1:5432/test [--broker redis://127.0.0.1:6379/5]]
                                  [--keep]
@@ -10,7 +10,8 @@ the boards from the rows (server.boards.state.rebuild_boards, as migration 0011 
 cold board (each API process's first GET of /leaderboards/demo-lab, which reads the kept rows, then the board
 page, then its first submission); warm p50/p95 of the board JSON (its first page), the board page (/scenarios/demo-lab, figures included)
 and POST /runs (a quick submission; no worker runs, so they stay queued) with C clients at once, each client a
-process (half read, half submit), while a run finishes every second beside them, with the time from each such
+process (half read, half submit) asking one request after another until --max-seconds (or --requests of each
+kind are done), while a run finishes every second beside them, with the time from each such
 commit until every API process's board lists it; the same reads with one client alone; and the board after a
 run finishes and after a rerun (each must change the board's total).
 Uses a fresh embedded data directory (SQLite database and broker), or with --postgresql a scratch database
@@ -245,15 +246,13 @@ def timed(get) -> tuple[float, httpx.Response]:
     return (time.perf_counter() - t) * 1000, resp
 
 
-def client(kind: str, requests: int, deadline: float, site: str, auth: dict[str, str]) -> list[float]:
-    """One client's latencies [ms]: `requests` board JSON pages, board pages or quick submissions, one after
-    another."""
-    found = []
+def client(kind: str, requests: int | None, deadline: float, site: str, auth: dict[str, str]) -> list[float]:
+    """One client's latencies [ms]: board JSON pages, board pages or quick submissions, one after another until
+    the deadline (or `requests` of them)."""
+    found: list[float] = []
     base = f"{site}/api/v1"
     with httpx.Client(timeout=60) as http:
-        for _ in range(requests):
-            if time.monotonic() >= deadline:
-                break
+        while time.monotonic() < deadline and (requests is None or len(found) < requests):
             if kind == "board JSON":
                 ms, _ = timed(lambda: http.get(f"{base}/leaderboards/demo-lab"))
             elif kind == "board page":
@@ -299,7 +298,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=10_000)
     parser.add_argument("--clients", type=int, default=8)
-    parser.add_argument("--requests", type=int, default=400, help="total requests of each kind")
+    parser.add_argument(
+        "--requests", type=int, default=0, help="stop after this many requests of each kind (default: at --max-seconds)"
+    )
     parser.add_argument("--max-seconds", type=float, default=60)
     parser.add_argument("--api-processes", type=int, default=1, help="API processes (`nerfslam serve`) on one database")
     parser.add_argument("--postgresql", metavar="URL", help="a database URL on the PostgreSQL server to load")
@@ -368,7 +369,13 @@ def load(args: argparse.Namespace, database_url: str, seeded: bool = False) -> i
         kinds += ["submit"] * max(1, args.clients - readers)
         deadline = time.monotonic() + args.max_seconds  # CLOCK_MONOTONIC: one clock for every process
         jobs = [
-            (kind, max(1, args.requests * 2 // len(kinds)), deadline, sites[i % len(sites)], auth)
+            (
+                kind,
+                max(1, args.requests * 2 // len(kinds)) if args.requests else None,
+                deadline,
+                sites[i % len(sites)],
+                auth,
+            )
             for i, kind in enumerate(kinds)
         ]
         t0 = time.perf_counter()
