@@ -6,8 +6,9 @@ changes a run, so that reading a board never rebuilds it.
   the kept rows equal a full rebuild's number for number (tests/service/test_board_state.py).
 - Triggers of migration 0011 note each run whose rows may change (a run entering or leaving the current
   finished set, its results, its submission's visibility, its owner's name) in `board_dirty`; `keep_boards`
-  makes a session factory drain those before every commit of a transaction that wrote (`update_runs`), so the
-  change and its boards commit together. A change costs the rows of the runs that share its config, not the board's size.
+  makes a session factory drain those before every commit of a transaction that wrote to a table they watch
+  (`update_runs`), so the change and its boards commit together. A change costs the rows of the runs that share
+  its config, not the board's size.
 - `rebuild_boards` is the full rebuild: migration 0011 and `nerfslam db rebuild-boards` (a repair) only.
 """
 
