@@ -105,6 +105,17 @@ def test_submit_validate_idempotency(api: Api, tiny_root: Path):
         assert stored.submission.config["tracking"]["iters"] == preset_config("quick").tracking.iters  # resolved
 
 
+def test_a_new_runs_response_is_its_view_as_read_back(api: Api, tiny_root: Path):
+    """The 202 of a submission is built from the rows its transaction wrote (server.routers.api.runs); it is
+    what GET /runs/{id} reads back from the database, for an anonymous and for a public run."""
+    api.register_tiny(tiny_root)
+    for visibility in ("anonymous", "public"):
+        created = api.client.post("/api/v1/runs", json={**RUN, "visibility": visibility}, headers=api.auth)
+        assert created.status_code == 202, created.text
+        assert created.json()["waiting_for"]  # no worker reads the dataset here: said in both
+        assert api.client.get(created.headers["location"], headers=api.auth).json() == created.json()
+
+
 def test_cancel_and_rerun(api: Api, tiny_root: Path):
     api.register_tiny(tiny_root)
     run = api.client.post("/api/v1/runs", json=RUN, headers=api.auth).json()

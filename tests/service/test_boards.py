@@ -694,3 +694,26 @@ def test_a_row_names_the_plugin_versions_its_runs_used_and_other_versions_are_ot
         "mixed mixed",
         "",
     ]
+
+
+def test_the_board_page_renders_its_ranked_rows_once_per_epoch(api: Api, monkeypatch):
+    """The page's table rows are rendered once while the board and the view stay; a finished run moves the
+    epoch, and the next page renders them again, the new run among them."""
+    from server.routers.pages import boards as pages
+
+    rendered = []
+    render_rows = pages._rows_html
+
+    def counted(*args):
+        rendered.append(args)
+        return render_rows(*args)
+
+    monkeypatch.setattr(pages, "_rows_html", counted)
+    seed_run(api, "tiny", "first method", {"ate_cm": 2.0, "acc_cm": 2.0})
+    pages_seen = [api.client.get("/scenarios/tiny").text for _ in range(3)]
+    assert len(rendered) == 1 and pages_seen[0] == pages_seen[2] and "first method" in pages_seen[0]
+    seed_run(api, "tiny", "second method", {"ate_cm": 1.0, "acc_cm": 1.0})
+    page = api.client.get("/scenarios/tiny").text
+    assert len(rendered) == 2 and "first method" in page and "second method" in page
+    api.client.get("/scenarios/tiny?per_sequence=ate_cm")  # another view of the same epoch: its own rows
+    assert len(rendered) == 3
