@@ -99,7 +99,7 @@ async def write_session(
     sent). The handler commits where it must act after the commit (enqueue); the rest commits here. Its
     transactions share one connection, checked out (and checked) once."""
     async with svc.write_turn():
-        connection = await asyncio.to_thread(svc.factory.kw["bind"].connect)
+        connection = await asyncio.to_thread(svc.engine.connect)
         session = svc.factory(bind=connection)
         try:
             yield session

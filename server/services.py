@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from typing import TYPE_CHECKING
 
+from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from server import lifecycle, models
@@ -37,6 +38,10 @@ class Services:
     secret_key: bytes
     boards: BoardCache = field(default_factory=BoardCache)
     _turns: tuple[asyncio.AbstractEventLoop, asyncio.Semaphore] | None = field(default=None, init=False, repr=False)
+
+    @property
+    def engine(self) -> Engine:
+        return self.factory.kw["bind"]
 
     @asynccontextmanager
     async def write_turn(self) -> AsyncIterator[None]:

@@ -51,7 +51,7 @@ class Follower:
             self.services.boards.follow(session, self.services.manifest)
 
     def _run(self) -> None:
-        postgresql = self.services.factory.kw["bind"].dialect.name == "postgresql"
+        postgresql = self.services.engine.dialect.name == "postgresql"
         while not self._stop.is_set():
             try:
                 self._listen() if postgresql else self._poll()
@@ -65,8 +65,9 @@ class Follower:
 
     def _listen(self) -> None:
         # a connection of the follower's own, outside the pool: it stays in LISTEN for the process's life
-        raw = self.services.factory.kw["bind"].raw_connection()
+        raw = self.services.engine.raw_connection()
         connection = raw.driver_connection
+        assert connection is not None, "a connection just checked out is open"
         raw.detach()
         try:
             connection.autocommit = True

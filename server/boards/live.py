@@ -186,6 +186,26 @@ class Snapshot:
         return found
 
 
+class _Recent:
+    """At most `size` values by key, the least recently read leaving first (dict operations: safe between
+    threads under the GIL)."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._values: dict[Any, Any] = {}
+
+    def get(self, key: Any) -> Any:
+        found = self._values.pop(key, None)
+        if found is not None:
+            self._values[key] = found  # read last, so it leaves last
+        return found
+
+    def put(self, key: Any, value: Any) -> None:
+        self._values[key] = value
+        while len(self._values) > self.size:
+            self._values.pop(next(iter(self._values)), None)
+
+
 class Mirror:
     """One board's rows as this process last read them (`snapshot`), made anew from the rows changed at each
     board epoch; the label tables (codes only grow), and what is derived from some rows' content."""
@@ -197,8 +217,8 @@ class Mirror:
         self.lookup: dict[str, dict[str | None, int]] = {name: {} for name in TEXT}
         self.columns: dict[str, tuple[str, int]] = {}  # key -> (direction, precision) of the indexes
         self.lock = threading.Lock()  # one request at a time makes the next snapshot
-        self._memo: dict[Any, Any] = {}  # what is derived from some rows' content (keyed by their versions)
-        self._built: dict[tuple, tuple[View, RankedRow]] = {}  # rows as built from their runs (LiveView.rows)
+        self._memo = _Recent(MEMO)  # what is derived from some rows' content (keyed by their versions)
+        self._built = _Recent(BUILT)  # rows as built from their runs, with their views (LiveView.rows)
         self.snapshot = Snapshot(self, -1, self._empty([]), [])
 
     @property
@@ -207,26 +227,19 @@ class Mirror:
 
     def built_rows(self, keys: Sequence[tuple]) -> dict[tuple, tuple[View, RankedRow]]:
         """The rows of these keys (row id, version, columns, hardware) kept as built, each with its view."""
-        found = {}
-        for key in keys:
-            kept = self._built.pop(key, None)
-            if kept is not None:
-                found[key] = self._built[key] = kept  # the most recently read leave last
-        return found
+        found = {key: self._built.get(key) for key in keys}
+        return {key: kept for key, kept in found.items() if kept is not None}
 
     def keep_built(self, rows: dict[tuple, tuple[View, RankedRow]]) -> None:
-        self._built.update(rows)
-        while len(self._built) > BUILT:
-            self._built.pop(next(iter(self._built)), None)
+        for key, row in rows.items():
+            self._built.put(key, row)
 
     def memo(self, key: Any, make: Callable[[], Any]) -> Any:
         """make(), kept while its key (which names the rows it read and their versions) is among the last MEMO."""
-        found = self._memo.pop(key, None)
+        found = self._memo.get(key)
         if found is None:
             found = make()
-        self._memo[key] = found
-        while len(self._memo) > MEMO:
-            self._memo.pop(next(iter(self._memo)), None)
+            self._memo.put(key, found)
         return found
 
     def _empty(self, keys: Sequence[str]) -> Blocks:
@@ -480,10 +493,8 @@ class LiveView:
         leads = snapshot.take("lead", at).tolist()
         # a row as built from its runs stays right while the row does (its id and version): only ranks move, so
         # a new epoch builds only the rows it changed
-        keys = [
-            (row_id, version, tuple(self.keys), self.hardware_filter)
-            for row_id, version in zip(ids, snapshot.take("row_version", at).tolist())
-        ]
+        view_key = (tuple(self.keys), self.hardware_filter)
+        keys = [(row_id, version, *view_key) for row_id, version in zip(ids, snapshot.take("row_version", at).tolist())]
         found = snapshot.mirror.built_rows(keys)
         missing = [k for k, key in enumerate(keys) if key not in found]
         if missing:

@@ -276,7 +276,7 @@ def test_only_a_transaction_that_wrote_to_a_watched_table_reads_the_triggers_not
     api = db_api
     run_id = seed_run(api, "tiny", "a", {"ate_cm": 2.0, "acc_cm": 2.0}, config=CONFIGS[0])
     reads = []
-    engine = api.services.factory.kw["bind"]
+    engine = api.services.engine
 
     def note(conn, cursor, statement, *_):
         if statement.startswith("SELECT") and "FROM board_dirty" in statement:
