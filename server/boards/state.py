@@ -28,6 +28,7 @@ from engine.metrics.catalog import METRICS
 from server import models
 from server.boards.build import Board, Entry, _on_boards, build_board
 from server.boards.view import _group_ids, _group_stats, row_order
+from server.lifecycle import RANKED
 from server.scenarios import ScenarioSpec, SequenceSpec
 
 KEYS = tuple(METRICS)
@@ -245,9 +246,21 @@ def drain(session: Session) -> None:
         session.execute(delete(dirty).where(dirty.c.id.in_([i for i, _ in noted])))
 
 
+def _noted_insert(obj: models.Base) -> bool:
+    """Whether inserting `obj` fires one of migration 0011's insert triggers: a run only when it enters a board
+    (current and ranked; a submission's first run is queued), every sequence result; a new submission or user
+    fires none (their triggers watch updates)."""
+    if isinstance(obj, models.Run):
+        return bool(obj.is_current) and obj.status in RANKED
+    return isinstance(obj, models.SequenceResult)
+
+
 def _flushed(session: Session, _context: Any) -> None:
-    # after a flush, new, dirty and deleted still hold what it wrote
-    if any(obj.__table__.name in WATCHED for obj in (*session.new, *session.dirty, *session.deleted)):
+    # after a flush, new, dirty and deleted still hold what it wrote; a submission's insert alone notes nothing,
+    # so its commit skips reading board_dirty
+    if any(_noted_insert(obj) for obj in session.new) or any(
+        obj.__table__.name in WATCHED for obj in (*session.dirty, *session.deleted)
+    ):
         session.info[WROTE] = True
 
 

@@ -258,9 +258,10 @@ def test_nerfslam_db_rebuild_boards_repairs_lost_board_rows(api: Api, capsys):
     assert_agree(api)
 
 
-def test_only_a_transaction_that_wrote_to_a_watched_table_reads_the_triggers_notes(db_api: Api):
+def test_only_a_transaction_that_wrote_to_a_watched_table_reads_the_triggers_notes(db_api: Api, tiny_root: Path):
     """A commit drains board_dirty only after a write to a table a board trigger watches, by the ORM or by a
-    statement; reads and other tables' writes commit without reading it, and the board stays exact."""
+    statement; reads, other tables' writes and a new submission (its queued run fires no trigger) commit
+    without reading it, and the board stays exact."""
     import importlib.util
 
     from sqlalchemy import event
@@ -274,6 +275,7 @@ def test_only_a_transaction_that_wrote_to_a_watched_table_reads_the_triggers_not
     assert WATCHED == {table for _, table, *_ in migration.TRIGGERS}
 
     api = db_api
+    api.register_tiny(tiny_root)
     run_id = seed_run(api, "tiny", "a", {"ate_cm": 2.0, "acc_cm": 2.0}, config=CONFIGS[0])
     reads = []
     engine = api.services.engine
@@ -288,6 +290,10 @@ def test_only_a_transaction_that_wrote_to_a_watched_table_reads_the_triggers_not
             assert s.get_one(models.Run, run_id).status == "succeeded"
         with session_scope(api.services.factory) as s:  # a table no trigger watches
             s.add(models.WriteRequest(user_id=s.get_one(models.Run, run_id).submission.token.user_id, at=utcnow()))
+        submitted = api.client.post(
+            "/api/v1/runs", json={"method_name": "queued", "scenario": "tiny", "preset": "quick"}, headers=api.auth
+        )
+        assert submitted.status_code == 202, submitted.text
         assert reads == []
         with session_scope(api.services.factory) as s:  # a statement the ORM does not track: the run leaves
             s.execute(text("UPDATE run SET is_current = false WHERE id = :id"), {"id": run_id})
