@@ -63,14 +63,18 @@ class Services:
 
         return make_celery(self.settings)
 
-    def enqueue(self, session: Session, run_id: int, sequences: list[str] | None = None) -> None:
+    def enqueue(
+        self, session: Session, run_id: int, sequences: list[str] | None = None, created: models.Run | None = None
+    ) -> None:
         """Send one message per queued sequence of a run (or the given ones) to the broker, after the run's rows
         committed, and note in `session` (committed here) when they went. A crash between the two re-sends
-        them (the sweeper): a redelivered task finds its claim taken (server.lifecycle)."""
+        them (the sweeper): a redelivered task finds its claim taken (server.lifecycle). `created`: the run as
+        `session` just committed it, every task queued and unsent (a new submission's), so its tasks are not
+        read back."""
         from server.plugins import needed
         from server.queues import SEQUENCE_TASK, plugin_queue, queue_for
 
-        submission = session.get_one(models.Run, run_id).submission
+        submission = (created or session.get_one(models.Run, run_id)).submission
         hardware, spec = submission.hardware, self.manifest.get(submission.scenario.slug)
         plugins = needed(submission.config or {}) if spec else []
         # the queue of the worker kind the submission resolved (server.runs.resolve_hardware; rows stored before
@@ -79,18 +83,27 @@ class Services:
         queue = plugin_queue(
             queue_for(hardware or self.settings.default_hardware, spec.dataset if spec else None), plugins
         )
-        wanted = lifecycle.to_send(session, run_id, sequences)
+        if created is not None and sequences is None:  # its tasks in scenario order (lifecycle.new_run)
+            wanted = [(task.sequence.slug, task.id) for task in created.tasks]
+        else:
+            wanted = lifecycle.to_send(session, run_id, sequences)
         for sequence, task_id in wanted:
             self.celery.send_task(SEQUENCE_TASK, args=[run_id, sequence, task_id], queue=queue)
         lifecycle.mark_sent(session, [task_id for _, task_id in wanted])
         session.commit()
 
-    def try_enqueue(self, run_id: int, sequences: list[str] | None = None, session: Session | None = None) -> None:
+    def try_enqueue(
+        self,
+        run_id: int,
+        sequences: list[str] | None = None,
+        session: Session | None = None,
+        created: models.Run | None = None,
+    ) -> None:
         """enqueue (in `session`, else one of its own), where a broker outage is logged, not raised: the sweeper
         re-sends unsent sequences."""
         try:
             if session is not None:
-                self.enqueue(session, run_id, sequences)
+                self.enqueue(session, run_id, sequences, created)
             else:
                 with session_scope(self.factory) as own:
                     self.enqueue(own, run_id, sequences)

@@ -127,7 +127,7 @@ def submit_run(
         run_id = run.id
     if not created:
         return run_response(s, svc, run_id, 200, token)
-    svc.try_enqueue(run_id, session=s)
+    svc.try_enqueue(run_id, session=s, created=run)
     # the new run as this session wrote it (enqueueing noted its tasks' send time, which the view does not show)
     return run_response(s, svc, run_id, 202, token, run)
 
