@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import os
-
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from datetime import datetime, UTC
 from pathlib import Path
 
 from sqlalchemy import CursorResult, Engine, Executable, create_engine, event
+from sqlalchemy.exc import DisconnectionError
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import NullPool
 
@@ -60,7 +61,34 @@ def make_engine(url: str, pooled: bool = True) -> Engine:
         return engine
     if not pooled:
         return create_engine(url, poolclass=NullPool)
-    return create_engine(url, pool_pre_ping=True)
+    engine = create_engine(url)
+    _ping_when_idle(engine)
+    return engine
+
+
+PING_IDLE_S = 1.0  # a pooled connection unused for longer is pinged before it is handed out
+
+
+def _ping_when_idle(engine: Engine) -> None:
+    """Hand out no pooled connection the server has closed (a restart, an idle timeout), as pool_pre_ping does,
+    but ping only a connection idle for PING_IDLE_S: a busy process reuses its connections many times a second,
+    and a ping on every checkout would be a round trip of its own in every request. A connection the server
+    closes within that second fails its request's first statement, which invalidates the pool."""
+
+    @event.listens_for(engine, "checkin")
+    def _idle_from(_dbapi_connection, record) -> None:
+        record.info["idle_since"] = time.monotonic()  # record.info: cleared when the connection is replaced
+
+    @event.listens_for(engine, "checkout")
+    def _ping(dbapi_connection, record, _proxy) -> None:
+        since = record.info.get("idle_since")
+        if since is None or time.monotonic() - since < PING_IDLE_S:  # a new connection, or one just used
+            return
+        try:
+            with dbapi_connection.cursor() as cursor:
+                cursor.execute("SELECT 1")
+        except Exception as error:  # the pool opens a new connection in its place (up to three tries)
+            raise DisconnectionError(f"a pooled connection was closed: {error}") from error
 
 
 def make_session_factory(engine: Engine) -> sessionmaker[Session]:
