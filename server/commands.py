@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import shlex
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -206,6 +207,9 @@ def _redacted(url: str) -> str:
     return make_url(url).render_as_string(hide_password=True)
 
 
+SWITCH_INTERVAL_S = 0.001  # the API process's sys.setswitchinterval (its effect: docs/benchmarks.md, "Service load")
+
+
 def run_serve(args) -> int:
     """API in this process (uvicorn), `--workers` Celery workers as child processes, sharing the settings."""
     import uvicorn
@@ -218,6 +222,9 @@ def run_serve(args) -> int:
     settings.ensure_dirs()
     upgrade_database(settings.resolved_database_url)
     exit_on_sigterm()
+    # a request back from the database waits for the interpreter lock until the thread holding it (a board
+    # page rendering, say) is asked to let go: after 1 ms instead of CPython's 5, for each of its round trips
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     workers = [] if args.no_worker else start_workers(settings, args.workers, log_file=args.worker_log)
     try:
         uvicorn.run(
