@@ -39,6 +39,7 @@ import tempfile
 import time
 import uuid
 from collections.abc import Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -265,14 +266,24 @@ def client(kind: str, requests: int | None, deadline: float, site: str, auth: di
 
 def finisher(settings: Settings, sites: list[str], deadline: float, every: float) -> list[float]:
     """Beside the clients: every `every` s a queued run finishes (as a worker's last sequence finishes it); per
-    run, the time [ms] from its commit until the board JSON of every API process lists it (first page by id)."""
+    run, the time [ms] from its commit until the board JSON of every API process lists it (each process asked
+    in a thread of its own, one request after another, so a process is not asked only after another answered)."""
     engine = make_engine(settings.resolved_database_url)
     factory = keep_boards(make_session_factory(engine))
     keys = [c.metric.key for c in load_manifest(settings.scenarios_file).get("demo-lab").columns]  # type: ignore[union-attr]
     found = []
-    with httpx.Client(timeout=60) as http:
+    clients = {site: httpx.Client(timeout=60) for site in sites}
+    with ThreadPoolExecutor(len(sites)) as threads:
         time.sleep(every)
-        totals = {site: _total(http, site) for site in sites}
+        totals = {site: _total(clients[site], site) for site in sites}
+
+        def listed(site: str) -> float:
+            # each finished run is a row of its own (finish_one: its own machine)
+            while _total(clients[site], site) <= totals[site]:
+                time.sleep(0.002)
+            totals[site] += 1
+            return time.perf_counter()
+
         while time.monotonic() < deadline:
             with session_scope(factory) as s:
                 if s.scalar(select(models.Run.id).where(models.Run.status == "queued").limit(1)) is None:
@@ -280,12 +291,10 @@ def finisher(settings: Settings, sites: list[str], deadline: float, every: float
                     continue
             finish_one(factory, keys)
             committed = time.perf_counter()
-            for site in sites:  # each finished run is a row of its own (finish_one: its own machine)
-                while _total(http, site) <= totals[site]:
-                    time.sleep(0.002)
-                totals[site] += 1
-            found.append((time.perf_counter() - committed) * 1000)
+            found.append((max(threads.map(listed, sites)) - committed) * 1000)
             time.sleep(every)
+    for http in clients.values():
+        http.close()
     engine.dispose()
     return found
 
