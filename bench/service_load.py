@@ -40,7 +40,7 @@ import time
 import uuid
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 import httpx
@@ -272,8 +272,9 @@ def finisher(settings: Settings, sites: list[str], deadline: float, every: float
     factory = keep_boards(make_session_factory(engine))
     keys = [c.metric.key for c in load_manifest(settings.scenarios_file).get("demo-lab").columns]  # type: ignore[union-attr]
     found = []
-    clients = {site: httpx.Client(timeout=60) for site in sites}
-    with ThreadPoolExecutor(len(sites)) as threads:
+    with ExitStack() as stack:
+        clients = {site: stack.enter_context(httpx.Client(timeout=60)) for site in sites}
+        threads = stack.enter_context(ThreadPoolExecutor(len(sites)))
         time.sleep(every)
         totals = {site: _total(clients[site], site) for site in sites}
 
@@ -293,8 +294,6 @@ def finisher(settings: Settings, sites: list[str], deadline: float, every: float
             committed = time.perf_counter()
             found.append((max(threads.map(listed, sites)) - committed) * 1000)
             time.sleep(every)
-    for http in clients.values():
-        http.close()
     engine.dispose()
     return found
 
